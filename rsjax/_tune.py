@@ -1,0 +1,254 @@
+"""tune(): gradient-based tuning of (k_u, k_v, M, T) with optax, judged by plain simulation.
+
+The optimiser sees a differentiable metric on the fixed-grid rollout (rsjax._metrics), by default the
+soft-max over the training initial conditions of the settling surrogate (continued past a short
+horizon at the last period's rate, so it is finite and smooth everywhere the loop converges). The
+parameters move in log space, so they stay positive, and are clipped to a box. An optional bound U
+on the peak control max(|u|, |v|) enters as the penalty weight * max(0, peak/U - 1)^2.
+
+Nothing the optimiser reports is taken as the result: the verdict is the worst hitting time from
+rsjax.simulate, the stiffness-safe engine at the user's dt, on the training initial conditions and on
+a fresh held-out set, at the starting and the final parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._gradient import THETA, check_scalar_params, check_x0
+from ._metrics import reduce, surrogate_from, hitting_time_from
+from ._params import Params, positive_scalar, steps_per_period, validate_time
+from ._reference import PAPER, Reference
+from ._rollout import rollout
+
+TUNE_METRICS = ("softmax_settling_surrogate", "max_settling_surrogate", "mean_settling_surrogate",
+                "mean_cost", "softmax_hitting_time")
+DEFAULT_BOUNDS = {"k_u": (0.1, 20.0), "k_v": (0.1, 20.0), "M": (0.1, 10.0), "T": (1.0, 20.0)}
+
+
+@dataclasses.dataclass
+class Tuning:
+    """Where the tuner started and ended, the path between, and the plain-simulation verdict."""
+
+    metric: str
+    initial: dict
+    final: dict
+    history: list            # per accepted step: {"k_u", "k_v", "M", "T", "loss", "metric", "peak"}
+    worst_hitting_time_initial: float
+    worst_hitting_time_final: float
+    peak_control_initial: float
+    peak_control_final: float
+    held_out: dict           # the same four numbers on the held-out initial conditions
+    peak_control_bound: float | None
+    config: dict
+
+    def to_dict(self) -> dict:
+        def fin(v):
+            return float(v) if v is not None and np.isfinite(v) else None
+
+        return {"metric": self.metric, "initial": self.initial, "final": self.final,
+                "worst_hitting_time_initial": fin(self.worst_hitting_time_initial),
+                "worst_hitting_time_final": fin(self.worst_hitting_time_final),
+                "peak_control_initial": fin(self.peak_control_initial),
+                "peak_control_final": fin(self.peak_control_final),
+                "held_out": {k: fin(v) for k, v in self.held_out.items()},
+                "peak_control_bound": self.peak_control_bound,
+                "improvement": fin(self.worst_hitting_time_initial / self.worst_hitting_time_final)
+                if self.worst_hitting_time_final else None,
+                "steps": len(self.history) - 1, "history": self.history, "config": self.config}
+
+    def plot(self, background=None, ax=None):
+        """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes), over an optional
+        background: a dict with "M", "T", "value" (2-D, indexed [M, T]) from the caller's landscape."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(1, 2, figsize=(10, 4))
+        h = {k: np.array([s[k] for s in self.history]) for k in THETA}
+        if background is not None:
+            mesh = ax[0].pcolormesh(background["M"], background["T"], np.asarray(background["value"]).T,
+                                    shading="nearest", cmap="viridis")
+            plt.colorbar(mesh, ax=ax[0], label=background.get("label", "worst hitting time [s]"))
+        for a, (xk, yk, xl, yl) in zip(ax, (("M", "T", "M [rad/s]", "T [s]"),
+                                            ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))):
+            a.plot(h[xk], h[yk], "w.-" if (background is not None and xk == "M") else "k.-", lw=1)
+            a.plot(h[xk][0], h[yk][0], "ro", label="start")
+            a.plot(h[xk][-1], h[yk][-1], "r*", ms=12, label="end")
+            a.set_xlabel(xl)
+            a.set_ylabel(yl)
+            a.legend(loc="best", fontsize=8)
+        ax[0].set_title("tuning path, (M, T)")
+        ax[1].set_title("tuning path, (k_u, k_v)")
+        return ax
+
+
+def _check_bounds(bounds):
+    out = dict(DEFAULT_BOUNDS)
+    for k, v in (bounds or {}).items():
+        if k not in out:
+            raise ValueError(f"bounds: unknown parameter {k!r} (use {', '.join(THETA)})")
+        lo, hi = positive_scalar(f"bounds.{k}", v[0]), positive_scalar(f"bounds.{k}", v[1])
+        if lo >= hi:
+            raise ValueError(f"bounds.{k}: lower {lo:g} must be below upper {hi:g}")
+        out[k] = (lo, hi)
+    return out
+
+
+def _loss_fn(metric: str, x0, n_periods: int, n_p: int, eps: float, bound, weight: float,
+             temperature: float, reference: Reference):
+    base = metric.split("_", 1)[1]
+    how = metric.split("_", 1)[0]
+
+    def loss(th):
+        e = jnp.exp(th)
+        p = Params(e[0], e[1], e[2], e[3], jnp.asarray(eps))
+        r = jax.vmap(lambda a: rollout(p, a, n_periods=n_periods, steps_per_period=n_p,
+                                       reference=reference))(x0)
+        if base == "settling_surrogate":
+            v = jax.vmap(lambda rr: surrogate_from(rr, p, extrapolate=True))(r)
+        elif base == "hitting_time":
+            v = jax.vmap(lambda rr: hitting_time_from(rr, p, steps_per_period=n_p,
+                                                      reference=reference))(r)
+        else:
+            v = r.cost
+        m = reduce(v, how, temperature)
+        peak = jnp.max(r.peak)
+        pen = 0.0 if bound is None else weight * jnp.maximum(0.0, peak / bound - 1.0) ** 2
+        return m + pen, (m, peak, jnp.max(r.stiff))
+
+    return jax.jit(jax.value_and_grad(loss, has_aux=True))
+
+
+def _verdict(x0, p: Params, tf, dt, reference):
+    from ._simulate import simulate
+
+    sol = simulate(x0, p, tf=tf, dt=dt, reference=reference)
+    ht = np.where(sol.converged, sol.hitting_time, np.inf)  # a miss is worse than any hit
+    return float(np.max(ht)), float(np.max(sol.peak_control))
+
+
+def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_settling_surrogate",
+         peak_control_bound: float | None = None, steps: int = 60, learning_rate: float = 0.1,
+         bounds: dict | None = None, horizon: float = 150.0, dt: float = 0.02,
+         verify_dt: float = 0.01, verify_tf: float = 600.0, held_out=None, temperature: float = 5.0,
+         penalty_weight: float = 1e4, stiff_limit: float = 2.5, reference: Reference = PAPER,
+         progress=None) -> Tuning:
+    """Minimise ``metric`` over (k_u, k_v, M, T) from ``params`` (default: the paper's) with Adam.
+
+    ``initial_state`` (N, 5) are the training initial conditions, ``held_out`` (M, 5) the fresh ones
+    the result is verified on. The optimiser's rollout runs ``horizon`` seconds on a grid of step
+    <= dt; where the stiffness bound times h exceeds ``stiff_limit``, the grid is refined (halved) and
+    the step retried, and a step that produces a non-finite loss is undone and the learning rate
+    halved. The verdict (worst hitting time, peak control) is by rsjax.simulate over ``verify_tf``
+    at ``verify_dt``.
+    """
+    import optax
+
+    if metric not in TUNE_METRICS:
+        raise ValueError(f"metric: tuning supports {', '.join(TUNE_METRICS)}; got {metric!r}")
+    x0 = check_x0(initial_state)
+    ho = None if held_out is None else check_x0(held_out)
+    p = check_scalar_params(params)
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps: must be a non-negative integer, got {steps!r}")
+    learning_rate = positive_scalar("learning_rate", learning_rate)
+    if isinstance(peak_control_bound, str):
+        if peak_control_bound != "initial":
+            raise ValueError("peak_control_bound: a number, or 'initial' for the starting "
+                             f"parameters' own peak control; got {peak_control_bound!r}")
+    elif peak_control_bound is not None:
+        peak_control_bound = positive_scalar("peak_control_bound", peak_control_bound)
+    box = _check_bounds(bounds)
+    horizon, dt = validate_time(horizon, dt, box["T"][0])
+    verify_tf, verify_dt = validate_time(verify_tf, verify_dt, box["T"][0])
+    for k in THETA:
+        lo, hi = box[k]
+        if not lo <= getattr(p, k) <= hi:
+            raise ValueError(f"{k}: the starting value {getattr(p, k):g} is outside its bounds "
+                             f"[{lo:g}, {hi:g}]")
+
+    if peak_control_bound == "initial":
+        # the starting parameters' own peak, as plain simulation measures it on the training set
+        peak_control_bound = _verdict(x0, p, verify_tf, verify_dt, reference)[1]
+    lo = jnp.log(jnp.asarray([box[k][0] for k in THETA]))
+    hi = jnp.log(jnp.asarray([box[k][1] for k in THETA]))
+    # the period count is fixed for the whole run (one compile per grid); the horizon in seconds
+    # follows T, which is why the surrogate is continued past it rather than cut off
+    n_periods = max(2, math.ceil(horizon / p.T))
+    n_p = n_p0 = steps_per_period(p.T, dt)
+    xj = jnp.asarray(x0)
+    fns = {}
+
+    def vg(n_p):
+        if n_p not in fns:
+            fns[n_p] = _loss_fn(metric, xj, n_periods, n_p, p.eps, peak_control_bound,
+                                penalty_weight, temperature, reference)
+        return fns[n_p]
+
+    opt = optax.adam(learning_rate)
+    th = jnp.log(jnp.asarray([p.k_u, p.k_v, p.M, p.T]))
+    state = opt.init(th)
+    scale = 1.0
+    history = []
+    prev = None
+    done = 0
+    while done <= steps:
+        (loss, (m, peak, stiff)), g = vg(n_p)(th)
+        if float(stiff) > stiff_limit and n_p < 1 << 16:
+            n_p *= 2
+            continue
+        if float(stiff) < stiff_limit / 3 and n_p // 2 >= n_p0:
+            # the iterate left the stiff region: the coarser grid is safe again and twice as cheap
+            (l2, aux2), g2 = vg(n_p // 2)(th)
+            if float(aux2[2]) <= stiff_limit:
+                n_p //= 2
+                (loss, (m, peak, stiff)), g = (l2, aux2), g2
+        if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
+            if not history:
+                raise ValueError("params: the tuning metric is not finite at the starting point "
+                                 "(does the loop converge within the horizon?)")
+            th, state = prev
+            scale *= 0.5
+            if scale < 1e-3:
+                break
+            continue
+        e = np.exp(np.asarray(th))
+        history.append({**dict(zip(THETA, map(float, e))), "loss": float(loss), "metric": float(m),
+                        "peak": float(peak), "steps_per_period": n_p})
+        if progress:
+            progress(done, history[-1])
+        if done == steps:
+            break
+        prev = (th, state)
+        upd, state = opt.update(g, state)
+        th = jnp.clip(th + scale * upd, lo, hi)
+        done += 1
+
+    def as_params(d):
+        return Params(d["k_u"], d["k_v"], d["M"], d["T"], p.eps)
+
+    first, last = history[0], history[-1]
+    w0, pk0 = _verdict(x0, as_params(first), verify_tf, verify_dt, reference)
+    w1, pk1 = _verdict(x0, as_params(last), verify_tf, verify_dt, reference)
+    held = {}
+    if ho is not None:
+        hw0, hp0 = _verdict(ho, as_params(first), verify_tf, verify_dt, reference)
+        hw1, hp1 = _verdict(ho, as_params(last), verify_tf, verify_dt, reference)
+        held = {"count": int(ho.shape[0]), "worst_hitting_time_initial": hw0,
+                "worst_hitting_time_final": hw1, "peak_control_initial": hp0,
+                "peak_control_final": hp1}
+    pick = (lambda d: {k: d[k] for k in THETA})
+    return Tuning(metric=metric, initial=pick(first), final=pick(last), history=history,
+                  worst_hitting_time_initial=w0, worst_hitting_time_final=w1,
+                  peak_control_initial=pk0, peak_control_final=pk1, held_out=held,
+                  peak_control_bound=peak_control_bound,
+                  config={"count": int(x0.shape[0]), "horizon": horizon, "dt": dt,
+                          "verify_dt": verify_dt, "verify_tf": verify_tf, "learning_rate":
+                          learning_rate, "temperature": temperature, "penalty_weight":
+                          penalty_weight, "stiff_limit": stiff_limit, "bounds": box,
+                          "eps": p.eps, "reference": reference.name})
