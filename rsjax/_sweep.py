@@ -5,29 +5,41 @@ TOML schema (unknown keys are refused, naming the key):
 
     [grid]                 # each of k_u, k_v, M, T: a number, a list, or {start, stop, num, log = false}
     [initial_conditions]   # kind = "sphere" | "ball" | "file", radius, count, seed, path
-    [run]                  # eps, tf, dt, dtype, floquet (bool), peak_control_bound (optional)
+    [run]                  # eps, tf, dt, dtype, floquet (bool), peak_control_bound, chunk_size (optional)
     [output]               # path, ending .nc or .zarr
+
+The flattened grid x initial conditions runs in chunks (rsjax/_executors.py); each finished chunk
+goes to a resumable Zarr chunk store beside the output (rsjax/_store.py), and the Dataset is built
+from the store once every chunk is done.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
 import time
 import tomllib
+import warnings
 
 import numpy as np
 
 from ._ics import load_ics
-from ._params import PAPER_VALUES, Params, check_positive
+from ._params import (
+    PAPER_VALUES,
+    Params,
+    check_positive,
+    steps_per_period,
+    validate_time,
+)
 from ._settle import sample_ics
-from ._simulate import Options, simulate
 
 GRID_KEYS = ("k_u", "k_v", "M", "T")
 SCHEMA = {
     "grid": {"k_u", "k_v", "M", "T"},
     "initial_conditions": {"kind", "radius", "count", "seed", "path"},
-    "run": {"eps", "tf", "dt", "dtype", "floquet", "peak_control_bound"},
+    "run": {"eps", "tf", "dt", "dtype", "floquet", "peak_control_bound", "chunk_size"},
     "output": {"path"},
 }
 
@@ -36,7 +48,7 @@ def _grid_values(name, spec) -> np.ndarray:
     if isinstance(spec, dict):
         extra = set(spec) - {"start", "stop", "num", "log"}
         if extra:
-            raise ValueError(f"grid.{name}.{sorted(extra)[0]}: unknown key (use start, stop, num, log)")
+            raise ValueError(f"grid.{name}.{min(extra)}: unknown key (use start, stop, num, log)")
         for k in ("start", "stop", "num"):
             if k not in spec:
                 raise ValueError(f"grid.{name}.{k}: missing")
@@ -66,17 +78,17 @@ def load_config(path: str) -> dict:
 
 
 def normalise(raw: dict, base: str = ".") -> dict:
-    for section in raw:
+    for section, table in raw.items():
         if section not in SCHEMA:
             raise ValueError(f"{section}: unknown section (expected {', '.join(SCHEMA)})")
-        if not isinstance(raw[section], dict):
-            raise ValueError(f"{section}: must be a table")
-        for key in raw[section]:
+        if not isinstance(table, dict):
+            raise ValueError(f"{section}: must be a table")  # noqa: TRY004 (bad input is a ValueError here)
+        for key in table:
             if key not in SCHEMA[section]:
                 raise ValueError(f"{section}.{key}: unknown key")
     g = raw.get("grid", {})
     grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
-    ic = dict(kind="sphere", radius=1.0, count=64, seed=0)
+    ic = {"kind": "sphere", "radius": 1.0, "count": 64, "seed": 0}
     ic.update(raw.get("initial_conditions", {}))
     if ic["kind"] not in ("sphere", "ball", "file"):
         raise ValueError(f"initial_conditions.kind: must be sphere, ball or file, got {ic['kind']!r}")
@@ -89,17 +101,19 @@ def normalise(raw: dict, base: str = ".") -> dict:
         if not isinstance(ic["count"], int) or ic["count"] < 1:
             raise ValueError(f"initial_conditions.count: must be a positive integer, got {ic['count']!r}")
     if not isinstance(ic["seed"], int):
-        raise ValueError(f"initial_conditions.seed: must be an integer, got {ic['seed']!r}")
-    run = dict(eps=PAPER_VALUES["eps"], tf=600.0, dt=0.01, dtype="float64", floquet=True)
+        raise ValueError(f"initial_conditions.seed: must be an integer, got {ic['seed']!r}")  # noqa: TRY004
+    run = {"eps": PAPER_VALUES["eps"], "tf": 600.0, "dt": 0.01, "dtype": "float64", "floquet": True}
     run.update(raw.get("run", {}))
     for k in ("eps", "tf", "dt"):
         run[k] = float(check_positive(f"run.{k}", run[k]))
     if "peak_control_bound" in run:
         run["peak_control_bound"] = float(check_positive("run.peak_control_bound", run["peak_control_bound"]))
+    if "chunk_size" in run:
+        _check_chunk_size(run["chunk_size"], "run.chunk_size")
     if run["dtype"] not in ("float64", "float32"):
         raise ValueError(f"run.dtype: must be float64 or float32, got {run['dtype']!r}")
     out = raw.get("output", {}).get("path", "out/sweep.nc")
-    if not (out.endswith(".nc") or out.endswith(".zarr")):
+    if not out.endswith((".nc", ".zarr")):
         raise ValueError(f"output.path: must end in .nc or .zarr, got {out!r}")
     return {"grid": grid, "initial_conditions": ic, "run": run, "output": {"path": out}}
 
@@ -110,25 +124,153 @@ def initial_conditions(ic: dict) -> np.ndarray:
     return sample_ics(ic["count"], ic["radius"], ic["seed"], ic["kind"])
 
 
-def run_sweep(cfg: dict, progress=None):
-    """Evaluate the grid; returns the xarray Dataset (not yet written)."""
+DEFAULT_CHUNK_SIZE = 4096
+
+
+def sweep_shape(cfg: dict, x0: np.ndarray) -> tuple:
+    """(len k_u, len k_v, len M, len T, number of initial conditions)."""
+    return tuple(len(cfg["grid"][k]) for k in GRID_KEYS) + (len(x0),)
+
+
+def config_hash(cfg: dict, x0: np.ndarray, n_p: int) -> str:
+    """What the stored numbers depend on, hashed: the grid, the initial conditions themselves (not the
+    file they came from), the run settings and the engine's shared steps per period. The chunk size,
+    the output path, peak_control_bound and floquet are left out: they change no stored number."""
+    run = {k: cfg["run"][k] for k in ("eps", "tf", "dt", "dtype")}
+    doc = json.dumps({"grid": cfg["grid"], "run": run, "steps_per_period": int(n_p), "method": "rk4",
+                      "x0_sha256": hashlib.sha256(np.ascontiguousarray(x0, "<f8").tobytes()).hexdigest()},
+                     sort_keys=True)
+    return hashlib.sha256(doc.encode()).hexdigest()
+
+
+def _check_chunk_size(chunk_size, name="chunk_size"):
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"{name}: must be a positive integer, got {chunk_size!r}")
+    return int(chunk_size)
+
+
+def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
+              chunk_size: int | None = None, executor: str = "local", scheduler: str | None = None,
+              workers: int | None = None, overwrite: bool = False, progress: bool = False,
+              retries: int = 3, log=None):
+    """Evaluate the grid in chunks of ``chunk_size`` trajectories; returns the xarray Dataset.
+
+    output: write the Dataset there at the end (.nc or .zarr); checked for writability first.
+    store: the resumable chunk store (Zarr); default beside ``output`` (``NAME.chunks.zarr``), or in
+        memory when neither is given. Chunks already done there are skipped; a store made by a
+        different config is refused unless ``overwrite``.
+    executor: "local" (this process, sharded over its JAX devices) or "dask" (``scheduler``: a Dask
+        scheduler address; else a LocalCluster of ``workers`` spawned processes).
+    progress: a tqdm bar over the chunks; log: a callable taking one-line notes (resume, chunking).
+    The result is bit-for-bit the same whatever the chunk size, the executor, or how often the run
+    was interrupted and resumed.
+    """
+    from ._executors import EXECUTORS, ChunkPlan, run_dask, run_local
+    from ._store import ChunkStore, check_writable, default_store_path
+
+    log = log or (lambda msg: None)
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor: must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if executor == "local" and (scheduler is not None or workers is not None):
+        raise ValueError(f"{'scheduler' if scheduler is not None else 'workers'}: only for executor 'dask'")
+    if scheduler is not None and workers is not None:
+        raise ValueError("workers: sets the size of a local Dask cluster; not with a scheduler address")
+    if workers is not None:
+        _check_chunk_size(workers, "workers")
+    if executor == "dask":
+        from ._executors import _import_distributed
+
+        _import_distributed()
+    requested = chunk_size if chunk_size is not None else cfg["run"].get("chunk_size", DEFAULT_CHUNK_SIZE)
+    requested = _check_chunk_size(requested)
+    if output is not None:
+        if not output.endswith((".nc", ".zarr")):
+            raise ValueError(f"output.path: must end in .nc or .zarr, got {output!r}")
+        check_writable(output, "output.path")
+        store = store or default_store_path(output)
+    if store is not None:
+        check_writable(store, "store")
+    elif executor == "dask":
+        raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
+
+    t0 = time.perf_counter()
+    if executor == "local":
+        import jax
+
+        if len(jax.devices()) == 1:
+            log("note: one JAX device: the engine compiles differently on one device, so the last "
+                "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)")
+    x0 = initial_conditions(cfg["initial_conditions"])
+    shape = sweep_shape(cfg, x0)
+    n_total = int(np.prod(shape))
+    run = cfg["run"]
+    axes = tuple(np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS)
+    validate_time(run["tf"], run["dt"], axes[3])
+    n_p = steps_per_period(float(axes[3].max()), run["dt"])
+    h = config_hash(cfg, x0, n_p)
+    cs = min(requested, n_total)
+    cstore = ChunkStore.open(store, config_hash=h, n_total=n_total, chunk_size=cs, overwrite=overwrite,
+                             attrs={"config": json.dumps(cfg), "shape": list(shape),
+                                    "steps_per_period": int(n_p)})
+    if cstore.chunk_size != cs:
+        log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
+    plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
+                     steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total)
+    done = cstore.done()
+    pending = [int(i) for i in np.flatnonzero(~done)]
+    if done.all():
+        log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
+    elif done.any():
+        log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
+    sizes = {i: plan.bounds(i)[1] - plan.bounds(i)[0] for i in pending}
+    bar = _progress_bar(n_total, n_total - sum(sizes.values()), cstore.n_chunks, int(done.sum()), progress)
+
+    def on_done(i):
+        bar.chunks_done += 1
+        bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
+        bar.update(int(sizes[i]))
+
+    try:
+        if executor == "dask":
+            run_dask(plan, cstore, pending, on_done, scheduler=scheduler, workers=workers, retries=retries)
+        else:
+            run_local(plan, cstore, pending, on_done)
+    finally:
+        bar.close()
+    ds = _dataset(cfg, cstore, x0, shape, axes, n_p)
+    ds.attrs["elapsed_s"] = time.perf_counter() - t0
+    if output is not None:
+        try:
+            write(ds, output)
+        except OSError as e:
+            raise OSError(e.errno, f"output.path: writing {output!r} failed ({e.strerror or e}); all "
+                                   f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
+                                   f"writes the output from them") from e
+    return ds
+
+
+def _progress_bar(total, initial, n_chunks, chunks_done, enabled):
+    from tqdm import tqdm
+
+    # the bar counts trajectories, so its rate is trajectories per second and its ETA follows the
+    # work left, whatever the chunk size; the chunks done are its postfix
+    bar = tqdm(total=total, initial=initial, unit="traj", unit_scale=total >= 100_000, desc="sweep",
+               disable=not enabled, dynamic_ncols=True, smoothing=0.1)
+    bar.chunks_done = chunks_done
+    bar.set_postfix_str(f"{chunks_done}/{n_chunks} chunks", refresh=False)
+    return bar
+
+
+def _dataset(cfg, cstore, x0, shape, axes, n_p):
+    """The landscape from a complete chunk store: per-trajectory arrays reshaped to
+    (k_u, k_v, M, T, ic), then the per-point summaries and (optionally) the Floquet rates."""
     import xarray as xr
 
     from . import __version__
 
-    x0 = initial_conditions(cfg["initial_conditions"])
-    g = cfg["grid"]
-    axes = [np.asarray(g[k]) for k in GRID_KEYS]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    run = cfg["run"]
-    p = Params(*mesh, eps=run["eps"])
-    t0 = time.perf_counter()
-    sol = simulate(x0, p, tf=run["tf"], dt=run["dt"], product=True, options=Options(dtype=run["dtype"]))
-    elapsed = time.perf_counter() - t0
-    order = (1, 2, 3, 4, 0)   # (ic, k_u, k_v, M, T) -> (k_u, k_v, M, T, ic)
-    ht = np.transpose(sol.hitting_time, order)
-    status = np.transpose(sol.status, order).astype(np.int8)
-    peak = np.transpose(sol.peak_control, order)
+    flat = cstore.read()
+    ht, status, peak, effort = (flat[k].reshape(shape) for k in ("hitting_time", "status", "peak_control",
+                                                                  "effort"))
     conv = status == 1
     dims = GRID_KEYS + ("ic",)
     worst = np.where(conv.all(axis=-1), np.where(conv, ht, -np.inf).max(axis=-1), np.inf)
@@ -139,7 +281,7 @@ def run_sweep(cfg: dict, progress=None):
             "hitting_time": (dims, ht),
             "status": (dims, status),
             "peak_control": (dims, peak),
-            "effort": (dims, np.transpose(sol.effort, order)),
+            "effort": (dims, effort),
             "hitting_time_max": (GRID_KEYS, worst),
             "hitting_time_mean": (GRID_KEYS, mean),
             "converged_fraction": (GRID_KEYS, conv.mean(axis=-1)),
@@ -150,17 +292,19 @@ def run_sweep(cfg: dict, progress=None):
         coords={**{k: axes[i] for i, k in enumerate(GRID_KEYS)}, "ic": np.arange(len(x0)),
                 "state": ["x", "y", "z1", "z2", "z3"]},
     )
-    if run.get("floquet", True):
+    if cfg["run"].get("floquet", True):
         from ._floquet import floquet
 
+        mesh = np.meshgrid(*axes, indexing="ij")
         f = floquet(Params(*mesh, eps=1.0), strict=False)
         ds["spectral_radius"] = (GRID_KEYS, f.spectral_radius)
         ds["efold_time"] = (GRID_KEYS, f.efold_time)
     ds["hitting_time_max"].attrs["note"] = "inf where some initial condition did not converge within tf"
     ds["status"].attrs["codes"] = "1 converged, 2 failed, 3 not_converged"
     ds.attrs.update(config=json.dumps(cfg), rsjax_version=__version__,
-                    seed=int(cfg["initial_conditions"]["seed"]), elapsed_s=elapsed,
-                    steps_per_period=int(sol.config["steps_per_period"]))
+                    seed=int(cfg["initial_conditions"]["seed"]), steps_per_period=int(n_p),
+                    config_hash=cstore.config_hash, chunk_size=cstore.chunk_size,
+                    n_chunks=cstore.n_chunks)
     return ds
 
 
@@ -179,12 +323,34 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
 
 
 def write(ds, path: str) -> str:
+    """Write ``ds`` to ``path`` (.zarr or netCDF) under a temporary name, then rename it into place:
+    a kill mid-write never leaves a torn file where the output should be."""
     parent = os.path.dirname(os.path.abspath(path))
     os.makedirs(parent, exist_ok=True)
-    if path.endswith(".zarr"):
-        ds.to_zarr(path, mode="w")
-    else:
-        ds.to_netcdf(path)
+    tmp = os.path.join(parent, f".{os.path.basename(path)}.writing-{os.getpid()}")
+    try:
+        if path.endswith(".zarr"):
+            with warnings.catch_warnings():
+                # zarr 3 warns that string coords ("state") and consolidated metadata are not in
+                # the v3 spec yet; xarray reads both back
+                warnings.filterwarnings("ignore", message=".*Zarr V3 specification")
+                warnings.filterwarnings("ignore", message="Consolidated metadata")
+                ds.to_zarr(tmp, mode="w")
+            if os.path.isdir(path):
+                old = tmp + ".old"
+                os.rename(path, old)
+                os.rename(tmp, path)
+                shutil.rmtree(old)
+            else:
+                os.replace(tmp, path)
+        else:
+            ds.to_netcdf(tmp)
+            os.replace(tmp, path)
+    finally:
+        if os.path.isdir(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif os.path.exists(tmp):
+            os.remove(tmp)
     return path
 
 

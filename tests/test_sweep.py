@@ -50,7 +50,7 @@ def test_dims_coords_attrs(ds):
 def test_summaries_match_direct_simulation(ds):
     x0 = ds["initial_state"].values
     sol = rsjax.simulate(x0, rsjax.params(k_u=3.0, k_v=1.0, M=1.5, T=6.0), tf=300.0)
-    pt = dict(k_u=3.0, k_v=1.0, M=1.5, T=6.0)
+    pt = {"k_u": 3.0, "k_v": 1.0, "M": 1.5, "T": 6.0}
     np.testing.assert_allclose(ds["hitting_time"].sel(pt).values, sol.hitting_time, rtol=0, atol=1e-9)
     conv = sol.converged
     assert float(ds["converged_fraction"].sel(pt)) == pytest.approx(conv.mean())
@@ -79,6 +79,8 @@ def test_best_point_respects_bound(ds):
     ({"initial_conditions": {"kind": "cube"}}, "initial_conditions.kind"),
     ({"initial_conditions": {"kind": "file"}}, "initial_conditions.path"),
     ({"output": {"path": "x.csv"}}, "output.path"),
+    ({"run": {"chunk_size": 0}}, "run.chunk_size"),
+    ({"run": {"chunk_size": 1.5}}, "run.chunk_size"),
 ])
 def test_config_validation(raw, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):

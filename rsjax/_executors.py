@@ -1,0 +1,224 @@
+"""Running the chunks of a sweep: what one chunk is (ChunkPlan, compute_chunk), and the executors
+that run the pending ones, in this process ("local") or on Dask distributed workers ("dask").
+
+Determinism. A trajectory's result must not depend on which chunk, which batch or which machine
+computed it. The engine guarantees part of it: lanes are independent, and its per-lane arithmetic is
+the same whatever the batch size, on any number of devices >= 2 (checked in tests/test_store.py).
+Two things would still break it, and are fixed here:
+- the steps per period are shared by a batch and follow its largest T, so they are fixed from the
+  whole grid, not from the chunk;
+- a batch on one device compiles to a different program (shard_map over one device is inlined)
+  whose last bits differ, so a chunk is padded to at least two lanes, and Dask workers ask for at
+  least two CPU devices.
+The last, shorter chunk is padded to the chunk size too, so that every chunk reuses one compiled
+engine. Padding lanes start inside the eps-ball: converged before the first step, they are never
+stepped (504 of them beside 8 real lanes add 0.15 s to a 0.45 s chunk).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import os
+import signal
+
+import numpy as np
+
+from ._store import ChunkStore
+
+EXECUTORS = ("local", "dask")
+# A test hook: while the file this names exists, the first Dask task to claim it (by deleting it)
+# writes half a chunk of garbage and kills its own worker process with SIGKILL.
+KILL_HOOK_ENV = "RSJAX_TEST_KILL_WORKER"
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkPlan:
+    """Everything a worker needs to compute any chunk: small, picklable, the same for every chunk."""
+
+    x0: np.ndarray            # (n_ic, 5)
+    axes: tuple               # the grid values of k_u, k_v, M, T
+    eps: float
+    tf: float
+    dt: float
+    dtype: str
+    steps_per_period: int     # from the largest T of the whole grid
+    chunk_size: int
+    n_total: int
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_total // self.chunk_size)
+
+    def bounds(self, i: int) -> tuple[int, int]:
+        lo = i * self.chunk_size
+        return lo, min(lo + self.chunk_size, self.n_total)
+
+
+def compute_chunk(plan: ChunkPlan, i: int) -> dict:
+    """Simulate chunk ``i``: flat trajectories lo..hi of the (k_u, k_v, M, T, ic) grid in C order."""
+    from ._params import Params
+    from ._simulate import Options, simulate
+
+    lo, hi = plan.bounds(i)
+    t = np.arange(lo, hi)
+    point, ic = np.divmod(t, len(plan.x0))
+    idx = np.unravel_index(point, tuple(len(a) for a in plan.axes))
+    prm = [np.asarray(a, dtype=np.float64)[j] for a, j in zip(plan.axes, idx)]
+    x = plan.x0[ic]
+    lanes = max(plan.chunk_size, 2)
+    pad = lanes - len(t)
+    if pad:
+        x = np.concatenate([x, np.zeros((pad, 5))])
+        prm = [np.concatenate([p, np.repeat(p[-1:], pad)]) for p in prm]
+    sol = simulate(x, Params(*prm, eps=plan.eps), tf=plan.tf, dt=plan.dt,
+                   options=Options(dtype=plan.dtype, steps_per_period=plan.steps_per_period))
+    m = len(t)
+    return {"hitting_time": sol.hitting_time[:m], "status": sol.status[:m].astype(np.int8),
+            "peak_control": sol.peak_control[:m], "effort": sol.effort[:m]}
+
+
+class SweepIncomplete(OSError):
+    """Writing the store failed mid-run (errno as the write's); every chunk marked done is kept."""
+
+
+class ChunkFailed(RuntimeError):
+    """A chunk failed on the Dask workers, retries spent; every chunk marked done is kept."""
+
+
+def _kept(store: ChunkStore) -> str:
+    return (f"{int(store.done().sum())} of {store.n_chunks} chunks are complete and kept in "
+            f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them")
+
+
+def _write_failure(e: OSError, store: ChunkStore, i: int) -> SweepIncomplete:
+    what = "disk full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
+    return SweepIncomplete(e.errno, f"store: {what} while writing chunk {i}; {_kept(store)}")
+
+
+def run_local(plan: ChunkPlan, store: ChunkStore, pending, on_done) -> None:
+    """One chunk after another in this process, sharded over its JAX devices."""
+    for i in pending:
+        data = compute_chunk(plan, i)
+        try:
+            store.write_chunk(i, data)
+            store.mark_done(i)
+        except OSError as e:
+            raise _write_failure(e, store, i) from e
+        on_done(i)
+
+
+# ---------------------------------------------------------------------------------------- Dask
+
+def _import_distributed():
+    try:
+        import dask
+        import distributed
+    except ImportError:
+        raise ValueError("executor: 'dask' needs Dask distributed: pip install \"rsjax[distributed]\"") \
+            from None
+    return dask, distributed
+
+
+def local_cluster(n_workers: int):
+    """A LocalCluster of ``n_workers`` single-threaded worker processes, spawned (JAX is not
+    fork-safe: a forked child inherits its parent's runtime threads in an unknown state)."""
+    dask, distributed = _import_distributed()
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None)
+
+
+_WORKER_READY = False
+
+
+def _worker_setup() -> None:
+    """Once per worker process: CPU devices for the cores each task may use (at least two, see the
+    module docstring), and the persistent compilation cache, before JAX starts its backend."""
+    global _WORKER_READY
+    if _WORKER_READY:
+        return
+    from ._runtime import enable_compilation_cache, use_all_cores
+
+    try:
+        from distributed import get_worker
+
+        threads = max(1, int(get_worker().state.nthreads))
+    except (ImportError, ValueError, AttributeError):
+        threads = 1
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    use_all_cores(max(2, cores // threads))
+    enable_compilation_cache()
+    _WORKER_READY = True
+
+
+def _kill_hook(store: ChunkStore, i: int, data: dict) -> None:
+    flag = os.environ.get(KILL_HOOK_ENV)
+    if not flag:
+        return
+    try:
+        os.remove(flag)          # only one task can win the claim
+    except FileNotFoundError:
+        return
+    garbage = dict(data, hitting_time=np.zeros_like(data["hitting_time"]))
+    store.write_chunk(i, garbage, names=("hitting_time",))
+    with open(flag + ".killed", "w") as f:     # who died, for the test to check
+        f.write(str(os.getpid()))
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def dask_task(plan: ChunkPlan, store_path: str, i: int) -> int:
+    """On a worker: compute chunk ``i`` and write it into the shared store. The driver writes the
+    done-marker once this returns, so a chunk whose worker dies is never marked and is redone."""
+    _worker_setup()
+    data = compute_chunk(plan, i)
+    store = ChunkStore.attach(store_path)
+    _kill_hook(store, i, data)
+    store.write_chunk(i, data)
+    return i
+
+
+def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler: str | None = None,
+             workers: int | None = None, retries: int = 3) -> None:
+    """Farm the pending chunks out to Dask workers: connect to ``scheduler``, or start a LocalCluster
+    of ``workers`` processes. A task that raises is retried ``retries`` times; a task whose worker
+    dies is rescheduled by Dask itself (up to ``distributed.scheduler.allowed-failures`` times)."""
+    _dask, distributed = _import_distributed()
+    if store.path is None:
+        raise ValueError("store: the dask executor needs a store path that every worker can reach")
+    pending = list(pending)
+    if not pending:
+        return
+    cluster = None
+    if scheduler is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        cluster = local_cluster(min(workers or cores, len(pending)))
+    client = distributed.Client(cluster if cluster is not None else scheduler)
+    try:
+        [plan_f] = client.scatter([plan], broadcast=True)
+        path = os.path.abspath(store.path)
+        futures = {client.submit(dask_task, plan_f, path, i, retries=retries, pure=False): i
+                   for i in pending}
+        try:
+            for fut in distributed.as_completed(futures):
+                i = futures[fut]
+                if fut.status == "error":
+                    exc = fut.exception()
+                    if isinstance(exc, OSError):      # a worker's write failed, retries spent
+                        raise _write_failure(exc, store, i) from exc
+                    # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
+                    raise ChunkFailed(f"chunk {i} failed on the Dask workers ({type(exc).__name__}: "
+                                      f"{str(exc).splitlines()[0] if str(exc) else ''}); {_kept(store)}") \
+                        from exc
+                try:
+                    store.mark_done(fut.result())
+                except OSError as e:
+                    raise _write_failure(e, store, i) from e
+                on_done(i)
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

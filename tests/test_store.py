@@ -1,0 +1,301 @@
+"""Resumable, distributed sweeps: the chunk store, the local and Dask executors, and their failures.
+
+One tiny sweep throughout: 2 x 2 grid points (k_u, T) x 8 initial conditions from a file, tf = 150,
+dt = 0.05. The initial conditions are chosen so that every status occurs: some converge, some do not
+within tf, one starts inside the eps-ball (converged at t = 0) and one starts at radius 1e100, where
+the first step overflows (failed).
+Every comparison is bit for bit (the bytes of every variable, NaNs included).
+
+Subprocesses get a persistent compilation cache of their own (RSJAX_CACHE_DIR in a temporary folder
+shared by this module); the Dask workers of the in-process tests get it through the environment.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import rsjax
+from rsjax import _store
+from rsjax._executors import KILL_HOOK_ENV, local_cluster
+from rsjax._settle import sample_ics
+from rsjax._store import ChunkStore, default_store_path
+from rsjax._sweep import load_config, run_sweep
+
+CFG = """
+[grid]
+k_u = [3.0, 9.0]
+k_v = 4.0
+M = 1.5
+T = [4.0, 6.0]
+[initial_conditions]
+kind = "file"
+path = "ics.npy"
+[run]
+tf = {tf}
+dt = 0.05
+floquet = false
+[output]
+path = "out/sweep.zarr"
+"""
+N_TRAJECTORIES = 32
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    e = dict(os.environ)
+    e["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
+    return e
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_cache(env):
+    """This process fills the subprocesses' and workers' cache too, so that each engine shape
+    compiles once in this module, not once per process; the setting is restored afterwards."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    cc.reset_cache()
+    rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
+    yield
+    cc.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", old[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+
+
+def write_config(d, tf=150.0):
+    ics = np.concatenate([sample_ics(5, 1.0, 0, "sphere"), sample_ics(1, 0.3, 1, "sphere"),
+                          [[0.01, 0.0, 0.0, 0.0, 0.0]], sample_ics(1, 1e100, 2, "sphere")])
+    np.save(d / "ics.npy", ics)
+    (d / "cfg.toml").write_text(CFG.format(tf=tf))
+    return d / "cfg.toml"
+
+
+@pytest.fixture(scope="module")
+def kill_flag(tmp_path_factory):
+    """Create this file to arm the kill hook: the next Dask task to claim it kills its worker."""
+    return tmp_path_factory.mktemp("hook") / "kill-one-worker"
+
+
+@pytest.fixture(scope="module")
+def cluster(env, kill_flag):
+    """One LocalCluster of two spawned worker processes for the module (they start in seconds, and
+    keep their compiled engine from one test to the next); the workers inherit the test cache and
+    the kill hook from the environment they are spawned with."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
+        mp.setenv(KILL_HOOK_ENV, str(kill_flag))
+        c = local_cluster(2)
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def config_path(tmp_path_factory):
+    return write_config(tmp_path_factory.mktemp("cfg"))
+
+
+@pytest.fixture(scope="module")
+def reference(config_path):
+    """The uninterrupted run: one chunk, in memory."""
+    return run_sweep(load_config(str(config_path)), chunk_size=1000)
+
+
+def cli(args, env, **kw):
+    return subprocess.run([sys.executable, "-m", "rsjax", "sweep", *map(str, args)], check=False,
+                          capture_output=True, text=True, env=env, timeout=kw.pop("timeout", 180), **kw)
+
+
+def assert_same_bits(a, b):
+    assert sorted(a.variables) == sorted(b.variables)
+    for name in a.variables:
+        x, y = a[name].values, b[name].values
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        if x.dtype.kind == "f":
+            assert x.tobytes() == y.tobytes(), name
+        else:
+            assert np.array_equal(x, y), name
+
+
+# --------------------------------------------------------------------------- determinism
+
+def test_sweep_every_status_and_failed_is_nan(reference):
+    status, ht = reference["status"].values, reference["hitting_time"].values
+    assert set(np.unique(status)) == {1, 2, 3}
+    assert np.isnan(ht[status != 1]).all() and np.isfinite(ht[status == 1]).all()
+    assert (reference["failed_fraction"].values == 1 / 8).all()
+    assert reference.attrs["n_chunks"] == 1 and len(reference.attrs["config_hash"]) == 64
+
+
+@pytest.mark.parametrize("chunk_size", [3, 16])
+def test_sweep_same_bits_across_chunk_sizes(reference, config_path, chunk_size):
+    # 3 and 16 mix grid points and initial conditions differently within a chunk, and run the engine
+    # on other batch shapes than the reference's single chunk of 32
+    ds = run_sweep(load_config(str(config_path)), chunk_size=chunk_size)
+    assert ds.attrs["n_chunks"] == -(-32 // chunk_size)
+    assert_same_bits(ds, reference)
+
+
+def test_sweep_config_hash_ignores_what_changes_no_number(config_path):
+    from rsjax._params import steps_per_period
+    from rsjax._sweep import config_hash, initial_conditions
+
+    cfg = load_config(str(config_path))
+    x0 = initial_conditions(cfg["initial_conditions"])
+    h = config_hash(cfg, x0, steps_per_period(6.0, 0.05))
+    other = dict(cfg, output={"path": "elsewhere.nc"},
+                 run=dict(cfg["run"], chunk_size=7, peak_control_bound=2.0, floquet=True))
+    assert config_hash(other, x0, steps_per_period(6.0, 0.05)) == h
+    assert config_hash(dict(cfg, run=dict(cfg["run"], tf=151.0)), x0, 120) != h
+    assert config_hash(cfg, x0 * (1 + 1e-16 + 1e-15), 120) != h
+
+
+# --------------------------------------------------------------------------- resume
+
+def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, env, cluster, tmp_path):
+    # SIGKILL a local run once its first chunk is marked done; resume it through the CLI on a Dask
+    # LocalCluster of two spawned worker processes: the result is the uninterrupted run's, bit for
+    # bit, so resuming, chunking and the executor change nothing.
+    out = tmp_path / "out.zarr"
+    store = default_store_path(str(out))
+    args = [config_path, "--out", out, "--chunk-size", 2]
+    proc = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", *map(str, args), "--quiet"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    marker = os.path.join(store, "done", "c")
+    deadline = time.monotonic() + 120
+    while not (os.path.isdir(marker) and os.listdir(marker)):
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.monotonic() < deadline, "no chunk finished in 120 s"
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.stderr.read() == ""        # --quiet
+    proc.stderr.close()
+    n_chunks = N_TRAJECTORIES // 2
+    n_done = int(ChunkStore.attach(store).done().sum())
+    assert 1 <= n_done < n_chunks and not out.exists()
+
+    # not --quiet: the resume note, the bar (trajectories/s) and where the output goes
+    r = cli([*args, "--executor", "dask", "--scheduler", cluster.scheduler_address], env)
+    assert r.returncode == 0, r.stderr
+    assert f"{n_done} of {n_chunks} chunks already done" in r.stderr
+    assert "traj/s" in r.stderr and str(out) in r.stderr and cluster.scheduler_address in r.stderr
+    with xr.open_zarr(out) as ds:
+        assert_same_bits(ds.load(), reference)
+
+
+def test_sweep_overwrite_replaces_a_store_of_another_config(config_path, tmp_path):
+    store = str(tmp_path / "s.chunks.zarr")
+    cfg = load_config(str(config_path))
+    run_sweep(cfg, store=store, chunk_size=16)
+    short = dict(cfg, run=dict(cfg["run"], tf=20.0))
+    with pytest.raises(ValueError, match="^config: differs.*--overwrite"):
+        run_sweep(short, store=store, chunk_size=16)
+    ds = run_sweep(short, store=store, chunk_size=16, overwrite=True)
+    assert np.isnan(ds["hitting_time"].values[ds["status"].values != 1]).all()
+    assert ChunkStore.attach(store).config_hash == ds.attrs["config_hash"]
+
+
+def test_sweep_disk_full_keeps_completed_chunks(reference, config_path, tmp_path, monkeypatch):
+    store = str(tmp_path / "s.chunks.zarr")
+    cfg = load_config(str(config_path))
+    real = ChunkStore.write_chunk
+    calls = []
+
+    def full_on_third(self, i, data, names=None):
+        calls.append(i)
+        if len(calls) == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, i, data, names)
+
+    monkeypatch.setattr(ChunkStore, "write_chunk", full_on_third)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=store, chunk_size=8)
+    assert e.value.errno == errno.ENOSPC
+    assert "disk full" in str(e.value) and "2 of 4 chunks are complete" in str(e.value)
+    assert "rerun" in str(e.value) and store in str(e.value)
+    assert ChunkStore.attach(store).done().tolist() == [True, True, False, False]
+    monkeypatch.setattr(ChunkStore, "write_chunk", real)
+    assert_same_bits(run_sweep(cfg, store=store, chunk_size=8), reference)
+
+
+def test_sweep_store_never_records_a_failed_hitting_time(tmp_path):
+    s = ChunkStore.open(str(tmp_path / "s.zarr"), config_hash="h", n_total=3, chunk_size=3, attrs={})
+    s.write_chunk(0, {"hitting_time": np.array([1.0, 2.0, 3.0]), "status": np.array([1, 2, 3]),
+                      "peak_control": np.ones(3), "effort": np.ones(3)})
+    ht = s.read()["hitting_time"]
+    assert ht[0] == 1.0 and np.isnan(ht[1:]).all() and not s.done().any()
+    s.mark_done(0)
+    assert s.done().all()
+
+
+# --------------------------------------------------------------------------- Dask
+
+def test_sweep_dask_worker_killed_mid_chunk_is_redone(reference, config_path, cluster, kill_flag, tmp_path):
+    # The first task to claim the flag writes half a chunk of garbage and SIGKILLs its worker; Dask
+    # reschedules the task, and the result is still the reference's, bit for bit.
+    kill_flag.touch()
+    ds = run_sweep(load_config(str(config_path)), store=str(tmp_path / "s.chunks.zarr"),
+                   chunk_size=4, executor="dask", scheduler=cluster.scheduler_address)
+    assert not kill_flag.exists(), "no task claimed the kill"
+    pid = int((kill_flag.parent / (kill_flag.name + ".killed")).read_text())
+    try:                         # that worker process is gone (or a zombie not yet reaped)
+        with open(f"/proc/{pid}/stat") as f:
+            assert f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        pass
+    assert_same_bits(ds, reference)
+
+
+# --------------------------------------------------------------------------- bad input
+
+def test_sweep_bad_input_fails_at_the_start(config_path, tmp_path):
+    cfg = load_config(str(config_path))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    t0 = time.perf_counter()
+    for kw, match in [({"chunk_size": 0}, "^chunk_size:"), ({"chunk_size": 2.5}, "^chunk_size:"),
+                      ({"executor": "spark"}, "^executor:"), ({"workers": 2}, "^workers:"),
+                      ({"executor": "dask"}, "^store:"),
+                      ({"output": str(blocker / "out.nc")}, "^output.path: .*a-file/out.nc"),
+                      ({"store": str(blocker / "s.zarr")}, "^store: .*a-file/s.zarr"),
+                      ({"store": str(tmp_path)}, "^store: .*is not an rsjax sweep store")]:
+        with pytest.raises(ValueError, match=match):
+            run_sweep(cfg, **kw)
+    assert time.perf_counter() - t0 < 5, "validation must come before any simulation"
+
+
+def test_sweep_cli_bad_input_exits_2(config_path, env, tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    # a store made by another config (its hash differs): refused, naming the way out
+    other = tmp_path / "other.chunks.zarr"
+    ChunkStore.open(str(other), config_hash="0" * 64, n_total=1, chunk_size=1, attrs={})
+    cases = [
+        ([config_path, "--store", other], f"config: differs from the one that made the store '{other}'"),
+        ([config_path, "--chunk-size", 0], "--chunk-size"),
+        ([config_path, "--executor", "spark"], "--executor"),
+        ([config_path, "--out", blocker / "out.nc"], f"output.path: '{blocker}/out.nc' is not writable"),
+    ]
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(lambda c: cli([*c[0], "--quiet"], env, timeout=60, cwd=tmp_path), cases))
+    for (args, name), r in zip(cases, results):
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.splitlines()) == 1 and name in r.stderr, (args, r.stderr)
+        assert "--overwrite" in r.stderr or "config: differs" not in r.stderr
+    assert [p.name for p in tmp_path.rglob("*.chunks.zarr")] == [other.name]
+
+
+def test_sweep_check_writable_uses_a_real_probe(tmp_path):
+    _store.check_writable(str(tmp_path / "new" / "dir" / "x.nc"), "output.path")
+    assert (tmp_path / "new" / "dir").is_dir() and not list((tmp_path / "new" / "dir").iterdir())
