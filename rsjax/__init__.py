@@ -8,6 +8,12 @@ Public API (everything else is private):
     to_nilpotent, from_nilpotent      -- Remark 2's change of coordinates
     use_all_cores                     -- one XLA CPU device per core (call before any JAX work)
     enable_compilation_cache          -- keep compiled engines on disk across processes
+    settle, settle_surface, sample_ics, adversarial_search, Settle   -- T(eps, r) of Theorem 2
+    floquet, Floquet                  -- Floquet multipliers and rates
+    load_config, run_sweep, best_point, plot_landscape                -- landscapes
+    metric, METRICS, reduce           -- differentiable convergence metrics (pure JAX functions)
+    gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
+    tune, Tuning                      -- optax tuning, judged by plain simulation
 """
 
 import jax as _jax
@@ -25,6 +31,12 @@ from ._reference import (PAPER, SMOOTH, Reference, RefValues, check_reference,  
 from ._simulate import Options, simulate  # noqa: E402
 from ._solution import Solution  # noqa: E402
 from ._steppers import step  # noqa: E402
+from ._settle import Settle, adversarial_search, sample_ics, settle, settle_surface  # noqa: E402
+from ._floquet import Floquet, floquet  # noqa: E402
+from ._sweep import best_point, load_config, plot_landscape, run_sweep  # noqa: E402
+from ._metrics import METRICS, metric, reduce  # noqa: E402
+from ._gradient import Gradient, gradient  # noqa: E402
+from ._tune import Tuning, tune  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -34,4 +46,7 @@ __all__ = [
     "norm2", "tracking_error", "Reference", "RefValues", "PAPER", "SMOOTH", "custom_reference",
     "check_reference", "reference_values", "to_nilpotent", "from_nilpotent",
     "nilpotent_vector_field", "use_all_cores", "enable_compilation_cache",
+    "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "floquet", "Floquet",
+    "load_config", "run_sweep", "best_point", "plot_landscape",
+    "metric", "METRICS", "reduce", "gradient", "Gradient", "tune", "Tuning",
 ]

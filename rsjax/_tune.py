@@ -4,7 +4,8 @@ The optimiser sees a differentiable metric on the fixed-grid rollout (rsjax._met
 soft-max over the training initial conditions of the settling surrogate (continued past a short
 horizon at the last period's rate, so it is finite and smooth everywhere the loop converges). The
 parameters move in log space, so they stay positive, and are clipped to a box. An optional bound U
-on the peak control max(|u|, |v|) enters as the penalty weight * max(0, peak/U - 1)^2.
+on the peak control max(|u|, |v|) enters as the penalty weight * max(0, peak/U - 1)^2; the result
+is the best iterate that keeps the bound, in the rollout and then in plain simulation.
 
 Nothing the optimiser reports is taken as the result: the verdict is the worst hitting time from
 rsjax.simulate, the stiffness-safe engine at the user's dt, on the training initial conditions and on
@@ -39,6 +40,7 @@ class Tuning:
     initial: dict
     final: dict
     history: list            # per accepted step: {"k_u", "k_v", "M", "T", "loss", "metric", "peak"}
+    final_step: int          # the history entry reported as final (see _pick_final)
     worst_hitting_time_initial: float
     worst_hitting_time_final: float
     peak_control_initial: float
@@ -60,7 +62,8 @@ class Tuning:
                 "peak_control_bound": self.peak_control_bound,
                 "improvement": fin(self.worst_hitting_time_initial / self.worst_hitting_time_final)
                 if self.worst_hitting_time_final else None,
-                "steps": len(self.history) - 1, "history": self.history, "config": self.config}
+                "steps": len(self.history) - 1, "final_step": self.final_step,
+                "history": self.history, "config": self.config}
 
     def plot(self, background=None, ax=None):
         """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes), over an optional
@@ -78,7 +81,7 @@ class Tuning:
                                             ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))):
             a.plot(h[xk], h[yk], "w.-" if (background is not None and xk == "M") else "k.-", lw=1)
             a.plot(h[xk][0], h[yk][0], "ro", label="start")
-            a.plot(h[xk][-1], h[yk][-1], "r*", ms=12, label="end")
+            a.plot(h[xk][self.final_step], h[yk][self.final_step], "r*", ms=12, label="result")
             a.set_xlabel(xl)
             a.set_ylabel(yl)
             a.legend(loc="best", fontsize=8)
@@ -130,6 +133,21 @@ def _verdict(x0, p: Params, tf, dt, reference):
     sol = simulate(x0, p, tf=tf, dt=dt, reference=reference)
     ht = np.where(sol.converged, sol.hitting_time, np.inf)  # a miss is worse than any hit
     return float(np.max(ht)), float(np.max(sol.peak_control))
+
+
+def _pick_final(history, x0, bound, tf, dt, reference, as_params, tries: int = 4):
+    """The result: without a bound, the last iterate. With one, the soft penalty lets iterates lie
+    a hair outside, so take the iterates whose rollout peak keeps the bound, best metric first, and
+    return the first whose plainly simulated peak keeps it too (the start does, if nothing else)."""
+    if bound is None:
+        last = history[-1]
+        return (last, *_verdict(x0, as_params(last), tf, dt, reference))
+    order = sorted(range(1, len(history)), key=lambda i: history[i]["metric"])
+    for i in [i for i in order if history[i]["peak"] <= bound][:tries]:
+        w, pk = _verdict(x0, as_params(history[i]), tf, dt, reference)
+        if pk <= bound:
+            return history[i], w, pk
+    return (history[0], *_verdict(x0, as_params(history[0]), tf, dt, reference))
 
 
 def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_settling_surrogate",
@@ -186,7 +204,9 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
 
     def vg(n_p):
         if n_p not in fns:
-            fns[n_p] = _loss_fn(metric, xj, n_periods, n_p, p.eps, peak_control_bound,
+            # aim half a percent inside the bound: the penalty is soft, the bound is not
+            aim = None if peak_control_bound is None else 0.995 * peak_control_bound
+            fns[n_p] = _loss_fn(metric, xj, n_periods, n_p, p.eps, aim,
                                 penalty_weight, temperature, reference)
         return fns[n_p]
 
@@ -217,7 +237,8 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
             if scale < 1e-3:
                 break
             continue
-        e = np.exp(np.asarray(th))
+        # the first entry is the caller's start exactly, not exp(log(start))
+        e = [getattr(p, k) for k in THETA] if not history else np.exp(np.asarray(th))
         history.append({**dict(zip(THETA, map(float, e))), "loss": float(loss), "metric": float(m),
                         "peak": float(peak), "steps_per_period": n_p})
         if progress:
@@ -232,9 +253,10 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     def as_params(d):
         return Params(d["k_u"], d["k_v"], d["M"], d["T"], p.eps)
 
-    first, last = history[0], history[-1]
+    first = history[0]
     w0, pk0 = _verdict(x0, as_params(first), verify_tf, verify_dt, reference)
-    w1, pk1 = _verdict(x0, as_params(last), verify_tf, verify_dt, reference)
+    last, w1, pk1 = _pick_final(history, x0, peak_control_bound, verify_tf, verify_dt, reference,
+                                as_params)
     held = {}
     if ho is not None:
         hw0, hp0 = _verdict(ho, as_params(first), verify_tf, verify_dt, reference)
@@ -244,6 +266,7 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
                 "peak_control_final": hp1}
     pick = (lambda d: {k: d[k] for k in THETA})
     return Tuning(metric=metric, initial=pick(first), final=pick(last), history=history,
+                  final_step=history.index(last),
                   worst_hitting_time_initial=w0, worst_hitting_time_final=w1,
                   peak_control_initial=pk0, peak_control_final=pk1, held_out=held,
                   peak_control_bound=peak_control_bound,

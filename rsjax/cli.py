@@ -34,6 +34,23 @@ def _params(a):
     return Params(k_u=a.ku, k_v=a.kv, M=a.M, T=a.T, eps=getattr(a, "eps", 0.05))
 
 
+def _save_figure(out_dir, name, draw, figsize=(7, 4), ncols=1):
+    """Draw into a fresh Agg figure with ``draw(ax)``, save it as out_dir/name, return the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    fig, ax = plt.subplots(1, ncols, figsize=figsize)
+    draw(ax)
+    fig.tight_layout()
+    path = os.path.join(out_dir, name)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _cmd_paper(a):
     from ._paper import reproduce
 
@@ -96,8 +113,6 @@ def _cmd_floquet(a):
 
 
 def _cmd_settle(a):
-    import os
-
     from ._settle import settle
 
     if a.surface_eps or a.surface_r:
@@ -106,19 +121,7 @@ def _cmd_settle(a):
                  adversarial=a.adversarial)
     d = res.to_dict()
     if a.out:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        os.makedirs(a.out, exist_ok=True)
-        fig, ax = plt.subplots(figsize=(7, 4))
-        res.plot(ax=ax)
-        fig.tight_layout()
-        path = os.path.join(a.out, "survival.png")
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        d["figures"] = [path]
+        d["figures"] = [_save_figure(a.out, "survival.png", lambda ax: res.plot(ax=ax))]
     if a.json:
         print(json.dumps(d))
     else:
@@ -131,36 +134,62 @@ def _cmd_settle(a):
 
 
 def _cmd_sweep(a):
-    from ._sweep import best_point, load_config, plot_landscape, run_sweep, write
+    from ._executors import ChunkFailed
+    from ._store import default_store_path
+    from ._sweep import (
+        best_point,
+        initial_conditions,
+        load_config,
+        plot_landscape,
+        run_sweep,
+    )
 
     cfg = load_config(a.config)
     if a.out:
-        if not (a.out.endswith(".nc") or a.out.endswith(".zarr")):
+        if not a.out.endswith((".nc", ".zarr")):
             raise ValueError(f"--out: must end in .nc or .zarr, got {a.out!r}")
         cfg["output"]["path"] = a.out
+    if a.chunk_size is not None and a.chunk_size < 1:
+        raise ValueError(f"--chunk-size: must be a positive integer, got {a.chunk_size}")
+    if a.workers is not None and a.workers < 1:
+        raise ValueError(f"--workers: must be a positive integer, got {a.workers}")
+    if a.executor != "dask" and (a.scheduler or a.workers):
+        raise ValueError(f"{'--scheduler' if a.scheduler else '--workers'}: needs --executor dask")
+    if a.scheduler and a.workers:
+        raise ValueError("--workers: starts a local cluster; give either --workers or --scheduler")
     path = cfg["output"]["path"]
-    _check_writable(path)
-    n = np.prod([len(v) for v in cfg["grid"].values()])
+    store = a.store or default_store_path(path)
+    note = (lambda m: None) if a.quiet else (lambda m: print(m, file=sys.stderr))
     if not a.quiet:
-        print(f"sweep: {n} grid points x initial conditions -> {path}", file=sys.stderr)
-    ds = run_sweep(cfg)
-    write(ds, path)
+        n_ic = len(initial_conditions(cfg["initial_conditions"]))
+        n = int(np.prod([len(v) for v in cfg["grid"].values()]))
+        if a.executor == "local":
+            where = "this process"
+        else:
+            where = a.scheduler or (f"{a.workers} local Dask workers" if a.workers
+                                    else "local Dask workers, one per core")
+        note(f"sweep: {n} grid points x {n_ic} initial conditions = {n * n_ic} trajectories on {where} "
+             f"-> {path} (chunk store {store})")
+    try:
+        ds = run_sweep(cfg, output=path, store=store, chunk_size=a.chunk_size, executor=a.executor,
+                       scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
+                       progress=not a.quiet, log=note)
+    except (OSError, ChunkFailed) as e:   # a full disk, a lost store, a chunk that kills workers:
+        msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
+        sys.stderr.write(f"rsjax sweep: error: {msg}\n")
+        raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        sys.stderr.write(f"rsjax sweep: interrupted; the finished chunks are kept in {store}, and a "
+                         f"rerun of the same command resumes from them\n")
+        raise SystemExit(130) from None
     figs = plot_landscape(ds, os.path.splitext(path)[0] + "_plots")
     best = best_point(ds, cfg["run"].get("peak_control_bound"))
-    out = {"output": path, "figures": figs, "best": best, "elapsed_s": ds.attrs["elapsed_s"]}
+    out = {"output": path, "store": store, "figures": figs, "best": best,
+           "elapsed_s": ds.attrs["elapsed_s"]}
     print(json.dumps(out) if a.json else
           f"wrote {path} ({ds.attrs['elapsed_s']:.1f} s); best worst-case hitting time: "
           + (f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
              f"{best['peak_control_max']:.3f})" if best["found"] else "none where every IC converged"))
-
-
-def _check_writable(path):
-    parent = os.path.dirname(os.path.abspath(path)) or "."
-    probe = parent
-    while not os.path.exists(probe):
-        probe = os.path.dirname(probe)
-    if not os.access(probe, os.W_OK):
-        raise ValueError(f"output.path: {path!r} is not writable ({probe} is not writable)")
 
 
 def _settle_surface(a):
@@ -171,18 +200,7 @@ def _settle_surface(a):
     d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in surf.items()}
     d["T_estimate"] = [[None if not np.isfinite(x) else x for x in row] for row in surf["T_estimate"]]
     if a.out:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        os.makedirs(a.out, exist_ok=True)
-        fig, ax = plt.subplots(figsize=(7, 4))
-        plot_surface(surf, ax=ax)
-        fig.tight_layout()
-        d["figures"] = [os.path.join(a.out, "settle_surface.png")]
-        fig.savefig(d["figures"][0], dpi=120)
-        plt.close(fig)
+        d["figures"] = [_save_figure(a.out, "settle_surface.png", lambda ax: plot_surface(surf, ax=ax))]
     if a.json:
         print(json.dumps(d))
     else:
@@ -190,6 +208,99 @@ def _settle_surface(a):
             for j, r in enumerate(surf["r"]):
                 print(f"eps={e:g} r={r:g}: T >= {surf['T_estimate'][i, j]:.1f} s "
                       f"(Floquet {surf['floquet_prediction'][i, j]:.1f} s)")
+
+
+def _initial_conditions(a, default_paper=True):
+    """--x0 | --ics FILE | --r R --count N --seed S: exactly one source of initial conditions."""
+    given = [a.x0 is not None, a.ics is not None, a.count is not None]
+    if sum(given) > 1:
+        raise ValueError("initial_state: give one of --x0, --ics, or --r/--count/--seed")
+    if a.ics is not None:
+        return load_ics(a.ics)
+    if a.count is not None:
+        from ._settle import sample_ics
+
+        if a.count < 1:
+            raise ValueError(f"count: must be a positive integer, got {a.count}")
+        return sample_ics(a.count, a.r, a.seed, "sphere")
+    if a.x0 is not None:
+        return np.asarray(a.x0)
+    if default_paper:
+        return np.asarray([0, 0, 0, -1, 1.0])
+    raise ValueError("count: give the training set as --r R --count N --seed S (or --ics FILE)")
+
+
+def _add_ic_source(sp, r_default=1.0):
+    sp.add_argument("--x0", type=float, nargs=5, metavar=("X", "Y", "Z1", "Z2", "Z3"),
+                    help="one initial condition (default: the paper's 0 0 0 -1 1)")
+    sp.add_argument("--ics", help="initial conditions, a .npy or .csv file of shape N x 5")
+    sp.add_argument("--r", type=float, default=r_default, help="radius of the sampled sphere (default 1)")
+    sp.add_argument("--count", type=int, help="this many initial conditions uniform on |x| = r")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
+
+
+def _cmd_grad(a):
+    from ._gradient import gradient
+
+    x0 = _initial_conditions(a)
+    res = gradient(a.metric, _params(a), x0, tf=a.tf, dt=a.dt, mode=a.mode, check=a.check,
+                   temperature=a.temperature)
+    d = res.to_dict()
+    if a.json:
+        print(json.dumps(d))
+        return
+    val = "NaN" if d["value"] is None else f"{d['value']:.10g}"
+    print(f"{a.metric} = {val}" + (f"   ({d['nan_reason']})" if "nan_reason" in d else ""))
+    for k, v in d["gradient"].items():
+        line = f"  d/d{k:<3} = " + ("NaN" if v is None else f"{v: .8g}")
+        if res.check:
+            line += (f"   other mode {res.check['other_mode'][k]: .8g}"
+                     f"   central difference {res.check['finite_difference'][k]: .8g}")
+        print(line)
+    if res.check:
+        print(f"  max relative difference: other mode {res.check['max_rel_diff_other_mode']:.2e}, "
+              f"finite differences {res.check['max_rel_diff_finite_difference']:.2e}")
+
+
+def _cmd_tune(a):
+    from ._settle import sample_ics
+    from ._tune import tune
+
+    x0 = _initial_conditions(a, default_paper=False)
+    held = sample_ics(a.held_out, a.r, a.held_out_seed, "sphere") if a.held_out else None
+    bound = a.peak_control_bound
+    if bound is not None and bound != "initial":
+        try:
+            bound = float(bound)
+        except ValueError:
+            raise ValueError(f"peak_control_bound: a number or 'initial', got {bound!r}") from None
+
+    def progress(i, h):
+        if not a.json and not a.quiet:
+            print(f"step {i:3d}: loss {h['loss']:.4g}  peak {h['peak']:.4g}  k_u={h['k_u']:.4g} "
+                  f"k_v={h['k_v']:.4g} M={h['M']:.4g} T={h['T']:.4g}", file=sys.stderr)
+
+    res = tune(x0, _params(a), metric=a.metric, peak_control_bound=bound, steps=a.steps,
+               learning_rate=a.lr, horizon=a.horizon, dt=a.dt, verify_tf=a.tf, held_out=held,
+               progress=progress)
+    d = res.to_dict()
+    if a.out:
+        d["figures"] = [_save_figure(a.out, "tuning_path.png", lambda ax: res.plot(ax=ax),
+                                     figsize=(10, 4), ncols=2)]
+    if a.json:
+        print(json.dumps(d))
+        return
+    fmt = (lambda p: ", ".join(f"{k}={v:.4g}" for k, v in p.items()))
+    print(f"initial: {fmt(d['initial'])}\nfinal:   {fmt(d['final'])}")
+    print(f"worst hitting time (plain simulation, {d['config']['count']} training ICs): "
+          f"{d['worst_hitting_time_initial']} s -> {d['worst_hitting_time_final']} s; peak control "
+          f"{d['peak_control_initial']:.4g} -> {d['peak_control_final']:.4g}"
+          + (f" (bound {d['peak_control_bound']:.4g})" if d["peak_control_bound"] else ""))
+    if d["held_out"]:
+        h = d["held_out"]
+        print(f"held out ({int(h['count'])} fresh ICs): {h['worst_hitting_time_initial']} s -> "
+              f"{h['worst_hitting_time_final']} s; peak control {h['peak_control_initial']:.4g} -> "
+              f"{h['peak_control_final']:.4g}")
 
 
 def _cmd_bench(a):
@@ -255,8 +366,57 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("config", help="the TOML config (see sweeps/)")
     sp.add_argument("--out", help="output path, .nc or .zarr (overrides [output] path)")
     sp.add_argument("--json", action="store_true")
-    sp.add_argument("--quiet", action="store_true", help="no progress messages")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    sp.add_argument("--chunk-size", type=int, metavar="N",
+                    help="trajectories per chunk, the unit written and resumed (default: [run] "
+                         "chunk_size, else 4096)")
+    sp.add_argument("--store", help="the resumable chunk store (default: beside the output, "
+                                    "NAME.chunks.zarr)")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="discard an existing chunk store (needed when the config changed)")
+    sp.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="local: this process; dask: Dask distributed workers")
+    sp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="with --executor dask: a running Dask scheduler, e.g. tcp://host:8786")
+    sp.add_argument("--workers", type=int, metavar="N",
+                    help="with --executor dask and no --scheduler: local worker processes (default: cores)")
     sp.set_defaults(fn=_cmd_sweep)
+
+    from ._metrics import METRICS
+    from ._tune import TUNE_METRICS
+
+    sp = sub.add_parser("grad", help="a convergence metric and its gradient over k_u, k_v, M, T")
+    sp.add_argument("--metric", required=True,
+                    help=f"one of {', '.join(METRICS)}, or a batch form mean_NAME, max_NAME, softmax_NAME")
+    _add_ic_source(sp)
+    _add_params(sp)
+    sp.add_argument("--tf", type=float, default=300.0, help="horizon in seconds (default 300)")
+    sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
+    sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
+    sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
+    sp.add_argument("--check", action="store_true",
+                    help="also compute the other mode and central differences, and compare")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(fn=_cmd_grad)
+
+    sp = sub.add_parser("tune", help="tune k_u, k_v, M, T with optax; verified by plain simulation")
+    sp.add_argument("--metric", default="softmax_settling_surrogate", choices=TUNE_METRICS)
+    _add_ic_source(sp)
+    _add_params(sp)
+    sp.add_argument("--peak-control-bound", metavar="U",
+                    help="bound on max(|u|, |v|): a number, or 'initial' for the starting point's own")
+    sp.add_argument("--steps", type=int, default=60, help="optimiser steps (default 60)")
+    sp.add_argument("--lr", type=float, default=0.1, help="Adam learning rate, in log-parameters")
+    sp.add_argument("--horizon", type=float, default=150.0,
+                    help="the optimiser's rollout horizon, s (the surrogate is continued past it)")
+    sp.add_argument("--dt", type=float, default=0.02, help="the optimiser's step (default 0.02)")
+    sp.add_argument("--tf", type=float, default=600.0, help="the verdict's simulation horizon")
+    sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
+    sp.add_argument("--held-out-seed", type=int, default=12345)
+    sp.add_argument("--out", help="directory for the tuning-path plot")
+    sp.add_argument("--quiet", action="store_true", help="no per-step progress")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.set_defaults(fn=_cmd_tune)
 
     sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
@@ -271,7 +431,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 # API parameter names as the CLI spells them, for error messages
 _FLAG_OF = {"k_u": "--ku", "k_v": "--kv", "M": "--M", "T": "--T", "eps": "--eps", "tf": "--tf",
-            "dt": "--dt", "initial_state": "--x0", "r": "--r", "samples": "--samples"}
+            "dt": "--dt", "initial_state": "--x0", "r": "--r", "samples": "--samples", "metric": "--metric",
+            "count": "--count", "steps": "--steps", "learning_rate": "--lr",
+            "peak_control_bound": "--peak-control-bound", "temperature": "--temperature",
+            "mode": "--mode", "horizon": "--horizon"}
 
 
 def main(argv=None) -> int:

@@ -247,6 +247,16 @@ BAD = [
     ("bogus-option", ["simulate", "--bogus"], "--bogus"),
     ("unknown-subcommand", ["frobnicate"], None),
     ("x0-and-ics", ["simulate", "--x0", *PAPER_X0, "--ics", "{d}/good.npy"], "--ics"),
+    ("grad-metric", ["grad", "--metric", "speed"], "--metric"),
+    ("grad-per-traj-batch", ["grad", "--metric", "cost", "--count", "3"], "--metric"),
+    ("grad-x0-and-count", ["grad", "--metric", "cost", "--x0", *PAPER_X0, "--count", "3"], "--x0"),
+    ("grad-count0", ["grad", "--metric", "max_cost", "--count", "0"], "--count"),
+    ("grad-dt", ["grad", "--metric", "cost", "--dt", "1"], "--dt"),
+    ("tune-no-ics", ["tune"], "--count"),
+    ("tune-steps", ["tune", "--count", "2", "--steps", "-1"], "--steps"),
+    ("tune-lr", ["tune", "--count", "2", "--lr", "0"], "--lr"),
+    ("tune-bound", ["tune", "--count", "2", "--peak-control-bound", "paper"], "--peak-control-bound"),
+    ("tune-metric", ["tune", "--count", "2", "--metric", "cost"], "--metric"),
 ]
 
 # Found while writing these tests. Non-strict so a fix doesn't break the run. (Two more, too slow
@@ -290,7 +300,27 @@ def test_bad_input(cid, flag, bad_results):
     _check_bad(proc, wall, flag)
 
 
-# --------------------------------------------------------------------------- 6. script == module
+# --------------------------------------------------------------------------- 6. grad and tune
+
+def test_grad_json(cli_env):
+    d = run_json(["grad", "--metric", "hitting_time", "--tf", "150"], cli_env)
+    assert d["value"] == pytest.approx(PAPER_HITTING_TIME, abs=1e-3)
+    assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
+    assert d["gradient"]["T"] == pytest.approx(21.75, rel=5e-3)
+
+
+def test_tune_json(cli_env):
+    d = run_json(["tune", "--count", "2", "--steps", "1", "--held-out", "2", "--horizon", "60",
+                  "--dt", "0.01", "--peak-control-bound", "initial", "--tf", "600"], cli_env)
+    for key in ("initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
+                "peak_control_initial", "peak_control_final"):
+        assert key in d
+    assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
+    assert set(d["final"]) == {"k_u", "k_v", "M", "T"}
+    assert d["held_out"]["count"] == 2
+
+
+# --------------------------------------------------------------------------- 7. script == module
 
 def test_module_and_script_agree(cli_env):
     args = ["simulate", "--x0", *PAPER_X0, "--tf", "150"]

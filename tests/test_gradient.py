@@ -1,0 +1,45 @@
+"""gradient(): the validated entry point behind `rsjax grad`."""
+
+import numpy as np
+import pytest
+
+import rsjax
+from rsjax._gradient import gradient
+from rsjax._settle import sample_ics
+
+
+def test_gradient_checks_itself_against_the_other_mode_and_differences():
+    g = gradient("hitting_time", rsjax.params(), rsjax.PAPER_X0, tf=150.0, check=True)
+    assert g.value == pytest.approx(137.916381, abs=1e-5)
+    assert g.gradient["M"] == pytest.approx(-4.33, rel=5e-3)
+    assert g.check["max_rel_diff_other_mode"] < 1e-9
+    assert g.check["max_rel_diff_finite_difference"] < 1e-4
+    d = g.to_dict()
+    assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
+    assert d["config"]["tf"] == 150.0
+
+
+def test_batch_forms_and_nan_reasons():
+    x = sample_ics(3, 1.0, 0, "sphere")
+    g = gradient("max_hitting_time", rsjax.params(), x, tf=60.0, mode="forward")
+    # not every trajectory converges in 60 s: no number, and the reason says which and why
+    assert np.isnan(g.value)
+    assert g.to_dict()["value"] is None
+    assert "did not reach the eps-ball" in g.nan_reason
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"name": "speed"}, "metric"),
+    ({"name": "cost", "initial_state": np.zeros((2, 5))}, "metric"),   # per trajectory, 2 ICs
+    ({"name": "cost", "mode": "sideways"}, "mode"),
+    ({"name": "cost", "initial_state": [0, 0, 0, np.nan, 1]}, "initial_state"),
+    ({"name": "cost", "initial_state": np.zeros(4)}, "initial_state"),
+    ({"name": "cost", "params": rsjax.params(k_u=-1.0)}, "k_u"),
+    ({"name": "cost", "params": rsjax.params(T=np.array([5.0, 6.0]))}, "T"),
+    ({"name": "cost", "dt": 1.0}, "dt"),
+])
+def test_bad_input_names_the_parameter_before_compiling(kwargs, match):
+    kwargs = dict(kwargs)
+    name = kwargs.pop("name")
+    with pytest.raises(ValueError, match=match):
+        gradient(name, **kwargs)

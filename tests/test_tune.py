@@ -1,0 +1,46 @@
+"""tune(): a short run must lower the worst hitting time that plain simulation measures, on initial
+conditions it did not train on, without exceeding the peak-control bound."""
+
+import numpy as np
+import pytest
+
+import rsjax
+from rsjax._settle import sample_ics
+from rsjax._tune import tune
+
+
+def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics():
+    train = sample_ics(8, 1.0, 0, "sphere")
+    held = sample_ics(8, 1.0, 99, "sphere")
+    res = tune(train, rsjax.params(), steps=6, learning_rate=0.1, horizon=60.0, dt=0.01,
+               held_out=held, peak_control_bound="initial", verify_tf=600.0)
+    d = res.to_dict()
+    assert set(d) >= {"initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
+                      "peak_control_initial", "peak_control_final"}
+    assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
+    assert d["final"] != d["initial"]
+    # the verdict is rsjax.simulate's, recomputed here independently
+    sol = rsjax.simulate(held, rsjax.Params(**d["final"], eps=0.05), tf=600.0, dt=0.01)
+    assert sol.converged.all()
+    assert np.max(sol.hitting_time) == pytest.approx(d["held_out"]["worst_hitting_time_final"], abs=1e-9)
+    assert d["held_out"]["worst_hitting_time_final"] < d["held_out"]["worst_hitting_time_initial"]
+    assert d["worst_hitting_time_final"] < d["worst_hitting_time_initial"]
+    # the bound is the paper's own peak control on the training set, and the result respects it
+    # (the optimiser's penalty is soft: allow a hair above it)
+    assert d["peak_control_bound"] == pytest.approx(d["peak_control_initial"])
+    assert d["peak_control_final"] <= 1.01 * d["peak_control_bound"]
+    assert len(d["history"]) == 7
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"metric": "median_cost"}, "metric"),
+    ({"steps": -1}, "steps"),
+    ({"learning_rate": 0.0}, "learning_rate"),
+    ({"peak_control_bound": "paper"}, "peak_control_bound"),
+    ({"bounds": {"k_w": (1, 2)}}, "bounds"),
+    ({"bounds": {"M": (2.0, 1.0)}}, "bounds.M"),
+    ({"bounds": {"M": (2.0, 3.0)}}, "M"),          # the start M = 1.5 lies outside
+])
+def test_bad_tuning_input_is_refused_before_compiling(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        tune(sample_ics(2, 1.0, 0, "sphere"), **kwargs)
