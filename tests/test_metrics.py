@@ -173,3 +173,21 @@ def test_batched_metric_equals_the_per_trajectory_one():
     p = rsjax.params()
     singles = [float(one(p, jnp.asarray(xi))) for xi in x]
     assert float(mean(p, jnp.asarray(x))) == pytest.approx(np.mean(singles), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_reverse_mode_through_60000_steps_for_256_ics_fits_in_2_gb():
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import resource, jax, jax.numpy as jnp, numpy as np, rsjax
+        x = rsjax.sample_ics(256, 1.0, 0, "sphere")
+        f = rsjax.metric("mean_cost", T=6.0, tf=600.0, dt=0.01)   # 100 periods x 600 steps
+        v, g = jax.jit(jax.value_and_grad(f))(rsjax.params(), jnp.asarray(x))
+        assert np.isfinite(float(v)) and all(np.isfinite(float(a)) for a in g[:4])
+        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert float(out.stdout.strip().splitlines()[-1]) < 2048
