@@ -10,9 +10,6 @@ LABELS = ["x", "y", "$z_1$", "$z_2$", "$z_3$"]
 def _axes(ax):
     if ax is not None:
         return ax
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     return plt.subplots(figsize=(7, 4))[1]

@@ -70,9 +70,6 @@ class Settle:
 
     def plot(self, ax=None):
         """The survival curve P(tau > t) with the quantiles marked."""
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
         if ax is None:
@@ -198,9 +195,6 @@ def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
 
 def plot_surface(surf: dict, ax=None):
     """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     if ax is None:

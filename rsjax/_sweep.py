@@ -357,9 +357,6 @@ def write(ds, path: str) -> str:
 def plot_landscape(ds, out_dir: str) -> list:
     """Heatmaps of hitting_time_max over each 2-D slice with two varying axes, line plots for one
     varying axis; the paper's point is marked where it lies in the grid's range."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     varying = [k for k in GRID_KEYS if ds.sizes[k] > 1]

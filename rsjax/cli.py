@@ -438,6 +438,8 @@ _FLAG_OF = {"k_u": "--ku", "k_v": "--kv", "M": "--M", "T": "--T", "eps": "--eps"
 
 
 def main(argv=None) -> int:
+    # the CLI only writes figure files: never open a window, whatever the user's default backend
+    os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
     args = parser.parse_args(argv)
     from ._runtime import enable_compilation_cache, use_all_cores

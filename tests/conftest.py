@@ -2,6 +2,8 @@ import os
 
 import pytest
 
+os.environ.setdefault("MPLBACKEND", "Agg")   # figures are files here, never windows
+
 import rsjax  # noqa: F401  (float64 on, as at every package entry point)
 
 # Two CPU devices, as the CLI uses, so the sharded path is what the tests exercise.

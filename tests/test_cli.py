@@ -14,7 +14,6 @@ import os
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -266,20 +265,51 @@ BAD = [
 _CASES = [(c[0], c[1], c[2]) for c in BAD]
 
 
+# These run as real subprocesses (argv parsing, exit status, stderr of the installed program); the
+# rest call rsjax.cli.main in this process, which checks the same one line and status 2 without
+# paying an interpreter and a JAX import per case.
+SUBPROCESS = {"ku0", "x0-nan", "ics-missing", "bogus-option", "unknown-subcommand", "grad-metric",
+              "tune-no-ics"}
+
+
+class _InProcess:
+    """What a CompletedProcess offers the checks: returncode, stdout, stderr."""
+
+    def __init__(self, argv, monkeypatch):
+        import contextlib
+        import io
+
+        import rsjax._runtime
+        from rsjax import cli
+
+        # the CLI would switch on the persistent compilation cache for this whole test process
+        monkeypatch.setattr(rsjax._runtime, "enable_compilation_cache", lambda *a, **k: None)
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                self.returncode = cli.main(argv)
+            except SystemExit as e:
+                self.returncode = e.code
+        self.stdout, self.stderr = out.getvalue(), err.getvalue()
+
+
 @pytest.fixture(scope="module")
 def bad_results(tmp_path_factory, cli_env):
-    """All bad-input runs (each is mostly interpreter and JAX import, ~2 s): in parallel only where
-    there are cores to spare, so the wall times stay those of a lone run."""
     d = tmp_path_factory.mktemp("bad")
     _bad_files(d)
-
-    def one(case):
-        cid, argv, _ = case
-        return cid, run_cli([a.replace("{d}", str(d)) for a in argv], cli_env, timeout=120)
-
-    workers = max(1, min(4, (os.cpu_count() or 1) // 2))
-    with ThreadPoolExecutor(max_workers=workers) as ex:
-        return dict(ex.map(one, _CASES))
+    mp = pytest.MonkeyPatch()
+    res = {}
+    try:
+        for cid, argv, _ in _CASES:
+            argv = [a.replace("{d}", str(d)) for a in argv]
+            t0 = time.perf_counter()
+            if cid in SUBPROCESS:
+                res[cid] = run_cli(argv, cli_env, timeout=120)
+            else:
+                res[cid] = (_InProcess(argv, mp), time.perf_counter() - t0)
+    finally:
+        mp.undo()
+    return res
 
 
 def _check_bad(proc, wall, flag):
