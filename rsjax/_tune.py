@@ -65,21 +65,30 @@ class Tuning:
                 "steps": len(self.history) - 1, "final_step": self.final_step,
                 "history": self.history, "config": self.config}
 
-    def plot(self, background=None, ax=None):
-        """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes), over an optional
-        background: a dict with "M", "T", "value" (2-D, indexed [M, T]) from the caller's landscape."""
+    def plot(self, landscape=None, ax=None):
+        """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes). ``landscape``, a
+        2-D sweep Dataset from rsjax.run_sweep over (M, T) or over (k_u, k_v), is drawn beneath
+        the path in its plane: the worst hitting time on the sweep's initial conditions."""
         import matplotlib.pyplot as plt
 
         if ax is None:
             _, ax = plt.subplots(1, 2, figsize=(10, 4))
         h = {k: np.array([s[k] for s in self.history]) for k in THETA}
-        if background is not None:
-            mesh = ax[0].pcolormesh(background["M"], background["T"], np.asarray(background["value"]).T,
-                                    shading="nearest", cmap="viridis")
-            plt.colorbar(mesh, ax=ax[0], label=background.get("label", "worst hitting time [s]"))
-        for a, (xk, yk, xl, yl) in zip(ax, (("M", "T", "M [rad/s]", "T [s]"),
-                                            ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))):
-            a.plot(h[xk], h[yk], "w.-" if (background is not None and xk == "M") else "k.-", lw=1)
+        planes = (("M", "T", "M [rad/s]", "T [s]"), ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))
+        under = None
+        if landscape is not None:
+            varying = {k for k in THETA if landscape.sizes.get(k, 1) > 1}
+            under = next((i for i, pl in enumerate(planes) if varying == set(pl[:2])), None)
+            if under is None:
+                raise ValueError("landscape: needs a sweep over exactly (M, T) or (k_u, k_v), got "
+                                 f"{sorted(varying)}")
+            xk, yk = planes[under][:2]
+            worst = landscape["hitting_time_max"].squeeze(drop=True).transpose(yk, xk)
+            mesh = ax[under].pcolormesh(landscape[xk].values, landscape[yk].values, worst.values,
+                                        shading="nearest", cmap="viridis")
+            plt.colorbar(mesh, ax=ax[under], label="worst hitting time on the sweep's ICs [s]")
+        for i, (a, (xk, yk, xl, yl)) in enumerate(zip(ax, planes)):
+            a.plot(h[xk], h[yk], "w.-" if i == under else "k.-", lw=1)
             a.plot(h[xk][0], h[yk][0], "ro", label="start")
             a.plot(h[xk][self.final_step], h[yk][self.final_step], "r*", ms=12, label="result")
             a.set_xlabel(xl)

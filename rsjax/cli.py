@@ -280,13 +280,26 @@ def _cmd_tune(a):
             print(f"step {i:3d}: loss {h['loss']:.4g}  peak {h['peak']:.4g}  k_u={h['k_u']:.4g} "
                   f"k_v={h['k_v']:.4g} M={h['M']:.4g} T={h['T']:.4g}", file=sys.stderr)
 
+    landscape = None
+    if a.landscape:
+        if not a.out:
+            raise ValueError("landscape: needs --out DIR for the plot")
+        import xarray as xr
+
+        try:
+            landscape = xr.open_zarr(a.landscape) if a.landscape.endswith(".zarr") else \
+                xr.open_dataset(a.landscape)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"landscape: cannot read {a.landscape!r} ({e})") from None
+        if "hitting_time_max" not in landscape:
+            raise ValueError(f"landscape: {a.landscape!r} is not an rsjax sweep output")
     res = tune(x0, _params(a), metric=a.metric, peak_control_bound=bound, steps=a.steps,
                learning_rate=a.lr, horizon=a.horizon, dt=a.dt, verify_tf=a.tf, held_out=held,
                progress=progress)
     d = res.to_dict()
     if a.out:
-        d["figures"] = [_save_figure(a.out, "tuning_path.png", lambda ax: res.plot(ax=ax),
-                                     figsize=(10, 4), ncols=2)]
+        d["figures"] = [_save_figure(a.out, "tuning_path.png",
+                                     lambda ax: res.plot(landscape, ax=ax), figsize=(10, 4), ncols=2)]
     if a.json:
         print(json.dumps(d))
         return
@@ -414,6 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
     sp.add_argument("--held-out-seed", type=int, default=12345)
     sp.add_argument("--out", help="directory for the tuning-path plot")
+    sp.add_argument("--landscape", metavar="SWEEP",
+                    help="a (M, T) or (k_u, k_v) sweep output (.nc/.zarr) to draw the path on")
     sp.add_argument("--quiet", action="store_true", help="no per-step progress")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(fn=_cmd_tune)
@@ -434,7 +449,7 @@ _FLAG_OF = {"k_u": "--ku", "k_v": "--kv", "M": "--M", "T": "--T", "eps": "--eps"
             "dt": "--dt", "initial_state": "--x0", "r": "--r", "samples": "--samples", "metric": "--metric",
             "count": "--count", "steps": "--steps", "learning_rate": "--lr",
             "peak_control_bound": "--peak-control-bound", "temperature": "--temperature",
-            "mode": "--mode", "horizon": "--horizon"}
+            "mode": "--mode", "horizon": "--horizon", "landscape": "--landscape"}
 
 
 def main(argv=None) -> int:

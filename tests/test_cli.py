@@ -256,6 +256,9 @@ BAD = [
     ("tune-lr", ["tune", "--count", "2", "--lr", "0"], "--lr"),
     ("tune-bound", ["tune", "--count", "2", "--peak-control-bound", "paper"], "--peak-control-bound"),
     ("tune-metric", ["tune", "--count", "2", "--metric", "cost"], "--metric"),
+    ("tune-landscape", ["tune", "--count", "2", "--out", "{d}/o", "--landscape", "{d}/none.nc"],
+     "--landscape"),
+    ("tune-landscape-no-out", ["tune", "--count", "2", "--landscape", "{d}/good.npy"], "--landscape"),
 ]
 
 # Found while writing these tests. Non-strict so a fix doesn't break the run. (Two more, too slow

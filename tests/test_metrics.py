@@ -114,6 +114,25 @@ def test_spectral_radius_gradient_matches_differences_and_the_other_mode():
     assert float(g(jnp.asarray(th[0]))[0]) == pytest.approx(0.954797, abs=5e-6)
 
 
+def test_batch_reductions_differentiate_like_their_members():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(3, 5))
+    x = jnp.asarray(0.8 * x / np.linalg.norm(x, axis=1, keepdims=True))
+    f = metric(("mean_cost", "max_peak_control", "softmax_settling_surrogate"), T=6.0, tf=120.0,
+               dt=0.01, temperature=2.0, extrapolate=True)
+
+    def g(t):
+        return f(Params(t[0], t[1], t[2], t[3], 0.05), x)
+
+    th = np.asarray([2.5, 3.0, 2.0, 5.0])
+    rev = np.asarray(jax.jit(jax.jacrev(g))(jnp.asarray(th)))
+    fwd = np.asarray(jax.jit(jax.jacfwd(g))(jnp.asarray(th)))
+    fd, fd2 = _central(g, th, 1e-5)
+    assert np.allclose(fd, fd2, rtol=1e-5, atol=1e-9)
+    assert np.allclose(rev, fwd, rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(rev - fd) / np.maximum(np.abs(fd), 1e-9)) <= 1e-4
+
+
 def test_surrogate_is_continuous_where_tau_jumps():
     # along M, tau falls in steps: smooth pieces (slope about -4 s per unit M) joined by jumps of
     # about a half-period, where the entry moves to an earlier pass near the eps-sphere

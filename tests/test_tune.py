@@ -9,12 +9,19 @@ from rsjax._settle import sample_ics
 from rsjax._tune import tune
 
 
-def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics():
+HELD = sample_ics(8, 1.0, 99, "sphere")
+
+
+@pytest.fixture(scope="module")
+def short_run():
     train = sample_ics(8, 1.0, 0, "sphere")
-    held = sample_ics(8, 1.0, 99, "sphere")
-    res = tune(train, rsjax.params(), steps=6, learning_rate=0.1, horizon=60.0, dt=0.01,
-               held_out=held, peak_control_bound="initial", verify_tf=600.0)
-    d = res.to_dict()
+    return tune(train, rsjax.params(), steps=6, learning_rate=0.1, horizon=60.0, dt=0.01,
+                held_out=HELD, peak_control_bound="initial", verify_tf=600.0)
+
+
+def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics(short_run):
+    held = HELD
+    d = short_run.to_dict()
     assert set(d) >= {"initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
                       "peak_control_initial", "peak_control_final"}
     assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
@@ -30,6 +37,25 @@ def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics():
     assert d["peak_control_bound"] == pytest.approx(d["peak_control_initial"])
     assert d["peak_control_final"] <= 1.01 * d["peak_control_bound"]
     assert len(d["history"]) == 7
+
+
+def test_path_is_drawn_on_a_landscape(short_run):
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    M, T = np.linspace(1.0, 4.0, 4), np.linspace(3.0, 8.0, 5)
+    ds = xr.Dataset({"hitting_time_max": (("k_u", "k_v", "M", "T"), np.arange(20.0).reshape(1, 1, 4, 5))},
+                    coords={"k_u": [3.0], "k_v": [4.0], "M": M, "T": T})
+    fig, ax = plt.subplots(1, 2)
+    short_run.plot(ds, ax=ax)
+    # the (M, T) axes carry the landscape beneath the path; the (k_u, k_v) axes only the path
+    assert len(ax[0].collections) == 1 and len(ax[1].collections) == 0
+    assert ax[0].get_xlabel() == "M [rad/s]" and ax[1].get_ylabel() == "k_v [1/s]"
+    path = ax[0].lines[0]
+    assert np.allclose(path.get_xdata(), [h["M"] for h in short_run.history])
+    plt.close(fig)
+    with pytest.raises(ValueError, match="landscape"):
+        short_run.plot(ds.isel(T=[0]), ax=ax)
 
 
 @pytest.mark.parametrize("kwargs, match", [
