@@ -9,11 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._metrics import PER_SETTING, metric, split_name
+from ._metrics import PER_SETTING, grid_for, metric, split_name
 from ._params import Params, params as make_params, positive_scalar, validate_time
 from ._reference import PAPER, Reference
 from ._rollout import rollout
-from ._metrics import grid_for
 
 THETA = ("k_u", "k_v", "M", "T")
 MODES = ("reverse", "forward")

@@ -191,7 +191,8 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     elif peak_control_bound is not None:
         peak_control_bound = positive_scalar("peak_control_bound", peak_control_bound)
     box = _check_bounds(bounds)
-    horizon, dt = validate_time(horizon, dt, box["T"][0])
+    horizon = positive_scalar("horizon", horizon)
+    _, dt = validate_time(horizon, dt, box["T"][0])
     verify_tf, verify_dt = validate_time(verify_tf, verify_dt, box["T"][0])
     for k in THETA:
         lo, hi = box[k]

@@ -66,6 +66,8 @@ def test_path_is_drawn_on_a_landscape(short_run):
     ({"bounds": {"k_w": (1, 2)}}, "bounds"),
     ({"bounds": {"M": (2.0, 1.0)}}, "bounds.M"),
     ({"bounds": {"M": (2.0, 3.0)}}, "M"),          # the start M = 1.5 lies outside
+    ({"horizon": -5.0}, "horizon"),
+    ({"dt": 0.9}, "dt"),                            # not small against the smallest T bound, 1
 ])
 def test_bad_tuning_input_is_refused_before_compiling(kwargs, match):
     with pytest.raises(ValueError, match=match):
