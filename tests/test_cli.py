@@ -336,10 +336,11 @@ def test_bad_input(cid, flag, bad_results):
 # --------------------------------------------------------------------------- 6. grad and tune
 
 def test_grad_json(cli_env):
-    d = run_json(["grad", "--metric", "hitting_time", "--tf", "150"], cli_env)
-    assert d["value"] == pytest.approx(PAPER_HITTING_TIME, abs=1e-3)
+    d = run_json(["grad", "--metric", "spectral_radius", "--mode", "forward"], cli_env)
+    assert d["value"] == pytest.approx(0.954797, abs=5e-6)
     assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
-    assert d["gradient"]["T"] == pytest.approx(21.75, rel=5e-3)
+    assert all(isinstance(v, float) for v in d["gradient"].values())
+    assert d["metric"] == "spectral_radius" and d["mode"] == "forward"
 
 
 def test_tune_json(cli_env):

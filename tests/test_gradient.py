@@ -9,14 +9,16 @@ from rsjax._settle import sample_ics
 
 
 def test_gradient_checks_itself_against_the_other_mode_and_differences():
-    g = gradient("hitting_time", rsjax.params(), rsjax.PAPER_X0, tf=150.0, check=True)
-    assert g.value == pytest.approx(137.916381, abs=1e-5)
-    assert g.gradient["M"] == pytest.approx(-4.33, rel=5e-3)
+    # the Floquet radius compiles in seconds; test_metrics checks tau's derivatives themselves
+    g = gradient("spectral_radius", rsjax.params(), check=True, floquet_steps=512)
+    assert g.value == pytest.approx(0.954797, abs=5e-6)
     assert g.check["max_rel_diff_other_mode"] < 1e-9
     assert g.check["max_rel_diff_finite_difference"] < 1e-4
+    assert all(g.check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4)
+               for k in g.gradient)
     d = g.to_dict()
     assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
-    assert d["config"]["tf"] == 150.0
+    assert d["config"]["floquet_steps"] == 512 and d["mode"] == "reverse"
 
 
 def test_batch_forms_and_nan_reasons():
