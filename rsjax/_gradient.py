@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._metrics import PER_SETTING, grid_for, metric, split_name
-from ._params import Params, params as make_params, positive_scalar, validate_time
+from ._params import PAPER_X0, Params, params as make_params, positive_scalar, validate_time
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
@@ -106,7 +106,7 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
     p = check_scalar_params(params)
-    x0 = check_x0((0.0, 0.0, 0.0, -1.0, 1.0) if initial_state is None else initial_state)
+    x0 = check_x0(PAPER_X0 if initial_state is None else initial_state)
     tf, dt = validate_time(tf, dt, p.T)
     temperature = positive_scalar("temperature", temperature)
     if base not in PER_SETTING and how is None and x0.shape[0] > 1:
@@ -117,9 +117,15 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     xj = jnp.asarray(x0[0] if how is None else x0)
     g = _theta_fn(f, p, xj)
     theta = jnp.asarray([p.k_u, p.k_v, p.M, p.T])
-    value = float(jax.jit(g)(theta))
     jac = {"reverse": jax.jacrev, "forward": jax.jacfwd}
-    grad = np.asarray(jax.jit(jac[mode](g))(theta))
+
+    def g_and_value(t):
+        v = g(t)
+        return v, v
+
+    # the value rides along as the derivative's auxiliary output: one pass, one compile
+    grad, value = jax.jit(jac[mode](g_and_value, has_aux=True))(theta)
+    grad, value = np.asarray(grad), float(value)
     res = Gradient(metric=name, value=value, gradient=dict(zip(THETA, map(float, grad))),
                    params=p._asdict(), mode=mode,
                    config={"tf": tf, "dt": dt, "reference": reference.name, "count": int(x0.shape[0]),

@@ -23,8 +23,9 @@ import jax.numpy as jnp
 from ._floquet import jacobian
 from ._laws import closed_loop
 from ._model import norm2
+from ._params import steps_per_period
 from ._reference import PAPER, Reference
-from ._rollout import partial_step, rollout
+from ._rollout import rollout
 from ._steppers import hermite
 
 PER_TRAJECTORY = ("hitting_time", "settling_surrogate", "cost", "effort", "peak_control")
@@ -44,8 +45,7 @@ def _bisect(g, lo, hi, iters=60):
     return jax.lax.fori_loop(0, iters, body, (lo, hi))[1]
 
 
-def hitting_time_from(r, params, *, steps_per_period: int, reference: Reference = PAPER,
-                      method: str = "rk4"):
+def hitting_time_from(r, params, *, steps_per_period: int, reference: Reference = PAPER):
     """tau from a rollout: the root of g(s) = |x^(t_k + s)|^2 - eps^2 inside the entering step, with
     x^ there the cubic Hermite interpolant of the step's end states and slopes (as the engine locates
     it). Its slope at a grid point is the vector field there from both sides, so tau stays C^1 as
@@ -59,18 +59,20 @@ def hitting_time_from(r, params, *, steps_per_period: int, reference: Reference 
     t_k = r.hit_k * h
     eps2 = params.eps * params.eps
 
-    def g(s, p, before, t0):
-        hp = p.T / steps_per_period
-        after = partial_step(p, before, t0, hp, reference, method)
+    def ends(p, before, entered, t0, hp):
+        # the interpolant's data; computed once, not in every bisection step
         fa = closed_loop(t0, before, p, reference, switch=False)
-        fb = closed_loop(t0 + hp, after, p, reference, switch=False)
-        return norm2(hermite(before, fa, after, fb, hp, s / hp)) - eps2
+        fb = closed_loop(t0 + hp, entered, p, reference, switch=False)
+        return before, fa, entered, fb, hp
+
+    def g(s, e):
+        return norm2(hermite(*e, s / e[4])) - eps2
 
     sg = jax.lax.stop_gradient
-    p0, b0, t0, h0 = sg(params), jax.tree_util.tree_map(sg, r.before), sg(t_k), sg(h)
-    s_star = _bisect(lambda s: g(s, p0, b0, t0), jnp.zeros_like(h0), h0)
-    slope = jax.jvp(lambda s: g(s, p0, b0, t0), (s_star,), (jnp.ones_like(s_star),))[1]
-    s_star = s_star - g(s_star, params, r.before, t_k) / sg(slope)
+    frozen = ends(*jax.tree_util.tree_map(sg, (params, r.before, r.entered, t_k, h)))
+    s_star = _bisect(lambda s: g(s, frozen), jnp.zeros_like(frozen[4]), frozen[4])
+    slope = jax.jvp(lambda s: g(s, frozen), (s_star,), (jnp.ones_like(s_star),))[1]
+    s_star = s_star - g(s_star, ends(params, r.before, r.entered, t_k, h)) / sg(slope)
     inside_at_start = r.hit & (r.hit_k == 0) & (norm2(r.before) < eps2)
     tau = jnp.where(inside_at_start, 0.0 * t_k, t_k + s_star)
     return jnp.where(r.hit, tau, jnp.nan)
@@ -162,9 +164,17 @@ def split_name(name: str):
 
 def grid_for(T: float, tf: float, dt: float) -> tuple[int, int]:
     """(n_periods, steps_per_period) for a metric built at period T, horizon tf and step dt."""
-    from ._params import steps_per_period
-    n_p = steps_per_period(T, dt)
-    return max(1, math.ceil(tf / T - 1e-9)), n_p
+    return max(1, math.ceil(tf / T - 1e-9)), steps_per_period(T, dt)
+
+
+def value_from(base: str, r, params, *, steps_per_period: int, reference: Reference = PAPER,
+               extrapolate: bool = False):
+    """The per-trajectory metric ``base`` (one of PER_TRAJECTORY) from a rollout."""
+    if base == "hitting_time":
+        return hitting_time_from(r, params, steps_per_period=steps_per_period, reference=reference)
+    if base == "settling_surrogate":
+        return surrogate_from(r, params, extrapolate=extrapolate)
+    return {"cost": r.cost, "effort": r.effort, "peak_control": r.peak}[base]
 
 
 def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER,
@@ -190,13 +200,8 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
         for base, _ in parts:
             if base in PER_SETTING or base in vals:
                 continue
-            if base == "hitting_time":
-                v = hitting_time_from(r, params, steps_per_period=n_p, reference=reference,
-                                      method=method)
-            elif base == "settling_surrogate":
-                v = surrogate_from(r, params, extrapolate=extrapolate)
-            else:
-                v = {"cost": r.cost, "effort": r.effort, "peak_control": r.peak}[base]
+            v = value_from(base, r, params, steps_per_period=n_p, reference=reference,
+                           extrapolate=extrapolate)
             # a grid too coarse for the gains gives a number the integrator cannot vouch for
             vals[base] = jnp.where(r.stiff <= stiff_limit, v, jnp.nan)
         return vals

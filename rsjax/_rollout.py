@@ -7,7 +7,7 @@ per period, h = T / n_p, so every quantity is a smooth function of (k_u, k_v, M,
 collects, in one pass, what every metric needs:
 
 - |x^(kT)|^2 at each period boundary (the settling surrogate),
-- the last grid state before the first grid point inside the eps-ball and its step index (the
+- the grid states on both ends of the step that first enters the eps-ball, and its index (the
   hitting time, located inside that step and differentiated by the implicit function theorem),
 - the integrals of |x^|^2 and u^2 + v^2 by the method's own quadrature (RK4 on the augmented ODE),
 - the peak control before the hitting time, as the engine records it,
@@ -37,6 +37,7 @@ class Rollout(NamedTuple):
     hit: object           # bool: some grid point lies inside the eps-ball
     hit_k: object         # int: index of the step that enters it (valid if hit)
     before: State         # the grid state at the start of that step
+    entered: State        # and at its end, the first grid state inside the ball
     cost: object          # integral of |x^|^2 dt over the whole horizon
     effort: object        # integral of u^2 + v^2 dt over the whole horizon
     peak: object          # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
@@ -54,8 +55,8 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
     s0 = State(*(x0[i] for i in range(5)))
     zero = jnp.zeros((), jnp.result_type(x0, params.T))
 
-    def one_step(carry, j):
-        s, k, hit, hit_k, before, cost, effort, peak, stiff = carry
+    def one_step(carry, _):
+        s, k, hit, hit_k, before, entered, cost, effort, peak, stiff = carry
         t = k * h
         refs = [reference_values(reference, t + c * h, params.M, params.T) for c in tab.c]
         stages = []
@@ -75,9 +76,10 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
         stiff = jnp.maximum(stiff, h * stiffness(s, refs[0], params.k_u, params.k_v, v1))
         enters = ~hit & (norm2(new) < eps2)
         before = State(*(jnp.where(enters, a, b) for a, b in zip(s, before)))
+        entered = State(*(jnp.where(enters, a, b) for a, b in zip(new, entered)))
         hit_k = jnp.where(enters, k, hit_k)
         hit = hit | enters
-        return (new, k + 1, hit, hit_k, before, cost, effort, peak, stiff), None
+        return (new, k + 1, hit, hit_k, before, entered, cost, effort, peak, stiff), None
 
     @jax.checkpoint
     def one_period(carry, _):
@@ -85,17 +87,9 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
         return carry, norm2(carry[0])
 
     carry0 = (s0, jnp.zeros((), jnp.int32), jnp.asarray(norm2(s0) < eps2), jnp.zeros((), jnp.int32),
-              s0, zero, zero, zero, zero)
+              s0, s0, zero, zero, zero, zero)
     carry, n2 = jax.lax.scan(one_period, carry0, None, length=n_periods)
-    s, _, hit, hit_k, before, cost, effort, peak, stiff = carry
+    s, _, hit, hit_k, before, entered, cost, effort, peak, stiff = carry
     return Rollout(final=s, period_n2=jnp.concatenate([norm2(s0)[None], n2]), hit=hit, hit_k=hit_k,
-                   before=before, cost=cost, effort=effort, peak=peak, stiff=stiff)
+                   before=before, entered=entered, cost=cost, effort=effort, peak=peak, stiff=stiff)
 
-
-def partial_step(params, s: State, t, dt, reference: Reference = PAPER, method: str = "rk4") -> State:
-    """The method's step of size dt (0 <= dt <= h) from s at time t: the flow inside a grid step,
-    used to place the crossing of the eps-sphere. A grid step's kinks lie on grid points, so a
-    partial step sees a smooth reference."""
-    tab = TABLEAUX[method]
-    refs = [reference_values(reference, t + c * dt, params.M, params.T) for c in tab.c]
-    return rk_step(tab, s, refs, params.k_u, params.k_v, dt)[0]

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._gradient import THETA, check_scalar_params, check_x0
-from ._metrics import reduce, surrogate_from, hitting_time_from
+from ._metrics import reduce, split_name, value_from
 from ._params import Params, positive_scalar, steps_per_period, validate_time
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -113,25 +113,22 @@ def _check_bounds(bounds):
 
 def _loss_fn(metric: str, x0, n_periods: int, n_p: int, eps: float, bound, weight: float,
              temperature: float, reference: Reference):
-    base = metric.split("_", 1)[1]
-    how = metric.split("_", 1)[0]
+    base, how = split_name(metric)
 
     def loss(th):
         e = jnp.exp(th)
         p = Params(e[0], e[1], e[2], e[3], jnp.asarray(eps))
-        r = jax.vmap(lambda a: rollout(p, a, n_periods=n_periods, steps_per_period=n_p,
-                                       reference=reference))(x0)
-        if base == "settling_surrogate":
-            v = jax.vmap(lambda rr: surrogate_from(rr, p, extrapolate=True))(r)
-        elif base == "hitting_time":
-            v = jax.vmap(lambda rr: hitting_time_from(rr, p, steps_per_period=n_p,
-                                                      reference=reference))(r)
-        else:
-            v = r.cost
+
+        def one(a):
+            r = rollout(p, a, n_periods=n_periods, steps_per_period=n_p, reference=reference)
+            v = value_from(base, r, p, steps_per_period=n_p, reference=reference, extrapolate=True)
+            return v, r.peak, r.stiff
+
+        v, peaks, stiff = jax.vmap(one)(x0)
         m = reduce(v, how, temperature)
-        peak = jnp.max(r.peak)
+        peak = jnp.max(peaks)
         pen = 0.0 if bound is None else weight * jnp.maximum(0.0, peak / bound - 1.0) ** 2
-        return m + pen, (m, peak, jnp.max(r.stiff))
+        return m + pen, (m, peak, jnp.max(stiff))
 
     return jax.jit(jax.value_and_grad(loss, has_aux=True))
 
@@ -144,10 +141,11 @@ def _verdict(x0, p: Params, tf, dt, reference):
     return float(np.max(ht)), float(np.max(sol.peak_control))
 
 
-def _pick_final(history, x0, bound, tf, dt, reference, as_params, tries: int = 4):
+def _pick_final(history, start, x0, bound, tf, dt, reference, as_params, tries: int = 4):
     """The result: without a bound, the last iterate. With one, the soft penalty lets iterates lie
     a hair outside, so take the iterates whose rollout peak keeps the bound, best metric first, and
-    return the first whose plainly simulated peak keeps it too (the start does, if nothing else)."""
+    return the first whose plainly simulated peak keeps it too (else the start, whose verdict
+    ``start`` is already known)."""
     if bound is None:
         last = history[-1]
         return (last, *_verdict(x0, as_params(last), tf, dt, reference))
@@ -156,7 +154,7 @@ def _pick_final(history, x0, bound, tf, dt, reference, as_params, tries: int = 4
         w, pk = _verdict(x0, as_params(history[i]), tf, dt, reference)
         if pk <= bound:
             return history[i], w, pk
-    return (history[0], *_verdict(x0, as_params(history[0]), tf, dt, reference))
+    return (history[0], *start)
 
 
 def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_settling_surrogate",
@@ -200,9 +198,10 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
             raise ValueError(f"{k}: the starting value {getattr(p, k):g} is outside its bounds "
                              f"[{lo:g}, {hi:g}]")
 
+    # the start's verdict on the training set, and its own peak control as the bound if asked
+    start = _verdict(x0, p, verify_tf, verify_dt, reference)
     if peak_control_bound == "initial":
-        # the starting parameters' own peak, as plain simulation measures it on the training set
-        peak_control_bound = _verdict(x0, p, verify_tf, verify_dt, reference)[1]
+        peak_control_bound = start[1]
     lo = jnp.log(jnp.asarray([box[k][0] for k in THETA]))
     hi = jnp.log(jnp.asarray([box[k][1] for k in THETA]))
     # the period count is fixed for the whole run (one compile per grid); the horizon in seconds
@@ -264,9 +263,9 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
         return Params(d["k_u"], d["k_v"], d["M"], d["T"], p.eps)
 
     first = history[0]
-    w0, pk0 = _verdict(x0, as_params(first), verify_tf, verify_dt, reference)
-    last, w1, pk1 = _pick_final(history, x0, peak_control_bound, verify_tf, verify_dt, reference,
-                                as_params)
+    w0, pk0 = start
+    last, w1, pk1 = _pick_final(history, start, x0, peak_control_bound, verify_tf, verify_dt,
+                                reference, as_params)
     held = {}
     if ho is not None:
         hw0, hp0 = _verdict(ho, as_params(first), verify_tf, verify_dt, reference)

@@ -11,6 +11,7 @@ import sys
 import numpy as np
 
 from ._ics import load_ics
+from ._params import PAPER_X0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -71,7 +72,7 @@ def _cmd_simulate(a):
 
     if a.x0 is not None and a.ics is not None:
         raise ValueError("--x0: give either --x0 or --ics, not both")
-    x0 = load_ics(a.ics) if a.ics else np.asarray(a.x0 if a.x0 is not None else [0, 0, 0, -1, 1.0])
+    x0 = load_ics(a.ics) if a.ics else np.asarray(a.x0 if a.x0 is not None else PAPER_X0)
     sol = simulate(x0, _params(a), tf=a.tf, dt=a.dt, reference=a.reference,
                    options=Options(dtype=a.dtype))
     d = sol.to_dict()
@@ -226,15 +227,15 @@ def _initial_conditions(a, default_paper=True):
     if a.x0 is not None:
         return np.asarray(a.x0)
     if default_paper:
-        return np.asarray([0, 0, 0, -1, 1.0])
+        return np.asarray(PAPER_X0)
     raise ValueError("count: give the training set as --r R --count N --seed S (or --ics FILE)")
 
 
-def _add_ic_source(sp, r_default=1.0):
+def _add_ic_source(sp):
     sp.add_argument("--x0", type=float, nargs=5, metavar=("X", "Y", "Z1", "Z2", "Z3"),
                     help="one initial condition (default: the paper's 0 0 0 -1 1)")
     sp.add_argument("--ics", help="initial conditions, a .npy or .csv file of shape N x 5")
-    sp.add_argument("--r", type=float, default=r_default, help="radius of the sampled sphere (default 1)")
+    sp.add_argument("--r", type=float, default=1.0, help="radius of the sampled sphere (default 1)")
     sp.add_argument("--count", type=int, help="this many initial conditions uniform on |x| = r")
     sp.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
 

@@ -209,4 +209,6 @@ def test_reverse_mode_through_60000_steps_for_256_ics_fits_in_2_gb():
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert float(out.stdout.strip().splitlines()[-1]) < 2048
+    peak_mb = float(out.stdout.strip().splitlines()[-1])
+    print(f"peak resident memory: {peak_mb:.0f} MB")   # the README's figure (pytest -s shows it)
+    assert peak_mb < 2048
