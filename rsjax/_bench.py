@@ -20,6 +20,9 @@ import time
 
 import numpy as np
 
+from ._runtime import usable_cores
+from ._settle import sample_ics
+
 PAPER = dict(k_u=3.0, k_v=4.0, M=1.5, T=6.0, eps=0.05)
 
 
@@ -27,15 +30,9 @@ def standard_case(quick: bool = False) -> dict:
     return dict(n=1024 if quick else 4096, dt=0.01, tf=60.0 if quick else 300.0, seed=0, **PAPER)
 
 
-def sphere_ics(n: int, seed: int, radius: float = 1.0) -> np.ndarray:
-    """n points uniform on the sphere |x| = radius in R^5 (normalised Gaussians)."""
-    g = np.random.default_rng(seed).normal(size=(n, 5))
-    return radius * g / np.linalg.norm(g, axis=1, keepdims=True)
-
-
 def machine() -> dict:
     info = {"platform": platform.platform(), "python": platform.python_version(),
-            "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()}
+            "cores": usable_cores()}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -62,7 +59,7 @@ def _rsjax(case, dtype):
     from rsjax._reference import PAPER as REF
 
     n_dev = rsjax.use_all_cores()
-    x0 = sphere_ics(case["n"], case["seed"])
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     prm = {k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")}
     n_p = steps_per_period(case["T"], case["dt"])
     cfg = _engine.EngineConfig(reference=REF, dtype=dtype)
@@ -96,7 +93,7 @@ def _diffrax(case, adaptive: bool):
     from rsjax._laws import closed_loop
 
     n = case["n"]
-    x0 = jnp.asarray(sphere_ics(n, case["seed"]))
+    x0 = jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere"))
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
 
     def rhs(t, y, args):
@@ -138,7 +135,7 @@ def _scipy(case):
     from rsjax._refsolve import scipy_hitting_time
 
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
-    x0 = sphere_ics(case["n"], case["seed"])
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     hit = np.full(case["n"], np.nan)
     t0 = time.perf_counter()
     for i in range(case["n"]):
@@ -181,7 +178,7 @@ def _numba(case):
                     ks[q, 0], ks[q, 1], ks[q, 2], ks[q, 3], ks[q, 4] = u, v, x * v, x * x * v, x * y * v
                 s = s + dt / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
 
-    X = sphere_ics(case["n"], case["seed"])
+    X = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     hit = np.full(case["n"], np.nan)
     t0 = time.perf_counter()
     run(X[:2].copy(), hit[:2].copy())
@@ -210,7 +207,7 @@ def _early_exit(case, block=None):
     import rsjax
 
     rsjax.use_all_cores()
-    pool = sphere_ics(4 * case["n"], case["seed"] + 1)
+    pool = sample_ics(4 * case["n"], 1.0, case["seed"] + 1, "sphere")
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
     first = rsjax.simulate(pool, p, tf=400.0, dt=case["dt"])
     ht = first.hitting_time

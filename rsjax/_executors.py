@@ -24,7 +24,8 @@ import signal
 
 import numpy as np
 
-from ._store import ChunkStore
+from ._runtime import usable_cores
+from ._store import ChunkStore, chunk_bounds
 
 EXECUTORS = ("local", "dask")
 # A test hook: while the file this names exists, the first Dask task to claim it (by deleting it)
@@ -46,13 +47,8 @@ class ChunkPlan:
     chunk_size: int
     n_total: int
 
-    @property
-    def n_chunks(self) -> int:
-        return -(-self.n_total // self.chunk_size)
-
     def bounds(self, i: int) -> tuple[int, int]:
-        lo = i * self.chunk_size
-        return lo, min(lo + self.chunk_size, self.n_total)
+        return chunk_bounds(i, self.chunk_size, self.n_total)
 
 
 def compute_chunk(plan: ChunkPlan, i: int) -> dict:
@@ -146,8 +142,7 @@ def _worker_setup() -> None:
         threads = max(1, int(get_worker().state.nthreads))
     except (ImportError, ValueError, AttributeError):
         threads = 1
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    use_all_cores(max(2, cores // threads))
+    use_all_cores(max(2, usable_cores() // threads))
     enable_compilation_cache()
     _WORKER_READY = True
 
@@ -191,8 +186,7 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
         return
     cluster = None
     if scheduler is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        cluster = local_cluster(min(workers or cores, len(pending)))
+        cluster = local_cluster(min(workers or usable_cores(), len(pending)))
     client = distributed.Client(cluster if cluster is not None else scheduler)
     try:
         [plan_f] = client.scatter([plan], broadcast=True)

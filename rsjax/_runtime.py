@@ -5,6 +5,11 @@ from __future__ import annotations
 import os
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def use_all_cores(n: int | None = None) -> int:
     """Ask JAX for ``n`` CPU devices (default: the cores this process may use), so the engine's
     shard_map runs one loop per core.
@@ -14,9 +19,8 @@ def use_all_cores(n: int | None = None) -> int:
     """
     import jax
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     try:
-        jax.config.update("jax_num_cpu_devices", int(n or cores))
+        jax.config.update("jax_num_cpu_devices", int(n or usable_cores()))
     except RuntimeError:
         pass  # the backend already exists: keep what it has
     return len(jax.devices())

@@ -23,11 +23,18 @@ import uuid
 
 import numpy as np
 
+from ._engine import CONVERGED
+
 LAYOUT = 1   # bump when the arrays or attrs below change meaning
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
 VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", 0),
              "peak_control": ("float64", np.nan), "effort": ("float64", np.nan)}
-FAILED, CONVERGED = 2, 1
+
+
+def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
+    """The flat trajectories lo..hi of chunk ``i``."""
+    lo = i * chunk_size
+    return lo, min(lo + chunk_size, n_total)
 
 
 def default_store_path(output: str) -> str:
@@ -152,8 +159,7 @@ class ChunkStore:
 
     # ---- chunks ----------------------------------------------------------------------------
     def bounds(self, i: int) -> tuple[int, int]:
-        lo = i * self.chunk_size
-        return lo, min(lo + self.chunk_size, self.n_total)
+        return chunk_bounds(i, self.chunk_size, self.n_total)
 
     def done(self) -> np.ndarray:
         """Boolean (n_chunks,): which chunks are complete."""

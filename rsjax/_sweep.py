@@ -222,7 +222,7 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
         log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
     elif done.any():
         log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
-    sizes = {i: plan.bounds(i)[1] - plan.bounds(i)[0] for i in pending}
+    sizes = {i: -np.subtract(*plan.bounds(i)) for i in pending}
     bar = _progress_bar(n_total, n_total - sum(sizes.values()), cstore.n_chunks, int(done.sum()), progress)
 
     def on_done(i):
