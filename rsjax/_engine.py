@@ -25,6 +25,7 @@ from jax.sharding import Mesh, PartitionSpec as P
 from ._laws import tracking_law
 from ._model import State, lyapunov, norm2, stiffness, vector_field
 from ._reference import Reference, scale
+from ._runtime import MOF_KEY, multi_output_fusion
 from ._steppers import TABLEAUX, effort_increment, hermite, rk_step
 
 RUNNING, CONVERGED, FAILED, NOT_CONVERGED = 0, 1, 2, 3
@@ -48,6 +49,14 @@ class EngineConfig:
     max_substeps: int = 200_000  # per step, before a lane is declared failed
     v_rtol: float = 1e-3         # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up
                                  # detector: truncation error alone stays far below this)
+    records: bool = True         # track max |x^|, peak |u|, |v| and the effort (False: only what
+                                 # the hitting times need; those come back NaN)
+    shared: bool = True          # where every lane has the same k_u, k_v, M, T, eps, pass them as
+                                 # scalars (prepare decides; False: always per-lane arrays)
+    stiff_check: bool = True     # bound the stiffness on every step (False only to measure what
+                                 # the check costs: rsjax bench)
+    barriers: bool = True        # materialise stage values through conditionals (set by _compiled:
+                                 # off where XLA's multi-output fusion does that job)
 
 
 class Lane(NamedTuple):
@@ -59,6 +68,12 @@ class Lane(NamedTuple):
     peak_v: object
     effort: object
     stiff: object    # bool: this chunk saw a stiff step
+    hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
+    hit_h: object    # that substep's size (0: the whole step, h)
+
+
+# the Const fields that are scalars when every lane has the same parameters
+SHARED = ("k_u", "k_v", "M", "T", "eps2", "h", "nsteps")
 
 
 class Const(NamedTuple):
@@ -75,25 +90,32 @@ class Const(NamedTuple):
 def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
     refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
     active = (lane.status == RUNNING) & (k < c.nsteps)
-    mark = functools.partial(_barrier, one)
+    mark = functools.partial(_barrier, one) if cfg.barriers else _identity
     new, ctrls = rk_step(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
-    lam = stiffness(lane.s, refs[0], c.k_u, c.k_v, ctrls[0][1])
-    stiff = lane.stiff | (active & (lam * c.h > cfg.stiff_limit))
-    return _bookkeep(lane._replace(stiff=stiff), c, active, new, ctrls, effort_increment(tab, ctrls, c.h),
-                     refs[-1], k, mark=mark)
+    stiff = lane.stiff
+    if cfg.stiff_check:
+        lam = stiffness(lane.s, refs[0], c.k_u, c.k_v, ctrls[0][1])
+        stiff = stiff | (active & (lam * c.h > cfg.stiff_limit))
+    d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
+    return _bookkeep(cfg, lane._replace(stiff=stiff), c, active, new, ctrls, d_effort, refs[-1], k,
+                     mark=mark)
+
+
+def _identity(tree):
+    return tree
 
 
 def _barrier(one, tree):
-    """Materialise ``tree`` once. XLA:CPU has no multi-output loop fusion: without a barrier every
+    """Materialise ``tree`` once. Without XLA:CPU's multi-output fusion (see rsjax._runtime) every
     output of the step (five state components, the metrics, the flags) would recompute the whole
     step inside its own fusion. Values passed through a conditional on a traced predicate must exist
     as buffers, so everything downstream reads them instead of recomputing them."""
     return jax.lax.cond(one > 0, lambda t: t, lambda t: jax.tree_util.tree_map(jnp.zeros_like, t), tree)
 
 
-def _bookkeep(lane: Lane, c: Const, active, new: State, ctrls, d_effort, ref_end, k, exhausted=False,
-              mark=lambda a: a):
+def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, ref_end, k,
+              exhausted=False, mark=_identity):
     n2 = norm2(new)
     # ~(V <= vmax) is also true for NaN: a non-finite state fails, it is never compared as a number.
     failed = active & (~(lyapunov(new, ref_end) <= c.vmax) | exhausted)
@@ -104,16 +126,18 @@ def _bookkeep(lane: Lane, c: Const, active, new: State, ctrls, d_effort, ref_end
     # A lane that crosses keeps the state from before the crossing step; the crossing is located
     # inside that step afterwards (_locate_lane), once per lane, instead of on every step.
     s = State(*(jnp.where(commit, a, b) for a, b in zip(new, lane.s)))
-    u1, v1 = ctrls[0]
-    return Lane(
+    out = lane._replace(
         s=s,
         status=jnp.where(failed, FAILED, jnp.where(crossed, CONVERGED, lane.status)).astype(jnp.int8),
-        hit_k=jnp.where(crossed | failed, k, lane.hit_k),
+        hit_k=jnp.where(crossed | failed, k, lane.hit_k))
+    if not cfg.records:
+        return out
+    u1, v1 = ctrls[0]
+    return out._replace(
         n2max=jnp.where(commit, jnp.maximum(lane.n2max, n2), lane.n2max),
         peak_u=jnp.where(active, jnp.maximum(lane.peak_u, jnp.abs(u1)), lane.peak_u),
         peak_v=jnp.where(active, jnp.maximum(lane.peak_v, jnp.abs(v1)), lane.peak_v),
         effort=jnp.where(commit, lane.effort + d_effort, lane.effort),
-        stiff=lane.stiff,
     )
 
 
@@ -122,10 +146,10 @@ def _ref_at(ref: Reference, phase, c: Const):
     return scale(ref.shape(jnp.mod(phase, 1.0)), c.M, c.T)
 
 
-def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, stop_inside: bool):
+def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
     """Advance one step of size h in substeps hs = min(remaining, stiff_limit / stiffness), with the
-    reference evaluated per lane at each substep's own phase. With stop_inside, stop after the first
-    substep that ends inside the eps-ball and return its end points for interpolation."""
+    reference evaluated per lane at each substep's own phase. Stop after the first substep that ends
+    inside the eps-ball (the regulator switches off there) and return where it started and its size."""
 
     def phase(rem):
         return (j + (c.h - rem) / c.h) / n_p
@@ -148,8 +172,8 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, stop
         new, ctrls = rk_step(tab, s_, refs, c.k_u, c.k_v, hs)
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
         inside = norm2(new) < c.eps2
-        now_done = (inside if stop_inside else False) | ~jnp.isfinite(norm2(new))
-        keep_effort = ~(inside & stop_inside)
+        now_done = inside | ~jnp.isfinite(norm2(new))
+        keep_effort = ~inside
         return (new, rem_new,
                 effort + jnp.where(keep_effort, effort_increment(tab, ctrls, hs), 0.0),
                 jnp.maximum(pu, jnp.abs(u0)), jnp.maximum(pv, jnp.abs(v0)),
@@ -163,23 +187,38 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, stop
 
 def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
     active = (lane.status == RUNNING) & (k < c.nsteps)
-    new, rem, d_effort, pu, pv, _sa, _ha, _tau, _n, _done = _substeps(
-        tab, cfg, ref, lane.s, c, j, n_p, active, stop_inside=False)
-    exhausted = active & (rem > 0) & jnp.isfinite(norm2(new))
-    ref_end = _ref_at(ref, (j + 1.0) / n_p, c)
+    new, rem, d_effort, pu, pv, sa, ha, tau_a, _n, _done = _substeps(
+        tab, cfg, ref, lane.s, c, j, n_p, active)
+    inside = active & (norm2(new) < c.eps2)
+    exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
+    # V is compared where the step stopped: its end, or the end of the substep that entered the ball
+    ref_end = _ref_at(ref, (j + jnp.where(inside, tau_a + ha, c.h) / c.h) / n_p, c)
     # (pu, pv) are already the substeps' largest |u|, |v|: _bookkeep takes them as the step's peaks
-    return _bookkeep(lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, exhausted)
+    out = _bookkeep(cfg, lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, exhausted)
+    # a lane that entered the ball in this step keeps the start of the substep that did it, for
+    # _locate_lane to redo that one substep
+    entered = (out.status == CONVERGED) & (lane.status == RUNNING)
+    out = out._replace(s=State(*(jnp.where(entered, a, b) for a, b in zip(sa, out.s))),
+                       hit_t0=jnp.where(entered, tau_a, lane.hit_t0),
+                       hit_h=jnp.where(entered, ha, lane.hit_h))
+    if cfg.records:   # the effort of the substeps before it
+        out = out._replace(effort=jnp.where(entered, out.effort + d_effort, out.effort))
+    return out
 
 
 def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
-    """For a lane that crossed in step hit_k: redo that step from the kept state, find the first
-    substep ending inside the ball, and solve |H(theta)|^2 = eps^2 on the cubic Hermite H through
-    that substep's end points and slopes (bisection: the bracket is guaranteed)."""
+    """For a lane that crossed in step hit_k: redo, from the kept state, the step (or, where the
+    step was split, the substep) that entered the ball, with the phases the engine used, and solve
+    |H(theta)|^2 = eps^2 on the cubic Hermite H through its end points and slopes (bisection: the
+    bracket is guaranteed)."""
     hit = (lane.status == CONVERGED) & (lane.hit_k >= 0)
     k = jnp.maximum(lane.hit_k, 0)
     j = jnp.mod(k, n_p)
-    sb, _rem, effort, _pu, _pv, sa, hs, tau_a, _n, _done = _substeps(
-        tab, cfg, ref, lane.s, c, j, n_p, hit, stop_inside=True)
+    sa, tau_a = lane.s, lane.hit_t0
+    hs = jnp.where(lane.hit_h > 0, lane.hit_h, c.h)
+    ph0 = (j + tau_a / c.h) / n_p
+    sb, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
+                    c.k_u, c.k_v, hs)
 
     def f(s_, tau):
         r = _ref_at(ref, (j + tau / c.h) / n_p, c)
@@ -208,15 +247,23 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
 
     partial = th * hs / 6 * (effort_rate(zero) + 4 * effort_rate(0.5 * th) + effort_rate(th))
     s_out = State(*(jnp.where(hit, a, b) for a, b in zip(s_hit, lane.s)))
-    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, effort + partial, zero)
+    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, partial, zero)
 
+
+# 0-d leaves are shared by every lane (EngineConfig.shared): gathers and blocks leave them alone.
 
 def _take(tree, idx):
-    return jax.tree_util.tree_map(lambda a: jnp.take(a, idx, axis=-1), tree)
+    return jax.tree_util.tree_map(lambda a: a if a.ndim == 0 else jnp.take(a, idx, axis=-1), tree)
 
 
 def _block(tree, b0, size):
-    return jax.tree_util.tree_map(lambda a: jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree)
+    return jax.tree_util.tree_map(
+        lambda a: a if a.ndim == 0 else jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree)
+
+
+def _lane_axes(tree):
+    """vmap axes: 0 for per-lane leaves, None for shared (0-d) ones."""
+    return jax.tree_util.tree_map(lambda a: None if a.ndim == 0 else 0, tree)
 
 
 def _put_block(tree, blk, b0):
@@ -237,8 +284,9 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
     store = jnp.full((cfg.n_store, 5, n_loc), jnp.nan, dtype)
     ids = jnp.arange(n_loc, dtype=jnp.int32)
     n_pf = n_p.astype(dtype)
-    fast = jax.vmap(functools.partial(_fast_lane, tab, cfg), in_axes=(0, 0, None, None, None))
-    safe = jax.vmap(functools.partial(_safe_lane, tab, cfg, ref), in_axes=(0, 0, None, None, None))
+    c_axes = _lane_axes(c)
+    fast = jax.vmap(functools.partial(_fast_lane, tab, cfg), in_axes=(0, c_axes, None, None, None))
+    safe = jax.vmap(functools.partial(_safe_lane, tab, cfg, ref), in_axes=(0, c_axes, None, None, None))
 
     def store_state(k, lane, store):
         if not cfg.store_every:
@@ -282,21 +330,28 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
         # substeps (as many as the stiffest lane needs) cost S lanes each, not the whole block.
         stiff = fast_lane.stiff
         S = min(cfg.safe_block, B)
-        order = jnp.argsort(~stiff, stable=True)
 
-        def redo(i, carry):
-            acc_lane, acc_store = carry
-            idx = jax.lax.dynamic_slice_in_dim(order, i * S, S)
-            sub_lane, sub_c, sub_store = _take((lane, cb, store), idx)
-            sub_lane, sub_store = safe_steps(sub_lane, sub_c, sub_store)
-            keep = stiff[idx]        # the tail of the last sub-block may hold non-stiff lanes
-            old_lane, old_store = _take((acc_lane, acc_store), idx)
-            pick = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
-            merged = jax.tree_util.tree_map(pick, (sub_lane, sub_store), (old_lane, old_store))
-            return jax.tree_util.tree_map(lambda a, v: a.at[..., idx].set(v), (acc_lane, acc_store), merged)
+        def redo_stiff(carry):
+            order = jnp.argsort(~stiff, stable=True)
+            # where each lane sits in ``order``: merging back is then a gather, not a scatter
+            # (XLA:CPU's multi-output fusion cannot emit sibling scatters)
+            pos = jnp.argsort(order)
 
-        n_sub = (jnp.sum(stiff.astype(jnp.int32)) + S - 1) // S
-        lane, store = jax.lax.fori_loop(0, n_sub, redo, (fast_lane, fast_store))
+            def redo(i, carry):
+                acc_lane, acc_store = carry
+                idx = jax.lax.dynamic_slice_in_dim(order, i * S, S)
+                sub_lane, sub_c, sub_store = _take((lane, cb, store), idx)
+                sub_lane, sub_store = safe_steps(sub_lane, sub_c, sub_store)
+                mine = stiff & (pos // S == i)
+                back = jnp.mod(pos, S)
+                return jax.tree_util.tree_map(lambda a, v: jnp.where(mine, jnp.take(v, back, axis=-1), a),
+                                              (acc_lane, acc_store), (sub_lane, sub_store))
+
+            n_sub = (jnp.sum(stiff.astype(jnp.int32)) + S - 1) // S
+            return jax.lax.fori_loop(0, n_sub, redo, carry)
+
+        # most chunks have no stiff lane: they skip the sorting too
+        lane, store = jax.lax.cond(jnp.any(stiff), redo_stiff, lambda carry: carry, (fast_lane, fast_store))
         return lane, record_period(k0 + length, lane, periods), store
 
     def active_mask(lane, c, k):
@@ -335,7 +390,7 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
     k_end, lane, c, ids, periods, store = jax.lax.while_loop(
         cond, body, (jnp.zeros((), jnp.int32), lane, c, ids, periods, store))
     s_hit, tau_hit, effort_part = jax.vmap(
-        functools.partial(_locate_lane, tab, cfg, ref), in_axes=(0, 0, None))(lane, c, n_pf)
+        functools.partial(_locate_lane, tab, cfg, ref), in_axes=(0, c_axes, None))(lane, c, n_pf)
     return dict(
         state=jnp.stack(list(s_hit)), status=lane.status, hit_k=lane.hit_k, tau_hit=tau_hit,
         effort=lane.effort + effort_part, n2max=lane.n2max, peak_u=lane.peak_u,
@@ -345,15 +400,24 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
 
 @functools.lru_cache(maxsize=64)
 def _compiled(cfg: EngineConfig, n_dev: int):
+    mof = multi_output_fusion()
+    cfg = dataclasses.replace(cfg, barriers=not mof)
     devices = np.array(jax.devices()[:n_dev])
     mesh = Mesh(devices, ("lanes",))
     lanes = P("lanes")
     out_specs = dict(state=P(None, "lanes"), status=lanes, hit_k=lanes, tau_hit=lanes, effort=lanes,
                      n2max=lanes, peak_u=lanes, peak_v=lanes, periods=P(None, "lanes"),
                      store=P(None, None, "lanes"), ids=lanes)
+    one = P()
+    c_specs = Const(*(one if cfg.shared and f in SHARED else lanes for f in Const._fields))
     fn = jax.shard_map(functools.partial(_device_run, cfg), mesh=mesh,
-                       in_specs=(lanes, lanes, P(), P(), P()), out_specs=out_specs, check_vma=False)
-    return jax.jit(fn)
+                       in_specs=(lanes, c_specs, one, one, one), out_specs=out_specs, check_vma=False)
+    return jax.jit(fn, compiler_options={MOF_KEY: True} if mof else None)
+
+
+def fusion_mode() -> str:
+    """How the engine is compiled here: "multi-output" (XLA's multi-output fusion) or "barriers"."""
+    return "multi-output" if multi_output_fusion() else "barriers"
 
 
 def block_size(n: int, n_dev: int, block: int) -> int:
@@ -371,12 +435,14 @@ class Prepared(NamedTuple):
 def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
             n_dev: int | None = None) -> Prepared:
     """Lay out flat lanes for the engine. x0: (N, 5); prm: dict of (N,) float64 arrays k_u, k_v,
-    M, T, eps. Lanes are padded per device to whole blocks; padding lanes are never active."""
+    M, T, eps. Lanes are padded per device to whole blocks; padding lanes are never active.
+    Where every lane has the same parameters they are passed as scalars (EngineConfig.shared)."""
     dtype = jnp.dtype(cfg.dtype)
     n = x0.shape[0]
+    shared = cfg.shared and all(np.all(prm[k] == prm[k][0]) for k in ("k_u", "k_v", "M", "T", "eps"))
     n_dev = max(1, min(n_dev or len(jax.devices()), n))
     B = block_size(n, n_dev, cfg.block)
-    cfg = dataclasses.replace(cfg, block=B)
+    cfg = dataclasses.replace(cfg, block=B, shared=bool(shared))
     per_dev = -(-(-(-n // n_dev)) // B) * B
     pad = per_dev * n_dev - n
     x0p = np.concatenate([x0, np.repeat(x0[:1], pad, axis=0)]) if pad else x0
@@ -388,18 +454,21 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
     n2_0 = (x0p ** 2).sum(axis=1)
     rtol = cfg.v_rtol
     inside0 = n2_0 < prm["eps"] ** 2
-    status0 = np.where(inside0, CONVERGED, RUNNING).astype(np.int8)
+    # padding lanes start "converged" (with no step to locate), so they are never active
+    status0 = np.where(inside0 | (np.arange(len(h)) >= n), CONVERGED, RUNNING).astype(np.int8)
     as_ = functools.partial(jnp.asarray, dtype=dtype)
     zeros = np.zeros(len(h))
     lane = Lane(
         s=State(*(as_(x0p[:, i]) for i in range(5))),
-        status=jnp.asarray(status0), hit_k=jnp.asarray(np.where(inside0, -2, -1).astype(np.int32)),
+        status=jnp.asarray(status0), hit_k=jnp.asarray(np.where(status0 == CONVERGED, -2, -1).astype(np.int32)),
         n2max=as_(n2_0), peak_u=as_(zeros), peak_v=as_(zeros), effort=as_(zeros),
-        stiff=jnp.zeros(len(h), bool),
+        stiff=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros),
     )
     const = Const(k_u=as_(prm["k_u"]), k_v=as_(prm["k_v"]), M=as_(prm["M"]), T=as_(prm["T"]),
                   eps2=as_(prm["eps"] ** 2), h=as_(h), nsteps=jnp.asarray(nsteps.astype(np.int32)),
                   vmax=as_(0.5 * n2_0 * (1 + rtol) + 1e-300))
+    if shared:
+        const = const._replace(**{f: getattr(const, f)[0] for f in SHARED})
     args = (lane, const, jnp.asarray(n_p, jnp.int32), jnp.asarray(int(nsteps.max()), jnp.int32),
             as_(1.0))
 
@@ -412,6 +481,9 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
             back = np.empty_like(v)
             back[..., ids] = v
             res[k] = back[..., :n]
+        if not cfg.records:
+            for k in ("n2max", "peak_u", "peak_v", "effort"):
+                res[k] = np.full(n, np.nan)
         res["h"] = h[:n]
         res["nsteps"] = nsteps[:n]
         return res

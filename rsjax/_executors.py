@@ -68,7 +68,8 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
         x = np.concatenate([x, np.zeros((pad, 5))])
         prm = [np.concatenate([p, np.repeat(p[-1:], pad)]) for p in prm]
     sol = simulate(x, Params(*prm, eps=plan.eps), tf=plan.tf, dt=plan.dt,
-                   options=Options(dtype=plan.dtype, steps_per_period=plan.steps_per_period))
+                   options=Options(dtype=plan.dtype, steps_per_period=plan.steps_per_period,
+                                   share_params=False))
     m = len(t)
     return {"hitting_time": sol.hitting_time[:m], "status": sol.status[:m].astype(np.int8),
             "peak_control": sol.peak_control[:m], "effort": sol.effort[:m]}

@@ -140,7 +140,8 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
     if not isinstance(samples, (int, np.integer)) or samples < 1:
         raise ValueError(f"samples: must be a positive integer, got {samples!r}")
     p = (params or make_params())._replace(eps=eps)
-    options = options or Options()
+    # settling needs hitting times and statuses only: skip the per-step records unless asked
+    options = options or Options(records=False)
     x0 = sample_ics(int(samples), r, seed, kind)
     sol = simulate(x0, p, tf=tf, dt=dt, options=options)
     ht = sol.hitting_time

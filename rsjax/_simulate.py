@@ -39,6 +39,12 @@ class Options:
         larger ones pay less per-step overhead).
     steps_per_period: force the shared number of steps per period (default: from dt and max T).
     devices: how many local devices to shard the batch over (default: all).
+    records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
+        False only what the hitting times need is computed (about 1.4x faster); those four come
+        back NaN, never as numbers.
+    share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
+        engine as scalars (default; fewer loads per step). False keeps one compiled path for every
+        batch, so results do not depend on how a batch is split (rsjax sweep uses this).
     """
 
     method: str = "rk4"
@@ -50,6 +56,8 @@ class Options:
     block: int = 512
     steps_per_period: int | None = None
     devices: int | None = None
+    records: bool = True
+    share_params: bool = True
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -69,6 +77,9 @@ class Options:
             raise ValueError(f"steps_per_period: must be an even integer >= 2, got {self.steps_per_period!r}")
         if self.devices is not None and (not isinstance(self.devices, int) or self.devices < 1):
             raise ValueError(f"devices: must be a positive integer, got {self.devices!r}")
+        for name in ("records", "share_params"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
 
 
 def validate_initial_state(x0) -> np.ndarray:
@@ -137,10 +148,12 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, 
     cfg = _engine.EngineConfig(method=options.method, reference=ref, n_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,
-                               dtype=options.dtype, stiff_limit=float(options.stiff_limit))
+                               dtype=options.dtype, stiff_limit=float(options.stiff_limit),
+                               records=options.records, shared=options.share_params)
     raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
     config = dict(tf=tf, dt=dt, steps_per_period=n_p, reference=ref.name, product=product,
                   method=options.method, dtype=options.dtype, record_periods=options.record_periods,
                   store_every=store_every, stiff_limit=options.stiff_limit, chunk=options.chunk,
-                  block=options.block, devices=options.devices)
+                  block=options.block, devices=options.devices, records=options.records,
+                  share_params=options.share_params)
     return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
