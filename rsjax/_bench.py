@@ -45,6 +45,9 @@ def machine() -> dict:
         import jax
 
         info["jax"] = jax.__version__
+        from ._engine import fusion_mode
+
+        info["xla_fusion"] = fusion_mode()   # "multi-output", or "barriers" where the option is missing
     except ImportError:
         pass
     return info
@@ -52,7 +55,7 @@ def machine() -> dict:
 
 # ---- workers: each runs in a fresh subprocess --------------------------------------------------
 
-def _rsjax(case, dtype):
+def _rsjax(case, dtype, records=False, stiff_check=True):
     import rsjax
     from rsjax import _engine
     from rsjax._params import steps_per_period
@@ -62,7 +65,9 @@ def _rsjax(case, dtype):
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     prm = {k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")}
     n_p = steps_per_period(case["T"], case["dt"])
-    cfg = _engine.EngineConfig(reference=REF, dtype=dtype)
+    # records=False: hitting times (and status, final state) only, what the standard case and the
+    # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
+    cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check)
     t0 = time.perf_counter()
     prep = _engine.prepare(cfg, x0, prm, n_p, case["tf"])
     compiled = prep.fn.lower(*prep.args).compile()
@@ -80,6 +85,7 @@ def _rsjax(case, dtype):
     before = _engine._compiled.cache_info().misses
     rsjax.simulate(x0[:8], rsjax.params(k_u=3.5, T=5.0), tf=9.0, dt=case["dt"])
     return dict(seconds=min(times), compile_s=compile_s, hits=hit, devices=n_dev,
+                xla_fusion=_engine.fusion_mode(),
                 recompiled_on_new_values=_engine._compiled.cache_info().misses > before)
 
 
@@ -234,6 +240,8 @@ WORKERS = {
     "early-exit-90-10": lambda c, a: _early_exit(c, a),
     "rsjax-float64": lambda c, a: _rsjax(c, "float64"),
     "rsjax-float32": lambda c, a: _rsjax(c, "float32"),
+    "rsjax-float64-all-records": lambda c, a: _rsjax(c, "float64", records=True),
+    "rsjax-float64-no-stiffness-check": lambda c, a: _rsjax(c, "float64", stiff_check=False),
     "diffrax-tsit5-fixed": lambda c, a: _diffrax(c, adaptive=False),
     "diffrax-tsit5-adaptive": lambda c, a: _diffrax(c, adaptive=True),
     "scipy-rk45": lambda c, a: _scipy(c),
@@ -263,7 +271,8 @@ def _spawn(name, case, extra=None, timeout=3600):
 def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None, progress=None) -> dict:
     """Run the benchmark; returns {"case", "machine", "results"}."""
     case = standard_case(quick)
-    plan = [("rsjax-float64", case), ("rsjax-float32", case)]
+    plan = [("rsjax-float64", case), ("rsjax-float32", case), ("rsjax-float64-all-records", case),
+            ("rsjax-float64-no-stiffness-check", case)]
     if yardstick:
         plan.append(("c-yardstick", case))
     if peers:
@@ -290,7 +299,8 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         work = c["n"] * round(c["tf"] / c["dt"])
         row.update(traj_steps_per_s=work / r["seconds"], seconds=r["seconds"], compile_s=r["compile_s"],
                    peak_rss_mb=r["peak_rss_mb"])
-        for key in ("devices", "recompiled_on_new_values", "cost_ratio", "max_hit_fast", "min_hit_slow"):
+        for key in ("devices", "xla_fusion", "recompiled_on_new_values", "cost_ratio", "max_hit_fast",
+                    "min_hit_slow"):
             if key in r:
                 row[key] = r[key]
         hits = np.array([np.nan if h is None else h for h in r["hits"]])
@@ -305,6 +315,11 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         elif name == "c-yardstick":
             row["note"] = ("its own initial conditions (same distribution), the first one the paper's: "
                            f"hit time {hits[0]:.4f} s, quantised to the step")
+        if name == "rsjax-float64-all-records":
+            row["note"] = "also tracks max |x^|, peak |u|, |v| and the control effort on every step"
+        elif name == "rsjax-float64-no-stiffness-check":
+            row["note"] = ("without the per-step stiffness bound: its ratio to rsjax-float64 is what "
+                           "the stiffness-safe integration costs")
         elif name.startswith("early-exit"):
             row["note"] = ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
                            "traj_steps_per_s counts N * 400 s / dt as work")

@@ -95,11 +95,18 @@ def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
     new = mark(new)
     stiff = lane.stiff
     if cfg.stiff_check:
-        lam = stiffness(lane.s, refs[0], c.k_u, c.k_v, ctrls[0][1])
-        stiff = stiff | (active & (lam * c.h > cfg.stiff_limit))
+        # evaluated in float32 (twice the SIMD width): the bound is compared with a limit that keeps
+        # a 2.78x margin to RK4's stability edge, so 1e-7 relative rounding is immaterial, and an
+        # overflow to inf only sends the lane to the substep path
+        lam = stiffness(_f32(lane.s), _f32(refs[0]), *_f32((c.k_u, c.k_v, ctrls[0][1])))
+        stiff = stiff | (active & (lam * _f32(c.h) > cfg.stiff_limit))
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
     return _bookkeep(cfg, lane._replace(stiff=stiff), c, active, new, ctrls, d_effort, refs[-1], k,
                      mark=mark)
+
+
+def _f32(tree):
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), tree)
 
 
 def _identity(tree):
@@ -168,7 +175,9 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
         u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
         lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
         hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(lam, 1e-30))
-        refs = [ref_at(ph0 + cq * hs / (c.h * n_p)) for cq in tab.c]
+        # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
+        # reference, sines and all, once more)
+        refs = [r0 if cq == 0.0 else ref_at(ph0 + cq * hs / (c.h * n_p)) for cq in tab.c]
         new, ctrls = rk_step(tab, s_, refs, c.k_u, c.k_v, hs)
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
         inside = norm2(new) < c.eps2

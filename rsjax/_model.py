@@ -66,11 +66,11 @@ def stiffness(s: State, ref, k_u, k_v, v):
     """
     x, y, z1, z2, z3 = s
     vr = ref.v_r
-    x2, y2 = x * x, y * y
-    q = 1.0 + x2 + y2
+    x2 = x * x
+    q = 1.0 + x2 + y * y
     r = q + x2
-    ax = jnp.abs(x)
-    row_u = jnp.abs(k_u + vr * z2) + jnp.abs(vr) * (jnp.abs(z3 + x * q) + r + jnp.abs(x * y))
-    row_v = k_v * (jnp.abs(z1 + 2.0 * x * z2 + y * z3) + jnp.abs(1.0 + x * z3 + x2 * q) + ax * r
-                   + x2 * jnp.abs(y))
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    # z1 + 2 x z2 + y z3 written as the bracket plus x z2: the step has the bracket already
+    row_u = jnp.abs(k_u + vr * z2) + jnp.abs(vr) * (jnp.abs(z3 + x * q) + r + ax * ay)
+    row_v = k_v * (jnp.abs(bracket(s) + x * z2) + jnp.abs(1.0 + x * (z3 + x * q)) + ax * (r + ax * ay))
     return jnp.maximum(jnp.maximum(row_u, row_v), jnp.abs(v))
