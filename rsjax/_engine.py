@@ -313,14 +313,23 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
         return jax.lax.cond((jnp.mod(k_end, n_p) == 0) & (i >= 0) & (i < cfg.n_periods),
                             lambda p: p.at[i].set(jnp.sqrt(norm2(lane.s))), lambda p: p, periods)
 
-    def chunk(k0, length, lane, cb, periods, store):
+    stage_c = tab.c + (1.0,)   # the stages' reference values, then the step end's (for V)
+
+    def shape_table(k0):
+        """The reference shape at every stage of the chunk's steps, as one (chunk, stages * 4)
+        array: evaluated once per chunk for all blocks, as one vectorised operation, instead of as a
+        dozen scalar operations (each an XLA:CPU kernel launch) on every step of every block."""
+        jf = jnp.mod(k0 + jnp.arange(cfg.chunk, dtype=jnp.int32), n_p).astype(dtype)
+        cols = [jnp.broadcast_to(v, jf.shape)
+                for cq in stage_c for v in ref.shape(jnp.mod((jf + cq) / n_pf, 1.0))]
+        return jnp.stack(cols, axis=1)
+
+    def chunk(k0, length, lane, cb, periods, store, table):
         def fast_body(i, carry):
             lane, store = carry
             k = k0 + i
-            jf = jnp.mod(k, n_p).astype(dtype)
-            # the stages' reference values, then the step end's (for V; it is the last stage's for
-            # RK4, and CSE merges the two)
-            shapes = [ref.shape(jnp.mod((jf + cq) / n_pf, 1.0)) for cq in tab.c + (1.0,)]
+            row = jax.lax.dynamic_index_in_dim(table, i, axis=0, keepdims=False)
+            shapes = [tuple(row[4 * q + m] for m in range(4)) for q in range(len(stage_c))]
             lane = fast(lane, cb, shapes, k, one)
             return lane, store_state(k, lane, store)
 
@@ -385,12 +394,13 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
             prefix_full, lambda a: a, compact, (lane, c, ids, periods, store))
 
         length = jnp.minimum(cfg.chunk, n_p - jnp.mod(k0, n_p))
+        table = shape_table(k0)
 
         def block_body(b, carry):
             lane, periods, store = carry
             b0 = b * B
             lb, cb, pb, sb = _block((lane, c, periods, store), b0, B)
-            lb, pb, sb = chunk(k0, length, lb, cb, pb, sb)
+            lb, pb, sb = chunk(k0, length, lb, cb, pb, sb, table)
             return _put_block((lane, periods, store), (lb, pb, sb), b0)
 
         lane, periods, store = jax.lax.fori_loop(0, n_blocks, block_body, (lane, periods, store))
