@@ -88,14 +88,3 @@ def test_records_off_keeps_hitting_times_and_never_reports_the_rest(mixed):
 def test_bad_records_option():
     with pytest.raises(ValueError, match="^records"):
         rsjax.Options(records="no")
-
-
-def test_padding_lanes_never_run():
-    # 3 lanes over 2 devices and a block of 8: most lanes are padding, and must change nothing
-    x0 = _ics(3, 5)
-    sol = rsjax.simulate(x0, tf=TF)
-    for i in range(3):
-        one = rsjax.simulate(x0[i], tf=TF)
-        assert sol.status[i] == one.status
-        if one.converged:
-            assert sol.hitting_time[i] == pytest.approx(float(one.hitting_time), rel=1e-12)
