@@ -2,13 +2,15 @@
 early-exited and sharded over devices.
 
 Every trajectory ("lane") has its own step h = T / n_p, where n_p, the number of steps per period,
-is shared by the whole batch. The reference shape is then evaluated once per step for all lanes and
-scaled per lane by M and T. Each device (shard_map) runs its own loop over its lanes, kept sorted
-with the active ones first and stepped in blocks, so finished trajectories cost nothing. Steps run
-in chunks. A chunk first runs the plain fixed step while bounding every active lane's stiffness; if
-any lane's bound times h passed the stability limit, that lane's chunk is discarded and rerun (with
-the other stiff lanes of its block) with steps split into substeps bounded by its local gain. Results are accumulated on the fly, so
-memory does not grow with the number of steps.
+is shared by the whole batch. The reference shape is then evaluated once per step for all lanes (as
+one table per chunk of steps) and scaled per lane by M and T. Each device (shard_map) runs its own
+loop over its lanes, kept sorted with the active ones first and stepped in blocks, so finished
+trajectories cost nothing. Steps run in chunks. A chunk first runs the plain fixed step while
+bounding every active lane's stiffness; if any lane's bound times h passed the stability limit, that
+lane's chunk is discarded and rerun (with the other stiff lanes of its block) with steps split into
+substeps bounded by its local gain. Results are accumulated on the fly, so memory does not grow with
+the number of steps. The program is compiled with XLA:CPU's multi-output fusion where rsjax._runtime
+can ask for it, so each step's outputs are computed once; it therefore holds no scatter.
 """
 
 from __future__ import annotations
@@ -130,8 +132,9 @@ def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, re
     event = mark(jnp.where(failed, 2.0, jnp.where(crossed, 1.0, 0.0)).astype(n2.dtype))
     failed, crossed = event == 2.0, event == 1.0
     commit = active & (event == 0.0)
-    # A lane that crosses keeps the state from before the crossing step; the crossing is located
-    # inside that step afterwards (_locate_lane), once per lane, instead of on every step.
+    # A lane that crosses keeps the state from before the crossing step (the substep path then
+    # moves it to the start of the crossing substep); the crossing is located inside it afterwards
+    # (_locate_lane), once per lane, instead of on every step.
     s = State(*(jnp.where(commit, a, b) for a, b in zip(new, lane.s)))
     out = lane._replace(
         s=s,
