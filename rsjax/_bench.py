@@ -157,32 +157,43 @@ def _numba(case):
     k_u, k_v, M, T, eps = (case[k] for k in ("k_u", "k_v", "M", "T", "eps"))
     dt, nsteps = case["dt"], int(round(case["tf"] / case["dt"]))
 
+    @numba.njit(inline="always")
+    def rhs(t, s0, s1, s2, s3, s4):
+        w = 4 * np.pi / T
+        ph = t % T
+        sn, a = M * np.sin(w * ph), (1 - np.cos(w * ph)) * M / w
+        if ph < T / 2:
+            ur, vr, xr, yr = sn, 0.0, a, 0.0
+        else:
+            ur, vr, xr, yr = 0.0, sn, 0.0, a
+        P = s2 + s0 * s3 + s1 * s4
+        u = ur - vr * P - k_u * (s0 - xr)
+        v = vr - k_v * (s1 - yr + s0 * P)
+        return u, v, s0 * v, s0 * s0 * v, s0 * s1 * v
+
     @numba.njit(parallel=True, fastmath=False)
     def run(X, hit):
-        w = 4 * np.pi / T
         for i in numba.prange(X.shape[0]):
-            s = X[i].copy()
+            s0, s1, s2, s3, s4 = X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4]
             for k in range(nsteps):
                 t = k * dt
-                if s @ s < eps * eps:
+                if s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3 + s4 * s4 < eps * eps:
                     hit[i] = t
                     break
-                ks = np.zeros((4, 5))
-                for q in range(4):
-                    c = (0.0, 0.5, 0.5, 1.0)[q]
-                    st = s + (c * dt * ks[q - 1] if q else 0.0)
-                    ph = (t + c * dt) % T
-                    sn, a = M * np.sin(w * ph), (1 - np.cos(w * ph)) * M / w
-                    if ph < T / 2:
-                        ur, vr, xr, yr = sn, 0.0, a, 0.0
-                    else:
-                        ur, vr, xr, yr = 0.0, sn, 0.0, a
-                    x, y = st[0], st[1]
-                    P = st[2] + x * st[3] + y * st[4]
-                    u = ur - vr * P - k_u * (x - xr)
-                    v = vr - k_v * (y - yr + x * P)
-                    ks[q, 0], ks[q, 1], ks[q, 2], ks[q, 3], ks[q, 4] = u, v, x * v, x * x * v, x * y * v
-                s = s + dt / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+                a0, a1, a2, a3, a4 = rhs(t, s0, s1, s2, s3, s4)
+                h2 = 0.5 * dt
+                b0, b1, b2, b3, b4 = rhs(t + h2, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2,
+                                         s3 + h2 * a3, s4 + h2 * a4)
+                c0, c1, c2, c3, c4 = rhs(t + h2, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2,
+                                         s3 + h2 * b3, s4 + h2 * b4)
+                d0, d1, d2, d3, d4 = rhs(t + dt, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2,
+                                         s3 + dt * c3, s4 + dt * c4)
+                w6 = dt / 6
+                s0 += w6 * (a0 + 2 * b0 + 2 * c0 + d0)
+                s1 += w6 * (a1 + 2 * b1 + 2 * c1 + d1)
+                s2 += w6 * (a2 + 2 * b2 + 2 * c2 + d2)
+                s3 += w6 * (a3 + 2 * b3 + 2 * c3 + d3)
+                s4 += w6 * (a4 + 2 * b4 + 2 * c4 + d4)
 
     X = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     hit = np.full(case["n"], np.nan)
