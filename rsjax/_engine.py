@@ -89,9 +89,14 @@ class Const(NamedTuple):
     vmax: object     # largest V accepted before the lane is declared diverging
 
 
+def _active(lane: Lane, c: Const, k):
+    """Lanes still running and short of their horizon at step k."""
+    return (lane.status == RUNNING) & (k < c.nsteps)
+
+
 def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
     refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
-    active = (lane.status == RUNNING) & (k < c.nsteps)
+    active = _active(lane, c, k)
     mark = functools.partial(_barrier, one) if cfg.barriers else _identity
     new, ctrls = rk_step(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
@@ -198,7 +203,7 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
 
 
 def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
-    active = (lane.status == RUNNING) & (k < c.nsteps)
+    active = _active(lane, c, k)
     new, rem, d_effort, pu, pv, sa, ha, tau_a, _n, _done = _substeps(
         tab, cfg, ref, lane.s, c, j, n_p, active)
     inside = active & (norm2(new) < c.eps2)
@@ -365,6 +370,7 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
             # where each lane sits in ``order``: merging back is then a gather, not a scatter
             # (XLA:CPU's multi-output fusion cannot emit sibling scatters)
             pos = jnp.argsort(order)
+            back = jnp.mod(pos, S)      # and where in its sub-block
 
             def redo(i, carry):
                 acc_lane, acc_store = carry
@@ -372,7 +378,6 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
                 sub_lane, sub_c, sub_store = _take((lane, cb, store), idx)
                 sub_lane, sub_store = safe_steps(sub_lane, sub_c, sub_store)
                 mine = stiff & (pos // S == i)
-                back = jnp.mod(pos, S)
                 return jax.tree_util.tree_map(lambda a, v: jnp.where(mine, jnp.take(v, back, axis=-1), a),
                                               (acc_lane, acc_store), (sub_lane, sub_store))
 
@@ -383,16 +388,13 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
         lane, store = jax.lax.cond(jnp.any(stiff), redo_stiff, lambda carry: carry, (fast_lane, fast_store))
         return lane, record_period(k0 + length, lane, periods), store
 
-    def active_mask(lane, c, k):
-        return (lane.status == RUNNING) & (k < c.nsteps)
-
     def cond(carry):
         k, lane, c, *_ = carry
-        return (k < max_steps) & jnp.any(active_mask(lane, c, k))
+        return (k < max_steps) & jnp.any(_active(lane, c, k))
 
     def body(carry):
         k0, lane, c, ids, periods, store = carry
-        act = active_mask(lane, c, k0)
+        act = _active(lane, c, k0)
         n_act = jnp.sum(act.astype(jnp.int32))
         n_blocks = (n_act + B - 1) // B
         # compact when the active lanes no longer fill the leading blocks
