@@ -175,7 +175,9 @@ class Solution:
         data.update({k: (dims, v) for k, v in self.params.items()})
         ds = xr.Dataset(data, coords={"state": ["x", "y", "z1", "z2", "z3"],
                                       "period": np.arange(1, self.period_norms.shape[-1] + 1)})
-        ds.attrs.update({k: (str(v) if v is None else v) for k, v in self.config.items()})
+        # netCDF attributes hold numbers and strings only: None and booleans are written as text
+        ds.attrs.update({k: (str(v) if v is None or isinstance(v, bool) else v)
+                         for k, v in self.config.items()})
         ds.attrs["status_codes"] = "1 converged, 2 failed, 3 not_converged"
         return ds
 

@@ -450,3 +450,17 @@ def test_k_u_20_and_MT_40_from_radius_10_match_lsoda():
         t_ref, _ = R.scipy_hitting_time(X[i], p, tf=600.0, method="LSODA", rtol=1e-10, atol=1e-12)
         assert t_ref is not None and sol.status_names[i] == "converged"
         assert abs(sol.hitting_time[i] - t_ref) < 0.02, (i, sol.hitting_time[i], t_ref)
+
+
+# ---- export ------------------------------------------------------------------------------------------
+
+def test_to_xarray_writes_netcdf(tmp_path, paper_sol):
+    import xarray as xr
+
+    path = tmp_path / "paper.nc"
+    paper_sol.to_xarray().to_netcdf(path)
+    back = xr.open_dataset(path)
+    assert float(back["hitting_time"]) == float(paper_sol.hitting_time)
+    assert back.attrs["product"] == "False" and back.attrs["devices"] == "None"
+    assert back.attrs["steps_per_period"] == paper_sol.config["steps_per_period"]
+    back.close()
