@@ -261,6 +261,15 @@ WORKERS = {
 }
 
 
+NOTES = {
+    "rsjax-float64-all-records": "also tracks max |x^|, peak |u|, |v| and the control effort on every step",
+    "rsjax-float64-no-stiffness-check": ("without the per-step stiffness bound: its ratio to rsjax-float64 "
+                                         "is what the stiffness-safe integration costs"),
+    "early-exit-90-10": ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
+                         "traj_steps_per_s counts N * 400 s / dt as work"),
+}
+
+
 def _worker_main(name: str, case_json: str, extra: str | None):
     case = json.loads(case_json)
     res = WORKERS[name](case, extra)
@@ -326,14 +335,8 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         elif name == "c-yardstick":
             row["note"] = ("its own initial conditions (same distribution), the first one the paper's: "
                            f"hit time {hits[0]:.4f} s, quantised to the step")
-        if name == "rsjax-float64-all-records":
-            row["note"] = "also tracks max |x^|, peak |u|, |v| and the control effort on every step"
-        elif name == "rsjax-float64-no-stiffness-check":
-            row["note"] = ("without the per-step stiffness bound: its ratio to rsjax-float64 is what "
-                           "the stiffness-safe integration costs")
-        elif name.startswith("early-exit"):
-            row["note"] = ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
-                           "traj_steps_per_s counts N * 400 s / dt as work")
+        if name in NOTES:
+            row["note"] = NOTES[name]
         results.append(row)
     base = next((r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None)
     for r in results:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 
 
@@ -72,14 +73,11 @@ def _proto_field(num: int, payload: bytes) -> bytes:
 _MOF_BYTES = _proto_field(3, _proto_field(3, _proto_field(
     500, _proto_field(1, b"xla_cpu_use_multi_output_fusion") + _proto_field(2, b""))))
 
-_mof_state: dict = {}
 
-
+@functools.cache
 def multi_output_fusion() -> bool:
     """Install (once) the hook that gives compilations marked with MOF_KEY XLA:CPU's multi-output
     fusion. Returns whether it is available."""
-    if "ok" in _mof_state:
-        return _mof_state["ok"]
     ok = False
     try:
         from jax._src import compiler
@@ -104,5 +102,4 @@ def multi_output_fusion() -> bool:
             ok = True
     except Exception:  # noqa: BLE001 - any mismatch with JAX's internals means: no fusion option
         ok = False
-    _mof_state["ok"] = ok
     return ok

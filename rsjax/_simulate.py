@@ -40,8 +40,8 @@ class Options:
     steps_per_period: force the shared number of steps per period (default: from dt and max T).
     devices: how many local devices to shard the batch over (default: all).
     records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
-        False only what the hitting times need is computed (about 1.4x faster); those four come
-        back NaN, never as numbers.
+        False only what the hitting times need is computed (1.3x faster in `rsjax bench`:
+        rsjax-float64 against rsjax-float64-all-records); those four come back NaN, never numbers.
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -151,9 +151,6 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, 
                                dtype=options.dtype, stiff_limit=float(options.stiff_limit),
                                records=options.records, shared=options.share_params)
     raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
-    config = dict(tf=tf, dt=dt, steps_per_period=n_p, reference=ref.name, product=product,
-                  method=options.method, dtype=options.dtype, record_periods=options.record_periods,
-                  store_every=store_every, stiff_limit=options.stiff_limit, chunk=options.chunk,
-                  block=options.block, devices=options.devices, records=options.records,
-                  share_params=options.share_params)
+    config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p,
+                  reference=ref.name, product=product)
     return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
