@@ -24,11 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
+from ._events import cubic_min, slope2, slope2_uv
 from ._laws import tracking_law
 from ._model import State, lyapunov, norm2, stiffness, vector_field
 from ._reference import Reference, scale
 from ._runtime import MOF_KEY, multi_output_fusion
-from ._steppers import TABLEAUX, effort_increment, hermite, rk_step
+from ._steppers import TABLEAUX, effort_increment, hermite, rk_stages, rk_step
 
 RUNNING, CONVERGED, FAILED, NOT_CONVERGED = 0, 1, 2, 3
 
@@ -57,6 +58,8 @@ class EngineConfig:
                                  # scalars (prepare decides; False: always per-lane arrays)
     stiff_check: bool = True     # bound the stiffness on every step (False only to measure what
                                  # the check costs: rsjax bench)
+    dip_check: bool = True       # look for entries between the grid points (False only to
+                                 # measure what the check costs: rsjax bench)
     barriers: bool = True        # materialise stage values through conditionals (set by _compiled:
                                  # off where XLA's multi-output fusion does that job)
 
@@ -69,9 +72,12 @@ class Lane(NamedTuple):
     peak_u: object
     peak_v: object
     effort: object
-    stiff: object    # bool: this chunk saw a stiff step
+    careful: object  # bool: this chunk saw a stiff step, or a step within reach of the ball
     hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
     hit_h: object    # that substep's size (0: the whole step, h)
+    prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
+    g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
+    d_prev: object
 
 
 # the Const fields that are scalars when every lane has the same parameters
@@ -98,18 +104,60 @@ def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
     refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
     active = _active(lane, c, k)
     mark = functools.partial(_barrier, one) if cfg.barriers else _identity
-    new, ctrls = rk_step(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
+    new, ctrls, ks = rk_stages(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
-    stiff = lane.stiff
+    careful = lane.careful
+    g0, d0 = lane.g_prev, lane.d_prev
+    if cfg.dip_check:
+        # The fast path sees entries at the grid points only. Each step tests the step before it,
+        # whose end slope is this step's first stage (exact, at no cost; the chunk's last step is
+        # tested after the chunk, _last_step_careful): one that could hide a dip marks the lane
+        # careful, and the careful path reruns the chunk with the in-step test. (In the lane's
+        # dtype: casting these to float32 splits XLA's fusions and costs more than it saves.)
+        g0, d0 = norm2(lane.s), slope2_uv(lane.s, *ctrls[0])
+        careful = careful | (active & _within_reach(lane.g_prev, lane.d_prev, g0, d0, c.h, c.eps2))
     if cfg.stiff_check:
         # evaluated in float32 (twice the SIMD width): the bound is compared with a limit that keeps
         # a 2.78x margin to RK4's stability edge, so 1e-7 relative rounding is immaterial, and an
-        # overflow to inf only sends the lane to the substep path
+        # overflow to inf only sends the lane to the careful path
         lam = stiffness(_f32(lane.s), _f32(refs[0]), *_f32((c.k_u, c.k_v, ctrls[0][1])))
-        stiff = stiff | (active & (lam * _f32(c.h) > cfg.stiff_limit))
+        careful = careful | (active & (lam * _f32(c.h) > cfg.stiff_limit))
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
-    return _bookkeep(cfg, lane._replace(stiff=stiff), c, active, new, ctrls, d_effort, refs[-1], k,
-                     mark=mark)
+    lane = lane._replace(careful=careful, g_prev=g0, d_prev=d0)
+    return _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, jnp.inf, mark=mark)
+
+
+def _last_step_careful(lane: Lane, c: Const, shape_end, k):
+    """After a chunk on the fast path: whether its last step could hide a dip (see _fast_lane)."""
+    s = lane.s
+    u, v = tracking_law(s, scale(shape_end, c.M, c.T), c.k_u, c.k_v)
+    near = _within_reach(lane.g_prev, lane.d_prev, norm2(s), slope2_uv(s, u, v), c.h, c.eps2)
+    return lane.careful | (_active(lane, c, k) & near)
+
+
+# |x^| within this relative window of eps is watched closely: the careful path measures every
+# approach that comes this close (Solution.prior_margin), and finds every dip into the ball
+WINDOW = 0.025
+
+
+def _within_reach(g0, d0, g1, d1, h, eps2):
+    """Whether the cubic Hermite of |x^|^2 through (g0, d0) and (g1, d1) on a step of size h could
+    go below (1 + WINDOW)^2 eps^2 between its ends, by a bound that needs no square root or
+    division: with weights h00 + h01 = 1 and |h10|, |h11| <= 4/27,
+    H(theta) >= min(g0, g1) - 4/27 h (|d0| + |d1|)."""
+    return jnp.minimum(g0, g1) - (4.0 / 27.0) * h * (jnp.abs(d0) + jnp.abs(d1)) < eps2 * (1.0 + WINDOW) ** 2
+
+
+def _dip(s: State, f0: State, new: State, ref_end, c: Const, h):
+    """The step's interior minimum of |x^|^2 (+inf where it has none), with exact end slopes (the
+    end's is evaluated anew, once per step, on the careful path only). The scalar cubic of
+    |x^|^2 (rsjax._events) places it; its value is |H|^2 there, H the state's cubic Hermite, the
+    interpolant _locate_lane solves on, so an entry seen here is one it finds. Returns
+    (minimum, slope of |x^|^2 at the end)."""
+    f1 = vector_field(new, *tracking_law(new, ref_end, c.k_u, c.k_v))
+    d1 = slope2(new, f1)
+    exists, _low, th = cubic_min(norm2(s), slope2(s, f0), norm2(new), d1, h)
+    return jnp.where(exists, norm2(hermite(s, f0, new, f1, h, th)), jnp.inf), d1
 
 
 def _f32(tree):
@@ -129,11 +177,13 @@ def _barrier(one, tree):
 
 
 def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, ref_end, k,
-              exhausted=False, mark=_identity):
+              low, exhausted=False, mark=_identity):
+    """Commit a step. ``low``: the lowest interior local minimum of |x^|^2 the step saw (+inf if
+    none): below eps^2 it is an entry between the grid points, above it an earlier approach."""
     n2 = norm2(new)
     # ~(V <= vmax) is also true for NaN: a non-finite state fails, it is never compared as a number.
     failed = active & (~(lyapunov(new, ref_end) <= c.vmax) | exhausted)
-    crossed = active & ~failed & (n2 < c.eps2)
+    crossed = active & ~failed & ((n2 < c.eps2) | (low < c.eps2))
     event = mark(jnp.where(failed, 2.0, jnp.where(crossed, 1.0, 0.0)).astype(n2.dtype))
     failed, crossed = event == 2.0, event == 1.0
     commit = active & (event == 0.0)
@@ -144,7 +194,8 @@ def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, re
     out = lane._replace(
         s=s,
         status=jnp.where(failed, FAILED, jnp.where(crossed, CONVERGED, lane.status)).astype(jnp.int8),
-        hit_k=jnp.where(crossed | failed, k, lane.hit_k))
+        hit_k=jnp.where(crossed | failed, k, lane.hit_k),
+        prior=jnp.where(commit, jnp.minimum(lane.prior, low), lane.prior))
     if not cfg.records:
         return out
     u1, v1 = ctrls[0]
@@ -163,8 +214,10 @@ def _ref_at(ref: Reference, phase, c: Const):
 
 def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
     """Advance one step of size h in substeps hs = min(remaining, stiff_limit / stiffness), with the
-    reference evaluated per lane at each substep's own phase. Stop after the first substep that ends
-    inside the eps-ball (the regulator switches off there) and return where it started and its size."""
+    reference evaluated per lane at each substep's own phase. Stop after the first substep that
+    enters the eps-ball, at its end or between its ends (the regulator switches off there), and
+    return where it started and its size; the substeps' interior minima that stayed outside are
+    folded into ``low``."""
 
     def phase(rem):
         return (j + (c.h - rem) / c.h) / n_p
@@ -177,7 +230,7 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
         return (rem > 0) & (nsub < cfg.max_substeps) & ~done
 
     def body(st):
-        s_, rem, effort, pu, pv, sa, ha, tau_a, nsub, done = st
+        s_, rem, effort, pu, pv, sa, ha, tau_a, low, ent, nsub, done = st
         ph0 = phase(rem)
         r0 = ref_at(ph0)
         u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
@@ -186,32 +239,38 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
         # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
         # reference, sines and all, once more)
         refs = [r0 if cq == 0.0 else ref_at(ph0 + cq * hs / (c.h * n_p)) for cq in tab.c]
-        new, ctrls = rk_step(tab, s_, refs, c.k_u, c.k_v, hs)
+        new, ctrls, ks = rk_stages(tab, s_, refs, c.k_u, c.k_v, hs)
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
-        inside = norm2(new) < c.eps2
+        r_end = refs[tab.c.index(1.0)] if 1.0 in tab.c else ref_at(ph0 + hs / (c.h * n_p))
+        dip, _d1 = _dip(s_, ks[0], new, r_end, c, hs)
+        inside = (norm2(new) < c.eps2) | (dip < c.eps2)
         now_done = inside | ~jnp.isfinite(norm2(new))
         keep_effort = ~inside
         return (new, rem_new,
                 effort + jnp.where(keep_effort, effort_increment(tab, ctrls, hs), 0.0),
                 jnp.maximum(pu, jnp.abs(u0)), jnp.maximum(pv, jnp.abs(v0)),
-                s_, hs, c.h - rem, nsub + 1, done | now_done)
+                s_, hs, c.h - rem, jnp.where(inside, low, jnp.minimum(low, dip)), inside,
+                nsub + 1, done | now_done)
 
     zero = jnp.zeros_like(c.h)
-    init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero,
-            jnp.zeros((), jnp.int32), ~active)
+    init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero, zero + jnp.inf,
+            jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
     return jax.lax.while_loop(cond, body, init)
 
 
 def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
     active = _active(lane, c, k)
-    new, rem, d_effort, pu, pv, sa, ha, tau_a, _n, _done = _substeps(
+    new, rem, d_effort, pu, pv, sa, ha, tau_a, low, ent, _n, _done = _substeps(
         tab, cfg, ref, lane.s, c, j, n_p, active)
-    inside = active & (norm2(new) < c.eps2)
+    inside = active & ent
     exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
     # V is compared where the step stopped: its end, or the end of the substep that entered the ball
     ref_end = _ref_at(ref, (j + jnp.where(inside, tau_a + ha, c.h) / c.h) / n_p, c)
-    # (pu, pv) are already the substeps' largest |u|, |v|: _bookkeep takes them as the step's peaks
-    out = _bookkeep(cfg, lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, exhausted)
+    # (pu, pv) are already the substeps' largest |u|, |v|: _bookkeep takes them as the step's peaks;
+    # an entering substep is passed to it as a dip (-inf), the others' minima as approaches
+    low = jnp.where(inside, -jnp.inf, low)
+    out = _bookkeep(cfg, lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, low, exhausted)
+    out = out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
     # a lane that entered the ball in this step keeps the start of the substep that did it, for
     # _locate_lane to redo that one substep
     entered = (out.status == CONVERGED) & (lane.status == RUNNING)
@@ -223,11 +282,25 @@ def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
     return out
 
 
+N_SAMPLES = 32   # points of the entering step's Hermite searched for the first entry
+
+
 def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
-    """For a lane that crossed in step hit_k: redo, from the kept state, the step (or, where the
-    step was split, the substep) that entered the ball, with the phases the engine used, and solve
-    |H(theta)|^2 = eps^2 on the cubic Hermite H through its end points and slopes (bisection: the
-    bracket is guaranteed)."""
+    """For a lane that entered the ball in step hit_k: redo, from the kept state, the step (or, where
+    the step was split, the substep) that entered, with the phases the engine used, and find the
+    first root of |H(theta)|^2 = eps^2 on the cubic Hermite H through its end points and slopes.
+
+    The entry may be a dip between the step's ends, so the bracket is the first of N_SAMPLES points
+    inside the ball, or the Hermite's interior minimum where that comes first (a dip narrower than
+    the samples); bisection then refines it. Where the Hermite has no point inside the ball at all
+    (the step's test saw a dip at the rounding level), the hit is its closest approach.
+
+    Then the lowest |x^|^2 of the entering dip: the tracking law (13)-(14) is continued past the
+    entry (in substeps bounded by the stiffness, as on the substep path) until |x^| rises again.
+    The regulator does not go there (it switches off at the entry); the depth says how far below
+    eps the entry went, hence how fragile the hitting time is. Returns
+    (state at the hit, time of the hit within step hit_k, effort up to it within the step, depth).
+    """
     hit = (lane.status == CONVERGED) & (lane.hit_k >= 0)
     k = jnp.maximum(lane.hit_k, 0)
     j = jnp.mod(k, n_p)
@@ -246,15 +319,27 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
     def g(th):
         return norm2(hermite(sa, fa, sb, fb, hs, th)) - c.eps2
 
+    zero = jnp.zeros_like(c.h)
+    ths = (jnp.arange(1, N_SAMPLES + 1) / N_SAMPLES).astype(c.h.dtype)
+    gs = jax.vmap(g)(ths)
+    _, _, thm = cubic_min(norm2(sa), slope2(sa, fa), norm2(sb), slope2(sb, fb), hs)
+    gm = g(thm)
+    neg = gs < 0
+    any_s = jnp.any(neg)
+    th_s = ths[jnp.argmax(neg)]
+    use_m = (gm < 0) & (~any_s | (thm < th_s))
+    hi0 = jnp.where(use_m | ~any_s, thm, th_s)
+    lo0 = jnp.floor(hi0 * N_SAMPLES - 1e-9) / N_SAMPLES   # a sample (or 0) still outside the ball
+    found = any_s | (gm < 0)
+
     def bisect(_, lohi):
         lo, hi = lohi
         mid = 0.5 * (lo + hi)
         pos = g(mid) >= 0
         return jnp.where(pos, mid, lo), jnp.where(pos, hi, mid)
 
-    zero = jnp.zeros_like(c.h)
-    lo, hi = jax.lax.fori_loop(0, 60, bisect, (zero, zero + 1.0))
-    th = jnp.where(g(zero + 1.0) < 0, hi, zero + 1.0)
+    lo, hi = jax.lax.fori_loop(0, 60, bisect, (zero + lo0, zero + hi0))
+    th = jnp.where(found, hi, thm)
     s_hit = hermite(sa, fa, sb, fb, hs, th)
 
     def effort_rate(frac):
@@ -263,8 +348,35 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
         return u * u + v * v
 
     partial = th * hs / 6 * (effort_rate(zero) + 4 * effort_rate(0.5 * th) + effort_rate(th))
+
+    # the depth of the entering dip: its lowest point on the rest of this step, then onwards
+    low = jnp.minimum(jnp.min(jnp.where(ths >= th, gs, jnp.inf)), jnp.where(thm >= th, gm, jnp.inf))
+    low = jnp.minimum(low, g(th)) + c.eps2
+
+    def falling(cond):
+        s_, t_, low, n, going = cond
+        return going & (n < cfg.max_substeps) & (t_ < tau_a + hs + 0.5 * c.T + c.h)
+
+    def onwards(st):
+        s_, t_, low, n, going = st
+        r0 = _ref_at(ref, (j + t_ / c.h) / n_p, c)
+        _u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
+        lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
+        h2 = jnp.minimum(c.h, cfg.stiff_limit / jnp.maximum(lam, 1e-30))
+        refs = [r0 if cq == 0.0 else _ref_at(ref, (j + (t_ + cq * h2) / c.h) / n_p, c) for cq in tab.c]
+        new, _ctrls, ks = rk_stages(tab, s_, refs, c.k_u, c.k_v, h2)
+        n2 = norm2(new)
+        dip, d1 = _dip(s_, ks[0], new, _ref_at(ref, (j + (t_ + h2) / c.h) / n_p, c), c, h2)
+        low = jnp.minimum(low, jnp.minimum(dip, n2))
+        going = (d1 < 0) & jnp.isfinite(n2)
+        return new, t_ + h2, low, n + 1, going
+
+    init = (sb, tau_a + hs, low, jnp.zeros((), jnp.int32), hit & (slope2(sb, fb) < 0))
+    _s, _t, low, _n, _g = jax.lax.while_loop(falling, onwards, init)
+    started_inside = (lane.status == CONVERGED) & (lane.hit_k == -2)
+    depth = jnp.where(hit, low, jnp.where(started_inside, norm2(lane.s), jnp.nan))
     s_out = State(*(jnp.where(hit, a, b) for a, b in zip(s_hit, lane.s)))
-    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, partial, zero)
+    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, partial, zero), depth
 
 
 # 0-d leaves are shared by every lane (EngineConfig.shared): gathers and blocks leave them alone.
@@ -349,7 +461,9 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
                 return lane, store_state(k, lane, store)
             return jax.lax.fori_loop(0, length, body, (lane, store))
 
-        lane = lane._replace(stiff=jnp.zeros_like(lane.stiff))
+        # the previous chunk tested its own last step: this one starts with no step before it
+        lane = lane._replace(careful=jnp.zeros_like(lane.careful), g_prev=jnp.full_like(lane.g_prev, jnp.inf),
+                             d_prev=jnp.zeros_like(lane.d_prev))
         if cfg.dtype == "float32" and cfg.chunk % 2 == 0:
             # Two steps per loop iteration where a step is cheap enough for the loop's own cost to
             # show (float32: about 8% faster; float64 gains nothing and would only compile longer).
@@ -359,10 +473,15 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
             fast_lane, fast_store = jax.lax.fori_loop(0, length // 2, two, (lane, store))
         else:
             fast_lane, fast_store = jax.lax.fori_loop(0, length, fast_body, (lane, store))
+        last = jax.lax.dynamic_index_in_dim(table, length - 1, axis=0, keepdims=False)
+        shape_end = tuple(last[4 * (len(stage_c) - 1) + m] for m in range(4))
+        if cfg.dip_check:
+            fast_lane = fast_lane._replace(careful=jax.vmap(_last_step_careful, in_axes=(0, c_axes, None, None))(
+                fast_lane, cb, shape_end, k0 + length - 1))
         # Lanes are independent: one whose bound never passed the limit keeps its fast result. Only
         # the stiff ones rerun from the chunk start, gathered into sub-blocks of S lanes, so the
         # substeps (as many as the stiffest lane needs) cost S lanes each, not the whole block.
-        stiff = fast_lane.stiff
+        stiff = fast_lane.careful
         S = min(cfg.safe_block, B)
 
         def redo_stiff(carry):
@@ -421,10 +540,11 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
 
     k_end, lane, c, ids, periods, store = jax.lax.while_loop(
         cond, body, (jnp.zeros((), jnp.int32), lane, c, ids, periods, store))
-    s_hit, tau_hit, effort_part = jax.vmap(
+    s_hit, tau_hit, effort_part, entry_n2 = jax.vmap(
         functools.partial(_locate_lane, tab, cfg, ref), in_axes=(0, c_axes, None))(lane, c, n_pf)
     return dict(
         state=jnp.stack(list(s_hit)), status=lane.status, hit_k=lane.hit_k, tau_hit=tau_hit,
+        entry_n2=entry_n2, prior_n2=lane.prior,
         effort=lane.effort + effort_part, n2max=lane.n2max, peak_u=lane.peak_u,
         peak_v=lane.peak_v, periods=periods, store=store, ids=ids,
     )
@@ -438,6 +558,7 @@ def _compiled(cfg: EngineConfig, n_dev: int):
     mesh = Mesh(devices, ("lanes",))
     lanes = P("lanes")
     out_specs = dict(state=P(None, "lanes"), status=lanes, hit_k=lanes, tau_hit=lanes, effort=lanes,
+                     entry_n2=lanes, prior_n2=lanes,
                      n2max=lanes, peak_u=lanes, peak_v=lanes, periods=P(None, "lanes"),
                      store=P(None, None, "lanes"), ids=lanes)
     one = P()
@@ -494,7 +615,8 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
         s=State(*(as_(x0p[:, i]) for i in range(5))),
         status=jnp.asarray(status0), hit_k=jnp.asarray(np.where(status0 == CONVERGED, -2, -1).astype(np.int32)),
         n2max=as_(n2_0), peak_u=as_(zeros), peak_v=as_(zeros), effort=as_(zeros),
-        stiff=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros),
+        careful=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros),
+        prior=as_(np.full(len(h), np.inf)), g_prev=as_(np.full(len(h), np.inf)), d_prev=as_(zeros),
     )
     const = Const(k_u=as_(prm["k_u"]), k_v=as_(prm["k_v"]), M=as_(prm["M"]), T=as_(prm["T"]),
                   eps2=as_(prm["eps"] ** 2), h=as_(h), nsteps=jnp.asarray(nsteps.astype(np.int32)),

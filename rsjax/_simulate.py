@@ -14,8 +14,9 @@ import math
 
 import numpy as np
 
-from . import _engine
-from ._params import Params, params as make_params, steps_per_period, validate_params, validate_time
+from . import _engine, _tolerance
+from ._params import (Params, params as make_params, positive_scalar, steps_per_period, validate_params,
+                      validate_time)
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
 from ._steppers import METHODS
@@ -42,6 +43,12 @@ class Options:
     records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
         False only what the hitting times need is computed (1.3x faster in `rsjax bench`:
         rsjax-float64 against rsjax-float64-all-records); those four come back NaN, never numbers.
+    near_miss_margin: the relative margin delta of Solution.near_miss: a hitting time is flagged
+        ill-conditioned where the dip that entered went less than delta * eps below eps, or an
+        earlier approach came within delta * eps of it. The minima of |x^| shrink by about 2.3% per
+        half-period, so about 2 delta / 2.3% of trajectories are flagged (0.9% at the default).
+        It must exceed the integration's relative error in |x^| near eps (RK4 at dt = 0.01:
+        about 6e-6; see tol in simulate, which checks it).
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -58,6 +65,7 @@ class Options:
     devices: int | None = None
     records: bool = True
     share_params: bool = True
+    near_miss_margin: float = 1e-4
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -77,6 +85,9 @@ class Options:
             raise ValueError(f"steps_per_period: must be an even integer >= 2, got {self.steps_per_period!r}")
         if self.devices is not None and (not isinstance(self.devices, int) or self.devices < 1):
             raise ValueError(f"devices: must be a positive integer, got {self.devices!r}")
+        if not (isinstance(self.near_miss_margin, (int, float)) and not isinstance(self.near_miss_margin, bool)
+                and 0 <= self.near_miss_margin < 1):
+            raise ValueError(f"near_miss_margin: must be a number in [0, 1), got {self.near_miss_margin!r}")
         for name in ("records", "share_params"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
@@ -114,7 +125,8 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
                          f"parameter shape {pshape} (use product=True for a cartesian product)") from None
 
 
-def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, dt: float = 0.01,
+def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0,
+             dt: float | None = None, tol: float | None = None,
              reference: Reference | str = PAPER, options: Options | None = None,
              product: bool = False) -> Solution:
     """Simulate the closed loop (1) + (16)-(17) from ``initial_state`` with ``params``.
@@ -124,12 +136,28 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, 
     peak |u| and |v|, the control effort and |x^(kT)| at the first period boundaries.
     All validation happens here, before anything is compiled; bad input raises ValueError naming
     the parameter.
+
+    The step: ``dt`` (default 0.01 s; each trajectory steps at T / n_p <= dt, n_p shared by the
+    batch), or ``tol`` (seconds): each trajectory's step is chosen from tol and its own T, and
+    checked by step doubling (rsjax._tolerance), so that its hitting time is within tol of the
+    exact solution's or it is flagged ``near_miss``. ``config["dt"]`` then holds the largest step
+    used, ``config["tol_halvings"]`` how many trajectories needed a finer one.
     """
     options = options or Options()
     x0 = validate_initial_state(initial_state)
     p = validate_params(params if params is not None else make_params())
     ref = resolve_reference(reference)
-    tf, dt = validate_time(tf, dt, p.T)
+    if tol is not None:
+        if dt is not None:
+            raise ValueError("dt: give dt or tol, not both")
+        tol = positive_scalar("tol", tol)
+        if options.store_every:
+            raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
+        if options.steps_per_period is not None:
+            raise ValueError("steps_per_period: fixes the step; use dt, not tol")
+        tf = positive_scalar("tf", tf)
+    else:
+        tf, dt = validate_time(tf, 0.01 if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)
     if product:
         nx = len(x0.shape) - 1
@@ -140,8 +168,10 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, 
     flat_x = np.broadcast_to(xb, shape + (5,)).reshape(-1, 5)
     flat_p = {name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64)
               for name, a in zip(Params._fields, pb)}
-    n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
     store_every = options.store_every
+    n_p = None
+    if tol is None:
+        n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
     n_store = 0
     if store_every:
         n_store = int(math.ceil(tf * n_p / float(flat_p["T"].min()) / store_every))
@@ -150,7 +180,15 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0, 
                                block=options.block,
                                dtype=options.dtype, stiff_limit=float(options.stiff_limit),
                                records=options.records, shared=options.share_params)
-    raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
+    extra = {}
+    if tol is None:
+        raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
+    else:
+        raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
+                                   options.devices)
+        dt, n_p = info["dt_max"], None
+        extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
+                     tol_unverified=info["unverified"])
     config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p,
-                  reference=ref.name, product=product)
+                  reference=ref.name, product=product, **extra)
     return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)

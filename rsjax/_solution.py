@@ -29,6 +29,15 @@ class Solution:
         at the horizon if not, the last good state if failed).
     max_norm, peak_u, peak_v, effort (integral of u^2 + v^2 dt), period_norms (*B, K): |x^(kT)|
         for k = 1..K (NaN past the horizon or after a failure).
+    entry_margin: how far below eps the dip that entered went, 1 - min|x^| / eps over it (the
+        tracking law continued past the entry to its lowest point); NaN unless converged.
+    prior_margin: how close the closest earlier approach came, min over the local minima of |x^|
+        before the entry of |x^| / eps - 1. Approaches are measured where they come within 2.5%
+        of eps (rsjax._engine.WINDOW; closer ones are what make a hitting time fragile): +inf
+        where none did.
+    near_miss: the hitting time is ill-conditioned: entry_margin or prior_margin is below
+        ``config["near_miss_margin"]`` (Options.near_miss_margin). There a change of eps, of the
+        state or of the step by that relative amount can move the hitting time by about T/2.
     times, states: the stored coarse trajectory, when Options.store_every > 0.
     params: the parameters of each trajectory (broadcast to B); config: how it was run.
     """
@@ -41,6 +50,9 @@ class Solution:
     peak_v: np.ndarray
     effort: np.ndarray
     period_norms: np.ndarray
+    entry_margin: np.ndarray
+    prior_margin: np.ndarray
+    near_miss: np.ndarray
     horizon: np.ndarray
     initial_state: np.ndarray
     params: dict
@@ -77,6 +89,13 @@ class Solution:
         pn = np.where(tk > horizon[:, None] + 1e-9 * h[:, None], np.nan, pn)
         failed = code == FAILED
         pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
+        eps = flat_p["eps"]
+        entry_margin = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
+        prior_margin = np.sqrt(raw["prior_n2"]) / eps - 1.0
+        delta = config["near_miss_margin"]
+        near_miss = (converged & (entry_margin < delta)) | (prior_margin < delta)
+        if "unverified" in raw:   # simulate(tol=): the step doubling could not vouch for it
+            near_miss = near_miss | raw["unverified"]
         times = states = None
         if config["store_every"]:
             m = config["store_every"]
@@ -96,7 +115,8 @@ class Solution:
 
         return cls(status=r(code), hitting_time=r(hitting), final_state=r(final),
                    max_norm=r(np.sqrt(n2max)), peak_u=r(raw["peak_u"]), peak_v=r(raw["peak_v"]),
-                   effort=r(raw["effort"]), period_norms=r(pn), horizon=r(horizon),
+                   effort=r(raw["effort"]), period_norms=r(pn), entry_margin=r(entry_margin),
+                   prior_margin=r(prior_margin), near_miss=r(near_miss), horizon=r(horizon),
                    initial_state=r(flat_x.copy()), params={k: r(v) for k, v in flat_p.items()},
                    config=config, times=times, states=states, reference=reference)
 
@@ -127,11 +147,13 @@ class Solution:
 
     def summary(self) -> dict:
         """Counts by status and hitting-time statistics over the converged trajectories only;
-        a trajectory that did not converge is counted, never averaged in."""
+        a trajectory that did not converge is counted, never averaged in. ``near_miss`` counts the
+        ill-conditioned hitting times (see Solution.near_miss)."""
         ht = self.hitting_time[self.converged]
         n = int(self.status.size)
         out = {"count": n, "converged": int(self.converged.sum()), "failed": int(self.failed.sum()),
-               "not_converged": int((self.status == NOT_CONVERGED).sum())}
+               "not_converged": int((self.status == NOT_CONVERGED).sum()),
+               "near_miss": int(self.near_miss.sum())}
         if ht.size:
             out.update(hitting_time_max=float(ht.max()), hitting_time_mean=float(ht.mean()),
                        hitting_time_median=float(np.median(ht)))
@@ -152,6 +174,9 @@ class Solution:
             "peak_v": _none_if_nan(flat(self.peak_v)),
             "effort": _none_if_nan(flat(self.effort)),
             "max_norm": _none_if_nan(flat(self.max_norm)),
+            "near_miss": [bool(b) for b in flat(self.near_miss)],
+            "entry_margin": _none_if_nan(flat(self.entry_margin)),
+            "prior_margin": _none_if_nan(flat(self.prior_margin)),
             "summary": self.summary(),
             "config": self.config,
         }
@@ -171,6 +196,9 @@ class Solution:
             "peak_control": (dims, self.peak_control),
             "effort": (dims, self.effort),
             "period_norms": (dims + ("period",), self.period_norms),
+            "near_miss": (dims, self.near_miss),
+            "entry_margin": (dims, self.entry_margin),
+            "prior_margin": (dims, self.prior_margin),
         }
         data.update({k: (dims, v) for k, v in self.params.items()})
         ds = xr.Dataset(data, coords={"state": ["x", "y", "z1", "z2", "z3"],

@@ -41,12 +41,13 @@ def _combine(s: State, h, coeffs, ks) -> State:
     return State(*(si + h * sum(c * k[i] for c, k in terms) for i, si in enumerate(s)))
 
 
-def rk_step(tab: Tableau, s: State, refs, k_u, k_v, h, mark=_identity):
-    """One step of size h of (1) under the tracking law (13)-(14).
+def rk_stages(tab: Tableau, s: State, refs, k_u, k_v, h, mark=_identity):
+    """One step of size h of (1) under the tracking law (13)-(14), with its stage slopes.
 
-    ``refs[q]`` holds the reference values at the time of stage q. Returns the new state and the
-    stage controls [(u_q, v_q)]. ``mark`` is applied to each stage's (state, u, v); the engine passes
-    a barrier that makes XLA compute them once instead of fusing them into every consumer.
+    ``refs[q]`` holds the reference values at the time of stage q. Returns the new state, the
+    stage controls [(u_q, v_q)] and the stage slopes [f_q]. ``mark`` is applied to each stage's
+    (state, u, v); the engine passes a barrier that makes XLA compute them once instead of fusing
+    them into every consumer.
     """
     ks, ctrls = [], []
     for q in range(len(tab.c)):
@@ -55,7 +56,19 @@ def rk_step(tab: Tableau, s: State, refs, k_u, k_v, h, mark=_identity):
         sq, u, v = mark((sq, u, v)) if q else (sq,) + tuple(mark((u, v)))
         ctrls.append((u, v))
         ks.append(vector_field(sq, u, v))
-    return _combine(s, h, tab.b, ks), ctrls
+    return _combine(s, h, tab.b, ks), ctrls, ks
+
+
+def rk_step(tab: Tableau, s: State, refs, k_u, k_v, h, mark=_identity):
+    """One step of size h of (1) under the tracking law (13)-(14): (new state, stage controls)."""
+    new, ctrls, _ = rk_stages(tab, s, refs, k_u, k_v, h, mark)
+    return new, ctrls
+
+
+def end_slope(tab: Tableau, ks, k1):
+    """The slope at the end of the step that the step itself provides: the last stage's where it
+    sits at the step's end (c = 1: RK4, Heun), else the start's (Euler)."""
+    return ks[-1] if tab.c[-1] == 1.0 else k1
 
 
 def step(s: State, t, h, params, reference: Reference, method: str = "rk4"):
