@@ -28,6 +28,7 @@ from ._events import cubic_min, slope2, slope2_uv
 from ._laws import tracking_law
 from ._model import State, lyapunov, norm2, stiffness, vector_field
 from ._reference import Reference, scale
+from ._rosenbrock import C_STAGE as W_STAGES, explicit_rate, w_step
 from ._runtime import MOF_KEY, multi_output_fusion
 from ._steppers import TABLEAUX, effort_increment, hermite, rk_stages, rk_step
 
@@ -75,6 +76,7 @@ class Lane(NamedTuple):
     careful: object  # bool: this chunk saw a stiff step, or a step within reach of the ball
     hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
     hit_h: object    # that substep's size (0: the whole step, h)
+    hit_w: object    # bool: that substep was a W step (rsjax._rosenbrock)
     prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
     g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
     d_prev: object
@@ -212,11 +214,46 @@ def _ref_at(ref: Reference, phase, c: Const):
     return scale(ref.shape(jnp.mod(phase, 1.0)), c.M, c.T)
 
 
+# The W step takes over where explicit substeps would be many (the stiffness bound times the
+# remaining step above W_FROM times the limit): below that, explicit substeps of the method's own
+# order are cheap and more accurate than the W step's third order.
+W_FROM = 16.0
+
+
+def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac):
+    """One substep of the careful path from s_ (reference r0 there), at most ``rem`` long;
+    ``ref_frac(dt)`` gives the reference dt into it.
+
+    Where the lane is not stiff over the remainder (stiffness bound x rem <= stiff_limit): the
+    method's explicit step over all of it. Where it is: a ROS34PW2 step (rsjax._rosenbrock), whose
+    linearly implicit control channels take the gains' stiffness, so the substep is bounded only by
+    the rest of the Jacobian it treats explicitly (a rate without the gains: one substep per step
+    almost everywhere). Both are evaluated and one is kept per lane (the careful path runs few
+    lanes). Returns (new state, exact slope at s_, substep size, effort increment, whether the W
+    step was taken, controls at s_, reference at the substep's end)."""
+    u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
+    lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
+    stiff = lam * rem > W_FROM * cfg.stiff_limit
+    rate = jnp.where(stiff, explicit_rate(s_, v0), lam)
+    hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(rate, 1e-30))
+    # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
+    # reference, sines and all, once more)
+    refs = {cq: r0 if cq == 0.0 else ref_frac(cq * hs) for cq in set(tab.c) | set(W_STAGES) | {1.0}}
+    new_e, ctrls, _ks = rk_stages(tab, s_, [refs[cq] for cq in tab.c], c.k_u, c.k_v, hs)
+    new_w, ctrls_w = w_step(s_, [refs[cq] for cq in W_STAGES], c.k_u, c.k_v, hs)
+    new = State(*(jnp.where(stiff, a, b) for a, b in zip(new_w, new_e)))
+    # the W step's effort by the trapezoid rule on its first and last stages (c = 0 and 1)
+    (uw, vw) = ctrls_w[-1]
+    e_w = 0.5 * hs * (u0 * u0 + v0 * v0 + uw * uw + vw * vw)
+    d_effort = jnp.where(stiff, e_w, effort_increment(tab, ctrls, hs))
+    return new, vector_field(s_, u0, v0), hs, d_effort, stiff, (u0, v0), refs[1.0]
+
+
 def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
-    """Advance one step of size h in substeps hs = min(remaining, stiff_limit / stiffness), with the
-    reference evaluated per lane at each substep's own phase. Stop after the first substep that
-    enters the eps-ball, at its end or between its ends (the regulator switches off there), and
-    return where it started and its size; the substeps' interior minima that stayed outside are
+    """Advance one step of size h in substeps (see _careful_substep), with the reference evaluated
+    per lane at each substep's own phase. Stop after the first substep that enters the eps-ball,
+    at its end or between its ends (the regulator switches off there), and return where it started,
+    its size and which method took it; the substeps' interior minima that stayed outside are
     folded into ``low``."""
 
     def phase(rem):
@@ -230,37 +267,33 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
         return (rem > 0) & (nsub < cfg.max_substeps) & ~done
 
     def body(st):
-        s_, rem, effort, pu, pv, sa, ha, tau_a, low, ent, nsub, done = st
+        s_, rem, effort, pu, pv, sa, ha, tau_a, wa, low, ent, nsub, done = st
         ph0 = phase(rem)
-        r0 = ref_at(ph0)
-        u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
-        lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
-        hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(lam, 1e-30))
-        # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
-        # reference, sines and all, once more)
-        refs = [r0 if cq == 0.0 else ref_at(ph0 + cq * hs / (c.h * n_p)) for cq in tab.c]
-        new, ctrls, ks = rk_stages(tab, s_, refs, c.k_u, c.k_v, hs)
+
+        def ref_frac(frac):   # the reference a fraction of the way into this substep
+            return ref_at(ph0 + frac / (c.h * n_p))
+
+        new, f0, hs, d_effort, used_w, (u0, v0), r_end = _careful_substep(
+            tab, cfg, c, s_, ref_at(ph0), rem, ref_frac)
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
-        r_end = refs[tab.c.index(1.0)] if 1.0 in tab.c else ref_at(ph0 + hs / (c.h * n_p))
-        dip, _d1 = _dip(s_, ks[0], new, r_end, c, hs)
+        dip, _d1 = _dip(s_, f0, new, r_end, c, hs)
         inside = (norm2(new) < c.eps2) | (dip < c.eps2)
         now_done = inside | ~jnp.isfinite(norm2(new))
         keep_effort = ~inside
-        return (new, rem_new,
-                effort + jnp.where(keep_effort, effort_increment(tab, ctrls, hs), 0.0),
+        return (new, rem_new, effort + jnp.where(keep_effort, d_effort, 0.0),
                 jnp.maximum(pu, jnp.abs(u0)), jnp.maximum(pv, jnp.abs(v0)),
-                s_, hs, c.h - rem, jnp.where(inside, low, jnp.minimum(low, dip)), inside,
+                s_, hs, c.h - rem, used_w, jnp.where(inside, low, jnp.minimum(low, dip)), inside,
                 nsub + 1, done | now_done)
 
     zero = jnp.zeros_like(c.h)
-    init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero, zero + jnp.inf,
-            jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
+    init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero, jnp.zeros_like(active),
+            zero + jnp.inf, jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
     return jax.lax.while_loop(cond, body, init)
 
 
 def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
     active = _active(lane, c, k)
-    new, rem, d_effort, pu, pv, sa, ha, tau_a, low, ent, _n, _done = _substeps(
+    new, rem, d_effort, pu, pv, sa, ha, tau_a, wa, low, ent, _n, _done = _substeps(
         tab, cfg, ref, lane.s, c, j, n_p, active)
     inside = active & ent
     exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
@@ -276,7 +309,8 @@ def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
     entered = (out.status == CONVERGED) & (lane.status == RUNNING)
     out = out._replace(s=State(*(jnp.where(entered, a, b) for a, b in zip(sa, out.s))),
                        hit_t0=jnp.where(entered, tau_a, lane.hit_t0),
-                       hit_h=jnp.where(entered, ha, lane.hit_h))
+                       hit_h=jnp.where(entered, ha, lane.hit_h),
+                       hit_w=jnp.where(entered, wa, lane.hit_w))
     if cfg.records:   # the effort of the substeps before it
         out = out._replace(effort=jnp.where(entered, out.effort + d_effort, out.effort))
     return out
@@ -307,8 +341,11 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
     sa, tau_a = lane.s, lane.hit_t0
     hs = jnp.where(lane.hit_h > 0, lane.hit_h, c.h)
     ph0 = (j + tau_a / c.h) / n_p
-    sb, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
-                    c.k_u, c.k_v, hs)
+    sb_e, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
+                      c.k_u, c.k_v, hs)
+    sb_w, _ = w_step(sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in W_STAGES],
+                     c.k_u, c.k_v, hs)
+    sb = State(*(jnp.where(lane.hit_w, a, b) for a, b in zip(sb_w, sb_e)))
 
     def f(s_, tau):
         r = _ref_at(ref, (j + tau / c.h) / n_p, c)
@@ -615,7 +652,7 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
         s=State(*(as_(x0p[:, i]) for i in range(5))),
         status=jnp.asarray(status0), hit_k=jnp.asarray(np.where(status0 == CONVERGED, -2, -1).astype(np.int32)),
         n2max=as_(n2_0), peak_u=as_(zeros), peak_v=as_(zeros), effort=as_(zeros),
-        careful=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros),
+        careful=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros), hit_w=jnp.zeros(len(h), bool),
         prior=as_(np.full(len(h), np.inf)), g_prev=as_(np.full(len(h), np.inf)), d_prev=as_(zeros),
     )
     const = Const(k_u=as_(prm["k_u"]), k_v=as_(prm["k_v"]), M=as_(prm["M"]), T=as_(prm["T"]),

@@ -1,0 +1,56 @@
+"""simulate(tol=): each trajectory's hitting time is within tol of a converged reference, or the
+trajectory is flagged near_miss; the step is chosen per trajectory, so splitting a batch changes
+nothing; tol and dt are exclusive."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import rsjax
+from rsjax import _refsolve as R
+
+OPT = rsjax.Options(records=False)
+
+
+@settings(max_examples=3, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 10_000), radius=st.floats(0.3, 2.0), k_u=st.floats(1.0, 6.0),
+       k_v=st.floats(1.0, 6.0))
+def test_tol_honoured_on_random_batches(seed, radius, k_u, k_v):
+    x0 = rsjax.sample_ics(16, radius, seed, "sphere")
+    p = rsjax.params(k_u=k_u, k_v=k_v)
+    tol = 1e-3
+    sol = rsjax.simulate(x0, p, tf=150.0, tol=tol, options=OPT)
+    ref = rsjax.simulate(x0, p, tf=150.0, dt=0.001, options=OPT)   # 25x finer than tol's step
+    assert sol.config["tol"] == tol and sol.config["dt"] > 0.01
+    ok = ~sol.near_miss
+    assert np.array_equal(sol.status[ok], ref.status[ok])
+    both = ok & sol.converged
+    err = np.abs(sol.hitting_time[both] - ref.hitting_time[both])
+    assert np.all(err <= tol), (err.max(), np.flatnonzero(both)[np.argmax(err)])
+    assert sol.near_miss.sum() <= 2     # flags stay rare (about 0.4% of lanes on the unit sphere)
+
+
+def test_tol_against_lsoda_at_the_paper_point():
+    sol = rsjax.simulate(rsjax.PAPER_X0, tol=1e-4)
+    t_ref, _ = R.scipy_hitting_time(rsjax.PAPER_X0, rsjax.params(), method="LSODA")
+    assert not sol.near_miss
+    assert abs(sol.hitting_time - t_ref) <= 1e-4
+    assert sol.config["dt"] > 0.01
+
+
+def test_steps_do_not_depend_on_the_split():
+    x0 = rsjax.sample_ics(16, 1.0, 3, "sphere")
+    whole = rsjax.simulate(x0, tf=150.0, tol=1e-3, options=OPT)
+    halves = [rsjax.simulate(x0[i:i + 8], tf=150.0, tol=1e-3, options=OPT) for i in (0, 8)]
+    for name in ("hitting_time", "near_miss", "status"):
+        np.testing.assert_array_equal(getattr(whole, name),
+                                      np.concatenate([getattr(h, name) for h in halves]))
+
+
+def test_tol_and_dt_are_exclusive_and_checked():
+    with pytest.raises(ValueError, match="dt"):
+        rsjax.simulate(rsjax.PAPER_X0, dt=0.01, tol=1e-3)
+    with pytest.raises(ValueError, match="tol"):
+        rsjax.simulate(rsjax.PAPER_X0, tol=-1.0)
+    with pytest.raises(ValueError, match="store_every"):
+        rsjax.simulate(rsjax.PAPER_X0, tol=1e-3, options=rsjax.Options(store_every=10))
