@@ -36,9 +36,12 @@ def machine() -> dict:
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("model name"):
+                if line.startswith("model name") and "cpu" not in info:
                     info["cpu"] = line.split(":", 1)[1].strip()
-                    break
+                if line.startswith("flags") and "vector_extensions" not in info:
+                    flags = line.split(":", 1)[1].split()
+                    # the SIMD width XLA can use decides the ratios: name it beside every ratio
+                    info["vector_extensions"] = sorted(f for f in flags if f.startswith(("avx", "sse4", "fma")))
     except OSError:
         pass
     try:
@@ -55,7 +58,7 @@ def machine() -> dict:
 
 # ---- workers: each runs in a fresh subprocess --------------------------------------------------
 
-def _rsjax(case, dtype, records=False, stiff_check=True):
+def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     import rsjax
     from rsjax import _engine
     from rsjax._params import steps_per_period
@@ -67,7 +70,8 @@ def _rsjax(case, dtype, records=False, stiff_check=True):
     n_p = steps_per_period(case["T"], case["dt"])
     # records=False: hitting times (and status, final state) only, what the standard case and the
     # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
-    cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check)
+    cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check,
+                               dip_check=dip_check)
     t0 = time.perf_counter()
     prep = _engine.prepare(cfg, x0, prm, n_p, case["tf"])
     compiled = prep.fn.lower(*prep.args).compile()
@@ -87,6 +91,57 @@ def _rsjax(case, dtype, records=False, stiff_check=True):
     return dict(seconds=min(times), compile_s=compile_s, hits=hit, devices=n_dev,
                 xla_fusion=_engine.fusion_mode(),
                 recompiled_on_new_values=_engine._compiled.cache_info().misses > before)
+
+
+def _tol(case, tol):
+    """The standard case at simulate(tol=): compiled by a first call, then timed; its hitting times
+    against rsjax at dt = 0.001 over the trajectories it does not flag."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    opts = rsjax.Options(records=False)
+    t0 = time.perf_counter()
+    rsjax.simulate(x0, p, tf=case["tf"], tol=tol, options=opts)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sol = rsjax.simulate(x0, p, tf=case["tf"], tol=tol, options=opts)
+    seconds = time.perf_counter() - t0
+    fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
+    ok = ~sol.near_miss & sol.converged & fine.converged
+    return dict(seconds=seconds, compile_s=first - seconds, hits=sol.hitting_time,
+                dt=sol.config["dt"], dt_min=sol.config["dt_min"], tol=tol,
+                near_miss=int(sol.near_miss.sum()), tol_halvings=sol.config["tol_halvings"],
+                max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
+                status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()))
+
+
+def _stiff_cost(case):
+    """The same 256 sphere initial conditions over 600 s at dt 0.01: (a) at the paper's gains, tiled
+    64 times, (b) over an 8 x 8 (k_u, k_v) grid log-spaced on [0.5, 20]^2 at the paper's M and T;
+    both 16384 trajectories, both compiled first. The ratio (b)/(a) is the large gains' extra cost."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    n_ic = 64 if case.get("quick") else 256
+    x0 = sample_ics(n_ic, 1.0, case["seed"], "sphere")
+    g = np.geomspace(0.5, 20.0, 8)
+    KU, KV = np.meshgrid(g, g, indexing="ij")
+    opts = rsjax.Options(records=False, share_params=False)
+    runs = {"paper": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.full(64 * n_ic, 3.0))),
+            "grid": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.repeat(KU.ravel(), n_ic),
+                                                        k_v=np.repeat(KV.ravel(), n_ic)))}
+    secs = {}
+    for name, (x, p) in runs.items():
+        rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)           # compile
+        t0 = time.perf_counter()
+        sol = rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)
+        secs[name] = time.perf_counter() - t0
+    return dict(seconds=secs["grid"], compile_s=0.0, hits=sol.hitting_time * np.nan,
+                seconds_paper_gains=secs["paper"], seconds_gain_grid=secs["grid"],
+                cost_ratio=secs["grid"] / secs["paper"], trajectories=64 * n_ic, own_ics=True,
+                tf=600.0)
 
 
 def _diffrax(case, adaptive: bool):
@@ -253,6 +308,9 @@ WORKERS = {
     "rsjax-float32": lambda c, a: _rsjax(c, "float32"),
     "rsjax-float64-all-records": lambda c, a: _rsjax(c, "float64", records=True),
     "rsjax-float64-no-stiffness-check": lambda c, a: _rsjax(c, "float64", stiff_check=False),
+    "rsjax-float64-no-dip-check": lambda c, a: _rsjax(c, "float64", dip_check=False),
+    "rsjax-tol-1e-3": lambda c, a: _tol(c, 1e-3),
+    "stiff-cost-8x8-gains": lambda c, a: _stiff_cost(c),
     "diffrax-tsit5-fixed": lambda c, a: _diffrax(c, adaptive=False),
     "diffrax-tsit5-adaptive": lambda c, a: _diffrax(c, adaptive=True),
     "scipy-rk45": lambda c, a: _scipy(c),
@@ -267,6 +325,12 @@ NOTES = {
                                          "is what the stiffness-safe integration costs"),
     "early-exit-90-10": ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
                          "traj_steps_per_s counts N * 400 s / dt as work"),
+    "rsjax-float64-no-dip-check": ("without the test for entries between grid points: its ratio to "
+                                   "rsjax-float64 is what finding them costs"),
+    "rsjax-tol-1e-3": ("simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
+                       "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"),
+    "stiff-cost-8x8-gains": ("cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
+                             "against the paper's gains, 600 s at dt 0.01"),
 }
 
 
@@ -292,7 +356,8 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
     """Run the benchmark; returns {"case", "machine", "results"}."""
     case = standard_case(quick)
     plan = [("rsjax-float64", case), ("rsjax-float32", case), ("rsjax-float64-all-records", case),
-            ("rsjax-float64-no-stiffness-check", case)]
+            ("rsjax-float64-no-stiffness-check", case), ("rsjax-float64-no-dip-check", case),
+            ("rsjax-tol-1e-3", case)]
     if yardstick:
         plan.append(("c-yardstick", case))
     if peers:
@@ -306,6 +371,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         except ImportError:
             pass
     plan.append(("early-exit-90-10", dict(case, tf=400.0)))
+    plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
     results, ref_hits = [], None
     for name, c in plan:
         if progress:
@@ -316,11 +382,13 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             row["error"] = r["error"]
             results.append(row)
             continue
-        work = c["n"] * round(c["tf"] / c["dt"])
+        work = r.get("trajectories", c["n"]) * round(c["tf"] / c["dt"])
         row.update(traj_steps_per_s=work / r["seconds"], seconds=r["seconds"], compile_s=r["compile_s"],
                    peak_rss_mb=r["peak_rss_mb"])
         for key in ("devices", "xla_fusion", "recompiled_on_new_values", "cost_ratio", "max_hit_fast",
-                    "min_hit_slow"):
+                    "min_hit_slow", "dt", "dt_min", "tol", "near_miss", "tol_halvings",
+                    "max_abs_hit_diff_vs_dt_0001_s", "status_mismatches_vs_dt_0001",
+                    "seconds_paper_gains", "seconds_gain_grid", "trajectories"):
             if key in r:
                 row[key] = r[key]
         hits = np.array([np.nan if h is None else h for h in r["hits"]])
@@ -339,9 +407,13 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             row["note"] = NOTES[name]
         results.append(row)
     base = next((r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None)
+    c_rate = next((r["traj_steps_per_s"] for r in results if r["name"] == "c-yardstick" and "error" not in r), None)
     for r in results:
         if base and "traj_steps_per_s" in r:
             r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
+        if c_rate and "traj_steps_per_s" in r and r["name"] != "c-yardstick":
+            # equal work counted, so for the tol row this is the yardstick's wall time over its own
+            r["ratio_to_c_yardstick"] = r["traj_steps_per_s"] / c_rate
     return {"case": case, "machine": machine(), "results": results}
 
 
