@@ -6,7 +6,9 @@ computed it. The engine guarantees part of it: lanes are independent, and its pe
 the same whatever the batch size, on any number of devices >= 2 (checked in tests/test_store.py).
 Two things would still break it, and are fixed here:
 - the steps per period are shared by a batch and follow its largest T, so they are fixed from the
-  whole grid, not from the chunk;
+  whole grid, not from the chunk (with ``[run] tol`` instead of dt, each trajectory's step follows
+  from tol and its own T alone, and its refinement from its own runs: simulate(tol=) is then given
+  no steps per period);
 - a batch on one device compiles to a different program (shard_map over one device is inlined)
   whose last bits differ, so a chunk is padded to at least two lanes, and Dask workers ask for at
   least two CPU devices.
@@ -41,11 +43,13 @@ class ChunkPlan:
     axes: tuple               # the grid values of k_u, k_v, M, T
     eps: float
     tf: float
-    dt: float
+    dt: float | None          # None with tol
     dtype: str
-    steps_per_period: int     # from the largest T of the whole grid
+    steps_per_period: int | None   # from the largest T of the whole grid; None with tol
     chunk_size: int
     n_total: int
+    tol: float | None = None  # simulate(tol=): each trajectory's step from tol and its own T
+    near_miss_margin: float = 1e-4
 
     def bounds(self, i: int) -> tuple[int, int]:
         return chunk_bounds(i, self.chunk_size, self.n_total)
@@ -67,12 +71,18 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     if pad:
         x = np.concatenate([x, np.zeros((pad, 5))])
         prm = [np.concatenate([p, np.repeat(p[-1:], pad)]) for p in prm]
-    sol = simulate(x, Params(*prm, eps=plan.eps), tf=plan.tf, dt=plan.dt,
-                   options=Options(dtype=plan.dtype, steps_per_period=plan.steps_per_period,
-                                   share_params=False))
+    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin)
+    p = Params(*prm, eps=plan.eps)
+    if plan.tol is None:
+        sol = simulate(x, p, tf=plan.tf, dt=plan.dt,
+                       options=Options(steps_per_period=plan.steps_per_period, **opts))
+    else:
+        sol = simulate(x, p, tf=plan.tf, tol=plan.tol, options=Options(**opts))
     m = len(t)
     return {"hitting_time": sol.hitting_time[:m], "status": sol.status[:m].astype(np.int8),
-            "peak_control": sol.peak_control[:m], "effort": sol.effort[:m]}
+            "peak_control": sol.peak_control[:m], "effort": sol.effort[:m],
+            "near_miss": sol.near_miss[:m], "entry_margin": sol.entry_margin[:m],
+            "prior_margin": sol.prior_margin[:m]}
 
 
 class SweepIncomplete(OSError):

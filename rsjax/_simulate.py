@@ -86,8 +86,9 @@ class Options:
         if self.devices is not None and (not isinstance(self.devices, int) or self.devices < 1):
             raise ValueError(f"devices: must be a positive integer, got {self.devices!r}")
         if not (isinstance(self.near_miss_margin, (int, float)) and not isinstance(self.near_miss_margin, bool)
-                and 0 <= self.near_miss_margin < 1):
-            raise ValueError(f"near_miss_margin: must be a number in [0, 1), got {self.near_miss_margin!r}")
+                and 0 <= self.near_miss_margin < _engine.WINDOW):
+            raise ValueError(f"near_miss_margin: must be a number in [0, {_engine.WINDOW}) (approaches are "
+                             f"measured within {_engine.WINDOW} of eps), got {self.near_miss_margin!r}")
         for name in ("records", "share_params"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
@@ -156,6 +157,9 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0,
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
         tf = positive_scalar("tf", tf)
+        most = _tolerance.steps_for_tol(tol, np.min(p.T), options.method) * 2 ** _tolerance.MAX_HALVINGS
+        if tf * most / float(np.min(p.T)) > 2**31 - 2:
+            raise ValueError(f"tol: {tol:g} s needs more than 2^31 steps to tf = {tf:g} s")
     else:
         tf, dt = validate_time(tf, 0.01 if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ._engine import CONVERGED, FAILED, NOT_CONVERGED, RUNNING
+from ._engine import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, WINDOW
 
 STATUS_NAMES = {CONVERGED: "converged", NOT_CONVERGED: "not_converged", FAILED: "failed"}
 
@@ -92,6 +92,9 @@ class Solution:
         eps = flat_p["eps"]
         entry_margin = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
         prior_margin = np.sqrt(raw["prior_n2"]) / eps - 1.0
+        # the careful path measures every minimum it meets, the fast path only those within the
+        # window: past it, which ones are seen depends on the step, so none is reported
+        prior_margin = np.where(prior_margin > WINDOW, np.inf, prior_margin)
         delta = config["near_miss_margin"]
         near_miss = (converged & (entry_margin < delta)) | (prior_margin < delta)
         if "unverified" in raw:   # simulate(tol=): the step doubling could not vouch for it

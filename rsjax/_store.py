@@ -25,10 +25,12 @@ import numpy as np
 
 from ._engine import CONVERGED
 
-LAYOUT = 1   # bump when the arrays or attrs below change meaning
+LAYOUT = 2   # bump when the arrays or attrs below change meaning (2: near_miss and the margins)
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
 VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", 0),
-             "peak_control": ("float64", np.nan), "effort": ("float64", np.nan)}
+             "peak_control": ("float64", np.nan), "effort": ("float64", np.nan),
+             "near_miss": ("bool", False), "entry_margin": ("float64", np.nan),
+             "prior_margin": ("float64", np.nan)}
 
 
 def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
@@ -112,6 +114,11 @@ class ChunkStore:
             if old.get("config_hash") == config_hash and old.get("rsjax_sweep_store") == LAYOUT \
                     and not overwrite:
                 return cls(zarr.open_group(path, mode="r+"), path)
+            if not overwrite and old.get("rsjax_sweep_store") != LAYOUT:
+                raise ValueError(
+                    f"store: {path!r} was made by another version of rsjax (store layout "
+                    f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: it lacks arrays this one writes); "
+                    f"pass --overwrite to discard it, or choose another --out")
             if not overwrite:
                 raise ValueError(
                     f"config: differs from the one that made the store {path!r} (config hash "

@@ -5,8 +5,12 @@ TOML schema (unknown keys are refused, naming the key):
 
     [grid]                 # each of k_u, k_v, M, T: a number, a list, or {start, stop, num, log = false}
     [initial_conditions]   # kind = "sphere" | "ball" | "file", radius, count, seed, path
-    [run]                  # eps, tf, dt, dtype, floquet (bool), peak_control_bound, chunk_size (optional)
+    [run]                  # eps, tf, dt or tol, dtype, floquet (bool), peak_control_bound, chunk_size,
+                           # near_miss_margin (all optional)
     [output]               # path, ending .nc or .zarr
+
+``tol`` (seconds) replaces dt: each trajectory's step is chosen from tol and its own T and checked
+by step doubling (simulate(tol=)); giving both is refused.
 
 The flattened grid x initial conditions runs in chunks (rsjax/_executors.py); each finished chunk
 goes to a resumable Zarr chunk store beside the output (rsjax/_store.py), and the Dataset is built
@@ -30,6 +34,7 @@ from ._params import (
     PAPER_VALUES,
     Params,
     check_positive,
+    positive_scalar,
     steps_per_period,
     validate_time,
 )
@@ -39,7 +44,8 @@ GRID_KEYS = ("k_u", "k_v", "M", "T")
 SCHEMA = {
     "grid": {"k_u", "k_v", "M", "T"},
     "initial_conditions": {"kind", "radius", "count", "seed", "path"},
-    "run": {"eps", "tf", "dt", "dtype", "floquet", "peak_control_bound", "chunk_size"},
+    "run": {"eps", "tf", "dt", "tol", "dtype", "floquet", "peak_control_bound", "chunk_size",
+            "near_miss_margin"},
     "output": {"path"},
 }
 
@@ -102,10 +108,24 @@ def normalise(raw: dict, base: str = ".") -> dict:
             raise ValueError(f"initial_conditions.count: must be a positive integer, got {ic['count']!r}")
     if not isinstance(ic["seed"], int):
         raise ValueError(f"initial_conditions.seed: must be an integer, got {ic['seed']!r}")  # noqa: TRY004
-    run = {"eps": PAPER_VALUES["eps"], "tf": 600.0, "dt": 0.01, "dtype": "float64", "floquet": True}
-    run.update(raw.get("run", {}))
-    for k in ("eps", "tf", "dt"):
-        run[k] = float(check_positive(f"run.{k}", run[k]))
+    given = raw.get("run", {})
+    run = {"eps": PAPER_VALUES["eps"], "tf": 600.0, "dt": 0.01, "dtype": "float64", "floquet": True,
+           "near_miss_margin": NEAR_MISS_MARGIN}
+    run.update(given)
+    for k in ("eps", "tf") + (("tol",) if "tol" in given else ("dt",)):
+        if isinstance(run[k], (bool, str)):
+            raise ValueError(f"run.{k}: must be a positive number, got {run[k]!r}")
+        run[k] = positive_scalar(f"run.{k}", run[k])
+    if "tol" in given:
+        if "dt" in given:
+            raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
+        run["dt"] = None
+    m = run["near_miss_margin"]
+    from ._engine import WINDOW
+
+    if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m < WINDOW:
+        raise ValueError(f"run.near_miss_margin: must be a number in [0, {WINDOW}), got {m!r}")
+    run["near_miss_margin"] = float(m)
     if "peak_control_bound" in run:
         run["peak_control_bound"] = float(check_positive("run.peak_control_bound", run["peak_control_bound"]))
     if "chunk_size" in run:
@@ -125,6 +145,7 @@ def initial_conditions(ic: dict) -> np.ndarray:
 
 
 DEFAULT_CHUNK_SIZE = 4096
+NEAR_MISS_MARGIN = 1e-4     # Options.near_miss_margin's default
 
 
 def sweep_shape(cfg: dict, x0: np.ndarray) -> tuple:
@@ -132,12 +153,16 @@ def sweep_shape(cfg: dict, x0: np.ndarray) -> tuple:
     return tuple(len(cfg["grid"][k]) for k in GRID_KEYS) + (len(x0),)
 
 
-def config_hash(cfg: dict, x0: np.ndarray, n_p: int) -> str:
+def config_hash(cfg: dict, x0: np.ndarray, n_p: int | None) -> str:
     """What the stored numbers depend on, hashed: the grid, the initial conditions themselves (not the
-    file they came from), the run settings and the engine's shared steps per period. The chunk size,
-    the output path, peak_control_bound and floquet are left out: they change no stored number."""
-    run = {k: cfg["run"][k] for k in ("eps", "tf", "dt", "dtype")}
-    doc = json.dumps({"grid": cfg["grid"], "run": run, "steps_per_period": int(n_p), "method": "rk4",
+    file they came from), the run settings (eps, tf, dt or tol, dtype, near_miss_margin) and the
+    engine's shared steps per period (None with tol). The chunk size, the output path,
+    peak_control_bound and floquet are left out: they change no stored number."""
+    r = cfg["run"]
+    run = {k: r[k] for k in ("eps", "tf", "dt", "dtype")}
+    run.update(tol=r.get("tol"), near_miss_margin=r.get("near_miss_margin", NEAR_MISS_MARGIN))
+    doc = json.dumps({"grid": cfg["grid"], "run": run,
+                      "steps_per_period": None if n_p is None else int(n_p), "method": "rk4",
                       "x0_sha256": hashlib.sha256(np.ascontiguousarray(x0, "<f8").tobytes()).hexdigest()},
                      sort_keys=True)
     return hashlib.sha256(doc.encode()).hexdigest()
@@ -205,17 +230,23 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     n_total = int(np.prod(shape))
     run = cfg["run"]
     axes = tuple(np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS)
-    validate_time(run["tf"], run["dt"], axes[3])
-    n_p = steps_per_period(float(axes[3].max()), run["dt"])
+    tol = run.get("tol")
+    if tol is None:
+        validate_time(run["tf"], run["dt"], axes[3])
+        # dt: the steps per period are shared by a batch, so they are fixed from the whole grid
+        n_p = steps_per_period(float(axes[3].max()), run["dt"])
+    else:
+        n_p = None     # tol: each trajectory's step follows from tol and its own T
     h = config_hash(cfg, x0, n_p)
     cs = min(requested, n_total)
     cstore = ChunkStore.open(store, config_hash=h, n_total=n_total, chunk_size=cs, overwrite=overwrite,
                              attrs={"config": json.dumps(cfg), "shape": list(shape),
-                                    "steps_per_period": int(n_p)})
+                                    "steps_per_period": None if n_p is None else int(n_p)})
     if cstore.chunk_size != cs:
         log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
     plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
-                     steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total)
+                     steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total, tol=tol,
+                     near_miss_margin=run.get("near_miss_margin", NEAR_MISS_MARGIN))
     done = cstore.done()
     pending = [int(i) for i in np.flatnonzero(~done)]
     if done.all():
@@ -269,11 +300,15 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
     from . import __version__
 
     flat = cstore.read()
-    ht, status, peak, effort = (flat[k].reshape(shape) for k in ("hitting_time", "status", "peak_control",
-                                                                  "effort"))
+    ht, status, peak, effort, near, entry, prior = (
+        flat[k].reshape(shape) for k in ("hitting_time", "status", "peak_control", "effort", "near_miss",
+                                         "entry_margin", "prior_margin"))
     conv = status == 1
     dims = GRID_KEYS + ("ic",)
     worst = np.where(conv.all(axis=-1), np.where(conv, ht, -np.inf).max(axis=-1), np.inf)
+    # the initial conditions that set hitting_time_max: those attaining it where every one
+    # converged, else those that did not converge (they make it inf)
+    attains = np.where(conv.all(axis=-1, keepdims=True), conv & (ht == worst[..., None]), ~conv)
     with np.errstate(invalid="ignore"):
         mean = np.where(conv.any(axis=-1), np.nansum(np.where(conv, ht, 0), -1) / conv.sum(-1), np.nan)
     ds = xr.Dataset(
@@ -282,7 +317,12 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
             "status": (dims, status),
             "peak_control": (dims, peak),
             "effort": (dims, effort),
+            "near_miss": (dims, near),
+            "entry_margin": (dims, entry),
+            "prior_margin": (dims, prior),
             "hitting_time_max": (GRID_KEYS, worst),
+            "hitting_time_max_near_miss": (GRID_KEYS, (attains & near).any(axis=-1)),
+            "near_miss_count": (GRID_KEYS, near.sum(axis=-1).astype(np.int64)),
             "hitting_time_mean": (GRID_KEYS, mean),
             "converged_fraction": (GRID_KEYS, conv.mean(axis=-1)),
             "failed_fraction": (GRID_KEYS, (status == 2).mean(axis=-1)),
@@ -299,17 +339,36 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
         f = floquet(Params(*mesh, eps=1.0), strict=False)
         ds["spectral_radius"] = (GRID_KEYS, f.spectral_radius)
         ds["efold_time"] = (GRID_KEYS, f.efold_time)
-    ds["hitting_time_max"].attrs["note"] = "inf where some initial condition did not converge within tf"
+    delta = cfg["run"].get("near_miss_margin", NEAR_MISS_MARGIN)
+    ds["hitting_time_max"].attrs["note"] = ("inf where some initial condition did not converge within tf; "
+                                            "hitting_time_max_near_miss says whether it is fragile")
+    ds["hitting_time_max_near_miss"].attrs["note"] = (
+        "whether an initial condition that sets hitting_time_max is a near miss (near_miss): one "
+        "attaining the maximum where all converged, else one that did not converge")
+    ds["near_miss_count"].attrs["note"] = "initial conditions flagged near_miss, per grid point"
+    ds["near_miss"].attrs["note"] = (
+        f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
+        "(run.near_miss_margin); a relative change of that size in eps, the state or the step can "
+        "move the hitting time by about T/2" + ("; with tol also where step doubling could not "
+                                                 "vouch for it" if cfg["run"].get("tol") else ""))
+    ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
+    ds["prior_margin"].attrs["note"] = ("min |x^|/eps - 1 over the earlier approaches measured (every "
+                                        "one within 2.5% of eps is); inf where none was")
     ds["status"].attrs["codes"] = "1 converged, 2 failed, 3 not_converged"
     ds.attrs.update(config=json.dumps(cfg), rsjax_version=__version__,
-                    seed=int(cfg["initial_conditions"]["seed"]), steps_per_period=int(n_p),
+                    seed=int(cfg["initial_conditions"]["seed"]), near_miss_margin=float(delta),
                     config_hash=cstore.config_hash, chunk_size=cstore.chunk_size,
                     n_chunks=cstore.n_chunks)
+    if n_p is None:
+        ds.attrs["tol"] = float(cfg["run"]["tol"])
+    else:
+        ds.attrs["steps_per_period"] = int(n_p)
     return ds
 
 
 def best_point(ds, peak_control_bound: float | None = None) -> dict:
-    """Where the worst-case hitting time is smallest, optionally with peak control <= bound."""
+    """Where the worst-case hitting time is smallest, optionally with peak control <= bound;
+    ``near_miss`` says whether that worst case is a near miss (hitting_time_max_near_miss)."""
     worst = ds["hitting_time_max"].values.copy()
     if peak_control_bound is not None:
         worst[ds["peak_control_max"].values > peak_control_bound] = np.inf
@@ -317,9 +376,12 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
         return {"found": False, "peak_control_bound": peak_control_bound}
     idx = np.unravel_index(np.argmin(worst), worst.shape)
     point = {k: float(ds[k].values[i]) for k, i in zip(GRID_KEYS, idx)}
-    return {"found": True, "params": point, "hitting_time_max": float(worst[idx]),
-            "peak_control_max": float(ds["peak_control_max"].values[idx]),
-            "peak_control_bound": peak_control_bound}
+    out = {"found": True, "params": point, "hitting_time_max": float(worst[idx]),
+           "peak_control_max": float(ds["peak_control_max"].values[idx]),
+           "peak_control_bound": peak_control_bound}
+    if "hitting_time_max_near_miss" in ds:   # sweeps written before rsjax had near misses lack it
+        out["near_miss"] = bool(ds["hitting_time_max_near_miss"].values[idx])
+    return out
 
 
 def write(ds, path: str) -> str:

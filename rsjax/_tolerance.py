@@ -44,16 +44,19 @@ def _near(raw, eps, delta):
     with np.errstate(invalid="ignore"):
         entry = np.where(conv, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.inf)
         prior = np.sqrt(raw["prior_n2"]) / eps - 1.0
+        prior = np.where(prior > _engine.WINDOW, np.inf, prior)
     return (entry < delta) | (prior < delta)
 
 
 def _run(cfg, x0, prm, sel, n_p, tf, devices):
-    """The engine on the lanes ``sel``, padded (with copies of the first) to a power of two, so
-    the few lanes a refinement reruns reuse one compiled program instead of one per count."""
+    """The engine on the lanes ``sel``, padded to a power of two, so the few lanes a refinement
+    reruns reuse one compiled program per size class instead of one per count. Padding lanes start
+    at the origin, inside the ball: converged before the first step, they are never stepped."""
     m = len(sel)
     size = 1 << max(3, (m - 1).bit_length())
     idx = np.concatenate([sel, np.repeat(sel[:1], size - m)])
-    out = _engine.run(cfg, x0[idx], {k: v[idx] for k, v in prm.items()}, n_p, tf, devices)
+    xs = np.concatenate([x0[sel], np.zeros((size - m, 5))])
+    out = _engine.run(cfg, xs, {k: v[idx] for k, v in prm.items()}, n_p, tf, devices)
     return {k: v[..., :m] for k, v in out.items()}
 
 

@@ -29,6 +29,18 @@ def _add_params(p, with_eps=True):
         p.add_argument("--eps", type=float, default=0.05, help="switch radius eps (default 0.05)")
 
 
+def _add_step(p):
+    """--dt or --tol (argparse refuses both, exit 2), and --near-miss-margin."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--dt", type=float, default=None, help="step in seconds (default 0.01)")
+    g.add_argument("--tol", type=float, metavar="SECONDS",
+                   help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
+                        "within SECONDS, checked by step doubling (else it is flagged near miss)")
+    p.add_argument("--near-miss-margin", type=float, default=1e-4, metavar="DELTA",
+                   help="flag a hitting time whose entry or earlier approach is within DELTA * eps of "
+                        "eps (default 1e-4)")
+
+
 def _params(a):
     from ._params import Params
 
@@ -73,20 +85,26 @@ def _cmd_simulate(a):
     if a.x0 is not None and a.ics is not None:
         raise ValueError("--x0: give either --x0 or --ics, not both")
     x0 = load_ics(a.ics) if a.ics else np.asarray(a.x0 if a.x0 is not None else PAPER_X0)
-    sol = simulate(x0, _params(a), tf=a.tf, dt=a.dt, reference=a.reference,
-                   options=Options(dtype=a.dtype))
+    sol = simulate(x0, _params(a), tf=a.tf, dt=a.dt, tol=a.tol, reference=a.reference,
+                   options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin))
     d = sol.to_dict()
     if a.json:
         print(json.dumps(d))
     else:
-        s = d["summary"]
+        s, c = d["summary"], d["config"]
         print(f"{s['count']} trajectories: {s['converged']} converged, {s['not_converged']} not "
-              f"converged, {s['failed']} failed")
+              f"converged, {s['failed']} failed; {s['near_miss']} near misses (margin "
+              f"{c['near_miss_margin']:g})")
+        if c.get("tol") is not None:
+            print(f"step for tol {c['tol']:g} s: dt {c['dt']:g} s (smallest {c['dt_min']:g} s); "
+                  f"{c['tol_halvings']} trajectories needed a finer step, {c['tol_unverified']} "
+                  f"could not be verified (flagged near miss)")
         if s["hitting_time_max"] is not None:
             print(f"hitting time (converged only): max {s['hitting_time_max']:.4f} s, "
                   f"median {s['hitting_time_median']:.4f} s")
-        for i, (t, st) in enumerate(zip(d["hitting_time"][:10], d["status"][:10])):
-            print(f"  [{i}] {st}: " + (f"{t:.6f} s" if t is not None else "-"))
+        for i, (t, st, nm) in enumerate(zip(d["hitting_time"][:10], d["status"][:10], d["near_miss"])):
+            print(f"  [{i}] {st}: " + (f"{t:.6f} s" if t is not None else "-")
+                  + (" (near miss)" if nm else ""))
 
 
 def _cmd_floquet(a):
@@ -118,8 +136,11 @@ def _cmd_settle(a):
 
     if a.surface_eps or a.surface_r:
         return _settle_surface(a)
+    from ._simulate import Options
+
     res = settle(a.eps, a.r, samples=a.samples, seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt,
-                 adversarial=a.adversarial)
+                 tol=a.tol, adversarial=a.adversarial,
+                 options=Options(records=False, near_miss_margin=a.near_miss_margin))
     d = res.to_dict()
     if a.out:
         d["figures"] = [_save_figure(a.out, "survival.png", lambda ax: res.plot(ax=ax))]
@@ -128,6 +149,11 @@ def _cmd_settle(a):
     else:
         print(f"T(eps={res.eps:g}, r={res.r:g}) >= {d['T_estimate']} s from {res.samples} samples; "
               f"not converged: {res.not_converged_fraction:.2%}")
+        if res.tol is not None:
+            print(f"step for tol {res.tol:g} s: dt up to {res.dt:g} s")
+        print(f"near misses among the samples: {res.near_miss}"
+              + ("" if res.worst_near_miss is None else
+                 f"; the worst case is {'' if res.worst_near_miss else 'not '}a near miss"))
         for q, v in d["quantiles"].items():
             print(f"  quantile {q}: {v['value']} s  (95% CI {v['ci_low']} .. {v['ci_high']})")
         if "warning" in d:
@@ -190,14 +216,19 @@ def _cmd_sweep(a):
     print(json.dumps(out) if a.json else
           f"wrote {path} ({ds.attrs['elapsed_s']:.1f} s); best worst-case hitting time: "
           + (f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
-             f"{best['peak_control_max']:.3f})" if best["found"] else "none where every IC converged"))
+             f"{best['peak_control_max']:.3f}" + ("; a near miss: it can move by about T/2" if
+                                                  best.get("near_miss") else "") + ")"
+             if best["found"] else "none where every IC converged"))
 
 
 def _settle_surface(a):
     from ._settle import plot_surface, settle_surface
 
+    from ._simulate import Options
+
     surf = settle_surface(a.surface_eps or [a.eps], a.surface_r or [a.r], samples=a.samples,
-                          seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt)
+                          seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt, tol=a.tol,
+                          options=Options(records=False, near_miss_margin=a.near_miss_margin))
     d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in surf.items()}
     d["T_estimate"] = [[None if not np.isfinite(x) else x for x in row] for row in surf["T_estimate"]]
     if a.out:
@@ -208,7 +239,8 @@ def _settle_surface(a):
         for i, e in enumerate(surf["eps"]):
             for j, r in enumerate(surf["r"]):
                 print(f"eps={e:g} r={r:g}: T >= {surf['T_estimate'][i, j]:.1f} s "
-                      f"(Floquet {surf['floquet_prediction'][i, j]:.1f} s)")
+                      f"(Floquet {surf['floquet_prediction'][i, j]:.1f} s); "
+                      f"{surf['near_miss'][i, j]} near misses")
 
 
 def _initial_conditions(a, default_paper=True):
@@ -343,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--ics", help="initial conditions, a .npy or .csv file of shape N x 5")
     _add_params(sp)
     sp.add_argument("--tf", type=float, default=300.0, help="horizon in seconds (default 300)")
-    sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
+    _add_step(sp)
     sp.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
                     help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)")
@@ -368,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--M", type=float, default=1.5)
     sp.add_argument("--T", type=float, default=6.0)
     sp.add_argument("--tf", type=float, default=600.0, help="horizon in seconds (default 600)")
-    sp.add_argument("--dt", type=float, default=0.01)
+    _add_step(sp)
     sp.add_argument("--json", action="store_true")
     sp.add_argument("--out", help="directory for the survival plot")
     sp.add_argument("--surface-eps", type=float, nargs="+", metavar="EPS",
@@ -447,7 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # API parameter names as the CLI spells them, for error messages
 _FLAG_OF = {"k_u": "--ku", "k_v": "--kv", "M": "--M", "T": "--T", "eps": "--eps", "tf": "--tf",
-            "dt": "--dt", "initial_state": "--x0", "r": "--r", "samples": "--samples", "metric": "--metric",
+            "dt": "--dt", "tol": "--tol", "near_miss_margin": "--near-miss-margin",
+            "initial_state": "--x0", "r": "--r", "samples": "--samples", "metric": "--metric",
             "count": "--count", "steps": "--steps", "learning_rate": "--lr",
             "peak_control_bound": "--peak-control-bound", "temperature": "--temperature",
             "mode": "--mode", "horizon": "--horizon", "landscape": "--landscape"}

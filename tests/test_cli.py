@@ -77,6 +77,8 @@ def test_help(sub, cli_env):
     assert proc.returncode == 0, proc.stderr
     assert "usage:" in proc.stdout.lower()
     assert "rsjax" in proc.stdout
+    if sub == "simulate":
+        assert "--tol" in proc.stdout and "--near-miss-margin" in proc.stdout
     if sub is not None:
         assert sub in proc.stdout.splitlines()[0]
     else:
@@ -208,6 +210,78 @@ def test_simulate_batch_row_matches_single(ics_results, x0_run):
     assert abs(x0_run["hitting_time"][0] - ics_results[0]["hitting_time"][0]) < 1e-9
 
 
+# --------------------------------------------------------------------------- near misses, --tol
+
+@pytest.fixture(scope="module")
+def api_ics():
+    """rsjax.simulate on the --ics rows in this process, keyed by (tol, near-miss margin)."""
+    import rsjax
+
+    def sim(tol=None, margin=1e-4):
+        return rsjax.simulate(ICS, tf=200.0, tol=tol, options=rsjax.Options(near_miss_margin=margin))
+    return sim
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    """Run the CLI in this process (it shares the compiled engines with api_ics)."""
+    mp = pytest.MonkeyPatch()
+    yield lambda argv: _InProcess([str(a) for a in argv], mp)
+    mp.undo()
+
+
+def test_simulate_json_near_miss_and_margins(ics_results, api_ics):
+    d, sol = ics_results[0], api_ics()
+    assert isinstance(d["near_miss"], list) and len(d["near_miss"]) == 3
+    assert all(isinstance(b, bool) for b in d["near_miss"])
+    assert d["near_miss"] == sol.near_miss.tolist()
+    assert d["summary"]["near_miss"] == sum(d["near_miss"])
+    # entry margins where converged (null otherwise); prior margins null where none was measured
+    assert [m is None for m in d["entry_margin"]] == [s != "converged" for s in d["status"]]
+    np.testing.assert_allclose(np.array(d["entry_margin"], float), sol.entry_margin, rtol=1e-12)
+    assert d["prior_margin"] == [float(m) if np.isfinite(m) else None for m in sol.prior_margin]
+    assert d["config"]["near_miss_margin"] == 1e-4
+
+
+def test_simulate_near_miss_margin_flag(ics_files, api_ics, in_process):
+    # the paper's point passes within 0.9% of eps before it enters: a 1% margin flags it
+    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--near-miss-margin", "0.01",
+                    "--json"])
+    assert r.returncode == 0, r.stderr
+    d, sol = json.loads(r.stdout), api_ics(margin=0.01)
+    assert d["near_miss"] == sol.near_miss.tolist() and d["near_miss"][0] is True
+    assert d["summary"]["near_miss"] == 1 and d["config"]["near_miss_margin"] == 0.01
+
+
+def test_simulate_tol_json(ics_files, api_ics, in_process):
+    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3", "--json"])
+    assert r.returncode == 0, r.stderr
+    d, sol = json.loads(r.stdout), api_ics(tol=1e-3)
+    c = d["config"]
+    assert c["tol"] == 1e-3 and c["steps_per_period"] is None
+    assert c["dt"] == sol.config["dt"] and c["dt"] != 0.01 and c["dt_min"] <= c["dt"]
+    assert d["status"] == ["converged", "converged", "not_converged"]
+    assert d["hitting_time"][:2] == sol.hitting_time[:2].tolist()
+    assert abs(d["hitting_time"][0] - PAPER_HITTING_TIME) < 1e-3
+    assert d["near_miss"] == sol.near_miss.tolist()
+
+
+def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics, in_process):
+    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3",
+                    "--near-miss-margin", "0.01"])
+    assert r.returncode == 0, r.stderr
+    sol = api_ics(tol=1e-3, margin=0.01)
+    n = int(sol.near_miss.sum())
+    assert n == 1
+    lines = r.stdout.splitlines()
+    assert f"{n} near misses (margin 0.01)" in lines[0]
+    assert lines[1].startswith(f"step for tol 0.001 s: dt {sol.config['dt']:g} s")
+    assert lines[3].endswith("(near miss)") and not lines[4].endswith("(near miss)")
+    # without --tol there is no step line; the count is still there
+    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200"])
+    assert "0 near misses (margin 0.0001)" in r.stdout and "step for tol" not in r.stdout
+
+
 # --------------------------------------------------------------------------- 4-5. bad input
 
 def _bad_files(d: Path):
@@ -235,6 +309,17 @@ BAD = [
     ("dt0", ["simulate", "--dt", "0"], "--dt"),
     ("dt-neg", ["simulate", "--dt", "-0.1"], "--dt"),
     ("dt-not-small", ["simulate", "--dt", "1"], "--dt"),
+    ("tol0", ["simulate", "--tol", "0"], "--tol"),
+    ("tol-neg", ["simulate", "--tol", "-1e-3"], "--tol"),
+    ("tol-nan", ["simulate", "--tol", "nan"], "--tol"),
+    ("tol-word", ["simulate", "--tol", "fine"], "--tol"),
+    ("tol-and-dt", ["simulate", "--tol", "1e-3", "--dt", "0.01"], "--tol"),
+    ("dt-and-tol", ["simulate", "--dt", "0.01", "--tol", "1e-3"], "--tol"),
+    ("near-miss-margin-1", ["simulate", "--near-miss-margin", "1"], "--near-miss-margin"),
+    ("near-miss-margin-neg", ["simulate", "--near-miss-margin", "-1e-4"], "--near-miss-margin"),
+    ("settle-tol0", ["settle", "--tol", "0"], "--tol"),
+    ("settle-tol-and-dt", ["settle", "--tol", "1e-3", "--dt", "0.01"], "--tol"),
+    ("settle-near-miss-margin", ["settle", "--near-miss-margin", "2"], "--near-miss-margin"),
     ("ku-nan", ["simulate", "--ku", "nan"], "--ku"),
     ("x0-nan", ["simulate", "--x0", "0", "0", "nan", "-1", "1"], "--x0"),
     ("x0-inf", ["simulate", "--x0", "0", "0", "inf", "-1", "1"], "--x0"),

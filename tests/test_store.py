@@ -73,11 +73,14 @@ def shared_cache(env):
     jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
 
 
-def write_config(d, tf=150.0):
+def write_config(d, tf=150.0, tol=None):
     ics = np.concatenate([sample_ics(5, 1.0, 0, "sphere"), sample_ics(1, 0.3, 1, "sphere"),
                           [[0.01, 0.0, 0.0, 0.0, 0.0]], sample_ics(1, 1e100, 2, "sphere")])
     np.save(d / "ics.npy", ics)
-    (d / "cfg.toml").write_text(CFG.format(tf=tf))
+    text = CFG.format(tf=tf)
+    if tol is not None:      # the step chosen per trajectory from tol instead of dt
+        text = text.replace("dt = 0.05", f"tol = {tol}")
+    (d / "cfg.toml").write_text(text)
     return d / "cfg.toml"
 
 
@@ -109,6 +112,20 @@ def config_path(tmp_path_factory):
 def reference(config_path):
     """The uninterrupted run: one chunk, in memory."""
     return run_sweep(load_config(str(config_path)), chunk_size=1000)
+
+
+TOL = 0.05
+
+
+@pytest.fixture(scope="module")
+def tol_config_path(tmp_path_factory):
+    return write_config(tmp_path_factory.mktemp("cfg_tol"), tol=TOL)
+
+
+@pytest.fixture(scope="module")
+def tol_reference(tol_config_path):
+    """The same sweep with [run] tol instead of dt: one chunk, in memory."""
+    return run_sweep(load_config(str(tol_config_path)), chunk_size=1000)
 
 
 def cli(args, env, **kw):
@@ -146,7 +163,7 @@ def test_sweep_same_bits_across_chunk_sizes(reference, config_path, chunk_size):
     assert_same_bits(ds, reference)
 
 
-def test_sweep_config_hash_ignores_what_changes_no_number(config_path):
+def test_sweep_config_hash_ignores_what_changes_no_number(config_path, tol_config_path):
     from rsjax._params import steps_per_period
     from rsjax._sweep import config_hash, initial_conditions
 
@@ -158,9 +175,61 @@ def test_sweep_config_hash_ignores_what_changes_no_number(config_path):
     assert config_hash(other, x0, steps_per_period(6.0, 0.05)) == h
     assert config_hash(dict(cfg, run=dict(cfg["run"], tf=151.0)), x0, 120) != h
     assert config_hash(cfg, x0 * (1 + 1e-16 + 1e-15), 120) != h
+    # the near-miss margin changes the stored flags; tol (in place of dt) changes every number
+    assert config_hash(dict(cfg, run=dict(cfg["run"], near_miss_margin=1e-3)), x0, 120) != h
+    tcfg = load_config(str(tol_config_path))
+    assert tcfg["run"]["tol"] == TOL and tcfg["run"]["dt"] is None
+    ht = config_hash(tcfg, x0, None)
+    assert ht not in (h, config_hash(dict(tcfg, run=dict(tcfg["run"], tol=TOL / 2)), x0, None))
 
 
 # --------------------------------------------------------------------------- resume
+
+def test_sweep_near_miss_and_margins_stored(reference, config_path):
+    # the chunk store carries near_miss and both margins, and the output has them per trajectory,
+    # as simulate gives them for the same lanes (the sweep's Options: share_params=False)
+    for name, kind in (("near_miss", "b"), ("entry_margin", "f"), ("prior_margin", "f")):
+        assert reference[name].dims == ("k_u", "k_v", "M", "T", "ic") and reference[name].dtype.kind == kind
+    x0 = np.load(config_path.parent / "ics.npy")
+    sol = rsjax.simulate(x0, rsjax.params(k_u=9.0, T=4.0), tf=150.0, dt=0.05,
+                         options=rsjax.Options(steps_per_period=120, share_params=False))
+    pt = reference.sel(k_u=9.0, k_v=4.0, M=1.5, T=4.0)
+    np.testing.assert_array_equal(pt["near_miss"].values, sol.near_miss)
+    np.testing.assert_array_equal(pt["entry_margin"].values, sol.entry_margin)
+    np.testing.assert_array_equal(pt["prior_margin"].values, sol.prior_margin)
+    st = reference["status"].values
+    assert np.isnan(reference["entry_margin"].values[st != 1]).all()
+    assert np.isfinite(reference["entry_margin"].values[st == 1]).all()
+    np.testing.assert_array_equal(reference["near_miss_count"].values, reference["near_miss"].values.sum(-1))
+
+
+@pytest.mark.parametrize("chunk_size", [3, 16])
+def test_sweep_tol_same_bits_across_chunk_sizes(tol_reference, chunk_size, tol_config_path):
+    # with tol every trajectory's step comes from tol and its own T, and its refinement from its
+    # own runs, so the chunking changes no bit either
+    ds = run_sweep(load_config(str(tol_config_path)), chunk_size=chunk_size)
+    assert_same_bits(ds, tol_reference)
+
+
+def test_sweep_tol_matches_simulate(tol_reference, reference, tol_config_path):
+    ds = tol_reference
+    assert ds.attrs["tol"] == TOL and "steps_per_period" not in ds.attrs
+    assert "tol" not in reference.attrs and reference.attrs["steps_per_period"] == 120
+    x0 = np.load(tol_config_path.parent / "ics.npy")
+    opts = rsjax.Options(share_params=False)
+    for ku, T in ((3.0, 4.0), (9.0, 6.0)):
+        sol = rsjax.simulate(x0, rsjax.params(k_u=ku, T=T), tf=150.0, tol=TOL, options=opts)
+        pt = ds.sel(k_u=ku, k_v=4.0, M=1.5, T=T)
+        np.testing.assert_array_equal(pt["status"].values, sol.status)
+        np.testing.assert_array_equal(pt["hitting_time"].values, sol.hitting_time)
+        np.testing.assert_array_equal(pt["near_miss"].values, sol.near_miss)
+        np.testing.assert_array_equal(pt["prior_margin"].values, sol.prior_margin)
+    # another step than the dt = 0.05 sweep's: other bits, the same statuses, hitting times within tol
+    np.testing.assert_array_equal(ds["status"].values, reference["status"].values)
+    conv = (ds["status"].values == 1) & ~ds["near_miss"].values & ~reference["near_miss"].values
+    a, b = ds["hitting_time"].values[conv], reference["hitting_time"].values[conv]
+    assert not np.array_equal(a, b) and np.abs(a - b).max() < TOL
+
 
 def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, env, cluster, tmp_path):
     # SIGKILL a local run once its first chunk is marked done; resume it through the CLI on a Dask
@@ -232,11 +301,36 @@ def test_sweep_disk_full_keeps_completed_chunks(reference, config_path, tmp_path
 def test_sweep_store_never_records_a_failed_hitting_time(tmp_path):
     s = ChunkStore.open(str(tmp_path / "s.zarr"), config_hash="h", n_total=3, chunk_size=3, attrs={})
     s.write_chunk(0, {"hitting_time": np.array([1.0, 2.0, 3.0]), "status": np.array([1, 2, 3]),
-                      "peak_control": np.ones(3), "effort": np.ones(3)})
-    ht = s.read()["hitting_time"]
+                      "peak_control": np.ones(3), "effort": np.ones(3),
+                      "near_miss": np.array([True, False, True]),
+                      "entry_margin": np.array([0.01, np.nan, np.nan]),
+                      "prior_margin": np.array([np.inf, 2e-5, np.inf])})
+    back = s.read()
+    ht = back["hitting_time"]
     assert ht[0] == 1.0 and np.isnan(ht[1:]).all() and not s.done().any()
+    assert back["near_miss"].dtype == bool and back["near_miss"].tolist() == [True, False, True]
+    assert back["prior_margin"].tolist() == [np.inf, 2e-5, np.inf]
     s.mark_done(0)
     assert s.done().all()
+
+
+def test_sweep_store_of_an_older_layout_is_refused(tmp_path):
+    # a store without the near-miss arrays (layout 1) cannot be resumed: it says so, not "config
+    # differs", and --overwrite replaces it
+    import json
+
+    path = str(tmp_path / "old.chunks.zarr")
+    ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={})
+    meta = os.path.join(path, "zarr.json")
+    with open(meta) as f:
+        doc = json.load(f)
+    doc["attributes"]["rsjax_sweep_store"] = 1
+    with open(meta, "w") as f:
+        json.dump(doc, f)
+    with pytest.raises(ValueError, match="^store: .*another version of rsjax.*--overwrite"):
+        ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={})
+    s = ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={}, overwrite=True)
+    assert "near_miss" in s.read()
 
 
 # --------------------------------------------------------------------------- Dask
