@@ -5,11 +5,14 @@ Every trajectory ("lane") has its own step h = T / n_p, where n_p, the number of
 is shared by the whole batch. The reference shape is then evaluated once per step for all lanes (as
 one table per chunk of steps) and scaled per lane by M and T. Each device (shard_map) runs its own
 loop over its lanes, kept sorted with the active ones first and stepped in blocks, so finished
-trajectories cost nothing. Steps run in chunks. A chunk first runs the plain fixed step while
-bounding every active lane's stiffness; if any lane's bound times h passed the stability limit, that
-lane's chunk is discarded and rerun (with the other stiff lanes of its block) with steps split into
-substeps bounded by its local gain. Results are accumulated on the fly, so memory does not grow with
-the number of steps. The program is compiled with XLA:CPU's multi-output fusion where rsjax._runtime
+trajectories cost nothing. Steps run in chunks. A chunk first runs the plain fixed step (the fast
+path) while bounding every active lane's stiffness and how close |x^| can come to eps between grid
+points; a lane whose bound times h passed the stability limit, or that came within WINDOW of eps,
+has its chunk discarded and rerun (with the other such lanes of its block) on the careful path: each
+step split into explicit substeps bounded by the local gain, or Rosenbrock-W steps where the gain is
+large (rsjax._rosenbrock), with entries into the ball looked for inside every substep (the fast
+path sees them at grid points only). Results are accumulated on the fly, so memory does not grow
+with the number of steps. The program is compiled with XLA:CPU's multi-output fusion where rsjax._runtime
 can ask for it, so each step's outputs are computed once; it therefore holds no scatter.
 """
 
@@ -220,7 +223,7 @@ def _ref_at(ref: Reference, phase, c: Const):
 W_FROM = 16.0
 
 
-def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac):
+def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac, with_w=True):
     """One substep of the careful path from s_ (reference r0 there), at most ``rem`` long;
     ``ref_frac(dt)`` gives the reference dt into it.
 
@@ -228,11 +231,19 @@ def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac):
     method's explicit step over all of it. Where it is: a ROS34PW2 step (rsjax._rosenbrock), whose
     linearly implicit control channels take the gains' stiffness, so the substep is bounded only by
     the rest of the Jacobian it treats explicitly (a rate without the gains: one substep per step
-    almost everywhere). Both are evaluated and one is kept per lane (the careful path runs few
-    lanes). Returns (new state, exact slope at s_, substep size, effort increment, whether the W
-    step was taken, controls at s_, reference at the substep's end)."""
+    almost everywhere). Both are evaluated and one is kept per lane; ``with_w=False`` (a sub-block
+    with no lane that stiff at the step's start, see _device_run) leaves the W step out, and a lane
+    that turns that stiff within the step then takes explicit substeps. Returns (new state, exact
+    slope at s_, substep size, effort increment, whether the W step was taken, controls at s_,
+    reference at the substep's end)."""
     u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
     lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
+    if not with_w:
+        hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(lam, 1e-30))
+        refs = {cq: r0 if cq == 0.0 else ref_frac(cq * hs) for cq in set(tab.c) | {1.0}}
+        new, ctrls, _ks = rk_stages(tab, s_, [refs[cq] for cq in tab.c], c.k_u, c.k_v, hs)
+        return (new, vector_field(s_, u0, v0), hs, effort_increment(tab, ctrls, hs),
+                jnp.zeros(jnp.shape(hs), bool), (u0, v0), refs[1.0])
     stiff = lam * rem > W_FROM * cfg.stiff_limit
     rate = jnp.where(stiff, explicit_rate(s_, v0), lam)
     hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(rate, 1e-30))
@@ -249,7 +260,7 @@ def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac):
     return new, vector_field(s_, u0, v0), hs, d_effort, stiff, (u0, v0), refs[1.0]
 
 
-def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
+def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, with_w=True):
     """Advance one step of size h in substeps (see _careful_substep), with the reference evaluated
     per lane at each substep's own phase. Stop after the first substep that enters the eps-ball,
     at its end or between its ends (the regulator switches off there), and return where it started,
@@ -274,7 +285,7 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
             return ref_at(ph0 + frac / (c.h * n_p))
 
         new, f0, hs, d_effort, used_w, (u0, v0), r_end = _careful_substep(
-            tab, cfg, c, s_, ref_at(ph0), rem, ref_frac)
+            tab, cfg, c, s_, ref_at(ph0), rem, ref_frac, with_w)
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
         dip, _d1 = _dip(s_, f0, new, r_end, c, hs)
         inside = (norm2(new) < c.eps2) | (dip < c.eps2)
@@ -291,10 +302,10 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active):
     return jax.lax.while_loop(cond, body, init)
 
 
-def _safe_lane(tab, cfg, ref, lane: Lane, c: Const, j, n_p, k):
+def _safe_lane(tab, cfg, ref, with_w, lane: Lane, c: Const, j, n_p, k):
     active = _active(lane, c, k)
     new, rem, d_effort, pu, pv, sa, ha, tau_a, wa, low, ent, _n, _done = _substeps(
-        tab, cfg, ref, lane.s, c, j, n_p, active)
+        tab, cfg, ref, lane.s, c, j, n_p, active, with_w)
     inside = active & ent
     exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
     # V is compared where the step stopped: its end, or the end of the substep that entered the ball
@@ -452,7 +463,17 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
     n_pf = n_p.astype(dtype)
     c_axes = _lane_axes(c)
     fast = jax.vmap(functools.partial(_fast_lane, tab, cfg), in_axes=(0, c_axes, None, None, None))
-    safe = jax.vmap(functools.partial(_safe_lane, tab, cfg, ref), in_axes=(0, c_axes, None, None, None))
+    safe_w, safe_e = (jax.vmap(functools.partial(_safe_lane, tab, cfg, ref, w), in_axes=(0, c_axes, None, None, None))
+                      for w in (True, False))
+
+    def needs_w(lane, c, shape0, k):
+        """A lane stiff enough at the step's start for the careful path's W step."""
+        r0 = scale(shape0, c.M, c.T)
+        _u, v = tracking_law(lane.s, r0, c.k_u, c.k_v)
+        lam = stiffness(lane.s, r0, c.k_u, c.k_v, v)
+        return _active(lane, c, k) & (lam * c.h > W_FROM * cfg.stiff_limit)
+
+    needs_w = jax.vmap(needs_w, in_axes=(0, c_axes, None, None))
 
     def store_state(k, lane, store):
         if not cfg.store_every:
@@ -494,7 +515,12 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
             def body(i, carry):
                 lane, store = carry
                 k = k0 + i
-                lane = safe(lane, c_sub, jnp.mod(k, n_p).astype(dtype), n_pf, k)
+                args = (c_sub, jnp.mod(k, n_p).astype(dtype), n_pf, k)
+                # most careful sub-blocks are there for an approach to the ball, not for stiffness:
+                # they skip the W step (a branch, not a per-lane select)
+                row = jax.lax.dynamic_index_in_dim(table, i, axis=0, keepdims=False)
+                stiff = jnp.any(needs_w(lane, c_sub, tuple(row[m] for m in range(4)), k))
+                lane = jax.lax.cond(stiff, lambda l: safe_w(l, *args), lambda l: safe_e(l, *args), lane)
                 return lane, store_state(k, lane, store)
             return jax.lax.fori_loop(0, length, body, (lane, store))
 
