@@ -33,7 +33,9 @@ class Options:
     dtype: "float64" (default) or "float32".
     record_periods: how many period boundaries kT to record |x^(kT)| at.
     store_every: keep every m-th state for plots (0: keep none; memory stays O(trajectories)).
-    stiff_limit: the step is split while (stiffness estimate) x step exceeds this.
+    stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
+        (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
+        RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
     chunk: steps between early-exit and stiffness checks.
     block: lanes stepped together; blocks with no active lane are skipped, and lanes are compacted
         so that active ones fill the leading blocks (smaller blocks follow the active set closer,
@@ -58,7 +60,7 @@ class Options:
     dtype: str = "float64"
     record_periods: int = 32
     store_every: int = 0
-    stiff_limit: float = 1.0
+    stiff_limit: float | None = None
     chunk: int = 100
     block: int = 512
     steps_per_period: int | None = None
@@ -76,7 +78,8 @@ class Options:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < (1 if name in ("chunk", "block") else 0):
                 raise ValueError(f"{name}: must be a non-negative integer, got {v!r}")
-        if not (isinstance(self.stiff_limit, (int, float)) and 0 < self.stiff_limit <= 2.5):
+        if self.stiff_limit is not None and not (
+                isinstance(self.stiff_limit, (int, float)) and 0 < self.stiff_limit <= 2.5):
             raise ValueError(f"stiff_limit: must be in (0, 2.5] (RK4 is stable to 2.78), "
                              f"got {self.stiff_limit!r}")
         if self.steps_per_period is not None and (
@@ -126,7 +129,17 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
                          f"parameter shape {pshape} (use product=True for a cartesian product)") from None
 
 
-def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0,
+# tol's step doubling vouches for the step, so it may take RK4 closer to its stability edge
+STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
+
+
+def _stiff_limit(options: Options, tol) -> float:
+    if options.stiff_limit is not None:
+        return float(options.stiff_limit)
+    return STIFF_LIMIT["dt" if tol is None else "tol"]
+
+
+def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
              dt: float | None = None, tol: float | None = None,
              reference: Reference | str = PAPER, options: Options | None = None,
              product: bool = False) -> Solution:
@@ -182,7 +195,7 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0,
     cfg = _engine.EngineConfig(method=options.method, reference=ref, n_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,
-                               dtype=options.dtype, stiff_limit=float(options.stiff_limit),
+                               dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
                                records=options.records, shared=options.share_params)
     extra = {}
     if tol is None:
@@ -194,5 +207,6 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 300.0,
         extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
                      tol_unverified=info["unverified"])
     config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p,
+                  stiff_limit=cfg.stiff_limit,
                   reference=ref.name, product=product, **extra)
     return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
