@@ -73,8 +73,9 @@ print(f"rho = {rho:.6f}, e-folding time T/ln(1/rho) = {efold:.1f} s = {efold / T
 # ## 2. T(eps, r) by uniform sampling
 #
 # For each (eps, r), `rsjax.settle` simulates N initial conditions (half uniform on the sphere
-# |x^| = r, half uniform in the ball) and reports the largest hitting time, quantiles with bootstrap
-# intervals, and the fraction not converged within tf.
+# |x^| = r, half uniform in the ball) and reports the largest hitting time (a lower bound of
+# T(eps, r), with no interval), the quantiles q < 1 with distribution-free order-statistic
+# intervals, the Kaplan-Meier survival curve, and the fraction not converged within tf.
 
 # %%
 settles = {}
@@ -163,8 +164,11 @@ plt.show()
 # %% [markdown]
 # ## 4. The survival curve
 #
-# P(tau > t): the fraction of initial conditions not yet in the eps-ball at time t (a trajectory
-# not converged within tf counts as tau > t). On a log scale an exponential tail is a straight line.
+# P(tau > t): the fraction of initial conditions not yet in the eps-ball at time t, the Kaplan-Meier
+# estimate with its 95% pointwise band (a trajectory not converged within tf is censored there).
+# The quantiles q < 1 carry 95% order-statistic intervals; the maximum carries none (the sample
+# maximum only bounds T from below), but the sample size bounds the share of initial conditions
+# beyond it. On a log scale an exponential tail is a straight line.
 
 # %%
 surv = base if N_SURV == N else rsjax.settle(e0, r0, samples=N_SURV, seed=SEED + 1, params=p, tf=TF, dt=DT)
@@ -172,16 +176,21 @@ t_show = min(TF, 1.15 * max(s.T_estimate for s in (surv, *settles.values()) if s
 tgrid = np.linspace(0, t_show, 601)
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
 ax = axes[0]
-ax.step(tgrid, surv.survival(tgrid), where="post", label=f"{surv.samples} samples")
+km = surv.survival_curve
+ax.step(km["t"], km["S"], where="post", label=f"Kaplan-Meier, {surv.samples} samples")
+ax.fill_between(km["t"], km["lo"], km["hi"], step="post", alpha=0.3, label="95% pointwise band")
 for q, v in surv.quantiles.items():
-    if v["value"] is not None and v["ci_low"] is not None and v["ci_high"] is not None:
+    if float(q) < 1 and None not in (v["value"], v["ci_low"], v["ci_high"]):
         ax.axvspan(v["ci_low"], v["ci_high"], color="gray", alpha=0.2)
         ax.axvline(v["value"], color="gray", lw=0.8)
         ax.text(v["value"], 1.02, f"q{float(q):g}", fontsize=7, ha="center")
+if surv.T_estimate is not None:
+    ax.axvline(surv.T_estimate, color="k", lw=1, label="max found (a lower bound of T)")
+ax.set_xlim(0, t_show)
 ax.axvline(floquet_T(e0, r0), color="k", ls="--", label="Floquet prediction")
 ax.set_xlabel("t [s]")
 ax.set_ylabel("P(tau > t) [-]")
-ax.set_title(f"Survival, eps = {e0:g}, |x^(0)| <= {r0:g} (quantiles, 95% bootstrap CIs)")
+ax.set_title(f"Survival, eps = {e0:g}, |x^(0)| <= {r0:g} (quantiles, 95% order-statistic CIs)")
 ax.legend(fontsize=8)
 ax = axes[1]
 for (e, r), s in settles.items():
@@ -201,6 +210,9 @@ fig.tight_layout()
 plt.show()
 q = {k: v["value"] for k, v in surv.quantiles.items()}
 print("hitting-time quantiles [s]:", {k: (None if v is None else round(v, 1)) for k, v in q.items()})
+exc = surv.exceedance
+print(f"with confidence {exc['confidence']:g}, less than {exc['probability']:.2%} of the initial "
+      f"conditions ({surv.measure}) take longer than {exc['threshold']:.1f} s ({exc['samples']} draws)")
 
 # %% [markdown]
 # ## 5. The paper's initial condition among its peers
@@ -251,7 +263,8 @@ display(Markdown(
     f"(largest gap {worst_gap:.0%}): T is logarithmic in r/eps, each halving of eps costs about "
     f"{halving:.0f} s. The median hitting time on |x^(0)| <= {r0:g} (eps = {e0:g}) is {q['0.5']:.0f} s, {q['0.5'] / T_lower:.0%} of "
     f"the worst case, and the survival curve reaches zero at {surv_end:.0f} s, {surv_end / floquet_T(e0, r0):.2f} "
-    f"times the Floquet time. The paper's initial condition "
+    f"times the Floquet time; from its {exc['samples']} draws, with confidence {exc['confidence']:g} less "
+    f"than {exc['probability']:.2%} of initial conditions take longer. The paper's initial condition "
     f"(0, 0, 0, -1, 1) converges in {t_paper:.1f} s at eps = {e0:g}, {fav} start: {slower:.0%} of "
     f"initial conditions of the same norm take longer, the slowest {peer_max:.0f} s. So \"fast\" holds in the sense of Theorem 1 and Remark 6, "
     f"exponential convergence (the error contracts by rho = {rho:.4f} per period, so settling time "

@@ -158,7 +158,14 @@ def describe(point):
     if not point["found"]:
         return "none found"
     prm = ", ".join(f"{k} = {v:g}" for k, v in point["params"].items())
-    return f"{prm}: {point['hitting_time_max']:.1f} s, peak control {point['peak_control_max']:.2f}"
+    s = f"{prm}: {point['hitting_time_max']:.1f} s, peak control {point['peak_control_max']:.2f}"
+    if point.get("runner_up") is not None:
+        # the worst case over a few ICs is a lower bound; the q0.9 intervals say whether the
+        # best point can be told apart from the runner-up at all
+        s += (f" (a sample maximum: with 95% confidence less than {point['exceedance']:.0%} of initial "
+              f"conditions exceed it; its q0.9 interval "
+              f"{'overlaps' if point['overlaps_runner_up'] else 'does not overlap'} the runner-up's)")
+    return s
 
 
 results = [analyse(ds_kukv, "(k_u, k_v)"), analyse(ds_MT, "(M, T)")]

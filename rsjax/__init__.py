@@ -13,6 +13,7 @@ Public API (everything else is private):
     load_config, run_sweep, best_point, plot_landscape                -- landscapes
     metric, METRICS, reduce           -- differentiable convergence metrics (pure JAX functions)
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
+    NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
     tune, Tuning                      -- optax tuning, judged by plain simulation
 """
 
@@ -35,7 +36,7 @@ from ._settle import Settle, adversarial_search, sample_ics, settle, settle_surf
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._sweep import best_point, load_config, plot_landscape, run_sweep  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402
-from ._gradient import Gradient, gradient  # noqa: E402
+from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
 
 __version__ = "0.1.0"
@@ -48,5 +49,5 @@ __all__ = [
     "nilpotent_vector_field", "use_all_cores", "enable_compilation_cache",
     "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "floquet", "Floquet",
     "load_config", "run_sweep", "best_point", "plot_landscape",
-    "metric", "METRICS", "reduce", "gradient", "Gradient", "tune", "Tuning",
+    "metric", "METRICS", "reduce", "gradient", "Gradient", "NonFiniteMetric", "tune", "Tuning",
 ]

@@ -41,6 +41,18 @@ def check_scalar_params(p) -> Params:
     return Params(*(positive_scalar(n, getattr(p, n)) for n in Params._fields))
 
 
+class NonFiniteMetric(ValueError):
+    """A metric is NaN or inf at the point asked: it has no gradient there. ``reason`` says why
+    (which trajectories, and what horizon or step would do); ``suggestion`` holds that as a dict,
+    e.g. {"tf": 450.0} or {"dt": 0.005}. rsjax tune raises it for a start it cannot use; the CLI
+    exits 1 on it."""
+
+    def __init__(self, message: str, reason: str = "", suggestion: dict | None = None):
+        super().__init__(message)
+        self.reason = reason
+        self.suggestion = suggestion or {}
+
+
 @dataclasses.dataclass
 class Gradient:
     """A metric's value at one parameter setting and its gradient over (k_u, k_v, M, T)."""
@@ -53,6 +65,11 @@ class Gradient:
     config: dict
     nan_reason: str | None = None
     check: dict | None = None
+    suggestion: dict | None = None    # where value is not finite: a tf or dt that should give one
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.value))
 
     def to_dict(self) -> dict:
         fin = (lambda v: float(v) if np.isfinite(v) else None)
@@ -61,6 +78,8 @@ class Gradient:
              "mode": self.mode, "config": self.config}
         if self.nan_reason:
             d["nan_reason"] = self.nan_reason
+        if self.suggestion:
+            d["suggestion"] = self.suggestion
         if self.check is not None:
             d["check"] = self.check
         return d
@@ -74,24 +93,47 @@ def _theta_fn(f, p: Params, x0):
     return g
 
 
-def _diagnose(name, p, x0, tf, dt, reference, stiff_limit):
-    """Why a metric came out NaN: a trajectory that never entered the eps-ball, or a stiff grid."""
+def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
+    """Why a metric came out NaN: a trajectory that never entered the eps-ball, or a stiff grid.
+    Returns (reason, suggestion): the suggestion is a horizon (key "tf") long enough for the
+    slowest trajectory in rsjax.simulate plus one period, or a step (key "dt") that keeps the
+    stiffness bound times h within stiff_limit; ``flag`` is how the reason names the horizon."""
     if split_name(name)[0] in PER_SETTING:
-        return "the Floquet rate is not below 1 (no local decay)"
+        return "the Floquet rate is not below 1 (no local decay)", {}
     n_periods, n_p = grid_for(p.T, tf, dt)
     r = jax.jit(jax.vmap(lambda x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p,
                                            reference=reference), in_axes=0))(jnp.asarray(x0))
+    worst_stiff = float(np.max(np.asarray(r.stiff)))
     stiff = int(np.sum(np.asarray(r.stiff) > stiff_limit))
-    missed = int(np.sum(~np.asarray(r.hit)))
-    parts = []
+    missed = ~np.asarray(r.hit)
+    n = int(x0.shape[0])
+    parts, suggestion = [], {}
     if stiff:
-        parts.append(f"{stiff} trajectories need a smaller dt (stiffness bound x h > {stiff_limit:g})")
-    if missed:
-        parts.append(f"{missed} trajectories did not reach the eps-ball within tf={tf:g} s")
-    return "; ".join(parts) or "a non-finite value"
+        # h scales the bound: a step shrunk by the excess, with a 10% margin, keeps it in the limit
+        new_dt = float(f"{0.9 * dt * stiff_limit / worst_stiff:.2g}")
+        suggestion["dt"] = new_dt
+        parts.append(f"{stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
+                     f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do")
+    if missed.any():
+        from ._simulate import Options, simulate
+
+        long_tf = max(4.0 * tf, 3600.0)
+        sol = simulate(x0[missed], p, tf=long_tf, dt=0.01, reference=reference,
+                       options=Options(records=False))
+        msg = f"{int(missed.sum())} of {n} trajectories did not reach the eps-ball within tf={tf:g} s"
+        if np.all(sol.converged):
+            need = 10.0 * np.ceil((float(np.max(sol.hitting_time)) + p.T) / 10.0)
+            suggestion["tf"] = need
+            msg += (f"; {flag} {need:g} should do (the slowest enters at "
+                    f"{float(np.max(sol.hitting_time)):.1f} s in rsjax.simulate)")
+        else:
+            msg += (f"; {int((~sol.converged).sum())} of them do not reach it within {long_tf:g} s "
+                    "either (no horizon up to that would do)")
+        parts.append(msg)
+    return "; ".join(parts) or "a non-finite value", suggestion
 
 
-def gradient(name: str, params: Params | None = None, initial_state=None, *, tf: float = 300.0,
+def gradient(name: str, params: Params | None = None, initial_state=None, *, tf: float = 600.0,
              dt: float = 0.01, mode: str = "reverse", reference: Reference = PAPER,
              temperature: float = 1.0, floquet_steps: int = 2048, stiff_limit: float = 1.0,
              check: bool = False, fd_step: float = 1e-5) -> Gradient:
@@ -101,6 +143,10 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     initial conditions need a batch form (mean_NAME, max_NAME, softmax_NAME). With ``check``, the
     other autodiff mode and central differences (relative step ``fd_step``) are computed too, and
     their largest relative disagreement is reported.
+
+    Where the metric is NaN or inf (a trajectory that does not reach the eps-ball within tf, a grid
+    too coarse for the gains) it has no gradient: every derivative is NaN, never a number, and
+    ``nan_reason`` and ``suggestion`` say why and which tf or dt would do.
     """
     base, how = split_name(name)
     if mode not in MODES:
@@ -126,13 +172,17 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     # the value rides along as the derivative's auxiliary output: one pass, one compile
     grad, value = jax.jit(jac[mode](g_and_value, has_aux=True))(theta)
     grad, value = np.asarray(grad), float(value)
+    finite = bool(np.isfinite(value))
+    if not finite:
+        # a masked NaN differentiates to zero: a metric without a value has no gradient at all
+        grad = np.full_like(grad, np.nan)
     res = Gradient(metric=name, value=value, gradient=dict(zip(THETA, map(float, grad))),
                    params=p._asdict(), mode=mode,
                    config={"tf": tf, "dt": dt, "reference": reference.name, "count": int(x0.shape[0]),
                            "temperature": temperature, "floquet_steps": floquet_steps})
-    if not np.isfinite(value):
-        res.nan_reason = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
-    if check:
+    if not finite:
+        res.nan_reason, res.suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
+    if check and finite:
         other = np.asarray(jax.jit(jac[MODES[1 - MODES.index(mode)]](g))(theta))
         steps = fd_step * np.maximum(np.abs(np.asarray(theta)), 1.0)
         shifts = np.concatenate([np.diag(steps), -np.diag(steps)])

@@ -96,7 +96,7 @@ def _jitted_rhs_and_jac(reference: Reference):
     return jax.jit(f), jax.jit(jax.jacfwd(f, argnums=1))
 
 
-def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 300.0,
+def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 600.0,
                        method: str = "LSODA", rtol: float = 1e-10, atol: float = 1e-12):
     """First time |x^(t)| = eps of the tracking closed loop from x0, with scipy's solve_ivp.
 
@@ -198,7 +198,7 @@ def _diffrax_solver(reference: Reference, solver: str, rtol: float, atol: float,
     return jax.jit(solve)
 
 
-def diffrax_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 300.0,
+def diffrax_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 600.0,
                          solver: str = "tsit5", rtol: float = 1e-10, atol: float = 1e-12,
                          max_steps: int = 1_000_000):
     """First time |x^(t)| = eps of the tracking closed loop from x0, with diffrax.

@@ -1,6 +1,14 @@
-"""T(eps, r) of Theorem 2, estimated from below: the largest hitting time over sampled initial
-conditions in the ball |x^(0)| <= r, with the survival curve P(tau > t), bootstrap confidence
-intervals of its quantiles, and an adversarial search for the worst initial condition.
+"""T(eps, r) of Theorem 2, estimated from below: the largest hitting time over initial conditions
+drawn from a stated measure on the ball |x^(0)| <= r (and, optionally, found by an adversarial
+search), with the statistics that sample supports (rsjax._stats, all from scipy.stats): the
+Kaplan-Meier survival curve P(tau > t) with its pointwise confidence band (draws that did not
+converge by tf right-censored there), order-statistic confidence intervals of the quantiles q < 1,
+and, for the maximum, no interval but an exceedance statement: with confidence 1 - alpha, the share
+of the measure whose hitting time exceeds T_estimate is below p = 1 - alpha^(1/n), n the number of
+draws from the measure (adversarial candidates are not such draws and are counted apart).
+
+The worst initial condition is re-solved by an independent adaptive solver (SciPy LSODA at rtol
+1e-10, atol 1e-12) before it is reported: worst_hitting_time_reference, worst_verified.
 
 Every number reported is a plain simulation's: adversarial candidates are scored by simulate() itself.
 """
@@ -13,8 +21,16 @@ import numpy as np
 
 from ._params import Params, params as make_params, positive_scalar
 from ._simulate import Options, simulate
+from ._stats import alpha_of, check_confidence, exceedance_bound, kaplan_meier, quantile_interval, survival_at
 
 QUANTILES = (0.5, 0.9, 0.99, 1.0)
+MEASURES = {
+    "sphere": "uniform on the sphere |x^(0)| = r",
+    "ball": "uniform in the ball |x^(0)| <= r",
+    "mixed": "the 50/50 mixture of uniform on the sphere |x^(0)| = r and uniform in the ball "
+             "|x^(0)| <= r, sampled stratified (the first half on the sphere)",
+}
+VERIFY_TOLERANCE = 0.02   # s: the engine's worst hitting time and LSODA's must agree this well
 
 
 def _check_step(dt, tol) -> None:
@@ -23,6 +39,12 @@ def _check_step(dt, tol) -> None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
         positive_scalar("tol", tol)
+
+
+def check_measure(measure, name: str = "measure") -> str:
+    if measure not in MEASURES:
+        raise ValueError(f"{name}: must be 'sphere', 'ball' or 'mixed', got {measure!r}")
+    return measure
 
 
 def sample_ics(count: int, r: float, seed: int, kind: str = "mixed") -> np.ndarray:
@@ -42,16 +64,32 @@ def sample_ics(count: int, r: float, seed: int, kind: str = "mixed") -> np.ndarr
     raise ValueError(f"kind: must be 'sphere', 'ball' or 'mixed', got {kind!r}")
 
 
+def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
+                        tolerance: float = VERIFY_TOLERANCE) -> tuple:
+    """Re-solve one initial condition with SciPy's LSODA at rtol 1e-10, atol 1e-12 (an independent
+    adaptive solver with its own event location): (reference hitting time or None, verified), where
+    verified means both hit and agree within ``tolerance`` seconds."""
+    from ._refsolve import scipy_hitting_time
+
+    q = Params(*(float(np.asarray(v)) for v in p))
+    try:
+        t_ref, _ = scipy_hitting_time(np.asarray(x0, float), q, tf=tf, method="LSODA",
+                                      rtol=1e-10, atol=1e-12)
+    except RuntimeError:
+        return None, False
+    return t_ref, bool(t_ref is not None and abs(t_ref - t_engine) <= tolerance)
+
+
 @dataclasses.dataclass
 class Settle:
     eps: float
     r: float
     T_estimate: float | None         # max hitting time found: a lower bound of T(eps, r)
     worst_x0: list | None
-    quantiles: dict                  # q -> {"value", "ci_low", "ci_high"} of the hitting time
+    quantiles: dict                  # q -> {"value", "ci_low", "ci_high"} (q < 1), {"value"} at q = 1
     not_converged_fraction: float
     failed_fraction: float
-    samples: int
+    samples: int                     # draws from the measure (adversarial candidates not included)
     tf: float
     hitting_times: np.ndarray        # NaN where not converged
     initial_states: np.ndarray
@@ -61,59 +99,97 @@ class Settle:
     near_miss_flags: np.ndarray | None = None   # per sample
     tol: float | None = None         # simulate(tol=), else None (the step was dt)
     dt: float | None = None          # the step used (with tol: the largest)
+    measure: str = "mixed"           # what the samples were drawn from (MEASURES)
+    confidence: float = 0.95
+    survival_curve: dict | None = None    # Kaplan-Meier {t, S, lo, hi} of the samples
+    exceedance: dict | None = None        # {probability, confidence, samples, measure, ...}
+    worst_hitting_time_reference: float | None = None   # LSODA's, from worst_x0
+    worst_verified: bool | None = None    # engine and LSODA agree within VERIFY_TOLERANCE
 
     def survival(self, t):
-        """P(tau > t), counting a trajectory that did not converge within tf as tau > t."""
-        tau = np.where(np.isfinite(self.hitting_times), self.hitting_times, np.inf)
-        t = np.asarray(t, dtype=float)
-        return (tau[None, :] > t.reshape(-1, 1)).mean(axis=1).reshape(t.shape)
+        """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not
+        converge within tf is censored there, so it counts as tau > t for every t <= tf)."""
+        return survival_at(self.survival_curve, t)
+
+    def notes(self) -> list:
+        """One line each for what a reader of T_estimate must know: censoring, a near-miss or
+        unverified worst case."""
+        out = []
+        if self.not_converged_fraction > 0 or self.failed_fraction > 0:
+            out.append(f"{self.not_converged_fraction + self.failed_fraction:.3%} of the samples did "
+                       f"not converge within tf={self.tf:g} s: T(eps, r) exceeds tf, T_estimate is only "
+                       "the largest hitting time seen")
+        if self.worst_near_miss:
+            out.append("the worst case is a near miss: its hitting time is ill-conditioned and can "
+                       "move by about T/2 under a relative change of near_miss_margin in eps, the "
+                       "state or the step")
+        if self.worst_verified is False:
+            ref = ("no entry within tf" if self.worst_hitting_time_reference is None
+                   else f"{self.worst_hitting_time_reference:.4f} s")
+            out.append(f"the worst case is NOT verified: LSODA (rtol 1e-10) gives {ref} against "
+                       f"{self.T_estimate:.4f} s (tolerance {VERIFY_TOLERANCE:g} s)")
+        return out
 
     def to_dict(self) -> dict:
         d = {"eps": self.eps, "r": self.r, "T_estimate": self.T_estimate, "worst_x0": self.worst_x0,
+             "T_estimate_is": "a lower bound of T(eps, r): the largest hitting time found",
              "quantiles": self.quantiles, "not_converged_fraction": self.not_converged_fraction,
              "failed_fraction": self.failed_fraction, "samples": self.samples, "tf": self.tf,
+             "measure": self.measure, "measure_description": MEASURES[self.measure],
+             "confidence": self.confidence, "survival": self.survival_curve,
+             "exceedance": self.exceedance,
+             "worst_hitting_time_reference": self.worst_hitting_time_reference,
+             "worst_verified": self.worst_verified, "verify_tolerance": VERIFY_TOLERANCE,
              "near_miss": self.near_miss, "worst_near_miss": self.worst_near_miss,
-             "tol": self.tol, "dt": self.dt, "lower_bound_only": True}
+             "tol": self.tol, "dt": self.dt, "lower_bound_only": True, "notes": self.notes()}
         if self.not_converged_fraction > 0:
-            d["warning"] = (f"{self.not_converged_fraction:.3%} of the samples did not converge within "
-                            f"tf={self.tf:g} s: T(eps, r) exceeds tf, T_estimate is only the largest "
-                            "hitting time seen")
+            d["warning"] = self.notes()[0]
         if self.adversarial is not None:
             d["adversarial"] = self.adversarial
         return d
 
     def plot(self, ax=None):
-        """The survival curve P(tau > t) with the quantiles marked."""
+        """The Kaplan-Meier survival curve P(tau > t) with its pointwise band, the order-statistic
+        intervals of the quantiles q < 1, and T_estimate, a lower bound (no interval)."""
         import matplotlib.pyplot as plt
 
         if ax is None:
             ax = plt.subplots(figsize=(7, 4))[1]
-        t = np.linspace(0, self.tf, 1000)
-        ax.step(t, self.survival(t), where="post", label="P(tau > t)")
+        c = self.survival_curve
+        ax.step(c["t"], c["S"], where="post", label="P(tau > t), Kaplan-Meier")
+        ax.fill_between(c["t"], c["lo"], c["hi"], step="post", alpha=0.25,
+                        label=f"{self.confidence:.0%} pointwise band")
         for q, v in self.quantiles.items():
-            if v["value"] is not None:
-                ax.axvline(v["value"], ls=":", lw=0.8, color="gray")
+            if float(q) < 1 and v["value"] is not None:
+                lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
+                hi = v["ci_high"] if v["ci_high"] is not None else self.tf
+                ax.plot([lo, hi], [1 - float(q)] * 2, "-", color="gray", lw=3, alpha=0.7)
+                ax.plot(v["value"], 1 - float(q), "|", color="k", ms=10)
+                ax.text(v["value"], 1 - float(q) + 0.02, f"q{float(q):g}", fontsize=7, ha="center")
         if self.T_estimate is not None:
-            ax.axvline(self.T_estimate, color="k", lw=1, label=f"max {self.T_estimate:.1f} s")
+            ax.axvline(self.T_estimate, color="k", lw=1,
+                       label=f"max found {self.T_estimate:.1f} s (lower bound of T)")
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("P(tau > t)")
-        ax.set_title(f"Survival of the hitting time, eps={self.eps:g}, |x(0)| <= {self.r:g}")
+        ax.set_ylabel("P(tau > t) [-]")
+        ax.set_title(f"Survival of the hitting time, eps={self.eps:g}, r={self.r:g}, "
+                     f"{self.samples} draws ({self.measure})", fontsize=9)
+        ax.set_ylim(-0.02, 1.05)
         ax.grid(True, alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=7)
         return ax
 
 
-def _quantiles(ht: np.ndarray, rng, n_boot: int = 200) -> dict:
-    # tau = inf for a trajectory that did not converge: a quantile that lands there is reported null
-    tau = np.sort(np.where(np.isfinite(ht), ht, np.inf))
+def _quantiles(tau: np.ndarray, confidence: float) -> dict:
+    """q < 1: the quantile and its order-statistic interval; q = 1: the sample maximum alone, a lower
+    bound of the worst case (no interval: nothing in a sample bounds its maximum from above)."""
     out = {}
     for q in QUANTILES:
-        with np.errstate(invalid="ignore"):   # inf - inf inside numpy's quantile; values stay exact
-            val = float(np.quantile(tau, q, method="inverted_cdf"))
-            boots = np.quantile(rng.choice(tau, size=(n_boot, tau.size)), q, axis=1, method="inverted_cdf")
-            lo, hi = np.quantile(boots, [0.025, 0.975], method="inverted_cdf")
-        fin = lambda v: float(v) if np.isfinite(v) else None  # noqa: E731
-        out[str(q)] = {"value": fin(val), "ci_low": fin(lo), "ci_high": fin(hi)}
+        if q < 1:
+            out[str(q)] = quantile_interval(tau, q, confidence)
+        else:
+            m = float(np.max(tau))
+            out[str(q)] = {"value": m if np.isfinite(m) else None, "lower_bound": True,
+                           "note": "the sample maximum: a lower bound, no interval (see exceedance)"}
     return out
 
 
@@ -152,45 +228,57 @@ def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, d
 
 def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int = 0,
            params: Params | None = None, tf: float = 600.0, dt: float | None = None,
-           tol: float | None = None, adversarial: bool = False, kind: str = "mixed",
-           options: Options | None = None) -> Settle:
-    """Estimate T(eps, r) from below by sampling (and optionally adversarial search).
+           tol: float | None = None, adversarial: bool = False, measure: str = "mixed",
+           confidence: float = 0.95, verify: bool = True, options: Options | None = None) -> Settle:
+    """Estimate T(eps, r) from below by sampling ``samples`` initial conditions from ``measure``
+    ("sphere", "ball" or "mixed", see MEASURES), and optionally by adversarial search.
 
     dt (default 0.01 s) or tol: the step, as in simulate (tol chooses it per trajectory and checks
-    it by step doubling). ``near_miss`` counts the samples whose hitting time is a near miss
-    (Solution.near_miss; Options.near_miss_margin sets the margin), ``worst_near_miss`` says whether
-    the trajectory of T_estimate is one: then a relative change of that margin in eps, the state or
-    the step can move T_estimate by about T/2."""
+    it by step doubling). The statistics (rsjax._stats) are over the draws from the measure only:
+    the Kaplan-Meier survival curve with its pointwise ``confidence`` band, order-statistic
+    intervals of the quantiles q < 1, and the exceedance bound at T_estimate (with none of the n
+    draws above it, 1 - (1 - confidence)^(1/n); draws that did not converge count as above).
+    T_estimate is the largest hitting time found, a lower bound of T(eps, r), with no interval.
+    With ``verify``, its initial condition is re-solved by SciPy's LSODA (worst_verified).
+    ``near_miss`` counts the samples whose hitting time is a near miss (Solution.near_miss;
+    Options.near_miss_margin sets the margin), ``worst_near_miss`` says whether the trajectory of
+    T_estimate is one: then a relative change of that margin in eps, the state or the step can move
+    T_estimate by about T/2."""
     eps = positive_scalar("eps", eps)
     r = positive_scalar("r", r)
-    if not isinstance(samples, (int, np.integer)) or samples < 1:
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise ValueError(f"samples: must be a positive integer, got {samples!r}")
+    measure = check_measure(measure)
+    confidence = check_confidence(confidence)
     _check_step(dt, tol)
     p = (params or make_params())._replace(eps=eps)
     # settling needs hitting times and statuses only: skip the per-step records unless asked
     options = options or Options(records=False)
-    x0 = sample_ics(int(samples), r, seed, kind)
+    x0 = sample_ics(int(samples), r, seed, measure)
     sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options)
     ht = sol.hitting_time
     conv = sol.converged
     near = np.asarray(sol.near_miss, bool)
+    tau = np.where(conv, ht, np.inf)        # censored at tf (a failed lane too: conservative)
+    tf_used = float(sol.config["tf"])
     worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
     res = Settle(
         eps=eps, r=r, T_estimate=float(ht[worst_i]) if worst_i is not None else None,
         worst_x0=x0[worst_i].tolist() if worst_i is not None else None,
-        quantiles=_quantiles(ht, np.random.default_rng(seed + 1)),
+        quantiles=_quantiles(tau, confidence),
         not_converged_fraction=float((~conv & ~sol.failed).mean()),
-        failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=float(sol.config["tf"]),
+        failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=tf_used,
         hitting_times=ht, initial_states=x0, near_miss=int(near.sum()),
         worst_near_miss=bool(near[worst_i]) if worst_i is not None else None, near_miss_flags=near,
-        tol=sol.config.get("tol"), dt=float(sol.config["dt"]))
+        tol=sol.config.get("tol"), dt=float(sol.config["dt"]), measure=measure,
+        confidence=confidence, survival_curve=kaplan_meier(tau, tf_used, confidence))
     if adversarial:
         xs, ts, nms = adversarial_search(int(samples), r, seed, p, tf, dt, options, tol=tol,
                                          with_near_miss=True)
         finite = np.isfinite(ts)
         i = int(np.argmax(np.where(finite, ts, -np.inf)))
-        sphere_max = float(np.nanmax(np.where(conv[: (samples + 1) // 2], ht[: (samples + 1) // 2], np.nan))) \
-            if conv[: (samples + 1) // 2].any() else None
+        on_sphere = np.isclose(np.linalg.norm(x0, axis=1), r)
+        sphere_max = float(np.max(ht[conv & on_sphere])) if (conv & on_sphere).any() else None
         res.adversarial = {
             "T_estimate": float(ts[i]) if finite.any() else None,
             "worst_x0": xs[i].tolist() if finite.any() else None,
@@ -198,24 +286,44 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
             "near_miss": int(nms.sum()),
             "worst_near_miss": bool(nms[i]) if finite.any() else None,
             "simulations": int(len(ts)),
+            "measure": "none: an evolution-strategy search on the sphere |x^(0)| = r; its candidates "
+                       "are not draws from the sampled measure and are not counted in samples",
             "uniform_max": res.T_estimate,
             "uniform_sphere_max": sphere_max,
         }
         if finite.any() and (res.T_estimate is None or ts[i] > res.T_estimate):
             res.T_estimate, res.worst_x0 = float(ts[i]), xs[i].tolist()
             res.worst_near_miss = bool(nms[i])
+    if res.T_estimate is not None:
+        above = int(np.sum(tau > res.T_estimate))
+        res.exceedance = {
+            "probability": exceedance_bound(above, int(samples), confidence),
+            "confidence": confidence, "alpha": alpha_of(confidence), "samples": int(samples),
+            "measure": measure,
+            "threshold": res.T_estimate, "draws_above": above,
+            "statement": f"with confidence {confidence:g}, the share of initial conditions under the "
+                         f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
+                         f"below probability" + (" = 1 - (1 - confidence)^(1/samples)" if not above
+                                                else f" ({above} of the draws exceed it)")}
+        if verify:
+            res.worst_hitting_time_reference, res.worst_verified = verify_hitting_time(
+                res.worst_x0, p, tf_used, res.T_estimate)
     return res
 
 
 def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
                    params: Params | None = None, tf: float = 600.0, dt: float | None = None,
-                   tol: float | None = None, options: Options | None = None) -> dict:
+                   tol: float | None = None, measure: str = "mixed", verify: bool = False,
+                   options: Options | None = None) -> dict:
     """T(eps, r) lower bounds over grids of eps and r, with the local Floquet prediction
     T ~ period * ln(r / eps) / ln(1 / rho) beside them; ``near_miss`` counts, per (eps, r), the
-    samples whose hitting time is a near miss. dt or tol, and options, as in settle."""
+    samples whose hitting time is a near miss. dt or tol, measure, verify and options as in settle
+    (verify is off by default here: one LSODA solve per point); ``exceedance`` holds, per point, the
+    exceedance bound of its T_estimate and ``worst_verified`` (None where not verified)."""
     from ._floquet import floquet
 
     _check_step(dt, tol)
+    check_measure(measure)
     p = params or make_params()
     rho = float(np.asarray(floquet(p).spectral_radius))
     T_period = float(np.asarray(p.T))
@@ -223,14 +331,20 @@ def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
     r_values = np.atleast_1d(np.asarray([positive_scalar("r", r) for r in np.ravel(r_values)]))
     est = np.full((eps_values.size, r_values.size), np.nan)
     near = np.zeros((eps_values.size, r_values.size), np.int64)
+    exceed = np.full((eps_values.size, r_values.size), np.nan)
+    verified = np.full((eps_values.size, r_values.size), None, dtype=object)
     for i, e in enumerate(eps_values):
         for j, r in enumerate(r_values):
-            s = settle(e, r, samples=samples, seed=seed, params=p, tf=tf, dt=dt, tol=tol, options=options)
+            s = settle(e, r, samples=samples, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
+                       measure=measure, verify=verify, options=options)
             est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
             near[i, j] = s.near_miss
+            exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
+            verified[i, j] = s.worst_verified
     pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
     return {"eps": eps_values, "r": r_values, "T_estimate": est, "floquet_prediction": pred,
-            "spectral_radius": rho, "near_miss": near}
+            "spectral_radius": rho, "near_miss": near, "exceedance": exceed,
+            "worst_verified": verified, "samples": int(samples), "measure": measure}
 
 
 def plot_surface(surf: dict, ax=None):

@@ -149,19 +149,25 @@ class Solution:
         return np.maximum(self.peak_u, self.peak_v)
 
     def summary(self) -> dict:
-        """Counts by status and hitting-time statistics over the converged trajectories only;
-        a trajectory that did not converge is counted, never averaged in. ``near_miss`` counts the
-        ill-conditioned hitting times (see Solution.near_miss)."""
+        """Counts by status and hitting-time statistics. ``hitting_time_max`` is the worst case,
+        as in rsjax sweep: inf where some trajectory did not converge (not_converged or failed;
+        the worst case is then unbounded within tf), None where there are no trajectories to take
+        it over; ``hitting_time_max_converged`` is the max over the converged ones only, and the
+        mean and median are over the converged only (a trajectory that did not converge is counted,
+        never averaged in). ``near_miss`` counts the ill-conditioned hitting times (see
+        Solution.near_miss). to_dict() writes inf as null."""
         ht = self.hitting_time[self.converged]
         n = int(self.status.size)
         out = {"count": n, "converged": int(self.converged.sum()), "failed": int(self.failed.sum()),
                "not_converged": int((self.status == NOT_CONVERGED).sum()),
                "near_miss": int(self.near_miss.sum())}
+        out["hitting_time_max"] = (float("inf") if ht.size < n else float(ht.max())) if n else None
         if ht.size:
-            out.update(hitting_time_max=float(ht.max()), hitting_time_mean=float(ht.mean()),
+            out.update(hitting_time_max_converged=float(ht.max()), hitting_time_mean=float(ht.mean()),
                        hitting_time_median=float(np.median(ht)))
         else:
-            out.update(hitting_time_max=None, hitting_time_mean=None, hitting_time_median=None)
+            out.update(hitting_time_max_converged=None, hitting_time_mean=None,
+                       hitting_time_median=None)
         return out
 
     def to_dict(self) -> dict:
@@ -180,7 +186,8 @@ class Solution:
             "near_miss": [bool(b) for b in flat(self.near_miss)],
             "entry_margin": _none_if_nan(flat(self.entry_margin)),
             "prior_margin": _none_if_nan(flat(self.prior_margin)),
-            "summary": self.summary(),
+            "summary": {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                        for k, v in self.summary().items()},
             "config": self.config,
         }
 

@@ -311,6 +311,7 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
     attains = np.where(conv.all(axis=-1, keepdims=True), conv & (ht == worst[..., None]), ~conv)
     with np.errstate(invalid="ignore"):
         mean = np.where(conv.any(axis=-1), np.nansum(np.where(conv, ht, 0), -1) / conv.sum(-1), np.nan)
+    unc = _uncertainty(ht, conv)
     ds = xr.Dataset(
         {
             "hitting_time": (dims, ht),
@@ -321,6 +322,11 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
             "entry_margin": (dims, entry),
             "prior_margin": (dims, prior),
             "hitting_time_max": (GRID_KEYS, worst),
+            "hitting_time_max_converged": (GRID_KEYS, unc["max_converged"]),
+            "hitting_time_max_exceedance": (GRID_KEYS, unc["exceedance"]),
+            "hitting_time_q90": (GRID_KEYS, unc["q"]),
+            "hitting_time_q90_low": (GRID_KEYS, unc["q_low"]),
+            "hitting_time_q90_high": (GRID_KEYS, unc["q_high"]),
             "hitting_time_max_near_miss": (GRID_KEYS, (attains & near).any(axis=-1)),
             "near_miss_count": (GRID_KEYS, near.sum(axis=-1).astype(np.int64)),
             "hitting_time_mean": (GRID_KEYS, mean),
@@ -345,6 +351,26 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
     ds["hitting_time_max_near_miss"].attrs["note"] = (
         "whether an initial condition that sets hitting_time_max is a near miss (near_miss): one "
         "attaining the maximum where all converged, else one that did not converge")
+    n_ic = len(x0)
+    measure = ("the initial conditions of the file, taken as iid draws from some measure"
+               if cfg["initial_conditions"]["kind"] == "file" else
+               f"uniform {'on the sphere' if cfg['initial_conditions']['kind'] == 'sphere' else 'in the ball'}"
+               f" of radius {cfg['initial_conditions']['radius']:g}")
+    ds["hitting_time_max_converged"].attrs["note"] = (
+        "the largest hitting time over the converged initial conditions only; NaN where none converged")
+    ds["hitting_time_max_exceedance"].attrs["note"] = (
+        f"with confidence {CONFIDENCE:g}, the share of the initial-condition measure ({measure}) whose "
+        f"hitting time exceeds hitting_time_max_converged is below this: 1 - {1 - CONFIDENCE:g}^(1/{n_ic}) "
+        "where every initial condition converged, else the one-sided Clopper-Pearson bound with the "
+        "not-converged ones above it (scipy.stats.binomtest); the maximum itself is a lower bound "
+        "of the worst case and has no interval")
+    for k in ("q90", "q90_low", "q90_high"):
+        ds[f"hitting_time_{k}"].attrs["note"] = (
+            f"the {QUANTILE:g}-quantile of the hitting time over the initial conditions and its "
+            f"{CONFIDENCE:.0%} order-statistic (binomial, distribution-free) interval; inf where it "
+            "falls on an initial condition that did not converge within tf, low 0 and high inf where "
+            f"{n_ic} initial conditions cannot bound it")
+    ds.attrs.update(measure=measure, quantile=QUANTILE, confidence=CONFIDENCE)
     ds["near_miss_count"].attrs["note"] = "initial conditions flagged near_miss, per grid point"
     ds["near_miss"].attrs["note"] = (
         f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
@@ -366,6 +392,29 @@ def _dataset(cfg, cstore, x0, shape, axes, n_p):
     return ds
 
 
+QUANTILE = 0.9        # the high quantile that carries each grid point's uncertainty
+CONFIDENCE = 0.95
+
+
+def _uncertainty(ht: np.ndarray, conv: np.ndarray) -> dict:
+    """Per grid point (all but the last, ic, axis): the max over the converged, its exceedance
+    bound, and the QUANTILE-quantile with its order-statistic interval (rsjax._stats); a lane that
+    did not converge is censored at tf (tau = inf)."""
+    from ._stats import exceedance_bound, order_statistic_ranks
+
+    n = ht.shape[-1]
+    tau = np.sort(np.where(conv, ht, np.inf), axis=-1)
+    max_conv = np.where(conv.any(axis=-1), np.where(conv, ht, -np.inf).max(axis=-1), np.nan)
+    above = (~conv).sum(axis=-1)
+    table = np.array([exceedance_bound(k, n, CONFIDENCE) for k in range(n + 1)])
+    exceed = np.where(conv.any(axis=-1), table[above], np.nan)
+    lo, hi = order_statistic_ranks(n, QUANTILE, CONFIDENCE)
+    q = tau[..., min(n - 1, max(0, int(np.ceil(QUANTILE * n)) - 1))]
+    q_low = tau[..., lo] if lo is not None else np.zeros(tau.shape[:-1])
+    q_high = tau[..., hi] if hi is not None else np.full(tau.shape[:-1], np.inf)
+    return {"max_converged": max_conv, "exceedance": exceed, "q": q, "q_low": q_low, "q_high": q_high}
+
+
 def best_point(ds, peak_control_bound: float | None = None) -> dict:
     """Where the worst-case hitting time is smallest, optionally with peak control <= bound;
     ``near_miss`` says whether that worst case is a near miss (hitting_time_max_near_miss)."""
@@ -381,6 +430,27 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
            "peak_control_bound": peak_control_bound}
     if "hitting_time_max_near_miss" in ds:   # sweeps written before rsjax had near misses lack it
         out["near_miss"] = bool(ds["hitting_time_max_near_miss"].values[idx])
+    if "hitting_time_q90" in ds:             # nor the uncertainty, before issue 13
+        def interval(i):   # [low, high]; None for an end no order statistic gives (JSON has no inf)
+            v = [float(ds[f"hitting_time_q90_{e}"].values[i]) for e in ("low", "high")]
+            return [x if np.isfinite(x) else None for x in v]
+
+        out["exceedance"] = float(ds["hitting_time_max_exceedance"].values[idx])
+        out["q90"] = float(ds["hitting_time_q90"].values[idx])
+        out["q90_interval"] = interval(idx)
+        order = np.argsort(worst, axis=None, kind="stable")
+        ru = np.unravel_index(order[1], worst.shape) if worst.size > 1 else None
+        if ru is None or not np.isfinite(worst[ru]):
+            out["runner_up"] = None
+            out["overlaps_runner_up"] = None
+        else:
+            a, b = out["q90_interval"], interval(ru)
+            out["runner_up"] = {"params": {k: float(ds[k].values[i]) for k, i in zip(GRID_KEYS, ru)},
+                                "hitting_time_max": float(worst[ru]), "q90": float(ds["hitting_time_q90"].values[ru]),
+                                "q90_interval": b}
+            # overlapping intervals: the sample cannot tell the best point from the runner-up
+            hi_a, hi_b = (np.inf if x[1] is None else x[1] for x in (a, b))
+            out["overlaps_runner_up"] = bool(a[0] <= hi_b and b[0] <= hi_a)
     return out
 
 
@@ -416,23 +486,46 @@ def write(ds, path: str) -> str:
     return path
 
 
-def plot_landscape(ds, out_dir: str) -> list:
+def _title(ds, shown) -> str:
+    """eps, tf, the number of initial conditions and the grid values held fixed in a plot."""
+    run = json.loads(ds.attrs["config"])["run"] if "config" in ds.attrs else {}
+    fixed = ", ".join(f"{k}={float(ds[k].values[0]):g}" for k in GRID_KEYS if k not in shown)
+    return (f"eps={run.get('eps', float('nan')):g}, tf={run.get('tf', float('nan')):g} s, "
+            f"{ds.sizes['ic']} ICs" + (f", {fixed}" if fixed else ""))
+
+
+def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None) -> list:
     """Heatmaps of hitting_time_max over each 2-D slice with two varying axes, line plots for one
-    varying axis; the paper's point is marked where it lies in the grid's range."""
+    varying axis; the paper's point is marked where it lies in the grid's range, and the best point
+    (best_point under ``peak_control_bound``) where it lies in the slice. Titles give eps, tf, the
+    number of initial conditions and the grid values held fixed; the line plot also draws each
+    point's q90 order-statistic interval."""
     import matplotlib.pyplot as plt
 
     varying = [k for k in GRID_KEYS if ds.sizes[k] > 1]
     os.makedirs(out_dir, exist_ok=True)
     paths = []
     worst = ds["hitting_time_max"]
+    best = best_point(ds, peak_control_bound)
     if len(varying) == 1:
         k = varying[0]
         fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(ds[k], worst.squeeze(), "o-")
+        ax.plot(ds[k], worst.squeeze(), "o-", label="worst case (max over ICs)")
+        if "hitting_time_q90" in ds:
+            q = ds["hitting_time_q90"].squeeze().values
+            lo = ds["hitting_time_q90_low"].squeeze().values
+            hi = ds["hitting_time_q90_high"].squeeze().values
+            hi = np.where(np.isfinite(hi), hi, q)      # an unbounded end is not drawn
+            ok = np.isfinite(q)
+            ax.errorbar(ds[k].values[ok], q[ok], yerr=[q[ok] - lo[ok], np.maximum(hi[ok] - q[ok], 0)],
+                        fmt="s", ms=3, color="gray", capsize=2, label=f"q{QUANTILE:g}, {CONFIDENCE:.0%} interval")
         ax.axvline(PAPER_VALUES[k], color="r", ls=":", label="paper")
+        if best["found"]:
+            ax.plot(best["params"][k], best["hitting_time_max"], "wX", mec="k", ms=11, label="best")
         ax.set_xlabel(k)
         ax.set_ylabel("worst-case hitting time [s]")
-        ax.legend()
+        ax.set_title(_title(ds, {k}), fontsize=9)
+        ax.legend(fontsize=7)
         paths.append(os.path.join(out_dir, f"landscape_{k}.png"))
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
@@ -446,13 +539,20 @@ def plot_landscape(ds, out_dir: str) -> list:
             im = ax.pcolormesh(ds[a], ds[b], vals, shading="auto")
             fig.colorbar(im, ax=ax, label="worst-case hitting time [s] (blank: not all converged)")
             ax.plot(PAPER_VALUES[a], PAPER_VALUES[b], "r*", ms=12, label="paper")
+            in_slice = best["found"] and all(
+                best["params"][k] == float(ds[k].values[0]) for k in others)
+            if in_slice:
+                ax.plot(best["params"][a], best["params"][b], "wX", mec="k", ms=12,
+                        label=f"best, {best['hitting_time_max']:.1f} s")
             for name, setter in ((a, ax.set_xscale), (b, ax.set_yscale)):
                 v = ds[name].values
                 if v.max() / v.min() >= 10:    # a log-spaced axis reads better on a log scale
                     setter("log")
             ax.set_xlabel(a)
             ax.set_ylabel(b)
-            ax.legend(loc="upper right")
+            ax.set_title(_title(ds, {a, b}) + (f"\nfixed at index 0: {', '.join(others)}" if others else ""),
+                         fontsize=9)
+            ax.legend(loc="upper right", fontsize=8)
             paths.append(os.path.join(out_dir, f"landscape_{a}_{b}.png"))
             fig.savefig(paths[-1], dpi=110)
             plt.close(fig)

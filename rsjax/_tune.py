@@ -111,6 +111,19 @@ def _check_bounds(bounds):
     return out
 
 
+def _refuse_start(metric, p, x0, horizon, h, reference, stiff_limit, loss, g):
+    """The start gives no finite loss or gradient: refuse it, saying why and what would do."""
+    from ._gradient import NonFiniteMetric, _diagnose
+
+    what = "loss" if not np.isfinite(float(loss)) else "loss's gradient"
+    reason, suggestion = _diagnose(metric, p, np.asarray(x0), horizon, h, reference, stiff_limit,
+                                   flag="--horizon")
+    if "tf" in suggestion:
+        suggestion = {"horizon": suggestion.pop("tf"), **suggestion}
+    raise NonFiniteMetric(f"params: the tuning {what} ({metric}) is not finite at the starting "
+                          f"point, so there is no gradient to start from: {reason}", reason, suggestion)
+
+
 def _loss_fn(metric: str, x0, n_periods: int, n_p: int, eps: float, bound, weight: float,
              temperature: float, reference: Reference):
     base, how = split_name(metric)
@@ -239,8 +252,7 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
                 (loss, (m, peak, stiff)), g = (l2, aux2), g2
         if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
             if not history:
-                raise ValueError("params: the tuning metric is not finite at the starting point "
-                                 "(does the loop converge within the horizon?)")
+                _refuse_start(metric, p, x0, horizon, p.T / n_p, reference, stiff_limit, loss, g)
             th, state = prev
             scale *= 0.5
             if scale < 1e-3:

@@ -99,9 +99,11 @@ def _cmd_simulate(a):
             print(f"step for tol {c['tol']:g} s: dt {c['dt']:g} s (smallest {c['dt_min']:g} s); "
                   f"{c['tol_halvings']} trajectories needed a finer step, {c['tol_unverified']} "
                   f"could not be verified (flagged near miss)")
-        if s["hitting_time_max"] is not None:
-            print(f"hitting time (converged only): max {s['hitting_time_max']:.4f} s, "
-                  f"median {s['hitting_time_median']:.4f} s")
+        if s["hitting_time_max_converged"] is not None:
+            worst = (f"{s['hitting_time_max']:.4f} s" if s["hitting_time_max"] is not None else
+                     f"inf ({s['count'] - s['converged']} did not converge within tf={c['tf']:g} s)")
+            print(f"worst hitting time: {worst}; over the converged only: max "
+                  f"{s['hitting_time_max_converged']:.4f} s, median {s['hitting_time_median']:.4f} s")
         for i, (t, st, nm) in enumerate(zip(d["hitting_time"][:10], d["status"][:10], d["near_miss"])):
             print(f"  [{i}] {st}: " + (f"{t:.6f} s" if t is not None else "-")
                   + (" (near miss)" if nm else ""))
@@ -139,25 +141,44 @@ def _cmd_settle(a):
     from ._simulate import Options
 
     res = settle(a.eps, a.r, samples=a.samples, seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt,
-                 tol=a.tol, adversarial=a.adversarial,
+                 tol=a.tol, adversarial=a.adversarial, measure=a.measure, confidence=a.confidence,
                  options=Options(records=False, near_miss_margin=a.near_miss_margin))
     d = res.to_dict()
     if a.out:
         d["figures"] = [_save_figure(a.out, "survival.png", lambda ax: res.plot(ax=ax))]
     if a.json:
         print(json.dumps(d))
-    else:
-        print(f"T(eps={res.eps:g}, r={res.r:g}) >= {d['T_estimate']} s from {res.samples} samples; "
-              f"not converged: {res.not_converged_fraction:.2%}")
-        if res.tol is not None:
-            print(f"step for tol {res.tol:g} s: dt up to {res.dt:g} s")
-        print(f"near misses among the samples: {res.near_miss}"
-              + ("" if res.worst_near_miss is None else
-                 f"; the worst case is {'' if res.worst_near_miss else 'not '}a near miss"))
-        for q, v in d["quantiles"].items():
-            print(f"  quantile {q}: {v['value']} s  (95% CI {v['ci_low']} .. {v['ci_high']})")
-        if "warning" in d:
-            print("warning: " + d["warning"])
+        return
+    n_adv = f" and {res.adversarial['simulations']} adversarial candidates" if res.adversarial else ""
+    est = "none converged" if res.T_estimate is None else f"{res.T_estimate:.4f} s"
+    print(f"T(eps={res.eps:g}, r={res.r:g}) >= {est}: a lower bound, the largest hitting time found "
+          f"in {res.samples} draws{n_adv}; not converged: {res.not_converged_fraction:.2%}")
+    print(f"measure: {d['measure_description']}")
+    if res.worst_verified is not None:
+        ref = res.worst_hitting_time_reference
+        print(f"worst case re-solved by LSODA (rtol 1e-10): "
+              + ("no entry within tf" if ref is None else f"{ref:.4f} s")
+              + ("; verified" if res.worst_verified else
+                 f"; NOT verified: differs by more than {d['verify_tolerance']:g} s"))
+    if res.exceedance is not None:
+        e = res.exceedance
+        print(f"with confidence {e['confidence']:g}, less than {e['probability']:.3%} of the measure has "
+              f"a hitting time above {e['threshold']:.4f} s (from {e['samples']} draws, "
+              f"{e['draws_above']} above it)")
+    if res.tol is not None:
+        print(f"step for tol {res.tol:g} s: dt up to {res.dt:g} s")
+    print(f"near misses among the samples: {res.near_miss}"
+          + ("" if res.worst_near_miss is None else
+             f"; the worst case is {'' if res.worst_near_miss else 'not '}a near miss"))
+    fmt = (lambda v: "beyond tf" if v is None else f"{v:.4f}")
+    for q, v in d["quantiles"].items():
+        if float(q) < 1:
+            print(f"  quantile {q}: {fmt(v['value'])} s  ({v['confidence']:.0%} CI {fmt(v['ci_low'])} .. "
+                  f"{fmt(v['ci_high'])}, order statistics)")
+        else:
+            print(f"  quantile {q} (the sample maximum): {fmt(v['value'])} s, a lower bound, no interval")
+    for note in d["notes"]:
+        print("note: " + note)
 
 
 def _cmd_sweep(a):
@@ -209,16 +230,30 @@ def _cmd_sweep(a):
         sys.stderr.write(f"rsjax sweep: interrupted; the finished chunks are kept in {store}, and a "
                          f"rerun of the same command resumes from them\n")
         raise SystemExit(130) from None
-    figs = plot_landscape(ds, os.path.splitext(path)[0] + "_plots")
-    best = best_point(ds, cfg["run"].get("peak_control_bound"))
+    bound = cfg["run"].get("peak_control_bound")
+    figs = plot_landscape(ds, os.path.splitext(path)[0] + "_plots", bound)
+    best = best_point(ds, bound)
     out = {"output": path, "store": store, "figures": figs, "best": best,
            "elapsed_s": ds.attrs["elapsed_s"]}
-    print(json.dumps(out) if a.json else
-          f"wrote {path} ({ds.attrs['elapsed_s']:.1f} s); best worst-case hitting time: "
+    if a.json:
+        print(json.dumps(out))
+        return
+    print(f"wrote {path} ({ds.attrs['elapsed_s']:.1f} s); best worst-case hitting time: "
           + (f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
              f"{best['peak_control_max']:.3f}" + ("; a near miss: it can move by about T/2" if
                                                   best.get("near_miss") else "") + ")"
              if best["found"] else "none where every IC converged"))
+    if best["found"] and "exceedance" in best:
+        n_ic = ds.sizes["ic"]
+        print(f"  a lower bound from {n_ic} ICs: with confidence 0.95 less than {best['exceedance']:.2%} "
+              f"of the IC measure ({ds.attrs['measure']}) exceeds it")
+        iv = (lambda v: "[" + ", ".join("inf" if x is None else f"{x:.1f}" for x in v) + "] s")  # noqa: E731
+        if best["runner_up"] is not None:
+            ru = best["runner_up"]
+            print(f"  q0.9 {best['q90']:.1f} s, 95% interval {iv(best['q90_interval'])}; runner-up "
+                  f"{ru['hitting_time_max']:.2f} s at {ru['params']}, q0.9 interval {iv(ru['q90_interval'])}: "
+                  + ("the intervals overlap, the sample cannot tell them apart"
+                     if best["overlaps_runner_up"] else "the intervals do not overlap"))
 
 
 def _settle_surface(a):
@@ -227,10 +262,11 @@ def _settle_surface(a):
     from ._simulate import Options
 
     surf = settle_surface(a.surface_eps or [a.eps], a.surface_r or [a.r], samples=a.samples,
-                          seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt, tol=a.tol,
+                          seed=a.seed, measure=a.measure, params=_params(a), tf=a.tf, dt=a.dt, tol=a.tol,
                           options=Options(records=False, near_miss_margin=a.near_miss_margin))
     d = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in surf.items()}
-    d["T_estimate"] = [[None if not np.isfinite(x) else x for x in row] for row in surf["T_estimate"]]
+    for k in ("T_estimate", "exceedance"):
+        d[k] = [[None if not np.isfinite(x) else x for x in row] for row in surf[k]]
     if a.out:
         d["figures"] = [_save_figure(a.out, "settle_surface.png", lambda ax: plot_surface(surf, ax=ax))]
     if a.json:
@@ -273,16 +309,22 @@ def _add_ic_source(sp):
 
 
 def _cmd_grad(a):
-    from ._gradient import gradient
+    from ._gradient import NonFiniteMetric, gradient
 
     x0 = _initial_conditions(a)
     res = gradient(a.metric, _params(a), x0, tf=a.tf, dt=a.dt, mode=a.mode, check=a.check,
                    temperature=a.temperature)
     d = res.to_dict()
+    if not res.finite:
+        # no value, so no gradient: the JSON says so (nulls), the exit status and one line say why
+        if a.json:
+            print(json.dumps(d))
+        raise NonFiniteMetric(f"{a.metric} is {'NaN' if np.isnan(res.value) else res.value} at this point, so it has no gradient: "
+                              f"{res.nan_reason}")
     if a.json:
         print(json.dumps(d))
         return
-    val = "NaN" if d["value"] is None else f"{d['value']:.10g}"
+    val = f"{d['value']:.10g}"
     print(f"{a.metric} = {val}" + (f"   ({d['nan_reason']})" if "nan_reason" in d else ""))
     for k, v in d["gradient"].items():
         line = f"  d/d{k:<3} = " + ("NaN" if v is None else f"{v: .8g}")
@@ -374,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one initial condition (default: the paper's 0 0 0 -1 1)")
     sp.add_argument("--ics", help="initial conditions, a .npy or .csv file of shape N x 5")
     _add_params(sp)
-    sp.add_argument("--tf", type=float, default=300.0, help="horizon in seconds (default 300)")
+    sp.add_argument("--tf", type=float, default=600.0, help="horizon in seconds (default 600)")
     _add_step(sp)
     sp.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
@@ -395,6 +437,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--samples", type=int, default=4096, help="simulations (default 4096)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--adversarial", action="store_true", help="also search for the worst initial condition")
+    sp.add_argument("--measure", choices=["sphere", "ball", "mixed"], default="mixed",
+                    help="what the samples are drawn from: uniform on |x| = r, uniform in |x| <= r, or "
+                         "half of each (default mixed); the statistics are about this measure")
+    sp.add_argument("--confidence", type=float, default=0.95,
+                    help="confidence level of the intervals, the band and the exceedance bound (default 0.95)")
     sp.add_argument("--ku", type=float, default=3.0)
     sp.add_argument("--kv", type=float, default=4.0)
     sp.add_argument("--M", type=float, default=1.5)
@@ -436,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"one of {', '.join(METRICS)}, or a batch form mean_NAME, max_NAME, softmax_NAME")
     _add_ic_source(sp)
     _add_params(sp)
-    sp.add_argument("--tf", type=float, default=300.0, help="horizon in seconds (default 300)")
+    sp.add_argument("--tf", type=float, default=600.0, help="horizon in seconds (default 600)")
     sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
     sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
     sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
@@ -483,7 +530,8 @@ _FLAG_OF = {"k_u": "--ku", "k_v": "--kv", "M": "--M", "T": "--T", "eps": "--eps"
             "initial_state": "--x0", "r": "--r", "samples": "--samples", "metric": "--metric",
             "count": "--count", "steps": "--steps", "learning_rate": "--lr",
             "peak_control_bound": "--peak-control-bound", "temperature": "--temperature",
-            "mode": "--mode", "horizon": "--horizon", "landscape": "--landscape"}
+            "mode": "--mode", "horizon": "--horizon", "landscape": "--landscape",
+            "measure": "--measure", "confidence": "--confidence"}
 
 
 def main(argv=None) -> int:
@@ -496,8 +544,13 @@ def main(argv=None) -> int:
     use_all_cores()
     if args.command != "bench":   # bench measures cold compiles in fresh processes
         enable_compilation_cache()
+    from ._gradient import NonFiniteMetric
+
     try:
         args.fn(args)
+    except NonFiniteMetric as e:   # computed, but no number came out: status 1, one line why
+        sys.stderr.write(f"rsjax {args.command}: error: {str(e).splitlines()[0]}\n")
+        return 1
     except ValueError as e:
         msg = str(e).splitlines()[0] if str(e) else "invalid input"
         name = msg.split(":", 1)[0]

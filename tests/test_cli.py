@@ -320,6 +320,8 @@ BAD = [
     ("settle-tol0", ["settle", "--tol", "0"], "--tol"),
     ("settle-tol-and-dt", ["settle", "--tol", "1e-3", "--dt", "0.01"], "--tol"),
     ("settle-near-miss-margin", ["settle", "--near-miss-margin", "2"], "--near-miss-margin"),
+    ("settle-measure", ["settle", "--measure", "cube"], "--measure"),
+    ("settle-confidence", ["settle", "--confidence", "1.5"], "--confidence"),
     ("ku-nan", ["simulate", "--ku", "nan"], "--ku"),
     ("x0-nan", ["simulate", "--x0", "0", "0", "nan", "-1", "1"], "--x0"),
     ("x0-inf", ["simulate", "--x0", "0", "0", "inf", "-1", "1"], "--x0"),
@@ -428,6 +430,35 @@ def test_grad_json(cli_env):
     assert d["metric"] == "spectral_radius" and d["mode"] == "forward"
 
 
+def test_grad_of_a_nan_metric_exits_1_without_a_gradient(in_process):
+    r = in_process(["grad", "--metric", "max_hitting_time", "--r", "1", "--count", "3", "--tf", "60",
+                    "--mode", "forward", "--json"])
+    assert r.returncode == 1, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "no gradient" in lines[0] and "of 3 trajectories" in lines[0]
+    assert "--tf " in lines[0] and "Traceback" not in r.stderr
+    d = json.loads(r.stdout)
+    assert d["value"] is None and all(v is None for v in d["gradient"].values())
+    assert d["suggestion"]["tf"] > 60
+
+
+def test_settle_reports_citable_statistics(in_process):
+    r = in_process(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere",
+                    "--json"])
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["measure"] == "sphere" and d["exceedance"]["samples"] == 8
+    assert "ci_low" not in d["quantiles"]["1.0"] and d["quantiles"]["1.0"]["lower_bound"] is True
+    if d["exceedance"]["draws_above"] == 0:
+        assert d["exceedance"]["probability"] == 1 - 0.05 ** (1 / 8)
+    assert d["worst_verified"] is True
+    S = np.asarray(d["survival"]["S"])
+    assert np.all(np.diff(S) <= 0) and np.all(np.asarray(d["survival"]["lo"]) <= S)
+    text = in_process(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere"])
+    assert text.returncode == 0 and "a lower bound" in text.stdout and "no interval" in text.stdout
+    assert "uniform on the sphere" in text.stdout and "verified" in text.stdout
+
+
 def test_tune_json(cli_env):
     d = run_json(["tune", "--count", "2", "--steps", "1", "--held-out", "2", "--horizon", "60",
                   "--dt", "0.01", "--peak-control-bound", "initial", "--tf", "600"], cli_env)
@@ -447,3 +478,20 @@ def test_module_and_script_agree(cli_env):
     via_script = run_json(args, cli_env, script=True)
     assert via_module == via_script
     assert via_module["status"] == ["converged"]
+
+
+def test_one_default_horizon_everywhere():
+    import inspect
+
+    import rsjax
+    from rsjax import _refsolve
+    from rsjax.cli import build_parser
+
+    sig = (lambda f, name="tf": inspect.signature(f).parameters[name].default)  # noqa: E731
+    assert {sig(rsjax.simulate), sig(rsjax.gradient), sig(rsjax.settle), sig(rsjax.settle_surface),
+            sig(_refsolve.scipy_hitting_time), sig(_refsolve.diffrax_hitting_time),
+            sig(rsjax.tune, "verify_tf")} == {600.0}
+    assert rsjax._sweep.normalise({})["run"]["tf"] == 600.0     # a sweep without [run] tf
+    parser = build_parser()
+    for cmd in (["simulate"], ["settle"], ["grad", "--metric", "cost"], ["tune", "--count", "2"]):
+        assert parser.parse_args(cmd).tf == 600.0, cmd

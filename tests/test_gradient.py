@@ -26,8 +26,17 @@ def test_batch_forms_and_nan_reasons():
     g = gradient("max_hitting_time", rsjax.params(), x, tf=60.0, mode="forward")
     # not every trajectory converges in 60 s: no number, and the reason says which and why
     assert np.isnan(g.value)
-    assert g.to_dict()["value"] is None
-    assert "did not reach the eps-ball" in g.nan_reason
+    d = g.to_dict()
+    assert d["value"] is None
+    assert "did not reach the eps-ball" in g.nan_reason and " of 3 trajectories" in g.nan_reason
+    # no value, no gradient: NaN, never the zero a masked NaN differentiates to
+    assert all(np.isnan(v) for v in g.gradient.values()) and not g.finite
+    assert all(v is None for v in d["gradient"].values())
+    # the reason says which horizon would do, and it does
+    tf = g.suggestion["tf"]
+    assert tf > 60.0 and f"--tf {tf:g}" in g.nan_reason and d["suggestion"] == {"tf": tf}
+    ok = gradient("max_hitting_time", rsjax.params(), x, tf=tf, mode="forward")
+    assert ok.finite and all(np.isfinite(v) and v != 0 for v in ok.gradient.values())
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -1,5 +1,7 @@
 """settle(): T(eps, r) from below, checked against plain simulation of the same samples."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -26,9 +28,27 @@ def test_tiny_budget_against_plain_simulation():
     for t in (50.0, 150.0, 300.0):
         tau = np.where(sol.converged, ht, np.inf)
         assert res.survival(t) == pytest.approx(np.mean(tau > t))
+    # no interval on the maximum: it is a lower bound; the others get order-statistic intervals
     q = res.quantiles["1.0"]
-    assert q["value"] == pytest.approx(np.nanmax(ht)) and q["ci_low"] <= q["value"] <= q["ci_high"]
+    assert q["value"] == pytest.approx(np.nanmax(ht)) and q["lower_bound"] is True
+    assert "ci_low" not in q and "ci_high" not in q
+    q5 = res.quantiles["0.5"]
+    srt = np.sort(np.where(sol.converged, ht, np.inf))
+    assert q5["ci_low"] in srt and q5["ci_high"] in srt and q5["ci_low"] <= q5["value"] <= q5["ci_high"]
     d = res.to_dict()
+    surv = d["survival"]
+    S, lo, hi = (np.asarray(surv[k]) for k in ("S", "lo", "hi"))
+    assert np.all(np.diff(S) <= 0) and np.all(lo <= S) and np.all(S <= hi)
+    assert len(surv["t"]) == len(S) and surv["t"][0] == 0.0
+    # the exceedance statement counts the 24 draws from the measure
+    e = d["exceedance"]
+    above = int(np.sum(~sol.converged))
+    assert e["samples"] == 24 and e["measure"] == "mixed" and e["draws_above"] == above
+    if above == 0:
+        assert e["probability"] == 1 - 0.05 ** (1 / 24)
+    # the worst case, re-solved by LSODA
+    assert d["worst_verified"] is True
+    assert abs(d["worst_hitting_time_reference"] - res.T_estimate) < 0.02
     assert set(d) >= {"T_estimate", "worst_x0", "quantiles", "not_converged_fraction", "samples",
                       "near_miss", "worst_near_miss"}
     assert d["near_miss"] == int(sol.near_miss.sum())
@@ -39,7 +59,7 @@ def test_tiny_budget_against_plain_simulation():
 def test_near_miss_count_against_plain_simulation():
     # a margin wide enough to flag some of 24 samples (about 2 delta / 2.3% of them), not all
     delta = 5e-3
-    res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0,
+    res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0, verify=False,
                  options=rsjax.Options(records=False, near_miss_margin=delta))
     sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0,
                          options=rsjax.Options(near_miss_margin=delta))
@@ -48,10 +68,14 @@ def test_near_miss_count_against_plain_simulation():
     np.testing.assert_array_equal(res.near_miss_flags, sol.near_miss)
     worst = int(np.nanargmax(sol.hitting_time))
     assert res.worst_near_miss is bool(sol.near_miss[worst])
+    # a near-miss worst case is never reported without saying so
+    notes = dataclasses.replace(res, worst_near_miss=True).notes()
+    assert any("worst case is a near miss" in n for n in notes)
+    assert not any("near miss" in n for n in dataclasses.replace(res, worst_near_miss=False).notes())
 
 
 def test_tol_against_plain_simulation():
-    res = settle(0.05, 1.0, samples=8, seed=4, tf=300.0, tol=0.05)
+    res = settle(0.05, 1.0, samples=8, seed=4, tf=300.0, tol=0.05, verify=False)
     sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=300.0, tol=0.05,
                          options=rsjax.Options(records=False))
     assert sol.converged.any() and res.T_estimate == float(np.nanmax(sol.hitting_time))
@@ -60,7 +84,7 @@ def test_tol_against_plain_simulation():
     d = res.to_dict()
     assert d["tol"] == 0.05 and d["dt"] == sol.config["dt"] and d["dt"] > 0.01
     # the same samples at the fixed step: other bits, a T_estimate within tol of it
-    fixed = settle(0.05, 1.0, samples=8, seed=4, tf=300.0)
+    fixed = settle(0.05, 1.0, samples=8, seed=4, tf=300.0, verify=False)
     assert fixed.T_estimate != res.T_estimate and abs(fixed.T_estimate - res.T_estimate) < 0.05
 
 
@@ -70,12 +94,39 @@ def test_short_horizon_is_flagged_not_averaged():
     assert res.not_converged_fraction > 0.5
     assert "warning" in d
     assert d["quantiles"]["1.0"]["value"] is None          # the worst case lies beyond tf
+    # censored at tf: the survival curve ends there above zero, the exceedance counts the misses
+    assert d["survival"]["censored"] == int(round(16 * res.not_converged_fraction)) > 0
+    assert d["survival"]["S"][-1] == pytest.approx(res.not_converged_fraction + res.failed_fraction)
+    e = d["exceedance"]
+    assert e["draws_above"] > 0 and e["probability"] > 1 - 0.05 ** (1 / 16)
+    assert d["quantiles"]["0.9"]["value"] is None and d["quantiles"]["0.9"]["ci_high"] is None
+
+
+def test_measure_is_stated_and_chosen():
+    res = settle(0.05, 1.0, samples=8, seed=3, tf=450.0, measure="sphere", verify=False)
+    assert np.allclose(np.linalg.norm(res.initial_states, axis=1), 1.0)
+    d = res.to_dict()
+    assert d["measure"] == "sphere" and "sphere" in d["measure_description"]
+    assert d["exceedance"]["measure"] == "sphere"
+
+
+def test_unverified_worst_case_is_said():
+    from rsjax._settle import verify_hitting_time
+
+    t, ok = verify_hitting_time(rsjax.PAPER_X0, rsjax.params(), 300.0, 137.91638)
+    assert ok and abs(t - 137.91638) < 1e-3
+    t2, ok2 = verify_hitting_time(rsjax.PAPER_X0, rsjax.params(), 300.0, 137.91638 + 0.5)
+    assert not ok2 and t2 == t
 
 
 def test_adversarial_reaches_uniform_maximum():
     res = settle(0.05, 1.0, samples=64, seed=0, tf=600.0, adversarial=True)
     adv = res.adversarial
     assert adv["simulations"] == 64
+    # the candidates are not draws from the measure: the exceedance counts the 64 draws only
+    d = res.to_dict()
+    assert d["exceedance"]["samples"] == d["samples"] == 64
+    assert d["worst_verified"] is True and abs(d["worst_hitting_time_reference"] - res.T_estimate) < 0.05
     # the ES candidate is confirmed by plain simulation
     sol = rsjax.simulate(np.asarray(adv["worst_x0"]), rsjax.params(), tf=600.0)
     assert float(sol.hitting_time) == pytest.approx(adv["T_estimate"], abs=1e-9)
@@ -96,5 +147,9 @@ def test_bad_input():
             settle(0.05, 1.0, samples=4, tol=tol)
     with pytest.raises(ValueError, match="^dt: give dt or tol"):
         settle(0.05, 1.0, samples=4, dt=0.01, tol=1e-3)
+    with pytest.raises(ValueError, match="^measure:"):
+        settle(0.05, 1.0, samples=4, measure="cube")
+    with pytest.raises(ValueError, match="^confidence:"):
+        settle(0.05, 1.0, samples=4, confidence=1.0)
     with pytest.raises(ValueError, match="^tol:"):        # before the Floquet rate is computed
         rsjax.settle_surface([0.05], [1.0], samples=4, tol=0.0)

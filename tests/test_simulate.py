@@ -417,7 +417,13 @@ def _check_no_nan_hitting_time(sol):
     s = d["summary"]
     assert s["converged"] == conv.size
     if conv.size:
-        assert s["hitting_time_max"] == pytest.approx(conv.max())
+        assert s["hitting_time_max_converged"] == pytest.approx(conv.max())
+    # the worst case, as in rsjax sweep: inf (null in JSON) where some lane did not converge
+    full = sol.summary()
+    if conv.size == ht.size:
+        assert full["hitting_time_max"] == s["hitting_time_max"] == pytest.approx(conv.max())
+    else:
+        assert full["hitting_time_max"] == np.inf and s["hitting_time_max"] is None
     return set(names)
 
 

@@ -111,6 +111,84 @@ def test_best_point_respects_bound(ds):
     assert tight["found"] is False
 
 
+def test_uncertainty_per_point_and_at_the_best(ds):
+    from rsjax._stats import order_statistic_ranks
+
+    ht, conv = ds["hitting_time"].values, ds["status"].values == 1
+    n = ds.sizes["ic"]
+    mc = ds["hitting_time_max_converged"].values
+    some = conv.any(axis=-1)
+    np.testing.assert_array_equal(mc, np.where(some, np.where(conv, ht, -np.inf).max(axis=-1), np.nan))
+    ex = ds["hitting_time_max_exceedance"].values
+    all_conv = conv.all(axis=-1)
+    assert all_conv.any()
+    np.testing.assert_array_equal(ex[all_conv], 1 - 0.05 ** (1 / n))
+    assert np.all(ex[~all_conv & some] > 1 - 0.05 ** (1 / n)) and np.isnan(ex[~some]).all()
+    # the q0.9 order-statistic interval from the sorted hitting times (inf: censored at tf)
+    srt = np.sort(np.where(conv, ht, np.inf), axis=-1)
+    lo, hi = order_statistic_ranks(n, 0.9, 0.95)
+    np.testing.assert_array_equal(ds["hitting_time_q90_low"].values, 0.0 if lo is None else srt[..., lo])
+    np.testing.assert_array_equal(ds["hitting_time_q90_high"].values, np.inf if hi is None else srt[..., hi])
+    assert np.all(ds["hitting_time_q90_low"].values <= ds["hitting_time_q90"].values)
+    b = best_point(ds)
+    assert b["exceedance"] == 1 - 0.05 ** (1 / n)
+    json.dumps(b, allow_nan=False)
+
+
+@pytest.mark.parametrize("runner_low, overlaps", [(80.0, True), (95.0, False)])
+def test_best_point_says_whether_its_interval_overlaps_the_runner_up(runner_low, overlaps):
+    import xarray as xr
+
+    dims = ("k_u", "k_v", "M", "T")
+    shape = (3, 1, 1, 1)
+
+    def var(v):
+        return (dims, np.asarray(v, float).reshape(shape))
+
+    ds = xr.Dataset({"hitting_time_max": var([100.0, 110.0, np.inf]),
+                     "peak_control_max": var([1.0, 1.0, 1.0]),
+                     "hitting_time_max_exceedance": var([0.1, 0.1, np.nan]),
+                     "hitting_time_q90": var([85.0, 100.0, np.inf]),
+                     "hitting_time_q90_low": var([70.0, runner_low, np.inf]),
+                     "hitting_time_q90_high": var([90.0, np.inf, np.inf])},
+                    coords={"k_u": [1.0, 2.0, 3.0], "k_v": [4.0], "M": [1.5], "T": [6.0]})
+    b = best_point(ds)
+    assert b["params"]["k_u"] == 1.0 and b["q90_interval"] == [70.0, 90.0]
+    assert b["runner_up"]["params"]["k_u"] == 2.0 and b["runner_up"]["q90_interval"] == [runner_low, None]
+    assert b["overlaps_runner_up"] is overlaps
+    json.dumps(b, allow_nan=False)
+    # no runner-up under a bound that leaves one point
+    ds["peak_control_max"][1] = 5.0
+    assert best_point(ds, peak_control_bound=2.0)["runner_up"] is None
+
+
+def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    seen = []
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig, path, *a, **k):
+        ax = fig.axes[0]
+        seen.append((ax.get_title(), [ln.get_label() for ln in ax.lines]))
+        return save(fig, path, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    from rsjax._sweep import plot_landscape
+
+    paths = plot_landscape(ds, str(tmp_path / "plots"))
+    assert len(paths) == len(seen) == 3          # (k_u, k_v), (k_u, T), (k_v, T)
+    b = best_point(ds)
+    for title, labels in seen:
+        assert "eps=0.05" in title and "tf=300 s" in title and f"{ds.sizes['ic']} ICs" in title
+    # the (k_u, k_v) slice is at T's first value; the best point is marked where it lies in a slice
+    kukv = seen[0]
+    assert "M=1.5" in kukv[0] and "T=4" in kukv[0]
+    assert any(lab.startswith("best") for _, labs in seen for lab in labs)
+    marked = [any(lab.startswith("best") for lab in labs) for _, labs in seen]
+    assert marked[0] == (b["params"]["T"] == 4.0)
+
+
 @pytest.mark.parametrize("raw, key", [
     ({"grid": {"k_x": 1.0}}, "grid.k_x"),
     ({"gird": {}}, "gird"),

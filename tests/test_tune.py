@@ -58,6 +58,17 @@ def test_path_is_drawn_on_a_landscape(short_run):
         short_run.plot(ds.isel(T=[0]), ax=ax)
 
 
+def test_a_start_without_a_finite_metric_is_refused():
+    from rsjax._gradient import NonFiniteMetric
+
+    # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient
+    with pytest.raises(NonFiniteMetric, match="not finite at the starting point") as e:
+        tune(sample_ics(2, 1.0, 0, "sphere"), metric="softmax_hitting_time", horizon=60.0, steps=1,
+             dt=0.02, verify_tf=600.0)
+    assert "did not reach the eps-ball" in str(e.value) and "--horizon" in str(e.value)
+    assert e.value.suggestion["horizon"] > 60.0
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"metric": "median_cost"}, "metric"),
     ({"steps": -1}, "steps"),
