@@ -80,6 +80,7 @@ class Lane(NamedTuple):
     hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
     hit_h: object    # that substep's size (0: the whole step, h)
     hit_w: object    # bool: that substep was a W step (rsjax._rosenbrock)
+    w_used: object   # bool: the lane took a W step somewhere (its error is then of order 3)
     prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
     g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
     d_prev: object
@@ -120,16 +121,33 @@ def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
         # careful, and the careful path reruns the chunk with the in-step test. (In the lane's
         # dtype: casting these to float32 splits XLA's fusions and costs more than it saves.)
         g0, d0 = norm2(lane.s), slope2_uv(lane.s, *ctrls[0])
-        careful = careful | (active & _within_reach(lane.g_prev, lane.d_prev, g0, d0, c.h, c.eps2))
+        # the step before is tested where the lane took it, also when this step is past the
+        # lane's horizon (its last step may end mid-chunk); none is tested at a chunk's start
+        took_prev = (lane.status == RUNNING) & (k - 1 < c.nsteps) & jnp.isfinite(lane.g_prev)
+        careful = careful | (took_prev & _within_reach(lane.g_prev, lane.d_prev, g0, d0, c.h, c.eps2))
+        g0, d0 = jnp.where(active, g0, lane.g_prev), jnp.where(active, d0, lane.d_prev)
     if cfg.stiff_check:
         # evaluated in float32 (twice the SIMD width): the bound is compared with a limit that keeps
-        # a 2.78x margin to RK4's stability edge, so 1e-7 relative rounding is immaterial, and an
+        # a margin to RK4's stability edge (2.78), so 1e-7 relative rounding is immaterial, and an
         # overflow to inf only sends the lane to the careful path
         lam = stiffness(_f32(lane.s), _f32(refs[0]), *_f32((c.k_u, c.k_v, ctrls[0][1])))
         careful = careful | (active & (lam * _f32(c.h) > cfg.stiff_limit))
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
     lane = lane._replace(careful=careful, g_prev=g0, d_prev=d0)
     return _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, jnp.inf, mark=mark)
+
+
+def _light_lane(tab, cfg, lane: Lane, c: Const, shapes, k):
+    """The careful path's step where no lane of the sub-block needs substeps: the fast step (the
+    chunk's reference table, no substep loop) with the in-step test of the careful path (_dip: the
+    exact slope at the step's end, one more evaluation of the law)."""
+    refs = [scale(sh, c.M, c.T) for sh in shapes]
+    active = _active(lane, c, k)
+    new, ctrls, ks = rk_stages(tab, lane.s, refs, c.k_u, c.k_v, c.h)
+    low, _d1 = _dip(lane.s, ks[0], new, refs[-1], c, c.h)
+    d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
+    out = _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, low)
+    return out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
 
 
 def _last_step_careful(lane: Lane, c: Const, shape_end, k):
@@ -278,7 +296,7 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, with
         return (rem > 0) & (nsub < cfg.max_substeps) & ~done
 
     def body(st):
-        s_, rem, effort, pu, pv, sa, ha, tau_a, wa, low, ent, nsub, done = st
+        s_, rem, effort, pu, pv, sa, ha, tau_a, wa, wany, low, ent, nsub, done = st
         ph0 = phase(rem)
 
         def ref_frac(frac):   # the reference a fraction of the way into this substep
@@ -293,18 +311,18 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, with
         keep_effort = ~inside
         return (new, rem_new, effort + jnp.where(keep_effort, d_effort, 0.0),
                 jnp.maximum(pu, jnp.abs(u0)), jnp.maximum(pv, jnp.abs(v0)),
-                s_, hs, c.h - rem, used_w, jnp.where(inside, low, jnp.minimum(low, dip)), inside,
-                nsub + 1, done | now_done)
+                s_, hs, c.h - rem, used_w, wany | used_w, jnp.where(inside, low, jnp.minimum(low, dip)),
+                inside, nsub + 1, done | now_done)
 
     zero = jnp.zeros_like(c.h)
     init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero, jnp.zeros_like(active),
-            zero + jnp.inf, jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
+            jnp.zeros_like(active), zero + jnp.inf, jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
     return jax.lax.while_loop(cond, body, init)
 
 
 def _safe_lane(tab, cfg, ref, with_w, lane: Lane, c: Const, j, n_p, k):
     active = _active(lane, c, k)
-    new, rem, d_effort, pu, pv, sa, ha, tau_a, wa, low, ent, _n, _done = _substeps(
+    new, rem, d_effort, pu, pv, sa, ha, tau_a, wa, wany, low, ent, _n, _done = _substeps(
         tab, cfg, ref, lane.s, c, j, n_p, active, with_w)
     inside = active & ent
     exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
@@ -314,7 +332,8 @@ def _safe_lane(tab, cfg, ref, with_w, lane: Lane, c: Const, j, n_p, k):
     # an entering substep is passed to it as a dip (-inf), the others' minima as approaches
     low = jnp.where(inside, -jnp.inf, low)
     out = _bookkeep(cfg, lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, low, exhausted)
-    out = out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
+    out = out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev),
+                       w_used=lane.w_used | (active & wany))
     # a lane that entered the ball in this step keeps the start of the substep that did it, for
     # _locate_lane to redo that one substep
     entered = (out.status == CONVERGED) & (lane.status == RUNNING)
@@ -370,7 +389,7 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
     zero = jnp.zeros_like(c.h)
     ths = (jnp.arange(1, N_SAMPLES + 1) / N_SAMPLES).astype(c.h.dtype)
     gs = jax.vmap(g)(ths)
-    _, _, thm = cubic_min(norm2(sa), slope2(sa, fa), norm2(sb), slope2(sb, fb), hs)
+    has_m, _, thm = cubic_min(norm2(sa), slope2(sa, fa), norm2(sb), slope2(sb, fb), hs)
     gm = g(thm)
     neg = gs < 0
     any_s = jnp.any(neg)
@@ -387,7 +406,9 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
         return jnp.where(pos, mid, lo), jnp.where(pos, hi, mid)
 
     lo, hi = jax.lax.fori_loop(0, 60, bisect, (zero + lo0, zero + hi0))
-    th = jnp.where(found, hi, thm)
+    # nothing inside the ball on the Hermite (the re-step differs from the engine's by rounding):
+    # the closest approach if the step has one, else its end, where the engine saw the entry
+    th = jnp.where(found, hi, jnp.where(has_m, thm, 1.0))
     s_hit = hermite(sa, fa, sb, fb, hs, th)
 
     def effort_rate(frac):
@@ -466,14 +487,15 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
     safe_w, safe_e = (jax.vmap(functools.partial(_safe_lane, tab, cfg, ref, w), in_axes=(0, c_axes, None, None, None))
                       for w in (True, False))
 
-    def needs_w(lane, c, shape0, k):
-        """A lane stiff enough at the step's start for the careful path's W step."""
+    light = jax.vmap(functools.partial(_light_lane, tab, cfg), in_axes=(0, c_axes, None, None))
+
+    def stiffness_h(lane, c, shape0, k):
+        """An active lane's stiffness bound times h at the step's start (0 for the others)."""
         r0 = scale(shape0, c.M, c.T)
         _u, v = tracking_law(lane.s, r0, c.k_u, c.k_v)
-        lam = stiffness(lane.s, r0, c.k_u, c.k_v, v)
-        return _active(lane, c, k) & (lam * c.h > W_FROM * cfg.stiff_limit)
+        return jnp.where(_active(lane, c, k), stiffness(lane.s, r0, c.k_u, c.k_v, v) * c.h, 0.0)
 
-    needs_w = jax.vmap(needs_w, in_axes=(0, c_axes, None, None))
+    stiffness_h = jax.vmap(stiffness_h, in_axes=(0, c_axes, None, None))
 
     def store_state(k, lane, store):
         if not cfg.store_every:
@@ -516,11 +538,25 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
                 lane, store = carry
                 k = k0 + i
                 args = (c_sub, jnp.mod(k, n_p).astype(dtype), n_pf, k)
-                # most careful sub-blocks are there for an approach to the ball, not for stiffness:
-                # they skip the W step (a branch, not a per-lane select)
                 row = jax.lax.dynamic_index_in_dim(table, i, axis=0, keepdims=False)
-                stiff = jnp.any(needs_w(lane, c_sub, tuple(row[m] for m in range(4)), k))
-                lane = jax.lax.cond(stiff, lambda l: safe_w(l, *args), lambda l: safe_e(l, *args), lane)
+                shapes = [tuple(row[4 * q + m] for m in range(4)) for q in range(len(stage_c))]
+                # Most careful sub-blocks are there for an approach to the ball, not for stiffness.
+                # Each lane's step follows from its own stiffness at the step's start (the fast
+                # path's own test), never from its neighbours', so bits do not depend on how lanes
+                # are grouped: the fast step plus the in-step test where it needs no substeps,
+                # explicit substeps where it does, and the W step's path where it is stiff enough.
+                # Each of the two substep paths runs only where some lane of the sub-block needs it.
+                lam_h = stiffness_h(lane, c_sub, shapes[0], k)
+                need_w = lam_h > W_FROM * cfg.stiff_limit
+                need_sub = (lam_h > cfg.stiff_limit) & ~need_w
+                out = light(lane, c_sub, shapes, k)
+
+                def merge(out, mask, path):
+                    def run(o):
+                        return jax.tree_util.tree_map(lambda a, b: jnp.where(mask, b, a), o, path(lane, *args))
+                    return jax.lax.cond(jnp.any(mask), run, lambda o: o, out)
+
+                lane = merge(merge(out, need_sub, safe_e), need_w, safe_w)
                 return lane, store_state(k, lane, store)
             return jax.lax.fori_loop(0, length, body, (lane, store))
 
@@ -607,7 +643,7 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
         functools.partial(_locate_lane, tab, cfg, ref), in_axes=(0, c_axes, None))(lane, c, n_pf)
     return dict(
         state=jnp.stack(list(s_hit)), status=lane.status, hit_k=lane.hit_k, tau_hit=tau_hit,
-        entry_n2=entry_n2, prior_n2=lane.prior,
+        entry_n2=entry_n2, prior_n2=lane.prior, w_used=lane.w_used,
         effort=lane.effort + effort_part, n2max=lane.n2max, peak_u=lane.peak_u,
         peak_v=lane.peak_v, periods=periods, store=store, ids=ids,
     )
@@ -621,7 +657,7 @@ def _compiled(cfg: EngineConfig, n_dev: int):
     mesh = Mesh(devices, ("lanes",))
     lanes = P("lanes")
     out_specs = dict(state=P(None, "lanes"), status=lanes, hit_k=lanes, tau_hit=lanes, effort=lanes,
-                     entry_n2=lanes, prior_n2=lanes,
+                     entry_n2=lanes, prior_n2=lanes, w_used=lanes,
                      n2max=lanes, peak_u=lanes, peak_v=lanes, periods=P(None, "lanes"),
                      store=P(None, None, "lanes"), ids=lanes)
     one = P()
@@ -679,6 +715,7 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
         status=jnp.asarray(status0), hit_k=jnp.asarray(np.where(status0 == CONVERGED, -2, -1).astype(np.int32)),
         n2max=as_(n2_0), peak_u=as_(zeros), peak_v=as_(zeros), effort=as_(zeros),
         careful=jnp.zeros(len(h), bool), hit_t0=as_(zeros), hit_h=as_(zeros), hit_w=jnp.zeros(len(h), bool),
+        w_used=jnp.zeros(len(h), bool),
         prior=as_(np.full(len(h), np.inf)), g_prev=as_(np.full(len(h), np.inf)), d_prev=as_(zeros),
     )
     const = Const(k_u=as_(prm["k_u"]), k_v=as_(prm["k_v"]), M=as_(prm["M"]), T=as_(prm["T"]),

@@ -48,7 +48,8 @@ class Options:
     near_miss_margin: the relative margin delta of Solution.near_miss: a hitting time is flagged
         ill-conditioned where the dip that entered went less than delta * eps below eps, or an
         earlier approach came within delta * eps of it. The minima of |x^| shrink by about 2.3% per
-        half-period, so about 2 delta / 2.3% of trajectories are flagged (0.9% at the default).
+        half-period, so about 2 delta / 2.3% of trajectories are flagged (at the default, 16 of 4096
+        unit-sphere initial conditions at the paper's point over 300 s, 25 over 600 s).
         It must exceed the integration's relative error in |x^| near eps (RK4 at dt = 0.01:
         about 6e-6; see tol in simulate, which checks it).
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the

@@ -4,11 +4,14 @@ seconds of the exact solution's, checked by step doubling, or else flagged near_
 Each trajectory starts at the step the a-priori rule gives for tol and its own period T (so the
 choice depends on nothing but the trajectory: a batch split any way gives the same steps), and is
 run at that step and at twice it. Richardson's estimate of the finer run's error in the hitting
-time, |t_h - t_2h| / (2^p - 1) for a method of order p, must be within tol, and both runs must agree
-on the status and on the near-miss flag. A trajectory that fails is rerun at half its step (the old
+time, |t_h - t_2h| / (2^p - 1) for a method of order p (3 for a trajectory that took Rosenbrock-W
+steps anywhere), must be within tol, and both runs must agree on the status and on the near-miss
+flag. A trajectory that fails is rerun at half its step (the old
 run becoming the coarse one), up to MAX_HALVINGS times; one still failing then is flagged near_miss.
-Where both runs enter through different minima of |x^| (hitting times T/2 apart) the estimate is
-large, so such a trajectory is refined, never accepted.
+Where both runs enter through different minima of |x^| (hitting times T/2 apart: a difference above
+T/8 is taken as that) the trajectory is refined, never accepted, whatever tol. Substeps the careful
+path splits off for stiffness are about the same in both runs, so their error is not what the
+doubling sees; it is small because they are (bound x substep <= stiff_limit).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _engine
+from ._rosenbrock import ORDER as W_ORDER
 from ._steppers import TABLEAUX
 
 MAX_HALVINGS = 3
@@ -74,7 +78,6 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
     order, with the finer run's results and an ``unverified`` mask; info with the steps used."""
     n = x0.shape[0]
     order = TABLEAUX[cfg.method].order
-    factor = 2.0 ** order - 1.0
     n_p = steps_for_tol(tol, prm["T"], cfg.method)
     raw = None
     halvings = np.zeros(n, np.int64)
@@ -96,10 +99,15 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
         _put(raw, f_all, pending)
         tf_, tc_ = _time(f_all), _time(c_all)
         eps = prm["eps"][pending]
+        # a trajectory that took W steps (order 3) somewhere in either run gets that order's factor
+        p_lane = np.where(f_all["w_used"] | c_all["w_used"], min(order, W_ORDER), order)
         with np.errstate(invalid="ignore"):
-            est = np.abs(tf_ - tc_) / factor
+            diff = np.abs(tf_ - tc_)
+            est = diff / (2.0 ** p_lane - 1.0)
         same_status = f_all["status"] == c_all["status"]
-        ok = same_status & (np.isnan(tf_) | (est <= tol))
+        # entries through different minima of |x^| (T/2 apart) are never accepted, whatever tol
+        same_pass = np.isnan(tf_) | (diff < prm["T"][pending] / 8)
+        ok = same_status & (np.isnan(tf_) | ((est <= tol) & same_pass))
         ok &= _near(f_all, eps, delta) == _near(c_all, eps, delta)
         fails = pending[~ok]
         if fails.size == 0 or it == MAX_HALVINGS:

@@ -462,3 +462,36 @@ def test_graze(search):
         assert abs(sol.entry_margin[n] - refs[n].entry_margin) <= FINE_MARGIN_TOL, info
         assert _check_prior(sol.prior_margin[n], refs[n].prior_margin, FINE_MARGIN_TOL), info
     assert np.isinf(sol.prior_margin[2]), info
+
+
+def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk():
+    # A dip inside the lane's last step, with the horizon ending inside a chunk: the step before is
+    # tested by the step after it, which the lane never takes (found by review). At h = 0.1 from
+    # (0.1, 0, 0, 0, 0), |x^| dips to about 0.0887 between t = 0.0 and 0.1, with both grid values
+    # outside eps = 0.08875; the hitting time must not depend on the horizon or the chunk.
+    x0 = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
+    p = rsjax.params(eps=0.08875)
+    opt = dict(steps_per_period=60, records=False)
+    short = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(**opt))
+    long_ = rsjax.simulate(x0, p, tf=3.0, options=rsjax.Options(**opt))
+    one = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(chunk=1, **opt))
+    assert long_.status_names == "converged"
+    assert np.sqrt((x0 ** 2).sum()) >= 0.08875       # both grid points of the step are outside
+    for sol in (short, one):
+        assert sol.status_names == "converged"
+        assert sol.hitting_time == pytest.approx(float(long_.hitting_time), abs=1e-12)
+    t_ref = _dense_first_entry(x0, p, 0.5)
+    assert abs(float(long_.hitting_time) - t_ref) < 2e-3
+
+
+def _dense_first_entry(x0, p, tf):
+    """First t with |x^(t)| < eps by DOP853 at rtol 1e-12 with max_step 1e-4 (no dip hides)."""
+    def rhs(t, y):
+        return paper_rhs(t, y, float(p.k_u), float(p.k_v), float(p.M), float(p.T), True)
+
+    def ev(t, y):
+        return float(y @ y) - float(p.eps) ** 2
+
+    ev.terminal, ev.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, tf), x0, method="DOP853", rtol=1e-12, atol=1e-14, max_step=1e-4, events=ev)
+    return float(sol.t_events[0][0])

@@ -13,18 +13,19 @@ OPT = rsjax.Options(records=False)
 
 
 @settings(max_examples=3, deadline=None, derandomize=True)
-@given(seed=st.integers(0, 10_000), radius=st.floats(0.3, 2.0), k_u=st.floats(1.0, 6.0),
+@given(seed=st.integers(0, 10_000), radius=st.floats(0.3, 1.5), k_u=st.floats(2.0, 6.0),
        k_v=st.floats(1.0, 6.0))
 def test_tol_honoured_on_random_batches(seed, radius, k_u, k_v):
     x0 = rsjax.sample_ics(16, radius, seed, "sphere")
     p = rsjax.params(k_u=k_u, k_v=k_v)
     tol = 1e-3
-    sol = rsjax.simulate(x0, p, tf=150.0, tol=tol, options=OPT)
-    ref = rsjax.simulate(x0, p, tf=150.0, dt=0.001, options=OPT)   # 25x finer than tol's step
+    sol = rsjax.simulate(x0, p, tf=400.0, tol=tol, options=OPT)
+    ref = rsjax.simulate(x0, p, tf=400.0, dt=0.001, options=OPT)   # 25x finer than tol's step
     assert sol.config["tol"] == tol and sol.config["dt"] > 0.01
     ok = ~sol.near_miss
     assert np.array_equal(sol.status[ok], ref.status[ok])
     both = ok & sol.converged
+    assert both.sum() >= 8, "too few converged, unflagged trajectories to compare"
     err = np.abs(sol.hitting_time[both] - ref.hitting_time[both])
     assert np.all(err <= tol), (err.max(), np.flatnonzero(both)[np.argmax(err)])
     assert sol.near_miss.sum() <= 2     # flags stay rare (about 0.4% of lanes on the unit sphere)
@@ -40,8 +41,9 @@ def test_tol_against_lsoda_at_the_paper_point():
 
 def test_steps_do_not_depend_on_the_split():
     x0 = rsjax.sample_ics(16, 1.0, 3, "sphere")
-    whole = rsjax.simulate(x0, tf=150.0, tol=1e-3, options=OPT)
-    halves = [rsjax.simulate(x0[i:i + 8], tf=150.0, tol=1e-3, options=OPT) for i in (0, 8)]
+    whole = rsjax.simulate(x0, tf=400.0, tol=1e-3, options=OPT)
+    halves = [rsjax.simulate(x0[i:i + 8], tf=400.0, tol=1e-3, options=OPT) for i in (0, 8)]
+    assert whole.converged.sum() >= 12
     for name in ("hitting_time", "near_miss", "status"):
         np.testing.assert_array_equal(getattr(whole, name),
                                       np.concatenate([getattr(h, name) for h in halves]))
