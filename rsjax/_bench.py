@@ -51,6 +51,9 @@ def machine() -> dict:
         from ._engine import fusion_mode
 
         info["xla_fusion"] = fusion_mode()   # "multi-output", or "barriers" where the option is missing
+        from ._runtime import prefer_vector_width
+
+        info["prefer_vector_width"] = prefer_vector_width()   # what the engine asks XLA for
     except ImportError:
         pass
     return info

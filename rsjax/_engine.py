@@ -32,7 +32,7 @@ from ._laws import tracking_law
 from ._model import State, lyapunov, norm2, stiffness, vector_field
 from ._reference import Reference, scale
 from ._rosenbrock import C_STAGE as W_STAGES, explicit_rate, w_step
-from ._runtime import MOF_KEY, multi_output_fusion
+from ._runtime import MOF_KEY, multi_output_fusion, prefer_vector_width
 from ._steppers import TABLEAUX, effort_increment, hermite, rk_stages, rk_step
 
 RUNNING, CONVERGED, FAILED, NOT_CONVERGED = 0, 1, 2, 3
@@ -164,11 +164,14 @@ WINDOW = 0.025
 
 
 def _within_reach(g0, d0, g1, d1, h, eps2):
-    """Whether the cubic Hermite of |x^|^2 through (g0, d0) and (g1, d1) on a step of size h could
-    go below (1 + WINDOW)^2 eps^2 between its ends, by a bound that needs no square root or
+    """Whether the step holds a minimum of |x^|^2 (it falls at the start and rises at the end, the
+    careful path's own test, rsjax._events.cubic_min) that the cubic Hermite through (g0, d0) and
+    (g1, d1) could take below (1 + WINDOW)^2 eps^2, by a bound that needs no square root or
     division: with weights h00 + h01 = 1 and |h10|, |h11| <= 4/27,
-    H(theta) >= min(g0, g1) - 4/27 h (|d0| + |d1|)."""
-    return jnp.minimum(g0, g1) - (4.0 / 27.0) * h * (jnp.abs(d0) + jnp.abs(d1)) < eps2 * (1.0 + WINDOW) ** 2
+    H(theta) >= min(g0, g1) - 4/27 h (|d0| + |d1|). A descent straight into the ball at a grid
+    point holds no such minimum and stays on the fast path."""
+    low = jnp.minimum(g0, g1) - (4.0 / 27.0) * h * (jnp.abs(d0) + jnp.abs(d1))
+    return (d0 < 0.0) & (d1 > 0.0) & (low < eps2 * (1.0 + WINDOW) ** 2)
 
 
 def _dip(s: State, f0: State, new: State, ref_end, c: Const, h):
@@ -664,7 +667,10 @@ def _compiled(cfg: EngineConfig, n_dev: int):
     c_specs = Const(*(one if cfg.shared and f in SHARED else lanes for f in Const._fields))
     fn = jax.shard_map(functools.partial(_device_run, cfg), mesh=mesh,
                        in_specs=(lanes, c_specs, one, one, one), out_specs=out_specs, check_vma=False)
-    return jax.jit(fn, compiler_options={MOF_KEY: True} if mof else None)
+    options = {MOF_KEY: True} if mof else {}
+    if prefer_vector_width():
+        options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
+    return jax.jit(fn, compiler_options=options or None)
 
 
 def fusion_mode() -> str:

@@ -11,6 +11,24 @@ def usable_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+@functools.cache
+def prefer_vector_width() -> int | None:
+    """The SIMD width (bits) the engine asks XLA:CPU to prefer: 512 where the CPU has AVX-512
+    (XLA's default is 256 there, and the engine's loops are wide enough to gain; rsjax bench
+    compares), None elsewhere. RSJAX_PREFER_VECTOR_WIDTH overrides it (0: XLA's default)."""
+    env = os.environ.get("RSJAX_PREFER_VECTOR_WIDTH")
+    if env is not None:
+        return int(env) or None
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return 512 if "avx512f" in line.split() else None
+    except OSError:
+        pass
+    return None
+
+
 def use_all_cores(n: int | None = None) -> int:
     """Ask JAX for ``n`` CPU devices (default: the cores this process may use), so the engine's
     shard_map runs one loop per core.
