@@ -11,6 +11,24 @@ from ._engine import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, WINDOW
 STATUS_NAMES = {CONVERGED: "converged", NOT_CONVERGED: "not_converged", FAILED: "failed"}
 
 
+def margins(raw, eps):
+    """(entry_margin, prior_margin) of Solution from the engine's per-lane depths: NaN entry margins
+    where a lane did not converge, +inf prior margins past the window (the careful path measures
+    every minimum it meets, the fast path only those within it: past it, which ones are seen
+    depends on the step, so none is reported)."""
+    converged = raw["status"] == CONVERGED
+    with np.errstate(invalid="ignore"):
+        entry = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
+        prior = np.sqrt(raw["prior_n2"]) / eps - 1.0
+    return entry, np.where(prior > WINDOW, np.inf, prior)
+
+
+def near_miss(entry_margin, prior_margin, delta):
+    """Solution.near_miss from the two margins (a NaN entry margin, no entry, never flags)."""
+    with np.errstate(invalid="ignore"):
+        return (entry_margin < delta) | (prior_margin < delta)
+
+
 def _none_if_nan(a):
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 0:
@@ -89,16 +107,10 @@ class Solution:
         pn = np.where(tk > horizon[:, None] + 1e-9 * h[:, None], np.nan, pn)
         failed = code == FAILED
         pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
-        eps = flat_p["eps"]
-        entry_margin = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
-        prior_margin = np.sqrt(raw["prior_n2"]) / eps - 1.0
-        # the careful path measures every minimum it meets, the fast path only those within the
-        # window: past it, which ones are seen depends on the step, so none is reported
-        prior_margin = np.where(prior_margin > WINDOW, np.inf, prior_margin)
-        delta = config["near_miss_margin"]
-        near_miss = (converged & (entry_margin < delta)) | (prior_margin < delta)
+        entry_margin, prior_margin = margins(raw, flat_p["eps"])
+        flagged = near_miss(entry_margin, prior_margin, config["near_miss_margin"])
         if "unverified" in raw:   # simulate(tol=): the step doubling could not vouch for it
-            near_miss = near_miss | raw["unverified"]
+            flagged = flagged | raw["unverified"]
         times = states = None
         if config["store_every"]:
             m = config["store_every"]
@@ -119,7 +131,7 @@ class Solution:
         return cls(status=r(code), hitting_time=r(hitting), final_state=r(final),
                    max_norm=r(np.sqrt(n2max)), peak_u=r(raw["peak_u"]), peak_v=r(raw["peak_v"]),
                    effort=r(raw["effort"]), period_norms=r(pn), entry_margin=r(entry_margin),
-                   prior_margin=r(prior_margin), near_miss=r(near_miss), horizon=r(horizon),
+                   prior_margin=r(prior_margin), near_miss=r(flagged), horizon=r(horizon),
                    initial_state=r(flat_x.copy()), params={k: r(v) for k, v in flat_p.items()},
                    config=config, times=times, states=states, reference=reference)
 

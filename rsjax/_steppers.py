@@ -65,12 +65,6 @@ def rk_step(tab: Tableau, s: State, refs, k_u, k_v, h, mark=_identity):
     return new, ctrls
 
 
-def end_slope(tab: Tableau, ks, k1):
-    """The slope at the end of the step that the step itself provides: the last stage's where it
-    sits at the step's end (c = 1: RK4, Heun), else the start's (Euler)."""
-    return ks[-1] if tab.c[-1] == 1.0 else k1
-
-
 def step(s: State, t, h, params, reference: Reference, method: str = "rk4"):
     """One plain step of the tracking closed loop at time t, for one trajectory: a pure function to
     vmap or differentiate. Returns (new_state, stage_controls)."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import _engine
 from ._rosenbrock import ORDER as W_ORDER
+from ._solution import margins, near_miss
 from ._steppers import TABLEAUX
 
 MAX_HALVINGS = 3
@@ -44,12 +45,7 @@ def _time(raw):
 
 
 def _near(raw, eps, delta):
-    conv = raw["status"] == _engine.CONVERGED
-    with np.errstate(invalid="ignore"):
-        entry = np.where(conv, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.inf)
-        prior = np.sqrt(raw["prior_n2"]) / eps - 1.0
-        prior = np.where(prior > _engine.WINDOW, np.inf, prior)
-    return (entry < delta) | (prior < delta)
+    return near_miss(*margins(raw, eps), delta)
 
 
 def _run(cfg, x0, prm, sel, n_p, tf, devices):
@@ -92,8 +88,8 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
             fine[m] = (sel, _run(cfg, x0, prm, sel, int(m), tf, devices))
             if coarse is None:
                 coarse_new[m] = (sel, _run(cfg, x0, prm, sel, int(m) // 2, tf, devices))
-        f_all = _gather(fine, n, pending)
-        c_all = _gather(coarse_new, n, pending) if coarse is None else _take(coarse, pending)
+        f_all = _gather(fine, pending)
+        c_all = _gather(coarse_new, pending) if coarse is None else _take(coarse, pending)
         if raw is None:
             raw = {k: np.empty(v.shape[:-1] + (n,), v.dtype) for k, v in f_all.items()}
         _put(raw, f_all, pending)
@@ -127,7 +123,7 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
     return raw, info
 
 
-def _gather(groups, n, pending):
+def _gather(groups, pending):
     """Results of the groups' runs, laid out in the order of ``pending``."""
     pos = {int(i): j for j, i in enumerate(pending)}
     out = None
