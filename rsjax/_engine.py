@@ -259,25 +259,21 @@ def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac, with_w=Tr
     reference at the substep's end)."""
     u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
     lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
-    if not with_w:
-        hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(lam, 1e-30))
-        refs = {cq: r0 if cq == 0.0 else ref_frac(cq * hs) for cq in set(tab.c) | {1.0}}
-        new, ctrls, _ks = rk_stages(tab, s_, [refs[cq] for cq in tab.c], c.k_u, c.k_v, hs)
-        return (new, vector_field(s_, u0, v0), hs, effort_increment(tab, ctrls, hs),
-                jnp.zeros(jnp.shape(hs), bool), (u0, v0), refs[1.0])
-    stiff = lam * rem > W_FROM * cfg.stiff_limit
-    rate = jnp.where(stiff, explicit_rate(s_, v0), lam)
+    stiff = (lam * rem > W_FROM * cfg.stiff_limit) if with_w else jnp.zeros(jnp.shape(lam), bool)
+    rate = jnp.where(stiff, explicit_rate(s_, v0), lam) if with_w else lam
     hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(rate, 1e-30))
     # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
     # reference, sines and all, once more)
-    refs = {cq: r0 if cq == 0.0 else ref_frac(cq * hs) for cq in set(tab.c) | set(W_STAGES) | {1.0}}
-    new_e, ctrls, _ks = rk_stages(tab, s_, [refs[cq] for cq in tab.c], c.k_u, c.k_v, hs)
-    new_w, ctrls_w = w_step(s_, [refs[cq] for cq in W_STAGES], c.k_u, c.k_v, hs)
-    new = State(*(jnp.where(stiff, a, b) for a, b in zip(new_w, new_e)))
-    # the W step's effort by the trapezoid rule on its first and last stages (c = 0 and 1)
-    (uw, vw) = ctrls_w[-1]
-    e_w = 0.5 * hs * (u0 * u0 + v0 * v0 + uw * uw + vw * vw)
-    d_effort = jnp.where(stiff, e_w, effort_increment(tab, ctrls, hs))
+    phases = set(tab.c) | {1.0} | (set(W_STAGES) if with_w else set())
+    refs = {cq: r0 if cq == 0.0 else ref_frac(cq * hs) for cq in phases}
+    new, ctrls, _ks = rk_stages(tab, s_, [refs[cq] for cq in tab.c], c.k_u, c.k_v, hs)
+    d_effort = effort_increment(tab, ctrls, hs)
+    if with_w:
+        new_w, ctrls_w = w_step(s_, [refs[cq] for cq in W_STAGES], c.k_u, c.k_v, hs)
+        new = State(*(jnp.where(stiff, a, b) for a, b in zip(new_w, new)))
+        # the W step's effort by the trapezoid rule on its first and last stages (c = 0 and 1)
+        (uw, vw) = ctrls_w[-1]
+        d_effort = jnp.where(stiff, 0.5 * hs * (u0 * u0 + v0 * v0 + uw * uw + vw * vw), d_effort)
     return new, vector_field(s_, u0, v0), hs, d_effort, stiff, (u0, v0), refs[1.0]
 
 
