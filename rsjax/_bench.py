@@ -51,7 +51,7 @@ def machine() -> dict:
         from ._engine import fusion_mode
 
         info["xla_fusion"] = fusion_mode()   # "multi-output", or "barriers" where the option is missing
-        from ._runtime import prefer_vector_width
+        from ._engine._fusion import prefer_vector_width
 
         info["prefer_vector_width"] = prefer_vector_width()   # what the engine asks XLA for
     except ImportError:
@@ -89,11 +89,11 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     hit = np.where(raw["status"] == _engine.CONVERGED, raw["hit_k"] * raw["h"] + raw["tau_hit"], np.nan)
     # new parameter values through the same shapes: nothing may recompile
     rsjax.simulate(x0[:8], rsjax.params(k_u=2.5), tf=6.0, dt=case["dt"])
-    before = _engine._compiled.cache_info().misses
+    before = _engine.compiles()
     rsjax.simulate(x0[:8], rsjax.params(k_u=3.5, T=5.0), tf=9.0, dt=case["dt"])
     return dict(seconds=min(times), compile_s=compile_s, hits=hit, devices=n_dev,
                 xla_fusion=_engine.fusion_mode(),
-                recompiled_on_new_values=_engine._compiled.cache_info().misses > before)
+                recompiled_on_new_values=_engine.compiles() > before)
 
 
 def _tol(case, tol):

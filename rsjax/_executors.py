@@ -10,11 +10,10 @@ Two things would still break it, and are fixed here:
   from tol and its own T alone, and its refinement from its own runs: simulate(tol=) is then given
   no steps per period);
 - a batch on one device compiles to a different program (shard_map over one device is inlined)
-  whose last bits differ, so a chunk is padded to at least two lanes, and Dask workers ask for at
-  least two CPU devices.
-The last, shorter chunk is padded to the chunk size too, so that every chunk reuses one compiled
-engine. Padding lanes start inside the eps-ball: converged before the first step, they are never
-stepped (504 of them beside 8 real lanes add 0.15 s to a 0.45 s chunk).
+  whose last bits differ, so Dask workers ask for at least two CPU devices (the engine itself uses
+  every device, also for a batch smaller than the device count).
+Every chunk is padded to the chunk size by the engine (Options.pad_to), so that the last, shorter
+chunk reuses the one compiled engine.
 """
 
 from __future__ import annotations
@@ -66,23 +65,18 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     idx = np.unravel_index(point, tuple(len(a) for a in plan.axes))
     prm = [np.asarray(a, dtype=np.float64)[j] for a, j in zip(plan.axes, idx)]
     x = plan.x0[ic]
-    lanes = max(plan.chunk_size, 2)
-    pad = lanes - len(t)
-    if pad:
-        x = np.concatenate([x, np.zeros((pad, 5))])
-        prm = [np.concatenate([p, np.repeat(p[-1:], pad)]) for p in prm]
-    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin)
+    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin,
+                pad_to=plan.chunk_size)
     p = Params(*prm, eps=plan.eps)
     if plan.tol is None:
         sol = simulate(x, p, tf=plan.tf, dt=plan.dt,
                        options=Options(steps_per_period=plan.steps_per_period, **opts))
     else:
         sol = simulate(x, p, tf=plan.tf, tol=plan.tol, options=Options(**opts))
-    m = len(t)
-    return {"hitting_time": sol.hitting_time[:m], "status": sol.status[:m].astype(np.int8),
-            "peak_control": sol.peak_control[:m], "effort": sol.effort[:m],
-            "near_miss": sol.near_miss[:m], "entry_margin": sol.entry_margin[:m],
-            "prior_margin": sol.prior_margin[:m]}
+    return {"hitting_time": sol.hitting_time, "status": sol.status.astype(np.int8),
+            "peak_control": sol.peak_control, "effort": sol.effort,
+            "near_miss": sol.near_miss, "entry_margin": sol.entry_margin,
+            "prior_margin": sol.prior_margin}
 
 
 class SweepIncomplete(OSError):

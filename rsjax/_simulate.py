@@ -52,6 +52,8 @@ class Options:
         unit-sphere initial conditions at the paper's point over 300 s, 25 over 600 s).
         It must exceed the integration's relative error in |x^| near eps (RK4 at dt = 0.01:
         about 6e-6; see tol in simulate, which checks it).
+    pad_to: pad every batch to at least this many trajectories (padding lanes are never stepped),
+        so that batches of different sizes reuse one compiled engine (sweeps pass their chunk size).
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -69,6 +71,7 @@ class Options:
     records: bool = True
     share_params: bool = True
     near_miss_margin: float = 1e-4
+    pad_to: int | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -193,14 +196,14 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     n_store = 0
     if store_every:
         n_store = int(math.ceil(tf * n_p / float(flat_p["T"].min()) / store_every))
-    cfg = _engine.EngineConfig(method=options.method, reference=ref, n_periods=options.record_periods,
+    cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,
                                dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
                                records=options.records, shared=options.share_params)
     extra = {}
     if tol is None:
-        raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
+        raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices, options.pad_to)
     else:
         raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
                                    options.devices)

@@ -50,14 +50,9 @@ def _near(raw, eps, delta):
 
 def _run(cfg, x0, prm, sel, n_p, tf, devices):
     """The engine on the lanes ``sel``, padded to a power of two, so the few lanes a refinement
-    reruns reuse one compiled program per size class instead of one per count. Padding lanes start
-    at the origin, inside the ball: converged before the first step, they are never stepped."""
-    m = len(sel)
-    size = 1 << max(3, (m - 1).bit_length())
-    idx = np.concatenate([sel, np.repeat(sel[:1], size - m)])
-    xs = np.concatenate([x0[sel], np.zeros((size - m, 5))])
-    out = _engine.run(cfg, xs, {k: v[idx] for k, v in prm.items()}, n_p, tf, devices)
-    return {k: v[..., :m] for k, v in out.items()}
+    reruns reuse one compiled program per size class instead of one per count."""
+    size = 1 << max(3, (len(sel) - 1).bit_length())
+    return _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, n_p, tf, devices, lanes=size)
 
 
 def _take(raw, idx):

@@ -1,0 +1,81 @@
+"""The engine's static configuration and the per-lane carry: what compiles, and what each lane holds."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+from .._model import State
+from .._reference import Reference
+from .._status import Status
+
+RUNNING, CONVERGED, FAILED, NOT_CONVERGED = (int(s) for s in Status)
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineConfig:
+    """Everything static about a run: changing any of these compiles anew; nothing else does."""
+
+    method: str = "rk4"
+    reference: Reference | None = None
+    record_periods: int = 32     # |x^(kT)| recorded for k = 1..record_periods
+    store_every: int = 0         # keep every m-th state for plots (0: none)
+    n_store: int = 0
+    chunk: int = 100             # steps between early-exit and stiffness checks (chunks also
+                                 # end on period boundaries)
+    block: int = 512             # lanes processed together; the unit of work skipped when inactive
+    careful_block: int = 32      # lanes rerun together on the careful path
+    dtype: str = "float64"
+    stiff_limit: float = 1.0     # bound on (stiffness bound) x step; RK4 is stable to 2.78
+    max_substeps: int = 200_000  # per step, before a lane is declared failed
+    v_rtol: float = 1e-3         # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up
+                                 # detector: truncation error alone stays far below this)
+    records: bool = True         # track max |x^|, peak |u|, |v| and the effort (False: only what
+                                 # the hitting times need; those come back NaN)
+    shared: bool = True          # where every lane has the same k_u, k_v, M, T, eps, pass them as
+                                 # scalars (prepare decides; False: always per-lane arrays)
+    stiff_check: bool = True     # bound the stiffness on every step (False only to measure what
+                                 # the check costs: rsjax bench)
+    dip_check: bool = True       # look for entries between the grid points (False only to
+                                 # measure what the check costs: rsjax bench)
+    barriers: bool = True        # materialise stage values through conditionals (set by compiled:
+                                 # off where XLA's multi-output fusion does that job)
+
+
+class Lane(NamedTuple):
+    s: State
+    status: object   # int8: RUNNING, CONVERGED, FAILED
+    hit_k: object    # int32: the step in which |x^| fell below eps (or the lane failed), -1 if none
+    n2max: object
+    peak_u: object
+    peak_v: object
+    effort: object
+    careful: object  # bool: this chunk saw a stiff step, or a step within reach of the ball
+    hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
+    hit_h: object    # that substep's size (0: the whole step, h)
+    hit_w: object    # bool: that substep was a W step (rsjax._rosenbrock)
+    w_used: object   # bool: the lane took a W step somewhere (its error is then of order 3)
+    prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
+    g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
+    d_prev: object
+
+
+# the Const fields that are scalars when every lane has the same parameters
+SHARED = ("k_u", "k_v", "M", "T", "eps2", "h", "nsteps")
+
+
+class Const(NamedTuple):
+    k_u: object
+    k_v: object
+    M: object
+    T: object
+    eps2: object
+    h: object
+    nsteps: object   # int32: steps to the horizon for this lane
+    vmax: object     # largest V accepted before the lane is declared diverging
+
+
+def active(lane: Lane, c: Const, k):
+    """Lanes still running and short of their horizon at step k."""
+    return (lane.status == RUNNING) & (k < c.nsteps)
+
