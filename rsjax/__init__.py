@@ -32,14 +32,16 @@ from ._reference import (PAPER, SMOOTH, Reference, RefValues, check_reference,  
 from ._simulate import Options, simulate  # noqa: E402
 from ._solution import Solution  # noqa: E402
 from ._steppers import step  # noqa: E402
-from ._settle import Settle, adversarial_search, sample_ics, settle, settle_surface  # noqa: E402
+from ._ics import sample_ics  # noqa: E402
+from ._settle import Settle, adversarial_search, settle, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
-from ._sweep import best_point, load_config, plot_landscape, run_sweep  # noqa: E402
+from ._sweep import best_point, load_config, run_sweep  # noqa: E402
+from ._plot import plot_landscape  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 __all__ = [
     "simulate", "Options", "Solution", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",

@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ._runtime import usable_cores
-from ._settle import sample_ics
+from ._ics import sample_ics
 
 PAPER = dict(k_u=3.0, k_v=4.0, M=1.5, T=6.0, eps=0.05)
 

@@ -19,7 +19,8 @@ import numpy as np
 
 from ._laws import closed_loop
 from ._model import State
-from ._params import Params, validate_params
+from . import _checks
+from ._params import Params
 from ._reference import PAPER, Reference, reference_values
 
 
@@ -98,7 +99,7 @@ def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rto
     rtol (relative) between two levels; a setting still unsettled at max_steps raises ValueError
     rather than return an unconverged rate (with strict=False its rho and e-folding time are NaN).
     """
-    p = validate_params(params)
+    p = _checks.params(params)
     if not isinstance(steps, int) or steps < 16 or steps % 2:
         raise ValueError(f"steps: must be an even integer >= 16, got {steps!r}")
     shape = np.broadcast_shapes(*(a.shape for a in p))

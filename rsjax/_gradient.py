@@ -10,35 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._metrics import PER_SETTING, grid_for, metric, split_name
-from ._params import PAPER_X0, Params, params as make_params, positive_scalar, validate_time
+from . import _checks
+from ._params import PAPER_X0, Params
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
 THETA = ("k_u", "k_v", "M", "T")
 MODES = ("reverse", "forward")
-
-
-def check_x0(x0) -> np.ndarray:
-    """An (N, 5) float64 array of finite initial conditions, or ValueError naming initial_state."""
-    try:
-        a = np.asarray(x0, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"initial_state: must be numbers, got {x0!r}") from None
-    if a.ndim == 1:
-        a = a[None]
-    if a.ndim != 2 or a.shape[1] != 5 or a.shape[0] == 0:
-        raise ValueError(f"initial_state: must have shape (5,) or (N, 5), got {np.shape(x0)}")
-    if not np.isfinite(a).all():
-        raise ValueError("initial_state: contains a non-finite value")
-    return a
-
-
-def check_scalar_params(p) -> Params:
-    if p is None:
-        p = make_params()
-    if not isinstance(p, Params):
-        raise ValueError(f"params: expected rsjax.Params, got {type(p).__name__}")
-    return Params(*(positive_scalar(n, getattr(p, n)) for n in Params._fields))
 
 
 class NonFiniteMetric(ValueError):
@@ -151,10 +129,10 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     base, how = split_name(name)
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
-    p = check_scalar_params(params)
-    x0 = check_x0(PAPER_X0 if initial_state is None else initial_state)
-    tf, dt = validate_time(tf, dt, p.T)
-    temperature = positive_scalar("temperature", temperature)
+    p = _checks.params(params, scalar=True)
+    x0 = _checks.initial_state(PAPER_X0 if initial_state is None else initial_state, "list")
+    tf, dt = _checks.times(tf, dt, p.T)
+    temperature = _checks.positive_scalar("temperature", temperature)
     if base not in PER_SETTING and how is None and x0.shape[0] > 1:
         raise ValueError(f"metric: {name!r} is per trajectory; for {x0.shape[0]} initial "
                          f"conditions use mean_{name}, max_{name} or softmax_{name}")

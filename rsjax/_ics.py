@@ -1,8 +1,10 @@
-"""Initial conditions read from files."""
+"""Initial conditions: seeded samples on the sphere or in the ball, and arrays read from files."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from . import _checks
 
 
 def load_ics(path: str, name: str = "--ics") -> np.ndarray:
@@ -18,15 +20,30 @@ def load_ics(path: str, name: str = "--ics") -> np.ndarray:
                 arr = np.loadtxt(path, delimiter=",", ndmin=2)
     except (OSError, ValueError) as e:
         raise ValueError(f"{name}: cannot read {path!r}: {str(e).splitlines()[0]}") from None
-    arr = np.asarray(arr)
-    if arr.size == 0:
-        raise ValueError(f"{name}: {path!r} holds no initial conditions")
-    if arr.ndim == 1 and arr.shape[0] == 5:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 5:
-        raise ValueError(f"{name}: {path!r} must hold an N x 5 array, got shape {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-        raise ValueError(f"{name}: {path!r} must hold real numbers, got dtype {arr.dtype}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: {path!r} contains NaN or infinite values")
-    return arr.astype(np.float64)
+    return _checks.initial_state(arr, "list", name=f"{name} ({path!r})")
+
+
+KINDS = ("sphere", "ball", "mixed")
+# each sample is 5 float64 (40 bytes) held at once, and every one is simulated: 10^8 is 4 GB
+MAX_SAMPLES = 10**8
+
+
+def sample_ics(count: int, r: float, seed: int, kind: str = "mixed") -> np.ndarray:
+    """Initial conditions in R^5: "sphere" (uniform on |x| = r), "ball" (uniform in |x| <= r), or
+    "mixed" (half of each; the sphere half first)."""
+    count = _checks.integer("count", count, maximum=MAX_SAMPLES)
+    r = _checks.positive_scalar("r", r)
+    seed = _checks.integer("seed", seed, minimum=0)
+    return _draw(count, r, seed, _checks.choice("kind", kind, KINDS))
+
+
+def _draw(count: int, r: float, seed: int, kind: str) -> np.ndarray:
+    if kind == "mixed":
+        n_s = (count + 1) // 2
+        return np.concatenate([_draw(n_s, r, seed, "sphere"), _draw(count - n_s, r, seed + 1, "ball")])
+    rng = np.random.default_rng(seed)
+    g = rng.normal(size=(count, 5))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    if kind == "sphere":
+        return r * g
+    return r * g * rng.uniform(size=(count, 1)) ** (1 / 5)

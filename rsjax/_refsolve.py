@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from . import _checks
 from ._laws import closed_loop
 from ._model import State
 from ._params import Params
@@ -33,23 +34,6 @@ __all__ = ["scipy_hitting_time", "diffrax_hitting_time", "paper_rhs"]
 
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA", "Radau", "BDF")
 DIFFRAX_SOLVERS = ("tsit5", "kvaerno5", "dopri8")
-
-
-def _floats(params: Params) -> Params:
-    if not isinstance(params, Params):
-        raise ValueError(f"params: expected rsjax.Params, got {type(params).__name__}")
-    out = Params(*(float(np.asarray(v, dtype=np.float64)) for v in params))
-    for name, v in zip(Params._fields, out):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name}: must be positive and finite, got {v!r}")
-    return out
-
-
-def _x0(x0) -> np.ndarray:
-    x = np.asarray(x0, dtype=np.float64)
-    if x.shape != (5,) or not np.all(np.isfinite(x)):
-        raise ValueError(f"x0: must be 5 finite numbers, got {x0!r}")
-    return x
 
 
 # ---- the paper's equations in numpy ------------------------------------------------------------
@@ -107,8 +91,8 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
 
     if method not in SCIPY_METHODS:
         raise ValueError(f"method: must be one of {', '.join(SCIPY_METHODS)}, got {method!r}")
-    p = _floats(params)
-    y = _x0(x0)
+    p = _checks.params(params, scalar=True)
+    y = _checks.initial_state(x0, "one", name="x0")
     tf = float(tf)
     eps2 = p.eps * p.eps
     if float(y @ y) < eps2:
@@ -212,8 +196,8 @@ def diffrax_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: f
 
     if solver not in DIFFRAX_SOLVERS:
         raise ValueError(f"solver: must be one of {', '.join(DIFFRAX_SOLVERS)}, got {solver!r}")
-    p = _floats(params)
-    y0 = _x0(x0)
+    p = _checks.params(params, scalar=True)
+    y0 = _checks.initial_state(x0, "one", name="x0")
     tf = float(tf)
     if float(y0 @ y0) < p.eps * p.eps:
         return 0.0, y0

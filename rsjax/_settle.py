@@ -19,9 +19,11 @@ import dataclasses
 
 import numpy as np
 
-from ._params import Params, params as make_params, positive_scalar
+from ._ics import sample_ics
+from . import _checks
+from ._params import Params, params as make_params
 from ._simulate import Options, simulate
-from ._stats import alpha_of, check_confidence, exceedance_bound, kaplan_meier, quantile_interval, survival_at
+from ._stats import alpha_of, exceedance_bound, kaplan_meier, quantile_interval, survival_at
 
 QUANTILES = (0.5, 0.9, 0.99, 1.0)
 MEASURES = {
@@ -31,37 +33,6 @@ MEASURES = {
              "|x^(0)| <= r, sampled stratified (the first half on the sphere)",
 }
 VERIFY_TOLERANCE = 0.02   # s: the engine's worst hitting time and LSODA's must agree this well
-
-
-def _check_step(dt, tol) -> None:
-    """dt or tol, as simulate takes them, checked before anything is sampled or compiled."""
-    if tol is not None:
-        if dt is not None:
-            raise ValueError("dt: give dt or tol, not both")
-        positive_scalar("tol", tol)
-
-
-def check_measure(measure, name: str = "measure") -> str:
-    if measure not in MEASURES:
-        raise ValueError(f"{name}: must be 'sphere', 'ball' or 'mixed', got {measure!r}")
-    return measure
-
-
-def sample_ics(count: int, r: float, seed: int, kind: str = "mixed") -> np.ndarray:
-    """Initial conditions in R^5: "sphere" (uniform on |x| = r), "ball" (uniform in |x| <= r), or
-    "mixed" (half of each; the sphere half first)."""
-    rng = np.random.default_rng(seed)
-    if kind == "mixed":
-        n_s = (count + 1) // 2
-        return np.concatenate([sample_ics(n_s, r, seed, "sphere"),
-                               sample_ics(count - n_s, r, seed + 1, "ball")])
-    g = rng.normal(size=(count, 5))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    if kind == "sphere":
-        return r * g
-    if kind == "ball":
-        return r * g * rng.uniform(size=(count, 1)) ** (1 / 5)
-    raise ValueError(f"kind: must be 'sphere', 'ball' or 'mixed', got {kind!r}")
 
 
 def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
@@ -244,13 +215,12 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
     Options.near_miss_margin sets the margin), ``worst_near_miss`` says whether the trajectory of
     T_estimate is one: then a relative change of that margin in eps, the state or the step can move
     T_estimate by about T/2."""
-    eps = positive_scalar("eps", eps)
-    r = positive_scalar("r", r)
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise ValueError(f"samples: must be a positive integer, got {samples!r}")
-    measure = check_measure(measure)
-    confidence = check_confidence(confidence)
-    _check_step(dt, tol)
+    eps = _checks.positive_scalar("eps", eps)
+    r = _checks.positive_scalar("r", r)
+    samples = _checks.integer("samples", samples)
+    measure = _checks.choice("measure", measure, MEASURES)
+    confidence = _checks.number_in("confidence", confidence, 0.0, 1.0, lo_open=True)
+    _checks.step(dt, tol)
     p = (params or make_params())._replace(eps=eps)
     # settling needs hitting times and statuses only: skip the per-step records unless asked
     options = options or Options(records=False)
@@ -322,13 +292,13 @@ def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
     exceedance bound of its T_estimate and ``worst_verified`` (None where not verified)."""
     from ._floquet import floquet
 
-    _check_step(dt, tol)
-    check_measure(measure)
+    _checks.step(dt, tol)
+    _checks.choice("measure", measure, MEASURES)
     p = params or make_params()
     rho = float(np.asarray(floquet(p).spectral_radius))
     T_period = float(np.asarray(p.T))
-    eps_values = np.atleast_1d(np.asarray([positive_scalar("eps", e) for e in np.ravel(eps_values)]))
-    r_values = np.atleast_1d(np.asarray([positive_scalar("r", r) for r in np.ravel(r_values)]))
+    eps_values = _checks.positive("eps", eps_values).reshape(-1)
+    r_values = _checks.positive("r", r_values).reshape(-1)
     est = np.full((eps_values.size, r_values.size), np.nan)
     near = np.zeros((eps_values.size, r_values.size), np.int64)
     exceed = np.full((eps_values.size, r_values.size), np.nan)
@@ -345,21 +315,3 @@ def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
     return {"eps": eps_values, "r": r_values, "T_estimate": est, "floquet_prediction": pred,
             "spectral_radius": rho, "near_miss": near, "exceedance": exceed,
             "worst_verified": verified, "samples": int(samples), "measure": measure}
-
-
-def plot_surface(surf: dict, ax=None):
-    """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""
-    import matplotlib.pyplot as plt
-
-    if ax is None:
-        ax = plt.subplots(figsize=(7, 4))[1]
-    for i, e in enumerate(surf["eps"]):
-        line, = ax.plot(surf["r"], surf["T_estimate"][i], "o-", label=f"eps={e:g}, sampled")
-        ax.plot(surf["r"], surf["floquet_prediction"][i], "--", color=line.get_color(),
-                label=f"eps={e:g}, Floquet")
-    ax.set_xlabel("r = |x(0)| bound")
-    ax.set_ylabel("T(eps, r) [s]")
-    ax.set_title(f"Settling time; Floquet rho = {surf['spectral_radius']:.5f}")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    return ax

@@ -14,9 +14,8 @@ import math
 
 import numpy as np
 
-from . import _engine, _tolerance
-from ._params import (Params, params as make_params, positive_scalar, steps_per_period, validate_params,
-                      validate_time)
+from . import _checks, _engine, _tolerance
+from ._params import MIN_STEPS_PER_PERIOD, Params, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
 from ._steppers import METHODS
@@ -74,45 +73,27 @@ class Options:
     pad_to: int | None = None
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"method: must be one of {', '.join(METHODS)}, got {self.method!r}")
-        if self.dtype not in DTYPES:
-            raise ValueError(f"dtype: must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
-        for name in ("record_periods", "store_every", "chunk", "block"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < (1 if name in ("chunk", "block") else 0):
-                raise ValueError(f"{name}: must be a non-negative integer, got {v!r}")
-        if self.stiff_limit is not None and not (
-                isinstance(self.stiff_limit, (int, float)) and 0 < self.stiff_limit <= 2.5):
-            raise ValueError(f"stiff_limit: must be in (0, 2.5] (RK4 is stable to 2.78), "
-                             f"got {self.stiff_limit!r}")
-        if self.steps_per_period is not None and (
-                not isinstance(self.steps_per_period, (int, np.integer)) or self.steps_per_period < 2
-                or self.steps_per_period % 2):
-            raise ValueError(f"steps_per_period: must be an even integer >= 2, got {self.steps_per_period!r}")
-        if self.devices is not None and (not isinstance(self.devices, int) or self.devices < 1):
-            raise ValueError(f"devices: must be a positive integer, got {self.devices!r}")
-        if not (isinstance(self.near_miss_margin, (int, float)) and not isinstance(self.near_miss_margin, bool)
-                and 0 <= self.near_miss_margin < _engine.WINDOW):
-            raise ValueError(f"near_miss_margin: must be a number in [0, {_engine.WINDOW}) (approaches are "
-                             f"measured within {_engine.WINDOW} of eps), got {self.near_miss_margin!r}")
+        _checks.choice("method", self.method, METHODS)
+        _checks.choice("dtype", self.dtype, DTYPES)
+        for name in ("record_periods", "store_every"):
+            _checks.integer(name, getattr(self, name), minimum=0)
+        for name in ("chunk", "block"):
+            _checks.integer(name, getattr(self, name))
+        if self.stiff_limit is not None:
+            # RK4 is stable to 2.78 times the spectral radius, which the bound bounds
+            _checks.number_in("stiff_limit", self.stiff_limit, 0.0, 2.5, lo_open=True, hi_open=False)
+        if self.steps_per_period is not None:
+            n = _checks.integer("steps_per_period", self.steps_per_period, minimum=MIN_STEPS_PER_PERIOD)
+            if n % 2:
+                raise ValueError(f"steps_per_period: must be even (T/2 on the grid), got {n}")
+        if self.devices is not None:
+            _checks.integer("devices", self.devices)
+        # approaches are measured within WINDOW of eps, so the margin must lie inside it
+        _checks.number_in("near_miss_margin", self.near_miss_margin, 0.0, _engine.WINDOW)
         for name in ("records", "share_params"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
-
-
-def validate_initial_state(x0) -> np.ndarray:
-    try:
-        arr = np.asarray(x0, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError("initial_state: must be numbers of shape (..., 5)") from None
-    if arr.ndim == 0 or arr.shape[-1] != 5:
-        raise ValueError(f"initial_state: must have shape (..., 5), got {arr.shape}")
-    if arr.size == 0:
-        raise ValueError("initial_state: is empty")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("initial_state: contains NaN or infinite values")
-    return arr
+            _checks.boolean(name, getattr(self, name))
+        if self.pad_to is not None:
+            _checks.integer("pad_to", self.pad_to)
 
 
 def resolve_reference(reference) -> Reference:
@@ -161,24 +142,25 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     exact solution's or it is flagged ``near_miss``. ``config["dt"]`` then holds the largest step
     used, ``config["tol_halvings"]`` how many trajectories needed a finer one.
     """
-    options = options or Options()
-    x0 = validate_initial_state(initial_state)
-    p = validate_params(params if params is not None else make_params())
+    options = Options() if options is None else options
+    if not isinstance(options, Options):
+        raise ValueError(f"options: expected rsjax.Options, got {type(options).__name__}")
+    x0 = _checks.initial_state(initial_state)
+    p = _checks.params(params)
     ref = resolve_reference(reference)
     if tol is not None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
-        tol = positive_scalar("tol", tol)
+        tol = _checks.positive_scalar("tol", tol)
         if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
-        tf = positive_scalar("tf", tf)
+        tf = _checks.positive_scalar("tf", tf)
         most = _tolerance.steps_for_tol(tol, np.min(p.T), options.method) * 2 ** _tolerance.MAX_HALVINGS
-        if tf * most / float(np.min(p.T)) > 2**31 - 2:
-            raise ValueError(f"tol: {tol:g} s needs more than 2^31 steps to tf = {tf:g} s")
+        _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
     else:
-        tf, dt = validate_time(tf, 0.01 if dt is None else dt, p.T)
+        tf, dt = _checks.times(tf, 0.01 if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)
     if product:
         nx = len(x0.shape) - 1
@@ -193,6 +175,8 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     n_p = None
     if tol is None:
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
+        # the shortest T steps at T / n_p, which can be well below dt where the periods differ
+        _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
     n_store = 0
     if store_every:
         n_store = int(math.ceil(tf * n_p / float(flat_p["T"].min()) / store_every))

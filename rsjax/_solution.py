@@ -251,7 +251,7 @@ class Solution:
     def plot(self, kind: str = "state", index=0, ax=None):
         """Plot one stored trajectory: kind "state" (Fig. 1), "controls" (Fig. 2) or "path"
         (Fig. 3, the contact point's x against y). Returns the matplotlib Axes."""
-        from ._plots import plot_solution
+        from ._plot._solution import plot_solution
 
         return plot_solution(self, kind, index, ax)
 

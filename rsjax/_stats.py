@@ -16,14 +16,6 @@ import warnings
 import numpy as np
 
 
-def check_confidence(confidence, name: str = "confidence") -> float:
-    """A confidence level strictly between 0 and 1, or ValueError naming it."""
-    if isinstance(confidence, bool) or not isinstance(confidence, (int, float, np.floating)) \
-            or not 0.0 < float(confidence) < 1.0:
-        raise ValueError(f"{name}: must be a number strictly between 0 and 1, got {confidence!r}")
-    return float(confidence)
-
-
 def alpha_of(confidence: float) -> float:
     """1 - confidence, without the binary round-off of the subtraction (0.95 gives 0.05 exactly)."""
     return round(1.0 - float(confidence), 12)

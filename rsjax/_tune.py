@@ -21,9 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._gradient import THETA, check_scalar_params, check_x0
+from . import _checks
+from ._gradient import THETA
 from ._metrics import reduce, split_name, value_from
-from ._params import Params, positive_scalar, steps_per_period, validate_time
+from ._params import Params, steps_per_period
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
@@ -104,7 +105,9 @@ def _check_bounds(bounds):
     for k, v in (bounds or {}).items():
         if k not in out:
             raise ValueError(f"bounds: unknown parameter {k!r} (use {', '.join(THETA)})")
-        lo, hi = positive_scalar(f"bounds.{k}", v[0]), positive_scalar(f"bounds.{k}", v[1])
+        if np.shape(v) != (2,):
+            raise ValueError(f"bounds.{k}: must be a (lower, upper) pair, got {v!r}")
+        lo, hi = (_checks.positive_scalar(f"bounds.{k}", x) for x in v)
         if lo >= hi:
             raise ValueError(f"bounds.{k}: lower {lo:g} must be below upper {hi:g}")
         out[k] = (lo, hi)
@@ -189,22 +192,21 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
 
     if metric not in TUNE_METRICS:
         raise ValueError(f"metric: tuning supports {', '.join(TUNE_METRICS)}; got {metric!r}")
-    x0 = check_x0(initial_state)
-    ho = None if held_out is None else check_x0(held_out)
-    p = check_scalar_params(params)
-    if not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"steps: must be a non-negative integer, got {steps!r}")
-    learning_rate = positive_scalar("learning_rate", learning_rate)
+    x0 = _checks.initial_state(initial_state, "list")
+    ho = None if held_out is None else _checks.initial_state(held_out, "list", name="held_out")
+    p = _checks.params(params, scalar=True)
+    steps = _checks.integer("steps", steps, minimum=0)
+    learning_rate = _checks.positive_scalar("learning_rate", learning_rate)
     if isinstance(peak_control_bound, str):
         if peak_control_bound != "initial":
             raise ValueError("peak_control_bound: a number, or 'initial' for the starting "
                              f"parameters' own peak control; got {peak_control_bound!r}")
     elif peak_control_bound is not None:
-        peak_control_bound = positive_scalar("peak_control_bound", peak_control_bound)
+        peak_control_bound = _checks.positive_scalar("peak_control_bound", peak_control_bound)
     box = _check_bounds(bounds)
-    horizon = positive_scalar("horizon", horizon)
-    _, dt = validate_time(horizon, dt, box["T"][0])
-    verify_tf, verify_dt = validate_time(verify_tf, verify_dt, box["T"][0])
+    horizon = _checks.positive_scalar("horizon", horizon)
+    _, dt = _checks.times(horizon, dt, box["T"][0])
+    verify_tf, verify_dt = _checks.times(verify_tf, verify_dt, box["T"][0])
     for k in THETA:
         lo, hi = box[k]
         if not lo <= getattr(p, k) <= hi:

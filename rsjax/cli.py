@@ -65,7 +65,7 @@ def _save_figure(out_dir, name, draw, figsize=(7, 4), ncols=1):
 
 
 def _cmd_paper(a):
-    from ._paper import reproduce
+    from ._plot._paper import reproduce
 
     res = reproduce(out_dir=a.out)
     if a.json:
@@ -287,7 +287,7 @@ def _initial_conditions(a, default_paper=True):
     if a.ics is not None:
         return load_ics(a.ics)
     if a.count is not None:
-        from ._settle import sample_ics
+        from ._ics import sample_ics
 
         if a.count < 1:
             raise ValueError(f"count: must be a positive integer, got {a.count}")
@@ -338,7 +338,7 @@ def _cmd_grad(a):
 
 
 def _cmd_tune(a):
-    from ._settle import sample_ics
+    from ._ics import sample_ics
     from ._tune import tune
 
     x0 = _initial_conditions(a, default_paper=False)

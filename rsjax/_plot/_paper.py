@@ -7,8 +7,8 @@ import os
 
 import numpy as np
 
-from ._params import PAPER_X0, params
-from ._simulate import Options, simulate
+from .._params import PAPER_X0, params
+from .._simulate import Options, simulate
 
 FIGURES = {"state": "fig1_state.png", "controls": "fig2_velocities.png", "path": "fig3_displacement.png"}
 

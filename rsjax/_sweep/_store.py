@@ -23,7 +23,9 @@ import uuid
 
 import numpy as np
 
-from ._engine import CONVERGED
+from .._status import Status
+
+CONVERGED = int(Status.CONVERGED)
 
 LAYOUT = 2   # bump when the arrays or attrs below change meaning (2: near_miss and the margins)
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
@@ -42,27 +44,6 @@ def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
 def default_store_path(output: str) -> str:
     """The chunk store beside an output: ``out/sweep.nc`` -> ``out/sweep.chunks.zarr``."""
     return os.path.splitext(output)[0] + ".chunks.zarr"
-
-
-def check_writable(path: str, name: str) -> None:
-    """Fail now, not after hours of computing, if ``path`` cannot be created: make its parent and
-    create and remove a probe file there (os.access says yes to root on a read-only file system)."""
-    parent = os.path.dirname(os.path.abspath(path))
-    probe = os.path.join(parent, f".rsjax-probe-{uuid.uuid4().hex}")
-    above = parent
-    while not os.path.exists(above):
-        above = os.path.dirname(above)
-    if not os.path.isdir(above):
-        raise ValueError(f"{name}: {path!r} is not writable ({above} is a file, not a directory)")
-    try:
-        os.makedirs(parent, exist_ok=True)
-        with open(probe, "wb"):
-            pass
-        os.remove(probe)
-    except OSError as e:
-        raise ValueError(f"{name}: {path!r} is not writable ({e.strerror or e})") from None
-    if os.path.exists(path) and not os.access(path, os.W_OK):
-        raise ValueError(f"{name}: {path!r} is not writable (permission denied)")
 
 
 def _fsync(path: str) -> None:

@@ -25,7 +25,7 @@ import signal
 
 import numpy as np
 
-from ._runtime import usable_cores
+from .._runtime import usable_cores
 from ._store import ChunkStore, chunk_bounds
 
 EXECUTORS = ("local", "dask")
@@ -56,8 +56,8 @@ class ChunkPlan:
 
 def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     """Simulate chunk ``i``: flat trajectories lo..hi of the (k_u, k_v, M, T, ic) grid in C order."""
-    from ._params import Params
-    from ._simulate import Options, simulate
+    from .._params import Params
+    from .._simulate import Options, simulate
 
     lo, hi = plan.bounds(i)
     t = np.arange(lo, hi)
@@ -139,7 +139,7 @@ def _worker_setup() -> None:
     global _WORKER_READY
     if _WORKER_READY:
         return
-    from ._runtime import enable_compilation_cache, use_all_cores
+    from .._runtime import enable_compilation_cache, use_all_cores
 
     try:
         from distributed import get_worker

@@ -1,0 +1,26 @@
+"""Landscapes: grids of (k_u, k_v, M, T) evaluated on one seeded set of initial conditions, written
+as an xarray Dataset (netCDF, or Zarr when installed) with per-point summaries and the config.
+
+TOML schema (unknown keys are refused, naming the key):
+
+    [grid]                 # each of k_u, k_v, M, T: a number, a list, or {start, stop, num, log = false}
+    [initial_conditions]   # kind = "sphere" | "ball" | "file", radius, count, seed, path
+    [run]                  # eps, tf, dt or tol, dtype, floquet (bool), peak_control_bound, chunk_size,
+                           # near_miss_margin (all optional)
+    [output]               # path, ending .nc or .zarr
+
+``tol`` (seconds) replaces dt: each trajectory's step is chosen from tol and its own T and checked
+by step doubling (simulate(tol=)); giving both is refused.
+
+The flattened grid x initial conditions runs in chunks (rsjax/_executors.py); each finished chunk
+goes to a resumable Zarr chunk store beside the output (rsjax/_store.py), and the Dataset is built
+from the store once every chunk is done.
+"""
+
+
+from ._config import DEFAULT_CHUNK_SIZE, GRID_KEYS, config_hash, initial_conditions, load_config, normalise
+from ._dataset import best_point, build_dataset, write
+from ._run import run_sweep
+
+__all__ = ["load_config", "normalise", "run_sweep", "best_point", "build_dataset", "write",
+           "initial_conditions", "config_hash", "GRID_KEYS", "DEFAULT_CHUNK_SIZE"]
