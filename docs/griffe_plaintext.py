@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import re
 
-import griffe
+try:   # the text transform is plain Python (tests/test_docs.py checks it without griffe installed)
+    import griffe
+except ImportError:   # pragma: no cover
+    griffe = None
 
 # "name: text", "name (shape): text" or "a, b, c (unit): text"; not a lone "Header:" line
 _LABEL = re.compile(r"^(?P<label>[A-Za-z_][^:`]{0,100}?):[ \t]+(?P<text>\S.*)$")
@@ -111,7 +114,9 @@ def plaintext_to_markdown(text: str) -> str:
     return "\n".join(out)
 
 
-class PlainTextDocstrings(griffe.Extension):
+class PlainTextDocstrings(griffe.Extension if griffe is not None else object):
+    """Apply plaintext_to_markdown to every rsjax docstring griffe loads."""
+
     def on_instance(self, *, obj: griffe.Object, **kwargs) -> None:
         if obj.docstring is not None and obj.path.startswith("rsjax"):
             obj.docstring.value = plaintext_to_markdown(obj.docstring.value)

@@ -1,0 +1,181 @@
+"""The docs site stays in step with the package.
+
+Fast checks (no mkdocs needed): every name in ``rsjax.__all__`` has exactly one ``::: rsjax.NAME``
+entry in the API reference pages under docs/api/, and nothing else has one; every public name has a
+docstring (for constants: an attribute docstring, the string literal right after the assignment,
+which is what mkdocstrings renders); the CLI page generator in docs/hooks.py covers every
+subcommand; the docstring transform in docs/griffe_plaintext.py keeps prose and converts field
+lists. The full ``mkdocs build --strict`` is slow-marked (--runslow) and needs the docs extra.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import inspect
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+import rsjax
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+API_PAGES = sorted((DOCS / "api").glob("*.md"))
+
+# Public names without a docstring yet. Add a docstring, then remove the name here (the test
+# fails both on a new undocumented name and on a name listed here that has gained a docstring).
+KNOWN_UNDOCUMENTED = {"PAPER_X0", "PAPER_VALUES", "PAPER", "SMOOTH", "METRICS", "Settle"}
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"_rsjax_docs_{name}", DOCS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _directives() -> dict[str, list[str]]:
+    """``::: target`` lines of the API pages: target -> the pages naming it."""
+    found: dict[str, list[str]] = {}
+    for page in API_PAGES:
+        for m in re.finditer(r"^:::\s*(\S+)\s*$", page.read_text(), re.M):
+            found.setdefault(m.group(1), []).append(page.name)
+    return found
+
+
+def test_api_reference_covers_every_public_name_once():
+    found = _directives()
+    private = sorted(t for t in found if not re.fullmatch(r"rsjax\.[A-Za-z][A-Za-z0-9_]*", t))
+    assert not private, f"API pages must name the public rsjax namespace, not private modules: {private}"
+    documented = {t.split(".", 1)[1] for t in found}
+    missing = sorted(set(rsjax.__all__) - documented)
+    extra = sorted(documented - set(rsjax.__all__))
+    twice = sorted(t for t, pages in found.items() if len(pages) > 1)
+    assert not missing, f"public names with no API entry (add `::: rsjax.NAME` to a docs/api page): {missing}"
+    assert not extra, f"API entries for names not in rsjax.__all__: {extra}"
+    assert not twice, f"names documented more than once: {twice}"
+
+
+def test_every_api_page_is_in_the_nav():
+    config = (ROOT / "mkdocs.yml").read_text()
+    assert API_PAGES
+    for page in API_PAGES:
+        assert f"api/{page.name}" in config, f"docs/api/{page.name} is not in mkdocs.yml's nav"
+
+
+def _defining_module(name: str, module: pathlib.Path, depth: int = 0) -> tuple[ast.Module, pathlib.Path] | None:
+    """Follow ``from .x import name`` from rsjax/__init__.py to the module that assigns ``name``."""
+    tree = ast.parse(module.read_text())
+    for node in tree.body:
+        targets = []
+        if isinstance(node, ast.Assign):
+            targets = [t.id for t in node.targets if isinstance(t, ast.Name)]
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            targets = [node.target.id]
+        if name in targets:
+            return tree, module
+    if depth > 4:
+        return None
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.level >= 1 and any(
+                (a.asname or a.name) == name for a in node.names):
+            base = module.parent
+            for _ in range(node.level - 1):
+                base = base.parent
+            parts = (node.module or "").split(".") if node.module else []
+            target = base.joinpath(*parts)
+            for candidate in (target.with_suffix(".py"), target / "__init__.py"):
+                if candidate.is_file():
+                    return _defining_module(name, candidate, depth + 1)
+    return None
+
+
+def _has_attribute_docstring(name: str) -> bool:
+    found = _defining_module(name, ROOT / "rsjax" / "__init__.py")
+    if found is None:
+        return False
+    tree, _ = found
+    body = tree.body
+    for i, node in enumerate(body[:-1]):
+        targets = []
+        if isinstance(node, ast.Assign):
+            targets = [t.id for t in node.targets if isinstance(t, ast.Name)]
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            targets = [node.target.id]
+        if name in targets:
+            nxt = body[i + 1]
+            return (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                    and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))
+    return False
+
+
+def _has_docstring(name: str) -> bool:
+    obj = getattr(rsjax, name)
+    if inspect.isclass(obj):
+        doc = obj.__dict__.get("__doc__") or ""
+        # dataclasses and NamedTuples write "Name(field, ...)" where the class has no docstring
+        generated = doc.startswith(f"{obj.__name__}(") and "\n" not in doc.strip()
+        return bool(doc.strip()) and not generated
+    if inspect.isfunction(obj) or inspect.isbuiltin(obj):
+        return bool((obj.__doc__ or "").strip())
+    return _has_attribute_docstring(name)   # a constant: the string right after its assignment
+
+
+def test_every_public_name_has_a_docstring():
+    missing = {name for name in rsjax.__all__ if not _has_docstring(name)}
+    new = sorted(missing - KNOWN_UNDOCUMENTED)
+    fixed = sorted(KNOWN_UNDOCUMENTED - missing)
+    assert not new, f"public names without a docstring: {new}"
+    assert not fixed, f"these have a docstring now: remove them from KNOWN_UNDOCUMENTED: {fixed}"
+
+
+def test_cli_page_is_generated_for_every_subcommand(monkeypatch):
+    hooks = _load("hooks")
+    from rsjax.cli import build_parser
+
+    page = hooks.on_page_markdown("intro\n\n" + hooks.MARKER + "\n", page=None, config=None, files=None)
+    assert hooks.MARKER not in page
+    names = list(hooks._subcommands(build_parser()))
+    assert {"simulate", "settle", "sweep"} <= set(names)
+    for name in names:
+        assert f"## `rsjax {name}` {{#rsjax-{name}}}" in page
+        assert f"usage: rsjax {name}" in page
+    for columns in ("40", "300"):   # the same page whatever terminal builds the site
+        monkeypatch.setenv("COLUMNS", columns)
+        assert hooks.cli_markdown() in page
+
+
+def test_docstring_transform():
+    to_md = _load("griffe_plaintext").plaintext_to_markdown
+    fields = ("Summary line.\n\n"
+              "method: the integrator.\n"
+              "final_state (*B, 5): where it stops,\n"
+              "    continued here.\n"
+              "The rest is prose.")
+    assert to_md(fields) == ("Summary line.\n\n"
+                             "- `method`: the integrator.\n"
+                             "- `final_state (*B, 5)`: where it stops, continued here.\n\n"
+                             "The rest is prose.")
+    prose = "The step: ``dt`` (default 0.01 s), or tol;\nboth on one line each."
+    assert to_md(prose) == prose
+    assert to_md("Build :class:`Params` from (*B, 5).") == "Build `Params` from (\\*B, 5)."
+    google = "Summary.\n\nArgs:\n    x: the input.\n\nNote: a title\n    and its body."
+    assert to_md(google) == google
+
+
+@pytest.mark.slow
+def test_mkdocs_build_strict(tmp_path):
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings_handlers.python")
+    pytest.importorskip("material")
+    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
+                         env={**__import__("os").environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (tmp_path / "site" / "api" / "engine" / "index.html").is_file()
+    cli = (tmp_path / "site" / "cli" / "index.html").read_text()
+    assert "usage: rsjax simulate" in cli
