@@ -120,4 +120,3 @@ class PlainTextDocstrings(griffe.Extension if griffe is not None else object):
     def on_instance(self, *, obj: griffe.Object, **kwargs) -> None:
         if obj.docstring is not None and obj.path.startswith("rsjax"):
             obj.docstring.value = plaintext_to_markdown(obj.docstring.value)
-
