@@ -5,9 +5,10 @@ rsjax's docstrings are prose written for ``help()``: fields and arguments are de
 (``:class:`Solution```). Rendered as Markdown, such a run collapses into one paragraph and the roles
 show as literal text. This extension changes what the docs site receives, never the sources:
 
-- a paragraph in which every line is either ``label: text`` at the docstring's own indentation or an
-  indented continuation becomes a bullet list, one item per label (Google-style parsing would
-  otherwise turn a ``label: text`` line with indented lines below into an admonition);
+- a run of ``label: text`` lines at the docstring's own indentation, each with its indented
+  continuation lines, becomes a bullet list, one item per label, where the run has two items or
+  an item continued on indented lines (Google-style parsing would otherwise turn such a line with
+  indented lines below into an admonition); prose lines around the run stay as written;
 - ``:class:`X```, ``:func:`X``` and similar roles become the code span ```X```;
 - a ``*`` opening a shape such as ``(*B, 5)`` is escaped, so it does not start an emphasis.
 
