@@ -2,15 +2,16 @@
 
 Public API (everything else is private):
     simulate, Options, Solution       -- the batched closed-loop engine
+    Status                            -- how a trajectory ended (an IntEnum)
     Params, params, PAPER_X0          -- parameters (a pytree of arrays) and the paper's values
     State, vector_field, tracking_law, regulator, closed_loop, step   -- single-trajectory kernels
     Reference, PAPER, SMOOTH, custom_reference, check_reference, reference_values
     to_nilpotent, from_nilpotent      -- Remark 2's change of coordinates
     use_all_cores                     -- one XLA CPU device per core (call before any JAX work)
     enable_compilation_cache          -- keep compiled engines on disk across processes
-    settle, settle_surface, sample_ics, adversarial_search, Settle   -- T(eps, r) of Theorem 2
+    settle, settle_surface, sample_ics, adversarial_search, Settle, SettleSurface -- T(eps, r)
     floquet, Floquet                  -- Floquet multipliers and rates
-    load_config, run_sweep, best_point, plot_landscape                -- landscapes
+    load_config, SweepConfig, run_sweep, best_point, plot_landscape   -- landscapes
     metric, METRICS, reduce           -- differentiable convergence metrics (pure JAX functions)
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
     NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
@@ -30,12 +31,13 @@ from ._params import PAPER_X0, PAPER_VALUES, Params, params  # noqa: E402
 from ._reference import (PAPER, SMOOTH, Reference, RefValues, check_reference,  # noqa: E402
                          custom_reference, reference_values)
 from ._simulate import Options, simulate  # noqa: E402
+from ._status import Status  # noqa: E402
 from ._solution import Solution  # noqa: E402
 from ._steppers import step  # noqa: E402
 from ._ics import sample_ics  # noqa: E402
-from ._settle import Settle, adversarial_search, settle, settle_surface  # noqa: E402
+from ._settle import Settle, SettleSurface, adversarial_search, settle, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
-from ._sweep import best_point, load_config, run_sweep  # noqa: E402
+from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
 from ._plot import plot_landscape  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
@@ -44,12 +46,13 @@ from ._tune import Tuning, tune  # noqa: E402
 from ._version import __version__  # noqa: E402
 
 __all__ = [
-    "simulate", "Options", "Solution", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",
+    "simulate", "Options", "Solution", "Status", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",
     "vector_field", "tracking_law", "regulator", "closed_loop", "step", "bracket", "lyapunov",
     "norm2", "tracking_error", "Reference", "RefValues", "PAPER", "SMOOTH", "custom_reference",
     "check_reference", "reference_values", "to_nilpotent", "from_nilpotent",
     "nilpotent_vector_field", "use_all_cores", "enable_compilation_cache",
-    "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "floquet", "Floquet",
-    "load_config", "run_sweep", "best_point", "plot_landscape",
+    "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "SettleSurface",
+    "floquet", "Floquet", "load_config", "SweepConfig", "run_sweep", "best_point", "plot_landscape",
     "metric", "METRICS", "reduce", "gradient", "Gradient", "NonFiniteMetric", "tune", "Tuning",
+    "__version__",
 ]

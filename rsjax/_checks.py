@@ -193,3 +193,20 @@ def writable(path, name: str, directory: bool = False) -> str:
     if os.path.exists(path) and not os.access(path, os.W_OK):
         raise ValueError(f"{name}: {path!r} is not writable (permission denied)")
     return path
+
+
+def physical_memory() -> int | None:
+    """Bytes of RAM on this machine (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory(name: str, nbytes: float, what: str) -> None:
+    """Refuse, before anything is allocated, a run whose arrays would take more than half the RAM:
+    it would fail with an out-of-memory error or swap for hours instead."""
+    ram = physical_memory()
+    if ram is not None and nbytes > ram / 2:
+        raise ValueError(f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than half "
+                         f"of this machine's {ram / 2**30:.3g} GiB")

@@ -10,8 +10,8 @@ exponentials: exact for constant A and stable however stiff A is.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,14 +24,62 @@ from ._params import Params
 from ._reference import PAPER, Reference, reference_values
 
 
-class Floquet(NamedTuple):
-    """Floquet data; every field has the parameters' batch shape in front."""
+@dataclasses.dataclass(frozen=True, eq=False)
+class Floquet:
+    """Floquet data of the linearised error system (rsjax.floquet); every field has the parameters'
+    broadcast batch shape B in front.
 
-    monodromy: object        # (..., 5, 5)
-    multipliers: object      # (..., 5) complex, sorted by decreasing modulus
-    spectral_radius: object  # (...)
-    efold_time: object       # T / ln(1/rho): time for a small error to shrink by e (inf if rho >= 1)
-    steps: object            # steps per period at which rho settled
+    monodromy (*B, 5, 5): Phi(T); multipliers (*B, 5): its eigenvalues, complex, by decreasing
+    modulus; spectral_radius (*B): rho, the largest modulus (Theorem 1's local rate: an error
+    shrinks by rho per period); efold_time (*B): T / ln(1/rho), the time for a small error to
+    shrink by e (+inf where rho >= 1: no local decay; NaN where rho did not settle, strict=False);
+    steps (*B): steps per period at which rho settled; params: the parameters, broadcast to B.
+    """
+
+    monodromy: np.ndarray
+    multipliers: np.ndarray
+    spectral_radius: np.ndarray
+    efold_time: np.ndarray
+    steps: np.ndarray
+    params: dict
+
+    @property
+    def shape(self) -> tuple:
+        return self.spectral_radius.shape
+
+    def to_dict(self) -> dict:
+        """JSON-ready nested lists (multipliers as [real, imag] pairs; null for NaN, and for the
+        infinite e-folding time of rho >= 1) and the parameters."""
+        fin = np.vectorize(lambda v: float(v) if np.isfinite(v) else None, otypes=[object])
+        mult = np.stack([self.multipliers.real, self.multipliers.imag], axis=-1)
+        return {"shape": list(self.shape), "params": {k: np.asarray(v).tolist() for k, v in self.params.items()},
+                "spectral_radius": fin(self.spectral_radius).tolist(),
+                "efold_time": fin(self.efold_time).tolist(),
+                "multipliers": mult.tolist(), "steps_per_period": np.asarray(self.steps).tolist()}
+
+    def to_xarray(self, dims: tuple | None = None):
+        """A CF-conventional Dataset; a grid (meshgrid of values) gets the dims k_u, k_v, M, T as
+        they vary (rsjax._cf.batch_coords)."""
+        import xarray as xr
+
+        from ._cf import annotate, batch_coords
+
+        d, coords = batch_coords(self.shape, self.params, None, 0, dims)
+        ds = xr.Dataset({
+            "spectral_radius": (d, self.spectral_radius),
+            "efold_time": (d, self.efold_time),
+            "multipliers_real": (d + ("multiplier",), self.multipliers.real),
+            "multipliers_imag": (d + ("multiplier",), self.multipliers.imag),
+            "monodromy": (d + ("row", "col"), self.monodromy),
+            "steps": (d, np.asarray(self.steps)),
+        }, coords={**coords, "multiplier": np.arange(5)})
+        return annotate(ds, title="rsjax.floquet: Floquet multipliers of the linearised error system")
+
+    def plot(self, ax=None):
+        """The multipliers in the complex plane with the unit circle (all of them, for every setting)."""
+        from ._plot._floquet import plot_multipliers
+
+        return plot_multipliers(self, ax)
 
 
 def jacobian(t, p: Params, reference: Reference = PAPER):
@@ -118,8 +166,11 @@ def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rto
                                  f"{max_steps} steps per period at {bad}")
             unsettled[todo] = True
             break
-        sub = Params(*(jnp.asarray(a[todo]) for a in flat))
-        finer = np.asarray(_batched(sub, reference, steps))
+        # subsets padded to a power of two: a handful of sizes compile, not one per count
+        size = 1 << max(0, (todo.size - 1).bit_length())
+        idx = np.concatenate([todo, np.repeat(todo[:1], size - todo.size)])
+        sub = Params(*(jnp.asarray(a[idx]) for a in flat))
+        finer = np.asarray(_batched(sub, reference, steps))[:todo.size]
         r0, r1 = _radius(mono[todo]), _radius(finer)
         mono[todo] = finer
         used[todo] = steps
@@ -131,4 +182,5 @@ def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rto
         efold = np.where(rho < 1, flat.T / np.log(1.0 / np.where(rho < 1, rho, 0.5)), np.inf)
     efold = np.where(unsettled, np.nan, efold)
     return Floquet(mono.reshape(shape + (5, 5)), ev.reshape(shape + (5,)), rho.reshape(shape),
-                   efold.reshape(shape), used.reshape(shape))
+                   efold.reshape(shape), used.reshape(shape),
+                   {k: np.broadcast_to(v, shape).copy() for k, v in p._asdict().items()})

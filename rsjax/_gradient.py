@@ -31,7 +31,7 @@ class NonFiniteMetric(ValueError):
         self.suggestion = suggestion or {}
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Gradient:
     """A metric's value at one parameter setting and its gradient over (k_u, k_v, M, T)."""
 
@@ -159,7 +159,8 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
                    config={"tf": tf, "dt": dt, "reference": reference.name, "count": int(x0.shape[0]),
                            "temperature": temperature, "floquet_steps": floquet_steps})
     if not finite:
-        res.nan_reason, res.suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
+        reason, suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
+        res = dataclasses.replace(res, nan_reason=reason, suggestion=suggestion)
     if check and finite:
         other = np.asarray(jax.jit(jac[MODES[1 - MODES.index(mode)]](g))(theta))
         steps = fd_step * np.maximum(np.abs(np.asarray(theta)), 1.0)
@@ -167,8 +168,9 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
         vals = np.asarray(jax.jit(jax.vmap(g))(theta[None] + jnp.asarray(shifts)))
         fd = (vals[:4] - vals[4:]) / (2 * steps)
         scale = np.maximum(np.abs(grad), 1e-12)
-        res.check = {"other_mode": dict(zip(THETA, map(float, other))),
-                     "finite_difference": dict(zip(THETA, map(float, fd))),
-                     "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
-                     "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale))}
+        res = dataclasses.replace(res, check={
+            "other_mode": dict(zip(THETA, map(float, other))),
+            "finite_difference": dict(zip(THETA, map(float, fd))),
+            "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
+            "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale))})
     return res

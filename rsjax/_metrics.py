@@ -133,9 +133,11 @@ def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048,
 
 def efold_time(params, *, reference: Reference = PAPER, steps: int = 2048,
                stiff_limit: float = 1.0):
-    """T / ln(1/rho); NaN where rho >= 1 (no local decay)."""
+    """T / ln(1/rho); +inf where rho >= 1 (no local decay), as in rsjax.floquet; NaN where rho is
+    (the grid does not resolve the linearisation). Neither has a gradient (rsjax.gradient)."""
     rho = spectral_radius(params, reference=reference, steps=steps, stiff_limit=stiff_limit)
-    return jnp.where(rho < 1, params.T / jnp.log(1.0 / jnp.minimum(rho, 1.0 - 1e-300)), jnp.nan)
+    efold = params.T / jnp.log(1.0 / jnp.minimum(rho, 1.0 - 1e-300))
+    return jnp.where(rho < 1, efold, jnp.where(jnp.isnan(rho), jnp.nan, jnp.inf))
 
 
 def reduce(values, how: str, temperature=1.0):

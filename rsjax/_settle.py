@@ -40,7 +40,7 @@ def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
     """Re-solve one initial condition with SciPy's LSODA at rtol 1e-10, atol 1e-12 (an independent
     adaptive solver with its own event location): (reference hitting time or None, verified), where
     verified means both hit and agree within ``tolerance`` seconds."""
-    from ._refsolve import scipy_hitting_time
+    from ._bench._oracles import scipy_hitting_time
 
     q = Params(*(float(np.asarray(v)) for v in p))
     try:
@@ -51,8 +51,11 @@ def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
     return t_ref, bool(t_ref is not None and abs(t_ref - t_engine) <= tolerance)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class Settle:
+    """T(eps, r) of Theorem 2 estimated from below (rsjax.settle): the largest hitting time found
+    (T_estimate), the statistics of the sampled hitting times, and what makes them fragile."""
+
     eps: float
     r: float
     T_estimate: float | None         # max hitting time found: a lower bound of T(eps, r)
@@ -119,35 +122,36 @@ class Settle:
             d["adversarial"] = self.adversarial
         return d
 
-    def plot(self, ax=None):
-        """The Kaplan-Meier survival curve P(tau > t) with its pointwise band, the order-statistic
-        intervals of the quantiles q < 1, and T_estimate, a lower bound (no interval)."""
-        import matplotlib.pyplot as plt
+    def to_xarray(self):
+        """A CF-conventional Dataset: per sample (dim "sample") the hitting time, initial state and
+        near-miss flag; the Kaplan-Meier curve and its band over "time"; the scalars as attributes."""
+        import xarray as xr
 
-        if ax is None:
-            ax = plt.subplots(figsize=(7, 4))[1]
+        from ._cf import annotate
+
         c = self.survival_curve
-        ax.step(c["t"], c["S"], where="post", label="P(tau > t), Kaplan-Meier")
-        ax.fill_between(c["t"], c["lo"], c["hi"], step="post", alpha=0.25,
-                        label=f"{self.confidence:.0%} pointwise band")
-        for q, v in self.quantiles.items():
-            if float(q) < 1 and v["value"] is not None:
-                lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
-                hi = v["ci_high"] if v["ci_high"] is not None else self.tf
-                ax.plot([lo, hi], [1 - float(q)] * 2, "-", color="gray", lw=3, alpha=0.7)
-                ax.plot(v["value"], 1 - float(q), "|", color="k", ms=10)
-                ax.text(v["value"], 1 - float(q) + 0.02, f"q{float(q):g}", fontsize=7, ha="center")
-        if self.T_estimate is not None:
-            ax.axvline(self.T_estimate, color="k", lw=1,
-                       label=f"max found {self.T_estimate:.1f} s (lower bound of T)")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("P(tau > t) [-]")
-        ax.set_title(f"Survival of the hitting time, eps={self.eps:g}, r={self.r:g}, "
-                     f"{self.samples} draws ({self.measure})", fontsize=9)
-        ax.set_ylim(-0.02, 1.05)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-        return ax
+        ds = xr.Dataset({
+            "hitting_time": (("sample",), self.hitting_times),
+            "initial_state": (("sample", "state"), self.initial_states),
+            "near_miss": (("sample",), np.asarray(self.near_miss_flags, bool)),
+            "survival": (("time",), np.asarray(c["S"])),
+            "survival_low": (("time",), np.asarray(c["lo"])),
+            "survival_high": (("time",), np.asarray(c["hi"])),
+        }, coords={"sample": np.arange(self.samples), "state": ["x", "y", "z1", "z2", "z3"],
+                   "time": np.asarray(c["t"])})
+        ds.attrs.update({k: v for k, v in dict(
+            eps=self.eps, r=self.r, tf=self.tf, measure=self.measure, confidence=self.confidence,
+            T_estimate=self.T_estimate, near_miss_count=self.near_miss).items() if v is not None})
+        return annotate(ds, title="rsjax.settle: T(eps, r) of Theorem 2 from below",
+                        config={k: v for k, v in self.to_dict().items()
+                                if k not in ("survival", "quantiles")})
+
+    def plot(self, ax=None):
+        """The Kaplan-Meier survival curve P(tau > t) on a log scale with its pointwise band, the
+        order-statistic intervals of the quantiles q < 1, and T_estimate, a lower bound."""
+        from ._plot._settle import plot_survival
+
+        return plot_survival(self, ax)
 
 
 def _quantiles(tau: np.ndarray, confidence: float) -> dict:
@@ -197,11 +201,14 @@ def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, d
     return np.concatenate(xs), np.concatenate(ts)
 
 
-def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int = 0,
+def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: int = 0,
            params: Params | None = None, tf: float = 600.0, dt: float | None = None,
            tol: float | None = None, adversarial: bool = False, measure: str = "mixed",
-           confidence: float = 0.95, verify: bool = True, options: Options | None = None) -> Settle:
-    """Estimate T(eps, r) from below by sampling ``samples`` initial conditions from ``measure``
+           confidence: float = 0.95, verify: bool = True, options: Options | None = None,
+           **renamed) -> Settle:
+    """Estimate T(eps, r) from below, r = ``radius``, by sampling ``count`` initial conditions
+    from ``measure`` (the names of the TOML's [initial_conditions]; ``r=`` and ``samples=`` are
+    accepted as their former spellings)
     ("sphere", "ball" or "mixed", see MEASURES), and optionally by adversarial search.
 
     dt (default 0.01 s) or tol: the step, as in simulate (tol chooses it per trajectory and checks
@@ -215,9 +222,10 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
     Options.near_miss_margin sets the margin), ``worst_near_miss`` says whether the trajectory of
     T_estimate is one: then a relative change of that margin in eps, the state or the step can move
     T_estimate by about T/2."""
+    radius, count = _renamed(renamed, radius, count)
     eps = _checks.positive_scalar("eps", eps)
-    r = _checks.positive_scalar("r", r)
-    samples = _checks.integer("samples", samples)
+    r = _checks.positive_scalar("radius", radius)
+    samples = _checks.integer("count", count)
     measure = _checks.choice("measure", measure, MEASURES)
     confidence = _checks.number_in("confidence", confidence, 0.0, 1.0, lo_open=True)
     _checks.step(dt, tol)
@@ -232,24 +240,19 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
     tau = np.where(conv, ht, np.inf)        # censored at tf (a failed lane too: conservative)
     tf_used = float(sol.config["tf"])
     worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
-    res = Settle(
-        eps=eps, r=r, T_estimate=float(ht[worst_i]) if worst_i is not None else None,
-        worst_x0=x0[worst_i].tolist() if worst_i is not None else None,
-        quantiles=_quantiles(tau, confidence),
-        not_converged_fraction=float((~conv & ~sol.failed).mean()),
-        failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=tf_used,
-        hitting_times=ht, initial_states=x0, near_miss=int(near.sum()),
-        worst_near_miss=bool(near[worst_i]) if worst_i is not None else None, near_miss_flags=near,
-        tol=sol.config.get("tol"), dt=float(sol.config["dt"]), measure=measure,
-        confidence=confidence, survival_curve=kaplan_meier(tau, tf_used, confidence))
+    T_est = float(ht[worst_i]) if worst_i is not None else None
+    worst_x0 = x0[worst_i].tolist() if worst_i is not None else None
+    worst_nm = bool(near[worst_i]) if worst_i is not None else None
+    adv = None
     if adversarial:
         xs, ts, nms = adversarial_search(int(samples), r, seed, p, tf, dt, options, tol=tol,
                                          with_near_miss=True)
         finite = np.isfinite(ts)
         i = int(np.argmax(np.where(finite, ts, -np.inf)))
+        # the sphere draws of the measure: all of "sphere", half of "mixed", none of "ball"
         on_sphere = np.isclose(np.linalg.norm(x0, axis=1), r)
         sphere_max = float(np.max(ht[conv & on_sphere])) if (conv & on_sphere).any() else None
-        res.adversarial = {
+        adv = {
             "T_estimate": float(ts[i]) if finite.any() else None,
             "worst_x0": xs[i].tolist() if finite.any() else None,
             "not_converged": int(np.isposinf(ts).sum()),
@@ -258,40 +261,64 @@ def settle(eps: float = 0.05, r: float = 1.0, *, samples: int = 4096, seed: int 
             "simulations": int(len(ts)),
             "measure": "none: an evolution-strategy search on the sphere |x^(0)| = r; its candidates "
                        "are not draws from the sampled measure and are not counted in samples",
-            "uniform_max": res.T_estimate,
+            "uniform_max": T_est,
             "uniform_sphere_max": sphere_max,
         }
-        if finite.any() and (res.T_estimate is None or ts[i] > res.T_estimate):
-            res.T_estimate, res.worst_x0 = float(ts[i]), xs[i].tolist()
-            res.worst_near_miss = bool(nms[i])
-    if res.T_estimate is not None:
-        above = int(np.sum(tau > res.T_estimate))
-        res.exceedance = {
+        if finite.any() and (T_est is None or ts[i] > T_est):
+            T_est, worst_x0, worst_nm = float(ts[i]), xs[i].tolist(), bool(nms[i])
+    exceedance, t_ref, verified = None, None, None
+    if T_est is not None:
+        above = int(np.sum(tau > T_est))
+        exceedance = {
             "probability": exceedance_bound(above, int(samples), confidence),
             "confidence": confidence, "alpha": alpha_of(confidence), "samples": int(samples),
             "measure": measure,
-            "threshold": res.T_estimate, "draws_above": above,
+            "threshold": T_est, "draws_above": above,
             "statement": f"with confidence {confidence:g}, the share of initial conditions under the "
                          f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
                          f"below probability" + (" = 1 - (1 - confidence)^(1/samples)" if not above
                                                 else f" ({above} of the draws exceed it)")}
         if verify:
-            res.worst_hitting_time_reference, res.worst_verified = verify_hitting_time(
-                res.worst_x0, p, tf_used, res.T_estimate)
-    return res
+            t_ref, verified = verify_hitting_time(worst_x0, p, tf_used, T_est)
+    return Settle(
+        eps=eps, r=r, T_estimate=T_est, worst_x0=worst_x0, quantiles=_quantiles(tau, confidence),
+        not_converged_fraction=float((~conv & ~sol.failed).mean()),
+        failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=tf_used,
+        hitting_times=ht, initial_states=x0, adversarial=adv, near_miss=int(near.sum()),
+        worst_near_miss=worst_nm, near_miss_flags=near,
+        tol=sol.config.get("tol"), dt=float(sol.config["dt"]), measure=measure,
+        confidence=confidence, survival_curve=kaplan_meier(tau, tf_used, confidence),
+        exceedance=exceedance, worst_hitting_time_reference=t_ref, worst_verified=verified)
 
 
-def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
+def _renamed(renamed: dict, radius, count):
+    """settle's former keywords r= and samples= (now radius= and count=, as in the TOML)."""
+    for old, new in (("r", "radius"), ("samples", "count")):
+        if old in renamed:
+            v = renamed.pop(old)
+            if new == "radius":
+                radius = v
+            else:
+                count = v
+    if renamed:
+        raise TypeError(f"settle() got an unexpected keyword argument {next(iter(renamed))!r}")
+    return radius, count
+
+
+def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
                    params: Params | None = None, tf: float = 600.0, dt: float | None = None,
                    tol: float | None = None, measure: str = "mixed", verify: bool = False,
-                   options: Options | None = None) -> dict:
+                   options: Options | None = None, **renamed) -> SettleSurface:
     """T(eps, r) lower bounds over grids of eps and r, with the local Floquet prediction
     T ~ period * ln(r / eps) / ln(1 / rho) beside them; ``near_miss`` counts, per (eps, r), the
     samples whose hitting time is a near miss. dt or tol, measure, verify and options as in settle
     (verify is off by default here: one LSODA solve per point); ``exceedance`` holds, per point, the
-    exceedance bound of its T_estimate and ``worst_verified`` (None where not verified)."""
+    exceedance bound of its T_estimate and ``worst_verified`` (None where not verified); ``count``
+    draws per point (``samples=`` is accepted as its former spelling)."""
     from ._floquet import floquet
 
+    _, count = _renamed(renamed, None, count)
+    count = _checks.integer("count", count)
     _checks.step(dt, tol)
     _checks.choice("measure", measure, MEASURES)
     p = params or make_params()
@@ -305,13 +332,64 @@ def settle_surface(eps_values, r_values, *, samples: int = 512, seed: int = 0,
     verified = np.full((eps_values.size, r_values.size), None, dtype=object)
     for i, e in enumerate(eps_values):
         for j, r in enumerate(r_values):
-            s = settle(e, r, samples=samples, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
+            s = settle(e, r, count=count, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
                        measure=measure, verify=verify, options=options)
             est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
             near[i, j] = s.near_miss
             exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
             verified[i, j] = s.worst_verified
     pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
-    return {"eps": eps_values, "r": r_values, "T_estimate": est, "floquet_prediction": pred,
-            "spectral_radius": rho, "near_miss": near, "exceedance": exceed,
-            "worst_verified": verified, "samples": int(samples), "measure": measure}
+    return SettleSurface(eps=eps_values, r=r_values, T_estimate=est, floquet_prediction=pred,
+                         spectral_radius=rho, near_miss=near, exceedance=exceed,
+                         worst_verified=verified, samples=int(count), measure=measure)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SettleSurface:
+    """T(eps, r) from below over a grid (rsjax.settle_surface): arrays of shape (len eps, len r).
+
+    T_estimate: the largest hitting time found per point (NaN where none converged), a lower
+    bound; floquet_prediction: T ln(r / eps) / ln(1 / rho), the local prediction; near_miss: the
+    samples flagged near miss; exceedance: T_estimate's exceedance bound; worst_verified: whether
+    LSODA agrees with the worst case (None where not verified)."""
+
+    eps: np.ndarray
+    r: np.ndarray
+    T_estimate: np.ndarray
+    floquet_prediction: np.ndarray
+    spectral_radius: float
+    near_miss: np.ndarray
+    exceedance: np.ndarray
+    worst_verified: np.ndarray
+    samples: int
+    measure: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready: lists, null where there is no number."""
+        fin = (lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a])
+        return {"eps": self.eps.tolist(), "r": self.r.tolist(), "T_estimate": fin(self.T_estimate),
+                "floquet_prediction": fin(self.floquet_prediction),
+                "spectral_radius": self.spectral_radius, "near_miss": self.near_miss.tolist(),
+                "exceedance": fin(self.exceedance), "worst_verified": self.worst_verified.tolist(),
+                "samples": self.samples, "measure": self.measure}
+
+    def to_xarray(self):
+        """A CF-conventional Dataset over the dims (eps, r)."""
+        import xarray as xr
+
+        from ._cf import annotate
+
+        dims = ("eps", "r")
+        ds = xr.Dataset({"T_estimate": (dims, self.T_estimate),
+                         "floquet_prediction": (dims, self.floquet_prediction),
+                         "near_miss_count": (dims, self.near_miss),
+                         "exceedance": (dims, self.exceedance)},
+                        coords={"eps": self.eps, "r": self.r})
+        ds.attrs.update(spectral_radius=self.spectral_radius, samples=self.samples, measure=self.measure)
+        return annotate(ds, title="rsjax.settle_surface: T(eps, r) of Theorem 2 from below")
+
+    def plot(self, ax=None):
+        """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""
+        from ._plot._settle import plot_surface
+
+        return plot_surface(self, ax)

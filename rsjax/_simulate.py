@@ -31,7 +31,10 @@ class Options:
     method: "rk4" (default), "heun" (order 2) or "euler" (order 1).
     dtype: "float64" (default) or "float32".
     record_periods: how many period boundaries kT to record |x^(kT)| at.
-    store_every: keep every m-th state for plots (0: keep none; memory stays O(trajectories)).
+    store_every: keep every m-th state for plots (0: keep none, so memory stays O(trajectories)).
+        Default None: batches of at most AUTO_STORE trajectories run with dt keep about
+        AUTO_STORE_POINTS states each (Solution.plot works at once), larger ones and tol keep none.
+        Storing changes no other result.
     stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
         (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
         RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
@@ -61,7 +64,7 @@ class Options:
     method: str = "rk4"
     dtype: str = "float64"
     record_periods: int = 32
-    store_every: int = 0
+    store_every: int | None = None
     stiff_limit: float | None = None
     chunk: int = 100
     block: int = 512
@@ -75,8 +78,9 @@ class Options:
     def __post_init__(self):
         _checks.choice("method", self.method, METHODS)
         _checks.choice("dtype", self.dtype, DTYPES)
-        for name in ("record_periods", "store_every"):
-            _checks.integer(name, getattr(self, name), minimum=0)
+        _checks.integer("record_periods", self.record_periods, minimum=0)
+        if self.store_every is not None:
+            _checks.integer("store_every", self.store_every, minimum=0)
         for name in ("chunk", "block"):
             _checks.integer(name, getattr(self, name))
         if self.stiff_limit is not None:
@@ -113,6 +117,9 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
         raise ValueError(f"initial_state: batch shape {x0.shape[:-1]} does not broadcast with the "
                          f"parameter shape {pshape} (use product=True for a cartesian product)") from None
 
+
+AUTO_STORE = 16            # trajectories in a batch that keeps a coarse trajectory by default
+AUTO_STORE_POINTS = 2000   # about how many states each keeps then
 
 # tol's step doubling vouches for the step, so it may take RK4 closer to its stability edge
 STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
@@ -152,7 +159,7 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
         tol = _checks.positive_scalar("tol", tol)
-        if options.store_every:
+        if options.store_every:   # None (the default) keeps none with tol
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
@@ -171,15 +178,25 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     flat_x = np.broadcast_to(xb, shape + (5,)).reshape(-1, 5)
     flat_p = {name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64)
               for name, a in zip(Params._fields, pb)}
-    store_every = options.store_every
     n_p = None
     if tol is None:
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
         # the shortest T steps at T / n_p, which can be well below dt where the periods differ
         _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
+    store_every = options.store_every
+    if store_every is None:   # a coarse trajectory for small batches, so that Solution.plot works
+        small = n_p is not None and len(flat_x) <= AUTO_STORE
+        store_every = math.ceil(tf * n_p / float(flat_p["T"].min()) / AUTO_STORE_POINTS) if small else 0
     n_store = 0
     if store_every:
         n_store = int(math.ceil(tf * n_p / float(flat_p["T"].min()) / store_every))
+    # per lane: the carry and its copies (about 64 numbers), the recorded norms, the stored states;
+    # the host holds the output once more, so count everything three times. The largest part is
+    # what the error names.
+    parts = {"initial_state": 64, "record_periods": options.record_periods, "store_every": 5 * n_store}
+    _checks.memory(max(parts, key=parts.get), 3.0 * 8 * sum(parts.values()) * len(flat_x),
+                   f"{len(flat_x)} trajectories with {options.record_periods} recorded periods and "
+                   f"{n_store} stored states each")
     cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,
@@ -194,7 +211,7 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
         dt, n_p = info["dt_max"], None
         extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
                      tol_unverified=info["unverified"])
-    config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p,
+    config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p, store_every=store_every,
                   stiff_limit=cfg.stiff_limit,
-                  reference=ref.name, product=product, **extra)
+                  reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
     return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)

@@ -6,9 +6,11 @@ import dataclasses
 
 import numpy as np
 
-from ._engine import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, WINDOW
+from ._engine import WINDOW
+from ._status import FINAL, Status
 
-STATUS_NAMES = {CONVERGED: "converged", NOT_CONVERGED: "not_converged", FAILED: "failed"}
+CONVERGED, FAILED, NOT_CONVERGED, RUNNING = (int(Status[k]) for k in
+                                             ("CONVERGED", "FAILED", "NOT_CONVERGED", "RUNNING"))
 
 
 def margins(raw, eps):
@@ -36,12 +38,13 @@ def _none_if_nan(a):
     return [_none_if_nan(b) for b in a]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class Solution:
     """Per-trajectory results; every array has the batch shape B in front.
 
-    status: int codes, 1 converged, 3 not_converged (horizon reached), 2 failed (non-finite or
-        diverging state); ``status_names`` gives the strings.
+    status: rsjax.Status values as int8 (CONVERGED, NOT_CONVERGED: the horizon was reached, FAILED:
+        a non-finite or diverging state); ``status_names`` gives the strings, ``success`` and
+        ``message`` what they mean.
     hitting_time: first instant with |x^| < eps, located inside the step; NaN unless converged.
     final_state (*B, 5): the state where the trajectory stops (at the hitting time if converged,
         at the horizon if not, the last good state if failed).
@@ -51,7 +54,7 @@ class Solution:
         tracking law continued past the entry to its lowest point); NaN unless converged.
     prior_margin: how close the closest earlier approach came, min over the local minima of |x^|
         before the entry of |x^| / eps - 1. Approaches are measured where they come within 2.5%
-        of eps (rsjax._engine.WINDOW; closer ones are what make a hitting time fragile): +inf
+        of eps (closer ones are what make a hitting time fragile): +inf
         where none did.
     near_miss: the hitting time is ill-conditioned: entry_margin or prior_margin is below
         ``config["near_miss_margin"]`` (Options.near_miss_margin). There a change of eps, of the
@@ -142,18 +145,33 @@ class Solution:
 
     @property
     def status_names(self) -> np.ndarray:
+        """Each trajectory's status as a string: "converged", "not_converged" or "failed"."""
         names = np.empty(self.status.shape, dtype=object)
-        for code, nm in STATUS_NAMES.items():
-            names[self.status == code] = nm
+        for code in FINAL:
+            names[self.status == code] = code.label
         return names
 
     @property
     def converged(self) -> np.ndarray:
+        """Whether each trajectory entered the eps-ball within its horizon."""
         return self.status == CONVERGED
 
     @property
     def failed(self) -> np.ndarray:
+        """Whether each trajectory failed (a non-finite or diverging state)."""
         return self.status == FAILED
+
+    @property
+    def success(self) -> bool:
+        """Every trajectory converged (scipy's OptimizeResult.success, for the whole batch)."""
+        return bool(np.all(self.status == CONVERGED))
+
+    @property
+    def message(self) -> str:
+        """What happened, in one line: the counts by status and what each means."""
+        parts = [f"{int((self.status == code).sum())} {code.label} ({code.message})"
+                 for code in FINAL if np.any(self.status == code)]
+        return f"{self.status.size} trajectories: " + "; ".join(parts)
 
     @property
     def peak_control(self) -> np.ndarray:
@@ -203,14 +221,21 @@ class Solution:
             "config": self.config,
         }
 
-    def to_xarray(self):
-        """An xarray.Dataset with dims ``batch_0.. , state, period``; attrs hold the config."""
+    def to_xarray(self, dims: tuple | None = None):
+        """An xarray.Dataset in CF conventions (units, long names, status flags, global attributes
+        with the config). A product=True batch has the dims ("ic", "k_u", "k_v", ...) for the axes
+        along which one parameter varies, with that parameter as coordinate; ``dims`` names the
+        batch axes explicitly instead (see rsjax._cf.batch_coords). Parameters are coordinates."""
         import xarray as xr
 
-        dims = tuple(f"batch_{i}" for i in range(len(self.shape)))
+        from ._cf import annotate, batch_coords
+
+        n_ic = self.config.get("ic_ndim", 0) if self.config.get("product") else 0
+        dims, coords = batch_coords(self.shape, self.params, self.initial_state, n_ic, dims)
         data = {
             "status": (dims, self.status.astype(np.int8)),
             "hitting_time": (dims, self.hitting_time),
+            "initial_state": (dims + ("state",), self.initial_state),
             "final_state": (dims + ("state",), self.final_state),
             "max_norm": (dims, self.max_norm),
             "peak_u": (dims, self.peak_u),
@@ -221,15 +246,18 @@ class Solution:
             "near_miss": (dims, self.near_miss),
             "entry_margin": (dims, self.entry_margin),
             "prior_margin": (dims, self.prior_margin),
+            "horizon": (dims, self.horizon),
         }
-        data.update({k: (dims, v) for k, v in self.params.items()})
-        ds = xr.Dataset(data, coords={"state": ["x", "y", "z1", "z2", "z3"],
+        if self.states is not None:
+            data["trajectory"] = (dims + ("sample", "state"), self.states)
+            data["times"] = (dims + ("sample",), self.times)
+        ds = xr.Dataset(data, coords={**coords, "state": ["x", "y", "z1", "z2", "z3"],
                                       "period": np.arange(1, self.period_norms.shape[-1] + 1)})
         # netCDF attributes hold numbers and strings only: None and booleans are written as text
         ds.attrs.update({k: (str(v) if v is None or isinstance(v, bool) else v)
-                         for k, v in self.config.items()})
-        ds.attrs["status_codes"] = "1 converged, 2 failed, 3 not_converged"
-        return ds
+                         for k, v in self.config.items() if not isinstance(v, dict)})
+        return annotate(ds, title="rsjax.simulate: the closed loop (1) + (16)-(17)",
+                        config=self.config)
 
     def controls(self):
         """(u, v) along the stored trajectory, from (16)-(17) (zero once converged)."""

@@ -33,7 +33,7 @@ TUNE_METRICS = ("softmax_settling_surrogate", "max_settling_surrogate", "mean_se
 DEFAULT_BOUNDS = {"k_u": (0.1, 20.0), "k_v": (0.1, 20.0), "M": (0.1, 10.0), "T": (1.0, 20.0)}
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class Tuning:
     """Where the tuner started and ended, the path between, and the plain-simulation verdict."""
 

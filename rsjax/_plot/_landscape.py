@@ -11,6 +11,7 @@ from .._params import PAPER_VALUES
 from .._sweep._config import GRID_KEYS
 from .._sweep._dataset import CONFIDENCE, QUANTILE, best_point
 
+
 def _title(ds, shown) -> str:
     """eps, tf, the number of initial conditions and the grid values held fixed in a plot."""
     run = json.loads(ds.attrs["config"])["run"] if "config" in ds.attrs else {}
@@ -19,14 +20,39 @@ def _title(ds, shown) -> str:
             f"{ds.sizes['ic']} ICs" + (f", {fixed}" if fixed else ""))
 
 
-def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None) -> list:
-    """Heatmaps of hitting_time_max over each 2-D slice with two varying axes, line plots for one
-    varying axis; the paper's point is marked where it lies in the grid's range, and the best point
-    (best_point under ``peak_control_bound``) where it lies in the slice. Titles give eps, tf, the
-    number of initial conditions and the grid values held fixed; the line plot also draws each
-    point's q90 order-statistic interval."""
+def _save(fig, out_dir, name, formats, paths):
+    for ext in formats:
+        paths.append(os.path.join(out_dir, f"{name}.{ext}"))
+        fig.savefig(paths[-1], dpi=110)
+
+
+def _log_axes(ax, ds, a, b):
+    for name, setter in ((a, ax.set_xscale), (b, ax.set_yscale)):
+        v = ds[name].values
+        if v.max() / v.min() >= 10:    # a log-spaced axis reads better on a log scale
+            setter("log")
+
+
+def _axis_label(k):
+    from .._cf import units
+
+    return f"{k} [{units(k)}]"
+
+
+def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
+                   formats=("png",)) -> list:
+    """Figures of hitting_time_max over the grid, every grid point shown. One varying axis: a line
+    plot with each point's q90 interval. Two: a heatmap. Three or four: for each pair of axes, a
+    grid of heatmaps (xarray facets, ``col=`` and ``row=``) over the other varying axes. The
+    paper's point is marked where it lies in the range, the best point (best_point under
+    ``peak_control_bound``) in the panel that holds it; titles give eps, tf, the number of initial
+    conditions and the values held fixed. Each figure is written once per format (png, pdf, svg)."""
     import matplotlib.pyplot as plt
 
+    from .._checks import choice
+
+    for ext in formats:
+        choice("format", ext, ("png", "pdf", "svg"))
     varying = [k for k in GRID_KEYS if ds.sizes[k] > 1]
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -47,38 +73,49 @@ def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None) ->
         ax.axvline(PAPER_VALUES[k], color="r", ls=":", label="paper")
         if best["found"]:
             ax.plot(best["params"][k], best["hitting_time_max"], "wX", mec="k", ms=11, label="best")
-        ax.set_xlabel(k)
+        ax.set_xlabel(_axis_label(k))
         ax.set_ylabel("worst-case hitting time [s]")
         ax.set_title(_title(ds, {k}), fontsize=9)
         ax.legend(fontsize=7)
-        paths.append(os.path.join(out_dir, f"landscape_{k}.png"))
-        fig.savefig(paths[-1], dpi=110)
+        _save(fig, out_dir, f"landscape_{k}", formats, paths)
         plt.close(fig)
     for i, a in enumerate(varying):
         for b in varying[i + 1:]:
-            others = {k: 0 for k in varying if k not in (a, b)}
-            sl = worst.isel(others).squeeze()
-            sl = sl.transpose(b, a) if sl.dims[0] != b else sl
-            fig, ax = plt.subplots(figsize=(6, 5))
-            vals = np.where(np.isfinite(sl.values), sl.values, np.nan)
-            im = ax.pcolormesh(ds[a], ds[b], vals, shading="auto")
-            fig.colorbar(im, ax=ax, label="worst-case hitting time [s] (blank: not all converged)")
-            ax.plot(PAPER_VALUES[a], PAPER_VALUES[b], "r*", ms=12, label="paper")
-            in_slice = best["found"] and all(
-                best["params"][k] == float(ds[k].values[0]) for k in others)
-            if in_slice:
-                ax.plot(best["params"][a], best["params"][b], "wX", mec="k", ms=12,
-                        label=f"best, {best['hitting_time_max']:.1f} s")
-            for name, setter in ((a, ax.set_xscale), (b, ax.set_yscale)):
-                v = ds[name].values
-                if v.max() / v.min() >= 10:    # a log-spaced axis reads better on a log scale
-                    setter("log")
-            ax.set_xlabel(a)
-            ax.set_ylabel(b)
-            ax.set_title(_title(ds, {a, b}) + (f"\nfixed at index 0: {', '.join(others)}" if others else ""),
-                         fontsize=9)
-            ax.legend(loc="upper right", fontsize=8)
-            paths.append(os.path.join(out_dir, f"landscape_{a}_{b}.png"))
-            fig.savefig(paths[-1], dpi=110)
+            rest = [k for k in varying if k not in (a, b)]
+            vals = worst.where(np.isfinite(worst)).squeeze(drop=False)
+            for k in GRID_KEYS:
+                if k not in varying:
+                    vals = vals.isel({k: 0})
+            facets = dict(zip(("col", "row"), rest))
+            label = "worst-case hitting time [s] (blank: not all converged)"
+            if not rest:
+                fig, ax = plt.subplots(figsize=(6, 5))
+                im = ax.pcolormesh(ds[a], ds[b], vals.transpose(b, a).values, shading="auto")
+                fig.colorbar(im, ax=ax, label=label)
+                axes = {(): ax}
+            else:
+                grid = vals.plot.pcolormesh(x=a, y=b, **facets, shading="auto",
+                                            cbar_kwargs={"label": label}, figsize=(4 + 3 * ds.sizes[rest[0]],
+                                                                                  1 + 3 * (ds.sizes[rest[1]] if len(rest) > 1 else 1)))
+                fig = grid.fig
+                axes = {}
+                for (r, c), ax in np.ndenumerate(grid.axs):
+                    key = tuple(float(ds[k].values[j]) for k, j in
+                                zip(rest, (c, r) if len(rest) > 1 else (c,)))
+                    axes[key] = ax
+            for key, ax in axes.items():
+                ax.plot(PAPER_VALUES[a], PAPER_VALUES[b], "r*", ms=10, label="paper")
+                here = best["found"] and all(best["params"][k] == v for k, v in zip(rest, key))
+                if here:
+                    ax.plot(best["params"][a], best["params"][b], "wX", mec="k", ms=11,
+                            label=f"best, {best['hitting_time_max']:.1f} s")
+                    ax.legend(loc="upper right", fontsize=7)
+                _log_axes(ax, ds, a, b)
+                ax.set_xlabel(_axis_label(a))
+                ax.set_ylabel(_axis_label(b))
+            if not rest:
+                axes[()].legend(loc="upper right", fontsize=8)
+            fig.suptitle(_title(ds, set(varying)), fontsize=9)
+            _save(fig, out_dir, f"landscape_{a}_{b}", formats, paths)
             plt.close(fig)
     return paths

@@ -7,26 +7,25 @@ import os
 
 import numpy as np
 
+from .._checks import choice, writable
 from .._params import PAPER_X0, params
 from .._simulate import Options, simulate
 
-FIGURES = {"state": "fig1_state.png", "controls": "fig2_velocities.png", "path": "fig3_displacement.png"}
+FIGURES = {"state": "fig1_state", "controls": "fig2_velocities", "path": "fig3_displacement",
+           "norm": "norm"}
+FORMATS = ("png", "pdf", "svg")
 
 
-def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5) -> dict:
-    """Run Section IV and write Figures 1-3 as PNG files into ``out_dir``. Returns a dict with the
-    hitting time, status, final state, peak controls and the figure paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5,
+              formats=("png",)) -> dict:
+    """Run Section IV and write Figures 1-3 (and |x^(t)| against eps) into ``out_dir``, one file
+    per format in ``formats`` (png, pdf, svg). Returns a dict with the hitting time, status, final
+    state, peak controls and the figure paths. Uses matplotlib's current backend."""
     import matplotlib.pyplot as plt
 
-    try:
-        os.makedirs(out_dir, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"--out: cannot create {out_dir!r}: {e.strerror}") from None
-    if not os.access(out_dir, os.W_OK):
-        raise ValueError(f"--out: {out_dir!r} is not writable")
+    for ext in formats:
+        choice("format", ext, FORMATS)
+    writable(os.path.join(out_dir, "figure.png"), "plots")
     sol = simulate(np.asarray(PAPER_X0), params(), tf=tf, dt=dt,
                    options=Options(store_every=store_every))
     paths = []
@@ -34,10 +33,11 @@ def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, s
         fig, ax = plt.subplots(figsize=(7, 4))
         sol.plot(kind, ax=ax)
         fig.tight_layout()
-        path = os.path.join(out_dir, name)
-        fig.savefig(path, dpi=120)
+        for ext in formats:
+            path = os.path.join(out_dir, f"{name}.{ext}")
+            fig.savefig(path, dpi=120)
+            paths.append(path)
         plt.close(fig)
-        paths.append(path)
     d = sol.to_dict()
     return {
         "initial_state": list(PAPER_X0),
@@ -52,3 +52,4 @@ def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, s
         "figures": paths,
         "config": sol.config,
     }
+

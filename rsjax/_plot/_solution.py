@@ -15,9 +15,15 @@ def _axes(ax):
     return plt.subplots(figsize=(7, 4))[1]
 
 
+KINDS = ("state", "controls", "path", "norm")
+
+
 def plot_solution(sol, kind: str, index=0, ax=None):
+    if kind not in KINDS:
+        raise ValueError(f"kind: must be one of {', '.join(KINDS)}, got {kind!r}")
     if sol.states is None:
-        raise ValueError("store_every: the trajectory was not stored; rerun with Options(store_every=m)")
+        raise ValueError("store_every: the trajectory was not stored (batches of more than 16 "
+                         "trajectories keep none by default); rerun with Options(store_every=m)")
     if not sol.shape:
         idx = ()
     elif np.ndim(index) == 0:
@@ -31,25 +37,32 @@ def plot_solution(sol, kind: str, index=0, ax=None):
         for i in range(5):
             ax.plot(t, st[:, i], label=LABELS[i])
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("state")
+        ax.set_ylabel("state x^ [1] (x, y in sphere radii)")
         ax.set_title("Time history of the state vector (Fig. 1)")
     elif kind == "controls":
         u, v = sol.controls()
         ax.plot(t, u[idx], label="u")
         ax.plot(t, v[idx], label="v")
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("velocity [1/s]")
+        ax.set_ylabel("velocity [rad/s]")
         ax.set_title("Time history of the velocities (Fig. 2)")
     elif kind == "path":
-        ax.plot(st[:, 0], st[:, 1], label="contact point")
-        ax.plot(st[0, 0], st[0, 1], "o", label="start")
-        ax.plot(st[-1, 0], st[-1, 1], "x", label="end")
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
+        ax.plot(st[:, 0], st[:, 1], label="contact point", zorder=1)
+        last = np.flatnonzero(np.isfinite(st[:, 0]))[-1]
+        # drawn above the curve, which passes through both
+        ax.plot(st[0, 0], st[0, 1], "o", ms=8, mfc="w", mec="g", mew=2, label="start", zorder=3)
+        ax.plot(st[last, 0], st[last, 1], "X", ms=9, mfc="r", mec="k", label="end", zorder=3)
+        ax.set_xlabel("x [sphere radii]")
+        ax.set_ylabel("y [sphere radii]")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title("Displacement of the rolling sphere (Fig. 3)")
-    else:
-        raise ValueError(f"kind: must be 'state', 'controls' or 'path', got {kind!r}")
+    else:   # norm
+        eps = float(np.asarray(sol.params["eps"])[idx])
+        ax.semilogy(t, np.linalg.norm(st, axis=-1), label="|x^(t)|")
+        ax.axhline(eps, color="r", lw=1, ls="--", label=f"eps = {eps:g}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("|x^(t)| [1]")
+        ax.set_title("Distance to the origin, log scale (Theorems 1-2)")
     hit = sol.hitting_time[idx]
     if kind != "path" and np.isfinite(hit):
         ax.axvline(hit, color="k", lw=0.8, ls=":", label=f"hit {hit:.3f} s")

@@ -18,9 +18,10 @@ from the store once every chunk is done.
 """
 
 
-from ._config import DEFAULT_CHUNK_SIZE, GRID_KEYS, config_hash, initial_conditions, load_config, normalise
-from ._dataset import best_point, build_dataset, write
+from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash, initial_conditions,
+                      load_config, normalise)
+from ._dataset import best_point, build_dataset, open_dataset, write
 from ._run import run_sweep
 
-__all__ = ["load_config", "normalise", "run_sweep", "best_point", "build_dataset", "write",
+__all__ = ["load_config", "normalise", "run_sweep", "best_point", "build_dataset", "open_dataset", "write", "SweepConfig",
            "initial_conditions", "config_hash", "GRID_KEYS", "DEFAULT_CHUNK_SIZE"]

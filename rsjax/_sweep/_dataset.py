@@ -207,3 +207,18 @@ def write(ds, path: str) -> str:
     return path
 
 
+
+
+def open_dataset(path, name: str = "landscape"):
+    """A sweep output (.nc or .zarr) opened with xarray, or ValueError naming ``name``."""
+    import xarray as xr
+
+    if not isinstance(path, str) or not path.endswith((".nc", ".zarr")):
+        raise ValueError(f"{name}: must be a .nc or .zarr sweep output, got {path!r}")
+    try:
+        ds = xr.open_zarr(path) if path.endswith(".zarr") else xr.open_dataset(path)
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{name}: cannot read {path!r} ({e})") from None
+    if "hitting_time_max" not in ds:
+        raise ValueError(f"{name}: {path!r} is not an rsjax sweep output")
+    return ds

@@ -1,6 +1,7 @@
 """Independent adaptive reference solves of ONE trajectory of the closed loop (1) + (16)-(17).
 
-Used by the tests to check rsjax.simulate. Under (16)-(17) the state freezes the first time
+Used by the tests to check rsjax.simulate, by rsjax bench, and by settle(verify=True) to re-solve
+its worst case. Under (16)-(17) the state freezes the first time
 |x^| reaches eps, so both solvers integrate the tracking closed loop (1) + (13)-(14) and stop at
 the event |x^|^2 = eps^2 (a downcrossing), located by the solver's root finding on its dense output.
 
@@ -24,11 +25,11 @@ import math
 
 import numpy as np
 
-from . import _checks
-from ._laws import closed_loop
-from ._model import State
-from ._params import Params
-from ._reference import PAPER, Reference
+from .. import _checks
+from .._laws import closed_loop
+from .._model import State
+from .._params import Params
+from .._reference import PAPER, Reference
 
 __all__ = ["scipy_hitting_time", "diffrax_hitting_time", "paper_rhs"]
 

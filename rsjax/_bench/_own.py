@@ -1,0 +1,128 @@
+"""Benchmark workers for rsjax itself: the standard case in float64 and float32, with and without
+the per-step records and checks, tol, the cost of large gains, and early exit. Each runs in a fresh
+subprocess (rsjax._bench._run)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .._ics import sample_ics
+
+
+def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
+    import rsjax
+    from rsjax import _engine
+    from rsjax._params import steps_per_period
+    from rsjax._reference import PAPER as REF
+
+    n_dev = rsjax.use_all_cores()
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    prm = {k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")}
+    n_p = steps_per_period(case["T"], case["dt"])
+    # records=False: hitting times (and status, final state) only, what the standard case and the
+    # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
+    cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check,
+                               dip_check=dip_check)
+    t0 = time.perf_counter()
+    prep = _engine.prepare(cfg, x0, prm, n_p, case["tf"])
+    compiled = prep.fn.lower(*prep.args).compile()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        out = compiled(*prep.args)
+        out = {k: v.block_until_ready() for k, v in out.items()}
+        times.append(time.perf_counter() - t0)
+    raw = prep.finish(out)
+    hit = np.where(raw["status"] == _engine.CONVERGED, raw["hit_k"] * raw["h"] + raw["tau_hit"], np.nan)
+    # new parameter values through the same shapes: nothing may recompile
+    rsjax.simulate(x0[:8], rsjax.params(k_u=2.5), tf=6.0, dt=case["dt"])
+    before = _engine.compiles()
+    rsjax.simulate(x0[:8], rsjax.params(k_u=3.5, T=5.0), tf=9.0, dt=case["dt"])
+    return dict(seconds=min(times), compile_s=compile_s, hits=hit, devices=n_dev,
+                xla_fusion=_engine.fusion_mode(),
+                recompiled_on_new_values=_engine.compiles() > before)
+
+
+def _tol(case, tol):
+    """The standard case at simulate(tol=): compiled by a first call, then timed; its hitting times
+    against rsjax at dt = 0.001 over the trajectories it does not flag."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    opts = rsjax.Options(records=False)
+    t0 = time.perf_counter()
+    rsjax.simulate(x0, p, tf=case["tf"], tol=tol, options=opts)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sol = rsjax.simulate(x0, p, tf=case["tf"], tol=tol, options=opts)
+    seconds = time.perf_counter() - t0
+    fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
+    ok = ~sol.near_miss & sol.converged & fine.converged
+    return dict(seconds=seconds, compile_s=first - seconds, hits=sol.hitting_time,
+                dt=sol.config["dt"], dt_min=sol.config["dt_min"], tol=tol,
+                near_miss=int(sol.near_miss.sum()), tol_halvings=sol.config["tol_halvings"],
+                max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
+                status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()))
+
+
+def _stiff_cost(case):
+    """The same 256 sphere initial conditions over 600 s at dt 0.01: (a) at the paper's gains, tiled
+    64 times, (b) over an 8 x 8 (k_u, k_v) grid log-spaced on [0.5, 20]^2 at the paper's M and T;
+    both 16384 trajectories, both compiled first. The ratio (b)/(a) is the large gains' extra cost."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    n_ic = 64 if case.get("quick") else 256
+    x0 = sample_ics(n_ic, 1.0, case["seed"], "sphere")
+    g = np.geomspace(0.5, 20.0, 8)
+    KU, KV = np.meshgrid(g, g, indexing="ij")
+    opts = rsjax.Options(records=False, share_params=False)
+    runs = {"paper": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.full(64 * n_ic, 3.0))),
+            "grid": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.repeat(KU.ravel(), n_ic),
+                                                        k_v=np.repeat(KV.ravel(), n_ic)))}
+    secs = {}
+    for name, (x, p) in runs.items():
+        rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)           # compile
+        t0 = time.perf_counter()
+        sol = rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)
+        secs[name] = time.perf_counter() - t0
+    return dict(seconds=secs["grid"], compile_s=0.0, hits=sol.hitting_time * np.nan,
+                seconds_paper_gains=secs["paper"], seconds_gain_grid=secs["grid"],
+                cost_ratio=secs["grid"] / secs["paper"], trajectories=64 * n_ic, own_ics=True,
+                tf=600.0)
+
+
+def _early_exit(case, block=None):
+    """Work follows the active trajectories: a batch where 90% converge by 150 s and 10% need up to
+    400 s, against the same batch run to 400 s with nothing allowed to converge (eps tiny)."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    pool = sample_ics(4 * case["n"], 1.0, case["seed"] + 1, "sphere")
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    first = rsjax.simulate(pool, p, tf=400.0, dt=case["dt"])
+    ht = first.hitting_time
+    fast = np.flatnonzero(first.converged & (ht < 150.0))
+    slow = np.flatnonzero(first.converged & (ht > 300.0))
+    n_slow = max(1, case["n"] // 10)
+    if fast.size < case["n"] - n_slow or slow.size < n_slow:
+        raise RuntimeError("not enough fast/slow initial conditions in the pool")
+    x0 = np.concatenate([pool[fast[: case["n"] - n_slow]], pool[slow[:n_slow]]])
+    timings = {}
+    opts = rsjax.Options(**({"block": int(block)} if block else {}))
+    for name, prm in (("mixed", p), ("all_to_400s", p._replace(eps=1e-12))):
+        rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)          # compile
+        t0 = time.perf_counter()
+        sol = rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)
+        timings[name] = time.perf_counter() - t0
+    return dict(seconds=timings["mixed"], compile_s=0.0, hits=sol.hitting_time * np.nan,
+                cost_ratio=timings["mixed"] / timings["all_to_400s"],
+                max_hit_fast=float(ht[fast[: case["n"] - n_slow]].max()),
+                min_hit_slow=float(ht[slow[:n_slow]].min()), own_ics=True)
+
+

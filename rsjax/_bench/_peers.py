@@ -1,0 +1,145 @@
+"""Benchmark workers for the tools people would use instead: diffrax, SciPy, Numba and the C
+yardstick, on the standard case."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+
+from .._ics import sample_ics
+
+
+def _diffrax(case, adaptive: bool):
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+    import optimistix as optx
+
+    import rsjax
+    from rsjax._laws import closed_loop
+
+    n = case["n"]
+    x0 = jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere"))
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+
+    def rhs(t, y, args):
+        return jnp.stack(list(closed_loop(t, rsjax.State(*y), p, switch=False)))
+
+    def cond(t, y, args, **kw):
+        return jnp.sum(y * y) - case["eps"] ** 2
+
+    nsteps = int(round(case["tf"] / case["dt"]))
+    if adaptive:
+        ctrl = diffrax.PIDController(rtol=1e-8, atol=1e-10,
+                                     jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2))
+        max_steps = 20 * nsteps
+    else:
+        ctrl = diffrax.ConstantStepSize()
+        max_steps = nsteps + 2
+
+    def one(y0):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(rhs), diffrax.Tsit5(), 0.0, case["tf"], case["dt"], y0,
+            stepsize_controller=ctrl, saveat=diffrax.SaveAt(t1=True), max_steps=max_steps,
+            event=diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
+            throw=False)
+        return sol.ts[-1], sol.event_mask
+
+    fn = jax.jit(jax.vmap(one))
+    t0 = time.perf_counter()
+    compiled = fn.lower(x0).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ts, mask = jax.block_until_ready(compiled(x0))
+    seconds = time.perf_counter() - t0
+    hit = np.where(np.asarray(mask), np.asarray(ts), np.nan)
+    return dict(seconds=seconds, compile_s=compile_s, hits=hit)
+
+
+def _scipy(case):
+    import rsjax
+    from ._oracles import scipy_hitting_time
+
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    hit = np.full(case["n"], np.nan)
+    t0 = time.perf_counter()
+    for i in range(case["n"]):
+        t_hit, _ = scipy_hitting_time(x0[i], p, tf=case["tf"], method="RK45", rtol=1e-8, atol=1e-10)
+        if t_hit is not None:
+            hit[i] = t_hit
+    return dict(seconds=time.perf_counter() - t0, compile_s=0.0, hits=hit)
+
+
+def _numba(case):
+    import numba
+
+    k_u, k_v, M, T, eps = (case[k] for k in ("k_u", "k_v", "M", "T", "eps"))
+    dt, nsteps = case["dt"], int(round(case["tf"] / case["dt"]))
+
+    @numba.njit(inline="always")
+    def rhs(t, s0, s1, s2, s3, s4):
+        w = 4 * np.pi / T
+        ph = t % T
+        sn, a = M * np.sin(w * ph), (1 - np.cos(w * ph)) * M / w
+        if ph < T / 2:
+            ur, vr, xr, yr = sn, 0.0, a, 0.0
+        else:
+            ur, vr, xr, yr = 0.0, sn, 0.0, a
+        P = s2 + s0 * s3 + s1 * s4
+        u = ur - vr * P - k_u * (s0 - xr)
+        v = vr - k_v * (s1 - yr + s0 * P)
+        return u, v, s0 * v, s0 * s0 * v, s0 * s1 * v
+
+    @numba.njit(parallel=True, fastmath=False)
+    def run(X, hit):
+        for i in numba.prange(X.shape[0]):
+            s0, s1, s2, s3, s4 = X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4]
+            for k in range(nsteps):
+                t = k * dt
+                if s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3 + s4 * s4 < eps * eps:
+                    hit[i] = t
+                    break
+                a0, a1, a2, a3, a4 = rhs(t, s0, s1, s2, s3, s4)
+                h2 = 0.5 * dt
+                b0, b1, b2, b3, b4 = rhs(t + h2, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2,
+                                         s3 + h2 * a3, s4 + h2 * a4)
+                c0, c1, c2, c3, c4 = rhs(t + h2, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2,
+                                         s3 + h2 * b3, s4 + h2 * b4)
+                d0, d1, d2, d3, d4 = rhs(t + dt, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2,
+                                         s3 + dt * c3, s4 + dt * c4)
+                w6 = dt / 6
+                s0 += w6 * (a0 + 2 * b0 + 2 * c0 + d0)
+                s1 += w6 * (a1 + 2 * b1 + 2 * c1 + d1)
+                s2 += w6 * (a2 + 2 * b2 + 2 * c2 + d2)
+                s3 += w6 * (a3 + 2 * b3 + 2 * c3 + d3)
+                s4 += w6 * (a4 + 2 * b4 + 2 * c4 + d4)
+
+    X = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    hit = np.full(case["n"], np.nan)
+    t0 = time.perf_counter()
+    run(X[:2].copy(), hit[:2].copy())
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run(X, hit)
+    return dict(seconds=time.perf_counter() - t0, compile_s=compile_s, hits=hit)
+
+
+def _yardstick(case, source):
+    exe = os.path.join(tempfile.mkdtemp(prefix="rsjax-yardstick-"), "yardstick")
+    subprocess.run(["gcc", "-O3", "-march=native", "-ffast-math", "-fno-finite-math-only", "-fopenmp",
+                    source, "-o", exe, "-lm"], check=True)
+    hitfile = exe + ".hits"
+    out = subprocess.run([exe, str(case["n"]), str(case["dt"]), str(case["tf"]), "1", "1", hitfile],
+                         check=True, capture_output=True, text=True).stdout
+    res = json.loads(out)
+    hits = np.fromfile(hitfile, dtype=np.float64)
+    return dict(seconds=res["seconds"], compile_s=0.0, hits=np.where(hits < 0, np.nan, hits),
+                own_ics=True)
+
+

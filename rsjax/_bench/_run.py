@@ -1,0 +1,147 @@
+"""``rsjax bench``: the standard throughput case for rsjax and the tools people would use instead,
+all measured in one run on one machine. Each contender runs in its own subprocess, so its compile
+time and peak resident memory are its own."""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+
+import numpy as np
+
+from ._cases import machine, standard_case
+from ._own import _early_exit, _rsjax, _stiff_cost, _tol
+from ._peers import _diffrax, _numba, _scipy, _yardstick
+
+
+WORKERS = {
+    "early-exit-90-10": lambda c, a: _early_exit(c, a),
+    "rsjax-float64": lambda c, a: _rsjax(c, "float64"),
+    "rsjax-float32": lambda c, a: _rsjax(c, "float32"),
+    "rsjax-float64-all-records": lambda c, a: _rsjax(c, "float64", records=True),
+    "rsjax-float64-no-stiffness-check": lambda c, a: _rsjax(c, "float64", stiff_check=False),
+    "rsjax-float64-no-dip-check": lambda c, a: _rsjax(c, "float64", dip_check=False),
+    "rsjax-tol-1e-3": lambda c, a: _tol(c, 1e-3),
+    "stiff-cost-8x8-gains": lambda c, a: _stiff_cost(c),
+    "diffrax-tsit5-fixed": lambda c, a: _diffrax(c, adaptive=False),
+    "diffrax-tsit5-adaptive": lambda c, a: _diffrax(c, adaptive=True),
+    "scipy-rk45": lambda c, a: _scipy(c),
+    "numba-rk4": lambda c, a: _numba(c),
+    "c-yardstick": lambda c, a: _yardstick(c, a),
+}
+
+
+NOTES = {
+    "rsjax-float64-all-records": "also tracks max |x^|, peak |u|, |v| and the control effort on every step",
+    "rsjax-float64-no-stiffness-check": ("without the per-step stiffness bound: its ratio to rsjax-float64 "
+                                         "is what the stiffness-safe integration costs"),
+    "early-exit-90-10": ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
+                         "traj_steps_per_s counts N * 400 s / dt as work"),
+    "rsjax-float64-no-dip-check": ("without the test for entries between grid points: its ratio to "
+                                   "rsjax-float64 is what finding them costs"),
+    "rsjax-tol-1e-3": ("simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
+                       "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"),
+    "stiff-cost-8x8-gains": ("cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
+                             "against the paper's gains, 600 s at dt 0.01"),
+}
+
+
+def _worker_main(name: str, case_json: str, extra: str | None):
+    case = json.loads(case_json)
+    res = WORKERS[name](case, extra)
+    res["hits"] = [None if not np.isfinite(h) else float(h) for h in res["hits"]]
+    res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print("RSJAX-BENCH " + json.dumps(res))
+
+
+def _spawn(name, case, extra=None, timeout=3600):
+    cmd = [sys.executable, "-m", "rsjax._bench", name, json.dumps(case)] + ([extra] if extra else [])
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    for line in p.stdout.splitlines():
+        if line.startswith("RSJAX-BENCH "):
+            return json.loads(line[len("RSJAX-BENCH "):])
+    tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["no output"]
+    return {"error": tail[0][:300]}
+
+
+def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None, progress=None) -> dict:
+    """Run the benchmark; returns {"case", "machine", "results"}."""
+    case = standard_case(quick)
+    plan = [("rsjax-float64", case), ("rsjax-float32", case), ("rsjax-float64-all-records", case),
+            ("rsjax-float64-no-stiffness-check", case), ("rsjax-float64-no-dip-check", case),
+            ("rsjax-tol-1e-3", case)]
+    if yardstick:
+        plan.append(("c-yardstick", case))
+    if peers:
+        small = dict(case, n=min(case["n"], 256 if quick else 1024))
+        plan += [("diffrax-tsit5-fixed", small), ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
+                 ("scipy-rk45", dict(case, n=4 if quick else 16))]
+        try:
+            import numba  # noqa: F401  (the worker needs it)
+
+            plan.append(("numba-rk4", case))
+        except ImportError:
+            pass
+    plan.append(("early-exit-90-10", dict(case, tf=400.0)))
+    plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
+    results, ref_hits = [], None
+    for name, c in plan:
+        if progress:
+            progress(f"running {name} (N={c['n']}) ...")
+        r = _spawn(name, c, yardstick if name == "c-yardstick" else None)
+        row = {"name": name, "n": c["n"]}
+        if "error" in r:
+            row["error"] = r["error"]
+            results.append(row)
+            continue
+        work = r.get("trajectories", c["n"]) * round(c["tf"] / c["dt"])
+        row.update(traj_steps_per_s=work / r["seconds"], seconds=r["seconds"], compile_s=r["compile_s"],
+                   peak_rss_mb=r["peak_rss_mb"])
+        for key in ("devices", "xla_fusion", "recompiled_on_new_values", "cost_ratio", "max_hit_fast",
+                    "min_hit_slow", "dt", "dt_min", "tol", "near_miss", "tol_halvings",
+                    "max_abs_hit_diff_vs_dt_0001_s", "status_mismatches_vs_dt_0001",
+                    "seconds_paper_gains", "seconds_gain_grid", "trajectories"):
+            if key in r:
+                row[key] = r[key]
+        hits = np.array([np.nan if h is None else h for h in r["hits"]])
+        if name == "rsjax-float64":
+            ref_hits = hits
+        if name != "rsjax-float64" and ref_hits is not None and not r.get("own_ics"):
+            m = min(len(hits), len(ref_hits))
+            a, b = hits[:m], ref_hits[:m]
+            both = np.isfinite(a) & np.isfinite(b)
+            row["max_abs_hit_diff_s"] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else None
+            row["status_mismatches"] = int((np.isfinite(a) != np.isfinite(b)).sum())
+        elif name == "c-yardstick":
+            row["note"] = ("its own initial conditions (same distribution), the first one the paper's: "
+                           f"hit time {hits[0]:.4f} s, quantised to the step")
+        if name in NOTES:
+            row["note"] = NOTES[name]
+        results.append(row)
+    base = next((r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None)
+    c_rate = next((r["traj_steps_per_s"] for r in results if r["name"] == "c-yardstick" and "error" not in r), None)
+    for r in results:
+        if base and "traj_steps_per_s" in r:
+            r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
+        if c_rate and "traj_steps_per_s" in r and r["name"] != "c-yardstick":
+            # equal work counted, so for the tol row this is the yardstick's wall time over its own
+            r["ratio_to_c_yardstick"] = r["traj_steps_per_s"] / c_rate
+    return {"case": case, "machine": machine(), "results": results}
+
+
+def format_table(report: dict) -> str:
+    rows = [("name", "N", "traj-steps/s", "vs rsjax64", "compile s", "peak MB", "max |dt_hit| s")]
+    for r in report["results"]:
+        if "error" in r:
+            rows.append((r["name"], str(r["n"]), "error: " + r["error"][:40], "", "", "", ""))
+            continue
+        d = r.get("max_abs_hit_diff_s")
+        rows.append((r["name"], str(r["n"]), f"{r['traj_steps_per_s']:.3g}",
+                     f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g}", f"{r['compile_s']:.2f}",
+                     f"{r['peak_rss_mb']:.0f}", "-" if d is None else f"{d:.2e}"))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in rows)
+
+

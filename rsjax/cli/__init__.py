@@ -1,0 +1,74 @@
+"""The ``rsjax`` command line: a thin layer over the API (rsjax.cli._commands), with one parser
+(_parser), one formatter per subcommand (_format) and shared writers (_output). Bad input exits
+with status 2 and one line on stderr naming the flag; a computed metric with no value exits 1."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+from ._parser import FLAG_OF, build_parser
+
+__all__ = ["main", "build_parser"]
+
+
+def _logging(a) -> None:
+    """Notes and progress go to stderr through the "rsjax" logger: -q shows errors only, -v debug."""
+    level = logging.ERROR if a.quiet else logging.DEBUG if a.verbose else logging.INFO
+    log = logging.getLogger("rsjax")
+    log.setLevel(level)
+    if not any(getattr(h, "_rsjax_cli", False) for h in log.handlers):
+        h = logging.StreamHandler(sys.stderr)
+        h.setFormatter(logging.Formatter("%(message)s"))
+        h._rsjax_cli = True
+        log.addHandler(h)
+        log.propagate = False
+    # with --json, stdout carries the JSON alone; notes still go to stderr
+
+
+def _flag_message(msg: str) -> str:
+    """"k_u: must be ..." -> "--k-u (k_u): must be ..."; other names (TOML keys) unchanged."""
+    name = msg.split(":", 1)[0]
+    if name in FLAG_OF and ":" in msg:
+        return f"{FLAG_OF[name]} ({name}):" + msg.split(":", 1)[1]
+    return msg
+
+
+def main(argv=None) -> int:
+    # the CLI only writes figure files: never open a window, whatever the user's default backend
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:     # a bare ``rsjax``: the usage, and exit 2 as for any bad input
+        parser.print_help(sys.stderr)
+        return 2
+    _logging(args)
+    from .._gradient import NonFiniteMetric
+    from .._runtime import enable_compilation_cache, use_all_cores
+    from .._sweep._executors import ChunkFailed
+    from ._output import check_destinations
+
+    try:
+        check_destinations(args)
+        use_all_cores()
+        if args.command != "bench":   # bench measures cold compiles in fresh processes
+            enable_compilation_cache()
+        args.fn(args)
+    except NonFiniteMetric as e:   # computed, but no number came out: status 1, one line why
+        sys.stderr.write(f"rsjax {args.command}: error: {str(e).splitlines()[0]}\n")
+        return 1
+    except ValueError as e:
+        msg = str(e).splitlines()[0] if str(e) else "invalid input"
+        sys.stderr.write(f"rsjax {args.command}: error: {_flag_message(msg)}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"rsjax {args.command}: interrupted"
+                         + ("; the finished chunks are kept in the store, and a rerun of the same "
+                            "command resumes from them" if args.command == "sweep" else "") + "\n")
+        return 130
+    except (OSError, ChunkFailed) as e:   # a full disk, a lost store, a chunk that kills workers
+        msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
+        sys.stderr.write(f"rsjax {args.command}: error: {msg}\n")
+        return 1
+    return 0

@@ -1,0 +1,203 @@
+"""One function per subcommand: turn the parsed flags into one API call, then hand the result to
+its formatter (rsjax.cli._format) and the shared writers (--out, --plots). No value is checked
+here: the API checks them all, and rsjax.cli.main maps its errors to the flags."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numpy as np
+
+from . import _format as fmt
+from ._output import emit, save_figures, write_result
+
+log = logging.getLogger("rsjax")
+
+
+def _params(a):
+    from .._params import Params
+
+    return Params(k_u=a.k_u, k_v=a.k_v, M=a.M, T=a.T, eps=getattr(a, "eps", 0.05))
+
+
+def _initial_conditions(a, default_paper=True):
+    """--x0 | --ics FILE | --count N (--radius R --seed S): argparse allows one of them."""
+    from .._ics import load_ics, sample_ics
+    from .._params import PAPER_X0
+
+    if a.ics is not None:
+        return load_ics(a.ics)
+    if a.count is not None:
+        return sample_ics(a.count, a.radius, a.seed, "sphere")
+    if a.x0 is not None:
+        return np.asarray(a.x0)
+    if default_paper:
+        return np.asarray(PAPER_X0)
+    raise ValueError("count: give the training set as --count N (with --radius, --seed) or --ics FILE")
+
+
+def paper(a):
+    from .._plot._paper import reproduce
+
+    res = reproduce(out_dir=a.plots, formats=a.format)
+    write_result(a.out, res)
+    emit(a, res, fmt.paper(res))
+
+
+def simulate(a):
+    from .._params import Params
+    from .._simulate import Options, simulate as run
+
+    x0 = _initial_conditions(a)
+    lists = [np.asarray(v, dtype=float) for v in (a.k_u, a.k_v, a.M, a.T)]
+    grid = all(v.size == 1 for v in lists)
+    if grid:   # one setting: the batch is the initial conditions alone
+        p = Params(*(v[0] for v in lists), eps=a.eps)
+    else:      # several values: their product, beside every initial condition
+        p = Params(*np.meshgrid(*lists, indexing="ij"), eps=a.eps)
+    log.info("simulating %d initial condition%s x %d parameter setting%s", len(np.atleast_2d(x0)),
+             "s" if np.ndim(x0) > 1 and len(x0) > 1 else "", int(np.prod([v.size for v in lists])),
+             "" if grid else "s")
+    sol = run(x0, p, tf=a.tf, dt=a.dt, tol=a.tol, reference=a.reference, product=not grid,
+              options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin))
+    log.info("%s", sol.message)
+    d = sol.to_dict()
+    dims = None
+    if not grid:
+        dims = ("ic",) * (x0.ndim - 1) + ("k_u", "k_v", "M", "T")
+    if a.out:
+        write_result(a.out, sol.to_xarray(dims=dims) if a.out.endswith((".nc", ".zarr")) else d)
+    if a.plots:
+        d["figures"] = [path for kind in ("state", "norm", "controls", "path")
+                        for path in save_figures(a.plots, f"simulate_{kind}",
+                                                 lambda ax, k=kind: sol.plot(k, ax=ax), a.format)]
+    emit(a, d, fmt.simulate(d))
+
+
+def floquet(a):
+    from .._floquet import floquet as run
+    from .._params import Params
+
+    grid = np.meshgrid(*(np.asarray(v, float) for v in (a.k_u, a.k_v, a.M, a.T)), indexing="ij")
+    f = run(Params(*grid, eps=1.0))
+    d = f.to_dict()
+    d["grid"] = {"k_u": list(a.k_u), "k_v": list(a.k_v), "M": list(a.M), "T": list(a.T)}
+    if a.out:
+        write_result(a.out, f.to_xarray(dims=("k_u", "k_v", "M", "T"))
+                     if a.out.endswith((".nc", ".zarr")) else d)
+    if a.plots:
+        d["figures"] = save_figures(a.plots, "floquet_multipliers", f.plot, a.format, figsize=(5, 5))
+    emit(a, d, fmt.floquet(f))
+
+
+def settle(a):
+    from .._settle import settle as run, settle_surface
+    from .._simulate import Options
+
+    opts = Options(records=False, near_miss_margin=a.near_miss_margin)
+    if a.surface_eps or a.surface_r:
+        surf = settle_surface(a.surface_eps or [a.eps], a.surface_r or [a.radius], count=a.count,
+                              seed=a.seed, measure=a.measure, params=_params(a), tf=a.tf, dt=a.dt,
+                              tol=a.tol, options=opts)
+        d = surf.to_dict()
+        if a.out:
+            write_result(a.out, surf.to_xarray() if a.out.endswith((".nc", ".zarr")) else d)
+        if a.plots:
+            d["figures"] = save_figures(a.plots, "settle_surface", surf.plot, a.format)
+        emit(a, d, fmt.settle_surface(surf))
+        return
+    res = run(a.eps, a.radius, count=a.count, seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt,
+              tol=a.tol, adversarial=a.adversarial, measure=a.measure, confidence=a.confidence,
+              options=opts)
+    d = res.to_dict()
+    if a.out:
+        write_result(a.out, res.to_xarray() if a.out.endswith((".nc", ".zarr")) else d)
+    if a.plots:
+        d["figures"] = save_figures(a.plots, "survival", res.plot, a.format)
+    emit(a, d, fmt.settle(res, d))
+
+
+def sweep(a):
+    from .._plot import plot_landscape
+    from .._sweep import best_point, initial_conditions, load_config, run_sweep
+    from .._sweep._store import default_store_path
+
+    cfg = load_config(a.config)
+    if a.out:
+        cfg = cfg.replace(output={"path": a.out})
+    path = cfg["output"]["path"]
+    store = a.store or default_store_path(path)
+    n_ic = len(initial_conditions(cfg["initial_conditions"]))
+    n = int(np.prod([len(v) for v in cfg["grid"].values()]))
+    where = "this process" if a.executor == "local" else (
+        a.scheduler or (f"{a.workers} local Dask workers" if a.workers else "local Dask workers, one per core"))
+    log.info("sweep: %d grid points x %d initial conditions = %d trajectories on %s -> %s "
+             "(chunk store %s)", n, n_ic, n * n_ic, where, path, store)
+    ds = run_sweep(cfg, output=path, store=store, chunk_size=a.chunk_size, executor=a.executor,
+                   scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
+                   progress=not a.quiet, log=log.info)
+    bound = cfg["run"].get("peak_control_bound")
+    plots = a.plots or os.path.splitext(path)[0] + "_plots"
+    figs = plot_landscape(ds, plots, bound, formats=a.format)
+    best = best_point(ds, bound)
+    out = {"output": path, "store": store, "figures": figs, "best": best,
+           "elapsed_s": ds.attrs["elapsed_s"]}
+    emit(a, out, fmt.sweep(ds, best, path))
+
+
+def grad(a):
+    from .._gradient import NonFiniteMetric, gradient
+
+    res = gradient(a.metric, _params(a), _initial_conditions(a), tf=a.tf, dt=a.dt, mode=a.mode,
+                   check=a.check, temperature=a.temperature)
+    d = res.to_dict()
+    write_result(a.out, d)
+    if not res.finite:
+        # no value, so no gradient: the JSON says so (nulls), the exit status and one line say why
+        if a.json:
+            emit(a, d, [])
+        raise NonFiniteMetric(f"{a.metric} is {'NaN' if np.isnan(res.value) else res.value} at this "
+                              f"point, so it has no gradient: {res.nan_reason}")
+    emit(a, d, fmt.grad(res, d))
+
+
+def tune(a):
+    from .._ics import sample_ics
+    from .._tune import tune as run
+
+    x0 = _initial_conditions(a, default_paper=False)
+    held = sample_ics(a.held_out, a.radius, a.held_out_seed, "sphere") if a.held_out else None
+    bound = a.peak_control_bound
+    if bound is not None and bound != "initial":
+        try:
+            bound = float(bound)
+        except ValueError:
+            raise ValueError(f"peak_control_bound: a number or 'initial', got {bound!r}") from None
+
+    def progress(i, h):
+        log.info("step %3d: loss %.4g  peak %.4g  k_u=%.4g k_v=%.4g M=%.4g T=%.4g",
+                 i, h["loss"], h["peak"], h["k_u"], h["k_v"], h["M"], h["T"])
+
+    landscape = None
+    if a.landscape:
+        from .._sweep import open_dataset
+
+        landscape = open_dataset(a.landscape, "landscape")
+    res = run(x0, _params(a), metric=a.metric, peak_control_bound=bound, steps=a.steps,
+              learning_rate=a.learning_rate, horizon=a.horizon, dt=a.dt, verify_tf=a.tf,
+              held_out=held, progress=progress)
+    d = res.to_dict()
+    write_result(a.out, d)
+    if a.plots:
+        d["figures"] = save_figures(a.plots, "tuning_path", lambda ax: res.plot(landscape, ax=ax),
+                                    a.format, figsize=(10, 4), ncols=2)
+    emit(a, d, fmt.tune(d))
+
+
+def bench(a):
+    from .._bench import bench as run, format_table
+
+    report = run(quick=a.quick, peers=not a.no_peers, yardstick=a.yardstick, progress=log.info)
+    write_result(a.out, report)
+    emit(a, report, [format_table(report)])

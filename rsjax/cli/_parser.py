@@ -1,0 +1,224 @@
+"""The ``rsjax`` argument parser. Flags are spelled as the API's parameters (``--k-u`` for k_u,
+``--count``, ``--radius``, ``--learning-rate``); older spellings stay as aliases. Each flag means
+one thing everywhere: ``--out FILE`` is the command's result (a dataset for .nc / .zarr, JSON for
+.json), ``--plots DIR`` its figures, ``--format`` their file types. The parser converts text to
+numbers; every check of a value is the API's (rsjax._checks)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .._params import PAPER_VALUES
+from .._version import __version__
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and where to find the usage, exit 2
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+def _common(p):
+    """-q/-v, --json and --format on every subcommand."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="only errors on stderr, no progress")
+    g.add_argument("-v", "--verbose", action="store_true", help="also debug messages on stderr")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def _plots(p, what, default=None):
+    p.add_argument("--plots", metavar="DIR", default=default,
+                   help=f"directory for {what}" + (f" (default {default})" if default else ""))
+    p.add_argument("--format", nargs="+", default=["png"], choices=["png", "pdf", "svg"],
+                   metavar="EXT", help="figure file types: png, pdf, svg (default png)")
+
+
+def _out(p, kinds=(".nc", ".zarr", ".json")):
+    p.add_argument("--out", metavar="FILE",
+                   help=f"write the result to FILE ({', '.join(kinds)}, by its suffix)")
+    p.set_defaults(out_kinds=kinds)
+
+
+def _params(p, many=False, with_eps=True):
+    """--k-u --k-v --M --T (--eps): one value each, or several with ``many`` (their product)."""
+    kw = dict(type=float, nargs="+") if many else dict(type=float)
+    for flags, name in ((("--k-u", "--ku"), "k_u"), (("--k-v", "--kv"), "k_v"), (("--M",), "M"),
+                        (("--T",), "T")):
+        default = [PAPER_VALUES[name]] if many else PAPER_VALUES[name]
+        what = {"k_u": "gain k_u", "k_v": "gain k_v", "M": "reference amplitude M",
+                "T": "reference period T [s]"}[name]
+        p.add_argument(*flags, dest=name, default=default, **kw,
+                       help=f"{what} (default {PAPER_VALUES[name]:g})" + (
+                           "; several values run their product" if many else ""))
+    if with_eps:
+        p.add_argument("--eps", type=float, default=PAPER_VALUES["eps"],
+                       help=f"radius of the ball to reach (default {PAPER_VALUES['eps']:g})")
+
+
+def _step(p):
+    """--dt or --tol (argparse refuses both, exit 2), and --near-miss-margin."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--dt", type=float, default=None, help="step in seconds (default 0.01)")
+    g.add_argument("--tol", type=float, metavar="SECONDS",
+                   help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
+                        "within SECONDS, checked by step doubling (else it is flagged near miss)")
+    p.add_argument("--near-miss-margin", type=float, default=1e-4, metavar="DELTA",
+                   help="flag a hitting time whose entry or earlier approach is within DELTA * eps of "
+                        "eps (default 1e-4)")
+
+
+def _tf(p, default=600.0, what="horizon in seconds"):
+    p.add_argument("--tf", type=float, default=default, help=f"{what} (default {default:g})")
+
+
+def _ic_source(p, default="the paper's 0 0 0 -1 1"):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--x0", type=float, nargs=5, metavar=("X", "Y", "Z1", "Z2", "Z3"),
+                   help=f"one initial condition (default: {default})")
+    g.add_argument("--ics", metavar="FILE", help="initial conditions, a .npy or .csv file of shape N x 5")
+    g.add_argument("--count", type=int,
+                   help="this many initial conditions drawn uniform on |x^| = radius")
+    p.add_argument("--radius", "--r", dest="radius", type=float, default=1.0,
+                   help="radius of the sampled sphere (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import _commands as c
+    from .._metrics import METRICS
+    from .._tune import TUNE_METRICS
+
+    p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
+    p.add_argument("--version", action="version", version=f"rsjax {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
+
+    sp = sub.add_parser("paper", help="reproduce Section IV: hitting time, final state, Figures 1-3")
+    _plots(sp, "Figures 1-3", default="out/paper")
+    _out(sp)
+    _common(sp)
+    sp.set_defaults(fn=c.paper)
+
+    sp = sub.add_parser("simulate", help="simulate the closed loop from given initial conditions")
+    _ic_source(sp)
+    _params(sp, many=True)
+    _tf(sp)
+    _step(sp)
+    sp.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
+                    help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)")
+    _out(sp)
+    _plots(sp, "the trajectory figures (batches of at most 16 trajectories)")
+    _common(sp)
+    sp.set_defaults(fn=c.simulate)
+
+    sp = sub.add_parser("floquet", help="Floquet multipliers of the linearised error system over one period")
+    _params(sp, many=True, with_eps=False)
+    _out(sp)
+    _plots(sp, "the multipliers' figure")
+    _common(sp)
+    sp.set_defaults(fn=c.floquet)
+
+    sp = sub.add_parser("settle", help="T(eps, r) of Theorem 2 from below, by sampling and adversarial search")
+    sp.add_argument("--radius", "--r", dest="radius", type=float, default=1.0,
+                    help="radius r of the initial-condition set (default 1)")
+    sp.add_argument("--count", "--samples", dest="count", type=int, default=4096,
+                    help="initial conditions drawn (default 4096)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    sp.add_argument("--adversarial", action="store_true", help="also search for the worst initial condition")
+    sp.add_argument("--measure", choices=["sphere", "ball", "mixed"], default="mixed",
+                    help="what the draws are from: uniform on |x| = r, uniform in |x| <= r, or "
+                         "half of each (default mixed); the statistics are about this measure")
+    sp.add_argument("--confidence", type=float, default=0.95,
+                    help="confidence level of the intervals, the band and the exceedance bound (default 0.95)")
+    _params(sp)
+    _tf(sp)
+    _step(sp)
+    sp.add_argument("--surface-eps", type=float, nargs="+", metavar="EPS",
+                    help="with --surface-r: a T(eps, r) surface over these eps, Floquet prediction beside it")
+    sp.add_argument("--surface-r", type=float, nargs="+", metavar="R", help="radii of the surface")
+    _out(sp)
+    _plots(sp, "the survival (or surface) figure")
+    _common(sp)
+    sp.set_defaults(fn=c.settle)
+
+    sp = sub.add_parser("sweep", help="a landscape over grids of k_u, k_v, M, T from a TOML config")
+    sp.add_argument("config", help="the TOML config (see sweeps/)")
+    sp.add_argument("--out", metavar="FILE", help="the landscape, .nc or .zarr (overrides [output] path)")
+    sp.set_defaults(out_kinds=(".nc", ".zarr"))
+    _plots(sp, "the landscape figures (default: beside the output, NAME_plots)")
+    sp.add_argument("--chunk-size", type=int, metavar="N",
+                    help="trajectories per chunk, the unit written and resumed (default: [run] "
+                         "chunk_size, else 4096)")
+    sp.add_argument("--store", help="the resumable chunk store (default: beside the output, "
+                                    "NAME.chunks.zarr)")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="discard an existing chunk store (needed when the config changed)")
+    sp.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="local: this process; dask: Dask distributed workers")
+    sp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="with --executor dask: a running Dask scheduler, e.g. tcp://host:8786")
+    sp.add_argument("--workers", type=int, metavar="N",
+                    help="with --executor dask and no --scheduler: local worker processes (default: cores)")
+    _common(sp)
+    sp.set_defaults(fn=c.sweep)
+
+    sp = sub.add_parser("grad", help="a convergence metric and its gradient over k_u, k_v, M, T")
+    sp.add_argument("--metric", required=True,
+                    help=f"one of {', '.join(METRICS)}, or a batch form mean_NAME, max_NAME, softmax_NAME")
+    _ic_source(sp)
+    _params(sp)
+    _tf(sp)
+    sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
+    sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
+    sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
+    sp.add_argument("--check", action="store_true",
+                    help="also compute the other mode and central differences, and compare")
+    _out(sp, (".json",))
+    _common(sp)
+    sp.set_defaults(fn=c.grad)
+
+    sp = sub.add_parser("tune", help="tune k_u, k_v, M, T with optax; verified by plain simulation")
+    sp.add_argument("--metric", default="softmax_settling_surrogate", choices=TUNE_METRICS)
+    _ic_source(sp, default="none: give --count (with --radius, --seed) or --ics")
+    _params(sp)
+    sp.add_argument("--peak-control-bound", metavar="U",
+                    help="bound on max(|u|, |v|): a number, or 'initial' for the starting point's own")
+    sp.add_argument("--steps", type=int, default=60, help="optimiser steps (default 60)")
+    sp.add_argument("--learning-rate", "--lr", dest="learning_rate", type=float, default=0.1,
+                    help="Adam learning rate, in log-parameters (default 0.1)")
+    sp.add_argument("--horizon", type=float, default=150.0,
+                    help="the optimiser's rollout horizon, s (the surrogate is continued past it)")
+    sp.add_argument("--dt", type=float, default=0.02, help="the optimiser's step (default 0.02)")
+    _tf(sp, what="the verdict's simulation horizon")
+    sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
+    sp.add_argument("--held-out-seed", type=int, default=12345)
+    sp.add_argument("--landscape", metavar="SWEEP",
+                    help="a (M, T) or (k_u, k_v) sweep output (.nc/.zarr) to draw the path on")
+    _out(sp, (".json",))
+    _plots(sp, "the tuning-path figure")
+    _common(sp)
+    sp.set_defaults(fn=c.tune)
+
+    sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
+    sp.add_argument("--quick", action="store_true", help="a smaller case (N=1024, 60 s)")
+    sp.add_argument("--no-peers", action="store_true", help="rsjax only")
+    sp.add_argument("--yardstick", metavar="C_FILE",
+                    help="also build and run a C yardstick source (e.g. ../shared/yardstick/rk4_yardstick.c)")
+    _out(sp, (".json",))
+    _common(sp)
+    sp.set_defaults(fn=c.bench)
+    return p
+
+
+# API parameter names as the CLI spells them, for error messages
+FLAG_OF = {"k_u": "--k-u", "k_v": "--k-v", "M": "--M", "T": "--T", "eps": "--eps", "tf": "--tf",
+           "dt": "--dt", "tol": "--tol", "near_miss_margin": "--near-miss-margin",
+           "initial_state": "--x0", "r": "--radius", "radius": "--radius", "samples": "--count",
+           "count": "--count", "seed": "--seed", "metric": "--metric", "steps": "--steps",
+           "learning_rate": "--learning-rate", "peak_control_bound": "--peak-control-bound",
+           "temperature": "--temperature", "mode": "--mode", "horizon": "--horizon",
+           "landscape": "--landscape", "measure": "--measure", "confidence": "--confidence",
+           "held_out": "--held-out", "chunk_size": "--chunk-size", "workers": "--workers",
+           "scheduler": "--scheduler", "output": "--out", "out": "--out", "plots": "--plots",
+           "store": "--store", "ics": "--ics", "dtype": "--dtype"}
