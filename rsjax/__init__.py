@@ -35,7 +35,8 @@ from ._status import Status  # noqa: E402
 from ._solution import Solution  # noqa: E402
 from ._steppers import step  # noqa: E402
 from ._ics import sample_ics  # noqa: E402
-from ._settle import Settle, SettleSurface, adversarial_search, settle, settle_surface  # noqa: E402
+from ._settle import Settle, adversarial_search, settle  # noqa: E402
+from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
 from ._plot import plot_landscape  # noqa: E402

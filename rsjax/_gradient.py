@@ -81,16 +81,16 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
     n_periods, n_p = grid_for(p.T, tf, dt)
     r = jax.jit(jax.vmap(lambda x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p,
                                            reference=reference), in_axes=0))(jnp.asarray(x0))
-    worst_stiff = float(np.max(np.asarray(r.stiff)))
-    stiff = int(np.sum(np.asarray(r.stiff) > stiff_limit))
+    worst_stiff = float(np.max(np.asarray(r.stiffness_h)))
+    n_stiff = int(np.sum(np.asarray(r.stiffness_h) > stiff_limit))
     missed = ~np.asarray(r.hit)
     n = int(x0.shape[0])
     parts, suggestion = [], {}
-    if stiff:
+    if n_stiff:
         # h scales the bound: a step shrunk by the excess, with a 10% margin, keeps it in the limit
         new_dt = float(f"{0.9 * dt * stiff_limit / worst_stiff:.2g}")
         suggestion["dt"] = new_dt
-        parts.append(f"{stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
+        parts.append(f"{n_stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
                      f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do")
     if missed.any():
         from ._simulate import Options, simulate

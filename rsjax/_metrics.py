@@ -205,7 +205,7 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
             v = value_from(base, r, params, steps_per_period=n_p, reference=reference,
                            extrapolate=extrapolate)
             # a grid too coarse for the gains gives a number the integrator cannot vouch for
-            vals[base] = jnp.where(r.stiff <= stiff_limit, v, jnp.nan)
+            vals[base] = jnp.where(r.stiffness_h <= stiff_limit, v, jnp.nan)
         return vals
 
     def f(params, x0=None):

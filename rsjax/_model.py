@@ -24,11 +24,6 @@ def as_state(v) -> State:
     return State(*(v[..., i] for i in range(5)))
 
 
-def stack(s: State):
-    """The 5 fields of ``s`` stacked along a new last axis."""
-    return jnp.stack(list(s), axis=-1)
-
-
 def vector_field(s: State, u, v) -> State:
     """System (1): x' = u, y' = v, z1' = x v, z2' = x^2 v, z3' = x y v."""
     xv = s.x * v

@@ -41,7 +41,7 @@ class Rollout(NamedTuple):
     cost: object          # integral of |x^|^2 dt over the whole horizon
     effort: object        # integral of u^2 + v^2 dt over the whole horizon
     peak: object          # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
-    stiff: object         # max over steps of the stiffness bound times h
+    stiffness_h: object   # max over steps of the stiffness bound times h
 
 
 def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Reference = PAPER,
@@ -56,7 +56,7 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
     zero = jnp.zeros((), jnp.result_type(x0, params.T))
 
     def one_step(carry, _):
-        s, k, hit, hit_k, before, entered, cost, effort, peak, stiff = carry
+        s, k, hit, hit_k, before, entered, cost, effort, peak, stiffness_h = carry
         t = k * h
         refs = [reference_values(reference, t + c * h, params.M, params.T) for c in tab.c]
         stages = []
@@ -73,13 +73,13 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
         effort = effort + h * sum(b * (u * u + v * v) for b, (u, v) in zip(tab.b, ctrls))
         u1, v1 = ctrls[0]
         peak = jnp.where(hit, peak, jnp.maximum(peak, jnp.maximum(jnp.abs(u1), jnp.abs(v1))))
-        stiff = jnp.maximum(stiff, h * stiffness(s, refs[0], params.k_u, params.k_v, v1))
+        stiffness_h = jnp.maximum(stiffness_h, h * stiffness(s, refs[0], params.k_u, params.k_v, v1))
         enters = ~hit & (norm2(new) < eps2)
         before = State(*(jnp.where(enters, a, b) for a, b in zip(s, before)))
         entered = State(*(jnp.where(enters, a, b) for a, b in zip(new, entered)))
         hit_k = jnp.where(enters, k, hit_k)
         hit = hit | enters
-        return (new, k + 1, hit, hit_k, before, entered, cost, effort, peak, stiff), None
+        return (new, k + 1, hit, hit_k, before, entered, cost, effort, peak, stiffness_h), None
 
     @jax.checkpoint
     def one_period(carry, _):
@@ -89,7 +89,7 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
     carry0 = (s0, jnp.zeros((), jnp.int32), jnp.asarray(norm2(s0) < eps2), jnp.zeros((), jnp.int32),
               s0, s0, zero, zero, zero, zero)
     carry, n2 = jax.lax.scan(one_period, carry0, None, length=n_periods)
-    s, _, hit, hit_k, before, entered, cost, effort, peak, stiff = carry
+    s, _, hit, hit_k, before, entered, cost, effort, peak, stiffness_h = carry
     return Rollout(final=s, period_n2=jnp.concatenate([norm2(s0)[None], n2]), hit=hit, hit_k=hit_k,
-                   before=before, entered=entered, cost=cost, effort=effort, peak=peak, stiff=stiff)
+                   before=before, entered=entered, cost=cost, effort=effort, peak=peak, stiffness_h=stiffness_h)
 

@@ -45,15 +45,14 @@ class Options:
     steps_per_period: force the shared number of steps per period (default: from dt and max T).
     devices: how many local devices to shard the batch over (default: all).
     records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
-        False only what the hitting times need is computed (1.3x faster in `rsjax bench`:
-        rsjax-float64 against rsjax-float64-all-records); those four come back NaN, never numbers.
+        False only what the hitting times need is computed (faster: `rsjax bench` compares
+        rsjax-float64 with rsjax-float64-all-records); those four come back NaN, never numbers.
     near_miss_margin: the relative margin delta of Solution.near_miss: a hitting time is flagged
         ill-conditioned where the dip that entered went less than delta * eps below eps, or an
         earlier approach came within delta * eps of it. The minima of |x^| shrink by about 2.3% per
-        half-period, so about 2 delta / 2.3% of trajectories are flagged (at the default, 16 of 4096
-        unit-sphere initial conditions at the paper's point over 300 s, 25 over 600 s).
-        It must exceed the integration's relative error in |x^| near eps (RK4 at dt = 0.01:
-        about 6e-6; see tol in simulate, which checks it).
+        half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
+        It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
+        the step against it).
     pad_to: pad every batch to at least this many trajectories (padding lanes are never stepped),
         so that batches of different sizes reuse one compiled engine (sweeps pass their chunk size).
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the

@@ -70,34 +70,9 @@ class Tuning:
         """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes). ``landscape``, a
         2-D sweep Dataset from rsjax.run_sweep over (M, T) or over (k_u, k_v), is drawn beneath
         the path in its plane: the worst hitting time on the sweep's initial conditions."""
-        import matplotlib.pyplot as plt
+        from ._plot._tune import plot_tuning_path
 
-        if ax is None:
-            _, ax = plt.subplots(1, 2, figsize=(10, 4))
-        h = {k: np.array([s[k] for s in self.history]) for k in THETA}
-        planes = (("M", "T", "M [rad/s]", "T [s]"), ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))
-        under = None
-        if landscape is not None:
-            varying = {k for k in THETA if landscape.sizes.get(k, 1) > 1}
-            under = next((i for i, pl in enumerate(planes) if varying == set(pl[:2])), None)
-            if under is None:
-                raise ValueError("landscape: needs a sweep over exactly (M, T) or (k_u, k_v), got "
-                                 f"{sorted(varying)}")
-            xk, yk = planes[under][:2]
-            worst = landscape["hitting_time_max"].squeeze(drop=True).transpose(yk, xk)
-            mesh = ax[under].pcolormesh(landscape[xk].values, landscape[yk].values, worst.values,
-                                        shading="nearest", cmap="viridis")
-            plt.colorbar(mesh, ax=ax[under], label="worst hitting time on the sweep's ICs [s]")
-        for i, (a, (xk, yk, xl, yl)) in enumerate(zip(ax, planes)):
-            a.plot(h[xk], h[yk], "w.-" if i == under else "k.-", lw=1)
-            a.plot(h[xk][0], h[yk][0], "ro", label="start")
-            a.plot(h[xk][self.final_step], h[yk][self.final_step], "r*", ms=12, label="result")
-            a.set_xlabel(xl)
-            a.set_ylabel(yl)
-            a.legend(loc="best", fontsize=8)
-        ax[0].set_title("tuning path, (M, T)")
-        ax[1].set_title("tuning path, (k_u, k_v)")
-        return ax
+        return plot_tuning_path(self, landscape, ax)
 
 
 def _check_bounds(bounds):
@@ -138,13 +113,13 @@ def _loss_fn(metric: str, x0, n_periods: int, n_p: int, eps: float, bound, weigh
         def one(a):
             r = rollout(p, a, n_periods=n_periods, steps_per_period=n_p, reference=reference)
             v = value_from(base, r, p, steps_per_period=n_p, reference=reference, extrapolate=True)
-            return v, r.peak, r.stiff
+            return v, r.peak, r.stiffness_h
 
-        v, peaks, stiff = jax.vmap(one)(x0)
+        v, peaks, stiffness_h = jax.vmap(one)(x0)
         m = reduce(v, how, temperature)
         peak = jnp.max(peaks)
         pen = 0.0 if bound is None else weight * jnp.maximum(0.0, peak / bound - 1.0) ** 2
-        return m + pen, (m, peak, jnp.max(stiff))
+        return m + pen, (m, peak, jnp.max(stiffness_h))
 
     return jax.jit(jax.value_and_grad(loss, has_aux=True))
 
@@ -242,16 +217,16 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     prev = None
     done = 0
     while done <= steps:
-        (loss, (m, peak, stiff)), g = vg(n_p)(th)
-        if float(stiff) > stiff_limit and n_p < 1 << 16:
+        (loss, (m, peak, stiffness_h)), g = vg(n_p)(th)
+        if float(stiffness_h) > stiff_limit and n_p < 1 << 16:
             n_p *= 2
             continue
-        if float(stiff) < stiff_limit / 3 and n_p // 2 >= n_p0:
+        if float(stiffness_h) < stiff_limit / 3 and n_p // 2 >= n_p0:
             # the iterate left the stiff region: the coarser grid is safe again and twice as cheap
             (l2, aux2), g2 = vg(n_p // 2)(th)
             if float(aux2[2]) <= stiff_limit:
                 n_p //= 2
-                (loss, (m, peak, stiff)), g = (l2, aux2), g2
+                (loss, (m, peak, stiffness_h)), g = (l2, aux2), g2
         if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
             if not history:
                 _refuse_start(metric, p, x0, horizon, p.T / n_p, reference, stiff_limit, loss, g)

@@ -37,8 +37,8 @@ def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac, with_w=Tr
     reference at the substep's end)."""
     u0, v0 = tracking_law(s_, r0, c.k_u, c.k_v)
     lam = stiffness(s_, r0, c.k_u, c.k_v, v0)
-    stiff = (lam * rem > W_FROM * cfg.stiff_limit) if with_w else jnp.zeros(jnp.shape(lam), bool)
-    rate = jnp.where(stiff, explicit_rate(s_, v0), lam) if with_w else lam
+    use_w = (lam * rem > W_FROM * cfg.stiff_limit) if with_w else jnp.zeros(jnp.shape(lam), bool)
+    rate = jnp.where(use_w, explicit_rate(s_, v0), lam) if with_w else lam
     hs = jnp.minimum(rem, cfg.stiff_limit / jnp.maximum(rate, 1e-30))
     # the first stage's reference is r0 (XLA does not fold ph0 + 0 * x: it would evaluate the
     # reference, sines and all, once more)
@@ -48,11 +48,11 @@ def _careful_substep(tab, cfg, c: Const, s_: State, r0, rem, ref_frac, with_w=Tr
     d_effort = effort_increment(tab, ctrls, hs)
     if with_w:
         new_w, ctrls_w = w_step(s_, [refs[cq] for cq in W_STAGES], c.k_u, c.k_v, hs)
-        new = State(*(jnp.where(stiff, a, b) for a, b in zip(new_w, new)))
+        new = State(*(jnp.where(use_w, a, b) for a, b in zip(new_w, new)))
         # the W step's effort by the trapezoid rule on its first and last stages (c = 0 and 1)
         (uw, vw) = ctrls_w[-1]
-        d_effort = jnp.where(stiff, 0.5 * hs * (u0 * u0 + v0 * v0 + uw * uw + vw * vw), d_effort)
-    return new, vector_field(s_, u0, v0), hs, d_effort, stiff, (u0, v0), refs[1.0]
+        d_effort = jnp.where(use_w, 0.5 * hs * (u0 * u0 + v0 * v0 + uw * uw + vw * vw), d_effort)
+    return new, vector_field(s_, u0, v0), hs, d_effort, use_w, (u0, v0), refs[1.0]
 
 
 def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, with_w=True):

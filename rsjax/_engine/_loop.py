@@ -135,7 +135,7 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
                              d_prev=jnp.zeros_like(lane.d_prev))
         if cfg.dtype == "float32" and cfg.chunk % 2 == 0:
             # Two steps per loop iteration where a step is cheap enough for the loop's own cost to
-            # show (float32: about 8% faster; float64 gains nothing and would only compile longer).
+            # show (float32; float64 gains nothing measurable and would only compile longer).
             # n_p and the chunk are even, so every chunk's length is even.
             def two(i, carry):
                 return fast_body(2 * i + 1, fast_body(2 * i, carry))
@@ -150,11 +150,11 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
         # Lanes are independent: one whose bound never passed the limit keeps its fast result. Only
         # the stiff ones rerun from the chunk start, gathered into sub-blocks of S lanes, so the
         # substeps (as many as the stiffest lane needs) cost S lanes each, not the whole block.
-        stiff = fast_lane.careful
+        careful = fast_lane.careful
         S = min(cfg.careful_block, B)
 
-        def redo_stiff(carry):
-            order = jnp.argsort(~stiff, stable=True)
+        def redo_careful(carry):
+            order = jnp.argsort(~careful, stable=True)
             # where each lane sits in ``order``: merging back is then a gather, not a scatter
             # (XLA:CPU's multi-output fusion cannot emit sibling scatters)
             pos = jnp.argsort(order)
@@ -165,15 +165,15 @@ def _device_run(cfg: EngineConfig, lane: Lane, c: Const, n_p, max_steps, one):
                 idx = jax.lax.dynamic_slice_in_dim(order, i * S, S)
                 sub_lane, sub_c, sub_store = _take((lane, cb, store), idx)
                 sub_lane, sub_store = careful_steps(sub_lane, sub_c, sub_store)
-                mine = stiff & (pos // S == i)
+                mine = careful & (pos // S == i)
                 return jax.tree_util.tree_map(lambda a, v: jnp.where(mine, jnp.take(v, back, axis=-1), a),
                                               (acc_lane, acc_store), (sub_lane, sub_store))
 
-            n_sub = (jnp.sum(stiff.astype(jnp.int32)) + S - 1) // S
+            n_sub = (jnp.sum(careful.astype(jnp.int32)) + S - 1) // S
             return jax.lax.fori_loop(0, n_sub, redo, carry)
 
         # most chunks have no stiff lane: they skip the sorting too
-        lane, store = jax.lax.cond(jnp.any(stiff), redo_stiff, lambda carry: carry, (fast_lane, fast_store))
+        lane, store = jax.lax.cond(jnp.any(careful), redo_careful, lambda carry: carry, (fast_lane, fast_store))
         return lane, record_period(k0 + length, lane, periods), store
 
     def cond(carry):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import warnings
 
 from ._parser import FLAG_OF, build_parser
 
@@ -24,7 +25,11 @@ def _logging(a) -> None:
         h._rsjax_cli = True
         log.addHandler(h)
         log.propagate = False
-    # with --json, stdout carries the JSON alone; notes still go to stderr
+    # with --json, stdout carries the JSON alone; notes still go to stderr. Warnings (from the API)
+    # are one line each, as the notes are, not a source line (-q hides them)
+    warnings.formatwarning = lambda message, category, *args, **kwargs: f"warning: {message}\n"
+    if a.quiet:
+        warnings.simplefilter("ignore")
 
 
 def _flag_message(msg: str) -> str:

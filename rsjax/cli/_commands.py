@@ -92,7 +92,8 @@ def floquet(a):
 
 
 def settle(a):
-    from .._settle import settle as run, settle_surface
+    from .._settle import settle as run
+    from .._surface import settle_surface
     from .._simulate import Options
 
     opts = Options(records=False, near_miss_margin=a.near_miss_margin)
@@ -181,9 +182,13 @@ def tune(a):
 
     landscape = None
     if a.landscape:
+        from .._plot._tune import landscape_plane
         from .._sweep import open_dataset
 
         landscape = open_dataset(a.landscape, "landscape")
+        landscape_plane(landscape)
+        if not a.plots:
+            raise ValueError("landscape: is drawn under the tuning path; give --plots DIR too")
     res = run(x0, _params(a), metric=a.metric, peak_control_bound=bound, steps=a.steps,
               learning_rate=a.learning_rate, horizon=a.horizon, dt=a.dt, verify_tf=a.tf,
               held_out=held, progress=progress)

@@ -1,0 +1,49 @@
+"""Figures of a tuning run (rsjax.tune): its path in the (M, T) and (k_u, k_v) planes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._gradient import THETA
+
+
+PLANES = (("M", "T", "M [rad/s]", "T [s]"), ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))
+
+
+def landscape_plane(landscape) -> int:
+    """Which of PLANES a sweep Dataset covers, or ValueError naming ``landscape``: checked before
+    a tuning run that is to be drawn on it, not after."""
+    varying = {k for k in THETA if landscape.sizes.get(k, 1) > 1}
+    under = next((i for i, pl in enumerate(PLANES) if varying == set(pl[:2])), None)
+    if under is None:
+        raise ValueError(f"landscape: needs a sweep over exactly (M, T) or (k_u, k_v), got {sorted(varying)}")
+    return under
+
+
+def plot_tuning_path(res, landscape=None, ax=None):
+    """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes), over ``landscape``'s
+    worst hitting time where it is a 2-D sweep of one of those planes."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(1, 2, figsize=(10, 4))
+    h = {k: np.array([s[k] for s in res.history]) for k in THETA}
+    planes = PLANES
+    under = None
+    if landscape is not None:
+        under = landscape_plane(landscape)
+        xk, yk = planes[under][:2]
+        worst = landscape["hitting_time_max"].squeeze(drop=True).transpose(yk, xk)
+        mesh = ax[under].pcolormesh(landscape[xk].values, landscape[yk].values, worst.values,
+                                    shading="nearest", cmap="viridis")
+        plt.colorbar(mesh, ax=ax[under], label="worst hitting time on the sweep's ICs [s]")
+    for i, (a, (xk, yk, xl, yl)) in enumerate(zip(ax, planes)):
+        a.plot(h[xk], h[yk], "w.-" if i == under else "k.-", lw=1)
+        a.plot(h[xk][0], h[yk][0], "ro", label="start")
+        a.plot(h[xk][res.final_step], h[yk][res.final_step], "r*", ms=12, label="result")
+        a.set_xlabel(xl)
+        a.set_ylabel(yl)
+        a.legend(loc="best", fontsize=8)
+    ax[0].set_title("tuning path, (M, T)")
+    ax[1].set_title("tuning path, (k_u, k_v)")
+    return ax

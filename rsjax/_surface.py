@@ -1,0 +1,103 @@
+"""settle_surface(): T(eps, r) of Theorem 2 from below over a grid of eps and r, beside the local
+Floquet prediction."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import _checks
+from ._params import Params, params as make_params
+from ._settle import MEASURES, _renamed, settle
+from ._simulate import Options
+
+
+def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
+                   params: Params | None = None, tf: float = 600.0, dt: float | None = None,
+                   tol: float | None = None, measure: str = "mixed", verify: bool = False,
+                   options: Options | None = None, **renamed) -> SettleSurface:
+    """T(eps, r) lower bounds over grids of eps and r, with the local Floquet prediction
+    T ~ period * ln(r / eps) / ln(1 / rho) beside them; ``near_miss`` counts, per (eps, r), the
+    samples whose hitting time is a near miss. dt or tol, measure, verify and options as in settle
+    (verify is off by default here: one LSODA solve per point); ``exceedance`` holds, per point, the
+    exceedance bound of its T_estimate and ``worst_verified`` (None where not verified); ``count``
+    draws per point (``samples=`` is accepted as its former spelling)."""
+    from ._floquet import floquet
+
+    _, count = _renamed(renamed, None, count)
+    count = _checks.integer("count", count)
+    _checks.step(dt, tol)
+    _checks.choice("measure", measure, MEASURES)
+    p = params or make_params()
+    rho = float(np.asarray(floquet(p).spectral_radius))
+    T_period = float(np.asarray(p.T))
+    eps_values = _checks.positive("eps", eps_values).reshape(-1)
+    r_values = _checks.positive("r", r_values).reshape(-1)
+    est = np.full((eps_values.size, r_values.size), np.nan)
+    near = np.zeros((eps_values.size, r_values.size), np.int64)
+    exceed = np.full((eps_values.size, r_values.size), np.nan)
+    verified = np.full((eps_values.size, r_values.size), None, dtype=object)
+    for i, e in enumerate(eps_values):
+        for j, r in enumerate(r_values):
+            s = settle(e, r, count=count, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
+                       measure=measure, verify=verify, options=options)
+            est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
+            near[i, j] = s.near_miss
+            exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
+            verified[i, j] = s.worst_verified
+    pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
+    return SettleSurface(eps=eps_values, r=r_values, T_estimate=est, floquet_prediction=pred,
+                         spectral_radius=rho, near_miss=near, exceedance=exceed,
+                         worst_verified=verified, samples=int(count), measure=measure)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SettleSurface:
+    """T(eps, r) from below over a grid (rsjax.settle_surface): arrays of shape (len eps, len r).
+
+    T_estimate: the largest hitting time found per point (NaN where none converged), a lower
+    bound; floquet_prediction: T ln(r / eps) / ln(1 / rho), the local prediction; near_miss: the
+    samples flagged near miss; exceedance: T_estimate's exceedance bound; worst_verified: whether
+    LSODA agrees with the worst case (None where not verified)."""
+
+    eps: np.ndarray
+    r: np.ndarray
+    T_estimate: np.ndarray
+    floquet_prediction: np.ndarray
+    spectral_radius: float
+    near_miss: np.ndarray
+    exceedance: np.ndarray
+    worst_verified: np.ndarray
+    samples: int
+    measure: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready: lists, null where there is no number."""
+        fin = (lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a])
+        return {"eps": self.eps.tolist(), "r": self.r.tolist(), "T_estimate": fin(self.T_estimate),
+                "floquet_prediction": fin(self.floquet_prediction),
+                "spectral_radius": self.spectral_radius, "near_miss": self.near_miss.tolist(),
+                "exceedance": fin(self.exceedance), "worst_verified": self.worst_verified.tolist(),
+                "samples": self.samples, "measure": self.measure}
+
+    def to_xarray(self):
+        """A CF-conventional Dataset over the dims (eps, r)."""
+        import xarray as xr
+
+        from ._cf import annotate
+
+        dims = ("eps", "r")
+        ds = xr.Dataset({"T_estimate": (dims, self.T_estimate),
+                         "floquet_prediction": (dims, self.floquet_prediction),
+                         "near_miss_count": (dims, self.near_miss),
+                         "exceedance": (dims, self.exceedance)},
+                        coords={"eps": self.eps, "r": self.r})
+        ds.attrs.update(spectral_radius=self.spectral_radius, samples=self.samples, measure=self.measure)
+        return annotate(ds, title="rsjax.settle_surface: T(eps, r) of Theorem 2 from below")
+
+    def plot(self, ax=None):
+        """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""
+        from ._plot._settle import plot_surface
+
+        return plot_surface(self, ax)
