@@ -117,9 +117,11 @@ def annotate(ds, *, title: str, config: dict | None = None, history: str | None 
             attrs["flag_values"] = np.array([int(s) for s in FINAL] + [int(Status.RUNNING)], np.int8)
             attrs["flag_meanings"] = " ".join(s.label for s in FINAL) + " not_computed"
             continue
-        if ds[name].dtype == bool:
-            continue   # CF has no units for a flag; xarray writes booleans as int8 with a dtype attr
+        if ds[name].dtype == bool or ds[name].dtype.kind in "US":
+            continue   # no units for a flag or a label (xarray writes booleans as int8 with a dtype attr)
         attrs.setdefault("units", u)
+        if name == "time":
+            attrs.update(standard_name="time", axis="T")
     ds.attrs.update(Conventions=CONVENTIONS, title=title, history=history or _history(),
                     source=f"rsjax {__version__}")
     if config is not None:

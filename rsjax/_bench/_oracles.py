@@ -132,7 +132,7 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
                         dense_output=False, **kw)
         if sol.status == -1:
             raise RuntimeError(f"solve_ivp({method}) failed at t={sol.t[-1]:.6g}: {sol.message}")
-        if sol.status == 1 and len(sol.t_events[0]):
+        if sol.status == 1 and len(sol.t_events[0]):   # solve_ivp: 1 = a terminal event
             return float(sol.t_events[0][0]), np.asarray(sol.y_events[0][0], dtype=np.float64)
         y = np.asarray(sol.y[:, -1], dtype=np.float64)
         if not np.all(np.isfinite(y)):

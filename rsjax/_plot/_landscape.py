@@ -23,7 +23,7 @@ def _title(ds, shown) -> str:
 def _save(fig, out_dir, name, formats, paths):
     for ext in formats:
         paths.append(os.path.join(out_dir, f"{name}.{ext}"))
-        fig.savefig(paths[-1], dpi=110)
+        fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
 
 
 def _log_axes(ax, ds, a, b):
@@ -82,10 +82,7 @@ def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
     for i, a in enumerate(varying):
         for b in varying[i + 1:]:
             rest = [k for k in varying if k not in (a, b)]
-            vals = worst.where(np.isfinite(worst)).squeeze(drop=False)
-            for k in GRID_KEYS:
-                if k not in varying:
-                    vals = vals.isel({k: 0})
+            vals = worst.where(np.isfinite(worst)).isel({k: 0 for k in GRID_KEYS if k not in varying})
             facets = dict(zip(("col", "row"), rest))
             label = "worst-case hitting time [s] (blank: not all converged)"
             if not rest:
@@ -111,11 +108,15 @@ def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
                             label=f"best, {best['hitting_time_max']:.1f} s")
                     ax.legend(loc="upper right", fontsize=7)
                 _log_axes(ax, ds, a, b)
-                ax.set_xlabel(_axis_label(a))
-                ax.set_ylabel(_axis_label(b))
             if not rest:
                 axes[()].legend(loc="upper right", fontsize=8)
-            fig.suptitle(_title(ds, set(varying)), fontsize=9)
+                axes[()].set_xlabel(_axis_label(a))
+                axes[()].set_ylabel(_axis_label(b))
+                axes[()].set_title(_title(ds, set(varying)), fontsize=9)
+            else:   # labels on the outer panels only, the title above the facet titles
+                grid.set_xlabels(_axis_label(a))
+                grid.set_ylabels(_axis_label(b))
+                fig.suptitle(_title(ds, set(varying)), fontsize=10, y=1.02)
             _save(fig, out_dir, f"landscape_{a}_{b}", formats, paths)
             plt.close(fig)
     return paths

@@ -3,7 +3,6 @@ grid, per-point summaries with their uncertainty, the best point, and an atomic 
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import warnings
@@ -11,6 +10,7 @@ import warnings
 import numpy as np
 
 from .._params import Params
+from .._status import Status
 from ._config import GRID_KEYS, NEAR_MISS_MARGIN
 
 def build_dataset(cfg, cstore, x0, shape, axes, n_p):
@@ -18,13 +18,14 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
     (k_u, k_v, M, T, ic), then the per-point summaries and (optionally) the Floquet rates."""
     import xarray as xr
 
+    from .._cf import annotate
     from .._version import __version__
 
     flat = cstore.read()
     ht, status, peak, effort, near, entry, prior = (
         flat[k].reshape(shape) for k in ("hitting_time", "status", "peak_control", "effort", "near_miss",
                                          "entry_margin", "prior_margin"))
-    conv = status == 1
+    conv = status == Status.CONVERGED
     dims = GRID_KEYS + ("ic",)
     worst = np.where(conv.all(axis=-1), np.where(conv, ht, -np.inf).max(axis=-1), np.inf)
     # the initial conditions that set hitting_time_max: those attaining it where every one
@@ -52,7 +53,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
             "near_miss_count": (GRID_KEYS, near.sum(axis=-1).astype(np.int64)),
             "hitting_time_mean": (GRID_KEYS, mean),
             "converged_fraction": (GRID_KEYS, conv.mean(axis=-1)),
-            "failed_fraction": (GRID_KEYS, (status == 2).mean(axis=-1)),
+            "failed_fraction": (GRID_KEYS, (status == Status.FAILED).mean(axis=-1)),
             "peak_control_max": (GRID_KEYS, peak.max(axis=-1)),
             "initial_state": (("ic", "state"), x0),
         },
@@ -101,8 +102,9 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
     ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
     ds["prior_margin"].attrs["note"] = ("min |x^|/eps - 1 over the earlier approaches measured (every "
                                         "one within 2.5% of eps is); inf where none was")
-    ds["status"].attrs["codes"] = "1 converged, 2 failed, 3 not_converged"
-    ds.attrs.update(config=json.dumps(cfg.to_dict()), rsjax_version=__version__,
+    annotate(ds, title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",
+             config=cfg.to_dict())
+    ds.attrs.update(rsjax_version=__version__,
                     seed=int(cfg["initial_conditions"]["seed"]), near_miss_margin=float(delta),
                     config_hash=cstore.config_hash, chunk_size=cstore.chunk_size,
                     n_chunks=cstore.n_chunks)

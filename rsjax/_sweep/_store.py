@@ -29,7 +29,7 @@ CONVERGED = int(Status.CONVERGED)
 
 LAYOUT = 2   # bump when the arrays or attrs below change meaning (2: near_miss and the margins)
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
-VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", 0),
+VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", int(Status.RUNNING)),
              "peak_control": ("float64", np.nan), "effort": ("float64", np.nan),
              "near_miss": ("bool", False), "entry_margin": ("float64", np.nan),
              "prior_margin": ("float64", np.nan)}

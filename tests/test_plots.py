@@ -1,0 +1,121 @@
+"""Every figure rsjax draws: it renders, its axes are labelled (with units), and each --format
+gives a non-empty file."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import xarray as xr  # noqa: E402
+
+import rsjax  # noqa: E402
+from rsjax._sweep import GRID_KEYS  # noqa: E402
+
+
+def _labelled(ax):
+    assert ax.get_xlabel() and ax.get_ylabel(), (ax.get_xlabel(), ax.get_ylabel())
+    assert "[" in ax.get_xlabel() and "[" in ax.get_ylabel(), (ax.get_xlabel(), ax.get_ylabel())
+
+
+@pytest.fixture(scope="module")
+def paper_solution():
+    return rsjax.simulate(rsjax.PAPER_X0, tf=200.0)
+
+
+@pytest.mark.parametrize("kind", ["state", "controls", "path", "norm"])
+def test_solution_plots_by_default(paper_solution, kind):
+    """A small batch keeps a coarse trajectory without being asked: plot() works at once."""
+    assert paper_solution.states is not None
+    ax = paper_solution.plot(kind)
+    _labelled(ax)
+    assert ax.get_lines()
+    if kind == "norm":
+        assert ax.get_yscale() == "log"
+        eps = [ln for ln in ax.get_lines() if ln.get_label().startswith("eps")]
+        assert eps and np.allclose(eps[0].get_ydata(), 0.05)
+    plt.close("all")
+
+
+def test_large_batches_keep_no_trajectory_and_say_how():
+    sol = rsjax.simulate(rsjax.sample_ics(17, 1.0, 0, "sphere"), tf=12.0)
+    assert sol.states is None
+    with pytest.raises(ValueError, match="^store_every: .*Options\\(store_every=m\\)"):
+        sol.plot()
+
+
+def test_solution_plot_kind_is_checked(paper_solution):
+    with pytest.raises(ValueError, match="^kind: "):
+        paper_solution.plot("phase")
+
+
+def test_floquet_settle_and_surface_plots(tmp_path):
+    _labelled(rsjax.floquet(rsjax.params()).plot())
+    s = rsjax.settle(0.05, 0.3, count=16, tf=300.0, verify=False)
+    ax = s.plot()
+    _labelled(ax)
+    assert ax.get_yscale() == "log"
+    _labelled(rsjax.settle_surface([0.05], [0.2, 0.3], count=8, tf=300.0).plot())
+    plt.close("all")
+
+
+def _landscape(shape):
+    """A landscape Dataset with the variables the figures read (values made up: this tests the
+    drawing, the numbers are tested in test_sweep)."""
+    axes = {k: np.linspace(1.0, 4.0, n) if n > 1 else np.array([rsjax.PAPER_VALUES[k]])
+            for k, n in zip(GRID_KEYS, shape)}
+    rng = np.random.default_rng(0)
+    worst = 100 + 50 * rng.random(shape)
+    worst.reshape(-1)[1] = np.inf          # one point where not every IC converged
+    ds = xr.Dataset({"hitting_time_max": (GRID_KEYS, worst),
+                     "peak_control_max": (GRID_KEYS, 2 + rng.random(shape)),
+                     "hitting_time_q90": (GRID_KEYS, worst * 0.8),
+                     "hitting_time_q90_low": (GRID_KEYS, worst * 0.7),
+                     "hitting_time_q90_high": (GRID_KEYS, worst * 0.9),
+                     "hitting_time_max_exceedance": (GRID_KEYS, np.full(shape, 0.05))},
+                    coords=axes)
+    ds.attrs["config"] = json.dumps({"run": {"eps": 0.05, "tf": 600.0}})
+    return ds.assign_coords(ic=np.arange(4))
+
+
+@pytest.mark.parametrize("shape", [(5, 1, 1, 1), (4, 3, 1, 1), (3, 3, 2, 1), (3, 3, 2, 3)])
+def test_landscapes_of_any_dimension_show_every_point(tmp_path, shape):
+    ds = _landscape(shape)
+    paths = rsjax.plot_landscape(ds, str(tmp_path), formats=("png", "svg"))
+    n_varying = sum(n > 1 for n in shape)
+    n_figures = 1 if n_varying == 1 else n_varying * (n_varying - 1) // 2
+    assert len(paths) == 2 * n_figures
+    for p in paths:
+        assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000
+
+
+def test_landscape_format_is_checked(tmp_path):
+    with pytest.raises(ValueError, match="^format: "):
+        rsjax.plot_landscape(_landscape((3, 1, 1, 1)), str(tmp_path), formats=("jpeg",))
+
+
+def test_tuning_path_plot():
+    from rsjax._tune import Tuning
+
+    hist = [dict(k_u=3.0 + i, k_v=4.0, M=1.5, T=6.0 - 0.1 * i, loss=1.0, metric=1.0, peak=2.0) for i in range(3)]
+    res = Tuning(metric="softmax_settling_surrogate", initial=hist[0], final=hist[-1], history=hist,
+                 final_step=2, worst_hitting_time_initial=140.0, worst_hitting_time_final=120.0,
+                 peak_control_initial=2.0, peak_control_final=2.0, held_out={}, peak_control_bound=None,
+                 config={})
+    axes = res.plot()
+    for ax in axes:
+        _labelled(ax)
+    plt.close("all")
+
+
+def test_paper_figures_in_every_format(tmp_path):
+    from rsjax._plot import reproduce
+
+    out = reproduce(str(tmp_path), tf=150.0, formats=("png", "pdf"))
+    assert len(out["figures"]) == 8
+    for p in out["figures"]:
+        assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000
