@@ -11,6 +11,7 @@ exponentials: exact for constant A and stable however stiff A is.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import jax
@@ -22,6 +23,9 @@ from ._model import State
 from . import _checks
 from ._params import Params
 from ._reference import PAPER, Reference, reference_values
+
+
+log = logging.getLogger("rsjax")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -157,8 +161,10 @@ def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rto
     used = np.full(n, steps)
     todo = np.arange(n)
     unsettled = np.zeros(n, bool)
+    log.info("floquet: %d setting%s, %d steps per period", n, "s" if n != 1 else "", steps)
     while todo.size:
         steps *= 2
+        log.info("floquet: %d not settled to rtol %g yet; %d steps per period", todo.size, rtol, steps)
         if steps > max_steps:
             if strict:
                 bad = {k: float(v[todo[0]]) for k, v in flat._asdict().items()}

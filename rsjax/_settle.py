@@ -16,6 +16,7 @@ Every number reported is a plain simulation's: adversarial candidates are scored
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 
@@ -32,6 +33,7 @@ MEASURES = {
     "mixed": "the 50/50 mixture of uniform on the sphere |x^(0)| = r and uniform in the ball "
              "|x^(0)| <= r, sampled stratified (the first half on the sphere)",
 }
+log = logging.getLogger("rsjax")
 VERIFY_TOLERANCE = 0.02   # s: the engine's worst hitting time and LSODA's must agree this well
 
 
@@ -170,18 +172,22 @@ def _quantiles(tau: np.ndarray, confidence: float) -> dict:
 
 def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, dt: float | None,
                        options: Options, generations: int = 4, *, tol: float | None = None,
-                       with_near_miss: bool = False) -> tuple:
+                       with_near_miss: bool = False, progress: bool = False) -> tuple:
     """A (mu, lambda) evolution strategy on the sphere |x| = r maximising the hitting time, with
     ``budget`` simulations in all. Generation 0 is uniform; each later one perturbs the best eighth
     with a shrinking step and projects back on the sphere. Returns every candidate and its hitting
     time (+inf for one that does not converge within tf: the worst possible), and with
-    ``with_near_miss`` also each candidate's Solution.near_miss. ``dt`` or ``tol`` as in simulate."""
+    ``with_near_miss`` also each candidate's Solution.near_miss. ``dt`` or ``tol`` as in simulate;
+    ``progress``: a tqdm bar over the generations on stderr."""
+    from tqdm import tqdm
+
     per = max(8, budget // generations)
     rng = np.random.default_rng(seed + 7919)
     pop = sample_ics(per, r, seed + 7919, "sphere")
     xs, ts, nms = [], [], []
     sigma = 0.3
-    for g in range(generations):
+    for g in tqdm(range(generations), desc="adversarial search", unit="generation", disable=not progress,
+                  dynamic_ncols=True):
         n_this = per if g < generations - 1 else budget - per * (generations - 1)
         if g:
             elite = np.concatenate(xs)[np.argsort(-np.concatenate(ts))[: max(1, per // 8)]]
@@ -205,7 +211,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
            params: Params | None = None, tf: float = 600.0, dt: float | None = None,
            tol: float | None = None, adversarial: bool = False, measure: str = "mixed",
            confidence: float = 0.95, verify: bool = True, options: Options | None = None,
-           **renamed) -> Settle:
+           progress: bool = False, **renamed) -> Settle:
     """Estimate T(eps, r) from below, r = ``radius``, by sampling ``count`` initial conditions
     from ``measure`` (the names of the TOML's [initial_conditions]; ``r=`` and ``samples=`` are
     accepted as their former spellings)
@@ -233,7 +239,8 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     # settling needs hitting times and statuses only: skip the per-step records unless asked
     options = options or Options(records=False)
     x0 = sample_ics(int(samples), r, seed, measure)
-    sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options)
+    log.info("settle: %d draws (%s) of radius %g, eps %g, to tf = %g s", samples, measure, r, eps, tf)
+    sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options, progress=progress)
     ht = sol.hitting_time
     conv = sol.converged
     near = np.asarray(sol.near_miss, bool)
@@ -246,7 +253,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     adv = None
     if adversarial:
         xs, ts, nms = adversarial_search(int(samples), r, seed, p, tf, dt, options, tol=tol,
-                                         with_near_miss=True)
+                                         with_near_miss=True, progress=progress)
         finite = np.isfinite(ts)
         i = int(np.argmax(np.where(finite, ts, -np.inf)))
         # the sphere draws of the measure: all of "sphere", half of "mixed", none of "ball"
@@ -279,6 +286,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
                          f"below probability" + (" = 1 - (1 - confidence)^(1/samples)" if not above
                                                 else f" ({above} of the draws exceed it)")}
         if verify:
+            log.info("settle: re-solving the worst case (%.4f s) with LSODA", T_est)
             t_ref, verified = verify_hitting_time(worst_x0, p, tf_used, T_est)
     return Settle(
         eps=eps, r=r, T_estimate=T_est, worst_x0=worst_x0, quantiles=_quantiles(tau, confidence),

@@ -130,10 +130,36 @@ def _stiff_limit(options: Options, tol) -> float:
     return STIFF_LIMIT["dt" if tol is None else "tol"]
 
 
+PIECE = 1 << 15   # lanes per device call: enough to fill the cores, small enough to show progress
+
+
+def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
+    """The engine over the batch in device calls of at most PIECE lanes, each padded to the same
+    size (one compile). Lanes are independent, so this changes no result, provided every piece
+    takes the same path: parameters are passed as scalars only where the whole batch shares them."""
+    n = len(flat_x)
+    if n <= PIECE:
+        return _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices, options.pad_to)
+    from tqdm import tqdm
+
+    shared = cfg.shared and all(np.all(v == v[0]) for v in flat_p.values())
+    cfg = dataclasses.replace(cfg, shared=bool(shared))
+    lanes = max(PIECE, options.pad_to or 0)
+    parts = []
+    with tqdm(total=n, unit="traj", unit_scale=True, desc="simulate", disable=not progress,
+              dynamic_ncols=True) as bar:
+        for lo in range(0, n, PIECE):
+            sl = slice(lo, min(lo + PIECE, n))
+            parts.append(_engine.run(cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf,
+                                     options.devices, lanes))
+            bar.update(sl.stop - sl.start)
+    return {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
+
+
 def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
              dt: float | None = None, tol: float | None = None,
              reference: Reference | str = PAPER, options: Options | None = None,
-             product: bool = False) -> Solution:
+             product: bool = False, progress: bool = False) -> Solution:
     """Simulate the closed loop (1) + (16)-(17) from ``initial_state`` with ``params``.
 
     Returns a :class:`Solution` with, per trajectory, the hitting time of the eps-ball (located inside
@@ -147,6 +173,10 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     checked by step doubling (rsjax._tolerance), so that its hitting time is within tol of the
     exact solution's or it is flagged ``near_miss``. ``config["dt"]`` then holds the largest step
     used, ``config["tol_halvings"]`` how many trajectories needed a finer one.
+
+    A batch of more than PIECE trajectories runs as several device calls of PIECE lanes each (one
+    compiled engine; the results are the same as in one call); ``progress`` shows a tqdm bar over
+    them on stderr.
     """
     options = Options() if options is None else options
     if not isinstance(options, Options):
@@ -203,7 +233,7 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
                                records=options.records, shared=options.share_params)
     extra = {}
     if tol is None:
-        raw = _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices, options.pad_to)
+        raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
     else:
         raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
                                    options.devices)

@@ -276,10 +276,14 @@ class Solution:
         u, v = regulator(s, ref, P["k_u"], P["k_v"], P["eps"])
         return np.asarray(u), np.asarray(v)
 
-    def plot(self, kind: str = "state", index=0, ax=None):
-        """Plot one stored trajectory: kind "state" (Fig. 1), "controls" (Fig. 2) or "path"
-        (Fig. 3, the contact point's x against y). Returns the matplotlib Axes."""
-        from ._plot._solution import plot_solution
+    def plot(self, kind: str | None = None, index=0, ax=None):
+        """Plot one stored trajectory (``index`` into the batch). kind None (default): a figure of
+        three panels, the state (Fig. 1), log |x^(t)| against eps and the controls (Fig. 2),
+        returned as the Figure. kind "state", "controls", "path" (Fig. 3, the contact point's x
+        against y) or "norm" (log |x^(t)| and eps): one panel on ``ax``, returning the Axes.
+        Small batches keep a coarse trajectory by default (Options.store_every)."""
+        from ._plot._solution import plot_overview, plot_solution
 
+        if kind is None:
+            return plot_overview(self, index)
         return plot_solution(self, kind, index, ax)
-

@@ -38,6 +38,7 @@ def prefer_vector_width() -> int | None:
 # its barrier formulation (slower, same numbers).
 
 MOF_KEY = "rsjax_multi_output_fusion"
+TESTED_JAX = {(0, 10)}   # (major, minor) releases the hook below was checked on; see pyproject's bound
 
 
 def _proto_field(num: int, payload: bytes) -> bytes:
@@ -60,7 +61,18 @@ _MOF_BYTES = _proto_field(3, _proto_field(3, _proto_field(
 @functools.cache
 def multi_output_fusion() -> bool:
     """Install (once) the hook that gives compilations marked with MOF_KEY XLA:CPU's multi-output
-    fusion. Returns whether it is available."""
+    fusion. Returns whether it is available. On a JAX outside the versions the hook was written
+    and tested against (TESTED_JAX), it warns once and is not installed: the engine then uses its
+    barrier formulation (same numbers, slower)."""
+    import warnings
+
+    import jax
+
+    if tuple(int(x) for x in jax.__version__.split(".")[:2]) not in TESTED_JAX:
+        warnings.warn(f"rsjax's XLA fusion hook is tested on JAX {', '.join('.'.join(map(str, v)) for v in TESTED_JAX)}, "
+                      f"not {jax.__version__}: it stays off, and the engine runs without XLA's "
+                      "multi-output fusion (the same numbers, more slowly)", stacklevel=2)
+        return False
     ok = False
     try:
         from jax._src import compiler

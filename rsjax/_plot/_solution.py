@@ -69,3 +69,16 @@ def plot_solution(sol, kind: str, index=0, ax=None):
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return ax
+
+
+def plot_overview(sol, index=0):
+    """The state, log |x^(t)| against eps and the controls of one trajectory, as one Figure."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    for ax, kind in zip(axes, ("state", "norm", "controls")):
+        plot_solution(sol, kind, index, ax)
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    fig.tight_layout()
+    return fig

@@ -60,7 +60,7 @@ def simulate(a):
              "s" if np.ndim(x0) > 1 and len(x0) > 1 else "", int(np.prod([v.size for v in lists])),
              "" if grid else "s")
     sol = run(x0, p, tf=a.tf, dt=a.dt, tol=a.tol, reference=a.reference, product=not grid,
-              options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin))
+              options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin), progress=not a.quiet)
     log.info("%s", sol.message)
     d = sol.to_dict()
     dims = None
@@ -110,7 +110,7 @@ def settle(a):
         return
     res = run(a.eps, a.radius, count=a.count, seed=a.seed, params=_params(a), tf=a.tf, dt=a.dt,
               tol=a.tol, adversarial=a.adversarial, measure=a.measure, confidence=a.confidence,
-              options=opts)
+              options=opts, progress=not a.quiet)
     d = res.to_dict()
     if a.out:
         write_result(a.out, res.to_xarray() if a.out.endswith((".nc", ".zarr")) else d)
