@@ -55,5 +55,4 @@ __all__ = [
     "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "SettleSurface",
     "floquet", "Floquet", "load_config", "SweepConfig", "run_sweep", "best_point", "plot_landscape",
     "metric", "METRICS", "reduce", "gradient", "Gradient", "NonFiniteMetric", "tune", "Tuning",
-    "__version__",
 ]

@@ -31,6 +31,9 @@ from ._steppers import hermite
 PER_TRAJECTORY = ("hitting_time", "settling_surrogate", "cost", "effort", "peak_control")
 PER_SETTING = ("spectral_radius", "efold_time")
 METRICS = PER_TRAJECTORY + PER_SETTING
+"""The names rsjax.metric builds: per trajectory (hitting_time, settling_surrogate, cost, effort,
+peak_control...) and per parameter setting (spectral_radius, efold_time); a per-trajectory name
+takes a batch form mean_NAME, max_NAME or softmax_NAME."""
 REDUCTIONS = ("mean", "max", "softmax")
 
 

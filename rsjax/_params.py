@@ -8,7 +8,10 @@ from typing import NamedTuple
 
 # The paper's Section IV values, eq. (18), and its initial condition.
 PAPER_VALUES = {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0, "eps": 0.05}
+"""The paper's parameter values (18): gains k_u = 3, k_v = 4, amplitude M = 1.5, period T = 6 s,
+switch radius eps = 0.05."""
 PAPER_X0 = (0.0, 0.0, 0.0, -1.0, 1.0)
+"""The initial condition of the paper's Section IV, (x, y, z1, z2, z3) = (0, 0, 0, -1, 1)."""
 
 # dt must leave at least this many steps in one period of the reference: the reference has kinks at
 # multiples of T/2, and fewer steps per period stop resolving it at all.

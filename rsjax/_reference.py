@@ -82,7 +82,10 @@ def _smooth_shape(s):
 
 
 PAPER = Reference("paper", _paper_shape, "C0: (5)-(8), kinks at multiples of T/2")
+"""The paper's virtual trajectory (5)-(8): u_r = M sin(4 pi t / T) on the first half of each period
+and v_r on the second; continuous, with kinks at multiples of T/2."""
 SMOOTH = Reference("smooth", _smooth_shape, "C2: sin^3 pulses on the same half periods")
+"""A C^2 virtual trajectory in S_M: sin^3 pulses on the same half periods as PAPER."""
 REFERENCES = {"paper": PAPER, "smooth": SMOOTH}
 
 

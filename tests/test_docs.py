@@ -5,7 +5,7 @@ entry in the API reference pages under docs/api/, and nothing else has one; ever
 docstring (for constants: an attribute docstring, the string literal right after the assignment,
 which is what mkdocstrings renders); the CLI page generator in docs/hooks.py covers every
 subcommand; the docstring transform in docs/griffe_plaintext.py keeps prose and converts field
-lists. The full ``mkdocs build --strict`` is slow-marked (--runslow) and needs the docs extra.
+lists. The full ``mkdocs build --strict`` runs too (the test extra installs the docs extra).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ API_PAGES = sorted((DOCS / "api").glob("*.md"))
 
 # Public names without a docstring yet. Add a docstring, then remove the name here (the test
 # fails both on a new undocumented name and on a name listed here that has gained a docstring).
-KNOWN_UNDOCUMENTED = {"PAPER_X0", "PAPER_VALUES", "PAPER", "SMOOTH", "METRICS", "Settle"}
+KNOWN_UNDOCUMENTED: set = set()
 
 
 def _load(name: str):
@@ -167,7 +167,6 @@ def test_docstring_transform():
     assert to_md(google) == google
 
 
-@pytest.mark.slow
 def test_mkdocs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("mkdocstrings_handlers.python")
