@@ -81,7 +81,7 @@ print(f"rho = {rho:.6f}, e-folding time T/ln(1/rho) = {efold:.1f} s = {efold / T
 settles = {}
 rows = []
 for e, r in PAIRS:
-    s = rsjax.settle(e, r, samples=N, seed=SEED, params=p, tf=TF, dt=DT)
+    s = rsjax.settle(e, r, count=N, seed=SEED, params=p, tf=TF, dt=DT)
     settles[e, r] = s
     rows.append((e, r, s.T_estimate, s.quantiles["0.5"]["value"], floquet_T(e, r),
                  s.not_converged_fraction))
@@ -120,7 +120,7 @@ xs, ts = rsjax.adversarial_search(ADV_BUDGET, r0, SEED, p0, TF, DT, rsjax.Option
 finite = np.isfinite(ts)
 adv_max = float(ts[finite].max()) if finite.any() else None
 adv_worst = xs[np.argmax(np.where(finite, ts, -np.inf))]
-base = settles.get((e0, r0)) or rsjax.settle(e0, r0, samples=N, seed=SEED, params=p, tf=TF, dt=DT)
+base = settles.get((e0, r0)) or rsjax.settle(e0, r0, count=N, seed=SEED, params=p, tf=TF, dt=DT)
 uni_max = base.T_estimate
 T_lower = max(v for v in (adv_max, uni_max) if v is not None)
 per_gen = np.array_split(ts, ADV_GENERATIONS)
@@ -171,7 +171,7 @@ plt.show()
 # beyond it. On a log scale an exponential tail is a straight line.
 
 # %%
-surv = base if N_SURV == N else rsjax.settle(e0, r0, samples=N_SURV, seed=SEED + 1, params=p, tf=TF, dt=DT)
+surv = base if N_SURV == N else rsjax.settle(e0, r0, count=N_SURV, seed=SEED + 1, params=p, tf=TF, dt=DT)
 t_show = min(TF, 1.15 * max(s.T_estimate for s in (surv, *settles.values()) if s.T_estimate is not None))
 tgrid = np.linspace(0, t_show, 601)
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))

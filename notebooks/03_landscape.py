@@ -49,7 +49,6 @@ else:       # the shipped sweeps' ranges (sweeps/kukv_plane.toml, sweeps/MT_plan
     KV = sorted({*np.round(np.geomspace(0.5, 12.0, 7), 3).tolist(), PAPER["k_v"]})
     MS, TS = np.linspace(0.5, 3.0, 6).tolist(), np.linspace(3.0, 8.0, 6).tolist()
     N_IC, RADIUS, TF, DT, FLOQUET = 32, 1.0, 600.0, 0.01, True
-UNITS = {"k_u": "k_u [1/s]", "k_v": "k_v [1/s]", "M": "M, amplitude of u_r, v_r [1/s]", "T": "T [s]"}
 print(f"QUICK={QUICK}: k_u {KU}, k_v {KV}, M {MS}, T {TS}; {N_IC} initial conditions on |x^| = {RADIUS:g}")
 
 # %% [markdown]
@@ -110,8 +109,9 @@ def heat(ds, a, b, var, ax, label, fmt="{:.0f}"):
         v = ds[name].values
         if v.max() / v.min() >= 10:
             setter("log")
-    ax.set_xlabel(UNITS[a])
-    ax.set_ylabel(UNITS[b])
+    # the dataset carries its units (CF attributes): label from them
+    ax.set_xlabel(f"{a} [{ds[a].attrs['units']}]")
+    ax.set_ylabel(f"{b} [{ds[b].attrs['units']}]")
     ax.legend(loc="upper right", fontsize=8)
 
 
