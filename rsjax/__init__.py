@@ -2,6 +2,7 @@
 
 Public API (everything else is private):
     simulate, Options, Solution       -- the batched closed-loop engine
+    plan_simulation, SimulationPlan   -- what a simulate call will do, checked before compiling
     Status                            -- how a trajectory ended (an IntEnum)
     Params, params, PAPER_X0          -- parameters (a pytree of arrays) and the paper's values
     State, vector_field, tracking_law, regulator, closed_loop, step   -- single-trajectory kernels
@@ -30,7 +31,8 @@ from ._model import State, bracket, lyapunov, norm2, tracking_error, vector_fiel
 from ._params import PAPER_X0, PAPER_VALUES, Params, params  # noqa: E402
 from ._reference import (PAPER, SMOOTH, Reference, RefValues, check_reference,  # noqa: E402
                          custom_reference, reference_values)
-from ._simulate import Options, simulate  # noqa: E402
+from ._options import Options  # noqa: E402
+from ._simulate import SimulationPlan, plan_simulation, simulate  # noqa: E402
 from ._status import Status  # noqa: E402
 from ._solution import Solution  # noqa: E402
 from ._steppers import step  # noqa: E402
@@ -44,10 +46,10 @@ from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
 
-from ._version import __version__  # noqa: E402
+from ._version import __version__  # noqa: E402, F401  (the package metadata's)
 
 __all__ = [
-    "simulate", "Options", "Solution", "Status", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",
+    "simulate", "plan_simulation", "SimulationPlan", "Options", "Solution", "Status", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",
     "vector_field", "tracking_law", "regulator", "closed_loop", "step", "bracket", "lyapunov",
     "norm2", "tracking_error", "Reference", "RefValues", "PAPER", "SMOOTH", "custom_reference",
     "check_reference", "reference_values", "to_nilpotent", "from_nilpotent",

@@ -10,93 +10,18 @@ Every output then has the batch shape B in front (``final_state`` is (*B, 5)).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
 
 from . import _checks, _engine, _tolerance
-from ._params import MIN_STEPS_PER_PERIOD, Params, steps_per_period
+from ._options import Options
+from ._params import Params, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
-from ._steppers import METHODS
 
-DTYPES = ("float64", "float32")
-
-
-@dataclasses.dataclass(frozen=True)
-class Options:
-    """How to integrate. All fields are static: changing one compiles anew, changing parameter
-    values or initial conditions never does.
-
-    method: "rk4" (default), "heun" (order 2) or "euler" (order 1).
-    dtype: "float64" (default) or "float32".
-    record_periods: how many period boundaries kT to record |x^(kT)| at.
-    store_every: keep every m-th state for plots (0: keep none, so memory stays O(trajectories)).
-        Default None: batches of at most AUTO_STORE trajectories run with dt keep about
-        AUTO_STORE_POINTS states each (Solution.plot works at once), larger ones and tol keep none.
-        Storing changes no other result.
-    stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
-        (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
-        RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
-    chunk: steps between early-exit and stiffness checks.
-    block: lanes stepped together; blocks with no active lane are skipped, and lanes are compacted
-        so that active ones fill the leading blocks (smaller blocks follow the active set closer,
-        larger ones pay less per-step overhead).
-    steps_per_period: force the shared number of steps per period (default: from dt and max T).
-    devices: how many local devices to shard the batch over (default: all).
-    records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
-        False only what the hitting times need is computed (faster: `rsjax bench` compares
-        rsjax-float64 with rsjax-float64-all-records); those four come back NaN, never numbers.
-    near_miss_margin: the relative margin delta of Solution.near_miss: a hitting time is flagged
-        ill-conditioned where the dip that entered went less than delta * eps below eps, or an
-        earlier approach came within delta * eps of it. The minima of |x^| shrink by about 2.3% per
-        half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
-        It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
-        the step against it).
-    pad_to: pad every batch to at least this many trajectories (padding lanes are never stepped),
-        so that batches of different sizes reuse one compiled engine (sweeps pass their chunk size).
-    share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
-        engine as scalars (default; fewer loads per step). False keeps one compiled path for every
-        batch, so results do not depend on how a batch is split (rsjax sweep uses this).
-    """
-
-    method: str = "rk4"
-    dtype: str = "float64"
-    record_periods: int = 32
-    store_every: int | None = None
-    stiff_limit: float | None = None
-    chunk: int = 100
-    block: int = 512
-    steps_per_period: int | None = None
-    devices: int | None = None
-    records: bool = True
-    share_params: bool = True
-    near_miss_margin: float = 1e-4
-    pad_to: int | None = None
-
-    def __post_init__(self):
-        _checks.choice("method", self.method, METHODS)
-        _checks.choice("dtype", self.dtype, DTYPES)
-        _checks.integer("record_periods", self.record_periods, minimum=0)
-        if self.store_every is not None:
-            _checks.integer("store_every", self.store_every, minimum=0)
-        for name in ("chunk", "block"):
-            _checks.integer(name, getattr(self, name))
-        if self.stiff_limit is not None:
-            # RK4 is stable to 2.78 times the spectral radius, which the bound bounds
-            _checks.number_in("stiff_limit", self.stiff_limit, 0.0, 2.5, lo_open=True, hi_open=False)
-        if self.steps_per_period is not None:
-            n = _checks.integer("steps_per_period", self.steps_per_period, minimum=MIN_STEPS_PER_PERIOD)
-            if n % 2:
-                raise ValueError(f"steps_per_period: must be even (T/2 on the grid), got {n}")
-        if self.devices is not None:
-            _checks.integer("devices", self.devices)
-        # approaches are measured within WINDOW of eps, so the margin must lie inside it
-        _checks.number_in("near_miss_margin", self.near_miss_margin, 0.0, _engine.WINDOW)
-        for name in ("records", "share_params"):
-            _checks.boolean(name, getattr(self, name))
-        if self.pad_to is not None:
-            _checks.integer("pad_to", self.pad_to)
+log = logging.getLogger("rsjax")
 
 
 def resolve_reference(reference) -> Reference:
@@ -156,34 +81,51 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
     return {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
 
 
-def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
-             dt: float | None = None, tol: float | None = None,
-             reference: Reference | str = PAPER, options: Options | None = None,
-             product: bool = False, progress: bool = False) -> Solution:
-    """Simulate the closed loop (1) + (16)-(17) from ``initial_state`` with ``params``.
+@dataclasses.dataclass(frozen=True, eq=False)
+class SimulationPlan:
+    """What a simulate call will do, worked out before anything compiles (rsjax.plan_simulation):
+    every input checked, the step grid, the work and the memory. ``run()`` then does it."""
 
-    Returns a :class:`Solution` with, per trajectory, the hitting time of the eps-ball (located inside
-    the step), a status (converged / not_converged / failed), the state where it stops, max |x^|,
-    peak |u| and |v|, the control effort and |x^(kT)| at the first period boundaries.
-    All validation happens here, before anything is compiled; bad input raises ValueError naming
-    the parameter.
+    trajectories: int
+    batch_shape: tuple
+    tf: float
+    dt: float | None              # with tol: None until run (the step is chosen per trajectory)
+    tol: float | None
+    steps_per_period: int | None
+    steps_max: int                # steps of the longest trajectory (with tol: at the finest step)
+    memory_bytes: float           # the estimate the run was checked against
+    devices: int
+    device_calls: int
+    stored_states: int            # per trajectory
+    recorded_periods: int
+    _run: object = dataclasses.field(repr=False, default=None)
 
-    The step: ``dt`` (default 0.01 s; each trajectory steps at T / n_p <= dt, n_p shared by the
-    batch), or ``tol`` (seconds): each trajectory's step is chosen from tol and its own T, and
-    checked by step doubling (rsjax._tolerance), so that its hitting time is within tol of the
-    exact solution's or it is flagged ``near_miss``. ``config["dt"]`` then holds the largest step
-    used, ``config["tol_halvings"]`` how many trajectories needed a finer one.
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")} | \
+            {"batch_shape": list(self.batch_shape)}
 
-    A batch of more than PIECE trajectories runs as several device calls of PIECE lanes each (one
-    compiled engine; the results are the same as in one call); ``progress`` shows a tqdm bar over
-    them on stderr.
-    """
-    options = Options() if options is None else options
-    if not isinstance(options, Options):
-        raise ValueError(f"options: expected rsjax.Options, got {type(options).__name__}")
+    def run(self, progress: bool = False) -> Solution:
+        return self._run(progress)
+
+
+def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 600.0,
+                    dt: float | None = None, tol: float | None = None,
+                    reference: Reference | str = PAPER, options: Options | dict | None = None,
+                    product: bool = False) -> SimulationPlan:
+    """Check everything simulate would be given and plan the run, compiling nothing: the step grid,
+    the steps, the device calls and the memory, refused (ValueError naming the parameter, with the
+    estimate) where it cannot fit this machine's memory or the engine's int32 step counter."""
+    import jax
+
+    options = Options() if options is None else Options.from_dict(options)
     x0 = _checks.initial_state(initial_state)
     p = _checks.params(params)
     ref = resolve_reference(reference)
+    _checks.boolean("product", product)
+    n_dev = len(jax.devices())
+    if options.devices is not None and options.devices > n_dev:
+        raise ValueError(f"devices: {options.devices} asked, {n_dev} available "
+                         "(rsjax.use_all_cores(n) before any JAX work makes n)")
     if tol is not None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
@@ -195,9 +137,13 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
         tf = _checks.positive_scalar("tf", tf)
         most = _tolerance.steps_for_tol(tol, np.min(p.T), options.method) * 2 ** _tolerance.MAX_HALVINGS
         _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
+        steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
     else:
         tf, dt = _checks.times(tf, 0.01 if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)
+    n = int(np.prod(shape))
+    # the flat arrays below are the first allocation: bound them before making them
+    _checks.memory("initial_state", 3.0 * 8 * 64 * n, f"{n} trajectories")
     if product:
         nx = len(x0.shape) - 1
         pb = [np.broadcast_to(a, np.broadcast_shapes(*(q.shape for q in p)))[(None,) * nx] for a in p]
@@ -212,35 +158,70 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
         # the shortest T steps at T / n_p, which can be well below dt where the periods differ
         _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
+        steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
     if store_every is None:   # a coarse trajectory for small batches, so that Solution.plot works
-        small = n_p is not None and len(flat_x) <= AUTO_STORE
-        store_every = math.ceil(tf * n_p / float(flat_p["T"].min()) / AUTO_STORE_POINTS) if small else 0
-    n_store = 0
-    if store_every:
-        n_store = int(math.ceil(tf * n_p / float(flat_p["T"].min()) / store_every))
+        small = n_p is not None and n <= AUTO_STORE
+        store_every = math.ceil(steps_max / AUTO_STORE_POINTS) if small else 0
+    n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
     # per lane: the carry and its copies (about 64 numbers), the recorded norms, the stored states;
     # the host holds the output once more, so count everything three times. The largest part is
     # what the error names.
     parts = {"initial_state": 64, "record_periods": options.record_periods, "store_every": 5 * n_store}
-    _checks.memory(max(parts, key=parts.get), 3.0 * 8 * sum(parts.values()) * len(flat_x),
-                   f"{len(flat_x)} trajectories with {options.record_periods} recorded periods and "
+    nbytes = 3.0 * 8 * sum(parts.values()) * n
+    _checks.memory(max(parts, key=parts.get), nbytes,
+                   f"{n} trajectories with {options.record_periods} recorded periods and "
                    f"{n_store} stored states each")
     cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,
                                dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
                                records=options.records, shared=options.share_params)
-    extra = {}
-    if tol is None:
-        raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-    else:
-        raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
-                                   options.devices)
-        dt, n_p = info["dt_max"], None
-        extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
-                     tol_unverified=info["unverified"])
-    config = dict(dataclasses.asdict(options), tf=tf, dt=dt, steps_per_period=n_p, store_every=store_every,
-                  stiff_limit=cfg.stiff_limit,
-                  reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
-    return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
+
+    def run(progress):
+        extra, dt_used, n_p_used = {}, dt, n_p
+        if tol is None:
+            raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
+        else:
+            raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
+                                       options.devices)
+            dt_used, n_p_used = info["dt_max"], None
+            extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
+                         tol_unverified=info["unverified"])
+        config = dict(dataclasses.asdict(options), tf=tf, dt=dt_used, steps_per_period=n_p_used,
+                      store_every=store_every, stiff_limit=cfg.stiff_limit,
+                      reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
+        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
+
+    plan = SimulationPlan(trajectories=n, batch_shape=shape, tf=tf, dt=dt, tol=tol, steps_per_period=n_p,
+                          steps_max=steps_max, memory_bytes=nbytes, devices=options.devices or n_dev,
+                          device_calls=-(-n // PIECE) if tol is None else 0, stored_states=n_store,
+                          recorded_periods=options.record_periods, _run=run)
+    log.debug("plan: %s", plan.to_dict())
+    return plan
+
+
+def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
+             dt: float | None = None, tol: float | None = None,
+             reference: Reference | str = PAPER, options: Options | dict | None = None,
+             product: bool = False, progress: bool = False) -> Solution:
+    """Simulate the closed loop (1) + (16)-(17) from ``initial_state`` with ``params``.
+
+    Returns a :class:`Solution` with, per trajectory, the hitting time of the eps-ball (located inside
+    the step), a status (converged / not_converged / failed), the state where it stops, max |x^|,
+    peak |u| and |v|, the control effort and |x^(kT)| at the first period boundaries.
+    All validation happens first (plan_simulation), before anything is compiled; bad input raises
+    ValueError naming the parameter. ``options``: an Options, or a dict of its fields.
+
+    The step: ``dt`` (default 0.01 s; each trajectory steps at T / n_p <= dt, n_p shared by the
+    batch), or ``tol`` (seconds): each trajectory's step is chosen from tol and its own T, and
+    checked by step doubling, so that its hitting time is within tol of the exact solution's or it
+    is flagged ``near_miss``. ``config["dt"]`` then holds the largest step used,
+    ``config["tol_halvings"]`` how many trajectories needed a finer one.
+
+    A batch of more than PIECE trajectories runs as several device calls of PIECE lanes each (one
+    compiled engine; the results are the same as in one call); ``progress`` shows a tqdm bar over
+    them on stderr.
+    """
+    return plan_simulation(initial_state, params, tf=tf, dt=dt, tol=tol, reference=reference,
+                           options=options, product=product).run(progress)

@@ -123,9 +123,30 @@ def test_options_refuse(field, value):
         rsjax.Options(**{field: value})
 
 
-def test_options_must_be_options():
-    with pytest.raises(ValueError, match="^options: expected rsjax.Options"):
-        rsjax.simulate(rsjax.PAPER_X0, options={"dtype": "float32"})
+def test_options_may_be_a_dict_of_its_fields():
+    a = rsjax.simulate(rsjax.PAPER_X0, tf=150.0, options={"dtype": "float32", "records": False})
+    assert a.config["dtype"] == "float32" and not a.config["records"]
+    with pytest.raises(ValueError, match="^options.dtyp: unknown option"):
+        rsjax.simulate(rsjax.PAPER_X0, options={"dtyp": "float32"})
+    with pytest.raises(ValueError, match="^options: expected rsjax.Options or a dict"):
+        rsjax.simulate(rsjax.PAPER_X0, options=["float32"])
+
+
+def test_devices_beyond_those_present_are_refused_before_the_run():
+    with pytest.raises(ValueError, match="^devices: 64 asked"):
+        rsjax.simulate(rsjax.PAPER_X0, options=rsjax.Options(devices=64))
+
+
+def test_plan_simulation_checks_and_estimates_without_compiling():
+    from rsjax import _engine
+
+    before = _engine.compiles()
+    plan = rsjax.plan_simulation(rsjax.sample_ics(100, 1.0, 0), rsjax.params(T=np.array([6.0, 3.0])[:, None]),
+                                 tf=300.0, product=True)
+    assert _engine.compiles() == before
+    assert plan.trajectories == 200 and plan.batch_shape == (100, 2, 1)
+    assert plan.steps_per_period == 600 and plan.steps_max == 60000    # the shortest T steps finest
+    assert plan.to_dict()["batch_shape"] == [100, 2, 1]
 
 
 @pytest.mark.parametrize("raw, key", [

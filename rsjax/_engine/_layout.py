@@ -51,7 +51,8 @@ def prepare(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float,
     nsteps = np.ceil(tf / h - 1e-9).astype(np.int64)
     if pad:
         nsteps[n:] = 0
-    n2_0 = (x0p ** 2).sum(axis=1)
+    with np.errstate(over="ignore"):   # a state too large to square fails at its first step
+        n2_0 = (x0p ** 2).sum(axis=1)
     rtol = cfg.v_rtol
     inside0 = n2_0 < prm["eps"] ** 2
     # padding lanes start "converged" (with no step to locate), so they are never active

@@ -76,4 +76,10 @@ def main(argv=None) -> int:
         msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
         sys.stderr.write(f"rsjax {args.command}: error: {msg}\n")
         return 1
+    except Exception as e:   # a bug, or a failure no check foresaw: one line; -v shows where
+        if args.verbose:
+            raise
+        sys.stderr.write(f"rsjax {args.command}: error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
+                         "(rerun with -v for the traceback)\n")
+        return 1
     return 0

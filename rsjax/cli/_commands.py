@@ -47,7 +47,7 @@ def paper(a):
 
 def simulate(a):
     from .._params import Params
-    from .._simulate import Options, simulate as run
+    from .._simulate import Options, plan_simulation
 
     x0 = _initial_conditions(a)
     lists = [np.asarray(v, dtype=float) for v in (a.k_u, a.k_v, a.M, a.T)]
@@ -56,11 +56,15 @@ def simulate(a):
         p = Params(*(v[0] for v in lists), eps=a.eps)
     else:      # several values: their product, beside every initial condition
         p = Params(*np.meshgrid(*lists, indexing="ij"), eps=a.eps)
+    plan = plan_simulation(x0, p, tf=a.tf, dt=a.dt, tol=a.tol, reference=a.reference, product=not grid,
+                           options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin))
+    if a.dry_run:
+        emit(a, plan.to_dict(), fmt.plan(plan))
+        return
     log.info("simulating %d initial condition%s x %d parameter setting%s", len(np.atleast_2d(x0)),
              "s" if np.ndim(x0) > 1 and len(x0) > 1 else "", int(np.prod([v.size for v in lists])),
              "" if grid else "s")
-    sol = run(x0, p, tf=a.tf, dt=a.dt, tol=a.tol, reference=a.reference, product=not grid,
-              options=Options(dtype=a.dtype, near_miss_margin=a.near_miss_margin), progress=not a.quiet)
+    sol = plan.run(progress=not a.quiet)
     log.info("%s", sol.message)
     d = sol.to_dict()
     dims = None

@@ -148,3 +148,12 @@ def tune(d) -> list:
                    f"{w(h['worst_hitting_time_final'])} s; peak control {h['peak_control_initial']:.4g} -> "
                    f"{h['peak_control_final']:.4g}")
     return out
+
+
+def plan(p) -> list:
+    step = f"dt {p.dt:g} s, {p.steps_per_period} steps per period" if p.tol is None else f"tol {p.tol:g} s"
+    return [f"plan: {p.trajectories} trajectories (batch {tuple(p.batch_shape)}) to tf = {p.tf:g} s; {step}",
+            f"  at most {p.steps_max} steps per trajectory; {p.device_calls or 'tol-chosen'} device call(s) "
+            f"on {p.devices} device(s)",
+            f"  memory about {p.memory_bytes / 2**20:.1f} MiB ({p.recorded_periods} recorded periods, "
+            f"{p.stored_states} stored states per trajectory); nothing was run (--dry-run)"]

@@ -107,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
                     help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)")
+    sp.add_argument("--dry-run", action="store_true",
+                    help="check the input and print the plan (steps, memory, device calls); run nothing")
     _out(sp)
     _plots(sp, "the trajectory figures (batches of at most 16 trajectories)")
     _common(sp)

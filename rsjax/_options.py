@@ -1,0 +1,103 @@
+"""Options: how simulate integrates. Every field is static (changing one compiles anew) and is
+checked when the Options are made."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from . import _checks
+from ._engine import WINDOW
+from ._params import MIN_STEPS_PER_PERIOD
+from ._steppers import METHODS
+
+DTYPES = ("float64", "float32")
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """How to integrate. All fields are static: changing one compiles anew, changing parameter
+    values or initial conditions never does.
+
+    method: "rk4" (default), "heun" (order 2) or "euler" (order 1).
+    dtype: "float64" (default) or "float32".
+    record_periods: how many period boundaries kT to record |x^(kT)| at.
+    store_every: keep every m-th state for plots (0: keep none, so memory stays O(trajectories)).
+        Default None: batches of at most AUTO_STORE trajectories run with dt keep about
+        AUTO_STORE_POINTS states each (Solution.plot works at once), larger ones and tol keep none.
+        Storing changes no other result.
+    stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
+        (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
+        RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
+    chunk: steps between early-exit and stiffness checks.
+    block: lanes stepped together; blocks with no active lane are skipped, and lanes are compacted
+        so that active ones fill the leading blocks (smaller blocks follow the active set closer,
+        larger ones pay less per-step overhead).
+    steps_per_period: force the shared number of steps per period (default: from dt and max T).
+    devices: how many local devices to shard the batch over (default: all).
+    records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
+        False only what the hitting times need is computed (faster: `rsjax bench` compares
+        rsjax-float64 with rsjax-float64-all-records); those four come back NaN, never numbers.
+    near_miss_margin: the relative margin delta of Solution.near_miss: a hitting time is flagged
+        ill-conditioned where the dip that entered went less than delta * eps below eps, or an
+        earlier approach came within delta * eps of it. The minima of |x^| shrink by about 2.3% per
+        half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
+        It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
+        the step against it).
+    pad_to: pad every batch to at least this many trajectories (padding lanes are never stepped),
+        so that batches of different sizes reuse one compiled engine (sweeps pass their chunk size).
+    share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
+        engine as scalars (default; fewer loads per step). False keeps one compiled path for every
+        batch, so results do not depend on how a batch is split (rsjax sweep uses this).
+    """
+
+    method: str = "rk4"
+    dtype: str = "float64"
+    record_periods: int = 32
+    store_every: int | None = None
+    stiff_limit: float | None = None
+    chunk: int = 100
+    block: int = 512
+    steps_per_period: int | None = None
+    devices: int | None = None
+    records: bool = True
+    share_params: bool = True
+    near_miss_margin: float = 1e-4
+    pad_to: int | None = None
+
+    def __post_init__(self):
+        _checks.choice("method", self.method, METHODS)
+        _checks.choice("dtype", self.dtype, DTYPES)
+        _checks.integer("record_periods", self.record_periods, minimum=0)
+        if self.store_every is not None:
+            _checks.integer("store_every", self.store_every, minimum=0)
+        for name in ("chunk", "block"):
+            _checks.integer(name, getattr(self, name))
+        if self.stiff_limit is not None:
+            # RK4 is stable to 2.78 times the spectral radius, which the bound bounds
+            _checks.number_in("stiff_limit", self.stiff_limit, 0.0, 2.5, lo_open=True, hi_open=False)
+        if self.steps_per_period is not None:
+            n = _checks.integer("steps_per_period", self.steps_per_period, minimum=MIN_STEPS_PER_PERIOD)
+            if n % 2:
+                raise ValueError(f"steps_per_period: must be even (T/2 on the grid), got {n}")
+        if self.devices is not None:
+            _checks.integer("devices", self.devices)
+        # approaches are measured within WINDOW of eps, so the margin must lie inside it
+        _checks.number_in("near_miss_margin", self.near_miss_margin, 0.0, WINDOW)
+        for name in ("records", "share_params"):
+            _checks.boolean(name, getattr(self, name))
+        if self.pad_to is not None:
+            _checks.integer("pad_to", self.pad_to)
+
+    @classmethod
+    def from_dict(cls, d) -> Options:
+        """Options from a dict of its fields (an Options passes through); an unknown key is a
+        ValueError naming it."""
+        if isinstance(d, cls):
+            return d
+        if not isinstance(d, dict):
+            raise ValueError(f"options: expected rsjax.Options or a dict of its fields, got {type(d).__name__}")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        for k in d:
+            if k not in fields:
+                raise ValueError(f"options.{k}: unknown option (use {', '.join(sorted(fields))})")
+        return cls(**d)
