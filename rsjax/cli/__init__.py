@@ -9,7 +9,7 @@ import os
 import sys
 import warnings
 
-from ._parser import FLAG_OF, build_parser
+from ._parser import ALIASES, FLAG_OF, build_parser
 
 __all__ = ["main", "build_parser"]
 
@@ -32,11 +32,15 @@ def _logging(a) -> None:
         warnings.simplefilter("ignore")
 
 
-def _flag_message(msg: str) -> str:
-    """"k_u: must be ..." -> "--k-u (k_u): must be ..."; other names (TOML keys) unchanged."""
+def _flag_message(msg: str, argv) -> str:
+    """"k_u: must be ..." -> "--k-u (k_u): must be ...", naming the flag as the user wrote it
+    (an old spelling such as --ku where that was given); other names (TOML keys) unchanged."""
     name = msg.split(":", 1)[0]
     if name in FLAG_OF and ":" in msg:
-        return f"{FLAG_OF[name]} ({name}):" + msg.split(":", 1)[1]
+        flag = FLAG_OF[name]
+        typed = [a.split("=", 1)[0] for a in argv]
+        flag = next((old for old in ALIASES.get(flag, ()) if old in typed), flag)
+        return f"{flag} ({name}):" + msg.split(":", 1)[1]
     return msg
 
 
@@ -65,7 +69,7 @@ def main(argv=None) -> int:
         return 1
     except ValueError as e:
         msg = str(e).splitlines()[0] if str(e) else "invalid input"
-        sys.stderr.write(f"rsjax {args.command}: error: {_flag_message(msg)}\n")
+        sys.stderr.write(f"rsjax {args.command}: error: {_flag_message(msg, sys.argv[1:] if argv is None else argv)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write(f"rsjax {args.command}: interrupted"

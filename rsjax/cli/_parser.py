@@ -213,6 +213,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# the older spellings each flag still answers to
+ALIASES = {"--k-u": ("--ku",), "--k-v": ("--kv",), "--radius": ("--r",), "--count": ("--samples",),
+           "--learning-rate": ("--lr",)}
+
 # API parameter names as the CLI spells them, for error messages
 FLAG_OF = {"k_u": "--k-u", "k_v": "--k-v", "M": "--M", "T": "--T", "eps": "--eps", "tf": "--tf",
            "dt": "--dt", "tol": "--tol", "near_miss_margin": "--near-miss-margin",
