@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import matplotlib
+import matplotlib.figure
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -39,6 +40,18 @@ def test_solution_plots_by_default(paper_solution, kind):
         eps = [ln for ln in ax.get_lines() if ln.get_label().startswith("eps")]
         assert eps and np.allclose(eps[0].get_ydata(), 0.05)
     plt.close("all")
+
+
+def test_default_plot_is_a_figure_of_state_norm_and_controls(paper_solution, tmp_path):
+    fig = paper_solution.plot()
+    assert isinstance(fig, matplotlib.figure.Figure) and len(fig.axes) == 3
+    assert fig.axes[1].get_yscale() == "log"
+    for ax in fig.axes:
+        assert ax.get_ylabel() and "[" in ax.get_ylabel()
+    assert "[" in fig.axes[-1].get_xlabel()
+    fig.savefig(tmp_path / "f.pdf")
+    assert (tmp_path / "f.pdf").stat().st_size > 1000
+    plt.close(fig)
 
 
 def test_large_batches_keep_no_trajectory_and_say_how():

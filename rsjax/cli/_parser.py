@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("paper", help="reproduce Section IV: hitting time, final state, Figures 1-3")
     _plots(sp, "Figures 1-3", default="out/paper")
-    _out(sp)
+    _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.paper)
 
