@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from rsjax._runtime import MOF_KEY, multi_output_fusion
+from rsjax._engine._fusion import MOF_KEY, multi_output_fusion
 
 
 def _two_outputs(a, b):

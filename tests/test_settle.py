@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import rsjax
-from rsjax._settle import sample_ics, settle
+from rsjax._ics import sample_ics
+from rsjax._settle import settle
 
 
 def test_samples_in_ball_and_on_sphere():
@@ -139,17 +140,22 @@ def test_adversarial_reaches_uniform_maximum():
 
 def test_bad_input():
     with pytest.raises(ValueError, match="eps"):
-        settle(-1.0, 1.0, samples=4)
-    with pytest.raises(ValueError, match="samples"):
-        settle(0.05, 1.0, samples=0)
+        settle(-1.0, 1.0, count=4)
+    for kw in ({"count": 0}, {"samples": 0}):     # samples=, the former spelling, is the same check
+        with pytest.raises(ValueError, match="^count:"):
+            settle(0.05, 1.0, **kw)
+    with pytest.raises(ValueError, match="^radius:"):
+        settle(0.05, r=-1.0)
+    with pytest.raises(TypeError, match="counts"):
+        settle(0.05, counts=3)
     for tol in (0.0, -1e-3, float("nan")):
         with pytest.raises(ValueError, match="^tol:"):
-            settle(0.05, 1.0, samples=4, tol=tol)
+            settle(0.05, 1.0, count=4, tol=tol)
     with pytest.raises(ValueError, match="^dt: give dt or tol"):
-        settle(0.05, 1.0, samples=4, dt=0.01, tol=1e-3)
+        settle(0.05, 1.0, count=4, dt=0.01, tol=1e-3)
     with pytest.raises(ValueError, match="^measure:"):
-        settle(0.05, 1.0, samples=4, measure="cube")
+        settle(0.05, 1.0, count=4, measure="cube")
     with pytest.raises(ValueError, match="^confidence:"):
-        settle(0.05, 1.0, samples=4, confidence=1.0)
+        settle(0.05, 1.0, count=4, confidence=1.0)
     with pytest.raises(ValueError, match="^tol:"):        # before the Floquet rate is computed
-        rsjax.settle_surface([0.05], [1.0], samples=4, tol=0.0)
+        rsjax.settle_surface([0.05], [1.0], count=4, tol=0.0)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import binom, binomtest
 
+import rsjax
 from rsjax._stats import (
-    check_confidence,
     exceedance_bound,
     kaplan_meier,
     order_statistic_ranks,
@@ -78,5 +78,6 @@ def test_kaplan_meier_band_with_censoring_at_tf():
 
 @pytest.mark.parametrize("bad", [0.0, 1.0, 1.5, -0.1, True, "high"])
 def test_confidence_is_checked(bad):
+    """By settle, before it samples or compiles anything (rsjax._checks.number_in)."""
     with pytest.raises(ValueError, match="^confidence:"):
-        check_confidence(bad)
+        rsjax.settle(confidence=bad, count=8)
