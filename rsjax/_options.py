@@ -22,9 +22,9 @@ class Options:
     dtype: "float64" (default) or "float32".
     record_periods: how many period boundaries kT to record |x^(kT)| at.
     store_every: keep every m-th state for plots (0: keep none, so memory stays O(trajectories)).
-        Default None: batches of at most AUTO_STORE trajectories run with dt keep about
-        AUTO_STORE_POINTS states each (Solution.plot works at once), larger ones and tol keep none.
-        Storing changes no other result.
+        Default None: batches of at most 16 trajectories (padded: pad_to) run with dt keep about
+        2000 states each (Solution.plot works at once), larger ones and tol keep none. Storing
+        changes no other result; it compiles another engine.
     stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
         (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
         RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).

@@ -161,7 +161,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
     if store_every is None:   # a coarse trajectory for small batches, so that Solution.plot works
-        small = n_p is not None and n <= AUTO_STORE
+        small = n_p is not None and max(n, options.pad_to or 0) <= AUTO_STORE
         store_every = math.ceil(steps_max / AUTO_STORE_POINTS) if small else 0
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
     # per lane: the carry and its copies (about 64 numbers), the recorded norms, the stored states;

@@ -9,6 +9,10 @@ import rsjax
 from rsjax._ics import sample_ics
 from rsjax._settle import settle
 
+# one compiled engine for every settle and plain simulation here: the same options and, padded,
+# the same number of lanes (settle's own default is records=False too)
+OPTS = rsjax.Options(records=False, pad_to=64)
+
 
 def test_samples_in_ball_and_on_sphere():
     x = sample_ics(200, 2.0, 3, "mixed")
@@ -19,8 +23,8 @@ def test_samples_in_ball_and_on_sphere():
 
 
 def test_tiny_budget_against_plain_simulation():
-    res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0)
-    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0)
+    res = settle(0.05, 1.0, count=24, seed=1, tf=450.0, options=OPTS)
+    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0, options=OPTS)
     ht = sol.hitting_time
     assert res.T_estimate == pytest.approx(np.nanmax(ht), abs=1e-12)
     assert np.allclose(res.worst_x0, res.initial_states[np.nanargmax(ht)])
@@ -60,10 +64,9 @@ def test_tiny_budget_against_plain_simulation():
 def test_near_miss_count_against_plain_simulation():
     # a margin wide enough to flag some of 24 samples (about 2 delta / 2.3% of them), not all
     delta = 5e-3
-    res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0, verify=False,
-                 options=rsjax.Options(records=False, near_miss_margin=delta))
-    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0,
-                         options=rsjax.Options(near_miss_margin=delta))
+    opts = dataclasses.replace(OPTS, near_miss_margin=delta)
+    res = settle(0.05, 1.0, count=24, seed=1, tf=450.0, verify=False, options=opts)
+    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0, options=opts)
     assert 0 < res.near_miss < 24
     assert res.near_miss == int(sol.near_miss.sum()) == res.to_dict()["near_miss"]
     np.testing.assert_array_equal(res.near_miss_flags, sol.near_miss)
@@ -76,7 +79,7 @@ def test_near_miss_count_against_plain_simulation():
 
 
 def test_tol_against_plain_simulation():
-    res = settle(0.05, 1.0, samples=8, seed=4, tf=300.0, tol=0.05, verify=False)
+    res = settle(0.05, 1.0, count=8, seed=4, tf=300.0, tol=0.05, verify=False)
     sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=300.0, tol=0.05,
                          options=rsjax.Options(records=False))
     assert sol.converged.any() and res.T_estimate == float(np.nanmax(sol.hitting_time))
@@ -85,12 +88,12 @@ def test_tol_against_plain_simulation():
     d = res.to_dict()
     assert d["tol"] == 0.05 and d["dt"] == sol.config["dt"] and d["dt"] > 0.01
     # the same samples at the fixed step: other bits, a T_estimate within tol of it
-    fixed = settle(0.05, 1.0, samples=8, seed=4, tf=300.0, verify=False)
+    fixed = settle(0.05, 1.0, count=8, seed=4, tf=300.0, verify=False, options=OPTS)
     assert fixed.T_estimate != res.T_estimate and abs(fixed.T_estimate - res.T_estimate) < 0.05
 
 
 def test_short_horizon_is_flagged_not_averaged():
-    res = settle(0.05, 1.0, samples=16, seed=2, tf=40.0)
+    res = settle(0.05, 1.0, count=16, seed=2, tf=40.0, options=OPTS)
     d = res.to_dict()
     assert res.not_converged_fraction > 0.5
     assert "warning" in d
@@ -104,7 +107,7 @@ def test_short_horizon_is_flagged_not_averaged():
 
 
 def test_measure_is_stated_and_chosen():
-    res = settle(0.05, 1.0, samples=8, seed=3, tf=450.0, measure="sphere", verify=False)
+    res = settle(0.05, 1.0, count=8, seed=3, tf=450.0, measure="sphere", verify=False, options=OPTS)
     assert np.allclose(np.linalg.norm(res.initial_states, axis=1), 1.0)
     d = res.to_dict()
     assert d["measure"] == "sphere" and "sphere" in d["measure_description"]
@@ -121,7 +124,7 @@ def test_unverified_worst_case_is_said():
 
 
 def test_adversarial_reaches_uniform_maximum():
-    res = settle(0.05, 1.0, samples=64, seed=0, tf=600.0, adversarial=True)
+    res = settle(0.05, 1.0, count=64, seed=0, tf=600.0, adversarial=True, options=OPTS)
     adv = res.adversarial
     assert adv["simulations"] == 64
     # the candidates are not draws from the measure: the exceedance counts the 64 draws only
@@ -129,7 +132,7 @@ def test_adversarial_reaches_uniform_maximum():
     assert d["exceedance"]["samples"] == d["samples"] == 64
     assert d["worst_verified"] is True and abs(d["worst_hitting_time_reference"] - res.T_estimate) < 0.05
     # the ES candidate is confirmed by plain simulation
-    sol = rsjax.simulate(np.asarray(adv["worst_x0"]), rsjax.params(), tf=600.0)
+    sol = rsjax.simulate(np.asarray(adv["worst_x0"]), rsjax.params(), tf=600.0, options=OPTS)
     assert float(sol.hitting_time) == pytest.approx(adv["T_estimate"], abs=1e-9)
     assert adv["T_estimate"] >= adv["uniform_sphere_max"]
     # the near misses of the search, and of the worst case, whichever found it
