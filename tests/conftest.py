@@ -1,23 +1,70 @@
 import os
+import shutil
+import tempfile
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")   # figures are files here, never windows
 
-import rsjax  # noqa: F401  (float64 on, as at every package entry point)
+# One persistent compilation cache for the whole test run, shared by this process, the CLI
+# subprocesses, the Dask workers and the notebook kernels (they inherit RSJAX_CACHE_DIR, which every
+# rsjax entry point reads in enable_compilation_cache): each engine shape compiles once per run,
+# not once per process. A fresh folder per run, so that the tests neither read nor fill the user's
+# cache and every run starts cold, as CI does. RSJAX_TEST_CACHE_DIR names the folder instead (kept
+# afterwards, for a warm rerun); pytest-xdist workers inherit it from the controlling process.
+_OWN_CACHE = not os.environ.get("RSJAX_TEST_CACHE_DIR")
+if _OWN_CACHE:
+    os.environ["RSJAX_TEST_CACHE_DIR"] = tempfile.mkdtemp(prefix="rsjax-test-jax-cache-")
+CACHE_DIR = os.environ["RSJAX_TEST_CACHE_DIR"]
+os.environ["RSJAX_CACHE_DIR"] = CACHE_DIR
+
+import rsjax  # noqa: E402  (float64 on, as at every package entry point)
 
 # Two CPU devices, as the CLI uses, so the sharded path is what the tests exercise.
 rsjax.use_all_cores(2)
+rsjax.enable_compilation_cache(CACHE_DIR)
 
 
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run the slow checks")
 
 
+def runslow(config) -> bool:
+    return bool(config.getoption("--runslow") or os.environ.get("RSJAX_RUNSLOW"))
+
+
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--runslow") or os.environ.get("RSJAX_RUNSLOW"):
+    if runslow(config):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+def pytest_unconfigure(config):
+    # the process that made the folder removes it (not an xdist worker, not a folder given to us)
+    if _OWN_CACHE and not hasattr(config, "workerinput"):
+        shutil.rmtree(CACHE_DIR, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def slow_checks(request) -> bool:
+    """Whether this run also does the slow checks (--runslow): then stored oracle values are
+    recomputed by their independent solvers and compared with what tests/data holds."""
+    return runslow(request.config)
+
+
+@pytest.fixture(scope="session")
+def jax_cache_dir() -> str:
+    """The run's persistent compilation cache (also $RSJAX_CACHE_DIR of every subprocess)."""
+    return CACHE_DIR
+
+
+@pytest.fixture(scope="session")
+def oracle(slow_checks):
+    """oracle(name, *args): a stored value of an independent reference solve (tests/oracles.py,
+    tests/data/oracles.json); recomputed and compared with the stored one under --runslow."""
+    import oracles
+
+    return oracles.Store(recompute=slow_checks)

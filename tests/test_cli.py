@@ -1,9 +1,10 @@
-"""The ``rsjax`` command line, run as users run it: in a subprocess, through ``python -m rsjax`` and
-the installed ``rsjax`` script. Exit codes, stdout JSON and stderr are what is checked.
+"""The ``rsjax`` command line, run as users run it: exit codes, stdout JSON and stderr are what is
+checked.
 
-Every subprocess gets its own persistent compilation cache (RSJAX_CACHE_DIR in a temporary folder,
-shared by this module), so the tests neither read nor fill the user's cache; the first simulation
-compiles cold, later ones with the same shapes reuse the cache.
+The commands run in this process (rsjax.cli.main, through helpers.run_cli_here), which shares the
+compiled engines with the API calls the results are compared against; one test runs ``python -m
+rsjax`` and the installed ``rsjax`` script as real subprocesses, which find the engines in the test
+run's compilation cache (RSJAX_CACHE_DIR, set by conftest).
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import EPS, PAPER_HITTING_TIME, PAPER_RHO, run_cli_here
+
 PAPER_X0 = ["0", "0", "0", "-1", "1"]
-PAPER_HITTING_TIME = 137.916
-EPS = 0.05
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 BAD_INPUT_WALL_S = 20.0  # generous: validation must happen before any compilation
 
@@ -34,13 +35,6 @@ ICS = np.array([[0.0, 0.0, 0.0, -1.0, 1.0],
 
 # --------------------------------------------------------------------------- helpers
 
-@pytest.fixture(scope="module")
-def cli_env(tmp_path_factory):
-    env = dict(os.environ)
-    env["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
-    return env
-
-
 def _script() -> str:
     """The console script installed beside this interpreter."""
     exe = Path(sys.executable).parent / ("rsjax.exe" if os.name == "nt" else "rsjax")
@@ -49,19 +43,17 @@ def _script() -> str:
     return str(exe)
 
 
-def run_cli(args, env, *, script=False, timeout=300):
-    """Run the CLI; return (CompletedProcess, wall seconds)."""
+def run_subprocess(args, *, script=False, timeout=300):
+    """Run the installed CLI in a subprocess (it inherits the run's RSJAX_CACHE_DIR)."""
     cmd = ([_script()] if script else [sys.executable, "-m", "rsjax"]) + [str(a) for a in args]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
-    return proc, time.perf_counter() - t0
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
-def run_json(args, env, **kw):
-    proc, _ = run_cli(list(args) + ["--json"], env, **kw)
-    assert proc.returncode == 0, f"exit {proc.returncode}\nstderr:\n{proc.stderr}"
-    assert "Traceback" not in proc.stderr, proc.stderr
-    return json.loads(proc.stdout)
+def run_json(args):
+    r = run_cli_here(list(args) + ["--json"])
+    assert r.returncode == 0, f"exit {r.returncode}\nstderr:\n{r.stderr}"
+    assert "Traceback" not in r.stderr, r.stderr
+    return json.loads(r.stdout)
 
 
 def stderr_lines(proc):
@@ -71,9 +63,9 @@ def stderr_lines(proc):
 # --------------------------------------------------------------------------- 1. help
 
 @pytest.mark.parametrize("sub", [None, "paper", "simulate", "bench"])
-def test_help(sub, cli_env):
+def test_help(sub):
     args = ["--help"] if sub is None else [sub, "--help"]
-    proc, _ = run_cli(args, cli_env)
+    proc = run_cli_here(args)
     assert proc.returncode == 0, proc.stderr
     assert "usage:" in proc.stdout.lower()
     assert "rsjax" in proc.stdout
@@ -90,9 +82,9 @@ def test_help(sub, cli_env):
 # --------------------------------------------------------------------------- 2. paper
 
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory, cli_env):
+def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper_out")
-    return run_json(["paper", "--out", out], cli_env), out
+    return run_json(["paper", "--out", out]), out
 
 
 def test_paper_hitting_time_and_status(paper_run):
@@ -139,8 +131,8 @@ def _check_per_ic_lists(d, n):
 
 
 @pytest.fixture(scope="module")
-def x0_run(cli_env):
-    return run_json(["simulate", "--x0", *PAPER_X0, "--tf", "200"], cli_env)
+def x0_run():
+    return run_json(["simulate", "--x0", *PAPER_X0, "--tf", "200"])
 
 
 def test_simulate_x0(x0_run):
@@ -163,10 +155,10 @@ def ics_files(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ics_results(ics_files, cli_env):
+def ics_results(ics_files):
     npy, csv = ics_files
-    return (run_json(["simulate", "--ics", npy, "--tf", "200"], cli_env),
-            run_json(["simulate", "--ics", csv, "--tf", "200"], cli_env))
+    return (run_json(["simulate", "--ics", npy, "--tf", "200"]),
+            run_json(["simulate", "--ics", csv, "--tf", "200"]))
 
 
 def _check_ics_rows(d):
@@ -197,9 +189,9 @@ def test_simulate_ics_npy_equals_csv(ics_results):
     assert a == b
 
 
-def test_simulate_ics_short_horizon(ics_files, cli_env):
+def test_simulate_ics_short_horizon(ics_files):
     """tf=10: the unit-sphere point and the paper's point have not converged; the eps-ball one has."""
-    d = run_json(["simulate", "--ics", ics_files[1], "--tf", "10"], cli_env)
+    d = run_json(["simulate", "--ics", ics_files[1], "--tf", "10"])
     _check_per_ic_lists(d, 3)
     assert d["status"] == ["not_converged", "converged", "not_converged"]
     assert d["hitting_time"] == [None, 0.0, None]
@@ -222,14 +214,6 @@ def api_ics():
     return sim
 
 
-@pytest.fixture(scope="module")
-def in_process():
-    """Run the CLI in this process (it shares the compiled engines with api_ics)."""
-    mp = pytest.MonkeyPatch()
-    yield lambda argv: _InProcess([str(a) for a in argv], mp)
-    mp.undo()
-
-
 def test_simulate_json_near_miss_and_margins(ics_results, api_ics):
     d, sol = ics_results[0], api_ics()
     assert isinstance(d["near_miss"], list) and len(d["near_miss"]) == 3
@@ -243,9 +227,9 @@ def test_simulate_json_near_miss_and_margins(ics_results, api_ics):
     assert d["config"]["near_miss_margin"] == 1e-4
 
 
-def test_simulate_near_miss_margin_flag(ics_files, api_ics, in_process):
+def test_simulate_near_miss_margin_flag(ics_files, api_ics):
     # the paper's point passes within 0.9% of eps before it enters: a 1% margin flags it
-    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--near-miss-margin", "0.01",
+    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200", "--near-miss-margin", "0.01",
                     "--json"])
     assert r.returncode == 0, r.stderr
     d, sol = json.loads(r.stdout), api_ics(margin=0.01)
@@ -253,8 +237,8 @@ def test_simulate_near_miss_margin_flag(ics_files, api_ics, in_process):
     assert d["summary"]["near_miss"] == 1 and d["config"]["near_miss_margin"] == 0.01
 
 
-def test_simulate_tol_json(ics_files, api_ics, in_process):
-    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3", "--json"])
+def test_simulate_tol_json(ics_files, api_ics):
+    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3", "--json"])
     assert r.returncode == 0, r.stderr
     d, sol = json.loads(r.stdout), api_ics(tol=1e-3)
     c = d["config"]
@@ -266,8 +250,8 @@ def test_simulate_tol_json(ics_files, api_ics, in_process):
     assert d["near_miss"] == sol.near_miss.tolist()
 
 
-def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics, in_process):
-    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3",
+def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics):
+    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3",
                     "--near-miss-margin", "0.01"])
     assert r.returncode == 0, r.stderr
     sol = api_ics(tol=1e-3, margin=0.01)
@@ -278,7 +262,7 @@ def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics, in_process):
     assert lines[1].startswith(f"step for tol 0.001 s: dt {sol.config['dt']:g} s")
     assert lines[3].endswith("(near miss)") and not lines[4].endswith("(near miss)")
     # without --tol there is no step line; the count is still there
-    r = in_process(["simulate", "--ics", ics_files[0], "--tf", "200"])
+    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200"])
     assert "0 near misses (margin 0.0001)" in r.stdout and "step for tol" not in r.stdout
 
 
@@ -293,6 +277,7 @@ def _bad_files(d: Path):
     np.save(d / "good.npy", ICS)
     (d / "empty.csv").write_text("")
     np.save(d / "empty.npy", np.zeros((0, 5)))
+    np.save(d / "complex.npy", ICS + 1j)
 
 
 # (id, argv after "rsjax" with {d} for the temp folder, flag the message must name or None)
@@ -346,59 +331,20 @@ BAD = [
     ("tune-landscape", ["tune", "--count", "2", "--out", "{d}/o", "--landscape", "{d}/none.nc"],
      "--landscape"),
     ("tune-landscape-no-out", ["tune", "--count", "2", "--landscape", "{d}/good.npy"], "--landscape"),
+    ("ics-complex", ["simulate", "--ics", "{d}/complex.npy"], "--ics"),
+    ("paper-out-under-a-file", ["paper", "--out", "{d}/good.npy/figures"], "--out"),
 ]
 
-# Found while writing these tests. Non-strict so a fix doesn't break the run. (Two more, too slow
-# to run here since they simulate first: a complex .npy is accepted with its imaginary part
-# dropped, and `paper --out` under a regular file ends in a NotADirectoryError traceback.)
-
-_CASES = [(c[0], c[1], c[2]) for c in BAD]
-
-
-# These run as real subprocesses (argv parsing, exit status, stderr of the installed program); the
-# rest call rsjax.cli.main in this process, which checks the same one line and status 2 without
-# paying an interpreter and a JAX import per case.
-SUBPROCESS = {"ku0", "x0-nan", "ics-missing", "bogus-option", "unknown-subcommand", "grad-metric",
-              "tune-no-ics"}
-
-
-class _InProcess:
-    """What a CompletedProcess offers the checks: returncode, stdout, stderr."""
-
-    def __init__(self, argv, monkeypatch):
-        import contextlib
-        import io
-
-        import rsjax._runtime
-        from rsjax import cli
-
-        # the CLI would switch on the persistent compilation cache for this whole test process
-        monkeypatch.setattr(rsjax._runtime, "enable_compilation_cache", lambda *a, **k: None)
-        out, err = io.StringIO(), io.StringIO()
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                self.returncode = cli.main(argv)
-            except SystemExit as e:
-                self.returncode = e.code
-        self.stdout, self.stderr = out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
-def bad_results(tmp_path_factory, cli_env):
+def bad_results(tmp_path_factory):
     d = tmp_path_factory.mktemp("bad")
     _bad_files(d)
-    mp = pytest.MonkeyPatch()
     res = {}
-    try:
-        for cid, argv, _ in _CASES:
-            argv = [a.replace("{d}", str(d)) for a in argv]
-            t0 = time.perf_counter()
-            if cid in SUBPROCESS:
-                res[cid] = run_cli(argv, cli_env, timeout=120)
-            else:
-                res[cid] = (_InProcess(argv, mp), time.perf_counter() - t0)
-    finally:
-        mp.undo()
+    for cid, argv, _ in BAD:
+        t0 = time.perf_counter()
+        res[cid] = (run_cli_here([a.replace("{d}", str(d)) for a in argv]), time.perf_counter() - t0)
     return res
 
 
@@ -418,20 +364,23 @@ def _check_bad(proc, wall, flag):
 def test_bad_input(cid, flag, bad_results):
     proc, wall = bad_results[cid]
     _check_bad(proc, wall, flag)
+    # refused before anything was compiled (in this process, where the counter sees every
+    # compilation, persistent-cache loads included)
+    assert proc.compiles == [], f"compiled {proc.compiles} before refusing"
 
 
 # --------------------------------------------------------------------------- 6. grad and tune
 
-def test_grad_json(cli_env):
-    d = run_json(["grad", "--metric", "spectral_radius", "--mode", "forward"], cli_env)
-    assert d["value"] == pytest.approx(0.954797, abs=5e-6)
+def test_grad_json():
+    d = run_json(["grad", "--metric", "spectral_radius", "--mode", "forward"])
+    assert d["value"] == pytest.approx(PAPER_RHO, abs=5e-6)
     assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
     assert all(isinstance(v, float) for v in d["gradient"].values())
     assert d["metric"] == "spectral_radius" and d["mode"] == "forward"
 
 
-def test_grad_of_a_nan_metric_exits_1_without_a_gradient(in_process):
-    r = in_process(["grad", "--metric", "max_hitting_time", "--r", "1", "--count", "3", "--tf", "60",
+def test_grad_of_a_nan_metric_exits_1_without_a_gradient():
+    r = run_cli_here(["grad", "--metric", "max_hitting_time", "--r", "1", "--count", "3", "--tf", "60",
                     "--mode", "forward", "--json"])
     assert r.returncode == 1, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
@@ -442,8 +391,8 @@ def test_grad_of_a_nan_metric_exits_1_without_a_gradient(in_process):
     assert d["suggestion"]["tf"] > 60
 
 
-def test_settle_reports_citable_statistics(in_process):
-    r = in_process(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere",
+def test_settle_reports_citable_statistics():
+    r = run_cli_here(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere",
                     "--json"])
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -454,14 +403,14 @@ def test_settle_reports_citable_statistics(in_process):
     assert d["worst_verified"] is True
     S = np.asarray(d["survival"]["S"])
     assert np.all(np.diff(S) <= 0) and np.all(np.asarray(d["survival"]["lo"]) <= S)
-    text = in_process(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere"])
+    text = run_cli_here(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere"])
     assert text.returncode == 0 and "a lower bound" in text.stdout and "no interval" in text.stdout
     assert "uniform on the sphere" in text.stdout and "verified" in text.stdout
 
 
-def test_tune_json(cli_env):
+def test_tune_json():
     d = run_json(["tune", "--count", "2", "--steps", "1", "--held-out", "2", "--horizon", "60",
-                  "--dt", "0.01", "--peak-control-bound", "initial", "--tf", "600"], cli_env)
+                  "--dt", "0.01", "--peak-control-bound", "initial", "--tf", "600"])
     for key in ("initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
                 "peak_control_initial", "peak_control_final"):
         assert key in d
@@ -472,12 +421,21 @@ def test_tune_json(cli_env):
 
 # --------------------------------------------------------------------------- 7. script == module
 
-def test_module_and_script_agree(cli_env):
-    args = ["simulate", "--x0", *PAPER_X0, "--tf", "150"]
-    via_module = run_json(args, cli_env)
-    via_script = run_json(args, cli_env, script=True)
-    assert via_module == via_script
-    assert via_module["status"] == ["converged"]
+def test_module_and_script_run_as_programs(x0_run, jax_cache_dir):
+    """`python -m rsjax` and the installed `rsjax` script, as subprocesses: the same JSON as the
+    in-process run, and a bad input's exit status 2 with one line on stderr."""
+    args = ["simulate", "--x0", *PAPER_X0, "--tf", "200", "--json"]
+    via_module = run_subprocess(args)
+    via_script = run_subprocess(args, script=True)
+    for proc in (via_module, via_script):
+        assert proc.returncode == 0, f"exit {proc.returncode}\nstderr:\n{proc.stderr}"
+        assert "Traceback" not in proc.stderr, proc.stderr
+    assert json.loads(via_module.stdout) == json.loads(via_script.stdout) == x0_run
+    assert os.environ["RSJAX_CACHE_DIR"] == jax_cache_dir and os.listdir(jax_cache_dir)
+    bad = run_subprocess(["simulate", "--ku", "0"], script=True)
+    assert bad.returncode == 2 and bad.stdout == "", bad
+    lines = stderr_lines(bad)
+    assert len(lines) == 1 and lines[0].startswith("rsjax simulate: error: --ku"), bad.stderr
 
 
 def test_one_default_horizon_everywhere():

@@ -32,7 +32,8 @@ What is checked:
 - A constructed graze: eps set at the first local minimum of |x^| so that the trajectory enters it
   by 1e-6, or misses it by 1e-6; both flagged, and two generous settings (margins of 1.5%) are not.
 
-The reference (``dense_reference``) is scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's
+The reference (``dense_reference``, in tests/oracles.py: its values are stored in tests/data and
+recomputed under --runslow) is scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's
 equations (rsjax._refsolve.paper_rhs, an independent numpy transcription), one half period
 [kT/2, (k+1)T/2] at a time (the reference (5)-(8) has kinks there). solve_ivp detects events only at
 its own step ends, so a dip could hide between them; here every local minimum of |x^|^2 is also
@@ -49,17 +50,16 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq, minimize_scalar
 
+import oracles
 import rsjax
-from rsjax._params import steps_per_period
+from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
 from rsjax._refsolve import paper_rhs
 
 P = rsjax.params()                 # the paper's point (18): eps = 0.05, T = 6
 EPS = float(P.eps)
 N_ICS, SEED, RADIUS = 512, 0, 1.0  # 512 seeded ICs on the unit sphere: fixed, so the lanes are too
-TF = 300.0
+TF = oracles.DIPS_TF               # 300 s
 FINE_DT = 0.0025                   # 2400 steps per period: dips of 0.005 s span two grid points
 SHALLOW = 1e-3                     # the search looks at entering dips shallower than 0.1% of eps
 DELTA = 1e-4                       # near_miss_margin of the contract
@@ -108,134 +108,6 @@ FINE_MARGIN_TOL = 2e-5
 PRIOR_WATCHED = 0.02
 
 
-# ---- the dense reference -------------------------------------------------------------------------
-
-RTOL, ATOL = 1e-10, 1e-12
-FAR_STEP = 0.02      # LSODA's own steps are <= 0.022 s here: no two extrema of |x^| fit in one
-NEAR_STEP = 1e-3     # max_step where |x^| comes within NEAR of eps
-NEAR = 1e-2
-
-
-@dataclasses.dataclass
-class Ref:
-    """One trajectory of the tracking closed loop (1) + (13)-(14), walked up to its first entry
-    into the ball and the end of the entering dip."""
-
-    eps: float
-    t_hit: float | None            # first instant with |x^| = eps, downwards (None: not by tf)
-    minima: list                   # (t, |x^|) of every interior local minimum walked over
-    segs: list                     # (t0, t1, dense output) per half period
-    dip: tuple | None = None       # (t, |x^|): the entering dip's minimum
-    t_exit: float | None = None    # where that dip leaves the ball again
-
-    def norm(self, t: float) -> float:
-        for a, b, s in self.segs:
-            if a - 1e-12 <= t <= b + 1e-12:
-                return float(np.linalg.norm(s(t)))
-        raise ValueError(f"t={t} was not integrated")
-
-    @property
-    def prior(self) -> list:
-        return [m for t, m in self.minima if self.t_hit is None or t < self.t_hit]
-
-    @property
-    def entry_margin(self) -> float:
-        return 1.0 - self.dip[1] / self.eps
-
-    @property
-    def prior_margin(self) -> float:
-        return min(self.prior) / self.eps - 1.0 if self.prior else math.inf
-
-
-def _half_period(y0, t0, t1, p, first: bool, max_step: float, events: bool):
-    eps2 = p.eps * p.eps
-
-    def rhs(t, y):
-        return paper_rhs(t, y, p.k_u, p.k_v, p.M, p.T, first)
-
-    def event(t, y):
-        return float(y @ y) - eps2
-
-    event.direction = -1
-    s = solve_ivp(rhs, (t0, t1), y0, method="LSODA", rtol=RTOL, atol=ATOL, max_step=max_step,
-                  dense_output=True, events=event if events else None)
-    if s.status != 0:
-        raise RuntimeError(f"LSODA failed at t={s.t[-1]:.6g}: {s.message}")
-    ts, ys = s.t, s.y.T
-    g = np.einsum("ij,ij->i", ys, ys) - eps2
-    dg = np.array([2.0 * (y @ rhs(t, y)) for t, y in zip(ts, ys)])
-
-    def n2(t):
-        y = s.sol(t)
-        return float(y @ y)
-
-    mins = []
-    for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
-        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded",
-                            options=dict(xatol=1e-13))
-        mins.append((float(r.x), math.sqrt(r.fun)))
-    return s, ts, g, mins
-
-
-def dense_reference(x0, p, tf: float, near: float = NEAR) -> Ref:
-    """Walk the half periods of [0, tf] to the first entry into the ball and the end of its dip.
-
-    ``near``: half periods whose |x^| comes within this relative distance of eps are solved with
-    max_step = NEAR_STEP (``near=inf``: all of them)."""
-    p = rsjax.Params(*(float(v) for v in p))
-    eps = p.eps
-    y = np.asarray(x0, dtype=np.float64)
-    half = 0.5 * p.T
-    ref = Ref(eps, None, [], [])
-    k = 0
-    while k * half < tf - 1e-12:
-        t0, t1 = k * half, min((k + 1) * half, tf)
-        first = k % 2 == 0
-        # a first pass on LSODA's own steps; where |x^| (at a step end or a local minimum) comes
-        # within `near` of eps, the half period is solved again with max_step and the event
-        s, ts, g, mins = _half_period(y, t0, t1, p, first, FAR_STEP, events=False)
-        lowest = min([m for _, m in mins] + [math.sqrt(max(v + eps * eps, 0.0)) for v in g])
-        if lowest < eps * (1.0 + near):
-            s, ts, g, mins = _half_period(y, t0, t1, p, first, NEAR_STEP, events=True)
-        ref.segs.append((t0, t1, s.sol))
-        ref.minima += mins
-
-        def gf(t, _s=s):
-            v = _s.sol(t)
-            return float(v @ v) - eps * eps
-
-        if ref.t_hit is None:
-            cand = list(s.t_events[0][:1]) if s.t_events else []   # seen at the step ends
-            for tm, m in mins:                      # a dip that starts and ends inside one step
-                if m < eps:
-                    j = int(np.searchsorted(ts, tm)) - 1
-                    if g[j] > 0:
-                        cand.append(brentq(gf, ts[j], tm, xtol=1e-14))
-                    break
-            if cand:
-                ref.t_hit = float(min(cand))
-        if ref.t_hit is not None and ref.dip is None:
-            after = [mm for mm in mins if mm[0] > ref.t_hit]
-            if after:
-                ref.dip = after[0]
-        if ref.dip is not None and ref.t_exit is None and ref.dip[1] < eps:
-            up = [j for j in np.flatnonzero(ts > ref.dip[0]) if g[j] > 0]
-            if up:      # (the dip's minimum may lie in the previous half period)
-                ref.t_exit = brentq(gf, max(ref.dip[0], t0), ts[up[0]], xtol=1e-14)
-        y = s.y[:, -1]
-        k += 1
-        if ref.t_exit is not None:
-            break
-    return ref
-
-
-def coarse_step(t: float, dt: float, T: float = float(P.T)) -> tuple[float, float]:
-    """The grid step [k h, (k+1) h] of a run at dt that contains t (h = T / n_p, as simulate)."""
-    h = T / steps_per_period(T, dt)
-    k = math.floor(t / h)
-    return k * h, (k + 1) * h
-
-
 def between_grid_points(ref: Ref, dt: float) -> bool:
     """Whether the first entry is a dip that a run at dt does not see at any grid point: it starts
     and ends inside one step, both of whose grid points have |x^| >= eps."""
@@ -255,19 +127,46 @@ class Search:
     dips: dict            # coarse dt -> dip lanes (sorted)
 
 
-@pytest.fixture(scope="module")
-def search():
-    x0 = rsjax.sample_ics(N_ICS, RADIUS, SEED, "sphere")
+def search_runs(x0):
+    """The fine run (dt 0.0025) and the same with eps lowered by SHALLOW."""
     fine = rsjax.simulate(x0, P, tf=TF, dt=FINE_DT, options=OPTS)
     lowered = rsjax.simulate(x0, P._replace(eps=EPS * (1.0 - SHALLOW)), tf=TF, dt=FINE_DT,
                              options=OPTS)
+    return fine, lowered
+
+
+def shallow(fine, lowered) -> list:
+    """The lanes whose entering dip is shallower than SHALLOW: it is not entered with the lowered
+    eps, so the hit moves to a later approach, ~T/2 on (a deeper dip is entered a little later, by
+    well under 0.1 s)."""
     t, t_low = fine.hitting_time, lowered.hitting_time
-    # an entering dip shallower than SHALLOW is not entered with the lowered eps: the hit moves to a
-    # later approach, ~T/2 on (a deeper dip is entered a little later, by well under 0.1 s)
-    shallow = np.flatnonzero(np.isfinite(t) & (t < TF - 1.0) & ~(t_low < t + 1.0))
-    refs = {int(i): dense_reference(x0[i], P, TF) for i in shallow}
-    dips = {dt: sorted(i for i, r in refs.items() if between_grid_points(r, dt)) for dt in COARSE}
-    return Search(x0, fine, refs, dips)
+    return [int(i) for i in np.flatnonzero(np.isfinite(t) & (t < TF - 1.0) & ~(t_low < t + 1.0))]
+
+
+def shallow_lanes(x0) -> list:
+    """(for tests/oracles.py: the lanes whose reference is stored)"""
+    return shallow(*search_runs(x0))
+
+
+def dip_lanes(refs: dict) -> dict:
+    """coarse dt -> the lanes whose first entry is a dip between two of its grid points."""
+    return {dt: sorted(i for i, r in refs.items() if between_grid_points(r, dt)) for dt in COARSE}
+
+
+def dense_everywhere_lane(refs: dict) -> int:
+    """The dip lane that enters first (of any coarse dt): the everywhere-dense check's lane."""
+    lanes = {i for v in dip_lanes(refs).values() for i in v}
+    return min(lanes, key=lambda i: refs[i].t_hit)
+
+
+@pytest.fixture(scope="module")
+def search(oracle):
+    x0 = rsjax.sample_ics(N_ICS, RADIUS, SEED, "sphere")
+    assert np.array_equal(x0, oracles.dips_ics())       # the ICs whose references are stored
+    fine, lowered = search_runs(x0)
+    # only the few shallow lanes need the dense reference (stored; computed if missing)
+    refs = {i: Ref.from_json(oracle("dips_lane", i)) for i in shallow(fine, lowered)}
+    return Search(x0, fine, refs, dip_lanes(refs))
 
 
 @pytest.fixture(scope="module")
@@ -318,13 +217,13 @@ def test_dip_lanes_found_and_verified(search):
         assert abs(search.fine.hitting_time[i] - r.t_hit) < 1e-5, i
 
 
-def test_reference_dense_everywhere_agrees(search):
+def test_reference_dense_everywhere_agrees(search, oracle):
     """The reference's shortcut (LSODA's own steps, <= FAR_STEP, far from eps) loses nothing:
     max_step = 1e-3 on every half period gives the same entry, dip and minima (on the dip lane
     that enters first: ~1 s of LSODA per 100 s of trajectory)."""
-    lanes = sorted({i for v in search.dips.values() for i in v}, key=lambda i: search.refs[i].t_hit)
-    a = search.refs[lanes[0]]
-    b = dense_reference(search.x0[lanes[0]], P, TF, near=math.inf)
+    lane = dense_everywhere_lane(search.refs)
+    a = search.refs[lane]
+    b = Ref.from_json(oracle("dips_lane", lane, "inf"))
     assert a.t_hit is not None and abs(a.t_hit - b.t_hit) < 1e-6
     assert abs(a.dip[1] - b.dip[1]) < 1e-9 * EPS
     assert len(a.minima) == len(b.minima)
@@ -406,25 +305,26 @@ def test_margins_match_reference_at_dt_001(search, runs):
 
 # ---- a constructed graze -------------------------------------------------------------------------
 
-GRAZE_LANE = 1        # of the seeded ICs: |x^| falls from 1 to a first minimum 0.819 at 0.31 s
-GRAZE_TF = 6.0
+# GRAZE_LANE = 1 of the seeded ICs: |x^| falls from 1 to a first minimum 0.819 at 0.31 s; walked to
+# GRAZE_TF = 6 s. GRAZE_MARGIN = 1e-6; GENEROUS = 0.015 (> 1e-2, and inside PRIOR_WATCHED: a missed
+# approach this close is measured)
 GRAZE_DT = 0.01
-GRAZE_MARGIN = 1e-6
-GENEROUS = 0.015      # > 1e-2, and inside PRIOR_WATCHED: a missed approach this close is measured
 
 
-def test_graze(search):
+def test_graze(search, oracle):
     """eps at the first local minimum m1 of |x^|: entering it by 1e-6 (eps = m1 / (1 - 1e-6)) and
     missing it by 1e-6 (eps = m1 / (1 + 1e-6)) are both flagged; entering it by 1.5%
     (eps = m1 / (1 - 0.015)) and missing it by 1.5% (eps = m1 / (1 + 0.015), entering at the next
     minimum instead) are not. The margins agree with the reference's to 2e-5."""
     x0 = search.x0[GRAZE_LANE]
-    probe = dense_reference(x0, P._replace(eps=1e-3), GRAZE_TF)
+    graze = oracle("dips_graze")          # the walks with these eps (stored)
+    probe = Ref.from_json(graze["probe"])    # eps = 1e-3: every minimum walked over
     t1, m1 = probe.minima[0]
     f0 = paper_rhs(0.0, x0, P.k_u, P.k_v, P.M, P.T, True)
     assert x0 @ f0 < 0 and 0 < t1 < 1.0     # |x^| falls from t = 0 straight into its first minimum
     eps = m1 / (1 + np.array([-GRAZE_MARGIN, GRAZE_MARGIN, -GENEROUS, GENEROUS]))
-    refs = [dense_reference(x0, P._replace(eps=e), GRAZE_TF) for e in eps]
+    np.testing.assert_array_equal(eps, graze["eps"])
+    refs = [Ref.from_json(r) for r in graze["refs"]]
     # the reference: the first minimum entered by 1e-6 and by 1.5%, missed by 1e-6 and by 1.5%
     np.testing.assert_allclose([refs[0].entry_margin, refs[1].prior_margin, refs[2].entry_margin,
                                 refs[3].prior_margin],
@@ -464,7 +364,7 @@ def test_graze(search):
     assert np.isinf(sol.prior_margin[2]), info
 
 
-def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk():
+def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk(oracle):
     # A dip inside the lane's last step, with the horizon ending inside a chunk: the step before is
     # tested by the step after it, which the lane never takes (found by review). At h = 0.1 from
     # (0.1, 0, 0, 0, 0), |x^| dips to about 0.0887 between t = 0.0 and 0.1, with both grid values
@@ -480,18 +380,5 @@ def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk():
     for sol in (short, one):
         assert sol.status_names == "converged"
         assert sol.hitting_time == pytest.approx(float(long_.hitting_time), abs=1e-12)
-    t_ref = _dense_first_entry(x0, p, 0.5)
+    t_ref = oracle("dips_last_step_entry")   # DOP853 at rtol 1e-12, max_step 1e-4, to 0.5 s
     assert abs(float(long_.hitting_time) - t_ref) < 2e-3
-
-
-def _dense_first_entry(x0, p, tf):
-    """First t with |x^(t)| < eps by DOP853 at rtol 1e-12 with max_step 1e-4 (no dip hides)."""
-    def rhs(t, y):
-        return paper_rhs(t, y, float(p.k_u), float(p.k_v), float(p.M), float(p.T), True)
-
-    def ev(t, y):
-        return float(y @ y) - float(p.eps) ** 2
-
-    ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(rhs, (0.0, tf), x0, method="DOP853", rtol=1e-12, atol=1e-14, max_step=1e-4, events=ev)
-    return float(sol.t_events[0][0])

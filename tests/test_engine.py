@@ -3,10 +3,13 @@ shared against per-lane parameters, and the records switch. Each must give the s
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
 import rsjax
+from helpers import sphere_ics
 from rsjax import _engine
 from rsjax._model import as_state, stiffness
 from rsjax._params import steps_per_period
@@ -14,17 +17,11 @@ from rsjax._params import steps_per_period
 TF = 150.0
 
 
-def _ics(n, seed, radius=1.0):
-    rng = np.random.default_rng(seed)
-    x = rng.normal(size=(n, 5))
-    return radius * x / np.linalg.norm(x, axis=1, keepdims=True)
-
-
 @pytest.fixture(scope="module")
 def mixed():
     """Unit-sphere ICs plus radius-3 ones, whose first steps are stiff (so the
     gain-bounded substep path runs), simulated with the default (fused) engine."""
-    x0 = np.concatenate([_ics(12, 1), _ics(4, 2, radius=3.0)])
+    x0 = np.concatenate([sphere_ics(12, 1), sphere_ics(4, 2, radius=3.0)])
     p = rsjax.params()
     return x0, p, rsjax.simulate(x0, p, tf=TF)
 
@@ -47,13 +44,13 @@ def test_the_substep_path_runs(mixed):
 
 def test_barrier_formulation_gives_the_same_numbers(mixed, monkeypatch):
     x0, p, fused = mixed
-    _engine._compiled.cache_clear()
+    # the barrier engine is compiled into a cache of its own, so the fused engines this process
+    # has compiled stay where they are for the tests after this one
+    monkeypatch.setattr(_engine, "_compiled", functools.lru_cache(maxsize=4)(_engine._compiled.__wrapped__))
     monkeypatch.setattr(_engine, "multi_output_fusion", lambda: False)
-    try:
-        assert _engine.fusion_mode() == "barriers"
-        plain = rsjax.simulate(x0, p, tf=TF)
-    finally:
-        _engine._compiled.cache_clear()
+    assert _engine.fusion_mode() == "barriers"
+    plain = rsjax.simulate(x0, p, tf=TF)
+    assert _engine._compiled.cache_info().misses == 1      # it did compile the other formulation
     _close(fused, plain)
     np.testing.assert_allclose(fused.effort, plain.effort, rtol=1e-9)
     np.testing.assert_allclose(fused.peak_control, plain.peak_control, rtol=1e-12)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import rsjax
+from helpers import PAPER_RHO, CompileCounter
 from rsjax._gradient import gradient
 from rsjax._settle import sample_ics
 
@@ -11,7 +12,7 @@ from rsjax._settle import sample_ics
 def test_gradient_checks_itself_against_the_other_mode_and_differences():
     # the Floquet radius compiles in seconds; test_metrics checks tau's derivatives themselves
     g = gradient("spectral_radius", rsjax.params(), check=True, floquet_steps=512)
-    assert g.value == pytest.approx(0.954797, abs=5e-6)
+    assert g.value == pytest.approx(PAPER_RHO, abs=5e-6)
     assert g.check["max_rel_diff_other_mode"] < 1e-9
     assert g.check["max_rel_diff_finite_difference"] < 1e-4
     assert all(g.check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4)
@@ -52,5 +53,6 @@ def test_batch_forms_and_nan_reasons():
 def test_bad_input_names_the_parameter_before_compiling(kwargs, match):
     kwargs = dict(kwargs)
     name = kwargs.pop("name")
-    with pytest.raises(ValueError, match=match):
+    with CompileCounter() as cc, pytest.raises(ValueError, match=match):
         gradient(name, **kwargs)
+    assert cc.n == 0, f"compiled {cc.names} before refusing"

@@ -3,8 +3,8 @@
 Each notebook is one test. By default the notebooks run in their QUICK mode
 (RSJAX_NOTEBOOK_QUICK=1: small samples, grids and horizons); the full-size runs are marked slow
 (--runslow). The kernel is this interpreter (a kernelspec written into a temporary JUPYTER_PATH),
-matplotlib draws with Agg, and compiled engines go to RSJAX_CACHE_DIR = <tmp>/rsjax-notebook-cache,
-shared by the notebooks (most of a quick run is XLA compilation: a cold cache roughly doubles it).
+matplotlib draws with Agg, and the kernels inherit the test run's compilation cache (RSJAX_CACHE_DIR,
+set by conftest), shared with the rest of the suite (most of a quick run is XLA compilation).
 
 Convention for a study: its answer is the last code cell, tagged "answer" (`# %% tags=["answer"]`),
 and it must produce output (the one-paragraph answer built from computed values).
@@ -16,7 +16,6 @@ import json
 import os
 import pathlib
 import sys
-import tempfile
 import time
 
 import pytest
@@ -42,7 +41,6 @@ def kernel_env(tmp_path_factory):
     assert json.loads(spec.read_text())["argv"][0] == sys.executable   # the venv's interpreter
     return {
         "JUPYTER_PATH": str(root / "share" / "jupyter"),
-        "RSJAX_CACHE_DIR": os.path.join(tempfile.gettempdir(), "rsjax-notebook-cache"),
         "MPLBACKEND": "Agg",
         "PYDEVD_DISABLE_FILE_VALIDATION": "1",
     }

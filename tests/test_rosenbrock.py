@@ -6,10 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
+import oracles
 import rsjax
-from rsjax import _refsolve as R
 from rsjax import _rosenbrock as W
 from rsjax._model import State
 from rsjax._reference import PAPER, reference_values
@@ -50,32 +49,22 @@ def _run(x0, p, tf, n, method):
         State(*jnp.asarray(x0, dtype=jnp.float64))))
 
 
-def _radau(x0, p, tf):
-    y, t0, k = np.asarray(x0, float), 0.0, 0
-    while t0 < tf - 1e-12:          # half periods: the reference's kinks at kT/2 are never stepped over
-        t1 = min((k + 1) * p.T / 2, tf)
-        sol = solve_ivp(lambda t, v, first=(k % 2 == 0): R.paper_rhs(t, v, p.k_u, p.k_v, p.M, p.T, first),
-                        (t0, t1), y, method="Radau", rtol=1e-12, atol=1e-13)
-        y, t0, k = sol.y[:, -1], t1, k + 1
-    return y
-
-
 @pytest.mark.parametrize("case", ["paper", "corner"])
-def test_convergence_order_is_three(case):
-    if case == "paper":
-        x0, p, tf = rsjax.PAPER_X0, rsjax.params(), 3.0
-    else:
-        x0, p, tf = (1.0, 0.5, -0.3, 0.2, 0.4), rsjax.params(k_u=20.0, k_v=20.0, M=4.0, T=10.0), 5.0
-    ref = _radau(x0, p, tf)
+def test_convergence_order_is_three(case, oracle):
+    x0, kw, tf = oracles.ROSENBROCK_CASES[case]     # the paper's point over 3 s; the corner over 5 s
+    p = rsjax.params(**kw)
+    ref = np.asarray(oracle("rosenbrock_radau", case))  # Radau at rtol 1e-12, by half periods
     ns = np.array([300, 600, 1200])
     err = np.array([np.abs(_run(x0, p, tf, n, "w") - ref).max() for n in ns])
     order = -np.polyfit(np.log(ns), np.log(err), 1)[0]
     assert 2.8 < order < 3.4, (err, order)
 
 
-def test_stable_where_rk4_is_not():
+def test_stable_where_rk4_is_not(oracle):
     # k_u = k_v = 20, M T = 40: at h = 1/30 s RK4 overflows, the W step stays within 0.05 of Radau
-    x0, p, tf = (1.0, 0.5, -0.3, 0.2, 0.4), rsjax.params(k_u=20.0, k_v=20.0, M=4.0, T=10.0), 5.0
-    ref = _radau(x0, p, tf)
+    x0, kw, tf = oracles.ROSENBROCK_CASES["corner"]
+    assert kw == dict(k_u=20.0, k_v=20.0, M=4.0, T=10.0) and tf == 5.0
+    p = rsjax.params(**kw)
+    ref = np.asarray(oracle("rosenbrock_radau", "corner"))
     assert not np.all(np.isfinite(_run(x0, p, tf, 150, "rk4")))
     assert np.abs(_run(x0, p, tf, 150, "w") - ref).max() < 0.05

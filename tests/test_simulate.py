@@ -1,4 +1,5 @@
-"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._refsolve).
+"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._refsolve; their
+values are stored, see tests/oracles.py).
 
 Engine compilations are keyed by (Options, flat batch size); the tests reuse a few batch sizes
 (1, 6, 12) so the file compiles only a handful of times.
@@ -12,49 +13,23 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+import oracles
 import rsjax
+from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
 from rsjax import _engine
 from rsjax import _refsolve as R
-
-EPS = rsjax.PAPER_VALUES["eps"]
-T_PAPER = rsjax.PAPER_VALUES["T"]
-M_PAPER = rsjax.PAPER_VALUES["M"]
 
 SOLUTION_ARRAYS = ("status", "hitting_time", "final_state", "max_norm", "peak_u", "peak_v", "effort",
                    "period_norms", "horizon", "initial_state")
 
 
-class CompileCounter:
-    """Counts XLA backend compilations while active."""
-
-    EVENT = "/jax/core/compile/backend_compile_duration"
-
-    def __enter__(self):
-        self.n = 0
-        jax.monitoring.register_event_duration_secs_listener(self._cb)
-        return self
-
-    def _cb(self, event, duration, **kwargs):
-        if event == self.EVENT:
-            self.n += 1
-
-    def __exit__(self, *exc):
-        jax.monitoring.unregister_event_duration_listener(self._cb)
-        return False
-
-
-def unit(rng, n, radius=1.0):
-    d = rng.normal(size=(n, 5))
-    return radius * d / np.linalg.norm(d, axis=1, keepdims=True)
-
-
 # ---- the paper's point ----------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def paper_ref():
-    t, y = R.diffrax_hitting_time(rsjax.PAPER_X0, rsjax.params(), solver="tsit5")
+def paper_ref(oracle):
+    t, y = oracle("paper_tsit5")       # diffrax Tsit5 at rtol 1e-10
     assert t is not None
-    return t, y
+    return t, np.asarray(y)
 
 
 @pytest.fixture(scope="module")
@@ -66,24 +41,19 @@ def test_paper_point(paper_sol, paper_ref):
     assert paper_sol.shape == ()
     assert paper_sol.status_names[()] == "converged"
     assert abs(float(paper_sol.hitting_time) - paper_ref[0]) < 1e-3
-    assert abs(float(paper_sol.hitting_time) - 137.916) < 1e-3
+    assert abs(float(paper_sol.hitting_time) - PAPER_HITTING_TIME) < 1e-3
     np.testing.assert_allclose(paper_sol.final_state, paper_ref[1], atol=1e-5)
 
 
 # ---- random initial conditions and settings -------------------------------------------------------
 
-def test_random_settings_match_tsit5():
-    rng = np.random.default_rng(2024)
-    n, tf = 12, 600.0
-    X = unit(rng, n)
-    ku, kv = rng.uniform(1, 10, n), rng.uniform(1, 10, n)
-    M, T = rng.uniform(0.5, 3, n), rng.uniform(3, 10, n)
+def test_random_settings_match_tsit5(oracle):
+    X, ku, kv, M, T = oracles.random_settings()
+    n, tf = len(X), 600.0
     sol = rsjax.simulate(X, rsjax.params(k_u=ku, k_v=kv, M=M, T=T), tf=tf)
     assert sol.shape == (n,)
     compared = 0
-    for i in range(n):
-        p = rsjax.params(k_u=ku[i], k_v=kv[i], M=M[i], T=T[i])
-        t_ref, _ = R.diffrax_hitting_time(X[i], p, tf=tf, solver="tsit5")
+    for i, t_ref in enumerate(oracle("random_settings_tsit5")):    # Tsit5 to tf, rtol 1e-10
         if t_ref is None:
             assert sol.status_names[i] == "not_converged", (i, sol.hitting_time[i])
             continue
@@ -95,14 +65,8 @@ def test_random_settings_match_tsit5():
 
 # ---- stiff cases ----------------------------------------------------------------------------------
 
-def _stiff_cases():
-    rng = np.random.default_rng(5)
-    X = np.concatenate([unit(rng, 3, 5.0), unit(rng, 2, 10.0),
-                        [[-1.6228, -0.2072, -1.1168, 0.2390, 0.1381]]])
-    kv = np.array([4.0] * 5 + [20.0])
-    M = np.array([M_PAPER] * 5 + [4.0])
-    T = np.array([T_PAPER] * 5 + [10.0])      # the last case: k_v = 20, M T = 40
-    return X, kv, M, T
+# radius 5 and 10 ICs at the paper's gains, and the last case: k_v = 20, M T = 40
+_stiff_cases = oracles.stiff_cases
 
 
 @pytest.fixture(scope="module")
@@ -112,10 +76,8 @@ def stiff_sol():
 
 
 @pytest.mark.parametrize("i", range(6))
-def test_stiff_cases_match_lsoda(stiff_sol, i):
-    X, kv, M, T = _stiff_cases()
-    p = rsjax.params(k_v=kv[i], M=M[i], T=T[i])
-    t_ref, _ = R.scipy_hitting_time(X[i], p, tf=600.0, method="LSODA", rtol=1e-10, atol=1e-12)
+def test_stiff_cases_match_lsoda(stiff_sol, oracle, i):
+    t_ref = oracle("stiff_lsoda")[i]        # LSODA at rtol 1e-10, atol 1e-12, to 600 s
     status = stiff_sol.status_names[i]
     assert status != "failed"
     assert t_ref is not None, "the reference should converge for these cases"
@@ -140,16 +102,14 @@ def test_stiff_case_matches_kvaerno5(stiff_sol):
 # which is by design but is no longer the method's order. The test checks that every run below is
 # the plain fixed-step method (same result as rsjax.step in a loop) before fitting the slope.
 ORDER_NS = (600, 1200, 2400, 4800)
-ORDER_TF = 30.0
+ORDER_TF = oracles.ORDER_TF       # 30 s
 
 
 @pytest.fixture(scope="module")
-def order_ref():
-    # eps tiny: nothing converges before tf = 30, the state at the horizon is compared
-    t, y = R.scipy_hitting_time(rsjax.PAPER_X0, rsjax.params(eps=1e-12), tf=ORDER_TF,
-                                method="DOP853", rtol=1e-13, atol=1e-15)
-    assert t is None
-    return y
+def order_ref(oracle):
+    # eps tiny: nothing converges before tf = 30, the state at the horizon is compared (DOP853 at
+    # rtol 1e-13)
+    return np.asarray(oracle("order_dop853"))
 
 
 def _plain_steps(method, n, p):
@@ -189,7 +149,8 @@ def test_convergence_order(method, order, order_ref):
 
 def test_euler_divergence_check_uses_end_of_step_reference():
     # Plain Euler steps (rsjax.step) from the paper's point with T/1200: V stays below
-    # V(0) (1 + 3.8e-7) on [0, 30], inside the engine's tolerance v_rtol = 1e-6.
+    # V(0) (1 + 3.8e-7) on [0, 30], far inside the engine's divergence tolerance
+    # (EngineConfig.v_rtol), so the engine must not call the lane failed.
     n = 1200
     h = T_PAPER / n
     p = rsjax.params(eps=1e-12)
@@ -205,7 +166,7 @@ def test_euler_divergence_check_uses_end_of_step_reference():
     V0 = float(rsjax.lyapunov(s0, rsjax.reference_values(rsjax.PAPER, 0.0, M_PAPER, T_PAPER)))
     _, Vmax = jax.jit(lambda s: jax.lax.fori_loop(0, int(round(30.0 / h)), body, (s, V0)))(s0)
     Vmax = float(Vmax)
-    assert Vmax <= V0 * (1 + 1e-6)
+    assert Vmax <= V0 * (1 + 1e-6) and 1e-6 < _engine.EngineConfig.v_rtol
     sol = rsjax.simulate(rsjax.PAPER_X0, p, tf=30.0,
                          options=rsjax.Options(method="euler", steps_per_period=n))
     assert sol.status_names[()] == "not_converged"
@@ -213,7 +174,7 @@ def test_euler_divergence_check_uses_end_of_step_reference():
 
 # ---- V is non-increasing ----------------------------------------------------------------------------
 
-V_TF = 20.0
+V_TF = oracles.SWITCH_TF          # 20 s
 
 
 @settings(max_examples=20, deadline=None, derandomize=True)
@@ -243,11 +204,11 @@ def test_lyapunov_non_increasing(direction, radius, k_u, k_v):
 
 # ---- the switch freezes the state --------------------------------------------------------------------
 
-def test_switch_freezes_state():
-    x0 = 0.06 * np.asarray(rsjax.PAPER_X0) / math.sqrt(2.0)   # |x0| = 0.06, hits at about 5.9 s
+def test_switch_freezes_state(oracle):
+    x0 = oracles.switch_x0()            # |x0| = 0.06, hits at about 5.9 s
     sol = rsjax.simulate(x0, tf=V_TF, options=rsjax.Options(store_every=1))
     assert sol.status_names[()] == "converged"
-    t_ref, y_ref = R.scipy_hitting_time(x0, rsjax.params(), tf=V_TF, method="DOP853")
+    t_ref = oracle("switch_dop853")       # DOP853 at rtol 1e-10, to oracles.SWITCH_TF = V_TF
     assert abs(float(sol.hitting_time) - t_ref) < 1e-3
     assert np.linalg.norm(sol.final_state) == pytest.approx(EPS, rel=1e-6)
     after = sol.times >= sol.hitting_time
@@ -446,14 +407,11 @@ def test_nan_never_a_hitting_time():
     assert np.isnan(one.hitting_time) and one.to_dict()["hitting_time"] == [None]
 
 
-def test_k_u_20_and_MT_40_from_radius_10_match_lsoda():
+def test_k_u_20_and_MT_40_from_radius_10_match_lsoda(oracle):
     """The corner of the stated range the other stiff cases leave out: k_u = 20, M T = 40, |x0| = 10."""
-    rng = np.random.default_rng(11)
-    X = unit(rng, 3, 10.0)
-    p = rsjax.params(k_u=20.0, k_v=2.0, M=5.0, T=8.0)
-    sol = rsjax.simulate(X, p, tf=600.0)
-    for i in range(3):
-        t_ref, _ = R.scipy_hitting_time(X[i], p, tf=600.0, method="LSODA", rtol=1e-10, atol=1e-12)
+    X, kw = oracles.corner_cases()
+    sol = rsjax.simulate(X, rsjax.params(**kw), tf=600.0)
+    for i, t_ref in enumerate(oracle("corner_lsoda")):     # LSODA at rtol 1e-10, to 600 s
         assert t_ref is not None and sol.status_names[i] == "converged"
         assert abs(sol.hitting_time[i] - t_ref) < 0.02, (i, sol.hitting_time[i], t_ref)
 

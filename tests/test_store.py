@@ -6,8 +6,8 @@ within tf, one starts inside the eps-ball (converged at t = 0) and one starts at
 the first step overflows (failed).
 Every comparison is bit for bit (the bytes of every variable, NaNs included).
 
-Subprocesses get a persistent compilation cache of their own (RSJAX_CACHE_DIR in a temporary folder
-shared by this module); the Dask workers of the in-process tests get it through the environment.
+The subprocesses and the Dask workers share the test run's persistent compilation cache (conftest
+sets RSJAX_CACHE_DIR, which they inherit).
 """
 
 from __future__ import annotations
@@ -51,26 +51,11 @@ N_TRAJECTORIES = 32
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    e = dict(os.environ)
-    e["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
-    return e
-
-
-@pytest.fixture(scope="module", autouse=True)
-def shared_cache(env):
-    """This process fills the subprocesses' and workers' cache too, so that each engine shape
-    compiles once in this module, not once per process; the setting is restored afterwards."""
-    import jax
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-    cc.reset_cache()
-    rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
-    yield
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", old[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+def env():
+    """The environment of the CLI subprocesses: this one's, with the run's compilation cache
+    (RSJAX_CACHE_DIR, set by conftest), which this process fills too, so that each engine shape
+    compiles once in the run, not once per process."""
+    return dict(os.environ)
 
 
 def write_config(d, tf=150.0, tol=None):
@@ -91,12 +76,11 @@ def kill_flag(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster(env, kill_flag):
+def cluster(kill_flag):
     """One LocalCluster of two spawned worker processes for the module (they start in seconds, and
-    keep their compiled engine from one test to the next); the workers inherit the test cache and
-    the kill hook from the environment they are spawned with."""
+    keep their compiled engine from one test to the next); the workers inherit the run's
+    compilation cache and the kill hook from the environment they are spawned with."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
         mp.setenv(KILL_HOOK_ENV, str(kill_flag))
         c = local_cluster(2)
     yield c

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import rsjax
+from helpers import run_cli_here
 from rsjax._sweep import best_point, load_config, normalise, run_sweep, write
 
 CFG = """
@@ -224,18 +225,16 @@ def test_config_tol():
     assert "tol" not in run and run["dt"] == 0.01 and run["near_miss_margin"] == 1e-4
 
 
-def test_cli_bad_tol_exits_2(tmp_path, monkeypatch, capsys):
-    import rsjax._runtime
-    from rsjax import cli
-
-    monkeypatch.setattr(rsjax._runtime, "enable_compilation_cache", lambda *a, **k: None)
+def test_cli_bad_tol_exits_2(tmp_path):
     for run, key in (("tol = 0.0", "run.tol"), ("tol = 1e-3\ndt = 0.01", "run.tol"),
                      ("near_miss_margin = 2.0", "run.near_miss_margin")):
         p = tmp_path / "c.toml"
         p.write_text(f"[run]\n{run}\n")
-        assert cli.main(["sweep", str(p), "--quiet"]) == 2
-        err = capsys.readouterr().err.splitlines()
+        r = run_cli_here(["sweep", str(p), "--quiet"])
+        assert r.returncode == 2
+        err = r.stderr.splitlines()
         assert len(err) == 1 and err[0].startswith(f"rsjax sweep: error: {key}:"), err
+        assert r.compiles == [], f"compiled {r.compiles} before refusing"
 
 
 def test_unreadable_ic_file(tmp_path):

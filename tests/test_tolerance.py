@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import rsjax
-from rsjax import _refsolve as R
 
 OPT = rsjax.Options(records=False)
 
@@ -31,9 +30,9 @@ def test_tol_honoured_on_random_batches(seed, radius, k_u, k_v):
     assert sol.near_miss.sum() <= 2     # flags stay rare (about 0.4% of lanes on the unit sphere)
 
 
-def test_tol_against_lsoda_at_the_paper_point():
+def test_tol_against_lsoda_at_the_paper_point(oracle):
     sol = rsjax.simulate(rsjax.PAPER_X0, tol=1e-4)
-    t_ref, _ = R.scipy_hitting_time(rsjax.PAPER_X0, rsjax.params(), method="LSODA")
+    t_ref, _ = oracle("paper_lsoda")        # LSODA at rtol 1e-10, to 600 s
     assert not sol.near_miss
     assert abs(sol.hitting_time - t_ref) <= 1e-4
     assert sol.config["dt"] > 0.01

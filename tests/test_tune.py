@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import rsjax
+from helpers import CompileCounter
 from rsjax._settle import sample_ics
 from rsjax._tune import tune
 
@@ -81,5 +82,7 @@ def test_a_start_without_a_finite_metric_is_refused():
     ({"dt": 0.9}, "dt"),                            # not small against the smallest T bound, 1
 ])
 def test_bad_tuning_input_is_refused_before_compiling(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        tune(sample_ics(2, 1.0, 0, "sphere"), **kwargs)
+    x0 = sample_ics(2, 1.0, 0, "sphere")
+    with CompileCounter() as cc, pytest.raises(ValueError, match=match):
+        tune(x0, **kwargs)
+    assert cc.n == 0, f"compiled {cc.names} before refusing"
