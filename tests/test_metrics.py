@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import rsjax
+from helpers import PAPER_RHO
 from rsjax._metrics import metric, reduce, split_name
 from rsjax._params import Params
 
@@ -45,24 +46,24 @@ def derivatives():
     # central differences at two steps: where they disagree, the point is not inside a smooth piece
     # (or the differences are round-off), and the comparison would mean nothing
     fds = []
+    f8 = jax.jit(jax.vmap(jax.vmap(_g, in_axes=(0, None))))     # built once: one compile for both
     for rel in (1e-5, 5e-6):
         steps = rel * np.maximum(np.abs(np.asarray(th)), 1.0)                    # (P, 4)
         shifts = np.concatenate([np.eye(4)[None] * steps[:, None], -np.eye(4)[None] * steps[:, None]], 1)
         pts = np.asarray(th)[:, None, :] + shifts                                # (P, 8, 4)
-        f8 = jax.vmap(jax.vmap(_g, in_axes=(0, None)))
-        vals = np.asarray(jax.jit(f8)(jnp.asarray(pts), x0))                     # (P, 8, 5)
+        vals = np.asarray(f8(jnp.asarray(pts), x0))                              # (P, 8, 5)
         fds.append(np.transpose((vals[:, :4] - vals[:, 4:]) / (2 * steps[:, :, None]), (0, 2, 1)))
     return [(val[i], rev[i], fwd[i], fds[0][i], fds[1][i]) for i in range(len(POINTS))]
 
 
-def _central(f, theta, rel):
-    """Central differences of f at theta, at relative steps rel and rel / 2."""
+def _central(fv, theta, rel, halved=True):
+    """Central differences at theta, at relative steps rel and (if halved) rel / 2, of the function
+    whose vmapped, jitted form is fv (built once by the caller: one compile for every call)."""
     out = []
-    f = jax.jit(jax.vmap(f))
-    for r in (rel, rel / 2):
+    for r in (rel, rel / 2) if halved else (rel,):
         steps = r * np.maximum(np.abs(theta), 1.0)
         shifts = np.concatenate([np.diag(steps), -np.diag(steps)])
-        vals = np.asarray(f(jnp.asarray(theta[None] + shifts)))
+        vals = np.asarray(fv(jnp.asarray(theta[None] + shifts)))
         out.append(((vals[:4] - vals[4:]) / (2 * steps[:, None])).T)
     return out
 
@@ -106,12 +107,13 @@ def test_spectral_radius_gradient_matches_differences_and_the_other_mode():
     th = np.asarray([(3.0, 4.0, 1.5, 6.0), (2.0, 2.5, 1.2, 5.0)])
     rev = np.asarray(jax.jit(jax.vmap(jax.jacrev(g)))(jnp.asarray(th)))
     fwd = np.asarray(jax.jit(jax.vmap(jax.jacfwd(g)))(jnp.asarray(th)))
-    fds = [np.stack([_central(g, t, rel)[0] for t in th]) for rel in (1e-5,)]
-    fd = fds[0]
+    gv = jax.jit(jax.vmap(g))
+    fd = np.stack([_central(gv, t, 1e-5, halved=False)[0] for t in th])
     assert np.allclose(rev, fwd, rtol=1e-9)
     assert np.max(np.abs(rev - fd) / np.abs(fd)) <= 1e-4
-    # the fixed-step radius is the adaptive rsjax.floquet's at the paper's point
-    assert float(g(jnp.asarray(th[0]))[0]) == pytest.approx(0.954797, abs=5e-6)
+    # the fixed-step radius is the adaptive rsjax.floquet's at the paper's point (evaluated by the
+    # same compiled function as the differences, on a batch of the same shape)
+    assert float(gv(jnp.tile(jnp.asarray(th[0]), (8, 1)))[0, 0]) == pytest.approx(PAPER_RHO, abs=5e-6)
 
 
 def test_batch_reductions_differentiate_like_their_members():
@@ -127,7 +129,7 @@ def test_batch_reductions_differentiate_like_their_members():
     th = np.asarray([2.5, 3.0, 2.0, 5.0])
     rev = np.asarray(jax.jit(jax.jacrev(g))(jnp.asarray(th)))
     fwd = np.asarray(jax.jit(jax.jacfwd(g))(jnp.asarray(th)))
-    fd, fd2 = _central(g, th, 1e-5)
+    fd, fd2 = _central(jax.jit(jax.vmap(g)), th, 1e-5)
     assert np.allclose(fd, fd2, rtol=1e-5, atol=1e-9)
     assert np.allclose(rev, fwd, rtol=1e-9, atol=1e-12)
     assert np.max(np.abs(rev - fd) / np.maximum(np.abs(fd), 1e-9)) <= 1e-4
@@ -155,17 +157,18 @@ def test_surrogate_is_continuous_where_tau_jumps():
 
 
 def test_metrics_are_nan_when_not_converged_or_too_stiff():
-    short = metric(("hitting_time", "settling_surrogate"), T=6.0, tf=30.0, dt=0.01)
-    batch = metric(("mean_hitting_time", "max_hitting_time", "softmax_hitting_time"), T=6.0,
-                   tf=30.0, dt=0.01)
-    ext = metric("settling_surrogate", T=6.0, tf=30.0, dt=0.01, extrapolate=True)
+    # jitted: one compile per metric (evaluated eagerly, every operation compiles on its own)
+    short = jax.jit(metric(("hitting_time", "settling_surrogate"), T=6.0, tf=30.0, dt=0.01))
+    batch = jax.jit(metric(("mean_hitting_time", "max_hitting_time", "softmax_hitting_time"), T=6.0,
+                           tf=30.0, dt=0.01))
+    ext = jax.jit(metric("settling_surrogate", T=6.0, tf=30.0, dt=0.01, extrapolate=True))
     # the paper's trajectory needs 138 s: not converged in 30 s, so no number; a NaN member (the
     # second trajectory starts inside the ball and converges at once) makes every reduction NaN
     assert np.isnan(np.asarray(short(rsjax.params(), X0))).all()
     assert np.isnan(np.asarray(batch(rsjax.params(), jnp.stack([X0, 0.01 * X0])))).all()
     assert 100.0 < float(ext(rsjax.params(), X0)) < 200.0
     # k_v = 20 with M T = 40 needs far finer steps than dt = 0.1: refused, not returned
-    stiff = metric("cost", T=10.0, tf=20.0, dt=0.1)
+    stiff = jax.jit(metric("cost", T=10.0, tf=20.0, dt=0.1))
     assert np.isnan(float(stiff(rsjax.params(k_v=20.0, M=4.0, T=10.0), X0)))
 
 
@@ -187,8 +190,8 @@ def test_batched_metric_equals_the_per_trajectory_one():
     rng = np.random.default_rng(3)
     x = rng.normal(size=(4, 5))
     x = 0.5 * x / np.linalg.norm(x, axis=1, keepdims=True)
-    one = metric("cost", T=6.0, tf=60.0, dt=0.01)
-    mean = metric("mean_cost", T=6.0, tf=60.0, dt=0.01)
+    one = jax.jit(metric("cost", T=6.0, tf=60.0, dt=0.01))      # one compile for the 4 calls
+    mean = jax.jit(metric("mean_cost", T=6.0, tf=60.0, dt=0.01))
     p = rsjax.params()
     singles = [float(one(p, jnp.asarray(xi))) for xi in x]
     assert float(mean(p, jnp.asarray(x))) == pytest.approx(np.mean(singles), rel=1e-12)

@@ -177,6 +177,14 @@ def test_euler_divergence_check_uses_end_of_step_reference():
 V_TF = oracles.SWITCH_TF          # 20 s
 
 
+@jax.jit
+def _lyapunov_along(t, s):
+    """V along a stored trajectory: one compile for all of the examples below (computed op by op,
+    each trajectory length would compile every operation anew)."""
+    ref = rsjax.reference_values(rsjax.PAPER, t, M_PAPER, T_PAPER)
+    return rsjax.lyapunov(rsjax.State(*(s[:, i] for i in range(5))), ref)
+
+
 @settings(max_examples=20, deadline=None, derandomize=True)
 @given(direction=st.lists(st.floats(-1.0, 1.0), min_size=5, max_size=5),
        radius=st.floats(0.1, 3.0), k_u=st.floats(0.5, 10.0), k_v=st.floats(0.5, 10.0))
@@ -193,9 +201,8 @@ def test_lyapunov_non_increasing(direction, radius, k_u, k_v):
     keep = np.isfinite(s).all(axis=-1)
     if sol.converged:
         keep &= t < sol.hitting_time
-    t, s = t[keep], s[keep]
-    ref = rsjax.reference_values(rsjax.PAPER, t, M_PAPER, T_PAPER)
-    V = np.asarray(rsjax.lyapunov(rsjax.State(*(s[:, i] for i in range(5))), ref))
+    V = np.asarray(_lyapunov_along(t, s))[keep]     # every example has the same shapes
+    t = t[keep]
     dV = np.diff(V)
     tol = 1e-9 * np.maximum(V[:-1], 1e-300)
     bad = np.flatnonzero(dV > tol)
