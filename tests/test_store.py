@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -30,6 +29,8 @@ from rsjax._executors import KILL_HOOK_ENV, local_cluster
 from rsjax._settle import sample_ics
 from rsjax._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
+
+from helpers import run_cli_here
 
 CFG = """
 [grid]
@@ -110,11 +111,6 @@ def tol_config_path(tmp_path_factory):
 def tol_reference(tol_config_path):
     """The same sweep with [run] tol instead of dt: one chunk, in memory."""
     return run_sweep(load_config(str(tol_config_path)), chunk_size=1000)
-
-
-def cli(args, env, **kw):
-    return subprocess.run([sys.executable, "-m", "rsjax", "sweep", *map(str, args)], check=False,
-                          capture_output=True, text=True, env=env, timeout=kw.pop("timeout", 180), **kw)
 
 
 def assert_same_bits(a, b):
@@ -238,8 +234,9 @@ def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, 
     n_done = int(ChunkStore.attach(store).done().sum())
     assert 1 <= n_done < n_chunks and not out.exists()
 
-    # not --quiet: the resume note, the bar (trajectories/s) and where the output goes
-    r = cli([*args, "--executor", "dask", "--scheduler", cluster.scheduler_address], env)
+    # resumed by the CLI in this process (the Dask workers compute the chunks); not --quiet: the
+    # resume note, the bar (trajectories/s) and where the output goes
+    r = run_cli_here(["sweep", *args, "--executor", "dask", "--scheduler", cluster.scheduler_address])
     assert r.returncode == 0, r.stderr
     assert f"{n_done} of {n_chunks} chunks already done" in r.stderr
     assert "traj/s" in r.stderr and str(out) in r.stderr and cluster.scheduler_address in r.stderr
@@ -353,7 +350,7 @@ def test_sweep_bad_input_fails_at_the_start(config_path, tmp_path):
     assert time.perf_counter() - t0 < 5, "validation must come before any simulation"
 
 
-def test_sweep_cli_bad_input_exits_2(config_path, env, tmp_path):
+def test_sweep_cli_bad_input_exits_2(config_path, tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     # a store made by another config (its hash differs): refused, naming the way out
@@ -365,12 +362,13 @@ def test_sweep_cli_bad_input_exits_2(config_path, env, tmp_path):
         ([config_path, "--executor", "spark"], "--executor"),
         ([config_path, "--out", blocker / "out.nc"], f"output.path: '{blocker}/out.nc' is not writable"),
     ]
-    with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(lambda c: cli([*c[0], "--quiet"], env, timeout=60, cwd=tmp_path), cases))
-    for (args, name), r in zip(cases, results):
+    monkeypatch.chdir(tmp_path)          # where a relative output path would be made
+    for args, name in cases:
+        r = run_cli_here(["sweep", *args, "--quiet"])
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.splitlines()) == 1 and name in r.stderr, (args, r.stderr)
         assert "--overwrite" in r.stderr or "config: differs" not in r.stderr
+        assert r.compiles == [], (args, f"compiled {r.compiles} before refusing")
     assert [p.name for p in tmp_path.rglob("*.chunks.zarr")] == [other.name]
 
 
