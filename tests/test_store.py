@@ -6,8 +6,8 @@ within tf, one starts inside the eps-ball (converged at t = 0) and one starts at
 the first step overflows (failed).
 Every comparison is bit for bit (the bytes of every variable, NaNs included).
 
-Subprocesses get a persistent compilation cache of their own (RSJAX_CACHE_DIR in a temporary folder
-shared by this module); the Dask workers of the in-process tests get it through the environment.
+The subprocesses and the Dask workers share the test run's persistent compilation cache (conftest
+sets RSJAX_CACHE_DIR, which they inherit).
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -30,6 +29,8 @@ from rsjax._executors import KILL_HOOK_ENV, local_cluster
 from rsjax._settle import sample_ics
 from rsjax._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
+
+from helpers import run_cli_here
 
 CFG = """
 [grid]
@@ -51,26 +52,11 @@ N_TRAJECTORIES = 32
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    e = dict(os.environ)
-    e["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
-    return e
-
-
-@pytest.fixture(scope="module", autouse=True)
-def shared_cache(env):
-    """This process fills the subprocesses' and workers' cache too, so that each engine shape
-    compiles once in this module, not once per process; the setting is restored afterwards."""
-    import jax
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-    cc.reset_cache()
-    rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
-    yield
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", old[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+def env():
+    """The environment of the CLI subprocesses: this one's, with the run's compilation cache
+    (RSJAX_CACHE_DIR, set by conftest), which this process fills too, so that each engine shape
+    compiles once in the run, not once per process."""
+    return dict(os.environ)
 
 
 def write_config(d, tf=150.0, tol=None):
@@ -91,12 +77,11 @@ def kill_flag(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster(env, kill_flag):
+def cluster(kill_flag):
     """One LocalCluster of two spawned worker processes for the module (they start in seconds, and
-    keep their compiled engine from one test to the next); the workers inherit the test cache and
-    the kill hook from the environment they are spawned with."""
+    keep their compiled engine from one test to the next); the workers inherit the run's
+    compilation cache and the kill hook from the environment they are spawned with."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
         mp.setenv(KILL_HOOK_ENV, str(kill_flag))
         c = local_cluster(2)
     yield c
@@ -126,11 +111,6 @@ def tol_config_path(tmp_path_factory):
 def tol_reference(tol_config_path):
     """The same sweep with [run] tol instead of dt: one chunk, in memory."""
     return run_sweep(load_config(str(tol_config_path)), chunk_size=1000)
-
-
-def cli(args, env, **kw):
-    return subprocess.run([sys.executable, "-m", "rsjax", "sweep", *map(str, args)], check=False,
-                          capture_output=True, text=True, env=env, timeout=kw.pop("timeout", 180), **kw)
 
 
 def assert_same_bits(a, b):
@@ -254,8 +234,9 @@ def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, 
     n_done = int(ChunkStore.attach(store).done().sum())
     assert 1 <= n_done < n_chunks and not out.exists()
 
-    # not --quiet: the resume note, the bar (trajectories/s) and where the output goes
-    r = cli([*args, "--executor", "dask", "--scheduler", cluster.scheduler_address], env)
+    # resumed by the CLI in this process (the Dask workers compute the chunks); not --quiet: the
+    # resume note, the bar (trajectories/s) and where the output goes
+    r = run_cli_here(["sweep", *args, "--executor", "dask", "--scheduler", cluster.scheduler_address])
     assert r.returncode == 0, r.stderr
     assert f"{n_done} of {n_chunks} chunks already done" in r.stderr
     assert "traj/s" in r.stderr and str(out) in r.stderr and cluster.scheduler_address in r.stderr
@@ -369,7 +350,7 @@ def test_sweep_bad_input_fails_at_the_start(config_path, tmp_path):
     assert time.perf_counter() - t0 < 5, "validation must come before any simulation"
 
 
-def test_sweep_cli_bad_input_exits_2(config_path, env, tmp_path):
+def test_sweep_cli_bad_input_exits_2(config_path, tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     # a store made by another config (its hash differs): refused, naming the way out
@@ -381,12 +362,13 @@ def test_sweep_cli_bad_input_exits_2(config_path, env, tmp_path):
         ([config_path, "--executor", "spark"], "--executor"),
         ([config_path, "--out", blocker / "out.nc"], f"output.path: '{blocker}/out.nc' is not writable"),
     ]
-    with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(lambda c: cli([*c[0], "--quiet"], env, timeout=60, cwd=tmp_path), cases))
-    for (args, name), r in zip(cases, results):
+    monkeypatch.chdir(tmp_path)          # where a relative output path would be made
+    for args, name in cases:
+        r = run_cli_here(["sweep", *args, "--quiet"])
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.splitlines()) == 1 and name in r.stderr, (args, r.stderr)
         assert "--overwrite" in r.stderr or "config: differs" not in r.stderr
+        assert r.compiles == [], (args, f"compiled {r.compiles} before refusing")
     assert [p.name for p in tmp_path.rglob("*.chunks.zarr")] == [other.name]
 
 
