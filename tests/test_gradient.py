@@ -6,7 +6,7 @@ import pytest
 import rsjax
 from helpers import PAPER_RHO, CompileCounter
 from rsjax._gradient import gradient
-from rsjax._settle import sample_ics
+from rsjax._ics import sample_ics
 
 
 def test_gradient_checks_itself_against_the_other_mode_and_differences():

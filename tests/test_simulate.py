@@ -1,4 +1,4 @@
-"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._refsolve; their
+"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._bench._oracles; their
 values are stored, see tests/oracles.py).
 
 Engine compilations are keyed by (Options, flat batch size); the tests reuse a few batch sizes
@@ -17,7 +17,7 @@ import oracles
 import rsjax
 from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
 from rsjax import _engine
-from rsjax import _refsolve as R
+from rsjax._bench import _oracles as R
 
 SOLUTION_ARRAYS = ("status", "hitting_time", "final_state", "max_norm", "peak_u", "peak_v", "effort",
                    "period_norms", "horizon", "initial_state")
@@ -316,12 +316,12 @@ def test_float32(paper_sol):
 
 def test_no_recompile_on_new_values(paper_sol):
     rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.0), tf=50.0)      # warm, same shapes
-    before = _engine._compiled.cache_info()
+    before = _engine.compiled.cache_info()
     with CompileCounter() as cc:
         a = rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.7), tf=50.0)
         b = rsjax.simulate((0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0,
                                                                    eps=0.04), tf=80.0)
-    after = _engine._compiled.cache_info()
+    after = _engine.compiled.cache_info()
     assert after.misses == before.misses
     assert cc.n == 0, f"{cc.n} XLA compilations on a parameter value change"
     assert a.status.shape == b.status.shape == ()

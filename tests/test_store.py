@@ -24,10 +24,10 @@ import pytest
 import xarray as xr
 
 import rsjax
-from rsjax import _store
-from rsjax._executors import KILL_HOOK_ENV, local_cluster
-from rsjax._settle import sample_ics
-from rsjax._store import ChunkStore, default_store_path
+from rsjax._sweep import _store
+from rsjax._sweep._executors import KILL_HOOK_ENV, local_cluster
+from rsjax._ics import sample_ics
+from rsjax._sweep._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
 
 from helpers import run_cli_here

@@ -175,7 +175,7 @@ def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypat
         return save(fig, path, *a, **k)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
-    from rsjax._sweep import plot_landscape
+    from rsjax._plot import plot_landscape
 
     paths = plot_landscape(ds, str(tmp_path / "plots"))
     assert len(paths) == len(seen) == 3          # (k_u, k_v), (k_u, T), (k_v, T)

@@ -6,7 +6,7 @@ import pytest
 
 import rsjax
 from helpers import CompileCounter
-from rsjax._settle import sample_ics
+from rsjax._ics import sample_ics
 from rsjax._tune import tune
 
 
