@@ -21,10 +21,9 @@ class Options:
     method: "rk4" (default), "heun" (order 2) or "euler" (order 1).
     dtype: "float64" (default) or "float32".
     record_periods: how many period boundaries kT to record |x^(kT)| at.
-    store_every: keep every m-th state for plots (0: keep none, so memory stays O(trajectories)).
-        Default None: batches of at most 16 trajectories (padded: pad_to) run with dt keep about
-        2000 states each (Solution.plot works at once), larger ones and tol keep none. Storing
-        changes no other result; it compiles another engine.
+    store_every: keep every m-th state (0, the default: keep none, so memory stays
+        O(trajectories)). Storing changes no other result. Solution.plot() needs none: where none
+        was kept it reruns the one trajectory it draws with storing (Solution.with_trajectory).
     stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
         (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
         RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
@@ -53,7 +52,7 @@ class Options:
     method: str = "rk4"
     dtype: str = "float64"
     record_periods: int = 32
-    store_every: int | None = None
+    store_every: int = 0
     stiff_limit: float | None = None
     chunk: int = 100
     block: int = 512
@@ -68,8 +67,7 @@ class Options:
         _checks.choice("method", self.method, METHODS)
         _checks.choice("dtype", self.dtype, DTYPES)
         _checks.integer("record_periods", self.record_periods, minimum=0)
-        if self.store_every is not None:
-            _checks.integer("store_every", self.store_every, minimum=0)
+        _checks.integer("store_every", self.store_every, minimum=0)
         for name in ("chunk", "block"):
             _checks.integer(name, getattr(self, name))
         if self.stiff_limit is not None:

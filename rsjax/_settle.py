@@ -238,8 +238,6 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     p = (params or make_params())._replace(eps=eps)
     # settling needs hitting times and statuses only: skip the per-step records unless asked
     options = Options(records=False) if options is None else Options.from_dict(options)
-    if options.store_every is None:   # no stored trajectories: settle never draws one
-        options = dataclasses.replace(options, store_every=0)
     x0 = sample_ics(int(samples), r, seed, measure)
     log.info("settle: %d draws (%s) of radius %g, eps %g, to tf = %g s", samples, measure, r, eps, tf)
     sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options, progress=progress)

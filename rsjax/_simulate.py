@@ -42,8 +42,6 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
                          f"parameter shape {pshape} (use product=True for a cartesian product)") from None
 
 
-AUTO_STORE = 16            # trajectories in a batch that keeps a coarse trajectory by default
-AUTO_STORE_POINTS = 2000   # about how many states each keeps then
 
 # tol's step doubling vouches for the step, so it may take RK4 closer to its stability edge
 STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
@@ -130,7 +128,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
         tol = _checks.positive_scalar("tol", tol)
-        if options.store_every:   # None (the default) keeps none with tol
+        if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
@@ -160,9 +158,6 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
-    if store_every is None:   # a coarse trajectory for small batches, so that Solution.plot works
-        small = n_p is not None and max(n, options.pad_to or 0) <= AUTO_STORE
-        store_every = math.ceil(steps_max / AUTO_STORE_POINTS) if small else 0
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
     # per lane: the carry and its copies (about 64 numbers), the recorded norms, the stored states;
     # the host holds the output once more, so count everything three times. The largest part is

@@ -259,6 +259,51 @@ class Solution:
         return annotate(ds, title="rsjax.simulate: the closed loop (1) + (16)-(17)",
                         config=self.config)
 
+    def with_trajectory(self, index=0, points: int = 2000) -> Solution:
+        """The trajectory ``index`` of the batch (a flat index or a tuple) as a one-trajectory
+        Solution with about ``points`` stored states: this one where it kept them, else a rerun of
+        that trajectory alone with storing. The rerun takes the same step and the same parameter
+        path (scalar or per-lane) as the batch did, and storing changes no result, so it is the
+        same trajectory."""
+        import dataclasses as dc
+
+        idx = () if not self.shape else (np.unravel_index(index, self.shape) if np.ndim(index) == 0
+                                           else tuple(index))
+        if self.states is not None:
+            return self if not self.shape else self._pick(idx)
+        c = self.config
+        if c.get("tol") is not None:
+            raise ValueError("store_every: a run with tol keeps no trajectory and chooses its step per "
+                             "trajectory; rerun with dt and Options(store_every=m) to plot one")
+        from ._options import Options
+        from ._params import Params
+        from ._simulate import simulate
+
+        steps = c["tf"] * c["steps_per_period"] / float(np.asarray(self.params["T"])[idx])
+        shared = c["share_params"] and all(np.all(np.asarray(v) == np.asarray(v).reshape(-1)[0])
+                                           for v in self.params.values())
+        fields = {f.name for f in dc.fields(Options)}
+        opts = Options(**{**{k: v for k, v in c.items() if k in fields}, "steps_per_period": c["steps_per_period"],
+                          "store_every": max(1, int(np.ceil(steps / points))), "share_params": shared,
+                          "pad_to": None, "devices": None})
+        p = Params(**{k: float(np.asarray(v)[idx]) for k, v in self.params.items()})
+        return simulate(self.initial_state[idx], p, tf=c["tf"], reference=self.reference, options=opts)
+
+    def _pick(self, idx) -> Solution:
+        """One trajectory of a stored batch, as a Solution of shape ()."""
+        import dataclasses as dc
+
+        out = {}
+        for f in dc.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                out[f.name] = v[idx]
+            elif f.name == "params":
+                out[f.name] = {k: np.asarray(a)[idx] for k, a in v.items()}
+            else:
+                out[f.name] = v
+        return Solution(**out)
+
     def controls(self):
         """(u, v) along the stored trajectory, from (16)-(17) (zero once converged)."""
         if self.states is None:

@@ -30,8 +30,8 @@ def paper_solution():
 
 @pytest.mark.parametrize("kind", ["state", "controls", "path", "norm"])
 def test_solution_plots_by_default(paper_solution, kind):
-    """A small batch keeps a coarse trajectory without being asked: plot() works at once."""
-    assert paper_solution.states is not None
+    """No trajectory was kept (the default): plot() reruns the one it draws, with storing."""
+    assert paper_solution.states is None
     ax = paper_solution.plot(kind)
     _labelled(ax)
     assert ax.get_lines()
@@ -54,10 +54,24 @@ def test_default_plot_is_a_figure_of_state_norm_and_controls(paper_solution, tmp
     plt.close(fig)
 
 
-def test_large_batches_keep_no_trajectory_and_say_how():
-    sol = rsjax.simulate(rsjax.sample_ics(17, 1.0, 0, "sphere"), tf=12.0)
-    assert sol.states is None
-    with pytest.raises(ValueError, match="^store_every: .*Options\\(store_every=m\\)"):
+def test_any_trajectory_of_a_batch_is_rerun_as_it_ran():
+    """with_trajectory reruns one trajectory with storing: the same step and parameter path, so
+    the same bits as in the batch (storing changes no result)."""
+    x0 = rsjax.sample_ics(20, 1.0, 0, "sphere")
+    for p in (rsjax.params(), rsjax.params(M=np.linspace(1.0, 2.0, 20))):
+        batch = rsjax.simulate(x0, p, tf=400.0)
+        for i in (0, 13):
+            one = batch.with_trajectory(i, points=500)
+            assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
+            for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
+                np.testing.assert_array_equal(getattr(one, k), getattr(batch, k)[i], err_msg=k)
+    stored = rsjax.simulate(x0[:3], tf=100.0, options=rsjax.Options(store_every=10))
+    np.testing.assert_array_equal(stored.with_trajectory(2).states, stored.states[2])
+
+
+def test_a_tol_run_says_how_to_plot():
+    sol = rsjax.simulate(rsjax.PAPER_X0, tf=150.0, tol=0.05)
+    with pytest.raises(ValueError, match="^store_every: a run with tol"):
         sol.plot()
 
 

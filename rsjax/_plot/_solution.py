@@ -21,15 +21,8 @@ KINDS = ("state", "controls", "path", "norm")
 def plot_solution(sol, kind: str, index=0, ax=None):
     if kind not in KINDS:
         raise ValueError(f"kind: must be one of {', '.join(KINDS)}, got {kind!r}")
-    if sol.states is None:
-        raise ValueError("store_every: the trajectory was not stored (batches of more than 16 "
-                         "trajectories keep none by default); rerun with Options(store_every=m)")
-    if not sol.shape:
-        idx = ()
-    elif np.ndim(index) == 0:
-        idx = np.unravel_index(index, sol.shape)
-    else:
-        idx = tuple(index)
+    sol = sol.with_trajectory(index)     # stored, or that one trajectory rerun with storing
+    idx = ()
     t = sol.times[idx]
     st = sol.states[idx]
     ax = _axes(ax)
@@ -75,6 +68,8 @@ def plot_overview(sol, index=0):
     """The state, log |x^(t)| against eps and the controls of one trajectory, as one Figure."""
     import matplotlib.pyplot as plt
 
+    sol = sol.with_trajectory(index)
+    index = 0
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     for ax, kind in zip(axes, ("state", "norm", "controls")):
         plot_solution(sol, kind, index, ax)
