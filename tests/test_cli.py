@@ -84,7 +84,7 @@ def test_help(sub):
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper_out")
-    return run_json(["paper", "--out", out]), out
+    return run_json(["paper", "--plots", out]), out
 
 
 def test_paper_hitting_time_and_status(paper_run):
@@ -107,12 +107,12 @@ def test_paper_final_state_on_eps_sphere(paper_run):
 def test_paper_figures(paper_run):
     res, out = paper_run
     figs = res["figures"]
-    assert isinstance(figs, list) and len(figs) == 3
-    assert len(set(figs)) == 3
+    assert isinstance(figs, list) and len(figs) == 4        # Figures 1-3 and |x^(t)| against eps
+    assert len(set(figs)) == 4
     for f in figs:
         p = Path(f)
         assert p.is_file(), f
-        assert p.resolve().parent == Path(out).resolve(), f"{f} not under --out {out}"
+        assert p.resolve().parent == Path(out).resolve(), f"{f} not under --plots {out}"
         assert p.stat().st_size > 0
         with open(p, "rb") as fh:
             assert fh.read(8) == PNG_MAGIC, f"{f} is not a PNG"
@@ -328,11 +328,11 @@ BAD = [
     ("tune-lr", ["tune", "--count", "2", "--lr", "0"], "--lr"),
     ("tune-bound", ["tune", "--count", "2", "--peak-control-bound", "paper"], "--peak-control-bound"),
     ("tune-metric", ["tune", "--count", "2", "--metric", "cost"], "--metric"),
-    ("tune-landscape", ["tune", "--count", "2", "--out", "{d}/o", "--landscape", "{d}/none.nc"],
+    ("tune-landscape", ["tune", "--count", "2", "--plots", "{d}/o", "--landscape", "{d}/none.nc"],
      "--landscape"),
     ("tune-landscape-no-out", ["tune", "--count", "2", "--landscape", "{d}/good.npy"], "--landscape"),
     ("ics-complex", ["simulate", "--ics", "{d}/complex.npy"], "--ics"),
-    ("paper-out-under-a-file", ["paper", "--out", "{d}/good.npy/figures"], "--out"),
+    ("paper-plots-under-a-file", ["paper", "--plots", "{d}/good.npy/figures"], "--plots"),
 ]
 
 

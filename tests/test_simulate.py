@@ -351,7 +351,7 @@ def test_bad_input_raises_before_compilation(kwargs, name, monkeypatch):
         raise AssertionError("the engine was reached before validation")
 
     monkeypatch.setattr(_engine, "run", no_engine)
-    monkeypatch.setattr(_engine, "_compiled", no_engine)
+    monkeypatch.setattr(_engine, "compiled", no_engine)
     kwargs = dict(kwargs)
     x0 = kwargs.pop("initial_state", rsjax.PAPER_X0)
     with CompileCounter() as cc, pytest.raises(ValueError, match=rf"^{name}\b"):
