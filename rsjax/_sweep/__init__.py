@@ -12,16 +12,23 @@ TOML schema (unknown keys are refused, naming the key):
 ``tol`` (seconds) replaces dt: each trajectory's step is chosen from tol and its own T and checked
 by step doubling (simulate(tol=)); giving both is refused.
 
-The flattened grid x initial conditions runs in chunks (rsjax/_executors.py); each finished chunk
-goes to a resumable Zarr chunk store beside the output (rsjax/_store.py), and the Dataset is built
-from the store once every chunk is done.
+The flattened grid x initial conditions runs in chunks (_executors.py); each finished chunk goes to
+a resumable Zarr chunk store beside the output (_store.py), locked by the running sweep, with the
+checksums of its data in its done-marker; the Dataset is built from the store (_dataset.py) once
+every chunk is done and checks out. plan_sweep (_plan.py) says what a sweep will take before it
+starts, and run_sweep refuses from it what cannot fit.
 """
 
 
 from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash, initial_conditions,
                       load_config, normalise)
 from ._dataset import best_point, build_dataset, open_dataset, write
+from ._executors import ChunkFailed, SweepIncomplete
+from ._plan import describe as describe_plan
+from ._plan import plan_sweep
 from ._run import run_sweep
+from ._store import StoreBusy, StoreDamaged
 
-__all__ = ["load_config", "normalise", "run_sweep", "best_point", "build_dataset", "open_dataset", "write", "SweepConfig",
-           "initial_conditions", "config_hash", "GRID_KEYS", "DEFAULT_CHUNK_SIZE"]
+__all__ = ["load_config", "normalise", "run_sweep", "plan_sweep", "describe_plan", "best_point",
+           "build_dataset", "open_dataset", "write", "SweepConfig", "initial_conditions", "config_hash",
+           "GRID_KEYS", "DEFAULT_CHUNK_SIZE", "StoreBusy", "StoreDamaged", "ChunkFailed", "SweepIncomplete"]

@@ -12,21 +12,16 @@ import numpy as np
 from .._params import Params
 from .._status import Status
 from ._config import GRID_KEYS, NEAR_MISS_MARGIN
+from ._store import READ_TRAJECTORIES, VARIABLES
 
-def build_dataset(cfg, cstore, x0, shape, axes, n_p):
-    """The landscape from a complete chunk store: per-trajectory arrays reshaped to
-    (k_u, k_v, M, T, ic), then the per-point summaries and (optionally) the Floquet rates."""
-    import xarray as xr
+PER_TRAJECTORY = ("hitting_time", "status", "peak_control", "effort", "near_miss", "entry_margin",
+                  "prior_margin")
 
-    from .._cf import annotate
-    from .._version import __version__
 
-    flat = cstore.read()
-    ht, status, peak, effort, near, entry, prior = (
-        flat[k].reshape(shape) for k in ("hitting_time", "status", "peak_control", "effort", "near_miss",
-                                         "entry_margin", "prior_margin"))
+def _summaries(ht, status, peak, near) -> dict:
+    """The per-point summaries of (points, ic) arrays: each point from its own initial conditions
+    alone, so a block of points gives the same bits as the whole grid."""
     conv = status == Status.CONVERGED
-    dims = GRID_KEYS + ("ic",)
     worst = np.where(conv.all(axis=-1), np.where(conv, ht, -np.inf).max(axis=-1), np.inf)
     # the initial conditions that set hitting_time_max: those attaining it where every one
     # converged, else those that did not converge (they make it inf)
@@ -34,27 +29,113 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
     with np.errstate(invalid="ignore"):
         mean = np.where(conv.any(axis=-1), np.nansum(np.where(conv, ht, 0), -1) / conv.sum(-1), np.nan)
     unc = _uncertainty(ht, conv)
+    return {
+        "hitting_time_max": worst,
+        "hitting_time_max_converged": unc["max_converged"],
+        "hitting_time_max_exceedance": unc["exceedance"],
+        "hitting_time_q90": unc["q"],
+        "hitting_time_q90_low": unc["q_low"],
+        "hitting_time_q90_high": unc["q_high"],
+        "hitting_time_max_near_miss": (attains & near).any(axis=-1),
+        "near_miss_count": near.sum(axis=-1).astype(np.int64),
+        "hitting_time_mean": mean,
+        "converged_fraction": conv.mean(axis=-1),
+        "failed_fraction": (status == Status.FAILED).mean(axis=-1),
+        "peak_control_max": peak.max(axis=-1),
+    }
+
+
+class _StoreVariable:
+    """One per-trajectory variable of the store seen as its (k_u, k_v, M, T, ic) array, for
+    dask.array.from_array: a block is a contiguous run of trajectories (see _block_chunks), read
+    through the store's checksums."""
+
+    def __init__(self, cstore, name, shape):
+        self.cstore, self.name, self.shape = cstore, name, tuple(shape)
+        self.dtype = np.dtype(VARIABLES[name][0])
+        self.ndim = len(shape)
+
+    def __getitem__(self, key):
+        key = key if isinstance(key, tuple) else (key,)
+        starts = [k.indices(n)[0] for k, n in zip(key, self.shape)]
+        stops = [k.indices(n)[1] for k, n in zip(key, self.shape)]
+        sub = tuple(b - a for a, b in zip(starts, stops))
+        lo = int(np.ravel_multi_index(starts, self.shape)) if all(sub) else 0
+        n = int(np.prod(sub))
+        if n == 0:
+            return np.empty(sub, self.dtype)
+        return self.cstore.read(lo, lo + n, names=(self.name,))[self.name].reshape(sub)
+
+
+def _block_chunks(shape, target: int):
+    """Dask chunks of ``shape`` whose every block is a contiguous run of at most about ``target``
+    flat elements (C order): whole trailing axes, the first axis that does not fit split, and
+    single steps along the axes before it."""
+    inner, tail = 1, ()
+    for ax in range(len(shape) - 1, -1, -1):
+        n = shape[ax]
+        if inner * n <= target:
+            tail, inner = ((n,),) + tail, inner * n
+            continue
+        m = max(1, target // inner)
+        split = (m,) * (n // m) + ((n % m,) if n % m else ())
+        return tuple((1,) * shape[a] for a in range(ax)) + (split,) + tail
+    return tail
+
+
+def build_dataset(cfg, cstore, x0, shape, axes, n_p):
+    """The landscape from a complete chunk store, every chunk read through its checksums (a damaged
+    one raises StoreDamaged naming it): per-trajectory arrays on (k_u, k_v, M, T, ic), the per-point
+    summaries and (optionally) the Floquet rates.
+
+    The store is read in blocks of whole grid points, each summarised on its own. What is held: the
+    summaries (a dozen numbers per grid point), one block, and the per-trajectory arrays
+    themselves (42 bytes a trajectory) where they are at most _plan.EAGER_BYTES or Dask is not
+    installed; above that they are Dask arrays that read the store (through its checksums) when
+    they are computed or written, so the output streams to disk block by block."""
+    import xarray as xr
+
+    from .._cf import annotate
+    from .._version import __version__
+    from ._plan import EAGER_BYTES, TRAJECTORY_BYTES, _have_dask
+
+    n_ic = shape[-1]
+    grid_shape = tuple(shape[:-1])
+    n_points = int(np.prod(grid_shape))
+    n_total = n_points * n_ic
+    lazy = TRAJECTORY_BYTES * n_total > EAGER_BYTES and _have_dask()
+    per_block = max(1, -(-max(READ_TRAJECTORIES, cstore.chunk_size) // n_ic))
+    summ, held = None, None
+    if not lazy:
+        held = {name: np.empty(n_total, VARIABLES[name][0]) for name in PER_TRAJECTORY}
+    for p0 in range(0, n_points, per_block):
+        p1 = min(n_points, p0 + per_block)
+        flat = cstore.read(p0 * n_ic, p1 * n_ic)
+        blk = {k: v.reshape(p1 - p0, n_ic) for k, v in flat.items()}
+        s = _summaries(blk["hitting_time"], blk["status"], blk["peak_control"], blk["near_miss"])
+        if summ is None:
+            summ = {k: np.empty(n_points, v.dtype) for k, v in s.items()}
+        for k, v in s.items():
+            summ[k][p0:p1] = v
+        if held is not None:
+            for k in PER_TRAJECTORY:
+                held[k][p0 * n_ic:p1 * n_ic] = flat[k]
+    dims = GRID_KEYS + ("ic",)
+    if lazy:
+        import dask.array as da
+
+        chunks = _block_chunks(shape, per_block * n_ic)
+        trajectory = {name: da.from_array(_StoreVariable(cstore, name, shape), chunks=chunks,
+                                          lock=False, asarray=True, fancy=False,
+                                          meta=np.empty((0,) * len(shape), VARIABLES[name][0]),
+                                          name=f"rsjax-store-{name}-{cstore.store_id}")
+                      for name in PER_TRAJECTORY}
+    else:
+        trajectory = {name: held[name].reshape(shape) for name in PER_TRAJECTORY}
     ds = xr.Dataset(
         {
-            "hitting_time": (dims, ht),
-            "status": (dims, status),
-            "peak_control": (dims, peak),
-            "effort": (dims, effort),
-            "near_miss": (dims, near),
-            "entry_margin": (dims, entry),
-            "prior_margin": (dims, prior),
-            "hitting_time_max": (GRID_KEYS, worst),
-            "hitting_time_max_converged": (GRID_KEYS, unc["max_converged"]),
-            "hitting_time_max_exceedance": (GRID_KEYS, unc["exceedance"]),
-            "hitting_time_q90": (GRID_KEYS, unc["q"]),
-            "hitting_time_q90_low": (GRID_KEYS, unc["q_low"]),
-            "hitting_time_q90_high": (GRID_KEYS, unc["q_high"]),
-            "hitting_time_max_near_miss": (GRID_KEYS, (attains & near).any(axis=-1)),
-            "near_miss_count": (GRID_KEYS, near.sum(axis=-1).astype(np.int64)),
-            "hitting_time_mean": (GRID_KEYS, mean),
-            "converged_fraction": (GRID_KEYS, conv.mean(axis=-1)),
-            "failed_fraction": (GRID_KEYS, (status == Status.FAILED).mean(axis=-1)),
-            "peak_control_max": (GRID_KEYS, peak.max(axis=-1)),
+            **{name: (dims, trajectory[name]) for name in PER_TRAJECTORY},
+            **{k: (GRID_KEYS, v.reshape(grid_shape)) for k, v in summ.items()},
             "initial_state": (("ic", "state"), x0),
         },
         coords={**{k: axes[i] for i, k in enumerate(GRID_KEYS)}, "ic": np.arange(len(x0)),
@@ -177,29 +258,62 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
     return out
 
 
+def _clean_stale_writes(parent: str, base: str) -> None:
+    """Remove ``.BASE.writing-HOST-PID`` (and ``.writing-PID``, from older versions) left in
+    ``parent`` by a write whose process is dead: only ours, on this host, can be told dead."""
+    from ._store import HOST, pid_alive
+
+    prefix = f".{base}.writing-"
+    try:
+        names = os.listdir(parent)
+    except OSError:
+        return
+    for name in names:
+        if not name.startswith(prefix):
+            continue
+        tag = name[len(prefix):]
+        tag = tag[:-len(".old")] if tag.endswith(".old") else tag
+        host, _, pid = tag.rpartition("-")
+        if not pid.isdigit() or (host and host != HOST) or pid_alive(int(pid)):
+            continue
+        stale = os.path.join(parent, name)
+        if os.path.isdir(stale) and not os.path.islink(stale):
+            shutil.rmtree(stale, ignore_errors=True)
+        else:
+            try:
+                os.remove(stale)
+            except OSError:
+                pass
+
+
 def write(ds, path: str) -> str:
     """Write ``ds`` to ``path`` (.zarr or netCDF) under a temporary name, then rename it into place:
-    a kill mid-write never leaves a torn file where the output should be."""
+    a kill mid-write never leaves a torn file where the output should be, and what such a kill
+    left is removed by the next write. Dask-backed variables (a large sweep's per-trajectory
+    arrays) are computed block by block as they are written, on threads of this process."""
+    from ._store import HOST
+
     parent = os.path.dirname(os.path.abspath(path))
     os.makedirs(parent, exist_ok=True)
-    tmp = os.path.join(parent, f".{os.path.basename(path)}.writing-{os.getpid()}")
+    _clean_stale_writes(parent, os.path.basename(path))
+    tmp = os.path.join(parent, f".{os.path.basename(path)}.writing-{HOST}-{os.getpid()}")
     try:
-        if path.endswith(".zarr"):
-            with warnings.catch_warnings():
-                # zarr 3 warns that string coords ("state") and consolidated metadata are not in
-                # the v3 spec yet; xarray reads both back
-                warnings.filterwarnings("ignore", message=".*Zarr V3 specification")
-                warnings.filterwarnings("ignore", message="Consolidated metadata")
-                ds.to_zarr(tmp, mode="w")
-            if os.path.isdir(path):
-                old = tmp + ".old"
-                os.rename(path, old)
-                os.rename(tmp, path)
-                shutil.rmtree(old)
+        with _local_scheduler():
+            if path.endswith(".zarr"):
+                with warnings.catch_warnings():
+                    # zarr 3 warns that string coords ("state") and consolidated metadata are not in
+                    # the v3 spec yet; xarray reads both back
+                    warnings.filterwarnings("ignore", message=".*Zarr V3 specification")
+                    warnings.filterwarnings("ignore", message="Consolidated metadata")
+                    ds.to_zarr(tmp, mode="w")
             else:
-                os.replace(tmp, path)
+                ds.to_netcdf(tmp)
+        if path.endswith(".zarr") and os.path.isdir(path):
+            old = tmp + ".old"
+            os.rename(path, old)
+            os.rename(tmp, path)
+            shutil.rmtree(old)
         else:
-            ds.to_netcdf(tmp)
             os.replace(tmp, path)
     finally:
         if os.path.isdir(tmp):
@@ -209,6 +323,23 @@ def write(ds, path: str) -> str:
     return path
 
 
+class _local_scheduler:
+    """Dask arrays of the store are read here, never shipped to a distributed Client the caller
+    may have made the default: its workers need not see the store, an in-memory one least."""
+
+    def __enter__(self):
+        try:
+            import dask
+        except ImportError:
+            self._cm = None
+            return self
+        self._cm = dask.config.set(scheduler="threads")
+        self._cm.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._cm is not None:
+            self._cm.__exit__(*exc)
 
 
 def open_dataset(path, name: str = "landscape"):

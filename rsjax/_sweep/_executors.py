@@ -22,6 +22,7 @@ import dataclasses
 import errno
 import os
 import signal
+import time
 
 import numpy as np
 
@@ -49,6 +50,7 @@ class ChunkPlan:
     n_total: int
     tol: float | None = None  # simulate(tol=): each trajectory's step from tol and its own T
     near_miss_margin: float = 1e-4
+    store_id: str | None = None   # the store this plan writes into (ChunkStore.attach checks it)
 
     def bounds(self, i: int) -> tuple[int, int]:
         return chunk_bounds(i, self.chunk_size, self.n_total)
@@ -84,11 +86,16 @@ class SweepIncomplete(OSError):
 
 
 class ChunkFailed(RuntimeError):
-    """A chunk failed on the Dask workers, retries spent; every chunk marked done is kept."""
+    """A chunk failed on the Dask workers, retries spent, or the cluster went away; every chunk
+    marked done is kept."""
 
 
 def _kept(store: ChunkStore) -> str:
-    return (f"{int(store.done().sum())} of {store.n_chunks} chunks are complete and kept in "
+    try:
+        n_done = int(store.done().sum())
+    except Exception:       # the store itself is gone: say so rather than hide the first error
+        return f"the chunks marked done are kept in {store.path}, and a rerun of the same command resumes from them"
+    return (f"{n_done} of {store.n_chunks} chunks are complete and kept in "
             f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them")
 
 
@@ -102,8 +109,7 @@ def run_local(plan: ChunkPlan, store: ChunkStore, pending, on_done) -> None:
     for i in pending:
         data = compute_chunk(plan, i)
         try:
-            store.write_chunk(i, data)
-            store.mark_done(i)
+            store.mark_done(i, store.write_chunk(i, data))
         except OSError as e:
             raise _write_failure(e, store, i) from e
         on_done(i)
@@ -167,22 +173,45 @@ def _kill_hook(store: ChunkStore, i: int, data: dict) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def dask_task(plan: ChunkPlan, store_path: str, i: int) -> int:
-    """On a worker: compute chunk ``i`` and write it into the shared store. The driver writes the
-    done-marker once this returns, so a chunk whose worker dies is never marked and is redone."""
+def _the_plan(plan: ChunkPlan) -> ChunkPlan:
+    return plan
+
+
+def dask_task(plan: ChunkPlan, store_path: str, i: int) -> tuple[int, bytes]:
+    """On a worker: compute chunk ``i`` and write it into the shared store; returns the chunk and
+    its checksums. The driver writes the done-marker once this returns, so a chunk whose worker
+    dies is never marked and is redone."""
     _worker_setup()
     data = compute_chunk(plan, i)
-    store = ChunkStore.attach(store_path)
+    store = ChunkStore.attach(store_path, plan.store_id)
     _kill_hook(store, i, data)
-    store.write_chunk(i, data)
-    return i
+    return i, store.write_chunk(i, data)
+
+
+# how long a LocalCluster of ours may have no worker before the run gives up: its nannies restart a
+# dead worker within seconds, so a minute without one means they cannot. A cluster given by its
+# scheduler address is waited for (its workers may still be queued by a batch system).
+LOCAL_NO_WORKERS_S = 60.0
+POLL_S = 1.0
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler: str | None = None,
              workers: int | None = None, retries: int = 3) -> None:
     """Farm the pending chunks out to Dask workers: connect to ``scheduler``, or start a LocalCluster
     of ``workers`` processes. A task that raises is retried ``retries`` times; a task whose worker
-    dies is rescheduled by Dask itself (up to ``distributed.scheduler.allowed-failures`` times)."""
+    dies is rescheduled by Dask itself (up to ``distributed.scheduler.allowed-failures`` times).
+
+    The plan is a task of its own, not scattered data: Dask recomputes a task whose result died
+    with its worker, but scattered data it cannot, so losing every worker that held a scattered
+    plan cancelled the whole run ("already forgotten"). The nannies of a LocalCluster restart its
+    dead workers; if the cluster is gone for good (the scheduler lost, or a LocalCluster with no
+    worker for LOCAL_NO_WORKERS_S), ChunkFailed says so in one line, and the chunks marked done are
+    kept for a rerun."""
     _dask, distributed = _import_distributed()
     if store.path is None:
         raise ValueError("store: the dask executor needs a store path that every worker can reach")
@@ -192,32 +221,78 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
     cluster = None
     if scheduler is None:
         cluster = local_cluster(min(workers or usable_cores(), len(pending)))
-    client = distributed.Client(cluster if cluster is not None else scheduler)
     try:
-        [plan_f] = client.scatter([plan], broadcast=True)
+        client = distributed.Client(cluster if cluster is not None else scheduler)
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
+    where = "the local Dask cluster" if cluster is not None else f"the Dask scheduler at {scheduler}"
+
+    def gone(why):
+        return ChunkFailed(f"lost {where} ({why}); {_kept(store)}")
+
+    try:
+        plan_f = client.submit(_the_plan, plan, pure=False)
         path = os.path.abspath(store.path)
         futures = {client.submit(dask_task, plan_f, path, i, retries=retries, pure=False): i
                    for i in pending}
+        remaining = set(futures)
+        no_workers_since = None
         try:
-            for fut in distributed.as_completed(futures):
-                i = futures[fut]
-                if fut.status == "error":
-                    exc = fut.exception()
-                    if isinstance(exc, OSError):      # a worker's write failed, retries spent
-                        raise _write_failure(exc, store, i) from exc
-                    # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
-                    raise ChunkFailed(f"chunk {i} failed on the Dask workers ({type(exc).__name__}: "
-                                      f"{str(exc).splitlines()[0] if str(exc) else ''}); {_kept(store)}") \
-                        from exc
+            while remaining:
                 try:
-                    store.mark_done(fut.result())
-                except OSError as e:
-                    raise _write_failure(e, store, i) from e
-                on_done(i)
-        except BaseException:
-            client.cancel(list(futures))
+                    done, _ = distributed.wait(list(remaining), timeout=POLL_S, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    done = set()
+                for fut in done:
+                    remaining.discard(fut)
+                    i = futures[fut]
+                    if fut.status == "error":
+                        exc = fut.exception()
+                        if isinstance(exc, OSError):      # a worker's write failed, retries spent
+                            raise _write_failure(exc, store, i) from exc
+                        # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
+                        raise ChunkFailed(f"chunk {i} failed on the Dask workers ({_one_line(exc)}); "
+                                          f"{_kept(store)}") from exc
+                    if fut.status != "finished":          # cancelled: the scheduler dropped it
+                        raise gone(f"chunk {i}'s task was {fut.status}")
+                    j, marker = fut.result()
+                    try:
+                        store.mark_done(j, marker)
+                    except OSError as e:
+                        raise _write_failure(e, store, i) from e
+                    on_done(i)
+                if done or not remaining:
+                    continue
+                if client.status not in ("running", "connecting"):
+                    raise gone(f"the client is {client.status}")
+                if cluster is not None:
+                    n = len(client.scheduler_info().get("workers", {}))
+                    now = time.monotonic()
+                    if n:
+                        no_workers_since = None
+                    elif no_workers_since is None:
+                        no_workers_since = now
+                    elif now - no_workers_since > LOCAL_NO_WORKERS_S:
+                        raise gone(f"no worker for {LOCAL_NO_WORKERS_S:g} s")
+        except (ChunkFailed, SweepIncomplete):
             raise
+        except Exception as e:      # the scheduler's connection closed, a cancelled future, a timeout
+            raise gone(_one_line(e)) from e
+        finally:
+            try:
+                client.cancel(list(futures) + [plan_f])
+            except Exception:
+                pass
     finally:
-        client.close()
+        try:
+            client.close()
+        except Exception:
+            pass
         if cluster is not None:
-            cluster.close()
+            try:
+                cluster.close()
+            except Exception:
+                pass
+

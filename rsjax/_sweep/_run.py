@@ -1,9 +1,11 @@
-"""run_sweep(): plan the chunks, open (or resume) the store, run the pending chunks on an executor,
-then build and write the Dataset."""
+"""run_sweep(): plan the run (refusing what cannot fit), open (or resume) and lock the store, check
+the chunks already done against their checksums, run the pending and damaged chunks on an executor,
+then build the Dataset from checked chunks and write it."""
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 
@@ -15,6 +17,23 @@ from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, NEAR_MISS_MARGIN, SweepConf
                       initial_conditions, output_path, sweep_shape)
 from ._dataset import build_dataset, write
 
+
+def _check_apart(store: str, output: str) -> None:
+    """The store must survive the output's write (a rename over the output path) and the output
+    must survive the store's --overwrite: neither may be the other, or inside it."""
+    s, o = os.path.realpath(store), os.path.realpath(output)
+    if s == o:
+        raise ValueError(f"store: {store!r} is the output path; the store must be elsewhere")
+    if s.startswith(o + os.sep):
+        raise ValueError(f"store: {store!r} is inside the output {output!r}, which is replaced when "
+                         "it is written; the store must be elsewhere")
+    if o.startswith(s + os.sep):
+        raise ValueError(f"store: {store!r} holds the output {output!r}; the store must be elsewhere")
+
+
+MAX_LISTED = 10     # damaged chunks named one line each; more are counted in one line
+
+
 def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
               chunk_size: int | None = None, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, overwrite: bool = False, progress: bool = False,
@@ -24,20 +43,30 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     output: write the Dataset there at the end (.nc or .zarr); checked for writability first.
     store: the resumable chunk store (Zarr); default beside ``output`` (``NAME.chunks.zarr``), or in
         memory when neither is given. Chunks already done there are skipped; a store made by a
-        different config is refused unless ``overwrite``.
+        different config is refused unless ``overwrite``. The run holds a lock on the store
+        (``STORE.lock``) from start to finish: a store another live run holds is refused, naming
+        its PID and host, also with ``overwrite``.
     executor: "local" (this process, sharded over its JAX devices) or "dask" (``scheduler``: a Dask
         scheduler address; else a LocalCluster of ``workers`` spawned processes).
-    progress: a tqdm bar over the chunks; log: a callable taking one-line notes (resume, chunking).
-    The result is bit-for-bit the same whatever the chunk size, the executor, or how often the run
-    was interrupted and resumed.
+    progress: a tqdm bar over the chunks; log: a callable taking one-line notes (resume, chunking,
+        each damaged chunk recomputed). The plan (plan_sweep) goes to the "rsjax" logger at debug
+        level, and what cannot fit is refused before any work.
+
+    Every chunk carries checksums of its data; before the output is assembled every chunk is
+    checked done and matching them. One that is not (a file deleted, truncated, swapped or
+    corrupted) is recomputed, with one line naming it; where that cannot be done the run stops with
+    StoreDamaged (an OSError) naming the chunk. The result is bit-for-bit the same whatever the
+    chunk size, the executor, how often the run was interrupted and resumed, or what was healed.
     """
     from ._executors import EXECUTORS, ChunkPlan, run_dask, run_local
-    from ._store import ChunkStore, default_store_path
+    from ._plan import describe, plan_sweep
+    from ._store import ChunkStore, StoreDamaged, default_store_path
 
     cfg = SweepConfig.from_dict(cfg)
     log = log or (lambda msg: None)
     _checks.choice("executor", executor, EXECUTORS)
     _checks.boolean("overwrite", overwrite)
+    _checks.boolean("progress", progress)
     _checks.integer("retries", retries, minimum=0)
     if executor == "local" and (scheduler is not None or workers is not None):
         raise ValueError(f"{'scheduler' if scheduler is not None else 'workers'}: only for executor 'dask'")
@@ -45,6 +74,8 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
         raise ValueError("workers: sets the size of a local Dask cluster; not with a scheduler address")
     if workers is not None:
         _checks.integer("workers", workers)
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise ValueError(f"scheduler: must be an address such as 'tcp://host:8786', got {scheduler!r}")
     if executor == "dask":
         from ._executors import _import_distributed
 
@@ -56,10 +87,13 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
         store = store or default_store_path(output)
     if store is not None:
         _checks.writable(store, "store", directory=True)
-        if output is not None and os.path.abspath(store) == os.path.abspath(output):
-            raise ValueError(f"store: {store!r} is the output path; the store must be elsewhere")
+        if output is not None:
+            _check_apart(store, output)
     elif executor == "dask":
         raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
+    # before anything is sampled, compiled or written: refuses what cannot fit
+    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers)
+    logging.getLogger("rsjax").debug(describe(planned))
 
     t0 = time.perf_counter()
     if executor == "local":
@@ -74,55 +108,87 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     run = cfg["run"]
     axes = tuple(np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS)
     tol = run.get("tol")
-    if tol is None:
-        _checks.times(run["tf"], run["dt"], axes[3])
-        # dt: the steps per period are shared by a batch, so they are fixed from the whole grid
-        n_p = steps_per_period(float(axes[3].max()), run["dt"])
-        # the shortest T steps at T / n_p, below dt where the periods differ
-        _checks.step_count(run["tf"], float(axes[3].min()) / n_p, name="run.tf")
-    else:
-        n_p = None     # tol: each trajectory's step follows from tol and its own T
+    # dt: the steps per period are shared by a batch, so they are fixed from the whole grid (the
+    # plan checked them against the int32 step counter); tol: each trajectory's own
+    n_p = steps_per_period(float(axes[3].max()), run["dt"]) if tol is None else None
     key = config_hash(cfg, x0, n_p)
     cs = min(requested, n_total)
     cstore = ChunkStore.open(store, config_hash=key, n_total=n_total, chunk_size=cs, overwrite=overwrite,
                              attrs={"config": json.dumps(cfg.to_dict()), "shape": list(shape),
                                     "steps_per_period": None if n_p is None else int(n_p)})
-    if cstore.chunk_size != cs:
-        log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
-    plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
-                     steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total, tol=tol,
-                     near_miss_margin=run.get("near_miss_margin", NEAR_MISS_MARGIN))
-    done = cstore.done()
-    pending = [int(i) for i in np.flatnonzero(~done)]
-    if done.all():
-        log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
-    elif done.any():
-        log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
-    sizes = {i: -np.subtract(*plan.bounds(i)) for i in pending}
-    bar = _progress_bar(n_total, n_total - sum(sizes.values()), cstore.n_chunks, int(done.sum()), progress)
-
-    def on_done(i):
-        bar.chunks_done += 1
-        bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
-        bar.update(int(sizes[i]))
-
     try:
-        if executor == "dask":
-            run_dask(plan, cstore, pending, on_done, scheduler=scheduler, workers=workers, retries=retries)
-        else:
-            run_local(plan, cstore, pending, on_done)
-    finally:
-        bar.close()
-    ds = build_dataset(cfg, cstore, x0, shape, axes, n_p)
-    ds.attrs["elapsed_s"] = time.perf_counter() - t0
-    if output is not None:
+        if cstore.chunk_size != cs:
+            log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
+        plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
+                         steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total, tol=tol,
+                         near_miss_margin=run.get("near_miss_margin", NEAR_MISS_MARGIN),
+                         store_id=cstore.store_id)
+        done = cstore.done()
+        # the chunks marked done, each against its checksums: what does not check out is redone
+        damaged = cstore.check(np.flatnonzero(done))
+        _heal(cstore, damaged, log)
+        done[list(damaged)] = False
+        pending = [int(i) for i in np.flatnonzero(~done)]
+        if done.all():
+            log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
+        elif done.any():
+            log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
+        sizes = {i: -np.subtract(*plan.bounds(i)) for i in range(cstore.n_chunks)}
+        bar = _progress_bar(n_total, n_total - sum(sizes[i] for i in pending), cstore.n_chunks,
+                            int(done.sum()), progress)
+
+        def on_done(i):
+            bar.chunks_done += 1
+            bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
+            bar.update(int(sizes[i]))
+
+        def execute(chunks):
+            if executor == "dask":
+                run_dask(plan, cstore, chunks, on_done, scheduler=scheduler, workers=workers, retries=retries)
+            else:
+                run_local(plan, cstore, chunks, on_done)
+
         try:
-            write(ds, output)
-        except OSError as e:
-            raise OSError(e.errno, f"output.path: writing {output!r} failed ({e.strerror or e}); all "
-                                   f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
-                                   f"writes the output from them") from e
+            execute(pending)
+            # what was just written, read back: a chunk that does not check out is redone once
+            fresh = cstore.check(pending)
+            if fresh:
+                bar.chunks_done -= len(fresh)
+                bar.update(-int(sum(sizes[i] for i in fresh)))
+                _heal(cstore, fresh, log)
+                execute(sorted(fresh))
+                still = cstore.check(sorted(fresh))
+                if still:
+                    i = min(still)
+                    raise StoreDamaged(
+                        f"store: {cstore.damage_message(i, still[i])}, again after recomputing it: "
+                        "what is written there does not read back (a failing disk, or another "
+                        "process writing into the store)")
+        finally:
+            bar.close()
+        ds = build_dataset(cfg, cstore, x0, shape, axes, n_p)
+        ds.attrs["elapsed_s"] = time.perf_counter() - t0
+        if output is not None:
+            try:
+                write(ds, output)
+            except OSError as e:
+                raise OSError(e.errno, f"output.path: writing {output!r} failed ({e.strerror or e}); all "
+                                       f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
+                                       f"writes the output from them") from e
+    finally:
+        cstore.close()
     return ds
+
+
+def _heal(cstore, damaged: dict, log) -> None:
+    """Name each damaged chunk in one line and mark it pending again, so that a kill before it is
+    recomputed leaves it to the rerun."""
+    for k, i in enumerate(sorted(damaged)):
+        if k < MAX_LISTED:
+            log(f"store: {cstore.damage_message(i, damaged[i])}; recomputing it")
+        elif k == MAX_LISTED:
+            log(f"store: {len(damaged) - MAX_LISTED} more damaged chunks; recomputing them")
+        cstore.unmark(i)
 
 
 def _progress_bar(total, initial, n_chunks, chunks_done, enabled):

@@ -1,5 +1,5 @@
 """The chunk store of a resumable sweep: a Zarr group of flat per-trajectory arrays, one Zarr chunk
-per sweep chunk, and one done-marker per sweep chunk.
+per sweep chunk, and one done-marker per sweep chunk that holds the checksums of its data.
 
 Why this layout:
 - One sweep chunk owns exactly one Zarr chunk of every array, so two chunks (two Dask workers) never
@@ -7,6 +7,16 @@ Why this layout:
 - A chunk is done only once its marker exists, and the marker is written after the data are on disk
   (fsync'd), so a SIGKILL or a power cut at any moment leaves at worst an unmarked chunk, which a
   rerun redoes. Zarr writes each file to a temporary name and renames it, so no file is ever torn.
+- The marker is the SHA-256 of each array's values in the chunk (with the chunk's index and bounds),
+  one file written at once, so "done" and "what done means" cannot disagree. A chunk is only ever
+  read through these checksums (``check``, ``read``): a deleted, truncated, swapped or bit-flipped
+  file reads as damage naming the chunk, never as numbers. The checksums are of the decoded values,
+  so they hold whatever the codec, and a chunk Zarr left unwritten because it is all fill value
+  checks out as the fill value it is.
+- A running sweep holds a lock beside the store (``PATH.lock``: an flock, with the holder's PID and
+  host written in it for the message that refuses a second run). The store is created, discarded
+  (``overwrite``) and written only under it, so two runs never share a store, and a temporary
+  ``PATH.creating-*`` or ``PATH.discarded-*`` found while holding it was left by a dead process.
 - The store is created under a temporary name and renamed into place, so a store at its path always
   has its metadata and attrs complete.
 - The flat index runs over (k_u, k_v, M, T, ic) in C order, so the finished arrays reshape to the
@@ -15,10 +25,14 @@ Why this layout:
 
 from __future__ import annotations
 
+import errno
 import glob
+import hashlib
 import json
 import os
 import shutil
+import socket
+import time
 import uuid
 
 import numpy as np
@@ -27,12 +41,29 @@ from .._status import Status
 
 CONVERGED = int(Status.CONVERGED)
 
-LAYOUT = 2   # bump when the arrays or attrs below change meaning (2: near_miss and the margins)
+LAYOUT = 3   # bump when the arrays or attrs below change meaning (3: checksums in the done-markers)
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
 VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", int(Status.RUNNING)),
              "peak_control": ("float64", np.nan), "effort": ("float64", np.nan),
              "near_miss": ("bool", False), "entry_margin": ("float64", np.nan),
              "prior_margin": ("float64", np.nan)}
+DIGEST = 32                              # bytes of one SHA-256
+MARKER = DIGEST * len(VARIABLES)         # a done-marker: one digest per array, in VARIABLES order
+# chunks read at once when checking or assembling: large reads are fast, and this many trajectories
+# (42 bytes each) is a small part of any machine's memory
+READ_TRAJECTORIES = 1 << 20
+
+
+class StoreBusy(ValueError):
+    """The store is locked by another live sweep (its PID and host are in the message)."""
+
+
+class StoreDamaged(OSError):
+    """The store holds data that cannot be trusted and cannot be recomputed here; errno EIO, the
+    message (``strerror``) names the chunk or the file."""
+
+    def __init__(self, message: str):
+        super().__init__(errno.EIO, message)
 
 
 def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
@@ -59,69 +90,284 @@ def _fsync(path: str) -> None:
         os.close(fd)
 
 
-class ChunkStore:
-    """Open with :meth:`open` (driver) or :meth:`attach` (a worker writing into a store that exists)."""
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
 
-    def __init__(self, group, path: str | None):
+
+# ------------------------------------------------------------------------------------ the lock
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host (a zombie counts: it has not been reaped)."""
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True      # someone else's process
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+HOST = socket.gethostname()
+# where flock is not there (Lustre mounted without -o flock, some FUSE file systems) the lock is an
+# O_EXCL file, stale when its holder is a dead process on this host
+_NO_FLOCK = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL}
+
+
+class StoreLock:
+    """``PATH.lock`` beside the store (beside, not inside: the store directory itself is replaced
+    when it is created or discarded). Held for the whole run; released by ``release`` or by the
+    kernel when the process dies, so a lock is never stale. The file names its holder (PID, host,
+    start time) for the message that refuses a second run; it is removed on release."""
+
+    def __init__(self, store_path: str):
+        self.store = store_path
+        self.path = store_path + ".lock"
+        self._fd = None
+        self._exclusive = False   # the O_EXCL fallback (no flock on this file system)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def holder(self) -> dict | None:
+        try:
+            with open(self.path) as f:
+                info = json.load(f)
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
+    def _info(self) -> bytes:
+        return json.dumps({"pid": os.getpid(), "host": HOST,
+                           "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+                           "token": uuid.uuid4().hex}).encode()
+
+    def busy(self, overwrite: bool) -> StoreBusy:
+        info = self.holder()
+        who = (f"PID {info.get('pid')} on {info.get('host')}, since {info.get('since')}" if info
+               else f"a process that holds {self.path}")
+        why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
+               else "two sweeps cannot share a store")
+        return StoreBusy(f"store: {self.store!r} is in use by another sweep ({who}); {why}: wait "
+                         "for it to finish, or choose another --store")
+
+    def acquire(self, overwrite: bool = False) -> StoreLock:
+        import fcntl
+
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        for _ in range(100):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise self.busy(overwrite) from None
+            except OSError as e:
+                os.close(fd)
+                if e.errno in _NO_FLOCK:
+                    return self._acquire_exclusive(overwrite)
+                raise
+            # the holder before us removes the file as it releases it: a lock on a file no longer
+            # at the path locks nothing, so open the path again
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, self._info())
+            self._fd = fd
+            return self
+        raise OSError(errno.EAGAIN, f"store: could not lock {self.path}")
+
+    def _acquire_exclusive(self, overwrite: bool) -> StoreLock:
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                info = self.holder()
+                stale = info is not None and info.get("host") == HOST and not pid_alive(info.get("pid", -1))
+                if not stale:
+                    raise self.busy(overwrite) from None
+                try:
+                    os.remove(self.path)
+                except FileNotFoundError:
+                    pass
+                continue
+            os.write(fd, self._info())
+            self._fd, self._exclusive = fd, True
+            return self
+        raise self.busy(overwrite)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            if self._exclusive:
+                info = self.holder()
+                if info is None or info.get("pid") == os.getpid():
+                    os.remove(self.path)
+            else:
+                os.remove(self.path)   # while still holding it: see acquire
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(fd)    # closing drops the flock
+
+
+# ------------------------------------------------------------------------------------ the store
+
+def digest(name: str, i: int, lo: int, hi: int, values) -> bytes:
+    """The checksum of array ``name``'s values in chunk ``i`` (trajectories lo..hi): the index and
+    bounds are part of it, so a chunk file moved to another chunk does not check out."""
+    h = hashlib.sha256(f"rsjax-chunk {name} {i} {lo} {hi}\n".encode())
+    h.update(np.ascontiguousarray(values, dtype=np.dtype(VARIABLES[name][0]).newbyteorder("<")).tobytes())
+    return h.digest()
+
+
+def _canonical(values: dict, n: int) -> dict:
+    """The values as stored: each array's dtype; a failed trajectory's hitting time NaN whatever it
+    was; every NaN the one NaN (its sign and payload are not data, and the fill value's is this)."""
+    status = np.asarray(values["status"]).astype(np.int8)
+    if status.shape != (n,):
+        raise ValueError(f"expected {n} trajectories, got {status.shape}")
+    out = dict(values, status=status,
+               hitting_time=np.where(status == CONVERGED, values["hitting_time"], np.nan))
+    for name, (dtype, _fill) in VARIABLES.items():
+        v = np.asarray(out[name], dtype=dtype)
+        if v.shape != (n,):
+            raise ValueError(f"{name}: expected {n} values, got {v.shape}")
+        out[name] = np.where(np.isnan(v), np.nan, v) if v.dtype.kind == "f" else v
+    return out
+
+
+class ChunkStore:
+    """Open with :meth:`open` (driver: takes the lock) or :meth:`attach` (a worker writing into a
+    store that exists, under its driver's lock)."""
+
+    def __init__(self, group, path: str | None, lock: StoreLock | None = None):
         self.group = group
         self.path = path          # None for an in-memory store (no fsync, no sharing)
+        self.lock = lock
         a = group.attrs
         self.n_total = int(a["n_total"])
         self.chunk_size = int(a["chunk_size"])
         self.n_chunks = int(a["n_chunks"])
         self.config_hash = a["config_hash"]
+        self.store_id = a.get("store_id")
+
+    def __repr__(self):
+        return f"ChunkStore({self.path or 'in memory'!s}, {self.n_chunks} chunks of {self.chunk_size})"
+
+    @property
+    def where(self) -> str:
+        return repr(self.path) if self.path else "the in-memory store"
 
     # ---- opening ---------------------------------------------------------------------------
     @classmethod
     def open(cls, path: str | None, *, config_hash: str, n_total: int, chunk_size: int, attrs: dict,
              overwrite: bool = False) -> ChunkStore:
-        """The store at ``path`` if it holds this config (whatever its chunk size), else a new one.
-        A store of another config is refused unless ``overwrite``; ``path=None`` is in memory."""
+        """The store at ``path`` if it holds this config (whatever its chunk size), else a new one,
+        locked until :meth:`close`. A store of another config is refused unless ``overwrite``; a
+        store another live sweep holds is refused (StoreBusy, naming it) even with ``overwrite``;
+        ``path=None`` is in memory."""
         import zarr
 
         meta = dict(attrs, rsjax_sweep_store=LAYOUT, config_hash=config_hash, n_total=int(n_total),
-                    chunk_size=int(chunk_size), n_chunks=-(-int(n_total) // int(chunk_size)))
+                    chunk_size=int(chunk_size), n_chunks=-(-int(n_total) // int(chunk_size)),
+                    store_id=uuid.uuid4().hex)
         if path is None:
             group = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
             cls._create_arrays(group, meta)
             return cls(group, None)
-        for stale in glob.glob(glob.escape(path) + ".creating-*"):   # left by a killed creation
-            shutil.rmtree(stale, ignore_errors=True)
-        if os.path.lexists(path):
-            old = cls._read_attrs(path)
-            if old is None:
-                raise ValueError(f"store: {path!r} exists and is not an rsjax sweep store; move it away "
-                                 f"or choose another --store")
-            if old.get("config_hash") == config_hash and old.get("rsjax_sweep_store") == LAYOUT \
-                    and not overwrite:
-                return cls(zarr.open_group(path, mode="r+"), path)
-            if not overwrite and old.get("rsjax_sweep_store") != LAYOUT:
-                raise ValueError(
-                    f"store: {path!r} was made by another version of rsjax (store layout "
-                    f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: it lacks arrays this one writes); "
-                    f"pass --overwrite to discard it, or choose another --out")
-            if not overwrite:
-                raise ValueError(
-                    f"config: differs from the one that made the store {path!r} (config hash "
-                    f"{str(old.get('config_hash'))[:12]}, now {config_hash[:12]}); pass --overwrite to "
-                    f"discard it, or choose another --out")
-            shutil.rmtree(path)
-        tmp = f"{path}.creating-{uuid.uuid4().hex[:8]}"
-        group = zarr.open_group(tmp, mode="w")
-        cls._create_arrays(group, meta)
-        for root, _dirs, files in os.walk(tmp):     # the metadata on disk before the name exists
-            for f in files:
-                _fsync(os.path.join(root, f))
-            _fsync(root)
-        os.rename(tmp, path)
-        _fsync(os.path.dirname(os.path.abspath(path)))
-        return cls(zarr.open_group(path, mode="r+"), path)
+        lock = StoreLock(path).acquire(overwrite)
+        try:
+            cls._clean_stale(path)
+            if os.path.lexists(path):
+                old = cls._read_attrs(path)
+                if old is None:
+                    if not cls._looks_like_store(path):
+                        raise ValueError(f"store: {path!r} exists and is not an rsjax sweep store; "
+                                         f"move it away or choose another --store")
+                    if not overwrite:
+                        raise StoreDamaged(
+                            f"store: {path!r} is damaged: its metadata (zarr.json) cannot be read, so "
+                            f"no chunk in it can be trusted; pass --overwrite to discard it and start again")
+                elif old.get("config_hash") == config_hash and old.get("rsjax_sweep_store") == LAYOUT \
+                        and not overwrite:
+                    store = cls(zarr.open_group(path, mode="r+"), path, lock)
+                    store._validate()
+                    return store
+                elif not overwrite and old.get("rsjax_sweep_store") != LAYOUT:
+                    raise ValueError(
+                        f"store: {path!r} was made by another version of rsjax (store layout "
+                        f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks have no checksums "
+                        f"or lack arrays this one writes); pass --overwrite to discard it, or choose "
+                        f"another --out")
+                elif not overwrite:
+                    raise ValueError(
+                        f"config: differs from the one that made the store {path!r} (config hash "
+                        f"{str(old.get('config_hash'))[:12]}, now {config_hash[:12]}); pass --overwrite "
+                        f"to discard it, or choose another --out")
+                # renamed away first, so that a kill mid-delete leaves no half store at the path
+                gone = f"{path}.discarded-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+                os.rename(path, gone)
+                shutil.rmtree(gone, ignore_errors=True)
+            tmp = f"{path}.creating-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            group = zarr.open_group(tmp, mode="w")
+            cls._create_arrays(group, meta)
+            for root, _dirs, files in os.walk(tmp):     # the metadata on disk before the name exists
+                for f in files:
+                    _fsync(os.path.join(root, f))
+                _fsync(root)
+            os.rename(tmp, path)
+            _fsync(os.path.dirname(os.path.abspath(path)))
+            return cls(zarr.open_group(path, mode="r+"), path, lock)
+        except BaseException:
+            lock.release()
+            raise
 
     @classmethod
-    def attach(cls, path: str) -> ChunkStore:
+    def attach(cls, path: str, store_id: str | None = None) -> ChunkStore:
+        """The store at ``path`` for writing chunks into (no lock: its driver holds it). With
+        ``store_id``, refuse a store that is not the one the driver opened (it was discarded and
+        made again since), so that a stray worker never writes into another run's store."""
         import zarr
 
-        return cls(zarr.open_group(path, mode="r+"), path)
+        try:
+            store = cls(zarr.open_group(path, mode="r+"), path)
+        except (OSError, KeyError, ValueError) as e:
+            raise OSError(errno.ENOENT, f"store: cannot open {path!r} ({_first_line(e)})") from e
+        if store_id is not None and store.store_id != store_id:
+            raise OSError(errno.ESTALE, f"store: {path!r} is no longer the store this sweep opened "
+                                        "(it was discarded and made again)")
+        return store
+
+    def close(self) -> None:
+        """Release the lock (the store stays readable, e.g. by a lazily loaded Dataset)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @staticmethod
+    def _clean_stale(path: str) -> None:
+        """Only the lock holder creates or discards a store, and we hold the lock: these are left
+        by killed processes."""
+        for pattern in (".creating-*", ".discarded-*"):
+            for stale in glob.glob(glob.escape(path) + pattern):
+                shutil.rmtree(stale, ignore_errors=True)
 
     @staticmethod
     def _read_attrs(path: str) -> dict | None:
@@ -129,57 +375,174 @@ class ChunkStore:
         try:
             with open(meta) as f:
                 attrs = json.load(f).get("attributes", {})
-        except (OSError, ValueError):
+        except (OSError, ValueError, AttributeError):
             return None
-        return attrs if "rsjax_sweep_store" in attrs else None
+        return attrs if isinstance(attrs, dict) and "rsjax_sweep_store" in attrs else None
+
+    @staticmethod
+    def _looks_like_store(path: str) -> bool:
+        return os.path.isdir(os.path.join(path, "done")) and os.path.isdir(os.path.join(path, "status"))
+
+    def _validate(self) -> None:
+        """Every array there with the shape, dtype and chunking this store needs; a damaged array
+        metadata file cannot be healed chunk by chunk, so it stops the run here, naming it."""
+        want = {name: ((self.n_total,), (self.chunk_size,), dtype) for name, (dtype, _f) in VARIABLES.items()}
+        want["done"] = ((self.n_chunks, MARKER), (1, MARKER), "uint8")
+        for name, (shape, chunks, dtype) in want.items():
+            try:
+                a = self.group[name]
+                ok = (a.shape, a.chunks, a.dtype) == (shape, chunks, np.dtype(dtype))
+                why = "" if ok else f"shape {a.shape}, chunks {a.chunks}, dtype {a.dtype}"
+            except Exception as e:   # zarr raises many kinds for a missing or garbled zarr.json
+                ok, why = False, _first_line(e)
+            if not ok:
+                raise StoreDamaged(f"store: {self.path!r} is damaged: its array {name!r} cannot be "
+                                   f"used ({why}); pass --overwrite to discard it and start again")
 
     @staticmethod
     def _create_arrays(group, meta: dict) -> None:
         n, cs = meta["n_total"], meta["chunk_size"]
         for name, (dtype, fill) in VARIABLES.items():
-            # write_empty_chunks: a chunk of all-NaN hitting times is still a file, so every done
-            # chunk has all its files, and redoing one always replaces them
             group.create_array(name, shape=(n,), chunks=(cs,), dtype=dtype, fill_value=fill,
-                               dimension_names=("trajectory",), config={"write_empty_chunks": True})
-        group.create_array("done", shape=(meta["n_chunks"],), chunks=(1,), dtype="uint8",
-                           fill_value=0, dimension_names=("chunk",), config={"write_empty_chunks": True})
+                               dimension_names=("trajectory",))
+        # uncompressed: a marker is its checksums, 224 bytes, nothing to gain
+        group.create_array("done", shape=(meta["n_chunks"], MARKER), chunks=(1, MARKER), dtype="uint8",
+                           fill_value=0, compressors=None, dimension_names=("chunk", "digest"))
         group.attrs.update(meta)
 
     # ---- chunks ----------------------------------------------------------------------------
     def bounds(self, i: int) -> tuple[int, int]:
         return chunk_bounds(i, self.chunk_size, self.n_total)
 
+    def _markers(self, c0: int = 0, c1: int | None = None) -> np.ndarray:
+        """The markers of chunks c0..c1, (n, MARKER) uint8; an unreadable one reads as none."""
+        c1 = self.n_chunks if c1 is None else c1
+        arr = self.group["done"]
+        try:
+            return np.asarray(arr[c0:c1])
+        except Exception:     # one damaged marker file: read them one by one
+            out = np.zeros((c1 - c0, MARKER), np.uint8)
+            for k in range(c0, c1):
+                try:
+                    out[k - c0] = arr[k]
+                except Exception:
+                    pass
+            return out
+
     def done(self) -> np.ndarray:
-        """Boolean (n_chunks,): which chunks are complete."""
-        return np.asarray(self.group["done"][:]) == 1
+        """Boolean (n_chunks,): which chunks are marked done (not yet whether they check out)."""
+        return self._markers().any(axis=1)
 
-    def write_chunk(self, i: int, data: dict, names=None) -> None:
-        """Write chunk ``i``'s region of every array (or of ``names``) and make it durable. A failed
-        trajectory never carries a number: its hitting time is stored as NaN whatever it was."""
+    def write_chunk(self, i: int, data: dict, names=None) -> bytes:
+        """Write chunk ``i``'s region of every array (or of ``names``) and make it durable; returns
+        its marker (the checksums of what was written), for :meth:`mark_done`."""
         lo, hi = self.bounds(i)
-        status = np.asarray(data["status"]).astype(np.int8)
-        if status.shape != (hi - lo,):
-            raise ValueError(f"chunk {i}: expected {hi - lo} trajectories, got {status.shape}")
-        values = dict(data, status=status,
-                      hitting_time=np.where(status == CONVERGED, data["hitting_time"], np.nan))
+        try:
+            values = _canonical(data, hi - lo)
+        except ValueError as e:
+            raise ValueError(f"chunk {i}: {e}") from None
         for name in names or VARIABLES:
-            self.group[name][lo:hi] = np.asarray(values[name], dtype=VARIABLES[name][0])
+            self.group[name][lo:hi] = values[name]
         for name in names or VARIABLES:
-            self._sync(name, i)
+            self._sync(name, (i,))
+        return b"".join(digest(name, i, lo, hi, values[name]) for name in VARIABLES)
 
-    def mark_done(self, i: int) -> None:
+    def mark_done(self, i: int, marker: bytes) -> None:
         """The marker, written last: only now does chunk ``i`` count as done."""
-        self.group["done"][i] = 1
-        self._sync("done", i)
+        if not isinstance(marker, (bytes, bytearray)) or len(marker) != MARKER:
+            raise ValueError(f"chunk {i}: a done-marker is {MARKER} bytes of checksums")
+        self.group["done"][i] = np.frombuffer(bytes(marker), np.uint8)
+        self._sync("done", (i, 0))
 
-    def _sync(self, name: str, i: int) -> None:
+    def unmark(self, i: int) -> None:
+        """Chunk ``i`` is pending again (it failed its checks; it is recomputed)."""
+        self.group["done"][i] = 0
+        self._sync("done", (i, 0))
+
+    def _sync(self, name: str, coords: tuple) -> None:
         if self.path is None:
             return
-        key = self.group[name].metadata.encode_chunk_key((i,))
+        key = self.group[name].metadata.encode_chunk_key(coords)
         f = os.path.join(self.path, name, *key.split("/"))
         _fsync(f)
         _fsync(os.path.dirname(f))   # the rename that put the file there
 
-    def read(self) -> dict:
-        """Every per-trajectory array, whole (call once every chunk is done)."""
-        return {name: np.asarray(self.group[name][:]) for name in VARIABLES}
+    def _runs(self, chunks):
+        """Consecutive chunk indices in runs read at once (at most READ_TRAJECTORIES each)."""
+        per = max(1, READ_TRAJECTORIES // self.chunk_size)
+        run = []
+        for i in sorted(chunks):
+            if run and (i != run[-1] + 1 or len(run) >= per):
+                yield run
+                run = []
+            run.append(i)
+        if run:
+            yield run
+
+    def _read_run(self, run, names, markers):
+        """Chunks ``run`` (consecutive) of ``names``: ({name: values of the run}, {chunk: why it
+        is damaged}). A run that does not read whole is read chunk by chunk to name the culprit."""
+        lo, hi = self.bounds(run[0])[0], self.bounds(run[-1])[1]
+        damaged = {}
+        for i in run:
+            if not markers[i - run[0]].any():
+                damaged[i] = "not marked done"
+        values = {}
+        for k, name in enumerate(VARIABLES):
+            if name not in names:
+                continue
+            arr = self.group[name]
+            try:
+                block = np.asarray(arr[lo:hi])
+            except Exception:
+                block = np.empty(hi - lo, VARIABLES[name][0])
+                for i in run:
+                    a, b = self.bounds(i)
+                    try:
+                        block[a - lo:b - lo] = arr[a:b]
+                    except Exception as e:
+                        damaged.setdefault(i, f"{name} unreadable ({_first_line(e)})")
+            for i in run:
+                if i in damaged:
+                    continue
+                a, b = self.bounds(i)
+                want = markers[i - run[0]][k * DIGEST:(k + 1) * DIGEST].tobytes()
+                if digest(name, i, a, b, block[a - lo:b - lo]) != want:
+                    damaged[i] = f"{name} fails its checksum"
+            values[name] = block
+        return values, damaged
+
+    def check(self, chunks=None, names=None) -> dict:
+        """{chunk: why} for each of ``chunks`` (default all) that is not marked done or whose data
+        do not match its checksums (deleted, truncated, swapped, flipped, unreadable files)."""
+        chunks = range(self.n_chunks) if chunks is None else chunks
+        names = tuple(names or VARIABLES)
+        damaged = {}
+        for run in self._runs(chunks):
+            markers = self._markers(run[0], run[-1] + 1)
+            damaged.update(self._read_run(run, names, markers)[1])
+        return damaged
+
+    def damage_message(self, i: int, why: str) -> str:
+        lo, hi = self.bounds(i)
+        return f"chunk {i} (trajectories {lo}..{hi - 1}) of {self.where}: {why}"
+
+    def read(self, lo: int = 0, hi: int | None = None, names=None) -> dict:
+        """Trajectories lo..hi of every array (or of ``names``), each chunk checked against its
+        checksums; StoreDamaged naming the first chunk that is not done or does not check out."""
+        hi = self.n_total if hi is None else hi
+        names = tuple(names or VARIABLES)
+        c0, c1 = lo // self.chunk_size, -(-hi // self.chunk_size)
+        out = {name: np.empty(hi - lo, VARIABLES[name][0]) for name in names}
+        for run in self._runs(range(c0, c1)):
+            markers = self._markers(run[0], run[-1] + 1)
+            values, damaged = self._read_run(run, names, markers)
+            if damaged:
+                i = min(damaged)
+                raise StoreDamaged(f"store: {self.damage_message(i, damaged[i])}; a rerun of the "
+                                   "same command recomputes it")
+            a, b = self.bounds(run[0])[0], self.bounds(run[-1])[1]
+            s, e = max(a, lo), min(b, hi)
+            for name in names:
+                out[name][s - lo:e - lo] = values[name][s - a:e - a]
+        return out

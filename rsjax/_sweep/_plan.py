@@ -1,0 +1,178 @@
+"""plan_sweep(): what a sweep will take, worked out from its config alone, before anything is sampled,
+compiled or written: trajectories, chunks, steps, memory and the size of what it writes. run_sweep
+refuses from it what cannot fit this machine or the engine's int32 step counters, naming the
+parameter to change and giving the estimate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import _checks
+from ._config import DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig
+from ._store import MARKER, READ_TRAJECTORIES, VARIABLES
+
+TRAJECTORY_BYTES = sum(np.dtype(d).itemsize for d, _fill in VARIABLES.values())
+# summarising a block of whole grid points: the block as read (whole chunks at its two ends), and
+# the summaries' temporaries (masks, the hitting times censored, sorted) of about as much again twice
+BLOCK_BYTES_PER_TRAJECTORY = 3 * TRAJECTORY_BYTES
+# per grid point: a dozen float64 summaries, the Dataset's and the writer's copies of them
+SUMMARY_BYTES_PER_POINT = 8 * 12 * 3
+# the Floquet rates integrate every grid point's 5 x 5 fundamental matrix at once, with its
+# Runge-Kutta stages and the padded subsets it refines: a few kB per point
+FLOQUET_BYTES_PER_POINT = 4096
+# the initial conditions (5 float64 each) are held as sampled, hashed into the config key (a copy
+# of their bytes) and pickled for every worker: three copies on the driver
+IC_COPIES = 3
+# per-trajectory arrays up to this size are assembled in memory (NumPy, as a small sweep's user
+# expects); above it the output is assembled block by block, its per-trajectory variables Dask
+# arrays read from the store (checked against its checksums) while the output is written
+EAGER_BYTES = 1 << 30
+
+
+def _have_dask() -> bool:
+    try:
+        import dask.array  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _ic_count(ic: dict) -> int:
+    if ic["kind"] == "file":
+        from ._config import initial_conditions
+
+        return len(initial_conditions(ic))     # a file's count is its length; it is read once here
+    return int(ic["count"])
+
+
+def _engine_bytes(lanes: int, tf: float, n_p: int | None, t_min: float) -> int:
+    """What simulate() plans for one batch of ``lanes`` with the sweep's Options: the carry and its
+    copies (64 numbers a lane), the recorded periods, and the coarse trajectory kept by default for
+    batches of at most AUTO_STORE lanes; counted three times, as simulate counts it."""
+    from .._simulate import AUTO_STORE, AUTO_STORE_POINTS, Options
+
+    n_store = 0
+    if n_p is not None and lanes <= AUTO_STORE:
+        total = tf * n_p / t_min
+        n_store = int(math.ceil(total / math.ceil(total / AUTO_STORE_POINTS)))
+    return int(3 * 8 * (64 + Options().record_periods + 5 * n_store) * lanes)
+
+
+def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
+               scheduler: str | None = None, workers: int | None = None) -> dict:
+    """The plan of a sweep, from its config alone (nothing is sampled, compiled or written).
+
+    Returns a dict: ``grid_points``, ``initial_conditions``, ``trajectories``, ``chunk_size``,
+    ``chunks``, ``steps_per_period`` (None with tol), ``steps_per_trajectory`` (the most, at the
+    shortest T), ``memory`` (bytes on the driver: ``initial_conditions``, ``chunk`` (the engine on
+    one chunk, per worker with Dask), ``assembly`` (building the output), ``total``), ``assembly``
+    ("in memory" or "streamed": whether the per-trajectory arrays are held whole), ``output_bytes``
+    and ``store_bytes`` (uncompressed), ``store_files``.
+
+    Raises ValueError, naming the parameter and giving the estimate, for what run_sweep would
+    refuse: more steps than the engine's int32 counters hold, or more memory than half of this
+    machine's (rsjax._checks.memory)."""
+    cfg = SweepConfig.from_dict(cfg)
+    run = cfg["run"]
+    axes = [np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS]
+    n_points = int(np.prod([len(a) for a in axes]))
+    n_ic = _ic_count(cfg["initial_conditions"])
+    n_total = n_points * n_ic
+    requested = chunk_size if chunk_size is not None else run.get("chunk_size", DEFAULT_CHUNK_SIZE)
+    cs = min(_checks.integer("chunk_size", requested), n_total)
+    n_chunks = -(-n_total // cs)
+    t_min, t_max = float(axes[3].min()), float(axes[3].max())
+    tf = run["tf"]
+    if run.get("tol") is None:
+        from .._params import steps_per_period
+
+        try:
+            _checks.times(tf, run["dt"], axes[3])
+        except ValueError as e:          # name the TOML key, not the API argument
+            raise ValueError(f"run.{e}") from None
+        n_p = steps_per_period(t_max, run["dt"])
+        # the shortest T steps at T / n_p, below dt where the periods differ
+        h_min = t_min / n_p
+        _checks.step_count(tf, h_min, name="run.tf")
+    else:
+        from .._simulate import Options
+        from .._tolerance import MAX_HALVINGS, steps_for_tol
+
+        n_p = None
+        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2 ** MAX_HALVINGS
+        h_min = t_min / most
+        _checks.step_count(tf, h_min, name="run.tol")
+    steps = int(math.ceil(tf / h_min - 1e-9))
+
+    ic_bytes = IC_COPIES * 5 * 8 * n_ic
+    chunk_bytes = _engine_bytes(cs, tf, n_p, t_min)
+    per_trajectory = TRAJECTORY_BYTES * n_total
+    streamed = per_trajectory > EAGER_BYTES and _have_dask()
+    # a block is whole grid points, at least one chunk, at least READ_TRAJECTORIES
+    block = -(-max(READ_TRAJECTORIES, cs, n_ic) // n_ic) * n_ic + 2 * cs
+    summaries = n_points * (SUMMARY_BYTES_PER_POINT + (FLOQUET_BYTES_PER_POINT if run["floquet"] else 0))
+    assembly = BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total) + summaries
+    if not streamed:
+        assembly += per_trajectory + 8 * n_total   # held whole, and one variable encoded as written
+    local_chunks = chunk_bytes if executor == "local" else 0
+    if executor == "dask" and scheduler is None:     # a LocalCluster's workers share this machine
+        from .._runtime import usable_cores
+
+        local_chunks = chunk_bytes * min(workers or usable_cores(), n_chunks)
+    total = ic_bytes + local_chunks + assembly
+    ic_name = "initial_conditions.path" if cfg["initial_conditions"]["kind"] == "file" else "initial_conditions.count"
+    plan = {
+        "grid_points": n_points, "initial_conditions": n_ic, "trajectories": n_total,
+        "chunk_size": cs, "chunks": n_chunks, "steps_per_period": n_p, "steps_per_trajectory": steps,
+        "memory": {"initial_conditions": ic_bytes, "chunk": chunk_bytes, "assembly": assembly,
+                   "total": total},
+        "assembly": "streamed" if streamed else "in memory",
+        "output_bytes": per_trajectory + n_points * 8 * (14 if run["floquet"] else 12) + 40 * n_ic,
+        "store_bytes": per_trajectory + MARKER * n_chunks,
+        "store_files": (len(VARIABLES) + 1) * n_chunks,
+    }
+    # the part that dominates names the parameter to change
+    if n_ic >= max(READ_TRAJECTORIES, cs):
+        block_name = ic_name
+    elif cs >= READ_TRAJECTORIES:
+        block_name = "chunk_size"
+    else:
+        block_name = "grid"
+    parts = {ic_name: ic_bytes, "chunk_size": local_chunks, block_name: 0, "grid": summaries}
+    parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total)
+    if not streamed:
+        held = per_trajectory + 8 * n_total
+        parts["grid" if n_points >= n_ic else ic_name] += held
+    name = max(parts, key=parts.get)
+    hint = ("" if streamed or per_trajectory <= EAGER_BYTES else
+            "; with Dask installed (pip install \"rsjax[distributed]\") the output is assembled block "
+            "by block instead of whole")
+    _checks.memory(name, total,
+                   f"{n_points} grid points x {n_ic} initial conditions ({n_total} trajectories) in "
+                   f"chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, {_gib(local_chunks)} "
+                   f"for the engine, {_gib(assembly)} to assemble the output){hint}")
+    return plan
+
+
+def _gib(n: float) -> str:
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+def describe(plan: dict) -> str:
+    """The plan in a few lines, for --dry-run and the debug log."""
+    m = plan["memory"]
+    steps = (f"{plan['steps_per_period']} steps per period" if plan["steps_per_period"] is not None
+             else "steps chosen per trajectory from tol")
+    return (f"plan: {plan['grid_points']} grid points x {plan['initial_conditions']} initial conditions = "
+            f"{plan['trajectories']} trajectories in {plan['chunks']} chunks of {plan['chunk_size']}; "
+            f"{steps}, at most {plan['steps_per_trajectory']} steps per trajectory\n"
+            f"plan: memory {_gib(m['total'])} ({_gib(m['initial_conditions'])} initial conditions, "
+            f"{_gib(m['chunk'])} per chunk in the engine, {_gib(m['assembly'])} for the output "
+            f"assembly, {plan['assembly']})\n"
+            f"plan: output about {_gib(plan['output_bytes'])}, chunk store about "
+            f"{_gib(plan['store_bytes'])} in {plan['store_files']} files (uncompressed)")
