@@ -83,6 +83,23 @@ def _block_chunks(shape, target: int):
     return tail
 
 
+def _floquet_rates(axes, grid_shape):
+    """The spectral radius and e-folding time at every grid point, FLOQUET_BLOCK points at a time:
+    floquet() holds a fine step grid of its own for every point of a call, so a whole large grid at
+    once would not fit (a grid of at most FLOQUET_BLOCK points is one call, as it always was)."""
+    from .._floquet import floquet
+    from ._plan import FLOQUET_BLOCK
+
+    n = int(np.prod(grid_shape))
+    rho, efold = np.empty(n), np.empty(n)
+    for a in range(0, n, FLOQUET_BLOCK):
+        b = min(n, a + FLOQUET_BLOCK)
+        idx = np.unravel_index(np.arange(a, b), grid_shape)
+        f = floquet(Params(*(ax[i] for ax, i in zip(axes, idx)), eps=1.0), strict=False)
+        rho[a:b], efold[a:b] = f.spectral_radius, f.efold_time
+    return rho.reshape(grid_shape), efold.reshape(grid_shape)
+
+
 def build_dataset(cfg, cstore, x0, shape, axes, n_p):
     """The landscape from a complete chunk store, every chunk read through its checksums (a damaged
     one raises StoreDamaged naming it): per-trajectory arrays on (k_u, k_v, M, T, ic), the per-point
@@ -142,12 +159,9 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
                 "state": ["x", "y", "z1", "z2", "z3"]},
     )
     if cfg["run"].get("floquet", True):
-        from .._floquet import floquet
-
-        mesh = np.meshgrid(*axes, indexing="ij")
-        f = floquet(Params(*mesh, eps=1.0), strict=False)
-        ds["spectral_radius"] = (GRID_KEYS, f.spectral_radius)
-        ds["efold_time"] = (GRID_KEYS, f.efold_time)
+        rho, efold = _floquet_rates(axes, grid_shape)
+        ds["spectral_radius"] = (GRID_KEYS, rho)
+        ds["efold_time"] = (GRID_KEYS, efold)
     delta = cfg["run"].get("near_miss_margin", NEAR_MISS_MARGIN)
     ds["hitting_time_max"].attrs["note"] = ("inf where some initial condition did not converge within tf; "
                                             "hitting_time_max_near_miss says whether it is fragile")

@@ -19,9 +19,12 @@ TRAJECTORY_BYTES = sum(np.dtype(d).itemsize for d, _fill in VARIABLES.values())
 BLOCK_BYTES_PER_TRAJECTORY = 3 * TRAJECTORY_BYTES
 # per grid point: a dozen float64 summaries, the Dataset's and the writer's copies of them
 SUMMARY_BYTES_PER_POINT = 8 * 12 * 3
-# the Floquet rates integrate every grid point's 5 x 5 fundamental matrix at once, with its
-# Runge-Kutta stages and the padded subsets it refines: a few kB per point
-FLOQUET_BYTES_PER_POINT = 4096
+# the Floquet rates (rsjax.floquet) build a fine step grid for every point of a call (two halves of
+# 4096 cells, several float64 arrays each: about half a MiB a point), so the sweep calls it on
+# blocks of FLOQUET_BLOCK points; two float64 rates per point are kept
+FLOQUET_BLOCK = 1024
+FLOQUET_BYTES_PER_CALL_POINT = 1 << 19
+FLOQUET_BYTES_PER_POINT = 16
 # the initial conditions (5 float64 each) are held as sampled, hashed into the config key (a copy
 # of their bytes) and pickled for every worker: three copies on the driver
 IC_COPIES = 3
@@ -93,6 +96,9 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         except ValueError as e:          # name the TOML key, not the API argument
             raise ValueError(f"run.{e}") from None
         n_p = steps_per_period(t_max, run["dt"])
+        if n_p > _checks.MAX_STEPS:
+            raise ValueError(f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
+                             "than 2^31 steps (the engine counts them in int32)")
         # the shortest T steps at T / n_p, below dt where the periods differ
         h_min = t_min / n_p
         _checks.step_count(tf, h_min, name="run.tf")
@@ -113,6 +119,8 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
     # a block is whole grid points, at least one chunk, at least READ_TRAJECTORIES
     block = -(-max(READ_TRAJECTORIES, cs, n_ic) // n_ic) * n_ic + 2 * cs
     summaries = n_points * (SUMMARY_BYTES_PER_POINT + (FLOQUET_BYTES_PER_POINT if run["floquet"] else 0))
+    if run["floquet"]:
+        summaries += FLOQUET_BYTES_PER_CALL_POINT * min(n_points, FLOQUET_BLOCK)
     assembly = BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total) + summaries
     if not streamed:
         assembly += per_trajectory + 8 * n_total   # held whole, and one variable encoded as written

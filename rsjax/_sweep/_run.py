@@ -125,7 +125,7 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
                          store_id=cstore.store_id)
         done = cstore.done()
         # the chunks marked done, each against its checksums: what does not check out is redone
-        damaged = cstore.check(np.flatnonzero(done))
+        damaged = {**cstore.bad_markers, **cstore.check(np.flatnonzero(done))}
         _heal(cstore, damaged, log)
         done[list(damaged)] = False
         pending = [int(i) for i in np.flatnonzero(~done)]

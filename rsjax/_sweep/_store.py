@@ -114,6 +114,7 @@ HOST = socket.gethostname()
 # where flock is not there (Lustre mounted without -o flock, some FUSE file systems) the lock is an
 # O_EXCL file, stale when its holder is a dead process on this host
 _NO_FLOCK = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL}
+STALE_EMPTY_LOCK_S = 30.0   # a holder writes its name at once; an empty lock file this old has none
 
 
 class StoreLock:
@@ -159,17 +160,28 @@ class StoreLock:
 
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         for _ in range(100):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fd, created = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644), True
+            except FileExistsError:
+                try:
+                    fd, created = os.open(self.path, os.O_RDWR), False
+                except FileNotFoundError:     # its holder released it just now
+                    continue
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 os.close(fd)
                 raise self.busy(overwrite) from None
             except OSError as e:
+                if e.errno not in _NO_FLOCK:
+                    os.close(fd)
+                    raise
+                if created:     # made with O_EXCL: it is ours, as the fallback would make it
+                    os.write(fd, self._info())
+                    self._fd, self._exclusive = fd, True
+                    return self
                 os.close(fd)
-                if e.errno in _NO_FLOCK:
-                    return self._acquire_exclusive(overwrite)
-                raise
+                return self._acquire_exclusive(overwrite)
             # the holder before us removes the file as it releases it: a lock on a file no longer
             # at the path locks nothing, so open the path again
             try:
@@ -191,7 +203,13 @@ class StoreLock:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
             except FileExistsError:
                 info = self.holder()
-                stale = info is not None and info.get("host") == HOST and not pid_alive(info.get("pid", -1))
+                if info is None:     # not yet written, or its writer died before writing it
+                    try:
+                        stale = time.time() - os.path.getmtime(self.path) > STALE_EMPTY_LOCK_S
+                    except FileNotFoundError:
+                        continue
+                else:
+                    stale = info.get("host") == HOST and not pid_alive(info.get("pid", -1))
                 if not stale:
                     raise self.busy(overwrite) from None
                 try:
@@ -261,6 +279,7 @@ class ChunkStore:
         self.n_chunks = int(a["n_chunks"])
         self.config_hash = a["config_hash"]
         self.store_id = a.get("store_id")
+        self.bad_markers = {}
 
     def __repr__(self):
         return f"ChunkStore({self.path or 'in memory'!s}, {self.n_chunks} chunks of {self.chunk_size})"
@@ -415,7 +434,8 @@ class ChunkStore:
         return chunk_bounds(i, self.chunk_size, self.n_total)
 
     def _markers(self, c0: int = 0, c1: int | None = None) -> np.ndarray:
-        """The markers of chunks c0..c1, (n, MARKER) uint8; an unreadable one reads as none."""
+        """The markers of chunks c0..c1, (n, MARKER) uint8; an unreadable one reads as none, and
+        is noted in ``bad_markers`` ({chunk: why}) for the run to name it."""
         c1 = self.n_chunks if c1 is None else c1
         arr = self.group["done"]
         try:
@@ -425,12 +445,14 @@ class ChunkStore:
             for k in range(c0, c1):
                 try:
                     out[k - c0] = arr[k]
-                except Exception:
-                    pass
+                except Exception as e:
+                    self.bad_markers[k] = f"its done-marker is unreadable ({_first_line(e)})"
             return out
 
     def done(self) -> np.ndarray:
-        """Boolean (n_chunks,): which chunks are marked done (not yet whether they check out)."""
+        """Boolean (n_chunks,): which chunks are marked done (not yet whether they check out); an
+        unreadable marker counts as not done (and is in ``bad_markers``)."""
+        self.bad_markers = {}
         return self._markers().any(axis=1)
 
     def write_chunk(self, i: int, data: dict, names=None) -> bytes:
@@ -508,7 +530,7 @@ class ChunkStore:
                 a, b = self.bounds(i)
                 want = markers[i - run[0]][k * DIGEST:(k + 1) * DIGEST].tobytes()
                 if digest(name, i, a, b, block[a - lo:b - lo]) != want:
-                    damaged[i] = f"{name} fails its checksum"
+                    damaged[i] = f"{name} does not match the checksum in its done-marker"
             values[name] = block
         return values, damaged
 

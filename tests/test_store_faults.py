@@ -1,0 +1,545 @@
+"""Faults injected into sweeps (issue 16): two writers on one store, damaged chunks, Dask workers and
+clusters lost, temporary files left by dead processes, and runs too large to start.
+
+One tiny sweep throughout: 2 x 2 grid points (k_u, T) x 6 initial conditions = 24 trajectories in
+3 chunks of 8, so chunks split grid points and every chunk holds converged lanes. Every comparison
+is of every variable's values, NaNs included (np.array_equal with equal_nan).
+
+The JAX persistent compilation cache is a temporary folder of this module (RSJAX_CACHE_DIR for the
+subprocesses and Dask workers), filled by this process, so each engine shape compiles once here.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import rsjax
+from rsjax import _checks
+from rsjax._sweep import load_config, plan_sweep, run_sweep
+from rsjax._sweep import _dataset, _plan
+from rsjax._sweep import _store as store_mod
+from rsjax._sweep._executors import KILL_HOOK_ENV, ChunkFailed, local_cluster
+from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
+
+CFG = """
+[grid]
+k_u = [3.0, 9.0]
+k_v = 4.0
+M = 1.5
+T = [4.0, 6.0]
+[initial_conditions]
+kind = "sphere"
+radius = 1.0
+count = 6
+seed = 0
+[run]
+tf = 150.0
+dt = 0.05
+floquet = false
+chunk_size = 8
+[output]
+path = "out/sweep.nc"
+"""
+N_CHUNKS = 3
+GiB = 2**30
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    e = dict(os.environ)
+    e["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
+    return e
+
+
+@pytest.fixture(scope="module", autouse=True)
+def shared_cache(env):
+    """This process fills the subprocesses' and workers' cache; the setting is restored after."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    cc.reset_cache()
+    rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
+    yield
+    cc.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", old[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+
+
+@pytest.fixture(scope="module")
+def config_path(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cfg") / "cfg.toml"
+    p.write_text(CFG)
+    return p
+
+
+@pytest.fixture(scope="module")
+def cfg(config_path):
+    return load_config(str(config_path))
+
+
+@pytest.fixture(scope="module")
+def reference(cfg):
+    """The undamaged, uninterrupted run, in memory."""
+    return run_sweep(cfg)
+
+
+@pytest.fixture(scope="module")
+def finished(cfg, tmp_path_factory):
+    """A finished store, copied by each test that damages one."""
+    path = str(tmp_path_factory.mktemp("finished") / "s.chunks.zarr")
+    run_sweep(cfg, store=path)
+    return path
+
+
+@pytest.fixture
+def copy(finished, tmp_path):
+    path = str(tmp_path / "s.chunks.zarr")
+    shutil.copytree(finished, path)
+    return path
+
+
+def assert_same(a, b):
+    assert sorted(a.variables) == sorted(b.variables)
+    for name in a.variables:
+        x, y = a[name].values, b[name].values
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        if x.dtype.kind in "fiub":
+            assert np.array_equal(x, y, equal_nan=True), name
+        else:
+            assert (x == y).all(), name
+
+
+def healed_chunks(lines):
+    """The chunks named by "recomputing it" lines, each line checked to be one line."""
+    out = []
+    for line in lines:
+        assert "\n" not in line
+        if line.endswith("recomputing it"):
+            out.append(int(line.split("chunk ", 1)[1].split()[0]))
+    return sorted(out)
+
+
+def chunk_file(store, name, i):
+    return os.path.join(store, name, "c", str(i)) if name != "done" else os.path.join(store, "done", "c", str(i), "0")
+
+
+def flip(path):
+    b = bytearray(open(path, "rb").read())
+    b[len(b) // 2] ^= 0x10
+    open(path, "wb").write(bytes(b))
+
+
+def truncate(path):
+    b = open(path, "rb").read()
+    open(path, "wb").write(b[:len(b) // 2])
+
+
+def swap(a, b):
+    x, y = open(a, "rb").read(), open(b, "rb").read()
+    open(a, "wb").write(y)
+    open(b, "wb").write(x)
+
+
+# --------------------------------------------------------------------------- damaged chunks
+
+DAMAGE = {
+    "deleted": (lambda s: os.remove(chunk_file(s, "hitting_time", 1)), [1]),
+    "flipped": (lambda s: flip(chunk_file(s, "status", 2)), [2]),
+    "swapped": (lambda s: swap(chunk_file(s, "peak_control", 0), chunk_file(s, "peak_control", 1)), [0, 1]),
+    "truncated": (lambda s: truncate(chunk_file(s, "effort", 2)), [2]),
+    "marker flipped": (lambda s: flip(chunk_file(s, "done", 1)), [1]),
+    "marker truncated": (lambda s: truncate(chunk_file(s, "done", 0)), [0]),
+}
+
+
+@pytest.mark.parametrize("kind", DAMAGE)
+def test_damaged_chunk_is_recomputed_bit_identical(kind, cfg, reference, copy):
+    # before: a deleted chunk read back as fill values (NaN hitting times of "converged" lanes,
+    # status 0), a swapped or flipped one as other numbers, a truncated one crashed in Zstd
+    flat_ht = reference["hitting_time"].values.reshape(-1)
+    assert np.isfinite(flat_ht[8:16]).any(), "chunk 1 must hold hitting times for the damage to matter"
+    damage, chunks = DAMAGE[kind]
+    damage(copy)
+    lines = []
+    ds = run_sweep(cfg, store=copy, log=lines.append)
+    assert healed_chunks(lines) == chunks, lines
+    assert_same(ds, reference)
+    assert ChunkStore.attach(copy).check() == {}
+
+
+def test_chunk_not_marked_done_is_never_assembled(cfg, reference, monkeypatch):
+    # the store of issue 16 item 1: a chunk whose marker another run reset was assembled as status 0
+    real = ChunkStore.mark_done
+    skipped = []
+
+    def lose_chunk_1_once(self, i, marker):
+        if i == 1 and not skipped:
+            skipped.append(i)
+            return None
+        return real(self, i, marker)
+
+    monkeypatch.setattr(ChunkStore, "mark_done", lose_chunk_1_once)
+    lines = []
+    ds = run_sweep(cfg, log=lines.append)
+    assert skipped == [1] and healed_chunks(lines) == [1]
+    assert any("not marked done" in line for line in lines)
+    assert_same(ds, reference)
+
+
+def test_chunk_that_does_not_read_back_stops_naming_it(cfg, monkeypatch):
+    # a store that keeps returning other bytes than were written (a failing disk): recomputed once,
+    # then one line naming the chunk, never an output
+    real = ChunkStore.write_chunk
+
+    def corrupting(self, i, data, names=None):
+        marker = real(self, i, data, names)
+        return bytes([marker[0] ^ 1]) + marker[1:] if i == 2 else marker
+
+    monkeypatch.setattr(ChunkStore, "write_chunk", corrupting)
+    with pytest.raises(StoreDamaged) as e:
+        run_sweep(cfg)
+    msg = e.value.strerror
+    assert isinstance(e.value, OSError) and "\n" not in msg
+    assert msg.startswith("store: chunk 2 (trajectories 16..23)") and "again after recomputing" in msg
+
+
+def test_damaged_chunk_on_a_full_disk_stops_naming_it_and_resumes(cfg, reference, copy, monkeypatch):
+    os.remove(chunk_file(copy, "hitting_time", 1))
+    real = ChunkStore.write_chunk
+
+    def full(self, i, data, names=None):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ChunkStore, "write_chunk", full)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=copy)
+    assert e.value.errno == errno.ENOSPC and "\n" not in e.value.strerror
+    assert "disk full while writing chunk 1" in e.value.strerror and "2 of 3 chunks are complete" in e.value.strerror
+    store = ChunkStore.attach(copy)
+    assert store.done().tolist() == [True, False, True]      # the damaged chunk is pending again
+    assert store.check([0, 2]) == {}
+    monkeypatch.setattr(ChunkStore, "write_chunk", real)
+    assert_same(run_sweep(cfg, store=copy), reference)
+
+
+def test_damaged_array_metadata_stops_with_one_line(cfg, config_path, copy, tmp_path, env):
+    # a garbled status/zarr.json cannot be healed chunk by chunk: before, it crashed with whatever
+    # zarr raised; now StoreDamaged (an OSError) names the array, and the CLI exits 1 with one line
+    with open(os.path.join(copy, "status", "zarr.json"), "w") as f:
+        f.write('{"zarr_format": 3, "node_type": "array", "shape": [')
+    with pytest.raises(StoreDamaged, match=r"array 'status'.*--overwrite"):
+        run_sweep(cfg, store=copy)
+    r = subprocess.run([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--store", copy, "--quiet"],
+                       env=env, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "array 'status'" in r.stderr, r.stderr
+    assert not os.path.exists(copy + ".lock")
+
+
+# --------------------------------------------------------------------------- two writers
+
+HOLD = """
+import sys
+from rsjax._sweep._store import ChunkStore
+s = ChunkStore.open(sys.argv[1], config_hash=sys.argv[2], n_total=24, chunk_size=8, attrs={})
+print("locked", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, copy, env):
+    # before: --overwrite deleted the store under a running sweep, which then wrote an output
+    # missing chunks (issue 16 item 1)
+    key = ChunkStore.attach(copy).config_hash
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, copy, key], env=env, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        for overwrite in (True, False):
+            with pytest.raises(StoreBusy) as e:
+                run_sweep(cfg, store=copy, overwrite=overwrite)
+            msg = str(e.value)
+            assert isinstance(e.value, ValueError) and msg.startswith("store: ") and "\n" not in msg
+            assert f"PID {holder.pid} on {HOST}" in msg
+            assert ("--overwrite cannot discard" in msg) == overwrite
+        assert ChunkStore.attach(copy).check() == {}, "the refused runs must not touch the store"
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+        holder.stdout.close()
+        holder.stdin.close()
+    # the kernel dropped the dead holder's lock: its lock file, still there, is no obstacle
+    assert json.load(open(copy + ".lock"))["pid"] == holder.pid
+    assert_same(run_sweep(cfg, store=copy, overwrite=True), reference)
+    assert not os.path.exists(copy + ".lock")
+
+
+CREATE = """
+import sys, time
+from rsjax._sweep import _store
+from rsjax._sweep._store import ChunkStore, StoreBusy
+slow = _store.ChunkStore._create_arrays
+def slow_create(group, meta):     # a slow file system: creation takes a while
+    time.sleep(0.5)
+    slow(group, meta)
+_store.ChunkStore._create_arrays = staticmethod(slow_create)
+start = float(sys.argv[3])
+while time.time() < start:
+    time.sleep(0.001)
+try:
+    s = ChunkStore.open(sys.argv[1], config_hash=sys.argv[2], n_total=24, chunk_size=8, attrs={})
+except StoreBusy as e:
+    print("busy", e)
+else:
+    print("opened")
+    s.close()
+"""
+
+
+def test_two_sweeps_creating_one_store_at_once_never_break_it(cfg, reference, tmp_path, env):
+    # before: each deleted the other's PATH.creating-* as stale, and one died or left a broken store
+    from rsjax._params import steps_per_period
+    from rsjax._sweep import config_hash, initial_conditions
+
+    path = str(tmp_path / "new.chunks.zarr")
+    key = config_hash(cfg, initial_conditions(cfg["initial_conditions"]), steps_per_period(6.0, 0.05))
+    start = str(time.time() + 4.0)      # both past their imports by then
+    procs = [subprocess.Popen([sys.executable, "-c", CREATE, path, key, start], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [p.communicate(timeout=120) for p in procs]
+    for p, (out, err) in zip(procs, results):
+        assert p.returncode == 0, err
+    outcomes = sorted(out.split()[0] for out, _ in results)
+    assert outcomes in (["busy", "opened"], ["opened", "opened"]), results
+    assert os.listdir(tmp_path) == ["new.chunks.zarr"], "no temporary or lock left behind"
+    ChunkStore.attach(path)._validate()
+    assert_same(run_sweep(cfg, store=path), reference)
+
+
+def dead_pid():
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_temporaries_of_dead_processes_are_cleaned(cfg, copy, tmp_path):
+    # before: .writing-PID directories were never removed, and a creation's temporary was removed
+    # whoever owned it
+    out = tmp_path / "o" / "sweep.nc"
+    out.parent.mkdir()
+    dead, alive = dead_pid(), os.getppid()
+    stale = [f"{copy}.creating-{HOST}-{dead}-0badc0de", f"{copy}.discarded-{HOST}-{dead}-0badc0de",
+             str(out.parent / f".sweep.nc.writing-{dead}"), str(out.parent / f".sweep.nc.writing-{HOST}-{dead}"),
+             str(out.parent / f".sweep.nc.writing-{HOST}-{dead}.old")]
+    kept = [str(out.parent / f".sweep.nc.writing-{HOST}-{alive}"),
+            str(out.parent / f".sweep.nc.writing-elsewhere-{dead}")]   # another host's: cannot tell
+    for d in stale + kept:
+        os.makedirs(os.path.join(d, "x"))
+    run_sweep(cfg, store=copy, output=str(out))
+    assert [d for d in stale if os.path.exists(d)] == []
+    assert all(os.path.isdir(d) for d in kept)
+    assert out.is_file()
+
+
+def test_store_and_output_must_be_apart(cfg, tmp_path):
+    # before: only the same path was refused, and an output inside the store (or a store inside a
+    # .zarr output) was deleted with it
+    for store, output in (("x.zarr", "x.zarr"), ("x.zarr/s.zarr", "x.zarr"), ("s.zarr", "s.zarr/x.nc")):
+        with pytest.raises(ValueError, match="^store: "):
+            run_sweep(cfg, store=str(tmp_path / store), output=str(tmp_path / output))
+    assert list(tmp_path.rglob("zarr.json")) == [] and list(tmp_path.rglob("*.lock")) == []
+
+
+def test_lock_without_flock_is_an_exclusive_file(tmp_path, monkeypatch):
+    # Lustre without -o flock answers ENOSYS: the lock is then an O_EXCL file naming its holder
+    import fcntl
+
+    def no_flock(fd, op):
+        raise OSError(errno.ENOSYS, "Function not implemented")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    path = str(tmp_path / "s.zarr")
+    kw = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
+    s = ChunkStore.open(path, **kw)
+    with pytest.raises(StoreBusy, match=f"PID {os.getpid()} on {HOST}"):
+        ChunkStore.open(path, **kw, overwrite=True)
+    s.close()
+    assert not os.path.exists(path + ".lock")
+    with open(path + ".lock", "w") as f:        # left by a holder that died
+        json.dump({"pid": dead_pid(), "host": HOST, "since": "then"}, f)
+    ChunkStore.open(path, **kw).close()
+    with open(path + ".lock", "w") as f:        # a holder on another host: it cannot be told dead
+        json.dump({"pid": 1, "host": "elsewhere", "since": "then"}, f)
+    with pytest.raises(StoreBusy, match="PID 1 on elsewhere"):
+        ChunkStore.open(path, **kw)
+
+
+def test_a_worker_never_writes_into_a_store_made_again(tmp_path):
+    path = str(tmp_path / "s.zarr")
+    kw = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
+    with ChunkStore.open(path, **kw) as first:
+        old_id = first.store_id
+    ChunkStore.open(path, **kw, overwrite=True).close()
+    with pytest.raises(OSError) as e:
+        ChunkStore.attach(path, old_id)
+    assert e.value.errno == errno.ESTALE
+
+
+# --------------------------------------------------------------------------- Dask
+
+def test_dask_losing_its_only_worker_is_healed(cfg, reference, tmp_path, env, monkeypatch):
+    # before: the scattered plan died with the worker, and the run aborted with
+    # "FutureCancelledError ... already forgotten"
+    flag = tmp_path / "kill-one-worker"
+    flag.touch()
+    monkeypatch.setenv(KILL_HOOK_ENV, str(flag))
+    monkeypatch.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
+    ds = run_sweep(cfg, store=str(tmp_path / "s.chunks.zarr"), executor="dask", workers=1)
+    assert not flag.exists() and (tmp_path / "kill-one-worker.killed").exists(), "no worker was killed"
+    assert_same(ds, reference)
+
+
+def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, reference, copy, env, monkeypatch):
+    # the scheduler of a cluster given by its address goes away mid-run (here: its only worker is
+    # killed on its first chunk and the cluster is closed): before, the run died with Dask's
+    # FuturesCancelledError; now ChunkFailed says so in one line and keeps what is done
+    import threading
+
+    store = ChunkStore.attach(copy)
+    store.unmark(1)
+    store.unmark(2)
+    flag = os.path.join(os.path.dirname(copy), "kill-one-worker")
+    open(flag, "w").close()
+    monkeypatch.setenv(KILL_HOOK_ENV, flag)
+    monkeypatch.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
+    cluster = local_cluster(1)
+
+    def close_once_killed():
+        deadline = time.monotonic() + 120
+        while not os.path.exists(flag + ".killed") and time.monotonic() < deadline:
+            time.sleep(0.005)
+        cluster.close()
+
+    killer = threading.Thread(target=close_once_killed, daemon=True)
+    killer.start()
+    try:
+        with pytest.raises(ChunkFailed) as e:
+            run_sweep(cfg, store=copy, executor="dask", scheduler=cluster.scheduler_address)
+    finally:
+        killer.join(timeout=130)
+        cluster.close()
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("lost the Dask scheduler"), msg
+    assert "1 of 3 chunks are complete" in msg and "rerun" in msg, msg
+    lines = []
+    assert_same(run_sweep(cfg, store=copy, log=lines.append), reference)
+    assert "1 of 3 chunks already done" in " ".join(lines)
+
+
+# --------------------------------------------------------------------------- plan
+
+@pytest.fixture
+def ram(monkeypatch):
+    """This machine's memory, as the plan sees it."""
+    def set_ram(nbytes):
+        monkeypatch.setattr(_checks, "physical_memory", lambda: nbytes)
+    return set_ram
+
+
+def big(cfg, **sections):
+    return cfg.replace(**sections)
+
+
+def test_plan_refuses_too_many_initial_conditions_before_any_work(cfg, tmp_path, ram):
+    # before: 10^8 initial conditions were sampled (4 GB) and the sweep started
+    ram(16 * GiB)
+    huge = big(cfg, initial_conditions={"count": 10**8})
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"^initial_conditions\.count: .* GiB, more than half of this machine's 16 GiB"):
+        run_sweep(huge, store=str(tmp_path / "s.zarr"))
+    assert time.perf_counter() - t0 < 2 and os.listdir(tmp_path) == []
+
+
+def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path, ram):
+    grid = {"k_u": {"start": 1.0, "stop": 9.0, "num": 100}, "k_v": {"start": 1.0, "stop": 12.0, "num": 100},
+            "M": {"start": 1.5, "stop": 3.0, "num": 100}, "T": {"start": 4.0, "stop": 8.0, "num": 10}}
+    large = big(cfg, grid=grid, initial_conditions={"count": 64}, run={"floquet": True})
+    ram(16 * GiB)
+    plan = plan_sweep(large)
+    assert plan["grid_points"] == 10**7 and plan["trajectories"] == 64 * 10**7 and plan["chunks"] == 8 * 10**7
+    assert plan["assembly"] == "streamed"
+    per_trajectory = plan["trajectories"] * _plan.TRAJECTORY_BYTES
+    # held whole, the per-trajectory arrays alone would need several times what the assembly holds
+    assert plan["output_bytes"] > per_trajectory > 5 * plan["memory"]["assembly"]
+    ram(4 * GiB)
+    with pytest.raises(ValueError, match=r"^grid: .*10000000 grid points x 64 initial conditions"):
+        run_sweep(large, store=str(tmp_path / "s.zarr"))
+    ram(16 * GiB)
+    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):
+        run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=10**8)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("run, key", [({"dt": 1e-9, "tf": 1.0}, "run.dt"),
+                                      ({"dt": 1e-4, "tf": 1e6}, "run.tf"),
+                                      ({"tol": 1e-12, "tf": 1e6}, "run.tol")])
+def test_plan_refuses_more_steps_than_the_int32_counters_hold(cfg, tmp_path, run, key):
+    raw = cfg.to_dict()
+    raw["run"].pop("dt")
+    raw["run"].update(run)
+    with pytest.raises(ValueError, match=rf"^{key}: .*2\^31 steps"):
+        run_sweep(raw, store=str(tmp_path / "s.zarr"))
+    assert os.listdir(tmp_path) == []
+
+
+def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_path, monkeypatch):
+    # above EAGER_BYTES the per-trajectory arrays are Dask arrays read block by block through the
+    # checksums, and the output is written from them; here every sweep counts as large
+    import logging
+
+    import dask.array as da
+    import xarray as xr
+
+    monkeypatch.setattr(_plan, "EAGER_BYTES", 0)
+    monkeypatch.setattr(store_mod, "READ_TRAJECTORIES", 4)
+    monkeypatch.setattr(_dataset, "READ_TRAJECTORIES", 4)
+    reads = []
+    real = ChunkStore.read
+
+    def counted(self, lo=0, hi=None, names=None):
+        out = real(self, lo, hi, names)
+        reads.append(len(next(iter(out.values()))))
+        return out
+
+    monkeypatch.setattr(ChunkStore, "read", counted)
+    records = []
+    handler = logging.Handler(logging.DEBUG)
+    handler.emit = records.append
+    logger = logging.getLogger("rsjax")
+    level = logger.level
+    logger.setLevel(logging.DEBUG)
+    logger.addHandler(handler)
+    out = tmp_path / "sweep.nc"
+    try:
+        ds = run_sweep(cfg, store=copy, output=str(out))
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    assert any(r.getMessage().startswith("plan: 4 grid points x 6 initial conditions = 24 trajectories "
+                                         "in 3 chunks of 8") for r in records)
+    assert isinstance(ds["hitting_time"].data, da.Array)
+    assert_same(ds, reference)
+    assert reads and max(reads) <= 12, "the store is read in blocks of whole points, never whole"
+    with xr.open_dataset(out) as back:
+        assert_same(back.load(), reference)
