@@ -25,8 +25,7 @@ import pytest
 
 import rsjax
 from rsjax import _checks
-from rsjax._sweep import load_config, plan_sweep, run_sweep
-from rsjax._sweep import _dataset, _plan
+from rsjax._sweep import _dataset, _plan, load_config, plan_sweep, run_sweep
 from rsjax._sweep import _store as store_mod
 from rsjax._sweep._executors import KILL_HOOK_ENV, ChunkFailed, local_cluster
 from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
@@ -286,7 +285,7 @@ def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, 
 
 
 CREATE = """
-import sys, time
+import os, sys, time
 from rsjax._sweep import _store
 from rsjax._sweep._store import ChunkStore, StoreBusy
 slow = _store.ChunkStore._create_arrays
@@ -294,8 +293,8 @@ def slow_create(group, meta):     # a slow file system: creation takes a while
     time.sleep(0.5)
     slow(group, meta)
 _store.ChunkStore._create_arrays = staticmethod(slow_create)
-start = float(sys.argv[3])
-while time.time() < start:
+open(sys.argv[3] + ".ready-" + sys.argv[4], "w").close()
+while not os.path.exists(sys.argv[3]):     # both start together, past their imports
     time.sleep(0.001)
 try:
     s = ChunkStore.open(sys.argv[1], config_hash=sys.argv[2], n_total=24, chunk_size=8, attrs={})
@@ -314,11 +313,16 @@ def test_two_sweeps_creating_one_store_at_once_never_break_it(cfg, reference, tm
 
     path = str(tmp_path / "new.chunks.zarr")
     key = config_hash(cfg, initial_conditions(cfg["initial_conditions"]), steps_per_period(6.0, 0.05))
-    start = str(time.time() + 4.0)      # both past their imports by then
-    procs = [subprocess.Popen([sys.executable, "-c", CREATE, path, key, start], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    go = str(tmp_path.parent / f"{tmp_path.name}.go")
+    procs = [subprocess.Popen([sys.executable, "-c", CREATE, path, key, go, str(k)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
+    deadline = time.monotonic() + 60
+    while not all(os.path.exists(f"{go}.ready-{k}") for k in range(2)):
+        assert all(p.poll() is None for p in procs) and time.monotonic() < deadline
+        time.sleep(0.005)
+    open(go, "w").close()
     results = [p.communicate(timeout=120) for p in procs]
-    for p, (out, err) in zip(procs, results):
+    for p, (_out, err) in zip(procs, results):
         assert p.returncode == 0, err
     outcomes = sorted(out.split()[0] for out, _ in results)
     assert outcomes in (["busy", "opened"], ["opened", "opened"]), results
@@ -471,13 +475,13 @@ def test_plan_refuses_too_many_initial_conditions_before_any_work(cfg, tmp_path,
     assert time.perf_counter() - t0 < 2 and os.listdir(tmp_path) == []
 
 
-def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path, ram):
+def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path, ram, monkeypatch):
     grid = {"k_u": {"start": 1.0, "stop": 9.0, "num": 100}, "k_v": {"start": 1.0, "stop": 12.0, "num": 100},
             "M": {"start": 1.5, "stop": 3.0, "num": 100}, "T": {"start": 4.0, "stop": 8.0, "num": 10}}
-    large = big(cfg, grid=grid, initial_conditions={"count": 64}, run={"floquet": True})
+    large = big(cfg, grid=grid, initial_conditions={"count": 64}, run={"floquet": True, "chunk_size": 4096})
     ram(16 * GiB)
     plan = plan_sweep(large)
-    assert plan["grid_points"] == 10**7 and plan["trajectories"] == 64 * 10**7 and plan["chunks"] == 8 * 10**7
+    assert plan["grid_points"] == 10**7 and plan["trajectories"] == 64 * 10**7 and plan["chunks"] == 156250
     assert plan["assembly"] == "streamed"
     per_trajectory = plan["trajectories"] * _plan.TRAJECTORY_BYTES
     # held whole, the per-trajectory arrays alone would need several times what the assembly holds
@@ -486,8 +490,11 @@ def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path
     with pytest.raises(ValueError, match=r"^grid: .*10000000 grid points x 64 initial conditions"):
         run_sweep(large, store=str(tmp_path / "s.zarr"))
     ram(16 * GiB)
-    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):
+    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):    # an engine batch too large
         run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=10**8)
+    monkeypatch.setattr(_plan, "_free_files", lambda path: 10**8)
+    with pytest.raises(ValueError, match=r"^chunk_size: .* 640000000 files, more than the 100000000"):
+        run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=8)
     assert os.listdir(tmp_path) == []
 
 

@@ -107,6 +107,7 @@ def _write_failure(e: OSError, store: ChunkStore, i: int) -> SweepIncomplete:
 def run_local(plan: ChunkPlan, store: ChunkStore, pending, on_done) -> None:
     """One chunk after another in this process, sharded over its JAX devices."""
     for i in pending:
+        i = int(i)
         data = compute_chunk(plan, i)
         try:
             store.mark_done(i, store.write_chunk(i, data))
@@ -215,7 +216,7 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
     _dask, distributed = _import_distributed()
     if store.path is None:
         raise ValueError("store: the dask executor needs a store path that every worker can reach")
-    pending = list(pending)
+    pending = [int(i) for i in pending]
     if not pending:
         return
     cluster = None
@@ -279,7 +280,11 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
         except (ChunkFailed, SweepIncomplete):
             raise
         except Exception as e:      # the scheduler's connection closed, a cancelled future, a timeout
-            raise gone(_one_line(e)) from e
+            import concurrent.futures
+
+            why = ("it cancelled the run's tasks" if isinstance(e, concurrent.futures.CancelledError)
+                   else _one_line(e))
+            raise gone(why) from e
         finally:
             try:
                 client.cancel(list(futures) + [plan_f])

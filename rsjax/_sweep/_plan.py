@@ -32,6 +32,10 @@ IC_COPIES = 3
 # expects); above it the output is assembled block by block, its per-trajectory variables Dask
 # arrays read from the store (checked against its checksums) while the output is written
 EAGER_BYTES = 1 << 30
+# per chunk on the driver: its done flag and its place in the pending list; with Dask, a future
+# and the scheduler's task state (a few kB, as Dask's own docs put a task's overhead)
+BOOKKEEPING_LOCAL = 16
+BOOKKEEPING_DASK = 4096
 
 
 def _have_dask() -> bool:
@@ -63,20 +67,38 @@ def _engine_bytes(lanes: int, tf: float, n_p: int | None, t_min: float) -> int:
     return int(3 * 8 * (64 + Options().record_periods + 5 * n_store) * lanes)
 
 
+def _free_files(path: str) -> int | None:
+    """How many more files the file system of ``path`` (or its nearest existing parent) can hold;
+    None where it does not say (some report 0 free inodes and have no limit)."""
+    import os
+
+    above = os.path.abspath(path)
+    while not os.path.exists(above):
+        above = os.path.dirname(above)
+    try:
+        st = os.statvfs(above)
+    except (OSError, AttributeError):
+        return None
+    return int(st.f_favail) if st.f_files else None
+
+
 def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
-               scheduler: str | None = None, workers: int | None = None) -> dict:
+               scheduler: str | None = None, workers: int | None = None,
+               store: str | None = None) -> dict:
     """The plan of a sweep, from its config alone (nothing is sampled, compiled or written).
 
     Returns a dict: ``grid_points``, ``initial_conditions``, ``trajectories``, ``chunk_size``,
     ``chunks``, ``steps_per_period`` (None with tol), ``steps_per_trajectory`` (the most, at the
     shortest T), ``memory`` (bytes on the driver: ``initial_conditions``, ``chunk`` (the engine on
-    one chunk, per worker with Dask), ``assembly`` (building the output), ``total``), ``assembly``
+    one chunk, per worker with Dask), ``assembly`` (building the output), ``chunks`` (keeping track
+    of them), ``total``), ``assembly``
     ("in memory" or "streamed": whether the per-trajectory arrays are held whole), ``output_bytes``
     and ``store_bytes`` (uncompressed), ``store_files``.
 
     Raises ValueError, naming the parameter and giving the estimate, for what run_sweep would
-    refuse: more steps than the engine's int32 counters hold, or more memory than half of this
-    machine's (rsjax._checks.memory)."""
+    refuse: more steps than the engine's int32 counters hold, more memory than half of this
+    machine's (rsjax._checks.memory), or (given the ``store`` path) more chunk files than its file
+    system has room for."""
     cfg = SweepConfig.from_dict(cfg)
     run = cfg["run"]
     axes = [np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS]
@@ -129,13 +151,16 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         from .._runtime import usable_cores
 
         local_chunks = chunk_bytes * min(workers or usable_cores(), n_chunks)
-    total = ic_bytes + local_chunks + assembly
+    # the driver keeps a few numbers per chunk (done, pending); with Dask, a future per chunk and
+    # its task on the scheduler
+    bookkeeping = n_chunks * (BOOKKEEPING_DASK if executor == "dask" else BOOKKEEPING_LOCAL)
+    total = ic_bytes + local_chunks + assembly + bookkeeping
     ic_name = "initial_conditions.path" if cfg["initial_conditions"]["kind"] == "file" else "initial_conditions.count"
     plan = {
         "grid_points": n_points, "initial_conditions": n_ic, "trajectories": n_total,
         "chunk_size": cs, "chunks": n_chunks, "steps_per_period": n_p, "steps_per_trajectory": steps,
         "memory": {"initial_conditions": ic_bytes, "chunk": chunk_bytes, "assembly": assembly,
-                   "total": total},
+                   "chunks": bookkeeping, "total": total},
         "assembly": "streamed" if streamed else "in memory",
         "output_bytes": per_trajectory + n_points * 8 * (14 if run["floquet"] else 12) + 40 * n_ic,
         "store_bytes": per_trajectory + MARKER * n_chunks,
@@ -148,7 +173,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         block_name = "chunk_size"
     else:
         block_name = "grid"
-    parts = {ic_name: ic_bytes, "chunk_size": local_chunks, block_name: 0, "grid": summaries}
+    parts = {ic_name: ic_bytes, "chunk_size": local_chunks + bookkeeping, block_name: 0, "grid": summaries}
     parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total)
     if not streamed:
         held = per_trajectory + 8 * n_total
@@ -159,8 +184,15 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
             "by block instead of whole")
     _checks.memory(name, total,
                    f"{n_points} grid points x {n_ic} initial conditions ({n_total} trajectories) in "
-                   f"chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, {_gib(local_chunks)} "
-                   f"for the engine, {_gib(assembly)} to assemble the output){hint}")
+                   f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
+                   f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
+                   f"chunks, {_gib(assembly)} to assemble the output){hint}")
+    if store is not None:
+        free = _free_files(store)
+        if free is not None and plan["store_files"] > free:
+            raise ValueError(f"chunk_size: {n_chunks} chunks of {cs} make a chunk store of "
+                             f"{plan['store_files']} files, more than the {free} its file system has "
+                             "room for; choose a larger chunk size")
     return plan
 
 

@@ -92,7 +92,7 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     elif executor == "dask":
         raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
     # before anything is sampled, compiled or written: refuses what cannot fit
-    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers)
+    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store)
     logging.getLogger("rsjax").debug(describe(planned))
 
     t0 = time.perf_counter()
@@ -128,19 +128,22 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
         damaged = {**cstore.bad_markers, **cstore.check(np.flatnonzero(done))}
         _heal(cstore, damaged, log)
         done[list(damaged)] = False
-        pending = [int(i) for i in np.flatnonzero(~done)]
+        pending = np.flatnonzero(~done)     # an array, not a list: a sweep may have many chunks
         if done.all():
             log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
         elif done.any():
             log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
-        sizes = {i: -np.subtract(*plan.bounds(i)) for i in range(cstore.n_chunks)}
-        bar = _progress_bar(n_total, n_total - sum(sizes[i] for i in pending), cstore.n_chunks,
-                            int(done.sum()), progress)
+
+        def size(chunks):
+            lo = np.asarray(chunks, dtype=np.int64) * cstore.chunk_size
+            return int((np.minimum(lo + cstore.chunk_size, n_total) - lo).sum())
+
+        bar = _progress_bar(n_total, n_total - size(pending), cstore.n_chunks, int(done.sum()), progress)
 
         def on_done(i):
             bar.chunks_done += 1
             bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
-            bar.update(int(sizes[i]))
+            bar.update(size([i]))
 
         def execute(chunks):
             if executor == "dask":
@@ -154,7 +157,7 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
             fresh = cstore.check(pending)
             if fresh:
                 bar.chunks_done -= len(fresh)
-                bar.update(-int(sum(sizes[i] for i in fresh)))
+                bar.update(-size(list(fresh)))
                 _heal(cstore, fresh, log)
                 execute(sorted(fresh))
                 still = cstore.check(sorted(fresh))

@@ -52,6 +52,7 @@ MARKER = DIGEST * len(VARIABLES)         # a done-marker: one digest per array, 
 # chunks read at once when checking or assembling: large reads are fast, and this many trajectories
 # (42 bytes each) is a small part of any machine's memory
 READ_TRAJECTORIES = 1 << 20
+MARKER_RUN = 1 << 16      # done-markers read at once (224 bytes each)
 
 
 class StoreBusy(ValueError):
@@ -453,7 +454,12 @@ class ChunkStore:
         """Boolean (n_chunks,): which chunks are marked done (not yet whether they check out); an
         unreadable marker counts as not done (and is in ``bad_markers``)."""
         self.bad_markers = {}
-        return self._markers().any(axis=1)
+        out = np.zeros(self.n_chunks, bool)
+        per = MARKER_RUN     # in runs: the markers themselves are 224 bytes a chunk
+        for c0 in range(0, self.n_chunks, per):
+            c1 = min(self.n_chunks, c0 + per)
+            out[c0:c1] = self._markers(c0, c1).any(axis=1)
+        return out
 
     def write_chunk(self, i: int, data: dict, names=None) -> bytes:
         """Write chunk ``i``'s region of every array (or of ``names``) and make it durable; returns
