@@ -60,11 +60,29 @@ class _StoreVariable:
         starts = [k.indices(n)[0] for k, n in zip(key, self.shape)]
         stops = [k.indices(n)[1] for k, n in zip(key, self.shape)]
         sub = tuple(b - a for a, b in zip(starts, stops))
-        lo = int(np.ravel_multi_index(starts, self.shape)) if all(sub) else 0
         n = int(np.prod(sub))
         if n == 0:
             return np.empty(sub, self.dtype)
+        # contiguous in C order: single steps, then one partial axis, then whole axes
+        k = next((ax for ax in range(len(sub)) if sub[ax] > 1), len(sub) - 1)
+        if any(sub[ax] != self.shape[ax] for ax in range(k + 1, len(sub))) or any(
+                k_.step not in (None, 1) for k_ in key):
+            raise ValueError(f"{self.name}: a block of the store must be a contiguous run of trajectories")
+        lo = int(np.ravel_multi_index(starts, self.shape))
         return self.cstore.read(lo, lo + n, names=(self.name,))[self.name].reshape(sub)
+
+    def __getstate__(self):
+        # to a worker process: the store by its path (a store in memory goes as it is)
+        if self.cstore.path is None:
+            return self.__dict__
+        return dict(self.__dict__, cstore=(self.cstore.path, self.cstore.store_id))
+
+    def __setstate__(self, state):
+        from ._store import ChunkStore
+
+        if isinstance(state["cstore"], tuple):
+            state = dict(state, cstore=ChunkStore.attach(*state["cstore"]))
+        self.__dict__.update(state)
 
 
 def _block_chunks(shape, target: int):
