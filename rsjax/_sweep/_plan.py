@@ -55,16 +55,12 @@ def _ic_count(ic: dict) -> int:
 
 
 def _engine_bytes(lanes: int, tf: float, n_p: int | None, t_min: float) -> int:
-    """What simulate() plans for one batch of ``lanes`` with the sweep's Options: the carry and its
-    copies (64 numbers a lane), the recorded periods, and the coarse trajectory kept by default for
-    batches of at most AUTO_STORE lanes; counted three times, as simulate counts it."""
-    from .._simulate import AUTO_STORE, AUTO_STORE_POINTS, Options
+    """What simulate() plans for one batch of ``lanes`` with the sweep's Options (no stored
+    trajectory): the carry and its copies (64 numbers a lane) and the recorded periods, counted
+    three times, as simulate counts it."""
+    from .._options import Options
 
-    n_store = 0
-    if n_p is not None and lanes <= AUTO_STORE:
-        total = tf * n_p / t_min
-        n_store = int(math.ceil(total / math.ceil(total / AUTO_STORE_POINTS)))
-    return int(3 * 8 * (64 + Options().record_periods + 5 * n_store) * lanes)
+    return int(3 * 8 * (64 + Options().record_periods) * lanes)
 
 
 def _free_files(path: str) -> int | None:

@@ -125,7 +125,7 @@ def settle(a):
 
 def sweep(a):
     from .._plot import plot_landscape
-    from .._sweep import best_point, initial_conditions, load_config, run_sweep
+    from .._sweep import best_point, describe_plan, load_config, plan_sweep, run_sweep
     from .._sweep._store import default_store_path
 
     cfg = load_config(a.config)
@@ -133,8 +133,14 @@ def sweep(a):
         cfg = cfg.replace(output={"path": a.out})
     path = cfg["output"]["path"]
     store = a.store or default_store_path(path)
-    n_ic = len(initial_conditions(cfg["initial_conditions"]))
-    n = int(np.prod([len(v) for v in cfg["grid"].values()]))
+    # the plan first: it samples no initial condition and compiles nothing, and refuses what
+    # cannot fit before any work
+    plan = plan_sweep(cfg, a.chunk_size, executor=a.executor, scheduler=a.scheduler, workers=a.workers,
+                      store=store)
+    if a.dry_run:
+        emit(a, {"plan": plan, "output": path, "store": store}, describe_plan(plan).splitlines())
+        return
+    n, n_ic = plan["grid_points"], plan["initial_conditions"]
     where = "this process" if a.executor == "local" else (
         a.scheduler or (f"{a.workers} local Dask workers" if a.workers else "local Dask workers, one per core"))
     log.info("sweep: %d grid points x %d initial conditions = %d trajectories on %s -> %s "

@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "NAME.chunks.zarr)")
     sp.add_argument("--overwrite", action="store_true",
                     help="discard an existing chunk store (needed when the config changed)")
+    sp.add_argument("--dry-run", action="store_true",
+                    help="print the plan (trajectories, chunks, steps, memory, output and store size) "
+                         "and exit; what a run would refuse exits 2 the same way")
     sp.add_argument("--executor", choices=["local", "dask"], default="local",
                     help="local: this process; dask: Dask distributed workers")
     sp.add_argument("--scheduler", metavar="ADDRESS",
