@@ -24,7 +24,6 @@ import pytest
 import xarray as xr
 
 import rsjax
-from rsjax._sweep import _store
 from rsjax._sweep._executors import KILL_HOOK_ENV, local_cluster
 from rsjax._ics import sample_ics
 from rsjax._sweep._store import ChunkStore, default_store_path
@@ -280,19 +279,22 @@ def test_sweep_disk_full_keeps_completed_chunks(reference, config_path, tmp_path
 
 
 def test_sweep_store_never_records_a_failed_hitting_time(tmp_path):
-    s = ChunkStore.open(str(tmp_path / "s.zarr"), config_hash="h", n_total=3, chunk_size=3, attrs={})
-    s.write_chunk(0, {"hitting_time": np.array([1.0, 2.0, 3.0]), "status": np.array([1, 2, 3]),
-                      "peak_control": np.ones(3), "effort": np.ones(3),
-                      "near_miss": np.array([True, False, True]),
-                      "entry_margin": np.array([0.01, np.nan, np.nan]),
-                      "prior_margin": np.array([np.inf, 2e-5, np.inf])})
-    back = s.read()
+    with ChunkStore.open(str(tmp_path / "s.zarr"), config_hash="h", n_total=3, chunk_size=3, attrs={}) as s:
+        marker = s.write_chunk(0, {"hitting_time": np.array([1.0, 2.0, 3.0]), "status": np.array([1, 2, 3]),
+                                   "peak_control": np.ones(3), "effort": np.ones(3),
+                                   "near_miss": np.array([True, False, True]),
+                                   "entry_margin": np.array([0.01, np.nan, np.nan]),
+                                   "prior_margin": np.array([np.inf, 2e-5, np.inf])})
+        assert not s.done().any()
+        with pytest.raises(OSError, match="not marked done"):      # nothing unmarked is read
+            s.read()
+        s.mark_done(0, marker)
+        assert s.done().all()
+        back = s.read()
     ht = back["hitting_time"]
-    assert ht[0] == 1.0 and np.isnan(ht[1:]).all() and not s.done().any()
+    assert ht[0] == 1.0 and np.isnan(ht[1:]).all()
     assert back["near_miss"].dtype == bool and back["near_miss"].tolist() == [True, False, True]
     assert back["prior_margin"].tolist() == [np.inf, 2e-5, np.inf]
-    s.mark_done(0)
-    assert s.done().all()
 
 
 def test_sweep_store_of_an_older_layout_is_refused(tmp_path):
@@ -301,7 +303,7 @@ def test_sweep_store_of_an_older_layout_is_refused(tmp_path):
     import json
 
     path = str(tmp_path / "old.chunks.zarr")
-    ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={})
+    ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={}).close()
     meta = os.path.join(path, "zarr.json")
     with open(meta) as f:
         doc = json.load(f)
@@ -310,8 +312,8 @@ def test_sweep_store_of_an_older_layout_is_refused(tmp_path):
         json.dump(doc, f)
     with pytest.raises(ValueError, match="^store: .*another version of rsjax.*--overwrite"):
         ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={})
-    s = ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={}, overwrite=True)
-    assert "near_miss" in s.read()
+    with ChunkStore.open(path, config_hash="h", n_total=2, chunk_size=2, attrs={}, overwrite=True) as s:
+        assert "near_miss" in s.group and not s.done().any()
 
 
 # --------------------------------------------------------------------------- Dask
@@ -342,7 +344,7 @@ def test_sweep_bad_input_fails_at_the_start(config_path, tmp_path):
     for kw, match in [({"chunk_size": 0}, "^chunk_size:"), ({"chunk_size": 2.5}, "^chunk_size:"),
                       ({"executor": "spark"}, "^executor:"), ({"workers": 2}, "^workers:"),
                       ({"executor": "dask"}, "^store:"),
-                      ({"output": str(blocker / "out.nc")}, "^output.path: .*a-file/out.nc"),
+                      ({"output": str(blocker / "out.nc")}, "^output: .*a-file/out.nc"),
                       ({"store": str(blocker / "s.zarr")}, "^store: .*a-file/s.zarr"),
                       ({"store": str(tmp_path)}, "^store: .*is not an rsjax sweep store")]:
         with pytest.raises(ValueError, match=match):
@@ -355,12 +357,12 @@ def test_sweep_cli_bad_input_exits_2(config_path, tmp_path, monkeypatch):
     blocker.write_text("")
     # a store made by another config (its hash differs): refused, naming the way out
     other = tmp_path / "other.chunks.zarr"
-    ChunkStore.open(str(other), config_hash="0" * 64, n_total=1, chunk_size=1, attrs={})
+    ChunkStore.open(str(other), config_hash="0" * 64, n_total=1, chunk_size=1, attrs={}).close()
     cases = [
         ([config_path, "--store", other], f"config: differs from the one that made the store '{other}'"),
         ([config_path, "--chunk-size", 0], "--chunk-size"),
         ([config_path, "--executor", "spark"], "--executor"),
-        ([config_path, "--out", blocker / "out.nc"], f"output.path: '{blocker}/out.nc' is not writable"),
+        ([config_path, "--out", blocker / "out.nc"], f"--out (out): '{blocker}/out.nc' is not writable"),
     ]
     monkeypatch.chdir(tmp_path)          # where a relative output path would be made
     for args, name in cases:
@@ -373,5 +375,7 @@ def test_sweep_cli_bad_input_exits_2(config_path, tmp_path, monkeypatch):
 
 
 def test_sweep_check_writable_uses_a_real_probe(tmp_path):
-    _store.check_writable(str(tmp_path / "new" / "dir" / "x.nc"), "output.path")
+    from rsjax._checks import writable
+
+    writable(str(tmp_path / "new" / "dir" / "x.nc"), "output.path")
     assert (tmp_path / "new" / "dir").is_dir() and not list((tmp_path / "new" / "dir").iterdir())

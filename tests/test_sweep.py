@@ -164,30 +164,36 @@ def test_best_point_says_whether_its_interval_overlaps_the_runner_up(runner_low,
 
 
 def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypatch):
+    """Three varying axes: for each pair, a grid of panels over the third (xarray facets), so every
+    grid point is drawn; the best point is marked in the one panel that holds it, and the title
+    gives eps, tf and the number of ICs."""
     import matplotlib.figure
 
     seen = []
     save = matplotlib.figure.Figure.savefig
 
     def spy(fig, path, *a, **k):
-        ax = fig.axes[0]
-        seen.append((ax.get_title(), [ln.get_label() for ln in ax.lines]))
+        title = fig._suptitle.get_text() if fig._suptitle else fig.axes[0].get_title()
+        panels = [ax for ax in fig.axes if ax.get_label() != "<colorbar>" and ax.collections]
+        seen.append((title, [[ln.get_label() for ln in ax.lines] for ax in panels],
+                     sum(c.get_array().size for ax in panels for c in ax.collections)))
         return save(fig, path, *a, **k)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
     from rsjax._plot import plot_landscape
 
+    varying = [k for k in ("k_u", "k_v", "M", "T") if ds.sizes[k] > 1]
+    assert len(varying) == 3
     paths = plot_landscape(ds, str(tmp_path / "plots"))
     assert len(paths) == len(seen) == 3          # (k_u, k_v), (k_u, T), (k_v, T)
+    n_points = int(np.prod([ds.sizes[k] for k in varying]))
     b = best_point(ds)
-    for title, labels in seen:
+    for title, labels, cells in seen:
         assert "eps=0.05" in title and "tf=300 s" in title and f"{ds.sizes['ic']} ICs" in title
-    # the (k_u, k_v) slice is at T's first value; the best point is marked where it lies in a slice
-    kukv = seen[0]
-    assert "M=1.5" in kukv[0] and "T=4" in kukv[0]
-    assert any(lab.startswith("best") for _, labs in seen for lab in labs)
-    marked = [any(lab.startswith("best") for lab in labs) for _, labs in seen]
-    assert marked[0] == (b["params"]["T"] == 4.0)
+        assert cells == n_points                 # every grid point, in some panel
+        marked = [any(lab.startswith("best") for lab in labs) for labs in labels]
+        assert sum(marked) == 1                  # in the one panel that holds it
+    assert b["found"]
 
 
 @pytest.mark.parametrize("raw, key", [
