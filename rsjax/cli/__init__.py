@@ -14,13 +14,26 @@ from ._parser import ALIASES, FLAG_OF, build_parser
 __all__ = ["main", "build_parser"]
 
 
+class _Stderr(logging.StreamHandler):
+    """A handler writing to whatever sys.stderr is when a record is emitted (not the stream of the
+    first call), so that main() called again in one process, with stderr redirected, is heard."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
 def _logging(a) -> None:
     """Notes and progress go to stderr through the "rsjax" logger: -q shows errors only, -v debug."""
     level = logging.ERROR if a.quiet else logging.DEBUG if a.verbose else logging.INFO
     log = logging.getLogger("rsjax")
     log.setLevel(level)
     if not any(getattr(h, "_rsjax_cli", False) for h in log.handlers):
-        h = logging.StreamHandler(sys.stderr)
+        h = _Stderr()
         h.setFormatter(logging.Formatter("%(message)s"))
         h._rsjax_cli = True
         log.addHandler(h)
