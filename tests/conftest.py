@@ -33,13 +33,39 @@ def runslow(config) -> bool:
     return bool(config.getoption("--runslow") or os.environ.get("RSJAX_RUNSLOW"))
 
 
+# Under pytest-xdist (addopts: --dist loadgroup) each test module runs on one worker, where its
+# module fixtures are made once, except the notebooks, one kernel each, which spread over the
+# workers. The work is handed out in collection order: the long modules first, so that the workers
+# finish at about the same time, and the notebooks last, whose kernels then find most of the
+# engines they compile (the same shapes as the tests') in the shared compilation cache. The rest
+# keep pytest's order, between the two.
+SPREAD = {"test_notebooks"}
+FIRST = ["test_cli", "test_metrics", "test_simulate", "test_tune", "test_dips", "test_settle",
+         "test_store", "test_engine", "test_floquet", "test_gradient", "test_reference"]
+LAST = ["test_sweep", "test_notebooks"]
+
+
 def pytest_collection_modifyitems(config, items):
+    rank = {m: i for i, m in enumerate(FIRST)}
+    rank.update({m: len(FIRST) + 1 + i for i, m in enumerate(LAST)})
+    items.sort(key=lambda item: rank.get(item.module.__name__, len(FIRST)))   # stable
+    for item in items:
+        if item.module.__name__ not in SPREAD:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     if runslow(config):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+def pytest_xdist_auto_num_workers(config):
+    """-n auto: one worker per core this process may use, at most 4 (each holds its own compiled
+    engines; the suite has no more than a few long modules to spread)."""
+    from rsjax._runtime import usable_cores
+
+    return max(1, min(usable_cores(), 4))
 
 
 def pytest_unconfigure(config):

@@ -335,7 +335,9 @@ def test_graze(search, oracle):
     assert refs[1].t_hit is not None and refs[1].t_hit > 2.0    # missed, entered ~T/2 later
     assert refs[3].t_hit is not None and refs[3].entry_margin > 1e-2
 
-    sol = rsjax.simulate(x0, P._replace(eps=eps), tf=GRAZE_TF, dt=GRAZE_DT, options=OPTS)
+    # (records on: the engine of the other small per-lane-parameter batches)
+    sol = rsjax.simulate(x0, P._replace(eps=eps), tf=GRAZE_TF, dt=GRAZE_DT,
+                         options=dataclasses.replace(OPTS, records=True))
     info = "\n".join(f"eps={e:.9f}: status={s} t={t:.6f} (ref {r.t_hit}) near_miss={bool(n)} "
                      f"entry_margin={em:.3e} (ref {r.entry_margin if r.dip else None}) "
                      f"prior_margin={pm:.3e} (ref {r.prior_margin:.3e})"
@@ -371,7 +373,7 @@ def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk(oracle):
     # outside eps = 0.08875; the hitting time must not depend on the horizon or the chunk.
     x0 = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
     p = rsjax.params(eps=0.08875)
-    opt = dict(steps_per_period=60, records=False)
+    opt = dict(steps_per_period=60)      # (records on: the engine the other 1-lane tests compile)
     short = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(**opt))
     long_ = rsjax.simulate(x0, p, tf=3.0, options=rsjax.Options(**opt))
     one = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(chunk=1, **opt))

@@ -17,9 +17,13 @@ def test_samples_in_ball_and_on_sphere():
     assert np.array_equal(x, sample_ics(200, 2.0, 3, "mixed"))           # seeded
 
 
+# The plain simulations below run without records, as settle does: the same compiled engine.
+LEAN = rsjax.Options(records=False)
+
+
 def test_tiny_budget_against_plain_simulation():
     res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0)
-    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0)
+    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0, options=LEAN)
     ht = sol.hitting_time
     assert res.T_estimate == pytest.approx(np.nanmax(ht), abs=1e-12)
     assert np.allclose(res.worst_x0, res.initial_states[np.nanargmax(ht)])
@@ -62,7 +66,7 @@ def test_near_miss_count_against_plain_simulation():
     res = settle(0.05, 1.0, samples=24, seed=1, tf=450.0, verify=False,
                  options=rsjax.Options(records=False, near_miss_margin=delta))
     sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0,
-                         options=rsjax.Options(near_miss_margin=delta))
+                         options=dataclasses.replace(LEAN, near_miss_margin=delta))
     assert 0 < res.near_miss < 24
     assert res.near_miss == int(sol.near_miss.sum()) == res.to_dict()["near_miss"]
     np.testing.assert_array_equal(res.near_miss_flags, sol.near_miss)
