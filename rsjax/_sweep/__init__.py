@@ -22,7 +22,8 @@ starts, and run_sweep refuses from it what cannot fit.
 
 from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash, initial_conditions,
                       load_config, normalise)
-from ._dataset import best_point, build_dataset, open_dataset, write
+from ._dataset import best_point, build_dataset
+from ._io import open_dataset, write
 from ._executors import ChunkFailed, SweepIncomplete
 from ._plan import describe as describe_plan
 from ._plan import plan_sweep

@@ -15,7 +15,8 @@ from .. import _checks
 from .._params import steps_per_period
 from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, NEAR_MISS_MARGIN, SweepConfig, config_hash,
                       initial_conditions, output_path, sweep_shape)
-from ._dataset import build_dataset, write
+from ._dataset import build_dataset
+from ._io import write
 
 
 def _check_apart(store: str, output: str) -> None:

@@ -27,37 +27,21 @@ from __future__ import annotations
 
 import errno
 import glob
-import hashlib
 import json
 import os
 import shutil
-import socket
-import time
 import uuid
 
 import numpy as np
 
 from .._status import Status
+from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,  # noqa: F401
+                      _first_line, _fsync, chunk_bounds, default_store_path, digest)
+from ._lock import HOST, StoreBusy, StoreLock, pid_alive  # noqa: F401  (re-exported: the store's API)
 
 CONVERGED = int(Status.CONVERGED)
 
 LAYOUT = 3   # bump when the arrays or attrs below change meaning (3: checksums in the done-markers)
-# per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
-VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", int(Status.RUNNING)),
-             "peak_control": ("float64", np.nan), "effort": ("float64", np.nan),
-             "near_miss": ("bool", False), "entry_margin": ("float64", np.nan),
-             "prior_margin": ("float64", np.nan)}
-DIGEST = 32                              # bytes of one SHA-256
-MARKER = DIGEST * len(VARIABLES)         # a done-marker: one digest per array, in VARIABLES order
-# chunks read at once when checking or assembling: large reads are fast, and this many trajectories
-# (42 bytes each) is a small part of any machine's memory
-READ_TRAJECTORIES = 1 << 20
-MARKER_RUN = 1 << 16      # done-markers read at once (224 bytes each)
-
-
-class StoreBusy(ValueError):
-    """The store is locked by another live sweep (its PID and host are in the message)."""
-
 
 class StoreDamaged(OSError):
     """The store holds data that cannot be trusted and cannot be recomputed here; errno EIO, the
@@ -65,205 +49,6 @@ class StoreDamaged(OSError):
 
     def __init__(self, message: str):
         super().__init__(errno.EIO, message)
-
-
-def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
-    """The flat trajectories lo..hi of chunk ``i``."""
-    lo = i * chunk_size
-    return lo, min(lo + chunk_size, n_total)
-
-
-def default_store_path(output: str) -> str:
-    """The chunk store beside an output: ``out/sweep.nc`` -> ``out/sweep.chunks.zarr``."""
-    return os.path.splitext(output)[0] + ".chunks.zarr"
-
-
-def _fsync(path: str) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except FileNotFoundError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass   # some file systems refuse fsync on directories; the data are written regardless
-    finally:
-        os.close(fd)
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
-
-
-# ------------------------------------------------------------------------------------ the lock
-
-def pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` exists on this host (a zombie counts: it has not been reaped)."""
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True      # someone else's process
-    except (OverflowError, ValueError):
-        return False
-    return True
-
-
-HOST = socket.gethostname()
-# where flock is not there (Lustre mounted without -o flock, some FUSE file systems) the lock is an
-# O_EXCL file, stale when its holder is a dead process on this host
-_NO_FLOCK = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL}
-STALE_EMPTY_LOCK_S = 30.0   # a holder writes its name at once; an empty lock file this old has none
-
-
-class StoreLock:
-    """``PATH.lock`` beside the store (beside, not inside: the store directory itself is replaced
-    when it is created or discarded). Held for the whole run; released by ``release`` or by the
-    kernel when the process dies, so a lock is never stale. The file names its holder (PID, host,
-    start time) for the message that refuses a second run; it is removed on release."""
-
-    def __init__(self, store_path: str):
-        self.store = store_path
-        self.path = store_path + ".lock"
-        self._fd = None
-        self._exclusive = False   # the O_EXCL fallback (no flock on this file system)
-
-    @property
-    def held(self) -> bool:
-        return self._fd is not None
-
-    def holder(self) -> dict | None:
-        try:
-            with open(self.path) as f:
-                info = json.load(f)
-        except (OSError, ValueError):
-            return None
-        return info if isinstance(info, dict) else None
-
-    def _info(self) -> bytes:
-        return json.dumps({"pid": os.getpid(), "host": HOST,
-                           "since": time.strftime("%Y-%m-%d %H:%M:%S"),
-                           "token": uuid.uuid4().hex}).encode()
-
-    def busy(self, overwrite: bool) -> StoreBusy:
-        info = self.holder()
-        who = (f"PID {info.get('pid')} on {info.get('host')}, since {info.get('since')}" if info
-               else f"a process that holds {self.path}")
-        why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
-               else "two sweeps cannot share a store")
-        return StoreBusy(f"store: {self.store!r} is in use by another sweep ({who}); {why}: wait "
-                         "for it to finish, or choose another --store")
-
-    def acquire(self, overwrite: bool = False) -> StoreLock:
-        import fcntl
-
-        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-        for _ in range(100):
-            try:
-                fd, created = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644), True
-            except FileExistsError:
-                try:
-                    fd, created = os.open(self.path, os.O_RDWR), False
-                except FileNotFoundError:     # its holder released it just now
-                    continue
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise self.busy(overwrite) from None
-            except OSError as e:
-                if e.errno not in _NO_FLOCK:
-                    os.close(fd)
-                    raise
-                if created:     # made with O_EXCL: it is ours, as the fallback would make it
-                    os.write(fd, self._info())
-                    self._fd, self._exclusive = fd, True
-                    return self
-                os.close(fd)
-                return self._acquire_exclusive(overwrite)
-            # the holder before us removes the file as it releases it: a lock on a file no longer
-            # at the path locks nothing, so open the path again
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
-            except FileNotFoundError:
-                same = False
-            if not same:
-                os.close(fd)
-                continue
-            os.ftruncate(fd, 0)
-            os.write(fd, self._info())
-            self._fd = fd
-            return self
-        raise OSError(errno.EAGAIN, f"store: could not lock {self.path}")
-
-    def _acquire_exclusive(self, overwrite: bool) -> StoreLock:
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
-            except FileExistsError:
-                info = self.holder()
-                if info is None:     # not yet written, or its writer died before writing it
-                    try:
-                        stale = time.time() - os.path.getmtime(self.path) > STALE_EMPTY_LOCK_S
-                    except FileNotFoundError:
-                        continue
-                else:
-                    stale = info.get("host") == HOST and not pid_alive(info.get("pid", -1))
-                if not stale:
-                    raise self.busy(overwrite) from None
-                try:
-                    os.remove(self.path)
-                except FileNotFoundError:
-                    pass
-                continue
-            os.write(fd, self._info())
-            self._fd, self._exclusive = fd, True
-            return self
-        raise self.busy(overwrite)
-
-    def release(self) -> None:
-        if self._fd is None:
-            return
-        fd, self._fd = self._fd, None
-        try:
-            if self._exclusive:
-                info = self.holder()
-                if info is None or info.get("pid") == os.getpid():
-                    os.remove(self.path)
-            else:
-                os.remove(self.path)   # while still holding it: see acquire
-        except FileNotFoundError:
-            pass
-        finally:
-            os.close(fd)    # closing drops the flock
-
-
-# ------------------------------------------------------------------------------------ the store
-
-def digest(name: str, i: int, lo: int, hi: int, values) -> bytes:
-    """The checksum of array ``name``'s values in chunk ``i`` (trajectories lo..hi): the index and
-    bounds are part of it, so a chunk file moved to another chunk does not check out."""
-    h = hashlib.sha256(f"rsjax-chunk {name} {i} {lo} {hi}\n".encode())
-    h.update(np.ascontiguousarray(values, dtype=np.dtype(VARIABLES[name][0]).newbyteorder("<")).tobytes())
-    return h.digest()
-
-
-def _canonical(values: dict, n: int) -> dict:
-    """The values as stored: each array's dtype; a failed trajectory's hitting time NaN whatever it
-    was; every NaN the one NaN (its sign and payload are not data, and the fill value's is this)."""
-    status = np.asarray(values["status"]).astype(np.int8)
-    if status.shape != (n,):
-        raise ValueError(f"expected {n} trajectories, got {status.shape}")
-    out = dict(values, status=status,
-               hitting_time=np.where(status == CONVERGED, values["hitting_time"], np.nan))
-    for name, (dtype, _fill) in VARIABLES.items():
-        v = np.asarray(out[name], dtype=dtype)
-        if v.shape != (n,):
-            raise ValueError(f"{name}: expected {n} values, got {v.shape}")
-        out[name] = np.where(np.isnan(v), np.nan, v) if v.dtype.kind == "f" else v
-    return out
 
 
 class ChunkStore:

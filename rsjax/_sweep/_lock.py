@@ -1,0 +1,159 @@
+"""The lock a running sweep holds on its store: an flock on ``PATH.lock`` beside it (released by the
+kernel when the process dies, so never stale), or an exclusive-create file where the file system has
+no flock (taken over from a dead holder on this host). The file names its holder."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import socket
+import time
+import uuid
+
+
+class StoreBusy(ValueError):
+    """The store is locked by another live sweep (its PID and host are in the message)."""
+
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host (a zombie counts: it has not been reaped)."""
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True      # someone else's process
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+HOST = socket.gethostname()
+# where flock is not there (Lustre mounted without -o flock, some FUSE file systems) the lock is an
+# O_EXCL file, stale when its holder is a dead process on this host
+_NO_FLOCK = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL}
+STALE_EMPTY_LOCK_S = 30.0   # a holder writes its name at once; an empty lock file this old has none
+
+
+class StoreLock:
+    """``PATH.lock`` beside the store (beside, not inside: the store directory itself is replaced
+    when it is created or discarded). Held for the whole run; released by ``release`` or by the
+    kernel when the process dies, so a lock is never stale. The file names its holder (PID, host,
+    start time) for the message that refuses a second run; it is removed on release."""
+
+    def __init__(self, store_path: str):
+        self.store = store_path
+        self.path = store_path + ".lock"
+        self._fd = None
+        self._exclusive = False   # the O_EXCL fallback (no flock on this file system)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def holder(self) -> dict | None:
+        try:
+            with open(self.path) as f:
+                info = json.load(f)
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
+    def _info(self) -> bytes:
+        return json.dumps({"pid": os.getpid(), "host": HOST,
+                           "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+                           "token": uuid.uuid4().hex}).encode()
+
+    def busy(self, overwrite: bool) -> StoreBusy:
+        info = self.holder()
+        who = (f"PID {info.get('pid')} on {info.get('host')}, since {info.get('since')}" if info
+               else f"a process that holds {self.path}")
+        why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
+               else "two sweeps cannot share a store")
+        return StoreBusy(f"store: {self.store!r} is in use by another sweep ({who}); {why}: wait "
+                         "for it to finish, or choose another --store")
+
+    def acquire(self, overwrite: bool = False) -> StoreLock:
+        import fcntl
+
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        for _ in range(100):
+            try:
+                fd, created = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644), True
+            except FileExistsError:
+                try:
+                    fd, created = os.open(self.path, os.O_RDWR), False
+                except FileNotFoundError:     # its holder released it just now
+                    continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise self.busy(overwrite) from None
+            except OSError as e:
+                if e.errno not in _NO_FLOCK:
+                    os.close(fd)
+                    raise
+                if created:     # made with O_EXCL: it is ours, as the fallback would make it
+                    os.write(fd, self._info())
+                    self._fd, self._exclusive = fd, True
+                    return self
+                os.close(fd)
+                return self._acquire_exclusive(overwrite)
+            # the holder before us removes the file as it releases it: a lock on a file no longer
+            # at the path locks nothing, so open the path again
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, self._info())
+            self._fd = fd
+            return self
+        raise OSError(errno.EAGAIN, f"store: could not lock {self.path}")
+
+    def _acquire_exclusive(self, overwrite: bool) -> StoreLock:
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                info = self.holder()
+                if info is None:     # not yet written, or its writer died before writing it
+                    try:
+                        stale = time.time() - os.path.getmtime(self.path) > STALE_EMPTY_LOCK_S
+                    except FileNotFoundError:
+                        continue
+                else:
+                    stale = info.get("host") == HOST and not pid_alive(info.get("pid", -1))
+                if not stale:
+                    raise self.busy(overwrite) from None
+                try:
+                    os.remove(self.path)
+                except FileNotFoundError:
+                    pass
+                continue
+            os.write(fd, self._info())
+            self._fd, self._exclusive = fd, True
+            return self
+        raise self.busy(overwrite)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            if self._exclusive:
+                info = self.holder()
+                if info is None or info.get("pid") == os.getpid():
+                    os.remove(self.path)
+            else:
+                os.remove(self.path)   # while still holding it: see acquire
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(fd)    # closing drops the flock
