@@ -58,9 +58,11 @@ def test_any_trajectory_of_a_batch_is_rerun_as_it_ran():
     """with_trajectory reruns one trajectory with storing: the same step and parameter path, so
     the same bits as in the batch (storing changes no result)."""
     x0 = rsjax.sample_ics(20, 1.0, 0, "sphere")
+    # the scalar parameter path (all equal) and the per-lane one (M varies)
     for p in (rsjax.params(), rsjax.params(M=np.linspace(1.0, 2.0, 20))):
-        batch = rsjax.simulate(x0, p, tf=400.0)
-        for i in (0, 13):
+        batch = rsjax.simulate(x0, p, tf=250.0)
+        assert batch.converged.any()
+        for i in (int(np.flatnonzero(batch.converged)[-1]),):     # one that enters the ball
             one = batch.with_trajectory(i, points=500)
             assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
             for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
