@@ -5,15 +5,10 @@ nilpotent coordinates zh1..zh5 and the state of (1) that carries the nilpotent s
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from helpers import SETTINGS, scalar, state5
+from hypothesis import given
 
 import rsjax
-
-SETTINGS = settings(max_examples=50, deadline=None)
-
-scalar = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
-point5 = st.tuples(scalar, scalar, scalar, scalar, scalar)
 
 
 def _scale(p):
@@ -22,7 +17,7 @@ def _scale(p):
 
 
 @SETTINGS
-@given(point5)
+@given(state5)
 def test_from_to_round_trip(p):
     s = rsjax.State(*p)
     back = rsjax.from_nilpotent(rsjax.to_nilpotent(s))
@@ -31,7 +26,7 @@ def test_from_to_round_trip(p):
 
 
 @SETTINGS
-@given(point5)
+@given(state5)
 def test_to_from_round_trip(p):
     back = rsjax.to_nilpotent(rsjax.from_nilpotent(p))
     np.testing.assert_allclose(np.array(back, dtype=float), np.array(p), rtol=0, atol=1e-13 * _scale(p))
@@ -56,7 +51,7 @@ _jac_to = jax.jit(jax.jacfwd(_to_vec))
 
 
 @SETTINGS
-@given(point5)
+@given(state5)
 def test_jacobian_of_from_nilpotent_is_invertible(p):
     zh = jnp.asarray(p, dtype=jnp.float64)
     J = np.asarray(_jac_from(zh))
@@ -79,7 +74,7 @@ def _pushforward(zh, w1, w2):
 
 
 @SETTINGS
-@given(point5, scalar, scalar)
+@given(state5, scalar, scalar)
 def test_nilpotent_field_pushes_forward_to_system_1(p, w1, w2):
     image, pushed, target = (np.asarray(a) for a in _pushforward(jnp.asarray(p, dtype=jnp.float64), w1, w2))
     tol = 1e-12 * _scale(p) * (1.0 + abs(w1) + abs(w2))

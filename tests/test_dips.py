@@ -49,11 +49,11 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
-
 import oracles
-import rsjax
+import pytest
 from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
+
+import rsjax
 from rsjax._refsolve import paper_rhs
 
 P = rsjax.params()                 # the paper's point (18): eps = 0.05, T = 6

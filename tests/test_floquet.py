@@ -3,9 +3,9 @@ non-stiff point, and an implicit (Radau) solve of the variational equation on a 
 stored: tests/oracles.py)."""
 
 import numpy as np
+import oracles
 import pytest
 
-import oracles
 import rsjax
 from rsjax._floquet import floquet
 

@@ -7,19 +7,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from helpers import SETTINGS, amplitude, direction, gain, period, state5, time
+from hypothesis import given
 from hypothesis import strategies as st
 
 import rsjax
-
-SETTINGS = settings(max_examples=50, deadline=None)
-
-scalar = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
-state5 = st.tuples(scalar, scalar, scalar, scalar, scalar)
-gain = st.floats(0.1, 20.0)
-amplitude = st.floats(0.1, 5.0)
-period = st.floats(0.5, 30.0)
-time = st.floats(0.0, 100.0)
 
 
 def paper_ref_by_hand(t, M, T):
@@ -110,9 +102,6 @@ def test_lyapunov_derivative_A1(name, s, t, k_u, k_v, M, T):
 
 def _ref_at(t, M, T):
     return rsjax.reference_values(rsjax.PAPER, t, M, T)
-
-
-direction = st.tuples(*[st.floats(-1.0, 1.0)] * 5).filter(lambda d: math.fsum(a * a for a in d) > 1e-6)
 
 
 @SETTINGS

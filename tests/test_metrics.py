@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import PAPER_RHO
 
 import rsjax
-from helpers import PAPER_RHO
 from rsjax._metrics import metric, reduce, split_name
 from rsjax._params import Params
 

@@ -6,17 +6,12 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import example, given, settings
+from helpers import SETTINGS, gain, scalar, state5
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 import rsjax
 from rsjax._model import stiffness
-
-SETTINGS = settings(max_examples=50, deadline=None)
-
-scalar = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
-state5 = st.tuples(scalar, scalar, scalar, scalar, scalar)
-gain = st.floats(0.1, 20.0)
 
 
 def ref_values(u_r, v_r, x_r, y_r):

@@ -3,9 +3,8 @@ and, under --runslow, what the independent solvers in tests/oracles.py give toda
 
 import math
 
-import pytest
-
 import oracles
+import pytest
 
 
 def _arg(text: str):

@@ -8,16 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import SETTINGS, amplitude, period
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
 import rsjax
 
-SETTINGS = settings(max_examples=50, deadline=None)
-
-amplitude = st.floats(0.1, 5.0)
-period = st.floats(0.5, 30.0)
 FOUR_PI = 4.0 * math.pi
 
 

@@ -5,9 +5,9 @@ stable at a step where RK4 blows up in the large-gain corner."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import oracles
 import pytest
 
-import oracles
 import rsjax
 from rsjax import _rosenbrock as W
 from rsjax._model import State

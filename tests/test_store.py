@@ -22,6 +22,7 @@ import time
 import numpy as np
 import pytest
 import xarray as xr
+from helpers import run_cli_here
 
 import rsjax
 from rsjax import _store
@@ -29,8 +30,6 @@ from rsjax._executors import KILL_HOOK_ENV, local_cluster
 from rsjax._settle import sample_ics
 from rsjax._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
-
-from helpers import run_cli_here
 
 CFG = """
 [grid]

@@ -4,7 +4,8 @@ nothing; tol and dt are exclusive."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import rsjax
 
