@@ -94,3 +94,10 @@ def oracle(slow_checks):
     import oracles
 
     return oracles.Store(recompute=slow_checks)
+
+
+@pytest.fixture(scope="session")
+def paper_solution():
+    """The canonical run: Section IV's initial condition at the paper's values (18), the default
+    step and horizon (600 s), for every test that checks the paper's case against the API."""
+    return rsjax.simulate(rsjax.PAPER_X0)

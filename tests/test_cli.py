@@ -134,7 +134,7 @@ def x0_run():
     return run_json(["simulate", "--x0", *PAPER_X0, "--tf", "200"])
 
 
-def test_simulate_x0(x0_run):
+def test_simulate_x0(x0_run, paper_solution):
     d = x0_run
     _check_per_ic_lists(d, 1)
     assert d["status"] == ["converged"]
@@ -142,6 +142,9 @@ def test_simulate_x0(x0_run):
     assert isinstance(t, float) and abs(t - PAPER_HITTING_TIME) < 1e-3, t
     assert abs(np.linalg.norm(d["final_state"][0]) - EPS) < 1e-6
     assert math.isfinite(d["peak_control"][0]) and d["peak_control"][0] > 0
+    # the API's run of the same point (to 600 s: the trajectory up to the hit is the same)
+    assert t == float(paper_solution.hitting_time)
+    assert d["final_state"][0] == paper_solution.final_state.tolist()
 
 
 @pytest.fixture(scope="module")

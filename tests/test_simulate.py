@@ -34,8 +34,8 @@ def paper_ref(oracle):
 
 
 @pytest.fixture(scope="module")
-def paper_sol():
-    return rsjax.simulate(rsjax.PAPER_X0)
+def paper_sol(paper_solution):
+    return paper_solution       # rsjax.simulate(rsjax.PAPER_X0), shared by the session (conftest)
 
 
 def test_paper_point(paper_sol, paper_ref):
