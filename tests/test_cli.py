@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from helpers import EPS, PAPER_HITTING_TIME, PAPER_RHO, run_cli_here
 
 PAPER_X0 = ["0", "0", "0", "-1", "1"]

@@ -49,11 +49,11 @@ import dataclasses
 import math
 
 import numpy as np
-import oracles
 import pytest
-from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
 
+import oracles
 import rsjax
+from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
 from rsjax._refsolve import paper_rhs
 
 P = rsjax.params()                 # the paper's point (18): eps = 0.05, T = 6

@@ -7,9 +7,9 @@ import functools
 
 import numpy as np
 import pytest
-from helpers import sphere_ics
 
 import rsjax
+from helpers import sphere_ics
 from rsjax import _engine
 from rsjax._model import as_state, stiffness
 from rsjax._params import steps_per_period

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from helpers import PAPER_RHO, CompileCounter
 
 import rsjax
+from helpers import PAPER_RHO, CompileCounter
 from rsjax._gradient import gradient
 from rsjax._settle import sample_ics
 

@@ -3,8 +3,9 @@ and, under --runslow, what the independent solvers in tests/oracles.py give toda
 
 import math
 
-import oracles
 import pytest
+
+import oracles
 
 
 def _arg(text: str):

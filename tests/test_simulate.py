@@ -10,13 +10,12 @@ import math
 
 import jax
 import numpy as np
-import oracles
 import pytest
-from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
+import oracles
 import rsjax
+from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
 from rsjax import _engine
 from rsjax import _refsolve as R
 

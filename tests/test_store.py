@@ -22,7 +22,6 @@ import time
 import numpy as np
 import pytest
 import xarray as xr
-from helpers import run_cli_here
 
 import rsjax
 from rsjax import _store
@@ -30,6 +29,8 @@ from rsjax._executors import KILL_HOOK_ENV, local_cluster
 from rsjax._settle import sample_ics
 from rsjax._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
+
+from helpers import run_cli_here
 
 CFG = """
 [grid]

@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
-from helpers import run_cli_here
 
 import rsjax
+from helpers import run_cli_here
 from rsjax._sweep import best_point, load_config, normalise, run_sweep, write
 
 CFG = """

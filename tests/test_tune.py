@@ -3,11 +3,12 @@ conditions it did not train on, without exceeding the peak-control bound."""
 
 import numpy as np
 import pytest
-from helpers import CompileCounter
 
 import rsjax
+from helpers import CompileCounter
 from rsjax._settle import sample_ics
 from rsjax._tune import tune
+
 
 HELD = sample_ics(8, 1.0, 99, "sphere")
 
