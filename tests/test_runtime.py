@@ -36,3 +36,16 @@ def test_other_code_is_not_affected():
     x, idx = jnp.arange(512.0), (jnp.arange(32) * 7) % 512
     a, b = jax.jit(lambda x, i: (x.at[i].set(1.0), (2 * x).at[i].set(3.0)))(x, idx)
     assert float(a[7]) == 1.0 and float(b[7]) == 3.0
+
+
+def test_an_unusable_compilation_cache_is_a_warning_not_a_crash(tmp_path):
+    """A cache path that cannot be a directory (a file here; HOME unset or a read-only disk alike):
+    one warning, no cache, the run's own cache settings untouched (issue 16's optional cache)."""
+    import rsjax
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    before = jax.config.jax_compilation_cache_dir
+    with pytest.warns(UserWarning, match="compilation cache: cannot use"):
+        assert rsjax.enable_compilation_cache(str(blocker / "jax")) is None
+    assert jax.config.jax_compilation_cache_dir == before
