@@ -90,12 +90,6 @@ def units(name: str) -> str | None:
     return entry[0] if entry else None
 
 
-def label(name: str) -> str:
-    """An axis label: the long name and the units, e.g. "T [s]" style: "hitting_time [s]"."""
-    u = units(name)
-    return f"{name} [{u}]" if u and u != "1" else name
-
-
 def _history() -> str:
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     argv = " ".join(sys.argv) if sys.argv and sys.argv[0] else "python"

@@ -38,15 +38,6 @@ def real(name: str, value) -> np.ndarray:
     return arr.astype(np.float64)
 
 
-def finite(name: str, value) -> np.ndarray:
-    arr = real(name, value)
-    if arr.size == 0:
-        raise ValueError(f"{name}: is empty")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or infinite values")
-    return arr
-
-
 def positive(name: str, value) -> np.ndarray:
     """A float64 array whose every entry is a finite positive number."""
     arr = real(name, value)
