@@ -67,16 +67,20 @@ def test_every_api_page_is_in_the_nav():
         assert f"api/{page.name}" in config, f"docs/api/{page.name} is not in mkdocs.yml's nav"
 
 
+def _assigned(node) -> list[str]:
+    """The names a module-level statement assigns (none for anything but an assignment)."""
+    if isinstance(node, ast.Assign):
+        return [t.id for t in node.targets if isinstance(t, ast.Name)]
+    if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+        return [node.target.id]
+    return []
+
+
 def _defining_module(name: str, module: pathlib.Path, depth: int = 0) -> tuple[ast.Module, pathlib.Path] | None:
     """Follow ``from .x import name`` from rsjax/__init__.py to the module that assigns ``name``."""
     tree = ast.parse(module.read_text())
     for node in tree.body:
-        targets = []
-        if isinstance(node, ast.Assign):
-            targets = [t.id for t in node.targets if isinstance(t, ast.Name)]
-        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            targets = [node.target.id]
-        if name in targets:
+        if name in _assigned(node):
             return tree, module
     if depth > 4:
         return None
@@ -101,12 +105,7 @@ def _has_attribute_docstring(name: str) -> bool:
     tree, _ = found
     body = tree.body
     for i, node in enumerate(body[:-1]):
-        targets = []
-        if isinstance(node, ast.Assign):
-            targets = [t.id for t in node.targets if isinstance(t, ast.Name)]
-        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            targets = [node.target.id]
-        if name in targets:
+        if name in _assigned(node):
             nxt = body[i + 1]
             return (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
                     and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))

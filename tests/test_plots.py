@@ -62,11 +62,11 @@ def test_any_trajectory_of_a_batch_is_rerun_as_it_ran():
     for p in (rsjax.params(), rsjax.params(M=np.linspace(1.0, 2.0, 20))):
         batch = rsjax.simulate(x0, p, tf=250.0)
         assert batch.converged.any()
-        for i in (int(np.flatnonzero(batch.converged)[-1]),):     # one that enters the ball
-            one = batch.with_trajectory(i, points=500)
-            assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
-            for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
-                np.testing.assert_array_equal(getattr(one, k), getattr(batch, k)[i], err_msg=k)
+        i = int(np.flatnonzero(batch.converged)[-1])     # one that enters the ball
+        one = batch.with_trajectory(i, points=500)
+        assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
+        for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
+            np.testing.assert_array_equal(getattr(one, k), getattr(batch, k)[i], err_msg=k)
     stored = rsjax.simulate(x0[:3], tf=100.0, options=rsjax.Options(store_every=10))
     np.testing.assert_array_equal(stored.with_trajectory(2).states, stored.states[2])
 

@@ -10,6 +10,7 @@ import numpy as np
 from .._params import PAPER_VALUES
 from .._sweep._config import GRID_KEYS
 from .._sweep._dataset import CONFIDENCE, QUANTILE, best_point
+from ._paper import FORMATS
 
 
 def _title(ds, shown) -> str:
@@ -52,7 +53,7 @@ def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
     from .._checks import choice
 
     for ext in formats:
-        choice("format", ext, ("png", "pdf", "svg"))
+        choice("format", ext, FORMATS)
     varying = [k for k in GRID_KEYS if ds.sizes[k] > 1]
     os.makedirs(out_dir, exist_ok=True)
     paths = []

@@ -54,7 +54,7 @@ def _ic_count(ic: dict) -> int:
     return int(ic["count"])
 
 
-def _engine_bytes(lanes: int, tf: float, n_p: int | None, t_min: float) -> int:
+def _engine_bytes(lanes: int) -> int:
     """What simulate() plans for one batch of ``lanes`` with the sweep's Options (no stored
     trajectory): the carry and its copies (64 numbers a lane) and the recorded periods, counted
     three times, as simulate counts it."""
@@ -131,7 +131,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
     steps = int(math.ceil(tf / h_min - 1e-9))
 
     ic_bytes = IC_COPIES * 5 * 8 * n_ic
-    chunk_bytes = _engine_bytes(cs, tf, n_p, t_min)
+    chunk_bytes = _engine_bytes(cs)
     per_trajectory = TRAJECTORY_BYTES * n_total
     streamed = per_trajectory > EAGER_BYTES and _have_dask()
     # a block is whole grid points, at least one chunk, at least READ_TRAJECTORIES

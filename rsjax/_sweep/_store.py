@@ -34,12 +34,10 @@ import uuid
 
 import numpy as np
 
-from .._status import Status
 from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,  # noqa: F401
                       _first_line, _fsync, chunk_bounds, default_store_path, digest)
 from ._lock import HOST, StoreBusy, StoreLock, pid_alive  # noqa: F401  (re-exported: the store's API)
 
-CONVERGED = int(Status.CONVERGED)
 
 LAYOUT = 3   # bump when the arrays or attrs below change meaning (3: checksums in the done-markers)
 

@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from .._params import PAPER_VALUES
+from .._plot._paper import FORMATS
 from .._version import __version__
 
 
@@ -30,7 +31,7 @@ def _common(p):
 def _plots(p, what, default=None):
     p.add_argument("--plots", metavar="DIR", default=default,
                    help=f"directory for {what}" + (f" (default {default})" if default else ""))
-    p.add_argument("--format", nargs="+", default=["png"], choices=["png", "pdf", "svg"],
+    p.add_argument("--format", nargs="+", default=["png"], choices=FORMATS,
                    metavar="EXT", help="figure file types: png, pdf, svg (default png)")
 
 
