@@ -27,10 +27,11 @@ class Options:
     stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
         (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
         RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
-    chunk: steps between early-exit and stiffness checks.
-    block: lanes stepped together; blocks with no active lane are skipped, and lanes are compacted
-        so that active ones fill the leading blocks (smaller blocks follow the active set closer,
-        larger ones pay less per-step overhead).
+    chunk: the most steps in one segment, the engine's unit of work: after each, finished lanes
+        drop out and the lanes the fast kernel flagged rerun the segment on the careful kernels
+        (segments also end on period boundaries).
+    block: lanes the fast kernel steps together through a segment; blocks with no lane to step
+        are skipped (the scheduler puts those lanes first).
     steps_per_period: force the shared number of steps per period (default: from dt and max T).
     devices: how many local devices to shard the batch over (default: all).
     records: track max |x^|, peak |u| and |v| and the control effort on every step (default). With
@@ -54,8 +55,8 @@ class Options:
     record_periods: int = 32
     store_every: int = 0
     stiff_limit: float | None = None
-    chunk: int = 100
-    block: int = 512
+    chunk: int = 512
+    block: int = 256
     steps_per_period: int | None = None
     devices: int | None = None
     records: bool = True

@@ -168,7 +168,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
                    f"{n} trajectories with {options.record_periods} recorded periods and "
                    f"{n_store} stored states each")
     cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
-                               store_every=store_every, n_store=n_store, chunk=options.chunk,
+                               store_every=store_every, n_store=n_store, segment=options.chunk,
                                block=options.block,
                                dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
                                records=options.records, shared=options.share_params)

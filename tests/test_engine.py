@@ -44,16 +44,16 @@ def test_the_substep_path_runs(mixed):
 
 def test_barrier_formulation_gives_the_same_numbers(mixed, monkeypatch):
     x0, p, fused = mixed
-    # the barrier engine is compiled into a cache of its own, so the fused engines this process
+    # the barrier kernels are compiled into a cache of their own, so the fused kernels this process
     # has compiled stay where they are for the tests after this one
-    from rsjax._engine import _compile, _layout
+    from rsjax._engine import _compile, _schedule
 
-    own = functools.lru_cache(maxsize=4)(_compile.compiled.__wrapped__)
-    monkeypatch.setattr(_layout, "compiled", own)
+    own = functools.lru_cache(maxsize=8)(_compile.kernel.__wrapped__)
+    monkeypatch.setattr(_schedule, "kernel", own)
     monkeypatch.setattr(_compile, "multi_output_fusion", lambda: False)
     assert _engine.fusion_mode() == "barriers"
     plain = rsjax.simulate(x0, p, tf=TF)
-    assert own.cache_info().misses == 1      # it did compile the other formulation
+    assert own.cache_info().misses >= 1      # it did compile the other formulation
     _close(fused, plain)
     np.testing.assert_allclose(fused.effort, plain.effort, rtol=1e-9)
     np.testing.assert_allclose(fused.peak_control, plain.peak_control, rtol=1e-12)

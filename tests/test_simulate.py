@@ -316,13 +316,12 @@ def test_float32(paper_sol):
 
 def test_no_recompile_on_new_values(paper_sol):
     rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.0), tf=50.0)      # warm, same shapes
-    before = _engine.compiled.cache_info()
+    before = _engine.compiles()
     with CompileCounter() as cc:
         a = rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.7), tf=50.0)
         b = rsjax.simulate((0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0,
                                                                    eps=0.04), tf=80.0)
-    after = _engine.compiled.cache_info()
-    assert after.misses == before.misses
+    assert _engine.compiles() == before
     assert cc.n == 0, f"{cc.n} XLA compilations on a parameter value change"
     assert a.status.shape == b.status.shape == ()
 
@@ -351,7 +350,7 @@ def test_bad_input_raises_before_compilation(kwargs, name, monkeypatch):
         raise AssertionError("the engine was reached before validation")
 
     monkeypatch.setattr(_engine, "run", no_engine)
-    monkeypatch.setattr(_engine, "compiled", no_engine)
+    monkeypatch.setattr(_engine, "kernel", no_engine)
     kwargs = dict(kwargs)
     x0 = kwargs.pop("initial_state", rsjax.PAPER_X0)
     with CompileCounter() as cc, pytest.raises(ValueError, match=rf"^{name}\b"):

@@ -25,23 +25,19 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
     cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check,
                                dip_check=dip_check)
-    t0 = time.perf_counter()
-    prep = _engine.prepare(cfg, x0, prm, n_p, case["tf"])
-    compiled = prep.fn.lower(*prep.args).compile()
-    compile_s = time.perf_counter() - t0
+    # cold compile = the first call minus the second (the same work, every kernel it needs built)
     times = []
-    for _ in range(2):
+    for _ in range(3):
         t0 = time.perf_counter()
-        out = compiled(*prep.args)
-        out = {k: v.block_until_ready() for k, v in out.items()}
+        raw = _engine.run(cfg, x0, prm, n_p, case["tf"])
         times.append(time.perf_counter() - t0)
-    raw = prep.finish(out)
+    compile_s = times[0] - min(times[1:])
     hit = np.where(raw["status"] == _engine.CONVERGED, raw["hit_k"] * raw["h"] + raw["tau_hit"], np.nan)
     # new parameter values through the same shapes: nothing may recompile
     rsjax.simulate(x0[:8], rsjax.params(k_u=2.5), tf=6.0, dt=case["dt"])
     before = _engine.compiles()
     rsjax.simulate(x0[:8], rsjax.params(k_u=3.5, T=5.0), tf=9.0, dt=case["dt"])
-    return dict(seconds=min(times), compile_s=compile_s, hits=hit, devices=n_dev,
+    return dict(seconds=min(times[1:]), compile_s=compile_s, kernels=_engine.compiles(), hits=hit, devices=n_dev,
                 xla_fusion=_engine.fusion_mode(),
                 recompiled_on_new_values=_engine.compiles() > before)
 

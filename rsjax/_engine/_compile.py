@@ -1,5 +1,6 @@
-"""Compilation: the device loop sharded over a mesh of local devices, jitted with the fusion hook's
-options (rsjax._runtime)."""
+"""Compilation: each kernel (rsjax._engine._kernels) sharded over a mesh of local devices, at a fixed
+capacity of lanes per device, compiled ahead of time once per configuration with the fusion hook's
+options (rsjax._engine._fusion). A kernel is built the first time some lane needs it."""
 
 from __future__ import annotations
 
@@ -7,33 +8,107 @@ import dataclasses
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from . import _kernels
+from ._config import SHARED, Const, EngineConfig, Lane
 from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
-from ._config import SHARED, Const, EngineConfig
-from ._loop import _device_run
+
+# Lanes per device of each kernel: the fast kernel has a small and a large size (a batch of a few
+# trajectories does not carry thousands of padding lanes through the host), the others one size.
+# Larger sets of lanes are fed to a kernel in turns.
+FAST_SIZES = (256, 4096)
+CAREFUL_SIZE = 256
+LOCATE_SIZE = 256
+
+KINDS = ("fast", "careful", "stiff", "locate")
+
+
+def fast_size(n_lanes: int, n_dev: int) -> int:
+    """The fast kernel's lanes per device for a batch of n_lanes."""
+    per_dev = -(-n_lanes // n_dev)
+    return next((s for s in FAST_SIZES if per_dev <= s), FAST_SIZES[-1])
+
+
+def size_of(kind: str, n_lanes: int, n_dev: int) -> int:
+    return fast_size(n_lanes, n_dev) if kind == "fast" else CAREFUL_SIZE if kind in ("careful", "stiff") \
+        else LOCATE_SIZE
+
+
+def lane_dtypes(dtype) -> Lane:
+    f, b = jnp.dtype(dtype), jnp.dtype(bool)
+    from .._model import State
+    return Lane(s=State(f, f, f, f, f), status=jnp.dtype(jnp.int8), hit_k=jnp.dtype(jnp.int32), n2max=f,
+                peak_u=f, peak_v=f, effort=f, careful=b, hit_t0=f, hit_h=f, hit_w=b, w_used=b, prior=f,
+                g_prev=f, d_prev=f)
+
+
+def const_dtypes(dtype) -> Const:
+    f = jnp.dtype(dtype)
+    return Const(k_u=f, k_v=f, M=f, T=f, eps2=f, h=f, nsteps=jnp.dtype(jnp.int32), vmax=f)
+
+
+class Kernel:
+    """A compiled kernel and the shardings its arguments are placed with."""
+
+    def __init__(self, compiled, lane_sharding, scalar_sharding, c_shared: bool):
+        self.compiled = compiled
+        self.lanes = lane_sharding
+        self.scalar = scalar_sharding
+        self.c_shared = c_shared
+
+    def place(self, lane: Lane, c: Const):
+        put = functools.partial(jax.device_put, device=self.lanes)
+        lane = jax.tree_util.tree_map(put, lane)
+        c = Const(*(jax.device_put(v, self.scalar if (self.c_shared and f in SHARED) else self.lanes)
+                    for f, v in zip(Const._fields, c)))
+        return lane, c
+
+    def __call__(self, lane, c, *scalars):
+        lane, c = self.place(lane, c)
+        return self.compiled(lane, c, *(jax.device_put(s, self.scalar) for s in scalars))
 
 
 @functools.lru_cache(maxsize=64)
-def compiled(cfg: EngineConfig, n_dev: int):
+def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
+    """The compiled ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each."""
     mof = multi_output_fusion()
     cfg = dataclasses.replace(cfg, barriers=not mof)
-    devices = np.array(jax.devices()[:n_dev])
-    mesh = Mesh(devices, ("lanes",))
-    lanes = P("lanes")
-    out_specs = dict(state=P(None, "lanes"), status=lanes, hit_k=lanes, tau_hit=lanes, effort=lanes,
-                     entry_n2=lanes, prior_n2=lanes, w_used=lanes,
-                     n2max=lanes, peak_u=lanes, peak_v=lanes, periods=P(None, "lanes"),
-                     store=P(None, None, "lanes"), ids=lanes)
-    one = P()
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
+    lanes, one = P("lanes"), P()
     c_specs = Const(*(one if cfg.shared and f in SHARED else lanes for f in Const._fields))
-    fn = jax.shard_map(functools.partial(_device_run, cfg), mesh=mesh,
-                       in_specs=(lanes, c_specs, one, one, one), out_specs=out_specs, check_vma=False)
+    lane_specs = jax.tree_util.tree_map(lambda _: lanes, lane_dtypes(cfg.dtype))
+    n = n_dev * size
+    i32, f = jnp.int32, jnp.dtype(cfg.dtype)
+    store = P(None, None, "lanes")
+    if kind == "fast":
+        body, scalars = functools.partial(_kernels.fast, cfg), (i32, i32, i32, f)
+        out_specs = (lane_specs, store)
+    elif kind in ("careful", "stiff"):
+        body, scalars = functools.partial(_kernels.careful, cfg, kind == "stiff"), (i32, i32, i32)
+        out_specs = (lane_specs, store, lanes)
+    else:
+        body, scalars = functools.partial(_kernels.locate, cfg), (i32,)
+        out_specs = _kernels.Located(P(None, "lanes"), lanes, lanes, lanes)
+    fn = jax.shard_map(body, mesh=mesh, in_specs=(lane_specs, c_specs) + (one,) * len(scalars),
+                       out_specs=out_specs, check_vma=False)
     options = {MOF_KEY: True} if mof else {}
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
-    return jax.jit(fn, compiler_options=options or None)
+    lane_sh, one_sh = NamedSharding(mesh, lanes), NamedSharding(mesh, one)
+
+    def aval(dt, spec):
+        return jax.ShapeDtypeStruct(() if spec == one else (n,), dt,
+                                    sharding=one_sh if spec == one else lane_sh)
+
+    lane_av = jax.tree_util.tree_map(lambda dt: aval(dt, lanes), lane_dtypes(cfg.dtype))
+    c_av = Const(*(aval(dt, sp) for dt, sp in zip(const_dtypes(cfg.dtype), c_specs)))
+    sc_av = [aval(dt, one) for dt in scalars]
+    jitted = jax.jit(fn, compiler_options=options or None)
+    compiled = jitted.trace(lane_av, c_av, *sc_av).lower().compile()
+    return Kernel(compiled, lane_sh, one_sh, cfg.shared)
 
 
 def fusion_mode() -> str:
@@ -41,8 +116,8 @@ def fusion_mode() -> str:
     return "multi-output" if multi_output_fusion() else "barriers"
 
 
-
 def compiles() -> int:
-    """How many engine programs this process has built: each new EngineConfig or device count builds
-    one; new parameter values or initial conditions never do."""
-    return compiled.cache_info().misses
+    """How many engine programs this process has built: each kernel is built once per EngineConfig,
+    device count and size the first time a lane needs it; new parameter values, initial
+    conditions, horizons, tolerances or batch sizes never build one."""
+    return kernel.cache_info().misses

@@ -21,10 +21,12 @@ class EngineConfig:
     record_periods: int = 32     # |x^(kT)| recorded for k = 1..record_periods
     store_every: int = 0         # keep every m-th state for plots (0: none)
     n_store: int = 0
-    chunk: int = 100             # steps between early-exit and stiffness checks (chunks also
-                                 # end on period boundaries)
-    block: int = 512             # lanes processed together; the unit of work skipped when inactive
-    careful_block: int = 32      # lanes rerun together on the careful path
+    segment: int = 512           # most steps per kernel call: the scheduler's unit of work, after
+                                 # which lanes are compacted and routed (segments also end on
+                                 # period boundaries)
+    block: int = 256             # lanes the fast kernel steps together through a segment (their
+                                 # state stays in cache); the unit of work skipped when inactive
+    careful_block: int = 32      # lanes the careful kernels step together
     dtype: str = "float64"
     stiff_limit: float = 1.0     # bound on (stiffness bound) x step; RK4 is stable to 2.78
     max_substeps: int = 200_000  # per step, before a lane is declared failed

@@ -19,7 +19,8 @@ from ._config import CONVERGED, FAILED, RUNNING, Const, Lane, active as _active
 
 def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
     refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
-    active = _active(lane, c, k)
+    # a lane flagged careful is frozen: the careful kernel reruns its segment
+    active = _active(lane, c, k) & ~lane.careful
     mark = functools.partial(_barrier, one) if cfg.barriers else _identity
     new, ctrls, ks = rk_stages(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
