@@ -71,6 +71,9 @@ class Options:
         _checks.integer("store_every", self.store_every, minimum=0)
         for name in ("chunk", "block"):
             _checks.integer(name, getattr(self, name))
+        if self.block & (self.block - 1):
+            # the fast kernel's sizes are powers of two: its blocks must tile them
+            raise ValueError(f"block: must be a power of two, got {self.block}")
         if self.stiff_limit is not None:
             # RK4 is stable to 2.78 times the spectral radius, which the bound bounds
             _checks.number_in("stiff_limit", self.stiff_limit, 0.0, 2.5, lo_open=True, hi_open=False)

@@ -20,6 +20,7 @@ import numpy as np
 
 from . import _engine
 from ._rosenbrock import ORDER as W_ORDER
+from ._engine import WINDOW
 from ._solution import margins, near_miss
 from ._steppers import TABLEAUX
 
@@ -48,11 +49,73 @@ def _near(raw, eps, delta):
     return near_miss(*margins(raw, eps), delta)
 
 
+# A flagged margin must exceed the runs' estimate of its error by this factor (Richardson's estimate
+# is asymptotic: at coarse steps it can fall short of the error by a small factor).
+SAFETY = 2.0
+
+
+def margin_error(fine, coarse, eps, richardson):
+    """Richardson's estimate of the finer run's error in a lane's margins (in units of eps):
+    |fine - coarse| / richardson for the entry margin and for the prior one, the larger of the two.
+    A prior approach measured in one run only (within WINDOW of eps there, past it in the other)
+    differs by at least its distance to WINDOW."""
+    ef, pf = margins(fine, eps)
+    ec, pc = margins(coarse, eps)
+    with np.errstate(invalid="ignore"):
+        d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
+        one = np.isfinite(pf) != np.isfinite(pc)
+        d_prior = np.where(np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc),
+                           np.where(one, WINDOW - np.fmin(pf, pc), 0.0))
+    return np.maximum(d_entry, d_prior) / richardson
+
+
+def unsure(fine, coarse, eps, delta, richardson):
+    """Lanes whose smallest margin is outside the fixed near-miss margin delta but within delta plus
+    SAFETY times its estimated error: the step cannot say whether that dip entered (or that
+    approach stayed outside), so neither the hitting time nor the flag can be vouched for."""
+    ef, pf = margins(fine, eps)
+    low = np.fmin(np.where(np.isnan(ef), np.inf, ef), pf)
+    return (low >= delta) & (low < delta + SAFETY * margin_error(fine, coarse, eps, richardson))
+
+
+# The screen of recheck(): margins below delta + SCREEN * (h / T)^p (at most WINDOW) are rechecked. It
+# bounds the error of a margin from above, with a wide allowance, for the gains rsjax is used at; the
+# recheck itself, not this bound, decides which lanes are flagged.
+SCREEN = 3e6
+
+
+def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delta: float, devices=None):
+    """Fixed step: the lanes whose margin is small enough for the step's error to matter are run
+    again at half the step, and flagged (raw["unverified"]) where a margin lies within its
+    estimated error of delta, or where the two runs disagree on the status or on the pass that
+    entered. Then near_miss means the same at every dt: the hitting time of an unflagged lane does
+    not hang on the step. Returns the number of lanes rechecked."""
+    order = TABLEAUX[cfg.method].order
+    eps = prm["eps"]
+    entry, prior = margins(raw, eps)
+    low = np.fmin(np.where(np.isnan(entry), np.inf, entry), prior)
+    screen = np.minimum(WINDOW, delta + SCREEN * (raw["h"] / prm["T"]) ** order)
+    sel = np.flatnonzero((low >= delta) & (low < screen))
+    raw["unverified"] = np.zeros(len(low), bool)
+    if sel.size == 0:
+        return 0
+    fine = _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, 2 * n_p, tf, devices)
+    here = _take(raw, sel)
+    p_lane = np.where(fine["w_used"] | here["w_used"], min(order, W_ORDER), order)
+    # the finer run's error is 1/(2^p - 1) of the difference, the coarser's (this run's) 2^p/(2^p - 1)
+    richardson = (2.0 ** p_lane - 1.0) / 2.0 ** p_lane
+    t_h, t_fine = _time(here), _time(fine)
+    with np.errstate(invalid="ignore"):
+        other_pass = np.abs(t_h - t_fine) >= prm["T"][sel] / 8
+    bad = (here["status"] != fine["status"]) | other_pass | unsure(here, fine, eps[sel], delta, richardson)
+    raw["unverified"][sel] = bad
+    return int(sel.size)
+
+
 def _run(cfg, x0, prm, sel, n_p, tf, devices):
-    """The engine on the lanes ``sel``, padded to a power of two, so the few lanes a refinement
-    reruns reuse one compiled program per size class instead of one per count."""
-    size = 1 << max(3, (len(sel) - 1).bit_length())
-    return _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, n_p, tf, devices, lanes=size)
+    """The engine on the lanes ``sel`` (its kernels have fixed sizes: a refinement of a few lanes
+    reuses the programs of the first run)."""
+    return _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, n_p, tf, devices)
 
 
 def _take(raw, idx):
@@ -100,6 +163,9 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
         same_pass = np.isnan(tf_) | (diff < prm["T"][pending] / 8)
         ok = same_status & (np.isnan(tf_) | ((est <= tol) & same_pass))
         ok &= _near(f_all, eps, delta) == _near(c_all, eps, delta)
+        # and no margin within the runs' own estimate of its error: there the pass that entered
+        # (or the approach that stayed outside) is not decided by the step
+        ok &= ~unsure(f_all, c_all, eps, delta, 2.0 ** p_lane - 1.0)
         fails = pending[~ok]
         if fails.size == 0 or it == MAX_HALVINGS:
             break

@@ -143,3 +143,65 @@ def _yardstick(case, source):
                 own_ics=True)
 
 
+
+
+def _plain_rk4(case):
+    """What XLA:CPU itself reaches on this CPU: the simplest jit(vmap(fori_loop)) RK4 of (1) under
+    (16)-(17), with the reference tabulated once per period and no checks of any kind (no stiffness
+    bound, no dips between grid points, no V check, no early exit), the batch sharded over every
+    core. The same work as the C yardstick: every trajectory takes every step, frozen once inside."""
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+    import rsjax
+    from rsjax._reference import PAPER
+    from rsjax._params import steps_per_period
+
+    n_dev = rsjax.use_all_cores()
+    n, dt, T, M = case["n"], case["dt"], case["T"], case["M"]
+    ku, kv, eps2 = case["k_u"], case["k_v"], case["eps"] ** 2
+    n_p = steps_per_period(T, dt)
+    h = T / n_p
+    nsteps = int(round(case["tf"] / h))
+    j = np.arange(n_p)
+    # (n_p, 3, 4): u_r, v_r, x_r, y_r at each step's start, middle and end
+    table = jnp.asarray(np.stack([np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1)
+                                  for c in (0.0, 0.5, 1.0)], 1))
+
+    def f(s, r):
+        x, y, z1, z2, z3 = s
+        bracket = z1 + x * z2 + y * z3
+        u = r[0] - r[1] * bracket - ku * (x - r[2])
+        v = r[1] - kv * (y - r[3] + x * bracket)
+        xv = x * v
+        return (u, v, xv, x * xv, y * xv)
+
+    def one(s0):
+        def body(k, carry):
+            s, hit = carry
+            r = table[k % n_p]
+            k1 = f(s, r[0])
+            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k1)), r[1])
+            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k2)), r[1])
+            k4 = f(tuple(a + h * b for a, b in zip(s, k3)), r[2])
+            inside = sum(a * a for a in s) < eps2
+            hit = jnp.where((hit < 0) & inside, k * h, hit)
+            m = jnp.where(hit < 0, h / 6, 0.0)
+            return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
+        _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
+        return hit
+
+    mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
+    x0 = jax.device_put(jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere")),
+                        NamedSharding(mesh, P("lanes", None)))
+    fn = jax.jit(jax.vmap(one))
+    t0 = time.perf_counter()
+    compiled = fn.lower(x0).compile()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        hit = np.asarray(jax.block_until_ready(compiled(x0)))
+        times.append(time.perf_counter() - t0)
+    return dict(seconds=min(times), compile_s=compile_s, hits=np.where(hit >= 0, hit, np.nan), devices=n_dev)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ._cases import machine, standard_case
 from ._own import _early_exit, _rsjax, _stiff_cost, _tol
-from ._peers import _diffrax, _numba, _scipy, _yardstick
+from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _yardstick
 
 
 WORKERS = {
@@ -30,6 +30,7 @@ WORKERS = {
     "scipy-rk45": lambda c, a: _scipy(c),
     "numba-rk4": lambda c, a: _numba(c),
     "c-yardstick": lambda c, a: _yardstick(c, a),
+    "jax-plain-rk4": lambda c, a: _plain_rk4(c),
 }
 
 
@@ -43,6 +44,8 @@ NOTES = {
                                    "rsjax-float64 is what finding them costs"),
     "rsjax-tol-1e-3": ("simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
                        "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"),
+    "jax-plain-rk4": ("the simplest jit(vmap(fori_loop)) RK4 with the reference tabulated and no checks: "
+                      "what XLA:CPU itself reaches here; hit times quantised to the step"),
     "stiff-cost-8x8-gains": ("cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
                              "against the paper's gains, 600 s at dt 0.01"),
 }
@@ -71,7 +74,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
     case = standard_case(quick)
     plan = [("rsjax-float64", case), ("rsjax-float32", case), ("rsjax-float64-all-records", case),
             ("rsjax-float64-no-stiffness-check", case), ("rsjax-float64-no-dip-check", case),
-            ("rsjax-tol-1e-3", case)]
+            ("rsjax-tol-1e-3", case), ("jax-plain-rk4", case)]
     if yardstick:
         plan.append(("c-yardstick", case))
     if peers:

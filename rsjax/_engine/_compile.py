@@ -16,25 +16,23 @@ from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
 from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
 
-# Lanes per device of each kernel: the fast kernel has a small and a large size (a batch of a few
-# trajectories does not carry thousands of padding lanes through the host), the others one size.
-# Larger sets of lanes are fed to a kernel in turns.
-FAST_SIZES = (256, 4096)
+# Lanes per device of each kernel, one size each, whatever the batch: a batch of a few trajectories
+# costs the fast kernel no more than one block (padding lanes are never stepped), and larger sets of
+# lanes are fed to a kernel in turns. A fast kernel that keeps stored states holds them for every
+# lane of a segment, so it has a smaller size (it is a program of its own anyway).
+FAST_SIZE = 4096
+STORING_SIZE = 256
 CAREFUL_SIZE = 256
 LOCATE_SIZE = 256
 
-KINDS = ("fast", "careful", "stiff", "locate")
+KINDS = ("fast", "careful", "stiff", "locate", "locate_w")
 
 
-def fast_size(n_lanes: int, n_dev: int) -> int:
-    """The fast kernel's lanes per device for a batch of n_lanes."""
-    per_dev = -(-n_lanes // n_dev)
-    return next((s for s in FAST_SIZES if per_dev <= s), FAST_SIZES[-1])
-
-
-def size_of(kind: str, n_lanes: int, n_dev: int) -> int:
-    return fast_size(n_lanes, n_dev) if kind == "fast" else CAREFUL_SIZE if kind in ("careful", "stiff") \
-        else LOCATE_SIZE
+def size_of(kind: str, cfg: EngineConfig) -> int:
+    """A kernel's lanes per device."""
+    if kind == "fast":
+        return STORING_SIZE if cfg.store_every else FAST_SIZE
+    return CAREFUL_SIZE if kind in ("careful", "stiff") else LOCATE_SIZE
 
 
 def lane_dtypes(dtype) -> Lane:
@@ -71,9 +69,13 @@ class Kernel:
         return self.compiled(lane, c, *(jax.device_put(s, self.scalar) for s in scalars))
 
 
+_BUILT: list = []
+
+
 @functools.lru_cache(maxsize=64)
 def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
     """The compiled ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each."""
+    _BUILT.append((kind, cfg, n_dev, size))
     mof = multi_output_fusion()
     cfg = dataclasses.replace(cfg, barriers=not mof)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
@@ -90,7 +92,7 @@ def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
         body, scalars = functools.partial(_kernels.careful, cfg, kind == "stiff"), (i32, i32, i32)
         out_specs = (lane_specs, store, lanes)
     else:
-        body, scalars = functools.partial(_kernels.locate, cfg), (i32,)
+        body, scalars = functools.partial(_kernels.locate, cfg, kind == "locate_w"), (i32,)
         out_specs = _kernels.Located(P(None, "lanes"), lanes, lanes, lanes)
     fn = jax.shard_map(body, mesh=mesh, in_specs=(lane_specs, c_specs) + (one,) * len(scalars),
                        out_specs=out_specs, check_vma=False)
@@ -114,6 +116,11 @@ def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
 def fusion_mode() -> str:
     """How the engine is compiled here: "multi-output" (XLA's multi-output fusion) or "barriers"."""
     return "multi-output" if multi_output_fusion() else "barriers"
+
+
+def built() -> list:
+    """The kernels this process has built, as (kind, lanes per device), in the order built."""
+    return [(kind, size) for kind, _cfg, _n, size in _BUILT]
 
 
 def compiles() -> int:

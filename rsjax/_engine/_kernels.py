@@ -200,10 +200,11 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
     return jax.lax.fori_loop(0, (n_go + S - 1) // S, sub_block, (lane, _empty_store(cfg, lane), need_w0))
 
 
-def locate(cfg: EngineConfig, lane: Lane, c: Const, n_p) -> Located:
-    """_locate_lane for every lane (the scheduler passes the converged ones)."""
+def locate(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, n_p) -> Located:
+    """_locate_lane for every lane (the scheduler passes the converged ones; with_w: those that
+    entered in a W step)."""
     tab = TABLEAUX[cfg.method]
     n_pf = n_p.astype(jnp.dtype(cfg.dtype))
-    s_hit, tau, effort, entry = jax.vmap(functools.partial(_locate_lane, tab, cfg, cfg.reference),
+    s_hit, tau, effort, entry = jax.vmap(functools.partial(_locate_lane, tab, cfg, cfg.reference, with_w),
                                          in_axes=(0, lane_axes(c), None))(lane, c, n_pf)
     return Located(jnp.stack(list(s_hit)), tau, effort, entry)

@@ -18,7 +18,7 @@ from ._fast import _dip, _ref_at
 N_SAMPLES = 32   # points of the entering step's Hermite searched for the first entry
 
 
-def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
+def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
     """For a lane that entered the ball in step hit_k: redo, from the kept state, the step (or, where
     the step was split, the substep) that entered, with the phases the engine used, and find the
     first root of |H(theta)|^2 = eps^2 on the cubic Hermite H through its end points and slopes.
@@ -40,11 +40,12 @@ def _locate_lane(tab, cfg, ref, lane: Lane, c: Const, n_p):
     sa, tau_a = lane.s, lane.hit_t0
     hs = jnp.where(lane.hit_h > 0, lane.hit_h, c.h)
     ph0 = (j + tau_a / c.h) / n_p
-    sb_e, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
-                      c.k_u, c.k_v, hs)
-    sb_w, _ = w_step(sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in W_STAGES],
-                     c.k_u, c.k_v, hs)
-    sb = State(*(jnp.where(lane.hit_w, a, b) for a, b in zip(sb_w, sb_e)))
+    sb, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
+                    c.k_u, c.k_v, hs)
+    if with_w:   # (the scheduler sends the lanes that entered in a W step here, and only those)
+        sb_w, _ = w_step(sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in W_STAGES],
+                         c.k_u, c.k_v, hs)
+        sb = State(*(jnp.where(lane.hit_w, a, b) for a, b in zip(sb_w, sb)))
 
     def f(s_, tau):
         r = _ref_at(ref, (j + tau / c.h) / n_p, c)

@@ -74,7 +74,9 @@ class Schedule:
 
     def _calls(self, kind: str, idx: np.ndarray):
         """(kernel, dealt, lanes, consts) for each turn of ``kind`` over the lanes ``idx``."""
-        size = size_of(kind, self.n, self.n_dev)
+        if not len(idx):
+            return
+        size = size_of(kind, self.cfg)
         fn = kernel(kind, self.cfg, self.n_dev, size)
         total = size * self.n_dev
         for lo in range(0, len(idx), total):
@@ -118,7 +120,7 @@ class Schedule:
                 _put(lane, out, dealt, ~w)
                 self._keep_store(seg_store, dealt, k0, length, ~w)
                 stiff.append(dealt.idx[w])
-            stiff = np.concatenate(stiff)
+            stiff = np.concatenate(stiff) if stiff else np.zeros(0, np.int64)
             for fn, dealt, lb, cb in self._calls("stiff", stiff):
                 out, seg_store, _ = fn(lb, cb, np.int32(k0), np.int32(length), np.int32(self.n_p))
                 _put(lane, out, dealt)
@@ -148,8 +150,10 @@ class Schedule:
         part = np.zeros(self.n, dtype)
         entry = np.full(self.n, np.nan, dtype)
         found = Located(state, tau, part, entry)
-        for fn, dealt, lb, cb in self._calls("locate", np.flatnonzero(lane.status == CONVERGED)):
-            _put(found, fn(lb, cb, np.int32(self.n_p)), dealt)
+        done = lane.status == CONVERGED
+        for kind, which in (("locate", done & ~lane.hit_w), ("locate_w", done & lane.hit_w)):
+            for fn, dealt, lb, cb in self._calls(kind, np.flatnonzero(which)):
+                _put(found, fn(lb, cb, np.int32(self.n_p)), dealt)
         return dict(state=state, status=lane.status, hit_k=lane.hit_k, tau_hit=tau, entry_n2=entry,
                     prior_n2=lane.prior, w_used=lane.w_used, effort=lane.effort + part, n2max=lane.n2max,
                     peak_u=lane.peak_u, peak_v=lane.peak_v, periods=self.periods, store=self.store)
