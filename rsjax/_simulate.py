@@ -179,7 +179,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
             raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
             checked = _tolerance.recheck(cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin,
                                          options.devices)
-            extra = dict(margin_rechecked=checked, margin_unverified=int(raw["unverified"].sum()))
+            extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
         else:
             raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
                                        options.devices)

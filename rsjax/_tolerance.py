@@ -85,11 +85,12 @@ SCREEN = 3e6
 
 
 def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delta: float, devices=None):
-    """Fixed step: the lanes whose margin is small enough for the step's error to matter are run
-    again at half the step, and flagged (raw["unverified"]) where a margin lies within its
-    estimated error of delta, or where the two runs disagree on the status or on the pass that
-    entered. Then near_miss means the same at every dt: the hitting time of an unflagged lane does
-    not hang on the step. Returns the number of lanes rechecked."""
+    """Fixed step: the lanes whose margin is small enough for the step's error to matter (below
+    delta + SCREEN (h / T)^p) are refined: run again at half the step, whose results they report.
+    A refined lane is flagged (raw["unverified"]) where its margin lies within its estimated error
+    (Richardson's, from the two runs) of delta, or where the two runs disagree on the status or on
+    the pass that entered. Then near_miss means the same at every dt, and no unflagged hitting
+    time hangs on the step. Returns the number of lanes refined."""
     order = TABLEAUX[cfg.method].order
     eps = prm["eps"]
     entry, prior = margins(raw, eps)
@@ -102,12 +103,14 @@ def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delt
     fine = _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, 2 * n_p, tf, devices)
     here = _take(raw, sel)
     p_lane = np.where(fine["w_used"] | here["w_used"], min(order, W_ORDER), order)
-    # the finer run's error is 1/(2^p - 1) of the difference, the coarser's (this run's) 2^p/(2^p - 1)
-    richardson = (2.0 ** p_lane - 1.0) / 2.0 ** p_lane
     t_h, t_fine = _time(here), _time(fine)
     with np.errstate(invalid="ignore"):
         other_pass = np.abs(t_h - t_fine) >= prm["T"][sel] / 8
-    bad = (here["status"] != fine["status"]) | other_pass | unsure(here, fine, eps[sel], delta, richardson)
+    bad = (here["status"] != fine["status"]) | other_pass | \
+        unsure(fine, here, eps[sel], delta, 2.0 ** p_lane - 1.0)
+    for k, v in fine.items():
+        if k != "store":   # a stored trajectory stays the one of the step asked for
+            raw[k][..., sel] = v
     raw["unverified"][sel] = bad
     return int(sel.size)
 

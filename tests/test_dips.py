@@ -257,17 +257,28 @@ def test_dip_lanes_at_coarse_dt(search, runs, dt):
 @pytest.mark.parametrize("dt,delta", sorted({(dt, c["delta"]) for dt, c in COARSE.items()}
                                             | {(dt, d) for dt, d, _ in BROAD}))
 def test_near_miss_definition(runs, dt, delta):
-    """near_miss = (converged and entry_margin < delta) or prior_margin < delta; entry_margin is
-    NaN unless converged; summary() counts the flags."""
+    """near_miss = (converged and entry_margin < delta) or prior_margin < delta, or the step could
+    not vouch for the lane: refined at half the step (its margin was within reach of the step's
+    error), it was flagged there (config["refined_unverified"] counts those); entry_margin is NaN
+    unless converged; summary() counts the flags."""
+    from rsjax._tolerance import SCREEN
+
     sol = runs(dt, delta)
     conv = sol.converged
     assert np.all(np.isnan(sol.entry_margin[~conv]))
     assert np.all(np.isfinite(sol.entry_margin[conv]))
     assert not np.any(np.isnan(sol.prior_margin))
+    near = np.asarray(sol.near_miss, dtype=bool)
     with np.errstate(invalid="ignore"):
         want = (conv & (sol.entry_margin < delta)) | (sol.prior_margin < delta)
-    np.testing.assert_array_equal(np.asarray(sol.near_miss, dtype=bool), want)
-    assert sol.summary()["near_miss"] == int(want.sum())
+        low = np.fmin(np.where(conv, sol.entry_margin, np.inf), sol.prior_margin)
+    assert np.all(near[want])
+    extra = near & ~want
+    # the extra flags are refined lanes, each near the ball (a refined lane reports the finer run)
+    screen = min(rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4)
+    assert np.all(low[extra] < 2 * screen)
+    assert extra.sum() <= sol.config["refined_unverified"] <= sol.config["refined"]
+    assert sol.summary()["near_miss"] == int(near.sum())
 
 
 @pytest.mark.parametrize("dt,delta,tol", BROAD)
