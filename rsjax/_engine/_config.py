@@ -60,6 +60,8 @@ class Lane(NamedTuple):
     prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
     g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
     d_prev: object
+    s_prev: State    # the state at the start of the step before, and the effort there: a lane whose
+    effort_prev: object  # step before dipped into the ball goes back to them (the fast kernel)
 
 
 # the Const fields that are scalars when every lane has the same parameters

@@ -17,36 +17,66 @@ from .._steppers import effort_increment, hermite, rk_stages
 from ._config import CONVERGED, FAILED, RUNNING, Const, Lane, active as _active
 
 
-def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one):
+def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one, g0, d0):
+    """One plain step k. (g0, d0): |x^|^2 and its slope at the step's start (_prev_reach), kept for
+    the test of this step by the next one."""
     refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
-    # a lane flagged careful is frozen: the careful kernel reruns its segment
-    active = _active(lane, c, k) & ~lane.careful
     mark = functools.partial(_barrier, one) if cfg.barriers else _identity
     new, ctrls, ks = rk_stages(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
+    # a lane flagged careful is frozen: the careful kernel reruns its segment
+    active = _active(lane, c, k) & ~lane.careful
     careful = lane.careful
-    g0, d0 = lane.g_prev, lane.d_prev
     if cfg.dip_check:
-        # The fast path sees entries at the grid points only. Each step tests the step before it,
-        # whose end slope is this step's first stage (exact, at no cost; the chunk's last step is
-        # tested after the chunk, _last_step_careful): one that could hide a dip marks the lane
-        # careful, and the careful path reruns the chunk with the in-step test. (In the lane's
-        # dtype: casting these to float32 splits XLA's fusions and costs more than it saves.)
-        g0, d0 = norm2(lane.s), slope2_uv(lane.s, *ctrls[0])
-        # the step before is tested where the lane took it, also when this step is past the
-        # lane's horizon (its last step may end mid-chunk); none is tested at a chunk's start
-        took_prev = (lane.status == RUNNING) & (k - 1 < c.nsteps) & jnp.isfinite(lane.g_prev)
-        careful = careful | (took_prev & _within_reach(lane.g_prev, lane.d_prev, g0, d0, c.h, c.eps2))
         g0, d0 = jnp.where(active, g0, lane.g_prev), jnp.where(active, d0, lane.d_prev)
+    else:
+        g0, d0 = lane.g_prev, lane.d_prev
     if cfg.stiff_check:
         # evaluated in float32 (twice the SIMD width): the bound is compared with a limit that keeps
         # a margin to RK4's stability edge (2.78), so 1e-7 relative rounding is immaterial, and an
         # overflow to inf only sends the lane to the careful path
         lam = stiffness(_f32(lane.s), _f32(refs[0]), *_f32((c.k_u, c.k_v, ctrls[0][1])))
-        careful = careful | (active & (lam * _f32(c.h) > cfg.stiff_limit))
+        careful = careful | (active & over_limit(lam, _f32(c.h), cfg.stiff_limit))
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
-    lane = lane._replace(careful=careful, g_prev=g0, d_prev=d0)
+    # where a lane's next step finds that this one dipped into the ball, it comes back here
+    lane = lane._replace(careful=careful, g_prev=g0, d_prev=d0, s_prev=lane.s,
+                         effort_prev=lane.effort if cfg.records else lane.effort_prev)
     return _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, jnp.inf, mark=mark)
+
+
+def _prev_reach(lane: Lane, c: Const, shape0, k):
+    """At the start of step k: |x^|^2 and its slope (the end values of step k - 1, exact), and
+    whether step k - 1, which the lane took, could hide a minimum of |x^| within WINDOW of eps
+    (_within_reach: a bound that costs no square root or division)."""
+    u, v = tracking_law(lane.s, scale(shape0, c.M, c.T), c.k_u, c.k_v)
+    g1, d1 = norm2(lane.s), slope2_uv(lane.s, u, v)
+    took = (lane.status == RUNNING) & (k - 1 < c.nsteps) & jnp.isfinite(lane.g_prev)
+    return g1, d1, took & _within_reach(lane.g_prev, lane.d_prev, g1, d1, c.h, c.eps2)
+
+
+def over_limit(lam, h, limit):
+    """Whether a stiffness bound lam times the step h passes the limit: the one test that sends a
+    step from the plain step to substeps (and, W_FROM times past it, to W steps)."""
+    return lam * h > limit
+
+
+def _prev_step_dip(cfg, lane: Lane, c: Const, g1, d1, reach, k):
+    """The in-step test of step k - 1 where _prev_reach could not rule a dip out: the minimum of the
+    cubic Hermite of |x^|^2 inside the step (rsjax._events.cubic_min). Below eps^2, the lane
+    entered the ball inside that step: it goes back to the step's start (s_prev), converged in
+    step k - 1, for _locate_lane to find the entry. Within WINDOW above, it was an approach: the
+    closest one is kept (prior)."""
+    exists, low, _th = cubic_min(lane.g_prev, lane.d_prev, g1, d1, c.h)
+    seen = reach & exists & (low < c.eps2 * (1.0 + WINDOW) ** 2)
+    entered = seen & (low < c.eps2)
+    out = lane._replace(
+        s=State(*(jnp.where(entered, a, b) for a, b in zip(lane.s_prev, lane.s))),
+        status=jnp.where(entered, CONVERGED, lane.status).astype(jnp.int8),
+        hit_k=jnp.where(entered, k - 1, lane.hit_k),
+        prior=jnp.where(seen & ~entered, jnp.minimum(lane.prior, low), lane.prior))
+    if cfg.records:
+        out = out._replace(effort=jnp.where(entered, lane.effort_prev, lane.effort))
+    return out
 
 
 def _light_lane(tab, cfg, lane: Lane, c: Const, shapes, k):
@@ -60,14 +90,6 @@ def _light_lane(tab, cfg, lane: Lane, c: Const, shapes, k):
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
     out = _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, low)
     return out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
-
-
-def _last_step_careful(lane: Lane, c: Const, shape_end, k):
-    """After a chunk on the fast path: whether its last step could hide a dip (see _fast_lane)."""
-    s = lane.s
-    u, v = tracking_law(s, scale(shape_end, c.M, c.T), c.k_u, c.k_v)
-    near = _within_reach(lane.g_prev, lane.d_prev, norm2(s), slope2_uv(s, u, v), c.h, c.eps2)
-    return lane.careful | (_active(lane, c, k) & near)
 
 
 # |x^| within this relative window of eps is watched closely: the careful path measures every

@@ -32,7 +32,7 @@ from .._reference import scale
 from .._steppers import TABLEAUX
 from ._careful import W_FROM, _careful_lane
 from ._config import RUNNING, Const, EngineConfig, Lane, active as _active
-from ._fast import _fast_lane, _last_step_careful, _light_lane
+from ._fast import _fast_lane, _light_lane, _prev_reach, _prev_step_dip, over_limit
 from ._locate import _locate_lane
 
 
@@ -121,13 +121,26 @@ def _empty_store(cfg, lane):
 
 def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
     """``length`` plain steps from step k0 for the lanes to step, in blocks of cfg.block lanes, each
-    block running the whole segment (its state stays in cache). Returns (lane, stored states)."""
+    block running the whole segment (its state stays in cache). Before each step, and after the
+    last, the step before is tested for a dip into the ball between its grid points: by a cheap
+    bound on every lane, and exactly, in the blocks where the bound lets some lane through.
+    Returns (lane, stored states)."""
     tab = TABLEAUX[cfg.method]
     B = min(cfg.block, lane.status.shape[0])
     table = shape_table(cfg, k0, n_p)
-    step = jax.vmap(functools.partial(_fast_lane, tab, cfg), in_axes=(0, lane_axes(c), None, None, None))
-    last_step = jax.vmap(_last_step_careful, in_axes=(0, lane_axes(c), None, None))
+    c_axes = lane_axes(c)
+    step = jax.vmap(functools.partial(_fast_lane, tab, cfg), in_axes=(0, c_axes, None, None, None, 0, 0))
+    reach_of = jax.vmap(_prev_reach, in_axes=(0, c_axes, None, None))
+    dip = jax.vmap(functools.partial(_prev_step_dip, cfg), in_axes=(0, c_axes, 0, 0, 0, None))
     n_go = jnp.sum(_active(lane, c, k0).astype(jnp.int32))
+
+    def test_prev(lb, cb, shape0, k):
+        """The test of step k - 1 at the start of step k: (lane, |x^|^2 and slope there)."""
+        g1, d1, reach = reach_of(lb, cb, shape0, k)
+        if not cfg.dip_check:
+            return lb, g1, d1
+        lb = jax.lax.cond(jnp.any(reach), lambda lb: dip(lb, cb, g1, d1, reach, k), lambda lb: lb, lb)
+        return lb, g1, d1
 
     def block(b, carry):
         lane, store = carry
@@ -135,13 +148,13 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
 
         def body(i, st):
             lb, sb = st
-            lb = step(lb, cb, _row_shapes(cfg, table, i), k0 + i, one)
+            shapes = _row_shapes(cfg, table, i)
+            lb, g1, d1 = test_prev(lb, cb, shapes[0], k0 + i)
+            lb = step(lb, cb, shapes, k0 + i, one, g1, d1)
             return lb, _store_state(cfg, k0, k0 + i, lb, sb)
 
         lb, sb = jax.lax.fori_loop(0, length, body, (lb, sb))
-        if cfg.dip_check:
-            shape_end = _row_shapes(cfg, table, length - 1)[-1]
-            lb = lb._replace(careful=last_step(lb, cb, shape_end, k0 + length - 1))
+        lb, _g, _d = test_prev(lb, cb, _row_shapes(cfg, table, length - 1)[-1], k0 + length)
         return _put_block((lane, store), (lb, sb), b * B)
 
     return jax.lax.fori_loop(0, (n_go + B - 1) // B, block, (lane, _empty_store(cfg, lane)))
@@ -174,8 +187,8 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
             if not with_w:   # a lane frozen for a W step is not stepped (held off as "not running")
                 lb = lb._replace(status=jnp.where(wb, jnp.int8(HELD), lb.status))
             lam_h = lam_h_of(lb, cb, shapes[0], k)
-            need_w = lam_h > W_FROM * cfg.stiff_limit
-            need_sub = (lam_h > cfg.stiff_limit) & ~need_w
+            need_w = over_limit(lam_h, 1.0, W_FROM * cfg.stiff_limit)
+            need_sub = over_limit(lam_h, 1.0, cfg.stiff_limit) & ~need_w
             out = light(lb, cb, shapes, k)
             args = (cb, jnp.mod(k, n_p).astype(dtype), n_pf, k)
 

@@ -32,7 +32,7 @@ def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float)
         n2max=n2_0.astype(dtype), peak_u=zeros.copy(), peak_v=zeros.copy(), effort=zeros.copy(),
         careful=np.zeros(n, bool), hit_t0=zeros.copy(), hit_h=zeros.copy(), hit_w=np.zeros(n, bool),
         w_used=np.zeros(n, bool), prior=np.full(n, np.inf, dtype), g_prev=np.full(n, np.inf, dtype),
-        d_prev=zeros.copy(),
+        d_prev=zeros.copy(), s_prev=State(*(x0[:, i].astype(dtype) for i in range(5))), effort_prev=zeros.copy(),
     )
     const = Const(k_u=prm["k_u"].astype(dtype), k_v=prm["k_v"].astype(dtype), M=prm["M"].astype(dtype),
                   T=prm["T"].astype(dtype), eps2=(prm["eps"] ** 2).astype(dtype), h=h.astype(dtype),
