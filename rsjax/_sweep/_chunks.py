@@ -55,10 +55,12 @@ def _first_line(e: BaseException) -> str:
 
 # ------------------------------------------------------------------------------------ the store
 
-def digest(name: str, i: int, lo: int, hi: int, values) -> bytes:
-    """The checksum of array ``name``'s values in chunk ``i`` (trajectories lo..hi): the index and
-    bounds are part of it, so a chunk file moved to another chunk does not check out."""
-    h = hashlib.sha256(f"rsjax-chunk {name} {i} {lo} {hi}\n".encode())
+def digest(name: str, i: int, lo: int, hi: int, values, binding: str) -> bytes:
+    """The checksum of array ``name``'s values in chunk ``i`` (trajectories lo..hi) of the store
+    and config that ``binding`` names (ChunkStore.binding: the store's id and the config key): the
+    index, bounds and binding are part of it, so a chunk file moved to another chunk, or copied
+    with its marker from another store or another config, does not check out."""
+    h = hashlib.sha256(f"rsjax-chunk {name} {i} {lo} {hi} {binding}\n".encode())
     h.update(np.ascontiguousarray(values, dtype=np.dtype(VARIABLES[name][0]).newbyteorder("<")).tobytes())
     return h.digest()
 

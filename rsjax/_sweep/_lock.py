@@ -1,6 +1,14 @@
 """The lock a running sweep holds on its store: an flock on ``PATH.lock`` beside it (released by the
 kernel when the process dies, so never stale), or an exclusive-create file where the file system has
-no flock (taken over from a dead holder on this host). The file names its holder."""
+no flock (taken over from a dead holder on this host). The file names its holder.
+
+A store is one store whatever it is called: ``PATH`` is the store's resolved real path (symlinks,
+``..``, a trailing slash and a relative name all resolve to it), so every alias takes the one lock.
+And the holder also holds an flock on the store directory itself, on a descriptor of it: that lock
+is on the directory's inode, so no name, no deleted lock file and no rename can get around it (as
+SQLite locks the database file, not its name). A second run that finds the store directory locked
+is refused (it never resumes it and never discards it); a holder whose lock file vanished notices
+it before its next commit (``verify``) and stops."""
 
 from __future__ import annotations
 
@@ -15,6 +23,19 @@ import uuid
 class StoreBusy(ValueError):
     """The store is locked by another live sweep (its PID and host are in the message)."""
 
+
+class LockLost(OSError):
+    """The lock file of the store this run holds was removed, or replaced, while it was held: a
+    second run may take it now, so this one stops before its next commit (errno ENOLCK)."""
+
+    def __init__(self, message: str):
+        super().__init__(errno.ENOLCK, message)
+
+
+def store_identity(path) -> str:
+    """The path a store is locked and known by: its resolved real path, so that a symlink to it,
+    a trailing slash, ``..`` or a relative name is the same store."""
+    return os.path.realpath(os.fspath(path))
 
 
 def pid_alive(pid: int) -> bool:
@@ -44,10 +65,12 @@ class StoreLock:
     start time) for the message that refuses a second run; it is removed on release."""
 
     def __init__(self, store_path: str):
-        self.store = store_path
-        self.path = store_path + ".lock"
+        self.store = store_identity(store_path)
+        self.path = self.store + ".lock"
         self._fd = None
+        self._dir_fd = None       # the flock on the store directory itself (hold_dir)
         self._exclusive = False   # the O_EXCL fallback (no flock on this file system)
+        self._token = None
 
     @property
     def held(self) -> bool:
@@ -62,9 +85,62 @@ class StoreLock:
         return info if isinstance(info, dict) else None
 
     def _info(self) -> bytes:
+        self._token = uuid.uuid4().hex
         return json.dumps({"pid": os.getpid(), "host": HOST,
                            "since": time.strftime("%Y-%m-%d %H:%M:%S"),
-                           "token": uuid.uuid4().hex}).encode()
+                           "token": self._token}).encode()
+
+    def verify(self) -> None:
+        """LockLost unless the lock file at its path is still the one this run holds: a lock file
+        deleted (or replaced) while held no longer keeps a second run out, so the holder stops
+        before it commits anything more."""
+        if self._fd is None:
+            return
+        try:
+            if self._exclusive:
+                same = (self.holder() or {}).get("token") == self._token
+            else:
+                same = os.path.samestat(os.fstat(self._fd), os.stat(self.path))
+        except OSError:
+            same = False
+        if not same:
+            raise LockLost(f"store: its lock file {self.path} was removed or replaced while this sweep "
+                           "held it, so another sweep could take the store; stopping before the next "
+                           "commit: the chunks done so far are kept, and a rerun of the same command "
+                           "resumes from them")
+
+    def hold_dir(self, directory: str | None = None, overwrite: bool = False) -> None:
+        """An flock on the store directory (``directory``, default the store), on a descriptor of
+        it: held while this run uses the store, and taken before a store found at the path is
+        resumed or discarded, so that a store another live process holds is never touched, whatever
+        happened to the lock file. Where the file system has no flock this adds nothing."""
+        import fcntl
+
+        self.release_dir()
+        try:
+            fd = os.open(directory or self.store, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        except OSError:
+            return      # not a directory: whoever opens it says what it is
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
+                   else "two sweeps cannot share a store")
+            raise StoreBusy(f"store: {self.store!r} is in use by another live process (it holds a lock "
+                            f"on the store directory itself, whatever its lock file {self.path} says); "
+                            f"{why}: wait for it to finish, or choose another --store") from None
+        except OSError as e:
+            os.close(fd)
+            if e.errno not in _NO_FLOCK:
+                raise
+            return
+        self._dir_fd = fd
+
+    def release_dir(self) -> None:
+        if self._dir_fd is not None:
+            fd, self._dir_fd = self._dir_fd, None
+            os.close(fd)
 
     def busy(self, overwrite: bool) -> StoreBusy:
         info = self.holder()
@@ -143,6 +219,7 @@ class StoreLock:
         raise self.busy(overwrite)
 
     def release(self) -> None:
+        self.release_dir()
         if self._fd is None:
             return
         fd, self._fd = self._fd, None
@@ -151,8 +228,8 @@ class StoreLock:
                 info = self.holder()
                 if info is None or info.get("pid") == os.getpid():
                     os.remove(self.path)
-            else:
-                os.remove(self.path)   # while still holding it: see acquire
+            elif os.path.samestat(os.fstat(fd), os.stat(self.path)):
+                os.remove(self.path)   # while still holding it: see acquire (never another's)
         except FileNotFoundError:
             pass
         finally:

@@ -7,14 +7,19 @@ Why this layout:
 - A chunk is done only once its marker exists, and the marker is written after the data are on disk
   (fsync'd), so a SIGKILL or a power cut at any moment leaves at worst an unmarked chunk, which a
   rerun redoes. Zarr writes each file to a temporary name and renames it, so no file is ever torn.
-- The marker is the SHA-256 of each array's values in the chunk (with the chunk's index and bounds),
-  one file written at once, so "done" and "what done means" cannot disagree. A chunk is only ever
+- The marker is the SHA-256 of each array's values in the chunk, with the chunk's index and bounds,
+  the config key and the store's own id (a random id written when the store is made), one file
+  written at once: a chunk and its marker copied from another store, or another config's, or moved
+  to another chunk, do not check out and are recomputed, naming the chunk. It is so "done" and "what done means" cannot disagree. A chunk is only ever
   read through these checksums (``check``, ``read``): a deleted, truncated, swapped or bit-flipped
   file reads as damage naming the chunk, never as numbers. The checksums are of the decoded values,
   so they hold whatever the codec, and a chunk Zarr left unwritten because it is all fill value
   checks out as the fill value it is.
 - A running sweep holds a lock beside the store (``PATH.lock``: an flock, with the holder's PID and
-  host written in it for the message that refuses a second run). The store is created, discarded
+  host written in it for the message that refuses a second run), PATH the store's resolved real
+  path (so every alias of the store takes the one lock), and an flock on the store directory itself
+  (so a deleted lock file lets no second run resume or discard it); the holder checks its lock
+  file is still its own before each commit, and stops if not. The store is created, discarded
   (``overwrite``) and written only under it, so two runs never share a store, and a temporary
   ``PATH.creating-*`` or ``PATH.discarded-*`` found while holding it was left by a dead process.
 - The store is created under a temporary name and renamed into place, so a store at its path always
@@ -36,10 +41,12 @@ import numpy as np
 
 from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,  # noqa: F401
                       _first_line, _fsync, chunk_bounds, default_store_path, digest)
-from ._lock import HOST, StoreBusy, StoreLock, pid_alive  # noqa: F401  (re-exported: the store's API)
+from ._lock import HOST, LockLost, StoreBusy, StoreLock, pid_alive, store_identity  # noqa: F401  (re-exported)
 
 
-LAYOUT = 3   # bump when the arrays or attrs below change meaning (3: checksums in the done-markers)
+# bump when the arrays or attrs below change meaning (3: checksums in the done-markers; 4: the
+# checksums bind the store's id and the config key)
+LAYOUT = 4
 
 class StoreDamaged(OSError):
     """The store holds data that cannot be trusted and cannot be recomputed here; errno EIO, the
@@ -65,6 +72,11 @@ class ChunkStore:
         self.store_id = a.get("store_id")
         self.bad_markers = {}
 
+    @property
+    def binding(self) -> str:
+        """What every checksum of this store binds besides a chunk's place: the store and config."""
+        return f"store {self.store_id} config {self.config_hash}"
+
     def __repr__(self):
         return f"ChunkStore({self.path or 'in memory'!s}, {self.n_chunks} chunks of {self.chunk_size})"
 
@@ -89,10 +101,13 @@ class ChunkStore:
             group = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
             cls._create_arrays(group, meta)
             return cls(group, None)
+        path = store_identity(path)     # the store, not the name it was given by
         lock = StoreLock(path).acquire(overwrite)
         try:
             cls._clean_stale(path)
             if os.path.lexists(path):
+                # whatever its lock file says, a store another live process holds is not touched
+                lock.hold_dir(path, overwrite)
                 old = cls._read_attrs(path)
                 if old is None:
                     if not cls._looks_like_store(path):
@@ -122,6 +137,7 @@ class ChunkStore:
                 gone = f"{path}.discarded-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
                 os.rename(path, gone)
                 shutil.rmtree(gone, ignore_errors=True)
+                lock.release_dir()
             tmp = f"{path}.creating-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
             group = zarr.open_group(tmp, mode="w")
             cls._create_arrays(group, meta)
@@ -129,6 +145,7 @@ class ChunkStore:
                 for f in files:
                     _fsync(os.path.join(root, f))
                 _fsync(root)
+            lock.hold_dir(tmp)      # the directory's lock goes with it through the rename
             os.rename(tmp, path)
             _fsync(os.path.dirname(os.path.abspath(path)))
             return cls(zarr.open_group(path, mode="r+"), path, lock)
@@ -256,12 +273,14 @@ class ChunkStore:
             self.group[name][lo:hi] = values[name]
         for name in names or VARIABLES:
             self._sync(name, (i,))
-        return b"".join(digest(name, i, lo, hi, values[name]) for name in VARIABLES)
+        return b"".join(digest(name, i, lo, hi, values[name], self.binding) for name in VARIABLES)
 
     def mark_done(self, i: int, marker: bytes) -> None:
         """The marker, written last: only now does chunk ``i`` count as done."""
         if not isinstance(marker, (bytes, bytearray)) or len(marker) != MARKER:
             raise ValueError(f"chunk {i}: a done-marker is {MARKER} bytes of checksums")
+        if self.lock is not None:
+            self.lock.verify()     # a commit only while the lock file is still ours
         self.group["done"][i] = np.frombuffer(bytes(marker), np.uint8)
         self._sync("done", (i, 0))
 
@@ -318,8 +337,9 @@ class ChunkStore:
                     continue
                 a, b = self.bounds(i)
                 want = markers[i - run[0]][k * DIGEST:(k + 1) * DIGEST].tobytes()
-                if digest(name, i, a, b, block[a - lo:b - lo]) != want:
-                    damaged[i] = f"{name} does not match the checksum in its done-marker"
+                if digest(name, i, a, b, block[a - lo:b - lo], self.binding) != want:
+                    damaged[i] = (f"{name} does not match the checksum in its done-marker (damaged, "
+                                  "or copied from another store or config)")
             values[name] = block
         return values, damaged
 
