@@ -445,7 +445,7 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
         cluster.close()
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith("lost the Dask scheduler"), msg
-    assert "1 of 3 chunks are complete" in msg and "rerun" in msg, msg
+    assert "2 of 3 chunks are complete" in msg and "rerun" in msg, msg
     lines = []
     assert_same(run_sweep(cfg, store=copy, log=lines.append), reference)
     assert "1 of 3 chunks already done" in " ".join(lines)
@@ -550,3 +550,86 @@ def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_p
     assert reads and max(reads) <= 12, "the store is read in blocks of whole points, never whole"
     with xr.open_dataset(out) as back:
         assert_same(back.load(), reference)
+
+
+# --------------------------------------------------------------------------- a store's identity (issue 24)
+
+@pytest.fixture
+def holder(copy, env):
+    """Another live process holding the store ``copy`` (as a running sweep does)."""
+    key = ChunkStore.attach(copy).config_hash
+    p = subprocess.Popen([sys.executable, "-c", HOLD, copy, key], env=env, stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "locked"
+        yield p
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        p.stdout.close()
+        p.stdin.close()
+
+
+def test_every_alias_of_a_held_store_is_the_same_store(cfg, copy, holder, tmp_path, monkeypatch):
+    # before: a symlink or a trailing slash was locked by its own name (``S/.lock`` inside the
+    # store), so a second run resumed or discarded the store under the first, exit 0, wrong output
+    link = str(tmp_path / "alias.zarr")
+    os.symlink(copy, link)
+    monkeypatch.chdir(tmp_path)
+    for name in (link, copy + "/", link + "/", os.path.relpath(copy), "./" + os.path.basename(copy) + "//"):
+        for overwrite in (False, True):
+            with pytest.raises(StoreBusy, match=f"PID {holder.pid} on {HOST}") as e:
+                run_sweep(cfg, store=name, overwrite=overwrite)
+            assert "\n" not in str(e.value)
+    assert ChunkStore.attach(copy).check() == {}, "the refused runs must not touch the store"
+    assert not os.path.exists(os.path.join(copy, ".lock")) and os.path.islink(link)
+
+
+def test_a_deleted_lock_file_lets_no_second_run_in(cfg, reference, copy, holder):
+    # before: with STORE.lock deleted, a second run with another config and --overwrite took "the"
+    # lock and discarded the store under the first (all runs exit 0, trajectories wrong)
+    os.remove(copy + ".lock")
+    other = cfg.replace(run={"eps": 0.06})
+    for c, overwrite in ((other, True), (cfg, False), (cfg, True)):
+        with pytest.raises(StoreBusy, match="holds a lock on the store directory") as e:
+            run_sweep(c, store=copy, overwrite=overwrite)
+        assert "\n" not in str(e.value)
+    assert ChunkStore.attach(copy).check() == {}
+
+
+def test_a_holder_whose_lock_file_vanishes_stops_before_its_next_commit(cfg, reference, copy, monkeypatch):
+    store = ChunkStore.attach(copy)
+    store.unmark(1)
+    store.unmark(2)
+    real = ChunkStore.write_chunk
+
+    def lock_deleted(self, i, data, names=None):
+        if i == 2 and os.path.exists(copy + ".lock"):
+            os.remove(copy + ".lock")
+        return real(self, i, data, names)
+
+    monkeypatch.setattr(ChunkStore, "write_chunk", lock_deleted)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=copy)
+    msg = e.value.strerror
+    assert e.value.errno == errno.ENOLCK and "\n" not in msg, msg
+    assert msg.startswith(f"store: the lock file {copy}.lock was removed") and "stopped while writing chunk 2" in msg
+    assert "2 of 3 chunks are complete" in msg and "rerun" in msg, msg
+    monkeypatch.setattr(ChunkStore, "write_chunk", real)
+    assert_same(run_sweep(cfg, store=copy), reference)
+
+
+def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy, tmp_path):
+    # before: chunk 1 and its done-marker copied from a store of another eps were accepted
+    other = str(tmp_path / "other.chunks.zarr")
+    run_sweep(cfg.replace(run={"eps": 0.06}), store=other)
+    theirs = ChunkStore.attach(other).read(8, 16)
+    ours = ChunkStore.attach(copy).read(8, 16)
+    assert not np.array_equal(theirs["hitting_time"], ours["hitting_time"], equal_nan=True)
+    for name in list(store_mod.VARIABLES) + ["done"]:
+        shutil.copyfile(chunk_file(other, name, 1), chunk_file(copy, name, 1))
+    lines = []
+    ds = run_sweep(cfg, store=copy, log=lines.append)
+    assert healed_chunks(lines) == [1], lines
+    assert any("copied from another store or config" in line for line in lines)
+    assert_same(ds, reference)

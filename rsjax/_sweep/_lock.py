@@ -104,10 +104,9 @@ class StoreLock:
         except OSError:
             same = False
         if not same:
-            raise LockLost(f"store: its lock file {self.path} was removed or replaced while this sweep "
-                           "held it, so another sweep could take the store; stopping before the next "
-                           "commit: the chunks done so far are kept, and a rerun of the same command "
-                           "resumes from them")
+            # no "store: " in front: the executor names the chunk and what is kept around it
+            raise LockLost(f"the lock file {self.path} was removed or replaced under this sweep "
+                           "(another sweep could take the store now): stopped")
 
     def hold_dir(self, directory: str | None = None, overwrite: bool = False) -> None:
         """An flock on the store directory (``directory``, default the store), on a descriptor of
