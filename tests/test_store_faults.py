@@ -626,8 +626,11 @@ def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy,
     theirs = ChunkStore.attach(other).read(8, 16)
     ours = ChunkStore.attach(copy).read(8, 16)
     assert not np.array_equal(theirs["hitting_time"], ours["hitting_time"], equal_nan=True)
-    for name in list(store_mod.VARIABLES) + ["done"]:
-        shutil.copyfile(chunk_file(other, name, 1), chunk_file(copy, name, 1))
+    for name in list(store_mod.VARIABLES) + ["done"]:     # an all-fill chunk has no file
+        if os.path.exists(chunk_file(other, name, 1)):
+            shutil.copyfile(chunk_file(other, name, 1), chunk_file(copy, name, 1))
+        elif os.path.exists(chunk_file(copy, name, 1)):
+            os.remove(chunk_file(copy, name, 1))
     lines = []
     ds = run_sweep(cfg, store=copy, log=lines.append)
     assert healed_chunks(lines) == [1], lines
