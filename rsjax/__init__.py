@@ -19,7 +19,11 @@ Public API (everything else is private):
     tune, Tuning                      -- optax tuning, judged by plain simulation
 """
 
-import jax as _jax
+from . import _interrupt as _interrupt  # first: Ctrl-C in the CLI is one line from its first instant
+
+_interrupt.install()
+
+import jax as _jax  # noqa: E402
 
 # float64 is the package default: set at the package's entry point, as JAX requires.
 _jax.config.update("jax_enable_x64", True)

@@ -636,3 +636,21 @@ def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy,
     assert healed_chunks(lines) == [1], lines
     assert any("copied from another store or config" in line for line in lines)
     assert_same(ds, reference)
+
+
+@pytest.mark.parametrize("after", [0.3, 1.0, 2.5])
+def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, reference, config_path, tmp_path,
+                                                                         env, after):
+    # before: a Ctrl-C in the first seconds was swallowed ("Exception ignored in: _xla_gc_callback")
+    # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``
+    p = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"], env=env,
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(after)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, (p.returncode, err)
+    assert err.splitlines() == ["rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
+                                "rerun of the same command resumes from them"], err
+    store = tmp_path / "out" / "sweep.chunks.zarr"
+    if store.exists():
+        assert_same(run_sweep(cfg, store=str(store)), reference)

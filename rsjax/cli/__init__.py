@@ -66,6 +66,20 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     _logging(args)
+    from .. import _interrupt
+
+    _interrupt.arm(args.command)
+    try:
+        return _run(args, argv)
+    except KeyboardInterrupt:    # raised before _run's own handler was reached, or within it
+        _interrupt.say(args.command)
+        return 130
+    finally:
+        _interrupt.disarm()
+
+
+def _run(args, argv) -> int:
+    from .. import _interrupt
     from .._gradient import NonFiniteMetric
     from .._runtime import enable_compilation_cache, use_all_cores
     from .._sweep._executors import ChunkFailed
@@ -84,10 +98,9 @@ def main(argv=None) -> int:
         msg = str(e).splitlines()[0] if str(e) else "invalid input"
         sys.stderr.write(f"rsjax {args.command}: error: {_flag_message(msg, sys.argv[1:] if argv is None else argv)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"rsjax {args.command}: interrupted"
-                         + ("; the finished chunks are kept in the store, and a rerun of the same "
-                            "command resumes from them" if args.command == "sweep" else "") + "\n")
+    except KeyboardInterrupt:    # one line, whoever writes it (see rsjax._interrupt)
+        sys.stderr.flush()
+        _interrupt.say(args.command)
         return 130
     except (OSError, ChunkFailed) as e:   # a full disk, a lost store, a chunk that kills workers
         msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
