@@ -35,7 +35,16 @@ def real(name: str, value) -> np.ndarray:
         if arr.dtype.kind == "O":
             what = "a ragged or mixed sequence" if arr.ndim else f"{type(value).__name__}"
         raise ValueError(f"{name}: must be real numbers, got {what}")
-    return arr.astype(np.float64)
+    # no copy where none is needed: a broadcast view of a huge batch stays a view until its size
+    # has been checked against the memory (the caller copies what it keeps)
+    return arr.astype(np.float64, copy=False)
+
+
+def distinct(arr: np.ndarray) -> np.ndarray:
+    """The view of ``arr`` without its broadcast axes (stride 0): every distinct element once, so
+    that checking a broadcast view allocates nothing of the size it stands for."""
+    return arr[tuple(slice(0, 1) if st == 0 and n > 1 else slice(None)
+                     for st, n in zip(arr.strides, arr.shape))]
 
 
 def positive(name: str, value) -> np.ndarray:
@@ -106,7 +115,7 @@ def initial_state(x0, kind: str = "batch", name: str = "initial_state") -> np.nd
         raise ValueError(f"{name}: must have shape {want}, got {arr.shape}")
     if arr.size == 0:
         raise ValueError(f"{name}: is empty")
-    if not np.all(np.isfinite(arr)):
+    if not np.all(np.isfinite(distinct(arr))):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return arr[None] if kind == "list" and arr.ndim == 1 else arr
 
@@ -129,24 +138,59 @@ def params(p, *, scalar: bool = False) -> Params:
     return out
 
 
-def times(tf, dt, T) -> tuple[float, float]:
+# a step below this is taken as the culprit of a step count the int32 counters cannot hold (the
+# message names dt, not tf or T): no use of the regulator needs one, and float64 times of hundreds
+# of seconds resolve little below it
+TINY_DT = 1e-6
+# tol is seconds of hitting time: below this float64 cannot tell two hitting times of hundreds of
+# seconds apart, and the a-priori step it asks for overflows the step counts
+MIN_TOL = 1e-15
+
+
+def times(tf, dt, T, names=("tf", "dt", "T")) -> tuple[float, float]:
     """The horizon ``tf`` and step ``dt`` against the (array of) periods ``T``: dt small against the
-    shortest T, and few enough steps to tf for the engine's int32 step counter."""
-    tf, dt = positive_scalar("tf", tf), positive_scalar("dt", dt)
-    t_min = float(np.min(T))
+    shortest T, and few enough steps per period and to tf for the engine's int32 step counters
+    (named ``names``: the API's arguments, or a config's keys)."""
+    n_tf, n_dt, n_T = names
+    tf, dt = positive_scalar(n_tf, tf), positive_scalar(n_dt, dt)
+    T = positive(n_T, T)
+    t_min, t_max = float(np.min(T)), float(np.max(T))
     if dt > t_min / MIN_STEPS_PER_PERIOD:
         raise ValueError(
-            f"dt: {dt:g} is not small against the period T={t_min:g}; "
+            f"{n_dt}: {dt:g} is not small against the period T={t_min:g}; "
             f"use dt <= T/{MIN_STEPS_PER_PERIOD} = {t_min / MIN_STEPS_PER_PERIOD:g}"
         )
-    step_count(tf, dt)
+    if t_max / dt > MAX_STEPS:    # the steps of one period, shared by the batch
+        name = n_dt if dt < TINY_DT else n_T
+        raise ValueError(f"{name}: the period T={t_max:g} s at a step of dt={dt:g} s is more than 2^31 "
+                         "steps per period (the engine counts them in int32)")
+    step_count(tf, dt, name=n_dt if dt < TINY_DT else n_tf)
     return tf, dt
 
 
 def step_count(tf: float, h: float, name: str = "tf") -> None:
     """The engine counts steps in int32: tf / h must stay below 2^31."""
-    if tf / h > MAX_STEPS:
+    if not tf / h <= MAX_STEPS:     # also NaN (an h that under- or overflowed)
         raise ValueError(f"{name}: {tf:g} s at a step of {h:g} s needs more than 2^31 steps")
+
+
+def metric_grid(T, tf, dt) -> None:
+    """A metric's fixed grid (rsjax.metric): T, tf and dt single positive numbers, and the steps of
+    a period and of the horizon within the int32 counters."""
+    T, tf, dt = positive_scalar("T", T), positive_scalar("tf", tf), positive_scalar("dt", dt)
+    if T / dt > MAX_STEPS:
+        raise ValueError(f"{'dt' if dt < TINY_DT else 'T'}: the period T={T:g} s at a step of dt={dt:g} s "
+                         "is more than 2^31 steps per period")
+    step_count(tf, min(dt, T / MIN_STEPS_PER_PERIOD), name="dt" if dt < TINY_DT else "tf")
+
+
+def tolerance(name: str, tol) -> float:
+    """tol, in seconds of hitting time: a finite number of at least MIN_TOL."""
+    v = positive_scalar(name, tol)
+    if v < MIN_TOL:
+        raise ValueError(f"{name}: must be at least {MIN_TOL:g} s (float64 cannot resolve a hitting "
+                         f"time finer), got {v:g}")
+    return v
 
 
 def step(dt, tol) -> None:
@@ -154,7 +198,7 @@ def step(dt, tol) -> None:
     if tol is not None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
-        positive_scalar("tol", tol)
+        tolerance("tol", tol)
 
 
 def writable(path, name: str, directory: bool = False) -> str:
@@ -201,3 +245,89 @@ def memory(name: str, nbytes: float, what: str) -> None:
     if ram is not None and nbytes > ram / 2:
         raise ValueError(f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than half "
                          f"of this machine's {ram / 2**30:.3g} GiB")
+
+
+def padded_lanes(n: int, n_dev: int, block: int, pad_to: int | None = None) -> int:
+    """The lanes the engine allocates for a call of ``n`` trajectories: at least ``pad_to``, then
+    per device whole blocks (a power of two of at least 8 lanes), as rsjax._engine lays them out."""
+    n_lanes = max(int(n), int(pad_to or 0))
+    per_dev = -(-n_lanes // n_dev)
+    b = min(block, 1 << max(3, (per_dev - 1).bit_length()))
+    return -(-per_dev // b) * b * n_dev
+
+
+def simulation_memory(n: int, *, n_store: int, record_periods: int, n_dev: int, block: int,
+                      pad_to: int | None, piece: int) -> float:
+    """Refuse (ValueError naming the option or argument that dominates, with the estimate) a
+    simulate call of ``n`` trajectories that cannot fit half this machine's memory; returns the
+    estimate in bytes. Per lane: the carry and its copies (about 64 numbers), the recorded norms
+    and the stored states (5 numbers each), counted three times (device, host, output); the
+    device side for every *padded* lane of a call (``pad_to``, whole blocks per device), the host
+    side for the ``n`` trajectories. Nothing is allocated here, and all of it is integer
+    arithmetic, so a request of any size is answered at once."""
+    per_lane = {"initial_state": 64, "record_periods": int(record_periods), "store_every": 5 * int(n_store)}
+    call = min(int(n), piece)
+    lanes = padded_lanes(call, n_dev, block, pad_to if n <= piece else max(piece, pad_to or 0))
+    padding = lanes - call
+    numbers = sum(per_lane.values())
+    nbytes = 3.0 * 8 * numbers * (int(n) + padding)
+    parts = {k: v * int(n) for k, v in per_lane.items()}
+    if pad_to and pad_to > call:      # the padding asked for is its own part
+        parts["pad_to"] = numbers * padding
+    else:                             # the engine's own padding goes with what it pads
+        parts[max(per_lane, key=per_lane.get)] += numbers * padding
+    memory(max(parts, key=parts.get), nbytes,
+           f"{n} trajectories ({lanes} lanes a device call) with {record_periods} recorded periods "
+           f"and {n_store} stored states each")
+    return nbytes
+
+
+def trajectory_count(name: str, n: int, record_periods: int = 32) -> None:
+    """Before ``n`` initial conditions are sampled: refuse a count whose simulation cannot fit
+    (its estimate as simulation_memory makes it, with the default Options), so that a huge
+    ``--count`` is one line at once, not a MemoryError after the sampling."""
+    n = integer(name, n)
+    memory(name, 3.0 * 8 * (64 + record_periods) * n, f"{n} initial conditions")
+
+
+def _existing(path: str) -> str:
+    above = os.path.abspath(path)
+    while not os.path.exists(above):
+        above = os.path.dirname(above)
+    return above
+
+
+def disk_space(writes) -> None:
+    """Refuse, before any work, writes that cannot fit the free bytes of their file systems.
+    ``writes``: (name, path, nbytes, what) for each; those on one file system are added up, and the
+    refusal names the largest on the one short of room, with every estimate and the free bytes."""
+    import shutil
+
+    groups = {}
+    for name, path, nbytes, what in writes:
+        if not nbytes:
+            continue
+        where = _existing(path)
+        try:
+            dev = os.stat(where).st_dev
+        except OSError:
+            continue
+        groups.setdefault(dev, (where, []))[1].append((name, path, nbytes, what))
+    for where, items in groups.values():
+        try:
+            free = shutil.disk_usage(where).free
+        except OSError:
+            continue
+        need = sum(i[2] for i in items)
+        if need > free:
+            name = max(items, key=lambda i: i[2])[0]
+            detail = " and ".join(f"{what} {path!r} (about {_size(nbytes)})" for _n, path, nbytes, what in items)
+            raise ValueError(f"{name}: {detail} need about {_size(need)} on the file system of {where}, "
+                             f"which has {_size(free)} free")
+
+
+def _size(n: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"

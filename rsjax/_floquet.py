@@ -152,6 +152,9 @@ def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rto
     rather than return an unconverged rate (with strict=False its rho and e-folding time are NaN).
     """
     p = _checks.params(params)
+    _checks.number_in("rtol", rtol, 0.0, 1.0, lo_open=True)
+    _checks.integer("max_steps", max_steps, minimum=16)
+    _checks.boolean("strict", strict)
     if not isinstance(steps, int) or steps < 16 or steps % 2:
         raise ValueError(f"steps: must be an even integer >= 16, got {steps!r}")
     shape = np.broadcast_shapes(*(a.shape for a in p))

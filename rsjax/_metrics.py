@@ -20,6 +20,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from . import _checks
 from ._floquet import jacobian
 from ._laws import closed_loop
 from ._model import norm2
@@ -196,6 +197,7 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
     """
     names = (name,) if isinstance(name, str) else tuple(name)
     parts = [split_name(n) for n in names]
+    _checks.metric_grid(T, tf, dt)
     n_periods, n_p = grid_for(T, tf, dt)
 
     def per_trajectory(params, x0):

@@ -127,7 +127,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     if tol is not None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
-        tol = _checks.positive_scalar("tol", tol)
+        tol = _checks.tolerance("tol", tol)
         if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
@@ -159,14 +159,10 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
-    # per lane: the carry and its copies (about 64 numbers), the recorded norms, the stored states;
-    # the host holds the output once more, so count everything three times. The largest part is
-    # what the error names.
-    parts = {"initial_state": 64, "record_periods": options.record_periods, "store_every": 5 * n_store}
-    nbytes = 3.0 * 8 * sum(parts.values()) * n
-    _checks.memory(max(parts, key=parts.get), nbytes,
-                   f"{n} trajectories with {options.record_periods} recorded periods and "
-                   f"{n_store} stored states each")
+    # every padded lane of a device call, the stored states included (rsjax._checks)
+    nbytes = _checks.simulation_memory(n, n_store=n_store, record_periods=options.record_periods,
+                                       n_dev=options.devices or n_dev, block=options.block,
+                                       pad_to=options.pad_to, piece=PIECE)
     cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, chunk=options.chunk,
                                block=options.block,

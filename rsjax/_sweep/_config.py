@@ -74,6 +74,9 @@ class SweepConfig(collections.abc.Mapping):
             raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
+        except UnicodeDecodeError as e:     # binary, UTF-16, Latin-1: TOML is UTF-8
+            raise ValueError(f"config: {path!r} is not a UTF-8 text file, as TOML must be (byte "
+                             f"{e.start} is {e.object[e.start:e.start + 1]!r})") from None
         return cls.from_dict(raw, base=os.path.dirname(os.path.abspath(path)))
 
     @classmethod

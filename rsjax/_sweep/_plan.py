@@ -80,7 +80,7 @@ def _free_files(path: str) -> int | None:
 
 def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
                scheduler: str | None = None, workers: int | None = None,
-               store: str | None = None) -> dict:
+               store: str | None = None, output: str | None = None) -> dict:
     """The plan of a sweep, from its config alone (nothing is sampled, compiled or written).
 
     Returns a dict: ``grid_points``, ``initial_conditions``, ``trajectories``, ``chunk_size``,
@@ -93,8 +93,10 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
 
     Raises ValueError, naming the parameter and giving the estimate, for what run_sweep would
     refuse: more steps than the engine's int32 counters hold, more memory than half of this
-    machine's (rsjax._checks.memory), or (given the ``store`` path) more chunk files than its file
-    system has room for."""
+    machine's (rsjax._checks.memory), or (given the ``store`` and ``output`` paths) more chunk files
+    than the store's file system has room for, or more bytes than the free bytes of their file
+    systems (the output whole, the store uncompressed where it is not there yet: an upper bound,
+    both added up where they share a file system; rsjax._checks.disk_space)."""
     cfg = SweepConfig.from_dict(cfg)
     run = cfg["run"]
     axes = [np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS]
@@ -109,10 +111,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
     if run.get("tol") is None:
         from .._params import steps_per_period
 
-        try:
-            _checks.times(tf, run["dt"], axes[3])
-        except ValueError as e:          # name the TOML key, not the API argument
-            raise ValueError(f"run.{e}") from None
+        _checks.times(tf, run["dt"], axes[3], names=("run.tf", "run.dt", "grid.T"))   # the TOML keys
         n_p = steps_per_period(t_max, run["dt"])
         if n_p > _checks.MAX_STEPS:
             raise ValueError(f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
@@ -125,6 +124,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         from .._tolerance import MAX_HALVINGS, steps_for_tol
 
         n_p = None
+        _checks.tolerance("run.tol", run["tol"])
         most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2 ** MAX_HALVINGS
         h_min = t_min / most
         _checks.step_count(tf, h_min, name="run.tol")
@@ -183,6 +183,12 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
                    f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
                    f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
                    f"chunks, {_gib(assembly)} to assemble the output){hint}")
+    import os
+
+    _checks.disk_space([
+        ("output.path", output, plan["output_bytes"] if output is not None else 0, "the output"),
+        ("store", store, plan["store_bytes"] if store is not None and not os.path.exists(store) else 0,
+         "the chunk store (uncompressed)")])
     if store is not None:
         free = _free_files(store)
         if free is not None and plan["store_files"] > free:

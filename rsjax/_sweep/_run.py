@@ -38,7 +38,7 @@ MAX_LISTED = 10     # damaged chunks named one line each; more are counted in on
 def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
               chunk_size: int | None = None, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, overwrite: bool = False, progress: bool = False,
-              retries: int = 3, log=None):
+              retries: int = 3, log=None, on_start=None):
     """Evaluate the grid in chunks of ``chunk_size`` trajectories; returns the xarray Dataset.
 
     output: write the Dataset there at the end (.nc or .zarr); checked for writability first.
@@ -50,7 +50,9 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     executor: "local" (this process, sharded over its JAX devices) or "dask" (``scheduler``: a Dask
         scheduler address; else a LocalCluster of ``workers`` spawned processes).
     progress: a tqdm bar over the chunks; log: a callable taking one-line notes (resume, chunking,
-        each damaged chunk recomputed). The plan (plan_sweep) goes to the "rsjax" logger at debug
+        each damaged chunk recomputed); on_start: called once everything is checked and the store
+        is open, before any chunk is computed (the CLI's "sweep: ..." line, never before a
+        refusal). The plan (plan_sweep) goes to the "rsjax" logger at debug
         level, and what cannot fit is refused before any work.
 
     Every chunk carries checksums of its data; before the output is assembled every chunk is
@@ -93,16 +95,11 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     elif executor == "dask":
         raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
     # before anything is sampled, compiled or written: refuses what cannot fit
-    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store)
+    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store,
+                         output=output)
     logging.getLogger("rsjax").debug(describe(planned))
 
     t0 = time.perf_counter()
-    if executor == "local":
-        import jax
-
-        if len(jax.devices()) == 1:
-            log("note: one JAX device: the engine compiles differently on one device, so the last "
-                "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)")
     x0 = initial_conditions(cfg["initial_conditions"])
     shape = sweep_shape(cfg, x0)
     n_total = int(np.prod(shape))
@@ -118,6 +115,14 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
                              attrs={"config": json.dumps(cfg.to_dict()), "shape": list(shape),
                                     "steps_per_period": None if n_p is None else int(n_p)})
     try:
+        if on_start is not None:
+            on_start()
+        if executor == "local":
+            import jax
+
+            if len(jax.devices()) == 1:
+                log("note: one JAX device: the engine compiles differently on one device, so the last "
+                    "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)")
         if cstore.chunk_size != cs:
             log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
         plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
@@ -176,12 +181,30 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
             try:
                 write(ds, output)
             except OSError as e:
-                raise OSError(e.errno, f"output.path: writing {output!r} failed ({e.strerror or e}); all "
+                why = _write_error(e, output)
+                raise OSError(e.errno, f"output.path: writing {output!r} failed ({why}); all "
                                        f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
                                        f"writes the output from them") from e
     finally:
         cstore.close()
     return ds
+
+
+def _write_error(e: OSError, path: str) -> str:
+    """What a failed write of ``path`` was: netCDF/HDF5 report a full disk as other errors
+    ("Permission denied", "HDF error"), so a file system left without room says so itself."""
+    import errno
+    import shutil
+
+    why = e.strerror or str(e)
+    if e.errno != errno.ENOSPC:
+        try:
+            free = shutil.disk_usage(os.path.dirname(os.path.abspath(path))).free
+        except OSError:
+            free = None
+        if free is not None and free < (1 << 20):
+            why = f"No space left on device: {free} bytes free on its file system; reported as: {why}"
+    return why
 
 
 def _heal(cstore, damaged: dict, log) -> None:

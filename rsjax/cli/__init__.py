@@ -104,6 +104,9 @@ def _run(args, argv) -> int:
         return 130
     except (OSError, ChunkFailed) as e:   # a full disk, a lost store, a chunk that kills workers
         msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
+        name = getattr(e, "filename", None)
+        if name is not None and str(name) not in msg:     # "No space left on device": where
+            msg = f"{msg}: {name}"
         sys.stderr.write(f"rsjax {args.command}: error: {msg}\n")
         return 1
     except Exception as e:   # a bug, or a failure no check foresaw: one line; -v shows where

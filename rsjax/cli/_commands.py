@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 
+from .. import _checks
 from . import _format as fmt
 from ._output import emit, save_figures, write_result
 
@@ -29,6 +30,7 @@ def _initial_conditions(a, default_paper=True):
     if a.ics is not None:
         return load_ics(a.ics)
     if a.count is not None:
+        _checks.trajectory_count("count", a.count)    # before sampling: a huge count is one line
         return sample_ics(a.count, a.radius, a.seed, "sphere")
     if a.x0 is not None:
         return np.asarray(a.x0)
@@ -102,6 +104,10 @@ def settle(a):
 
     opts = Options(records=False, near_miss_margin=a.near_miss_margin)
     if a.surface_eps or a.surface_r:
+        # named as typed, and before the Floquet rates are computed
+        for flag, values in (("--surface-eps", a.surface_eps), ("--surface-r", a.surface_r)):
+            if values:
+                _checks.positive(flag, values)
         surf = settle_surface(a.surface_eps or [a.eps], a.surface_r or [a.radius], count=a.count,
                               seed=a.seed, measure=a.measure, params=_params(a), tf=a.tf, dt=a.dt,
                               tol=a.tol, options=opts)
@@ -136,18 +142,20 @@ def sweep(a):
     # the plan first: it samples no initial condition and compiles nothing, and refuses what
     # cannot fit before any work
     plan = plan_sweep(cfg, a.chunk_size, executor=a.executor, scheduler=a.scheduler, workers=a.workers,
-                      store=store)
+                      store=store, output=path)
     if a.dry_run:
         emit(a, {"plan": plan, "output": path, "store": store}, describe_plan(plan).splitlines())
         return
     n, n_ic = plan["grid_points"], plan["initial_conditions"]
     where = "this process" if a.executor == "local" else (
         a.scheduler or (f"{a.workers} local Dask workers" if a.workers else "local Dask workers, one per core"))
-    log.info("sweep: %d grid points x %d initial conditions = %d trajectories on %s -> %s "
-             "(chunk store %s)", n, n_ic, n * n_ic, where, path, store)
+    # said once every check has passed and the store is open: a refusal is one line, not two
     ds = run_sweep(cfg, output=path, store=store, chunk_size=a.chunk_size, executor=a.executor,
                    scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
-                   progress=not a.quiet, log=log.info)
+                   progress=not a.quiet, log=log.info,
+                   on_start=lambda: log.info("sweep: %d grid points x %d initial conditions = %d "
+                                             "trajectories on %s -> %s (chunk store %s)",
+                                             n, n_ic, n * n_ic, where, path, store))
     bound = cfg["run"].get("peak_control_bound")
     plots = a.plots or os.path.splitext(path)[0] + "_plots"
     figs = plot_landscape(ds, plots, bound, formats=a.format)
@@ -178,6 +186,9 @@ def tune(a):
     from .._tune import tune as run
 
     x0 = _initial_conditions(a, default_paper=False)
+    _checks.integer("held_out", a.held_out, minimum=0)     # its own flag, not --count
+    if a.held_out:
+        _checks.trajectory_count("held_out", a.held_out)
     held = sample_ics(a.held_out, a.radius, a.held_out_seed, "sphere") if a.held_out else None
     bound = a.peak_control_bound
     if bound is not None and bound != "initial":
