@@ -297,6 +297,12 @@ def _existing(path: str) -> str:
     return above
 
 
+# a run does not fill a file system to its last byte: this part of it (at most DISK_RESERVE_MAX)
+# stays free for the writers' own temporaries and the rest of the machine
+DISK_RESERVE = 0.05
+DISK_RESERVE_MAX = 10 * 2**30
+
+
 def disk_space(writes) -> None:
     """Refuse, before any work, writes that cannot fit the free bytes of their file systems.
     ``writes``: (name, path, nbytes, what) for each; those on one file system are added up, and the
@@ -315,15 +321,17 @@ def disk_space(writes) -> None:
         groups.setdefault(dev, (where, []))[1].append((name, path, nbytes, what))
     for where, items in groups.values():
         try:
-            free = shutil.disk_usage(where).free
+            usage = shutil.disk_usage(where)
         except OSError:
             continue
         need = sum(i[2] for i in items)
-        if need > free:
+        reserve = min(usage.total * DISK_RESERVE, DISK_RESERVE_MAX)
+        if need + reserve > usage.free:
             name = max(items, key=lambda i: i[2])[0]
             detail = " and ".join(f"{what} {path!r} (about {_size(nbytes)})" for _n, path, nbytes, what in items)
             raise ValueError(f"{name}: {detail} need about {_size(need)} on the file system of {where}, "
-                             f"which has {_size(free)} free")
+                             f"which has {_size(usage.free)} free (of which {_size(reserve)} is left to "
+                             "the rest of the machine); choose a place with more room, or a smaller sweep")
 
 
 def _size(n: float) -> str:

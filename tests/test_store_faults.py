@@ -654,3 +654,150 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, ref
     store = tmp_path / "out" / "sweep.chunks.zarr"
     if store.exists():
         assert_same(run_sweep(cfg, store=str(store)), reference)
+
+
+# --------------------------------------------------------------------------- plans that count every byte (issue 24)
+
+def fake_disk(monkeypatch, free, total=None):
+    """shutil.disk_usage as a file system with ``free`` bytes free (of ``total``, default twice
+    that) would answer."""
+    total = 2 * free if total is None else total
+    usage = shutil._ntuple_diskusage(total, total - free, free)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage)
+
+
+def test_plan_over_the_free_bytes_is_refused_before_any_work(cfg, tmp_path, monkeypatch):
+    # before: bytes were not checked (a 39 GiB output and store planned on a disk with less free)
+    fake_disk(monkeypatch, free=1024)
+    out, store = str(tmp_path / "o" / "sweep.nc"), str(tmp_path / "s.chunks.zarr")
+    # the larger of the two is named (here the store, its markers outweigh the summaries)
+    with pytest.raises(ValueError, match=r"^store: the output .* and the chunk store .* need about "
+                                         r".* on the file system of .*, which has 1 KiB free") as e:
+        run_sweep(cfg, output=out, store=store)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match=r"^store: the chunk store \(uncompressed\) .* 1 KiB free"):
+        run_sweep(cfg, store=store)
+    assert list(tmp_path.rglob("*")) == [tmp_path / "o"]       # made by the writability check only
+    fake_disk(monkeypatch, free=10**11)
+    plan = plan_sweep(cfg, store=store, output=out)
+    assert plan["output_bytes"] > 0 and plan["store_bytes"] > 0
+
+
+def test_a_sweep_of_a_billion_trajectories_is_refused_on_bytes(cfg, tmp_path, ram, monkeypatch):
+    # the issue's 1000 x 1000 points x 1000 ICs: 39 GiB of output and 39 GiB of store on 76 GB
+    ram(64 * GiB)
+    fake_disk(monkeypatch, free=76 * 10**9, total=252 * 10**9)
+    huge = big(cfg, grid={"k_u": {"start": 1.0, "stop": 9.0, "num": 1000},
+                          "k_v": {"start": 1.0, "stop": 9.0, "num": 1000}, "T": 6.0},
+               initial_conditions={"count": 1000}, run={"chunk_size": 4096})
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"^output\.path: .*39\.2 GiB.*39\.2 GiB.* need about 78\.4 GiB"):
+        run_sweep(huge, output=str(tmp_path / "o.nc"))
+    assert time.perf_counter() - t0 < 5 and not (tmp_path / "o.chunks.zarr").exists()
+
+
+def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monkeypatch):
+    # netCDF reported a full disk as "Permission denied"
+    from rsjax._sweep import _run
+
+    def full(ds, path):
+        fake_disk(monkeypatch, free=0)
+        raise PermissionError(errno.EACCES, "Permission denied")
+
+    monkeypatch.setattr(_run, "write", full)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=copy, output=str(tmp_path / "o.nc"))
+    msg = e.value.strerror
+    assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, msg
+    assert "all 3 chunks are complete" in msg
+
+
+SIMULATE_REFUSALS = [   # (kwargs, the name first in the message): each refused at once, no allocation
+    (dict(tf=1e6, dt=0.01, options=rsjax.Options(store_every=1)), "store_every"),
+    (dict(options=rsjax.Options(pad_to=10**9)), "pad_to"),
+    (dict(x0=np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))), "initial_state"),
+]
+
+
+@pytest.mark.parametrize("kw, name", SIMULATE_REFUSALS, ids=[n for _k, n in SIMULATE_REFUSALS])
+def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
+    # before: store_every ran on past 90 s (stored states allocated for every padded lane, the
+    # estimate counting trajectories), pad_to and a broadcast batch ended in MemoryError
+    ram(16 * GiB)
+    kw = dict(kw)
+    x0 = kw.pop("x0", rsjax.PAPER_X0)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"^{name}: .* GiB, more than half of this machine's 16 GiB") as e:
+        rsjax.plan_simulation(x0, **kw)
+    assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
+
+
+def test_simulate_estimate_counts_the_padded_lanes(ram):
+    ram(16 * GiB)
+    one = rsjax.plan_simulation(rsjax.PAPER_X0, tf=2e4, dt=0.01, options=rsjax.Options(store_every=1))
+    # one trajectory is 8 lanes a device on two devices: the stored states of all 16 are counted
+    assert one.memory_bytes >= 16 * 3 * 8 * 5 * one.stored_states
+
+
+BAD_INPUTS = [   # (call, the message's start): one line naming what was typed, before any work
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
+    (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
+    (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1), r"dt: the period T=6 s at a step of dt=1e-09"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-300, tf=1), r"dt: "),
+    (lambda: rsjax.floquet(rsjax.params(), rtol=float("nan")), r"rtol: must be a number in \(0, 1\)"),
+    (lambda: rsjax.settle_surface([0.05], [-1.0]), r"r_values: must be positive"),
+]
+
+
+@pytest.mark.parametrize("k", range(len(BAD_INPUTS)))
+def test_bad_inputs_are_named_in_one_line(k):
+    # before: OverflowError from JAX, int32 OverflowError, ZeroDivisionError, "cannot convert float
+    # NaN to integer", rtol=nan accepted, settle_surface's radii checked after the Floquet rates
+    call, start = BAD_INPUTS[k]
+    with pytest.raises(ValueError, match="^" + start) as e:
+        call()
+    assert "\n" not in str(e.value)
+
+
+def test_cli_bad_inputs_name_the_flag_as_typed(config_path, tmp_path, monkeypatch):
+    from helpers import run_cli_here
+
+    utf16 = tmp_path / "utf16.toml"
+    utf16.write_bytes(open(config_path, encoding="utf-8").read().encode("utf-16"))
+    blob = tmp_path / "blob.toml"
+    blob.write_bytes(bytes(range(128, 256)))
+    cases = [
+        (["simulate", "--count", 100_000_000, "--tf", 30], "--count (count): 100000000 initial conditions"),
+        (["simulate", "--dt", 1e-9, "--tf", 1], "--dt (dt): "),
+        (["simulate", "--dt", 1e-300, "--tf", 1], "--dt (dt): "),
+        (["settle", "--surface-r", -1], "--surface-r: must be positive"),
+        (["tune", "--count", 4, "--held-out", -1], "--held-out (held_out): must be an integer >= 0"),
+        (["sweep", utf16], f"config: '{utf16}' is not a UTF-8 text file"),
+        (["sweep", blob], f"config: '{blob}' is not a UTF-8 text file"),
+    ]
+    monkeypatch.chdir(tmp_path)
+    for argv, start in cases:
+        t0 = time.perf_counter()
+        r = run_cli_here(argv)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, (argv, r.stderr)
+        assert r.stderr.startswith(f"rsjax {argv[0]}: error: {start}"), (argv, r.stderr)
+        assert r.compiles == [] and time.perf_counter() - t0 < 5, (argv, r.compiles)
+
+
+def test_a_sweep_refusal_is_one_line_without_the_plan_line(cfg, config_path, copy, tmp_path, monkeypatch):
+    # before: "sweep: N grid points x ..." was printed, then the error
+    from helpers import run_cli_here
+
+    other = str(tmp_path / "other.chunks.zarr")
+    ChunkStore.open(other, config_hash="0" * 64, n_total=1, chunk_size=1, attrs={}).close()
+    monkeypatch.chdir(tmp_path)
+    for store in (other, other + "/"):
+        r = run_cli_here(["sweep", config_path, "--store", store])
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith("rsjax sweep: error: config: differs from the one that made the store"), r.stderr
+    fake_disk(monkeypatch, free=0)
+    r = run_cli_here(["sweep", config_path, "--store", str(tmp_path / "new.chunks.zarr")])
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith("rsjax sweep: error: --store (store): the output 'out/sweep.nc'"), r.stderr

@@ -264,6 +264,8 @@ class ChunkStore:
     def write_chunk(self, i: int, data: dict, names=None) -> bytes:
         """Write chunk ``i``'s region of every array (or of ``names``) and make it durable; returns
         its marker (the checksums of what was written), for :meth:`mark_done`."""
+        if self.lock is not None:
+            self.lock.verify()     # a store deleted or taken over under this run: one line, now
         lo, hi = self.bounds(i)
         try:
             values = _canonical(data, hi - lo)
