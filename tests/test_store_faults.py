@@ -445,7 +445,7 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
         cluster.close()
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith("lost the Dask scheduler"), msg
-    assert "2 of 3 chunks are complete" in msg and "rerun" in msg, msg
+    assert "1 of 3 chunks are complete" in msg and "rerun" in msg, msg
     lines = []
     assert_same(run_sweep(cfg, store=copy, log=lines.append), reference)
     assert "1 of 3 chunks already done" in " ".join(lines)
