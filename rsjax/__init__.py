@@ -19,11 +19,12 @@ Public API (everything else is private):
     tune, Tuning                      -- optax tuning, judged by plain simulation
 """
 
-from . import _interrupt as _interrupt  # first: Ctrl-C in the CLI is one line from its first instant
+# first of all: Ctrl-C in the CLI is one line and exit 130 from its first instant (rsjax._interrupt)
+from . import _interrupt as _interrupt
 
 _interrupt.install()
 
-import jax as _jax  # noqa: E402
+import jax as _jax
 
 # float64 is the package default: set at the package's entry point, as JAX requires.
 _jax.config.update("jax_enable_x64", True)

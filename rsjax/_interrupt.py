@@ -49,8 +49,7 @@ def _is_cli() -> bool:
 def _command() -> str | None:
     if _state["command"]:
         return _state["command"]
-    argv = sys.argv[1:] if sys.argv and sys.argv[0] not in ("-m", "-c") else sys.argv[1:]
-    return next((a for a in argv if not a.startswith("-")), None)
+    return next((a for a in sys.argv[1:] if not a.startswith("-")), None)
 
 
 def line(command: str | None = None) -> str:

@@ -647,10 +647,10 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, ref
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(after)
     p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=60)
+    _out, err = p.communicate(timeout=60)
     assert p.returncode == 130, (p.returncode, err)
-    assert err.splitlines() == ["rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
-                                "rerun of the same command resumes from them"], err
+    assert err.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
+                                 "rerun of the same command resumes from them")], err
     store = tmp_path / "out" / "sweep.chunks.zarr"
     if store.exists():
         assert_same(run_sweep(cfg, store=str(store)), reference)
@@ -713,9 +713,9 @@ def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monke
 
 
 SIMULATE_REFUSALS = [   # (kwargs, the name first in the message): each refused at once, no allocation
-    (dict(tf=1e6, dt=0.01, options=rsjax.Options(store_every=1)), "store_every"),
-    (dict(options=rsjax.Options(pad_to=10**9)), "pad_to"),
-    (dict(x0=np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))), "initial_state"),
+    ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
+    ({"options": rsjax.Options(pad_to=10**9)}, "pad_to"),
+    ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
 ]
 
 
@@ -765,7 +765,7 @@ def test_cli_bad_inputs_name_the_flag_as_typed(config_path, tmp_path, monkeypatc
     from helpers import run_cli_here
 
     utf16 = tmp_path / "utf16.toml"
-    utf16.write_bytes(open(config_path, encoding="utf-8").read().encode("utf-16"))
+    utf16.write_bytes(config_path.read_text(encoding="utf-8").encode("utf-16"))
     blob = tmp_path / "blob.toml"
     blob.write_bytes(bytes(range(128, 256)))
     cases = [
@@ -801,3 +801,17 @@ def test_a_sweep_refusal_is_one_line_without_the_plan_line(cfg, config_path, cop
     r = run_cli_here(["sweep", config_path, "--store", str(tmp_path / "new.chunks.zarr")])
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert r.stderr.startswith("rsjax sweep: error: --store (store): the output 'out/sweep.nc'"), r.stderr
+
+
+def test_a_full_disk_at_the_start_names_the_store(cfg, tmp_path, monkeypatch):
+    # before: "No space left on device", no path
+    def full(group, meta):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ChunkStore, "_create_arrays", staticmethod(full))
+    path = str(tmp_path / "s.chunks.zarr")
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=path)
+    assert e.value.errno == errno.ENOSPC
+    assert e.value.strerror == f"store: creating {path!r} failed (No space left on device)"
+    assert os.listdir(tmp_path) == [], "no temporary or lock left behind"

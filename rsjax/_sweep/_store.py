@@ -139,14 +139,18 @@ class ChunkStore:
                 shutil.rmtree(gone, ignore_errors=True)
                 lock.release_dir()
             tmp = f"{path}.creating-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-            group = zarr.open_group(tmp, mode="w")
-            cls._create_arrays(group, meta)
-            for root, _dirs, files in os.walk(tmp):     # the metadata on disk before the name exists
-                for f in files:
-                    _fsync(os.path.join(root, f))
-                _fsync(root)
-            lock.hold_dir(tmp)      # the directory's lock goes with it through the rename
-            os.rename(tmp, path)
+            try:
+                group = zarr.open_group(tmp, mode="w")
+                cls._create_arrays(group, meta)
+                for root, _dirs, files in os.walk(tmp):     # the metadata on disk before the name exists
+                    for f in files:
+                        _fsync(os.path.join(root, f))
+                    _fsync(root)
+                lock.hold_dir(tmp)      # the directory's lock goes with it through the rename
+                os.rename(tmp, path)
+            except OSError as e:        # a full disk at the start: the path and the real cause
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise OSError(e.errno, f"store: creating {path!r} failed ({e.strerror or e})") from e
             _fsync(os.path.dirname(os.path.abspath(path)))
             return cls(zarr.open_group(path, mode="r+"), path, lock)
         except BaseException:
