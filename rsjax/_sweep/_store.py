@@ -191,6 +191,11 @@ class ChunkStore:
         by killed processes."""
         for pattern in (".creating-*", ".discarded-*"):
             for stale in glob.glob(glob.escape(path) + pattern):
+                # NAME.creating-HOST-PID-TAG: never one of a live process here, whatever the lock
+                # file says (it may have been deleted under its holder)
+                host, _, rest = stale[len(path) + len(pattern) - 1:].rpartition("-")[0].rpartition("-")
+                if host == HOST and rest.isdigit() and pid_alive(int(rest)):
+                    continue
                 shutil.rmtree(stale, ignore_errors=True)
 
     @staticmethod
