@@ -19,8 +19,9 @@ from ._params import MIN_STEPS_PER_PERIOD, Params, params as make_params
 MAX_STEPS = 2**31 - 2   # the engine counts steps in int32
 
 
-def real(name: str, value) -> np.ndarray:
-    """``value`` as a float64 array of real numbers (not yet checked finite)."""
+def real(name: str, value, copy: bool = True) -> np.ndarray:
+    """``value`` as a float64 array of real numbers (not yet checked finite); with ``copy=False``
+    the value itself where it is one already (a broadcast view stays a view)."""
     if np.ma.isMaskedArray(value):
         raise ValueError(f"{name}: masked arrays are not accepted (fill or compress them first)")
     if isinstance(value, (bool, np.bool_, str, bytes)):
@@ -35,9 +36,7 @@ def real(name: str, value) -> np.ndarray:
         if arr.dtype.kind == "O":
             what = "a ragged or mixed sequence" if arr.ndim else f"{type(value).__name__}"
         raise ValueError(f"{name}: must be real numbers, got {what}")
-    # no copy where none is needed: a broadcast view of a huge batch stays a view until its size
-    # has been checked against the memory (the caller copies what it keeps)
-    return arr.astype(np.float64, copy=False)
+    return arr.astype(np.float64, copy=copy)
 
 
 def distinct(arr: np.ndarray) -> np.ndarray:
@@ -108,7 +107,9 @@ def choice(name: str, value, options) -> str:
 def initial_state(x0, kind: str = "batch", name: str = "initial_state") -> np.ndarray:
     """Finite initial conditions as float64. kind "batch": shape (..., 5) with any batch shape;
     "list": (5,) or (N, 5), returned as (N, 5); "one": exactly (5,)."""
-    arr = real(name, x0)
+    # no copy: a broadcast view of a huge batch stays a view until its size has been checked
+    # against the memory (simulate copies what it keeps, after that check)
+    arr = real(name, x0, copy=False)
     want = {"batch": "(..., 5)", "list": "(5,) or (N, 5)", "one": "(5,)"}[kind]
     if arr.ndim == 0 or arr.shape[-1] != 5 or (kind == "list" and arr.ndim > 2) or (
             kind == "one" and arr.ndim != 1):
