@@ -131,7 +131,9 @@ class StoreLock:
                             f"{why}: wait for it to finish, or choose another --store") from None
         except OSError as e:
             os.close(fd)
-            if e.errno not in _NO_FLOCK:
+            # NFS emulates flock with fcntl locks, which refuse an exclusive lock on a read-only
+            # descriptor (EBADF): the lock file alone guards such a store, as before
+            if e.errno not in _NO_FLOCK | {errno.EBADF}:
                 raise
             return
         self._dir_fd = fd
