@@ -638,20 +638,28 @@ def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy,
     assert_same(ds, reference)
 
 
-@pytest.mark.parametrize("after", [0.3, 1.0, 2.5])
+@pytest.mark.parametrize("after", [0.3, 1.0, 2.5, "store"])
 def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, reference, config_path, tmp_path,
                                                                          env, after):
     # before: a Ctrl-C in the first seconds was swallowed ("Exception ignored in: _xla_gc_callback")
-    # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``
+    # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``;
+    # "store": as soon as the store exists (the run is compiling or computing its chunks)
+    store = tmp_path / "out" / "sweep.chunks.zarr"
     p = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"], env=env,
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(after)
+    if after == "store":
+        deadline = time.monotonic() + 60
+        while not store.exists() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert store.exists() and p.poll() is None, "the run ended before its store was there"
+    else:
+        time.sleep(after)
     p.send_signal(signal.SIGINT)
     _out, err = p.communicate(timeout=60)
     assert p.returncode == 130, (p.returncode, err)
     assert err.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
                                  "rerun of the same command resumes from them")], err
-    store = tmp_path / "out" / "sweep.chunks.zarr"
+    assert not (tmp_path / "out" / "sweep.nc").exists()
     if store.exists():
         assert_same(run_sweep(cfg, store=str(store)), reference)
 
