@@ -6,6 +6,7 @@ parameter to change and giving the estimate."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -66,8 +67,6 @@ def _engine_bytes(lanes: int) -> int:
 def _free_files(path: str) -> int | None:
     """How many more files the file system of ``path`` (or its nearest existing parent) can hold;
     None where it does not say (some report 0 free inodes and have no limit)."""
-    import os
-
     above = os.path.abspath(path)
     while not os.path.exists(above):
         above = os.path.dirname(above)
@@ -183,8 +182,6 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
                    f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
                    f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
                    f"chunks, {_gib(assembly)} to assemble the output){hint}")
-    import os
-
     _checks.disk_space([
         ("output.path", output, plan["output_bytes"] if output is not None else 0, "the output"),
         ("store", store, plan["store_bytes"] if store is not None and not os.path.exists(store) else 0,

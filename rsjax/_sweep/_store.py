@@ -9,9 +9,9 @@ Why this layout:
   rerun redoes. Zarr writes each file to a temporary name and renames it, so no file is ever torn.
 - The marker is the SHA-256 of each array's values in the chunk, with the chunk's index and bounds,
   the config key and the store's own id (a random id written when the store is made), one file
-  written at once: a chunk and its marker copied from another store, or another config's, or moved
-  to another chunk, do not check out and are recomputed, naming the chunk. It is so "done" and "what done means" cannot disagree. A chunk is only ever
-  read through these checksums (``check``, ``read``): a deleted, truncated, swapped or bit-flipped
+  written at once, so "done" and "what done means" cannot disagree, and a chunk and its marker
+  copied from another store, or another config's, or moved to another chunk, do not check out and
+  are recomputed, naming the chunk. A chunk is only ever read through these checksums (``check``, ``read``): a deleted, truncated, swapped or bit-flipped
   file reads as damage naming the chunk, never as numbers. The checksums are of the decoded values,
   so they hold whatever the codec, and a chunk Zarr left unwritten because it is all fill value
   checks out as the fill value it is.
