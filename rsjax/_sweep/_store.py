@@ -125,9 +125,9 @@ class ChunkStore:
                 elif not overwrite and old.get("rsjax_sweep_store") != LAYOUT:
                     raise ValueError(
                         f"store: {path!r} was made by another version of rsjax (store layout "
-                        f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks have no checksums "
-                        f"or lack arrays this one writes); pass --overwrite to discard it, or choose "
-                        f"another --out")
+                        f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks lack the checksums "
+                        f"that bind them to their store and config, or arrays this one writes); pass "
+                        f"--overwrite to discard it, or choose another --out")
                 elif not overwrite:
                     raise ValueError(
                         f"config: differs from the one that made the store {path!r} (config hash "
