@@ -823,3 +823,19 @@ def test_a_full_disk_at_the_start_names_the_store(cfg, tmp_path, monkeypatch):
     assert e.value.errno == errno.ENOSPC
     assert e.value.strerror == f"store: creating {path!r} failed (No space left on device)"
     assert os.listdir(tmp_path) == [], "no temporary or lock left behind"
+
+
+def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, monkeypatch):
+    real = os.write
+
+    def full(fd, data):
+        if b'"token"' in data:       # the holder's name, written into the lock file
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, data)
+
+    monkeypatch.setattr(os, "write", full)
+    path = str(tmp_path / "s.chunks.zarr")
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=path)
+    assert e.value.strerror == f"store: cannot lock {path}.lock (No space left on device)"
+    assert os.listdir(tmp_path) == []

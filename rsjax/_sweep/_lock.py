@@ -153,6 +153,18 @@ class StoreLock:
                          "for it to finish, or choose another --store")
 
     def acquire(self, overwrite: bool = False) -> StoreLock:
+        """Take the lock (StoreBusy where a live process holds it); an OSError here (a full disk
+        as the holder's name is written, a read-only directory) names the lock file and its cause."""
+        try:
+            return self._acquire(overwrite)
+        except OSError as e:
+            if self._fd is not None:
+                self.release()
+            if isinstance(e, LockLost) or str(e).startswith("store: "):
+                raise
+            raise OSError(e.errno, f"store: cannot lock {self.path} ({e.strerror or e})") from e
+
+    def _acquire(self, overwrite: bool = False) -> StoreLock:
         import fcntl
 
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
@@ -188,9 +200,9 @@ class StoreLock:
             if not same:
                 os.close(fd)
                 continue
+            self._fd = fd     # held: from here release() removes the file, also if this fails
             os.ftruncate(fd, 0)
             os.write(fd, self._info())
-            self._fd = fd
             return self
         raise OSError(errno.EAGAIN, f"store: could not lock {self.path}")
 
