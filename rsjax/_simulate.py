@@ -127,7 +127,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     if tol is not None:
         if dt is not None:
             raise ValueError("dt: give dt or tol, not both")
-        tol = _checks.tolerance("tol", tol)
+        tol = _checks.tolerance("tol", tol, T=p.T, method=options.method)
         if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:

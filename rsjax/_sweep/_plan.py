@@ -123,7 +123,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         from .._tolerance import MAX_HALVINGS, steps_for_tol
 
         n_p = None
-        _checks.tolerance("run.tol", run["tol"])
+        _checks.tolerance("run.tol", run["tol"], T=axes[3], method=Options().method, T_name="grid.T")
         most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2 ** MAX_HALVINGS
         h_min = t_min / most
         _checks.step_count(tf, h_min, name="run.tol")
