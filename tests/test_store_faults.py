@@ -840,3 +840,35 @@ def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, mon
         run_sweep(cfg, store=path)
     assert e.value.strerror == f"store: cannot lock {path}.lock (No space left on device)"
     assert os.listdir(tmp_path) == []
+
+
+SWALLOW = """
+import os, signal, sys, time
+sys.argv = ["rsjax", "sweep"]          # this process is the CLI, as rsjax._interrupt sees it
+import rsjax
+from rsjax import _interrupt
+_interrupt.GRACE_S = 0.5
+_interrupt.arm("sweep")
+if sys.argv[-1] == "unraisable":       # a Ctrl-C raised inside a gc callback or a __del__
+    class Dropped:
+        def __del__(self):
+            raise KeyboardInterrupt
+    Dropped()
+else:                                  # a KeyboardInterrupt that some code swallows
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+    except KeyboardInterrupt:
+        pass
+time.sleep(5)
+print("ran on")
+"""
+
+
+@pytest.mark.parametrize("how", ["unraisable", "swallowed"])
+def test_a_ctrl_c_that_is_swallowed_still_ends_the_run(env, how):
+    # before: "Exception ignored in: _xla_gc_callback ... KeyboardInterrupt", and the sweep ran on
+    r = subprocess.run([sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 130 and "ran on" not in r.stdout, (r.returncode, r.stdout, r.stderr)
+    assert r.stderr.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, "
+                                      "and a rerun of the same command resumes from them")], r.stderr
