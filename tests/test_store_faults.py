@@ -868,7 +868,8 @@ print("ran on")
 @pytest.mark.parametrize("how", ["unraisable", "swallowed"])
 def test_a_ctrl_c_that_is_swallowed_still_ends_the_run(env, how):
     # before: "Exception ignored in: _xla_gc_callback ... KeyboardInterrupt", and the sweep ran on
-    r = subprocess.run([sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60,
+                       check=False)
     assert r.returncode == 130 and "ran on" not in r.stdout, (r.returncode, r.stdout, r.stderr)
     assert r.stderr.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, "
                                       "and a rerun of the same command resumes from them")], r.stderr
