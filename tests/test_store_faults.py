@@ -550,3 +550,326 @@ def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_p
     assert reads and max(reads) <= 12, "the store is read in blocks of whole points, never whole"
     with xr.open_dataset(out) as back:
         assert_same(back.load(), reference)
+
+
+# --------------------------------------------------------------------------- a store's identity (issue 24)
+
+@pytest.fixture
+def holder(copy, env):
+    """Another live process holding the store ``copy`` (as a running sweep does)."""
+    key = ChunkStore.attach(copy).config_hash
+    p = subprocess.Popen([sys.executable, "-c", HOLD, copy, key], env=env, stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "locked"
+        yield p
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        p.stdout.close()
+        p.stdin.close()
+
+
+def test_every_alias_of_a_held_store_is_the_same_store(cfg, copy, holder, tmp_path, monkeypatch):
+    # before: a symlink or a trailing slash was locked by its own name (``S/.lock`` inside the
+    # store), so a second run resumed or discarded the store under the first, exit 0, wrong output
+    link = str(tmp_path / "alias.zarr")
+    os.symlink(copy, link)
+    monkeypatch.chdir(tmp_path)
+    for name in (link, copy + "/", link + "/", os.path.relpath(copy), "./" + os.path.basename(copy) + "//"):
+        for overwrite in (False, True):
+            with pytest.raises(StoreBusy, match=f"PID {holder.pid} on {HOST}") as e:
+                run_sweep(cfg, store=name, overwrite=overwrite)
+            assert "\n" not in str(e.value)
+    assert ChunkStore.attach(copy).check() == {}, "the refused runs must not touch the store"
+    assert not os.path.exists(os.path.join(copy, ".lock")) and os.path.islink(link)
+
+
+def test_a_deleted_lock_file_lets_no_second_run_in(cfg, reference, copy, holder):
+    # before: with STORE.lock deleted, a second run with another config and --overwrite took "the"
+    # lock and discarded the store under the first (all runs exit 0, trajectories wrong)
+    os.remove(copy + ".lock")
+    other = cfg.replace(run={"eps": 0.06})
+    for c, overwrite in ((other, True), (cfg, False), (cfg, True)):
+        with pytest.raises(StoreBusy, match="holds a lock on the store directory") as e:
+            run_sweep(c, store=copy, overwrite=overwrite)
+        assert "\n" not in str(e.value)
+    assert ChunkStore.attach(copy).check() == {}
+
+
+def test_a_holder_whose_lock_file_vanishes_stops_before_its_next_commit(cfg, reference, copy, monkeypatch):
+    store = ChunkStore.attach(copy)
+    store.unmark(1)
+    store.unmark(2)
+    real = ChunkStore.write_chunk
+
+    def lock_deleted(self, i, data, names=None):
+        if i == 2 and os.path.exists(copy + ".lock"):
+            os.remove(copy + ".lock")
+        return real(self, i, data, names)
+
+    monkeypatch.setattr(ChunkStore, "write_chunk", lock_deleted)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=copy)
+    msg = e.value.strerror
+    assert e.value.errno == errno.ENOLCK and "\n" not in msg, msg
+    assert msg.startswith(f"store: the lock file {copy}.lock was removed") and "stopped while writing chunk 2" in msg
+    assert "2 of 3 chunks are complete" in msg and "rerun" in msg, msg
+    monkeypatch.setattr(ChunkStore, "write_chunk", real)
+    assert_same(run_sweep(cfg, store=copy), reference)
+
+
+def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy, tmp_path):
+    # before: chunk 1 and its done-marker copied from a store of another eps were accepted
+    other = str(tmp_path / "other.chunks.zarr")
+    run_sweep(cfg.replace(run={"eps": 0.06}), store=other)
+    theirs = ChunkStore.attach(other).read(8, 16)
+    ours = ChunkStore.attach(copy).read(8, 16)
+    assert not np.array_equal(theirs["hitting_time"], ours["hitting_time"], equal_nan=True)
+    for name in list(store_mod.VARIABLES) + ["done"]:     # an all-fill chunk has no file
+        if os.path.exists(chunk_file(other, name, 1)):
+            shutil.copyfile(chunk_file(other, name, 1), chunk_file(copy, name, 1))
+        elif os.path.exists(chunk_file(copy, name, 1)):
+            os.remove(chunk_file(copy, name, 1))
+    lines = []
+    ds = run_sweep(cfg, store=copy, log=lines.append)
+    assert healed_chunks(lines) == [1], lines
+    assert any("copied from another store or config" in line for line in lines)
+    assert_same(ds, reference)
+
+
+@pytest.mark.parametrize("after", [0.3, 1.0, 2.5, "store"])
+def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, reference, config_path, tmp_path,
+                                                                         env, after):
+    # before: a Ctrl-C in the first seconds was swallowed ("Exception ignored in: _xla_gc_callback")
+    # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``;
+    # "store": as soon as the store exists (the run is compiling or computing its chunks)
+    store = tmp_path / "out" / "sweep.chunks.zarr"
+    p = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"], env=env,
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if after == "store":
+        deadline = time.monotonic() + 60
+        while not store.exists() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.002)
+        assert store.exists() and p.poll() is None, "the run ended before its store was there"
+    else:
+        time.sleep(after)
+    p.send_signal(signal.SIGINT)
+    _out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, (p.returncode, err)
+    assert err.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
+                                 "rerun of the same command resumes from them")], err
+    assert not (tmp_path / "out" / "sweep.nc").exists()
+    if store.exists():
+        assert_same(run_sweep(cfg, store=str(store)), reference)
+
+
+# --------------------------------------------------------------------------- plans that count every byte (issue 24)
+
+def fake_disk(monkeypatch, free, total=None):
+    """shutil.disk_usage as a file system with ``free`` bytes free (of ``total``, default twice
+    that) would answer."""
+    total = 2 * free if total is None else total
+    usage = shutil._ntuple_diskusage(total, total - free, free)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage)
+
+
+def test_plan_over_the_free_bytes_is_refused_before_any_work(cfg, tmp_path, monkeypatch):
+    # before: bytes were not checked (a 39 GiB output and store planned on a disk with less free)
+    fake_disk(monkeypatch, free=1024)
+    out, store = str(tmp_path / "o" / "sweep.nc"), str(tmp_path / "s.chunks.zarr")
+    # the larger of the two is named (here the store, its markers outweigh the summaries)
+    with pytest.raises(ValueError, match=r"^store: the output .* and the chunk store .* need about "
+                                         r".* on the file system of .*, which has 1 KiB free") as e:
+        run_sweep(cfg, output=out, store=store)
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match=r"^store: the chunk store \(uncompressed\) .* 1 KiB free"):
+        run_sweep(cfg, store=store)
+    assert list(tmp_path.rglob("*")) == [tmp_path / "o"]       # made by the writability check only
+    fake_disk(monkeypatch, free=10**11)
+    plan = plan_sweep(cfg, store=store, output=out)
+    assert plan["output_bytes"] > 0 and plan["store_bytes"] > 0
+
+
+def test_a_sweep_of_a_billion_trajectories_is_refused_on_bytes(cfg, tmp_path, ram, monkeypatch):
+    # the issue's 1000 x 1000 points x 1000 ICs: 39 GiB of output and 39 GiB of store on 76 GB
+    ram(64 * GiB)
+    fake_disk(monkeypatch, free=76 * 10**9, total=252 * 10**9)
+    huge = big(cfg, grid={"k_u": {"start": 1.0, "stop": 9.0, "num": 1000},
+                          "k_v": {"start": 1.0, "stop": 9.0, "num": 1000}, "T": 6.0},
+               initial_conditions={"count": 1000}, run={"chunk_size": 4096})
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"^output\.path: .*39\.2 GiB.*39\.2 GiB.* need about 78\.4 GiB"):
+        run_sweep(huge, output=str(tmp_path / "o.nc"))
+    assert time.perf_counter() - t0 < 5 and not (tmp_path / "o.chunks.zarr").exists()
+
+
+def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monkeypatch):
+    # netCDF reported a full disk as "Permission denied"
+    from rsjax._sweep import _run
+
+    def full(ds, path):
+        fake_disk(monkeypatch, free=0)
+        raise PermissionError(errno.EACCES, "Permission denied")
+
+    monkeypatch.setattr(_run, "write", full)
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=copy, output=str(tmp_path / "o.nc"))
+    msg = e.value.strerror
+    assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, msg
+    assert "all 3 chunks are complete" in msg
+
+
+SIMULATE_REFUSALS = [   # (kwargs, the name first in the message): each refused at once, no allocation
+    ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
+    ({"options": rsjax.Options(pad_to=10**9)}, "pad_to"),
+    ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
+]
+
+
+@pytest.mark.parametrize("kw, name", SIMULATE_REFUSALS, ids=[n for _k, n in SIMULATE_REFUSALS])
+def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
+    # before: store_every ran on past 90 s (stored states allocated for every padded lane, the
+    # estimate counting trajectories), pad_to and a broadcast batch ended in MemoryError
+    ram(16 * GiB)
+    kw = dict(kw)
+    x0 = kw.pop("x0", rsjax.PAPER_X0)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"^{name}: .* GiB, more than half of this machine's 16 GiB") as e:
+        rsjax.plan_simulation(x0, **kw)
+    assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
+
+
+def test_simulate_estimate_counts_the_padded_lanes(ram):
+    ram(16 * GiB)
+    one = rsjax.plan_simulation(rsjax.PAPER_X0, tf=2e4, dt=0.01, options=rsjax.Options(store_every=1))
+    # one trajectory is 8 lanes a device on two devices: the stored states of all 16 are counted
+    assert one.memory_bytes >= 16 * 3 * 8 * 5 * one.stored_states
+
+
+BAD_INPUTS = [   # (call, the message's start): one line naming what was typed, before any work
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3), r"T: the period T=1e\+300 s"),
+    (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
+    (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1), r"dt: the period T=6 s at a step of dt=1e-09"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-300, tf=1), r"dt: "),
+    (lambda: rsjax.floquet(rsjax.params(), rtol=float("nan")), r"rtol: must be a number in \(0, 1\)"),
+    (lambda: rsjax.settle_surface([0.05], [-1.0]), r"r_values: must be positive"),
+]
+
+
+@pytest.mark.parametrize("k", range(len(BAD_INPUTS)))
+def test_bad_inputs_are_named_in_one_line(k):
+    # before: OverflowError from JAX, int32 OverflowError, ZeroDivisionError, "cannot convert float
+    # NaN to integer", rtol=nan accepted, settle_surface's radii checked after the Floquet rates
+    call, start = BAD_INPUTS[k]
+    with pytest.raises(ValueError, match="^" + start) as e:
+        call()
+    assert "\n" not in str(e.value)
+
+
+def test_cli_bad_inputs_name_the_flag_as_typed(config_path, tmp_path, monkeypatch):
+    from helpers import run_cli_here
+
+    utf16 = tmp_path / "utf16.toml"
+    utf16.write_bytes(config_path.read_text(encoding="utf-8").encode("utf-16"))
+    blob = tmp_path / "blob.toml"
+    blob.write_bytes(bytes(range(128, 256)))
+    cases = [
+        (["simulate", "--count", 100_000_000, "--tf", 30], "--count (count): 100000000 initial conditions"),
+        (["simulate", "--dt", 1e-9, "--tf", 1], "--dt (dt): "),
+        (["simulate", "--dt", 1e-300, "--tf", 1], "--dt (dt): "),
+        (["settle", "--surface-r", -1], "--surface-r: must be positive"),
+        (["tune", "--count", 4, "--held-out", -1], "--held-out (held_out): must be an integer >= 0"),
+        (["sweep", utf16], f"config: '{utf16}' is not a UTF-8 text file"),
+        (["sweep", blob], f"config: '{blob}' is not a UTF-8 text file"),
+    ]
+    monkeypatch.chdir(tmp_path)
+    for argv, start in cases:
+        t0 = time.perf_counter()
+        r = run_cli_here(argv)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, (argv, r.stderr)
+        assert r.stderr.startswith(f"rsjax {argv[0]}: error: {start}"), (argv, r.stderr)
+        assert r.compiles == [] and time.perf_counter() - t0 < 5, (argv, r.compiles)
+
+
+def test_a_sweep_refusal_is_one_line_without_the_plan_line(cfg, config_path, copy, tmp_path, monkeypatch):
+    # before: "sweep: N grid points x ..." was printed, then the error
+    from helpers import run_cli_here
+
+    other = str(tmp_path / "other.chunks.zarr")
+    ChunkStore.open(other, config_hash="0" * 64, n_total=1, chunk_size=1, attrs={}).close()
+    monkeypatch.chdir(tmp_path)
+    for store in (other, other + "/"):
+        r = run_cli_here(["sweep", config_path, "--store", store])
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith("rsjax sweep: error: config: differs from the one that made the store"), r.stderr
+    fake_disk(monkeypatch, free=0)
+    r = run_cli_here(["sweep", config_path, "--store", str(tmp_path / "new.chunks.zarr")])
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith("rsjax sweep: error: --store (store): the output 'out/sweep.nc'"), r.stderr
+
+
+def test_a_full_disk_at_the_start_names_the_store(cfg, tmp_path, monkeypatch):
+    # before: "No space left on device", no path
+    def full(group, meta):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ChunkStore, "_create_arrays", staticmethod(full))
+    path = str(tmp_path / "s.chunks.zarr")
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=path)
+    assert e.value.errno == errno.ENOSPC
+    assert e.value.strerror == f"store: creating {path!r} failed (No space left on device)"
+    assert os.listdir(tmp_path) == [], "no temporary or lock left behind"
+
+
+def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, monkeypatch):
+    real = os.write
+
+    def full(fd, data):
+        if b'"token"' in data:       # the holder's name, written into the lock file
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, data)
+
+    monkeypatch.setattr(os, "write", full)
+    path = str(tmp_path / "s.chunks.zarr")
+    with pytest.raises(OSError) as e:
+        run_sweep(cfg, store=path)
+    assert e.value.strerror == f"store: cannot lock {path}.lock (No space left on device)"
+    assert os.listdir(tmp_path) == []
+
+
+SWALLOW = """
+import os, signal, sys, time
+sys.argv = ["rsjax", "sweep"]          # this process is the CLI, as rsjax._interrupt sees it
+import rsjax
+from rsjax import _interrupt
+_interrupt.GRACE_S = 0.5
+_interrupt.arm("sweep")
+if sys.argv[-1] == "unraisable":       # a Ctrl-C raised inside a gc callback or a __del__
+    class Dropped:
+        def __del__(self):
+            raise KeyboardInterrupt
+    Dropped()
+else:                                  # a KeyboardInterrupt that some code swallows
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)
+    except KeyboardInterrupt:
+        pass
+time.sleep(5)
+print("ran on")
+"""
+
+
+@pytest.mark.parametrize("how", ["unraisable", "swallowed"])
+def test_a_ctrl_c_that_is_swallowed_still_ends_the_run(env, how):
+    # before: "Exception ignored in: _xla_gc_callback ... KeyboardInterrupt", and the sweep ran on
+    r = subprocess.run([sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60,
+                       check=False)
+    assert r.returncode == 130 and "ran on" not in r.stdout, (r.returncode, r.stdout, r.stderr)
+    assert r.stderr.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, "
+                                      "and a rerun of the same command resumes from them")], r.stderr
