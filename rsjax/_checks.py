@@ -259,38 +259,22 @@ def memory(name: str, nbytes: float, what: str) -> None:
                          f"of this machine's {ram / 2**30:.3g} GiB")
 
 
-def padded_lanes(n: int, n_dev: int, block: int, pad_to: int | None = None) -> int:
-    """The lanes the engine allocates for a call of ``n`` trajectories: at least ``pad_to``, then
-    per device whole blocks (a power of two of at least 8 lanes), as rsjax._engine lays them out."""
-    n_lanes = max(int(n), int(pad_to or 0))
-    per_dev = -(-n_lanes // n_dev)
-    b = min(block, 1 << max(3, (per_dev - 1).bit_length()))
-    return -(-per_dev // b) * b * n_dev
-
-
-def simulation_memory(n: int, *, n_store: int, record_periods: int, n_dev: int, block: int,
-                      pad_to: int | None, piece: int) -> float:
+def simulation_memory(n: int, *, n_store: int, record_periods: int, call_lanes: int,
+                      call_store_slots: int) -> float:
     """Refuse (ValueError naming the option or argument that dominates, with the estimate) a
     simulate call of ``n`` trajectories that cannot fit half this machine's memory; returns the
-    estimate in bytes. Per lane: the carry and its copies (about 64 numbers), the recorded norms
-    and the stored states (5 numbers each), counted three times (device, host, output); the
-    device side for every *padded* lane of a call (``pad_to``, whole blocks per device), the host
-    side for the ``n`` trajectories. Nothing is allocated here, and all of it is integer
-    arithmetic, so a request of any size is answered at once."""
+    estimate in bytes. Per trajectory: the lane (about 64 numbers with its copies), the recorded
+    norms and the stored states (5 numbers each), counted three times (the schedule's lanes, the
+    engine's output, the result); and once, the buffers of one kernel call: ``call_lanes`` lanes,
+    each with ``call_store_slots`` stored states (rsjax._engine: every call has the kernel's fixed
+    size, whatever the batch). Nothing is allocated here, and all of it is integer arithmetic, so a
+    request of any size is answered at once."""
     per_lane = {"initial_state": 64, "record_periods": int(record_periods), "store_every": 5 * int(n_store)}
-    call = min(int(n), piece)
-    lanes = padded_lanes(call, n_dev, block, pad_to if n <= piece else max(piece, pad_to or 0))
-    padding = lanes - call
-    numbers = sum(per_lane.values())
-    nbytes = 3.0 * 8 * numbers * (int(n) + padding)
-    parts = {k: v * int(n) for k, v in per_lane.items()}
-    if pad_to and pad_to > call:      # the padding asked for is its own part
-        parts["pad_to"] = numbers * padding
-    else:                             # the engine's own padding goes with what it pads
-        parts[max(per_lane, key=per_lane.get)] += numbers * padding
+    call = {"initial_state": 64 * int(call_lanes), "store_every": 5 * int(call_lanes) * int(call_store_slots)}
+    parts = {k: 3 * v * int(n) + call.get(k, 0) for k, v in per_lane.items()}
+    nbytes = 8.0 * sum(parts.values())
     memory(max(parts, key=parts.get), nbytes,
-           f"{n} trajectories ({lanes} lanes a device call) with {record_periods} recorded periods "
-           f"and {n_store} stored states each")
+           f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each")
     return nbytes
 
 

@@ -43,8 +43,9 @@ class Options:
         half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
         It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
         the step against it).
-    pad_to: pad every batch to at least this many trajectories (padding lanes are never stepped),
-        so that batches of different sizes reuse one compiled engine (sweeps pass their chunk size).
+    pad_to: accepted for the sweeps and scripts that pass it, and changes nothing: the engine's
+        kernels have one fixed size each, which every batch shares, so batches of any size reuse
+        the same compiled programs and nothing is padded on the host.
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).

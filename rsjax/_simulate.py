@@ -159,15 +159,15 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
-    # every padded lane of a device call, the stored states included (rsjax._checks)
-    nbytes = _checks.simulation_memory(n, n_store=n_store, record_periods=options.record_periods,
-                                       n_dev=options.devices or n_dev, block=options.block,
-                                       pad_to=options.pad_to, piece=PIECE)
     cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
                                store_every=store_every, n_store=n_store, segment=options.chunk,
                                block=options.block,
                                dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
                                records=options.records, shared=options.share_params)
+    # the lanes of every trajectory, and one kernel call's buffers, stored states included
+    call_lanes = _engine.size_of("fast", cfg) * (options.devices or n_dev)
+    nbytes = _checks.simulation_memory(n, n_store=n_store, record_periods=options.record_periods,
+                                       call_lanes=call_lanes, call_store_slots=_engine.store_slots(cfg))
 
     def run(progress):
         extra, dt_used, n_p_used = {}, dt, n_p

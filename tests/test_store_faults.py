@@ -722,7 +722,6 @@ def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monke
 
 SIMULATE_REFUSALS = [   # (kwargs, the name first in the message): each refused at once, no allocation
     ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
-    ({"options": rsjax.Options(pad_to=10**9)}, "pad_to"),
     ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
 ]
 
@@ -740,11 +739,25 @@ def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
     assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
 
 
-def test_simulate_estimate_counts_the_padded_lanes(ram):
+def test_simulate_estimate_counts_the_stored_states_of_a_kernel_call(ram):
     ram(16 * GiB)
     one = rsjax.plan_simulation(rsjax.PAPER_X0, tf=2e4, dt=0.01, options=rsjax.Options(store_every=1))
-    # one trajectory is 8 lanes a device on two devices: the stored states of all 16 are counted
-    assert one.memory_bytes >= 16 * 3 * 8 * 5 * one.stored_states
+    # the trajectory's stored states (three copies), and a kernel call's: every lane of it holds a
+    # segment's states (rsjax._engine's fixed sizes)
+    from rsjax import _engine
+
+    call = _engine.size_of("fast", _engine.EngineConfig(store_every=1)) * one.devices
+    slots = _engine.store_slots(_engine.EngineConfig(store_every=1))
+    assert one.memory_bytes >= 8 * 5 * (3 * one.stored_states + call * slots)
+
+
+def test_pad_to_allocates_nothing(ram):
+    """pad_to is accepted and ignored: no batch is padded on the host (every call has the kernel's
+    size), so a huge one costs nothing."""
+    ram(16 * GiB)
+    small = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0)
+    huge = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0, options=rsjax.Options(pad_to=10**9))
+    assert huge.memory_bytes == small.memory_bytes
 
 
 BAD_INPUTS = [   # (call, the message's start): one line naming what was typed, before any work
