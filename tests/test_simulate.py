@@ -315,7 +315,10 @@ def test_float32(paper_sol):
 # ---- no recompilation on new parameter values ----------------------------------------------------
 
 def test_no_recompile_on_new_values(paper_sol):
-    rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.0), tf=50.0)      # warm, same shapes
+    # warm: the same shapes, and lanes that need the same kernels (a kernel is built the first time
+    # some lane needs it: b's lane is stiff enough for the careful kernel)
+    rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.0), tf=50.0)
+    rsjax.simulate((0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0, eps=0.05), tf=60.0)
     before = _engine.compiles()
     with CompileCounter() as cc:
         a = rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.7), tf=50.0)
