@@ -48,7 +48,7 @@ def test_barrier_formulation_gives_the_same_numbers(mixed, monkeypatch):
     # has compiled stay where they are for the tests after this one
     from rsjax._engine import _compile, _schedule
 
-    own = functools.lru_cache(maxsize=8)(_compile.kernel.__wrapped__)
+    own = functools.lru_cache(maxsize=8)(_compile.build)
     monkeypatch.setattr(_schedule, "kernel", own)
     monkeypatch.setattr(_compile, "multi_output_fusion", lambda: False)
     assert _engine.fusion_mode() == "barriers"

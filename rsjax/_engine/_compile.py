@@ -4,8 +4,10 @@ options (rsjax._engine._fusion). A kernel is built the first time some lane need
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -115,12 +117,37 @@ class Kernel:
 
 
 _BUILT: list = []
+_FUTURES: dict = {}
+_LOCK = threading.Lock()
+# Builds run on this pool, so the scheduler can ask for a kernel it will need soon (prefetch) and
+# go on stepping while XLA compiles it (the compiler releases the GIL).
+_POOL = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="rsjax-compile")
 
 
-@functools.lru_cache(maxsize=64)
+def _future(kind: str, cfg: EngineConfig, n_dev: int, size: int):
+    key = (kind, cfg, n_dev, size)
+    with _LOCK:
+        fut = _FUTURES.get(key)
+        if fut is None:
+            _BUILT.append(key)
+            fut = _FUTURES[key] = _POOL.submit(build, *key)
+    return fut
+
+
 def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
-    """The compiled ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each."""
-    _BUILT.append((kind, cfg, n_dev, size))
+    """The compiled ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each: built the first
+    time it is asked for (or prefetched), once."""
+    return _future(kind, cfg, n_dev, size).result()
+
+
+def prefetch(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> None:
+    """Start building a kernel in the background (where it is not built yet), for a lane that will
+    need it soon: its compilation overlaps the work that goes on meanwhile."""
+    _future(kind, cfg, n_dev, size)
+
+
+def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
+    """Compile the ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each (uncached)."""
     mof = multi_output_fusion()
     cfg = dataclasses.replace(cfg, barriers=not mof)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
@@ -183,4 +210,4 @@ def compiles() -> int:
     """How many engine programs this process has built: each kernel is built once per EngineConfig,
     device count and size the first time a lane needs it; new parameter values, initial
     conditions, horizons, tolerances or batch sizes never build one."""
-    return kernel.cache_info().misses
+    return len(_BUILT)

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from ._compile import kernel, size_of
+from ._compile import kernel, prefetch, size_of
 from ._config import CONVERGED, RUNNING, Const, EngineConfig, Lane
 from ._kernels import HELD, Located, store_slots
 
@@ -126,6 +126,13 @@ class Schedule:
                 _put(lane, out, dealt)
                 self._keep_store(seg_store, dealt, k0, length)
         assert not np.any(lane.status == HELD)
+        # a lane that entered the ball will be located at the end: build its kernel meanwhile
+        entered = lane.status[go] == CONVERGED
+        if entered.any():
+            w = lane.hit_w[go][entered]
+            for kind, some in (("locate", ~w.all()), ("locate_w", w.any())):
+                if some:
+                    prefetch(kind, self.cfg, self.n_dev, size_of(kind, self.cfg))
         k_end = k0 + length
         i = k_end // self.n_p - 1
         if k_end % self.n_p == 0 and 0 <= i < self.cfg.record_periods:
