@@ -58,8 +58,8 @@ summary = {
     "periods to converge": t_hit / float(p.T),
     "final state": np.round(sol.final_state, 4).tolist(),
     "|x^| at the end": float(np.linalg.norm(sol.final_state)),
-    "peak |u| [1/s]": float(sol.peak_u),
-    "peak |v| [1/s]": float(sol.peak_v),
+    "peak |u| [rad s-1]": float(sol.peak_u),
+    "peak |v| [rad s-1]": float(sol.peak_v),
     "effort ∫u²+v² dt": float(sol.effort),
 }
 for k, v in summary.items():
@@ -327,8 +327,8 @@ ax = axes[2]
 ax.plot(kk[1:], ratio, "o-", label="|x^(kT)| / |x^((k-1)T)|")
 ax.axhline(rho, color="k", ls="--", label="rho (slowest mode)")
 ax.axhline(mult[1], color="gray", ls=":", label="2nd multiplier")
-ax.set_xlabel("period k [-]")
-ax.set_ylabel("contraction per period [-]")
+ax.set_xlabel("period k [1]")
+ax.set_ylabel("contraction per period [1]")
 ax.set_title("Per-period contraction")
 ax.legend(fontsize=8)
 for a in axes:

@@ -116,7 +116,7 @@ def heat(ds, a, b, var, ax, label, fmt="{:.0f}"):
 
 
 panels = [("hitting_time_max", "worst-case hitting time [s] (inf: not all converged)", "{:.0f}"),
-          ("peak_control_max", "peak control max(|u|, |v|) [1/s]", "{:.2f}")]
+          ("peak_control_max", "peak control max(|u|, |v|) [rad s-1]", "{:.2f}")]
 if FLOQUET:
     panels.append(("efold_time", "Floquet e-folding time T/ln(1/rho) [s]", "{:.0f}"))
 for ds, (a, b) in ((ds_kukv, ("k_u", "k_v")), (ds_MT, ("M", "T"))):
@@ -197,7 +197,7 @@ for ds, r, mk in ((ds_kukv, results[0], "o"), (ds_MT, results[1], "s")):
 ax.plot(results[0]["bound"], results[0]["t_paper"], "r*", ms=16, mec="k", label="paper (18)")
 ax.plot([], [], "o", mfc="none", mec="g", mew=2, label="best, no bound")
 ax.plot([], [], "o", mfc="none", mec="m", mew=2, label="best, peak control <= paper's")
-ax.set_xlabel("peak control max(|u|, |v|) over the initial conditions [1/s]")
+ax.set_xlabel("peak control max(|u|, |v|) over the initial conditions [rad s-1]")
 ax.set_ylabel("worst-case hitting time [s]")
 ax.set_title("Speed against control effort (dotted: the paper's peak control)")
 ax.grid(True, alpha=0.3)

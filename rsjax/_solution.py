@@ -305,7 +305,11 @@ class Solution:
         return Solution(**out)
 
     def controls(self):
-        """(u, v) along the stored trajectory, from (16)-(17) (zero once converged)."""
+        """(u, v) the closed loop applied along the stored trajectory: (16)-(17), which is the
+        tracking law (13)-(14) before the hitting time and zero from it on. The switch latches, as
+        the paper's text before Theorem 2 says ("as soon as the norm ... is less than eps at some
+        time instant, the controllers will be set as the zero value"): the frozen state sits on
+        the sphere |x^| = eps, where (16)-(17) evaluated afresh would switch the law back on."""
         if self.states is None:
             raise ValueError("store_every: the trajectory was not stored; rerun with "
                              "Options(store_every=m)")
@@ -319,7 +323,10 @@ class Solution:
         ref = reference_values(self.reference, jnp.asarray(self.times), P["M"], P["T"])
         s = as_state(jnp.asarray(self.states))
         u, v = regulator(s, ref, P["k_u"], P["k_v"], P["eps"])
-        return np.asarray(u), np.asarray(v)
+        hit = np.asarray(self.hitting_time)[..., None]
+        with np.errstate(invalid="ignore"):
+            off = np.asarray(self.times) >= hit      # NaN hitting time (no entry): never off
+        return np.where(off, 0.0, np.asarray(u)), np.where(off, 0.0, np.asarray(v))
 
     def plot(self, kind: str | None = None, index=0, ax=None):
         """Plot one stored trajectory (``index`` into the batch). kind None (default): a figure of

@@ -148,3 +148,34 @@ def test_paper_figures_in_every_format(tmp_path):
     assert len(out["figures"]) == 8
     for p in out["figures"]:
         assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000
+
+
+def test_controls_panel_draws_what_the_closed_loop_applied():
+    """Figure 2 (and Solution.plot's controls panel) read back against the regulator (16)-(17):
+    before the hitting time the tracking law (13)-(14) at the stored state, from it on zero (the
+    switch latches; the frozen state sits on |x^| = eps, where the law would switch back on)."""
+    sol = rsjax.simulate(rsjax.PAPER_X0, tf=200.0, options=rsjax.Options(store_every=5))
+    ax = sol.plot("controls")
+    lines = {ln.get_label().split()[0]: ln for ln in ax.get_lines() if ln.get_label()[:1] in "uv"}
+    assert set(lines) == {"u", "v"}, [ln.get_label() for ln in ax.get_lines()]
+    t = np.asarray(lines["u"].get_xdata())
+    np.testing.assert_array_equal(t, sol.times)
+    hit = float(sol.hitting_time)
+    p = rsjax.params()
+    want = []
+    for ti, x in zip(sol.times, sol.states):
+        if ti >= hit:
+            want.append((0.0, 0.0))
+            continue
+        ref = rsjax.reference_values(rsjax.PAPER, ti, p.M, p.T)
+        u, v = rsjax.regulator(rsjax.State(*x), ref, p.k_u, p.k_v, p.eps)
+        want.append((float(u), float(v)))
+    want = np.asarray(want)
+    np.testing.assert_allclose(lines["u"].get_ydata(), want[:, 0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(lines["v"].get_ydata(), want[:, 1], rtol=1e-12, atol=1e-12)
+    after = t >= hit
+    assert after.sum() > 100 and np.all(lines["u"].get_ydata()[after] == 0)
+    # the peaks drawn are the run's peaks (Solution.peak_u, peak_v), not a post-entry oscillation
+    assert np.max(np.abs(lines["v"].get_ydata())) <= float(sol.peak_v) * (1 + 1e-9)
+    assert np.max(np.abs(lines["u"].get_ydata())) <= float(sol.peak_u) * (1 + 1e-9)
+    plt.close("all")

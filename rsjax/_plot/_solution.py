@@ -33,20 +33,20 @@ def plot_solution(sol, kind: str, index=0, ax=None):
         ax.set_ylabel("state x^ [1] (x, y in sphere radii)")
         ax.set_title("Time history of the state vector (Fig. 1)")
     elif kind == "controls":
-        u, v = sol.controls()
-        ax.plot(t, u[idx], label="u")
-        ax.plot(t, v[idx], label="v")
+        u, v = sol.controls()       # what the closed loop applied: zero from the hitting time on
+        ax.plot(t, u[idx], label="u (16), applied")
+        ax.plot(t, v[idx], label="v (17), applied")
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("velocity [rad/s]")
-        ax.set_title("Time history of the velocities (Fig. 2)")
+        ax.set_ylabel("velocity [rad s-1]")
+        ax.set_title("Time history of the velocities (Fig. 2); zero once |x^| < eps")
     elif kind == "path":
         ax.plot(st[:, 0], st[:, 1], label="contact point", zorder=1)
         last = np.flatnonzero(np.isfinite(st[:, 0]))[-1]
         # drawn above the curve, which passes through both
         ax.plot(st[0, 0], st[0, 1], "o", ms=8, mfc="w", mec="g", mew=2, label="start", zorder=3)
         ax.plot(st[last, 0], st[last, 1], "X", ms=9, mfc="r", mec="k", label="end", zorder=3)
-        ax.set_xlabel("x [sphere radii]")
-        ax.set_ylabel("y [sphere radii]")
+        ax.set_xlabel("x [1] (sphere radii)")
+        ax.set_ylabel("y [1] (sphere radii)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title("Displacement of the rolling sphere (Fig. 3)")
     else:   # norm

@@ -7,7 +7,7 @@ import numpy as np
 from .._gradient import THETA
 
 
-PLANES = (("M", "T", "M [rad/s]", "T [s]"), ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))
+PLANES = (("M", "T", "M [rad s-1]", "T [s]"), ("k_u", "k_v", "k_u [s-1]", "k_v [s-1]"))
 
 
 def landscape_plane(landscape) -> int:
