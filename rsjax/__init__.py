@@ -12,7 +12,9 @@ Public API (everything else is private):
     enable_compilation_cache          -- keep compiled engines on disk across processes
     settle, settle_surface, sample_ics, adversarial_search, Settle, SettleSurface -- T(eps, r)
     floquet, Floquet                  -- Floquet multipliers and rates
-    load_config, SweepConfig, run_sweep, best_point, plot_landscape   -- landscapes
+    landscape, Landscape              -- a landscape in one call, and its result
+    load_config, SweepConfig, run_sweep, best_point, plot_landscape   -- landscapes from a config
+    Summary                           -- what every result's summary() returns: a dict that prints
     metric, METRICS, reduce           -- differentiable convergence metrics (pure JAX functions)
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
     NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
@@ -42,6 +44,8 @@ from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
 from ._plot import plot_landscape  # noqa: E402
+from ._landscape import Landscape, landscape  # noqa: E402
+from ._summary import Summary  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
@@ -56,5 +60,6 @@ __all__ = [
     "nilpotent_vector_field", "use_all_cores", "enable_compilation_cache",
     "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "SettleSurface",
     "floquet", "Floquet", "load_config", "SweepConfig", "run_sweep", "best_point", "plot_landscape",
+    "landscape", "Landscape", "Summary",
     "metric", "METRICS", "reduce", "gradient", "Gradient", "NonFiniteMetric", "tune", "Tuning",
 ]

@@ -56,7 +56,11 @@ class Floquet:
         infinite e-folding time of rho >= 1) and the parameters."""
         fin = np.vectorize(lambda v: float(v) if np.isfinite(v) else None, otypes=[object])
         mult = np.stack([self.multipliers.real, self.multipliers.imag], axis=-1)
-        return {"shape": list(self.shape), "params": {k: np.asarray(v).tolist() for k, v in self.params.items()},
+        params = {k: np.asarray(v).tolist() for k, v in self.params.items()}
+        eps = np.asarray(self.params.get("eps", np.nan))
+        if eps.size and np.all(eps == eps.reshape(-1)[0]):
+            params["eps"] = float(eps.reshape(-1)[0])   # one number: the linearisation does not use it
+        return {"shape": list(self.shape), "params": params,
                 "spectral_radius": fin(self.spectral_radius).tolist(),
                 "efold_time": fin(self.efold_time).tolist(),
                 "multipliers": mult.tolist(), "steps_per_period": np.asarray(self.steps).tolist()}
@@ -78,6 +82,27 @@ class Floquet:
             "steps": (d, np.asarray(self.steps)),
         }, coords={**coords, "multiplier": np.arange(5)})
         return annotate(ds, title="rsjax.floquet: Floquet multipliers of the linearised error system")
+
+    def summary(self):
+        """to_dict() as a dict that prints as ``rsjax floquet``'s text, one line per setting: its
+        parameters, rho and the e-folding time (rsjax.Summary)."""
+        from ._summary import Summary, floquet_lines
+
+        return Summary(self.to_dict(), floquet_lines(self))
+
+    def _head(self) -> str:
+        n = self.spectral_radius.size
+        return f"shape {self.shape}, {n} setting{'s' if n != 1 else ''}"
+
+    def __repr__(self) -> str:
+        from ._summary import floquet_lines, short_repr
+
+        return short_repr("Floquet", self._head(), floquet_lines(self))
+
+    def _repr_html_(self) -> str:
+        from ._summary import floquet_lines, html_repr
+
+        return html_repr("Floquet", self._head(), floquet_lines(self))
 
     def plot(self, ax=None):
         """The multipliers in the complex plane with the unit circle (all of them, for every setting)."""
@@ -142,15 +167,20 @@ def _radius(mono):
     return np.abs(np.linalg.eigvals(mono)).max(axis=-1)
 
 
-def floquet(params: Params, reference: Reference = PAPER, steps: int = 2048, rtol: float = 1e-6,
+def floquet(params: Params | None = None, reference: Reference = PAPER, steps: int = 2048, rtol: float = 1e-6,
             max_steps: int = 1 << 17, strict: bool = True) -> Floquet:
     """Floquet multipliers, spectral radius and e-folding time, vectorised over the (broadcast)
-    parameter shapes. eps is not used (the linearisation does not see the switch).
+    parameter shapes (``params`` default: the paper's values (18), as in gradient, tune and
+    settle). eps is not used (the linearisation does not see the switch).
 
     The steps per period double, for the settings not yet settled, until rho changes by less than
     rtol (relative) between two levels; a setting still unsettled at max_steps raises ValueError
     rather than return an unconverged rate (with strict=False its rho and e-folding time are NaN).
     """
+    if params is None:
+        from ._params import params as paper_params
+
+        params = paper_params()
     p = _checks.params(params)
     if not isinstance(steps, int) or steps < 16 or steps % 2:
         raise ValueError(f"steps: must be an even integer >= 16, got {steps!r}")

@@ -63,6 +63,29 @@ class Gradient:
         return d
 
 
+    def summary(self):
+        """The value and gradient (and the check, where run) as a dict that prints as ``rsjax
+        grad``'s text (rsjax.Summary)."""
+        from ._summary import Summary, gradient_lines
+
+        d = self.to_dict()
+        return Summary({k: v for k, v in d.items() if k != "config"}, gradient_lines(self, d))
+
+    def _head(self) -> str:
+        p = ", ".join(f"{k}={float(np.asarray(v)):g}" for k, v in self.params.items())
+        return f"{self.metric} at {p} ({self.mode} mode)"
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr
+
+        return short_repr("Gradient", self._head(), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr
+
+        return html_repr("Gradient", self._head(), self.summary().lines)
+
+
 def _theta_fn(f, p: Params, x0):
     """The metric as a function of the vector (k_u, k_v, M, T), eps held at its value."""
     def g(theta):

@@ -148,6 +148,30 @@ class Settle:
                         config={k: v for k, v in self.to_dict().items()
                                 if k not in ("survival", "quantiles")})
 
+    def summary(self):
+        """The headline numbers (T_estimate, the quantiles, the exceedance bound, the verdicts) as a
+        dict that prints as ``rsjax settle``'s text (rsjax.Summary)."""
+        from ._summary import SETTLE_KEYS, Summary, settle_lines
+
+        d = self.to_dict()
+        return Summary({k: d[k] for k in SETTLE_KEYS}, settle_lines(self, d))
+
+    def _head(self) -> str:
+        return f"eps={self.eps:g} r={self.r:g}: {self.samples} draws ({self.measure}), tf {self.tf:g} s"
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr
+
+        return short_repr("Settle", self._head(), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr
+
+        s = self.summary()
+        return html_repr("Settle", self._head(), s.lines,
+                         {k: s[k] for k in ("T_estimate", "samples", "not_converged_fraction",
+                                            "near_miss", "worst_verified")})
+
     def plot(self, ax=None):
         """The Kaplan-Meier survival curve P(tau > t) on a log scale with its pointwise band, the
         order-statistic intervals of the quantiles q < 1, and T_estimate, a lower bound."""

@@ -178,8 +178,10 @@ class Solution:
         """max(|u|, |v|) over the run."""
         return np.maximum(self.peak_u, self.peak_v)
 
-    def summary(self) -> dict:
-        """Counts by status and hitting-time statistics. ``hitting_time_max`` is the worst case,
+    def summary(self):
+        """Counts by status and hitting-time statistics, as a dict that prints as ``rsjax
+        simulate``'s text (rsjax.Summary: ``print(sol.summary())``; one line per trajectory, each
+        naming its point, for the first ten). ``hitting_time_max`` is the worst case,
         as in rsjax sweep: inf where some trajectory did not converge (not_converged or failed;
         the worst case is then unbounded within tf), None where there are no trajectories to take
         it over; ``hitting_time_max_converged`` is the max over the converged ones only, and the
@@ -198,7 +200,21 @@ class Solution:
         else:
             out.update(hitting_time_max_converged=None, hitting_time_mean=None,
                        hitting_time_median=None)
-        return out
+        from ._summary import Summary, solution_lines
+
+        return Summary(out, solution_lines(self, out))
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr, solution_head
+
+        return short_repr("Solution", solution_head(self), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr, solution_head
+
+        s = self.summary()
+        return html_repr("Solution", solution_head(self), s.lines,
+                         {k: v for k, v in s.items() if v is not None})
 
     def to_dict(self) -> dict:
         """A JSON-ready dict: per-trajectory lists (null where there is no number) and the config."""

@@ -16,13 +16,14 @@ from ._simulate import Options
 def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
                    params: Params | None = None, tf: float = 600.0, dt: float | None = None,
                    tol: float | None = None, measure: str = "mixed", verify: bool = False,
-                   options: Options | None = None, **renamed) -> SettleSurface:
+                   options: Options | None = None, progress: bool = False, **renamed) -> SettleSurface:
     """T(eps, r) lower bounds over grids of eps and r, with the local Floquet prediction
     T ~ period * ln(r / eps) / ln(1 / rho) beside them; ``near_miss`` counts, per (eps, r), the
     samples whose hitting time is a near miss. dt or tol, measure, verify and options as in settle
     (verify is off by default here: one LSODA solve per point); ``exceedance`` holds, per point, the
     exceedance bound of its T_estimate and ``worst_verified`` (None where not verified); ``count``
-    draws per point (``samples=`` is accepted as its former spelling)."""
+    draws per point (``samples=`` is accepted as its former spelling); ``progress``: a tqdm bar over
+    the (eps, r) points on stderr."""
     from ._floquet import floquet
 
     _, count = _renamed(renamed, None, count)
@@ -38,14 +39,17 @@ def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
     near = np.zeros((eps_values.size, r_values.size), np.int64)
     exceed = np.full((eps_values.size, r_values.size), np.nan)
     verified = np.full((eps_values.size, r_values.size), None, dtype=object)
-    for i, e in enumerate(eps_values):
-        for j, r in enumerate(r_values):
-            s = settle(e, r, count=count, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
-                       measure=measure, verify=verify, options=options)
-            est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
-            near[i, j] = s.near_miss
-            exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
-            verified[i, j] = s.worst_verified
+    from tqdm import tqdm
+
+    points = [(i, e, j, r) for i, e in enumerate(eps_values) for j, r in enumerate(r_values)]
+    for i, e, j, r in tqdm(points, desc="settle_surface", unit="point",
+                           disable=not _checks.boolean("progress", progress)):
+        s = settle(e, r, count=count, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
+                   measure=measure, verify=verify, options=options)
+        est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
+        near[i, j] = s.near_miss
+        exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
+        verified[i, j] = s.worst_verified
     pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
     return SettleSurface(eps=eps_values, r=r_values, T_estimate=est, floquet_prediction=pred,
                          spectral_radius=rho, near_miss=near, exceedance=exceed,
@@ -95,6 +99,27 @@ class SettleSurface:
                         coords={"eps": self.eps, "r": self.r})
         ds.attrs.update(spectral_radius=self.spectral_radius, samples=self.samples, measure=self.measure)
         return annotate(ds, title="rsjax.settle_surface: T(eps, r) of Theorem 2 from below")
+
+    def summary(self):
+        """to_dict() as a dict that prints as ``rsjax settle --surface-eps ...``'s text, one line
+        per (eps, r) (rsjax.Summary)."""
+        from ._summary import Summary, surface_lines
+
+        return Summary(self.to_dict(), surface_lines(self))
+
+    def _head(self) -> str:
+        return (f"{self.eps.size} eps x {self.r.size} r, {self.samples} draws per point ({self.measure}); "
+                f"Floquet rho {self.spectral_radius:.6f}")
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr, surface_lines
+
+        return short_repr("SettleSurface", self._head(), surface_lines(self))
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr, surface_lines
+
+        return html_repr("SettleSurface", self._head(), surface_lines(self))
 
     def plot(self, ax=None):
         """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""

@@ -66,6 +66,27 @@ class Tuning:
                 "steps": len(self.history) - 1, "final_step": self.final_step,
                 "history": self.history, "config": self.config}
 
+    def summary(self):
+        """Start, result and the plain-simulation verdict (training and held-out) as a dict that
+        prints as ``rsjax tune``'s text (rsjax.Summary); the path is in ``history``."""
+        from ._summary import Summary, tuning_lines
+
+        d = self.to_dict()
+        return Summary({k: v for k, v in d.items() if k not in ("history", "config")}, tuning_lines(d))
+
+    def _head(self) -> str:
+        return f"{self.metric}, {len(self.history) - 1} steps on {self.config['count']} ICs"
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr
+
+        return short_repr("Tuning", self._head(), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr
+
+        return html_repr("Tuning", self._head(), self.summary().lines)
+
     def plot(self, landscape=None, ax=None):
         """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes). ``landscape``, a
         2-D sweep Dataset from rsjax.run_sweep over (M, T) or over (k_u, k_v), is drawn beneath
@@ -73,6 +94,32 @@ class Tuning:
         from ._plot._tune import plot_tuning_path
 
         return plot_tuning_path(self, landscape, ax)
+
+
+class _progress:
+    """tune's ``progress``: False/None (nothing), True (a tqdm bar over the steps) or a callable
+    taking (step, history entry)."""
+
+    def __init__(self, progress, steps):
+        self.bar = self.fn = None
+        if callable(progress):
+            self.fn = progress
+        elif progress is not None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=steps + 1, desc="tune", unit="step", disable=not _checks.boolean(
+                "progress", progress), dynamic_ncols=True)
+
+    def __call__(self, done, entry):
+        if self.fn is not None:
+            self.fn(done, entry)
+        elif self.bar is not None:
+            self.bar.set_postfix_str(f"loss {entry['loss']:.4g} peak {entry['peak']:.4g}", refresh=False)
+            self.bar.update(1)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _check_bounds(bounds):
@@ -153,7 +200,7 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
          bounds: dict | None = None, horizon: float = 150.0, dt: float = 0.02,
          verify_dt: float = 0.01, verify_tf: float = 600.0, held_out=None, temperature: float = 5.0,
          penalty_weight: float = 1e4, stiff_limit: float = 2.5, reference: Reference = PAPER,
-         progress=None) -> Tuning:
+         progress: bool = False) -> Tuning:
     """Minimise ``metric`` over (k_u, k_v, M, T) from ``params`` (default: the paper's) with Adam.
 
     ``initial_state`` (N, 5) are the training initial conditions, ``held_out`` (M, 5) the fresh ones
@@ -162,6 +209,10 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     the step retried, and a step that produces a non-finite loss is undone and the learning rate
     halved. The verdict (worst hitting time, peak control) is by rsjax.simulate over ``verify_tf``
     at ``verify_dt``.
+
+    ``progress``: as everywhere in rsjax, True shows a tqdm bar (here over the steps, with the loss
+    and peak control as its postfix) on stderr; a callable is also accepted, called after each
+    accepted step with (step, history entry) (the CLI logs each step this way).
     """
     import optax
 
@@ -209,6 +260,7 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
                                 penalty_weight, temperature, reference)
         return fns[n_p]
 
+    report = _progress(progress, steps)
     opt = optax.adam(learning_rate)
     th = jnp.log(jnp.asarray([p.k_u, p.k_v, p.M, p.T]))
     state = opt.init(th)
@@ -239,14 +291,15 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
         e = [getattr(p, k) for k in THETA] if not history else np.exp(np.asarray(th))
         history.append({**dict(zip(THETA, map(float, e))), "loss": float(loss), "metric": float(m),
                         "peak": float(peak), "steps_per_period": n_p})
-        if progress:
-            progress(done, history[-1])
+        report(done, history[-1])
         if done == steps:
             break
         prev = (th, state)
         upd, state = opt.update(g, state)
         th = jnp.clip(th + scale * upd, lo, hi)
         done += 1
+
+    report.close()
 
     def as_params(d):
         return Params(d["k_u"], d["k_v"], d["M"], d["T"], p.eps)

@@ -64,8 +64,7 @@ def simulate(a):
     log.info("simulating %d initial condition%s x %d parameter setting%s", len(np.atleast_2d(x0)),
              "s" if np.ndim(x0) > 1 and len(x0) > 1 else "", int(np.prod([v.size for v in lists])),
              "" if grid else "s")
-    sol = plan.run(progress=not a.quiet)
-    log.info("%s", sol.message)
+    sol = plan.run(progress=not a.quiet)   # the counts are the text's first line: not logged too
     d = sol.to_dict()
     dims = None
     if not grid:
@@ -76,15 +75,15 @@ def simulate(a):
         d["figures"] = [path for kind in ("state", "norm", "controls", "path")
                         for path in save_figures(a.plots, f"simulate_{kind}",
                                                  lambda ax, k=kind: sol.plot(k, ax=ax), a.format)]
-    emit(a, d, fmt.simulate(d))
+    emit(a, d, fmt.simulate(sol))
 
 
 def floquet(a):
     from .._floquet import floquet as run
-    from .._params import Params
+    from .._params import PAPER_VALUES, Params
 
     grid = np.meshgrid(*(np.asarray(v, float) for v in (a.k_u, a.k_v, a.M, a.T)), indexing="ij")
-    f = run(Params(*grid, eps=1.0))
+    f = run(Params(*grid, eps=PAPER_VALUES["eps"]))   # not used by the linearisation; reported as is
     d = f.to_dict()
     d["grid"] = {"k_u": list(a.k_u), "k_v": list(a.k_v), "M": list(a.M), "T": list(a.T)}
     if a.out:
@@ -120,15 +119,15 @@ def settle(a):
         write_result(a.out, res.to_xarray() if a.out.endswith((".nc", ".zarr")) else d)
     if a.plots:
         d["figures"] = save_figures(a.plots, "survival", res.plot, a.format)
-    emit(a, d, fmt.settle(res, d))
+    emit(a, d, fmt.settle(res))
 
 
 def sweep(a):
-    from .._plot import plot_landscape
-    from .._sweep import best_point, describe_plan, load_config, plan_sweep, run_sweep
+    from .._landscape import Landscape, configure
+    from .._sweep import describe_plan, plan_sweep, run_sweep
     from .._sweep._store import default_store_path
 
-    cfg = load_config(a.config)
+    cfg = configure(a.config, a.set, a.count)   # --set KEY=VALUE and --count shrink a shipped sweep
     if a.out:
         cfg = cfg.replace(output={"path": a.out})
     path = cfg["output"]["path"]
@@ -148,13 +147,12 @@ def sweep(a):
     ds = run_sweep(cfg, output=path, store=store, chunk_size=a.chunk_size, executor=a.executor,
                    scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
                    progress=not a.quiet, log=log.info)
-    bound = cfg["run"].get("peak_control_bound")
+    land = Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
     plots = a.plots or os.path.splitext(path)[0] + "_plots"
-    figs = plot_landscape(ds, plots, bound, formats=a.format)
-    best = best_point(ds, bound)
-    out = {"output": path, "store": store, "figures": figs, "best": best,
+    figs = land.plot(plots, formats=a.format)
+    out = {"output": path, "store": store, "figures": figs, "best": land.best,
            "elapsed_s": ds.attrs["elapsed_s"]}
-    emit(a, out, fmt.sweep(ds, best, path))
+    emit(a, out, fmt.sweep(land, path))
 
 
 def grad(a):
@@ -170,7 +168,7 @@ def grad(a):
             emit(a, d, [])
         raise NonFiniteMetric(f"{a.metric} is {'NaN' if np.isnan(res.value) else res.value} at this "
                               f"point, so it has no gradient: {res.nan_reason}")
-    emit(a, d, fmt.grad(res, d))
+    emit(a, d, fmt.grad(res))
 
 
 def tune(a):
@@ -207,7 +205,7 @@ def tune(a):
     if a.plots:
         d["figures"] = save_figures(a.plots, "tuning_path", lambda ax: res.plot(landscape, ax=ax),
                                     a.format, figsize=(10, 4), ncols=2)
-    emit(a, d, fmt.tune(d))
+    emit(a, d, fmt.tune(res))
 
 
 def bench(a):

@@ -19,6 +19,65 @@ class Parser(argparse.ArgumentParser):
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
         raise SystemExit(2)
 
+    def parse_args(self, args=None, namespace=None):
+        """As argparse's, but an unknown flag is answered by the subcommand it was given to: its
+        own usage and the nearest of its own flags ("did you mean --eps?"), not the top level's."""
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            sub = _subcommands(self).get(getattr(ns, "command", None), self)
+            sub.print_usage(sys.stderr)
+            sub.error(unrecognized(sub, extras))
+        return ns
+
+
+def _subcommands(parser) -> dict:
+    for action in parser._actions:   # argparse keeps subparsers as one action; no public accessor
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def unrecognized(parser, extras) -> str:
+    """"unrecognized arguments: --epss 0.05 (did you mean --eps?)": the closest flag of ``parser``
+    to each unknown one (by difflib's ratio, as Python 3.14's argparse suggests choices)."""
+    import difflib
+
+    flags = [s for a in parser._actions for s in a.option_strings if s.startswith("--")]
+    hints = []
+    for x in extras:
+        if x.startswith("-"):
+            near = difflib.get_close_matches(x.split("=", 1)[0], flags, n=1, cutoff=0.6)
+            if near:
+                hints.append(f"{x.split('=', 1)[0]}: did you mean {near[0]}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+
+
+# what each subcommand's --help says first (its one-line help is the list's entry in ``rsjax --help``)
+DESCRIPTIONS = {
+    "paper": "Reproduce Section IV of Lee and Lin: the closed loop (1) + (16)-(17) from (0, 0, 0, -1, 1) "
+             "with the values (18), its hitting time, final state and peak controls, and Figures 1-3 "
+             "(the controls as applied: zero once |x^| < eps).",
+    "simulate": "Simulate the closed loop from initial conditions (--x0, --ics FILE or --count N) at one "
+                "parameter setting, or at the product of several values (--k-u 2 3): per trajectory the "
+                "hitting time of the eps-ball, each text line naming its point.",
+    "floquet": "Floquet multipliers, spectral radius rho and e-folding time of the tracking error's "
+               "linearisation about the virtual trajectory (Theorem 1's local rate), over the product "
+               "of the given values. eps is not used.",
+    "settle": "Estimate T(eps, r) of Theorem 2 from below: the largest hitting time found over draws "
+              "from a measure on |x^(0)| <= r (optionally with an adversarial search), with quantile "
+              "intervals, the exceedance bound and a LSODA check of the worst case; or a surface over "
+              "--surface-eps x --surface-r.",
+    "sweep": "Run a landscape over grids of (k_u, k_v, M, T) from a TOML config (schema: the docs' "
+             "sweep configuration page), resumable from its chunk store; --count and --set shrink or "
+             "change a shipped config without editing it.",
+    "grad": "A differentiable convergence metric and its gradient over (k_u, k_v, M, T) by JAX "
+            "autodiff, optionally checked against the other mode and central differences.",
+    "tune": "Tune (k_u, k_v, M, T) with Adam on a differentiable surrogate, under an optional bound on "
+            "the peak control, and judge the result by plain simulation on training and held-out ICs.",
+    "bench": "Throughput of the standard case (trajectories per second) beside diffrax, SciPy, Numba "
+             "and a C yardstick where available.",
+}
+
 
 def _common(p):
     """-q/-v, --json and --format on every subcommand."""
@@ -150,6 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", metavar="FILE", help="the landscape, .nc or .zarr (overrides [output] path)")
     sp.set_defaults(out_kinds=(".nc", ".zarr"))
     _plots(sp, "the landscape figures (default: beside the output, NAME_plots)")
+    sp.add_argument("--count", type=int, metavar="N",
+                    help="initial conditions (overrides [initial_conditions] count): a smaller run of a "
+                         "shipped sweep")
+    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override one config key, VALUE as TOML: grid.k_u.num=4, grid.M=[1.5, 3], "
+                         "run.tf=300 (repeatable)")
     sp.add_argument("--chunk-size", type=int, metavar="N",
                     help="trajectories per chunk, the unit written and resumed (default: [run] "
                          "chunk_size, else 4096)")
@@ -214,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.bench)
+    for name, sp in _subcommands(p).items():
+        sp.description = DESCRIPTIONS[name]
     return p
 
 

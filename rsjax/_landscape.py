@@ -1,0 +1,209 @@
+"""landscape(): a landscape in one call, from grids given as arguments; the Landscape result (the
+Dataset and its best point); and the overrides the CLI applies to a shipped sweep TOML (``--count``,
+``--set grid.k_u.num=4``).
+
+landscape() builds the same SweepConfig a TOML file would (its keys are the TOML's, see the docs'
+"Sweep configuration" page) and runs it with rsjax.run_sweep, in memory unless a ``store`` (to
+resume) or an ``output`` (to keep) is named: nothing is written anywhere else.
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import dataclasses
+import os
+import tomllib
+
+import numpy as np
+
+from ._params import PAPER_VALUES
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Landscape:
+    """A landscape (rsjax.landscape, or rsjax.run_sweep's Dataset wrapped): ``dataset``, the xarray
+    Dataset over (k_u, k_v, M, T) (and "ic" for the per-trajectory variables), with every per-point
+    summary (hitting_time_max, its exceedance bound, q90 and its interval, peak_control_max,
+    near_miss_count, floquet_rho...) and the config in its attributes; ``best``, rsjax.best_point's
+    dict (the smallest worst-case hitting time, under ``peak_control_bound`` where the config has
+    one, and its runner-up); ``config``, the validated SweepConfig. ``land["hitting_time_max"]``
+    is ``land.dataset["hitting_time_max"]``."""
+
+    dataset: object
+    best: dict
+    config: object
+
+    @classmethod
+    def from_dataset(cls, ds, peak_control_bound: float | None = None) -> Landscape:
+        """Wrap a landscape Dataset (run_sweep's, or one read back with xarray); the bound defaults
+        to its config's ``run.peak_control_bound``."""
+        import json
+
+        from ._sweep import SweepConfig, best_point
+
+        raw = json.loads(ds.attrs["config"]) if "config" in ds.attrs else None
+        cfg = SweepConfig.from_dict(raw) if raw is not None else None
+        if peak_control_bound is None and cfg is not None:
+            peak_control_bound = cfg["run"].get("peak_control_bound")
+        return cls(ds, best_point(ds, peak_control_bound), cfg)
+
+    def __getitem__(self, name):
+        return self.dataset[name]
+
+    @property
+    def sizes(self):
+        return self.dataset.sizes
+
+    def summary(self):
+        """The grid, the best point and its statistics as a dict (``best`` with ``grid`` and
+        ``initial_conditions``) that prints as ``rsjax sweep``'s text (rsjax.Summary)."""
+        from ._summary import Summary, landscape_lines
+        from ._sweep import GRID_KEYS
+
+        ds = self.dataset
+        data = {"grid": {k: int(ds.sizes[k]) for k in GRID_KEYS}, "initial_conditions": int(ds.sizes["ic"]),
+                "elapsed_s": ds.attrs.get("elapsed_s"), "best": self.best}
+        return Summary(data, landscape_lines(ds, self.best))
+
+    def _head(self) -> str:
+        from ._sweep import GRID_KEYS
+
+        grid = " x ".join(str(self.dataset.sizes[k]) for k in GRID_KEYS)
+        return f"(k_u, k_v, M, T) = {grid}, {self.dataset.sizes['ic']} ICs"
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr
+
+        return short_repr("Landscape", self._head(), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr
+
+        return html_repr("Landscape", self._head(), self.summary().lines) + self.dataset._repr_html_()
+
+    def plot(self, out_dir: str, formats=("png",)) -> list:
+        """rsjax.plot_landscape's figures of this landscape into ``out_dir``; returns the paths."""
+        from ._plot import plot_landscape
+
+        return plot_landscape(self.dataset, out_dir, self.best.get("peak_control_bound"), formats=formats)
+
+
+def _grid_spec(name, value):
+    """A grid axis as the TOML has it: a number, a list of numbers, or {start, stop, num, log}."""
+    if value is None:
+        return PAPER_VALUES[name]
+    if isinstance(value, collections.abc.Mapping):
+        return dict(value)
+    a = np.asarray(value, dtype=float) if not isinstance(value, (int, float)) else value
+    return a.tolist() if isinstance(a, np.ndarray) else a
+
+
+def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: float = 1.0,
+              seed: int = 0, kind: str = "sphere", ics: str | None = None,
+              eps: float = PAPER_VALUES["eps"], tf: float = 600.0, dt: float | None = None,
+              tol: float | None = None, dtype: str = "float64", floquet: bool = True,
+              peak_control_bound: float | None = None, near_miss_margin: float | None = None,
+              chunk_size: int | None = None, store: str | None = None, output: str | None = None,
+              overwrite: bool = False, executor: str = "local", workers: int | None = None,
+              scheduler: str | None = None, progress: bool = False) -> Landscape:
+    """The worst-case hitting time (and every per-point statistic) over a grid of (k_u, k_v, M, T),
+    each IC set evaluated at every point: rsjax.run_sweep on the config these arguments make.
+
+    k_u, k_v, M, T: each a number, a sequence of numbers, or ``dict(start=, stop=, num=, log=False)``
+        (the TOML's three forms); default the paper's value (18).
+    count, radius, seed, kind ("sphere" or "ball"): the seeded initial conditions; ``ics``: a .npy
+        or .csv file of them instead (kind "file").
+    eps, tf, dt (default 0.01) or tol, dtype, floquet, peak_control_bound, near_miss_margin,
+        chunk_size: the TOML's [run] keys, same defaults.
+    store: a chunk store (Zarr directory) to make the run resumable; none by default, and the run
+        is in memory. output: write the Dataset there too (.nc or .zarr); its store then defaults
+        to beside it, as for rsjax sweep. Nothing else is written.
+    progress: a tqdm bar over the chunks on stderr.
+
+    Returns a Landscape: ``.dataset`` (the same Dataset as ``rsjax sweep`` writes for the
+    equivalent TOML), ``.best`` (rsjax.best_point), ``summary()``, ``plot(out_dir)``.
+    """
+    from ._sweep import SweepConfig, run_sweep
+
+    ic = {"kind": "file", "path": os.path.abspath(ics)} if ics is not None else {
+        "kind": kind, "radius": radius, "count": count, "seed": seed}
+    if ics is not None:
+        ic["seed"] = seed
+    run = {"eps": eps, "tf": tf, "dtype": dtype, "floquet": floquet}
+    if tol is not None:
+        run["tol"] = tol
+    if dt is not None or tol is None:
+        run["dt"] = 0.01 if dt is None else dt
+    for key, value in (("peak_control_bound", peak_control_bound), ("near_miss_margin", near_miss_margin),
+                       ("chunk_size", chunk_size)):
+        if value is not None:
+            run[key] = value
+    raw = {"grid": {k: _grid_spec(k, v) for k, v in zip(("k_u", "k_v", "M", "T"), (k_u, k_v, M, T))},
+           "initial_conditions": ic, "run": run}
+    if output is not None:
+        raw["output"] = {"path": output}
+    cfg = SweepConfig.from_dict(raw)
+    ds = run_sweep(cfg, output=output, store=store, executor=executor, workers=workers,
+                   scheduler=scheduler, overwrite=overwrite, progress=progress)
+    return Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
+
+
+# ---- the CLI's overrides of a sweep TOML ------------------------------------------------------
+
+def _toml_value(text: str):
+    """``4`` -> 4, ``[1, 2]`` -> [1.0, 2.0], ``true`` -> True, ``"x.nc"`` or x.nc -> "x.nc"."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def override(raw: dict, assignments=(), count: int | None = None) -> dict:
+    """A copy of a sweep config dict (the TOML's shape) with ``KEY=VALUE`` assignments applied:
+    ``grid.k_u.num=4`` (a key inside a {start, stop, num} axis), ``grid.M=[1, 2]``, ``run.tf=300``,
+    ``initial_conditions.count=16``; ``count`` is initial_conditions.count. VALUE is read as a TOML
+    value (a bare word as a string). Each error names the key."""
+    out = {k: (dict(v) if isinstance(v, collections.abc.Mapping) else v) for k, v in raw.items()}
+    pairs = [(a.split("=", 1) if "=" in a else (a, None)) for a in assignments]
+    if count is not None:
+        pairs.append(("initial_conditions.count", count))
+    for key, value in pairs:
+        if value is None:
+            raise ValueError(f"set: expected KEY=VALUE (e.g. grid.k_u.num=4), got {key!r}")
+        key = key.strip()
+        parts = key.split(".")
+        if len(parts) not in (2, 3) or not all(parts):
+            raise ValueError(f"set: {key!r} is not SECTION.KEY or grid.AXIS.FIELD (e.g. grid.k_u.num=4)")
+        v = _toml_value(value.strip()) if isinstance(value, str) else value
+        section = out.setdefault(parts[0], {})
+        if not isinstance(section, collections.abc.Mapping):
+            raise ValueError(f"{parts[0]}: must be a table")
+        section = out[parts[0]] = dict(section)
+        if len(parts) == 2:
+            section[parts[1]] = v
+            continue
+        if parts[0] != "grid":
+            raise ValueError(f"{key}: only a grid axis has fields (grid.AXIS.start, stop, num, log)")
+        axis = section.get(parts[1])
+        if not isinstance(axis, collections.abc.Mapping):
+            raise ValueError(f"{key}: grid.{parts[1]} is {axis!r} in the config, not a "
+                             "{start, stop, num} range; set the whole axis (grid."
+                             f"{parts[1]}=[...]) instead")
+        section[parts[1]] = {**axis, parts[2]: v}
+    return out
+
+
+def configure(path: str, assignments=(), count: int | None = None):
+    """Read a sweep TOML, apply ``override`` and validate (SweepConfig), relative IC file paths
+    taken from the TOML's directory."""
+    from ._sweep import SweepConfig
+
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except OSError as e:
+        raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
+    return SweepConfig.from_dict(override(raw, assignments, count),
+                                 base=os.path.dirname(os.path.abspath(path)))
