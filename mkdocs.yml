@@ -26,7 +26,22 @@ hooks:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Concepts: concepts.md
+  - "T(eps, r) and its statistics": settling-time.md
+  - Floquet rates: floquet.md
+  - Landscapes and sweeps:
+      - Landscapes: landscapes.md
+      - Sweep configuration: sweep-config.md
+  - Gradients and tuning: gradients.md
+  - Notebook studies:
+      - Overview: notebooks.md
+      - "1. The paper": notebooks/01_paper.md
+      - "2. Convergence time": notebooks/02_convergence_time.md
+      - "3. Landscapes": notebooks/03_landscape.md
+      - "4. Gradients and tuning": notebooks/04_gradients.md
   - Command line: cli.md
+  - Performance: performance.md
+  - Reliability: reliability.md
   - Architecture: architecture.md
   - Errata: errata.md
   - API reference:

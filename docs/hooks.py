@@ -1,4 +1,12 @@
-"""mkdocs hook: the CLI page is generated at build time from ``rsjax.cli.build_parser()``.
+"""mkdocs hooks: the pages that are generated at build time, so that none can go stale.
+
+- The CLI page, from ``rsjax.cli.build_parser()`` (below).
+- The performance page, from ``benchmarks/standard.json``: ``docs/performance.md`` holds the markers
+  ``<!-- rsjax-bench-table -->`` and ``<!-- rsjax-bench-figure -->`` and, in its prose, fields of the
+  JSON as ``{{bench NAME FIELD FORMAT}}`` (e.g. ``{{bench rsjax-float64 ratio_to_c_yardstick .2f}}``),
+  ``{{case FIELD FORMAT}}`` and ``{{machine FIELD}}``: every number on the page is the JSON's.
+- The notebook studies, ``notebooks/*.py``, executed (docs/notebooks.py, cached and shared with the
+  test suite) and rendered as pages ``notebooks/NAME.md`` with their outputs and figures.
 
 ``docs/cli.md`` holds the marker ``<!-- rsjax-cli-help -->``; it is replaced by ``rsjax --help`` and
 ``rsjax COMMAND --help`` for every subcommand the parser has, in the parser's order, so the page can
@@ -65,7 +73,115 @@ def cli_markdown() -> str:
     return "\n".join(out)
 
 
+# ---- the performance page, from benchmarks/standard.json ------------------------------------
+
+BENCH = _ROOT / "benchmarks" / "standard.json"
+TABLE_MARKER = "<!-- rsjax-bench-table -->"
+FIGURE_MARKER = "<!-- rsjax-bench-figure -->"
+
+
+def _bench() -> dict:
+    import json
+
+    return json.loads(BENCH.read_text())
+
+
+def bench_table(report: dict) -> str:
+    """The table of every row of the report, in the JSON's order."""
+    out = ["| what | N | traj-steps/s | vs rsjax-float64 | vs C yardstick | compile s | peak RSS MB | "
+           "max abs hit diff s |", "|---|---|---|---|---|---|---|---|"]
+    for r in report["results"]:
+        if "error" in r:
+            out.append(f"| {r['name']} | {r.get('n', '-')} | error: {r['error'][:60]} | | | | | |")
+            continue
+        d = r.get("max_abs_hit_diff_s")
+        c = r.get("ratio_to_c_yardstick", 1.0 if r["name"] == "c-yardstick" else None)
+        out.append(f"| {r['name']} | {r['n']} | {r['traj_steps_per_s']:.3g} | "
+                   f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g} | "
+                   + ("-" if c is None else f"{c:.3g}") + f" | {r['compile_s']:.1f} | "
+                   f"{r['peak_rss_mb']:.0f} | " + ("-" if d is None else f"{d:.1e}") + " |")
+    return "\n".join(out)
+
+
+def bench_figure(report: dict) -> str:
+    """A bar chart of the throughput (log scale), as inline SVG: drawn from the JSON at every build."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in report["results"] if "error" not in r and r["name"] not in
+            ("early-exit-90-10", "stiff-cost-8x8-gains")]   # those two price a batch, not the case
+    fig, ax = plt.subplots(figsize=(7, 0.32 * len(rows) + 1.2))
+    names = [r["name"] for r in rows][::-1]
+    rates = [r["traj_steps_per_s"] for r in rows][::-1]
+    colors = ["tab:blue" if n.startswith("rsjax") else "tab:gray" for n in names]
+    ax.barh(names, rates, color=colors)
+    ax.set_xscale("log")
+    ax.set_xlabel("trajectory-steps per second [s-1] (log scale; higher is faster)")
+    ax.set_title(f"Standard case, N={report['case']['n']}, tf={report['case']['tf']:g} s, "
+                 f"dt={report['case']['dt']:g} s; {report['machine'].get('cpu', '')}, "
+                 f"{report['machine'].get('cores', '?')} cores", fontsize=9)
+    ax.grid(True, axis="x", alpha=0.3)
+    ax.tick_params(axis="y", labelsize=8)
+    fig.tight_layout()
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg")
+    plt.close(fig)
+    svg = buf.getvalue()
+    return svg[svg.index("<svg"):]
+
+
+def _fill(markdown: str, report: dict) -> str:
+    import re
+
+    rows = {r["name"]: r for r in report["results"]}
+
+    def field(m):
+        kind, rest = m.group(1), m.group(2).split()
+        if kind == "bench":
+            name, key, fmt = (rest + [""])[:3]
+            return format(rows[name][key], fmt)
+        if kind == "case":
+            key, fmt = (rest + [""])[:2]
+            return format(report["case"][key], fmt)
+        return str(report["machine"][rest[0]])
+
+    return re.sub(r"\{\{(bench|case|machine) ([^}]+)\}\}", field, markdown)
+
+
+# ---- the notebook studies ----------------------------------------------------------------------
+
+def _notebooks():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_rsjax_docs_notebooks", _ROOT / "docs" / "notebooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def on_files(files, config):
+    """Add one generated page per notebook study, executed (or read from the cache) and rendered."""
+    from mkdocs.structure.files import File
+
+    nbs = _notebooks()
+    quick = nbs.quick_mode()
+    for path in nbs.NOTEBOOKS:
+        nb, _ = nbs.executed(path, quick)
+        files.append(File.generated(config, nbs.page_name(path),
+                                    content=nbs.to_markdown(nb, f"notebooks/{path.name}", quick)))
+    return files
+
+
 def on_page_markdown(markdown: str, page, config, files) -> str:
     if MARKER in markdown:
         markdown = markdown.replace(MARKER, cli_markdown())
+    if TABLE_MARKER in markdown or FIGURE_MARKER in markdown or "{{bench " in markdown:
+        report = _bench()
+        markdown = markdown.replace(TABLE_MARKER, bench_table(report))
+        markdown = markdown.replace(FIGURE_MARKER, bench_figure(report))
+        markdown = _fill(markdown, report)
     return markdown

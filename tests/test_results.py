@@ -180,11 +180,12 @@ def test_sweep_count_and_set_shrink_a_shipped_sweep(tmp_path):
 
 # ---- the CLI's small things -------------------------------------------------------------------
 
-def test_unknown_flag_gets_did_you_mean_in_the_subcommand_usage():
+def test_unknown_flag_gets_did_you_mean_from_its_subcommand():
     r = run_cli_here(["settle", "--epss", "0.05"])
     assert r.returncode == 2
-    assert r.stderr.startswith("usage: rsjax settle"), r.stderr
-    assert "did you mean --eps?" in r.stderr
+    assert r.stderr.startswith("rsjax settle: error: unrecognized arguments: --epss"), r.stderr
+    assert "did you mean --eps?" in r.stderr and "(see rsjax settle --help)" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1     # one line, as for every bad input
 
 
 def test_every_subcommand_help_has_a_description():

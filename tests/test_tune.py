@@ -51,7 +51,7 @@ def test_path_is_drawn_on_a_landscape(short_run):
     short_run.plot(ds, ax=ax)
     # the (M, T) axes carry the landscape beneath the path; the (k_u, k_v) axes only the path
     assert len(ax[0].collections) == 1 and len(ax[1].collections) == 0
-    assert ax[0].get_xlabel() == "M [rad/s]" and ax[1].get_ylabel() == "k_v [1/s]"
+    assert ax[0].get_xlabel() == "M [rad s-1]" and ax[1].get_ylabel() == "k_v [s-1]"   # UDUNITS
     path = ax[0].lines[0]
     assert np.allclose(path.get_xdata(), [h["M"] for h in short_run.history])
     plt.close(fig)

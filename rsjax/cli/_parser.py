@@ -20,12 +20,12 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
     def parse_args(self, args=None, namespace=None):
-        """As argparse's, but an unknown flag is answered by the subcommand it was given to: its
-        own usage and the nearest of its own flags ("did you mean --eps?"), not the top level's."""
+        """As argparse's, but an unknown flag is answered by the subcommand it was given to, in one
+        line: the nearest of its own flags ("did you mean --eps?") and its own --help, not the top
+        level's usage."""
         ns, extras = self.parse_known_args(args, namespace)
         if extras:
             sub = _subcommands(self).get(getattr(ns, "command", None), self)
-            sub.print_usage(sys.stderr)
             sub.error(unrecognized(sub, extras))
         return ns
 
@@ -46,7 +46,7 @@ def unrecognized(parser, extras) -> str:
     hints = []
     for x in extras:
         if x.startswith("-"):
-            near = difflib.get_close_matches(x.split("=", 1)[0], flags, n=1, cutoff=0.6)
+            near = difflib.get_close_matches(x.split("=", 1)[0], flags, n=1, cutoff=0.8)
             if near:
                 hints.append(f"{x.split('=', 1)[0]}: did you mean {near[0]}?")
     return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")

@@ -1,0 +1,158 @@
+"""The notebook studies (notebooks/*.py, jupytext percent format), executed once and shared by the
+test suite and the docs site.
+
+``executed(path)`` returns the executed notebook (nbformat), from a cache when one is there: the
+cache key is the notebook's text, the mode (quick or full) and every rsjax source file, so an entry
+can never be stale. The first caller executes it (nbclient, a fresh kernel) under a file lock and
+writes the entry; a concurrent caller waits on the lock and reads it. tests/test_notebooks.py
+executes through here and the docs build (docs/hooks.py) reads the same entries, so a test run
+executes each notebook once, not once for the test and once for the site.
+
+``to_markdown(nb)`` renders it for mkdocs: the markdown cells as they are, each code cell as a
+Python block, its output below it (text as a text block, figures as inline PNG images, HTML as it
+is). No nbconvert is needed.
+
+Where: ``$RSJAX_NOTEBOOK_CACHE`` (the test suite points it into its per-run folder), else
+``build/notebooks/`` (ignored by git). Mode: ``$RSJAX_DOCS_NOTEBOOKS`` = ``quick`` (default: small
+samples, a few minutes at most) or ``full`` (the studies' own sizes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
+
+
+def quick_mode() -> bool:
+    return os.environ.get("RSJAX_DOCS_NOTEBOOKS", "quick") != "full"
+
+
+def cache_dir() -> pathlib.Path:
+    d = pathlib.Path(os.environ.get("RSJAX_NOTEBOOK_CACHE") or ROOT / "build" / "notebooks")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _key(path: pathlib.Path, quick: bool) -> str:
+    h = hashlib.sha256()
+    h.update(path.read_bytes())
+    h.update(b"quick" if quick else b"full")
+    for src in sorted((ROOT / "rsjax").rglob("*.py")):
+        h.update(str(src.relative_to(ROOT)).encode())
+        h.update(src.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def _locked(lock: pathlib.Path):
+    import fcntl
+
+    with open(lock, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def execute(path: pathlib.Path, quick: bool, kernel: str | None = None, workdir=None,
+            timeout: int = 1800, env: dict | None = None):
+    """Run the notebook top to bottom in a fresh kernel; returns (notebook, seconds)."""
+    import time
+
+    import jupytext
+    import nbclient
+
+    nb = jupytext.read(path)
+    if kernel is not None:
+        nb.metadata["kernelspec"] = {"name": kernel, "display_name": kernel, "language": "python"}
+    env = {"MPLBACKEND": "Agg", "PYDEVD_DISABLE_FILE_VALIDATION": "1", **(env or {}),
+           "RSJAX_NOTEBOOK_QUICK": "1" if quick else "0"}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        workdir = workdir or cache_dir() / "work"
+        os.makedirs(workdir, exist_ok=True)
+        client = nbclient.NotebookClient(nb, kernel_name=nb.metadata.get("kernelspec", {}).get("name", "python3"),
+                                         timeout=timeout, resources={"metadata": {"path": str(workdir)}})
+        t0 = time.perf_counter()
+        client.execute()
+        return nb, time.perf_counter() - t0
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def executed(path: pathlib.Path, quick: bool | None = None, **kwargs):
+    """The executed notebook, from the cache or executed now (and cached); returns (notebook,
+    seconds spent executing here: 0.0 when it came from the cache)."""
+    import nbformat
+
+    quick = quick_mode() if quick is None else quick
+    d = cache_dir()
+    entry = d / f"{path.stem}.{'quick' if quick else 'full'}.{_key(path, quick)}.ipynb"
+    with _locked(d / f"{path.stem}.lock"):
+        if entry.exists():
+            return nbformat.read(entry, as_version=4), 0.0
+        nb, seconds = execute(path, quick, **kwargs)
+        tmp = entry.with_suffix(f".writing-{os.getpid()}")
+        nbformat.write(nb, tmp)
+        os.replace(tmp, entry)
+        return nb, seconds
+
+
+def _output(o) -> str:
+    kind = o.get("output_type")
+    if kind == "stream":
+        return "```text\n" + o.get("text", "").rstrip("\n") + "\n```"
+    if kind == "error":
+        return "```text\n" + "\n".join(o.get("traceback", [])) + "\n```"
+    data = o.get("data", {})
+    if "image/png" in data:
+        png = data["image/png"].replace("\n", "")
+        return f'<img alt="figure" class="rsjax-notebook-figure" src="data:image/png;base64,{png}">'
+    if "text/html" in data:
+        return "<div class=\"rsjax-notebook-html\">" + "".join(data["text/html"]) + "</div>"
+    if "text/markdown" in data:
+        return "".join(data["text/markdown"])
+    if "text/plain" in data:
+        return "```text\n" + "".join(data["text/plain"]).rstrip("\n") + "\n```"
+    return ""
+
+
+def to_markdown(nb, source: str, quick: bool) -> str:
+    """A docs page of the executed notebook ``nb`` (``source``: its path in the repository)."""
+    mode = ("Executed at build time in **quick mode** (`RSJAX_NOTEBOOK_QUICK=1`: small samples, "
+            "grids and horizons, so its numbers are not the study's; `RSJAX_DOCS_NOTEBOOKS=full "
+            "mkdocs build` runs the full sizes)") if quick else "Executed at build time at full size"
+    out = []
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "markdown":
+            out.append(cell.source)
+            if i == 0:
+                out.append(f'!!! note "This page is `{source}`, run"\n    {mode}. Open the source in '
+                           "Jupyter with jupytext to rerun or change it.")
+        elif cell.cell_type == "code":
+            if cell.source.strip():
+                out.append("```python\n" + cell.source + "\n```")
+            out += [s for s in map(_output, cell.get("outputs", [])) if s]
+    return "\n\n".join(out) + "\n"
+
+
+def page_name(path: pathlib.Path) -> str:
+    return f"notebooks/{path.stem}.md"
+
+
+if __name__ == "__main__":   # python docs/notebooks.py: execute (or find) every study, say how long
+    for p in NOTEBOOKS:
+        _, s = executed(p)
+        print(f"{p.name}: {s:.1f} s", file=sys.stderr)
