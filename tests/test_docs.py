@@ -5,7 +5,10 @@ entry in the API reference pages under docs/api/, and nothing else has one; ever
 docstring (for constants: an attribute docstring, the string literal right after the assignment,
 which is what mkdocstrings renders); the CLI page generator in docs/hooks.py covers every
 subcommand; the docstring transform in docs/griffe_plaintext.py keeps prose and converts field
-lists. The full ``mkdocs build --strict`` runs too (the test extra installs the docs extra).
+lists; the README is a tour (at most 200 lines, the Quick start's two commands unchanged, the
+float64 and RSJAX_FUSION notes on its first screen, its links alive) and what it used to say is on
+the docs pages; the performance page is filled from benchmarks/standard.json. The full ``mkdocs
+build --strict`` runs in tests/test_notebooks.py, with the studies it renders.
 """
 
 from __future__ import annotations
@@ -15,10 +18,7 @@ import importlib.util
 import inspect
 import pathlib
 import re
-import subprocess
-import sys
 
-import pytest
 
 import rsjax
 
@@ -166,14 +166,65 @@ def test_docstring_transform():
     assert to_md(google) == google
 
 
-def test_mkdocs_build_strict(tmp_path):
-    pytest.importorskip("mkdocs")
-    pytest.importorskip("mkdocstrings_handlers.python")
-    pytest.importorskip("material")
-    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
-                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
-                         env={**__import__("os").environ, "NO_MKDOCS_2_WARNING": "1"})
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert (tmp_path / "site" / "api" / "engine" / "index.html").is_file()
-    cli = (tmp_path / "site" / "cli" / "index.html").read_text()
-    assert "usage: rsjax simulate" in cli
+# The full `mkdocs build --strict` runs in tests/test_notebooks.py, beside the studies it renders
+# (one execution of each notebook serves both).
+
+
+README = (ROOT / "README.md").read_text()
+
+
+def test_readme_is_a_tour_with_the_quick_start_unchanged():
+    lines = README.splitlines()
+    assert len(lines) <= 200, f"README.md has {len(lines)} lines; it is a tour, the rest is on the site"
+    quick = README.split("## Quick start", 1)[1].split("```", 2)[1]
+    assert quick == "\nbash scripts/quickstart.sh paper\nbash scripts/quickstart.sh test\n", quick
+    first_screen = "\n".join(lines[:40])
+    assert "jax_enable_x64" in first_screen and "RSJAX_FUSION=off" in first_screen
+    for target in re.findall(r"\]\(([^)#]+)\)", README):
+        if not target.startswith("http"):
+            assert (ROOT / target).exists(), f"README links to {target}, which does not exist"
+
+
+def test_every_docs_page_is_in_the_nav():
+    config = (ROOT / "mkdocs.yml").read_text()
+    for page in DOCS.glob("*.md"):
+        assert f" {page.name}" in config, f"docs/{page.name} is not in mkdocs.yml's nav"
+    for nb in (ROOT / "notebooks").glob("*.py"):
+        assert f"notebooks/{nb.stem}.md" in config, f"{nb.name} has no page in mkdocs.yml's nav"
+
+
+def test_the_facts_the_readme_gave_are_on_the_site():
+    """What moved from the README to the docs pages is still said there (spot checks, one per page)."""
+    facts = {
+        "concepts.md": ["entry_margin", "prior_margin", "near_miss", "tol_halvings", "ROS34PW2",
+                        "product=True", "Options(records=False)"],
+        "settling-time.md": ["T_estimate", "exceedance", "quantiles", "worst_verified", "survival_curve",
+                             "near_miss_flags", "Kaplan-Meier"],
+        "floquet.md": ["Magnus", "0.954797"],
+        "landscapes.md": ["hitting_time_max", "chunk"],
+        "sweep-config.md": ["SweepConfig.from_dict", "peak_control_bound", "near_miss_margin", "chunk_size",
+                            "log = true", "--set grid.k_u.num=4"],
+        "gradients.md": ["jax.checkpoint", "optax"],
+        "reliability.md": ["STORE.lock", "SHA-256"],
+        "performance.md": ["<!-- rsjax-bench-table -->", "RSJAX_FUSION=off", "{{bench rsjax-float64"],
+        "architecture.md": ["_engine/", "_summary.py", "ONE trajectory"],
+        "errata.md": ["zh5", "latches"],
+        "getting-started.md": ["jax_enable_x64", "Dependencies"],
+    }
+    for page, needles in facts.items():
+        text = (DOCS / page).read_text()
+        missing = [n for n in needles if n not in text]
+        assert not missing, f"docs/{page} lacks {missing}"
+    assert "placeholder" not in (DOCS / "architecture.md").read_text()
+
+
+def test_performance_page_is_filled_from_the_json():
+    hooks = _load("hooks")
+    page = hooks.on_page_markdown((DOCS / "performance.md").read_text(), page=None, config=None, files=None)
+    assert "{{" not in page and hooks.TABLE_MARKER not in page and hooks.FIGURE_MARKER not in page
+    import json
+
+    report = json.loads((ROOT / "benchmarks" / "standard.json").read_text())
+    for r in report["results"]:
+        assert f"| {r['name']} | {r['n']} | {r['traj_steps_per_s']:.3g} |" in page, r["name"]
+    assert "<svg" in page

@@ -6,6 +6,10 @@ Each notebook is one test. By default the notebooks run in their QUICK mode
 matplotlib draws with Agg, and the kernels inherit the test run's compilation cache (RSJAX_CACHE_DIR,
 set by conftest), shared with the rest of the suite (most of a quick run is XLA compilation).
 
+The quick executions go through docs/notebooks.py's cache in this run's folder, and the docs site
+is built here too (``mkdocs build --strict``) from those same executed notebooks: each study runs
+once per test run, and the built pages are checked to hold its outputs and figures.
+
 Convention for a study: its answer is the last code cell, tagged "answer" (`# %% tags=["answer"]`),
 and it must produce output (the one-paragraph answer built from computed values).
 """
@@ -15,12 +19,13 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import subprocess
 import sys
-import time
 
 import pytest
 
-NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parent.parent / "notebooks").glob("*.py"))
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 
 jupytext = pytest.importorskip("jupytext")
 nbclient = pytest.importorskip("nbclient")
@@ -46,25 +51,31 @@ def kernel_env(tmp_path_factory):
     }
 
 
+def _docs_notebooks():
+    """docs/notebooks.py: the one place a study is executed, cached for the docs site."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_rsjax_docs_notebooks", ROOT / "docs" / "notebooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session", autouse=True)
+def shared_cache():
+    """The executed notebooks go to this run's folder (conftest's RSJAX_TEST_CACHE_DIR, shared by
+    the xdist workers), where the docs build below finds them: each study is executed once per run,
+    whichever of its test and the build comes first (the other waits on its lock, then reads it)."""
+    os.environ["RSJAX_NOTEBOOK_CACHE"] = os.path.join(os.environ["RSJAX_TEST_CACHE_DIR"], "notebooks")
+    os.environ["RSJAX_DOCS_NOTEBOOKS"] = "quick"
+    return os.environ["RSJAX_NOTEBOOK_CACHE"]
+
+
 def _execute(path: pathlib.Path, env: dict, quick: bool, workdir: pathlib.Path, timeout: int):
-    nb = jupytext.read(path)
-    nb.metadata["kernelspec"] = {"name": KERNEL, "display_name": "rsjax test", "language": "python"}
-    saved = {k: os.environ.get(k) for k in (*env, "RSJAX_NOTEBOOK_QUICK")}
-    os.environ.update(env)
-    os.environ["RSJAX_NOTEBOOK_QUICK"] = "1" if quick else "0"
-    try:
-        client = nbclient.NotebookClient(nb, kernel_name=KERNEL, timeout=timeout,
-                                         resources={"metadata": {"path": str(workdir)}})
-        t0 = time.perf_counter()
-        client.execute()
-        elapsed = time.perf_counter() - t0
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    return nb, elapsed
+    nbs = _docs_notebooks()
+    if quick:   # through the shared cache: the docs build renders this very execution
+        return nbs.executed(path, quick=True, kernel=KERNEL, workdir=workdir, timeout=timeout, env=env)
+    return nbs.execute(path, quick=False, kernel=KERNEL, workdir=workdir, timeout=timeout, env=env)
 
 
 def _check(nb, path):
@@ -103,3 +114,36 @@ def test_notebook_full(path, kernel_env, tmp_path):
     nb, elapsed = _execute(path, kernel_env, quick=False, workdir=tmp_path, timeout=1800)
     print(f"{path.name}: {elapsed:.1f} s (full)")
     _check(nb, path)
+
+
+def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
+    """The whole site, strict (a broken reference or link fails), with every study on it: its
+    answer's text and its figures (inline PNGs) in the built HTML, and the performance page made
+    from benchmarks/standard.json."""
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings_handlers.python")
+    pytest.importorskip("material")
+    nbs = _docs_notebooks()
+    executed = {p: _execute(p, kernel_env, True, tmp_path, 300)[0] for p in NOTEBOOKS}   # cached
+    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
+                         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert res.returncode == 0, res.stdout + res.stderr
+    site = tmp_path / "site"
+    assert (site / "api" / "engine" / "index.html").is_file()
+    assert "usage: rsjax simulate" in (site / "cli" / "index.html").read_text()
+    for path, nb in executed.items():
+        page = (site / "notebooks" / path.stem / "index.html").read_text()
+        assert "data:image/png;base64," in page, f"{path.name}: no figure on its page"
+        answer = [c for c in nb.cells if "answer" in c.metadata.get("tags", [])][0]
+        text = "".join(o.get("text", "") or "".join(o.get("data", {}).get("text/markdown", ""))
+                       for o in answer.get("outputs", []))
+        words = [w for w in text.split() if w.isalpha() and len(w) > 6][:5]
+        assert words and all(w in page for w in words), (path.name, words)
+        link = f"notebooks/{path.stem}/"
+        assert link in (site / "notebooks" / "index.html").read_text(), f"{path.name} not linked"
+    perf = (site / "performance" / "index.html").read_text()
+    report = json.loads((ROOT / "benchmarks" / "standard.json").read_text())
+    fast = next(r for r in report["results"] if r["name"] == "rsjax-float64")
+    assert f"{fast['traj_steps_per_s']:.3g}" in perf and "<svg" in perf and "{{bench" not in perf
+    assert nbs.quick_mode()

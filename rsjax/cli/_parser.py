@@ -46,9 +46,11 @@ def unrecognized(parser, extras) -> str:
     hints = []
     for x in extras:
         if x.startswith("-"):
-            near = difflib.get_close_matches(x.split("=", 1)[0], flags, n=1, cutoff=0.8)
+            flag = x.split("=", 1)[0]
+            dashed = "--" + flag.lstrip("-").replace("_", "-")    # --k_u: the API's name, as a flag
+            near = [dashed] if dashed in flags else difflib.get_close_matches(flag, flags, n=1, cutoff=0.8)
             if near:
-                hints.append(f"{x.split('=', 1)[0]}: did you mean {near[0]}?")
+                hints.append(f"{flag}: did you mean {near[0]}?")
     return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
 
 
