@@ -27,6 +27,10 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
+# the kernel's matplotlib backend: Jupyter's inline one, so that every figure a cell shows is kept
+# in its outputs as a PNG (Agg would draw nothing there)
+BACKEND = "module://matplotlib_inline.backend_inline"
+FORMAT = "2"     # of a cache entry: bump when how a notebook is executed changes
 
 
 def quick_mode() -> bool:
@@ -43,6 +47,7 @@ def _key(path: pathlib.Path, quick: bool) -> str:
     h = hashlib.sha256()
     h.update(path.read_bytes())
     h.update(b"quick" if quick else b"full")
+    h.update(f"{FORMAT} {BACKEND}".encode())
     for src in sorted((ROOT / "rsjax").rglob("*.py")):
         h.update(str(src.relative_to(ROOT)).encode())
         h.update(src.read_bytes())
@@ -72,7 +77,7 @@ def execute(path: pathlib.Path, quick: bool, kernel: str | None = None, workdir=
     nb = jupytext.read(path)
     if kernel is not None:
         nb.metadata["kernelspec"] = {"name": kernel, "display_name": kernel, "language": "python"}
-    env = {"MPLBACKEND": "Agg", "PYDEVD_DISABLE_FILE_VALIDATION": "1", **(env or {}),
+    env = {"PYDEVD_DISABLE_FILE_VALIDATION": "1", **(env or {}), "MPLBACKEND": BACKEND,
            "RSJAX_NOTEBOOK_QUICK": "1" if quick else "0"}
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)

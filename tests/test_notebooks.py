@@ -3,8 +3,9 @@
 Each notebook is one test. By default the notebooks run in their QUICK mode
 (RSJAX_NOTEBOOK_QUICK=1: small samples, grids and horizons); the full-size runs are marked slow
 (--runslow). The kernel is this interpreter (a kernelspec written into a temporary JUPYTER_PATH),
-matplotlib draws with Agg, and the kernels inherit the test run's compilation cache (RSJAX_CACHE_DIR,
-set by conftest), shared with the rest of the suite (most of a quick run is XLA compilation).
+matplotlib draws with the inline backend (each figure kept as a PNG output), and the kernels
+inherit the test run's compilation cache (RSJAX_CACHE_DIR, set by conftest), shared with the rest
+of the suite (most of a quick run is XLA compilation).
 
 The quick executions go through docs/notebooks.py's cache in this run's folder, and the docs site
 is built here too (``mkdocs build --strict``) from those same executed notebooks: each study runs
