@@ -104,7 +104,8 @@ def bench_table(report: dict) -> str:
 
 
 def bench_figure(report: dict) -> str:
-    """A bar chart of the throughput (log scale), as inline SVG: drawn from the JSON at every build."""
+    """The throughput of each row as a dot on a log axis (a bar's length means nothing on a log
+    scale), its value beside it, as inline SVG: drawn from the JSON at every build."""
     import io
 
     import matplotlib
@@ -115,11 +116,15 @@ def bench_figure(report: dict) -> str:
     rows = [r for r in report["results"] if "error" not in r and r["name"] not in
             ("early-exit-90-10", "stiff-cost-8x8-gains")]   # those two price a batch, not the case
     fig, ax = plt.subplots(figsize=(7, 0.32 * len(rows) + 1.2))
-    names = [r["name"] for r in rows][::-1]
+    names = [r["name"] + ("" if r["n"] == report["case"]["n"] else f" (N={r['n']})") for r in rows][::-1]
     rates = [r["traj_steps_per_s"] for r in rows][::-1]
     colors = ["tab:blue" if n.startswith("rsjax") else "tab:gray" for n in names]
-    ax.barh(names, rates, color=colors)
+    ax.hlines(names, min(rates) / 3, rates, color="0.85", lw=1)
+    ax.scatter(rates, names, c=colors, zorder=3)
+    for r, nm in zip(rates, names):
+        ax.text(r * 1.25, nm, f"{r:.3g}", va="center", fontsize=7)
     ax.set_xscale("log")
+    ax.set_xlim(min(rates) / 3, max(rates) * 6)
     ax.set_xlabel("trajectory-steps per second [s-1] (log scale; higher is faster)")
     ax.set_title(f"Standard case, N={report['case']['n']}, tf={report['case']['tf']:g} s, "
                  f"dt={report['case']['dt']:g} s; {report['machine'].get('cpu', '')}, "
@@ -152,6 +157,54 @@ def _fill(markdown: str, report: dict) -> str:
     return re.sub(r"\{\{(bench|case|machine) ([^}]+)\}\}", field, markdown)
 
 
+# ---- the architecture page's drawing of the layers ----------------------------------------
+
+ARCH_MARKER = "<!-- rsjax-architecture-figure -->"
+# top to bottom: (layer, what is in it); each layer calls only the layers below it
+LAYERS = [
+    ("rsjax.cli", "parser -> one command per subcommand -> the result's summary(); --out / --plots"),
+    ("API", "simulate  settle  settle_surface  floquet  landscape  run_sweep  gradient  tune  bench"),
+    ("inputs", "_checks.py: every check, before anything compiles (ValueError naming the input)"),
+    ("results", "Solution  Settle  SettleSurface  Floquet  Gradient  Tuning  Landscape\n"
+                "_summary (summary, repr)   _cf (CF datasets)   _plot/ (figures)"),
+    ("_engine/", "the one batched layer: vmap, blocks, early exit, shard_map over the cores\n"
+                 "_config _layout _compile _fusion _loop _fast _careful _locate"),
+    ("kernels", "_model _laws _reference _steppers _events _rosenbrock  (ONE trajectory each)"),
+]
+
+
+def architecture_figure() -> str:
+    """The layers as boxes, top (the CLI) to bottom (the one-trajectory kernels), inline SVG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import FancyBboxPatch
+
+    n = len(LAYERS)
+    fig, ax = plt.subplots(figsize=(8, 0.95 * n))
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, n)
+    ax.axis("off")
+    for i, (name, what) in enumerate(LAYERS):
+        y = n - 1 - i
+        ax.add_patch(FancyBboxPatch((0.1, y + 0.12), 9.8, 0.7, boxstyle="round,pad=0.02",
+                                    fc=plt.cm.Blues(0.08 + 0.07 * i), ec="0.3"))
+        ax.text(0.3, y + 0.47, name, fontsize=10, weight="bold", va="center")
+        ax.text(2.0, y + 0.47, what, fontsize=7.5, va="center", family="monospace")
+        if i < n - 1:
+            ax.annotate("", xy=(5.0, y - 0.17), xytext=(5.0, y + 0.11),
+                        arrowprops={"arrowstyle": "-|>", "lw": 1.2, "color": "0.2"})
+    fig.tight_layout()
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg")
+    plt.close(fig)
+    svg = buf.getvalue()
+    return svg[svg.index("<svg"):]
+
+
 # ---- the notebook studies ----------------------------------------------------------------------
 
 def _notebooks():
@@ -179,6 +232,8 @@ def on_files(files, config):
 def on_page_markdown(markdown: str, page, config, files) -> str:
     if MARKER in markdown:
         markdown = markdown.replace(MARKER, cli_markdown())
+    if ARCH_MARKER in markdown:
+        markdown = markdown.replace(ARCH_MARKER, architecture_figure())
     if TABLE_MARKER in markdown or FIGURE_MARKER in markdown or "{{bench " in markdown:
         report = _bench()
         markdown = markdown.replace(TABLE_MARKER, bench_table(report))

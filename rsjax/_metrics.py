@@ -191,8 +191,13 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
     ("mean_", "max_", "softmax_"), or a tuple of such names: then f returns their values stacked,
     from one shared rollout. ``x0`` is (5,) or (N, 5); per-trajectory metrics are vmapped over its
     leading axis, and reduced if the name asks for it. Per-setting metrics (spectral_radius,
-    efold_time) ignore x0. T, tf and dt fix the grid (see the module docstring); ``params`` holds
-    scalars and may be traced.
+    efold_time) ignore x0. ``params`` holds scalars and may be traced.
+
+    The grid is fixed when the metric is built: the steps per period and the number of periods come
+    from the concrete T, tf and dt given here, and the traced T then scales it (h = T / steps per
+    period), so the horizon is that many periods of whatever T is evaluated. A metric is NaN,
+    never a silent wrong number, where the trajectory did not converge within the horizon and
+    wherever the stiffness bound times h exceeds ``stiff_limit``.
     """
     names = (name,) if isinstance(name, str) else tuple(name)
     parts = [split_name(n) for n in names]
