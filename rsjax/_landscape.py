@@ -116,14 +116,17 @@ def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: fl
     eps, tf, dt (default 0.01) or tol, dtype, floquet, peak_control_bound, near_miss_margin,
         chunk_size: the TOML's [run] keys, same defaults.
     store: a chunk store (Zarr directory) to make the run resumable; none by default, and the run
-        is in memory. output: write the Dataset there too (.nc or .zarr); its store then defaults
-        to beside it, as for rsjax sweep. Nothing else is written.
+        is in memory. output: also write the Dataset there (.nc or .zarr, atomically, at the end);
+        it adds no store (unlike rsjax sweep, whose store defaults to beside its output). Nothing
+        else is written.
     progress: a tqdm bar over the chunks on stderr.
 
     Returns a Landscape: ``.dataset`` (the same Dataset as ``rsjax sweep`` writes for the
     equivalent TOML), ``.best`` (rsjax.best_point), ``summary()``, ``plot(out_dir)``.
     """
-    from ._sweep import SweepConfig, run_sweep
+    from . import _checks
+    from ._sweep import SweepConfig, run_sweep, write
+    from ._sweep._config import output_path
 
     ic = {"kind": "file", "path": os.path.abspath(ics)} if ics is not None else {
         "kind": kind, "radius": radius, "count": count, "seed": seed}
@@ -143,8 +146,12 @@ def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: fl
     if output is not None:
         raw["output"] = {"path": output}
     cfg = SweepConfig.from_dict(raw)
-    ds = run_sweep(cfg, output=output, store=store, executor=executor, workers=workers,
-                   scheduler=scheduler, overwrite=overwrite, progress=progress)
+    if output is not None:     # checked before any work, as run_sweep checks its own
+        _checks.writable(output_path(output, "output"), "output")
+    ds = run_sweep(cfg, store=store, executor=executor, workers=workers, scheduler=scheduler,
+                   overwrite=overwrite, progress=progress)
+    if output is not None:
+        write(ds, output)
     return Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
 
 

@@ -195,3 +195,13 @@ def test_every_subcommand_help_has_a_description():
         assert sub.description and len(sub.description) > 40, name
         r = run_cli_here([name, "--help"])
         assert sub.description.split()[0] in r.stdout, name
+
+
+def test_landscape_writes_only_what_it_is_asked_to(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    land = rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, output="land.nc")
+    assert sorted(os.listdir(tmp_path)) == ["land.nc"]        # no chunk store beside it
+    with xr.open_dataset(tmp_path / "land.nc") as ds:
+        np.testing.assert_array_equal(ds["hitting_time"].values, land.dataset["hitting_time"].values)
+    rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, store="resume.zarr")   # named: kept, to resume
+    assert sorted(os.listdir(tmp_path)) == ["land.nc", "resume.zarr"]
