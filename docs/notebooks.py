@@ -144,7 +144,7 @@ def to_markdown(nb, source: str, quick: bool) -> str:
         if cell.cell_type == "markdown":
             out.append(cell.source)
             if i == 0:
-                out.append(f'!!! note "This page is `{source}`, run"\n    {mode}. Open the source in '
+                out.append(f'!!! note "Executed from `{source}`"\n    {mode}. Open the source in '
                            "Jupyter with jupytext to rerun or change it.")
         elif cell.cell_type == "code":
             if cell.source.strip():

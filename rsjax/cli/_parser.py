@@ -300,4 +300,4 @@ FLAG_OF = {"k_u": "--k-u", "k_v": "--k-v", "M": "--M", "T": "--T", "eps": "--eps
            "landscape": "--landscape", "measure": "--measure", "confidence": "--confidence",
            "held_out": "--held-out", "chunk_size": "--chunk-size", "workers": "--workers",
            "scheduler": "--scheduler", "output": "--out", "out": "--out", "plots": "--plots",
-           "store": "--store", "ics": "--ics", "dtype": "--dtype"}
+           "store": "--store", "ics": "--ics", "dtype": "--dtype", "set": "--set"}
