@@ -40,8 +40,8 @@ def runslow(config) -> bool:
 # engines they compile (the same shapes as the tests') in the shared compilation cache. The rest
 # keep pytest's order, between the two.
 SPREAD = {"test_notebooks"}
-FIRST = ["test_cli", "test_metrics", "test_results", "test_simulate", "test_plots", "test_store_faults", "test_tune",
-         "test_dips", "test_settle", "test_store", "test_cf", "test_engine", "test_batching",
+FIRST = ["test_cli", "test_metrics", "test_results", "test_simulate", "test_plots", "test_store_faults",
+         "test_tune", "test_dips", "test_settle", "test_store", "test_cf", "test_engine", "test_batching",
          "test_failed", "test_floquet", "test_gradient", "test_reference"]
 LAST = ["test_sweep", "test_notebooks"]
 
