@@ -117,6 +117,16 @@ def test_notebook_full(path, kernel_env, tmp_path):
     _check(nb, path)
 
 
+# the docs page each study illustrates, which links to it
+ILLUSTRATES = {"01_paper": "concepts", "02_convergence_time": "settling-time", "03_landscape": "landscapes",
+               "04_gradients": "gradients"}
+
+
+def _article(html_file):
+    html = html_file.read_text()
+    return html[html.index("<article"):html.index("</article>")]
+
+
 def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
     """The whole site, strict (a broken reference or link fails), with every study on it: its
     answer's text and its figures (inline PNGs) in the built HTML, and the performance page made
@@ -141,8 +151,10 @@ def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
                        for o in answer.get("outputs", []))
         words = [w for w in text.split() if w.isalpha() and len(w) > 6][:5]
         assert words and all(w in page for w in words), (path.name, words)
-        link = f"notebooks/{path.stem}/"
-        assert link in (site / "notebooks" / "index.html").read_text(), f"{path.name} not linked"
+        # linked from the studies' overview and from the page it illustrates (in the text, not the nav)
+        assert f'href="{path.stem}/"' in _article(site / "notebooks" / "index.html"), path.name
+        page = ILLUSTRATES[path.stem]
+        assert f'href="../notebooks/{path.stem}/"' in _article(site / page / "index.html"), (path.name, page)
     perf = (site / "performance" / "index.html").read_text()
     report = json.loads((ROOT / "benchmarks" / "standard.json").read_text())
     fast = next(r for r in report["results"] if r["name"] == "rsjax-float64")
