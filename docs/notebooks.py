@@ -112,6 +112,9 @@ def executed(path: pathlib.Path, quick: bool | None = None, **kwargs):
         tmp = entry.with_suffix(f".writing-{os.getpid()}")
         nbformat.write(nb, tmp)
         os.replace(tmp, entry)
+        for old in d.glob(f"{path.stem}.*.ipynb"):   # entries for other sources can never be read again
+            if old != entry and ".quick." in old.name if quick else ".full." in old.name:
+                old.unlink(missing_ok=True)
         return nb, seconds
 
 
@@ -125,8 +128,9 @@ def _output(o) -> str:
     if "image/png" in data:
         png = data["image/png"].replace("\n", "")
         return f'<img alt="figure" class="rsjax-notebook-figure" src="data:image/png;base64,{png}">'
-    if "text/html" in data:
-        return "<div class=\"rsjax-notebook-html\">" + "".join(data["text/html"]) + "</div>"
+    if "text/html" in data:   # one raw HTML block for Markdown: no blank line may end it early
+        body = "\n".join(ln for ln in "".join(data["text/html"]).splitlines() if ln.strip())
+        return "<div class=\"rsjax-notebook-html\">\n" + body + "\n</div>"
     if "text/markdown" in data:
         return "".join(data["text/markdown"])
     if "text/plain" in data:

@@ -19,14 +19,12 @@
 # point (18), k_u = 3, k_v = 4, M = 1.5, T = 6, sit in these maps; which point is best; and what
 # changes when the peak control max(|u|, |v|) may not exceed what the paper's own point needs?
 #
-# Each map is a `rsjax.run_sweep` over a grid built here, with every grid point evaluated on the
+# Each map is a `rsjax.landscape` over a grid built here, with every grid point evaluated on the
 # same seeded initial conditions. The worst case over those initial conditions is a lower bound of
 # T(eps, r) of Theorem 2 (inf where some initial condition did not converge within tf).
 
 # %%
 import os
-import pathlib
-import tempfile
 
 QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"   # the test suite's small, fast mode
 
@@ -54,31 +52,18 @@ print(f"QUICK={QUICK}: k_u {KU}, k_v {KV}, M {MS}, T {TS}; {N_IC} initial condit
 # %% [markdown]
 # ## 1. The two sweeps
 #
-# Each config is written in the TOML schema of `rsjax sweep` and read back with `rsjax.load_config`,
-# which validates it as the command line does.
+# Each map is one call of `rsjax.landscape`, which builds the same configuration a sweep TOML would
+# (the keys are those of the docs' sweep configuration page) and runs it in memory: nothing is
+# written. It returns a `rsjax.Landscape`: the Dataset, its best point and a summary.
 
 # %%
-def sweep_config(grid: dict, name: str) -> dict:
-    lines = ["[grid]"] + [f"{k} = {[float(x) for x in v] if isinstance(v, list) else float(v)}"
-                          for k, v in grid.items()]
-    lines += ["", "[initial_conditions]", 'kind = "sphere"', f"radius = {RADIUS}", f"count = {N_IC}",
-              "seed = 0", "", "[run]", f"eps = {PAPER['eps']}", f"tf = {TF}", f"dt = {DT}",
-              f"floquet = {str(FLOQUET).lower()}", "", "[output]", f'path = "out/sweeps/{name}.nc"']
-    text = "\n".join(lines) + "\n"
-    with tempfile.TemporaryDirectory() as d:
-        path = pathlib.Path(d) / f"{name}.toml"
-        path.write_text(text)
-        cfg = rsjax.load_config(str(path))
-    print(text)
-    return cfg
-
-
-cfg_kukv = sweep_config({"k_u": KU, "k_v": KV, "M": PAPER["M"], "T": PAPER["T"]}, "kukv_notebook")
-cfg_MT = sweep_config({"k_u": PAPER["k_u"], "k_v": PAPER["k_v"], "M": MS, "T": TS}, "MT_notebook")
+common = dict(count=N_IC, radius=RADIUS, seed=0, eps=PAPER["eps"], tf=TF, dt=DT, floquet=FLOQUET)
+land_kukv = rsjax.landscape(k_u=KU, k_v=KV, M=PAPER["M"], T=PAPER["T"], **common)
+land_MT = rsjax.landscape(k_u=PAPER["k_u"], k_v=PAPER["k_v"], M=MS, T=TS, **common)
+ds_kukv, ds_MT = land_kukv.dataset, land_MT.dataset
+land_kukv        # its repr: the grid, the best point and its statistics, as `rsjax sweep` prints
 
 # %%
-ds_kukv = rsjax.run_sweep(cfg_kukv)
-ds_MT = rsjax.run_sweep(cfg_MT)
 for name, ds in (("(k_u, k_v)", ds_kukv), ("(M, T)", ds_MT)):
     print(f"{name}: {ds.sizes['ic']} initial conditions x {ds['hitting_time_max'].size} grid points, "
           f"simulation {ds.attrs['elapsed_s']:.1f} s; converged fraction "
