@@ -112,8 +112,9 @@ def executed(path: pathlib.Path, quick: bool | None = None, **kwargs):
         tmp = entry.with_suffix(f".writing-{os.getpid()}")
         nbformat.write(nb, tmp)
         os.replace(tmp, entry)
-        for old in d.glob(f"{path.stem}.*.ipynb"):   # entries for other sources can never be read again
-            if old != entry and ".quick." in old.name if quick else ".full." in old.name:
+        mode = ".quick." if quick else ".full."
+        for old in d.glob(f"{path.stem}{mode}*.ipynb"):   # other sources' entries: never read again
+            if old != entry:
                 old.unlink(missing_ok=True)
         return nb, seconds
 
