@@ -58,8 +58,8 @@ summary = {
     "periods to converge": t_hit / float(p.T),
     "final state": np.round(sol.final_state, 4).tolist(),
     "|x^| at the end": float(np.linalg.norm(sol.final_state)),
-    "peak |u| [1/s]": float(sol.peak_u),
-    "peak |v| [1/s]": float(sol.peak_v),
+    "peak |u| [rad s-1]": float(sol.peak_u),
+    "peak |v| [rad s-1]": float(sol.peak_v),
     "effort ∫u²+v² dt": float(sol.effort),
 }
 for k, v in summary.items():
@@ -70,17 +70,17 @@ t, st = sol.times, sol.states
 norm = np.linalg.norm(st, axis=-1)
 fig, axes = plt.subplots(2, 2, figsize=(12, 8))
 sol.plot("state", ax=axes[0, 0])
-axes[0, 0].set_ylabel("state x, y, z1, z2, z3 [model units]")
+axes[0, 0].set_ylabel("state x, y, z1, z2, z3 [1] (x, y in sphere radii)")
 sol.plot("controls", ax=axes[0, 1])
 sol.plot("path", ax=axes[1, 0])
-axes[1, 0].set_xlabel("x [model units]")
-axes[1, 0].set_ylabel("y [model units]")
+axes[1, 0].set_xlabel("x [1] (sphere radii)")
+axes[1, 0].set_ylabel("y [1] (sphere radii)")
 ax = axes[1, 1]
 ax.semilogy(t, norm, label="|x^(t)|")
 ax.axhline(float(p.eps), color="r", ls="--", label=f"eps = {float(p.eps):g}")
 ax.axvline(t_hit, color="k", ls=":", label=f"hit {t_hit:.2f} s")
 ax.set_xlabel("t [s]")
-ax.set_ylabel("|x^(t)| [model units]")
+ax.set_ylabel("|x^(t)| [1]")
 ax.set_title("Norm of the state")
 ax.grid(True, which="both", alpha=0.3)
 ax.legend()
@@ -212,7 +212,7 @@ ax.semilogy(tt, res[False]["norms"], label="switch on |x^| (corrected, rsjax.reg
 ax.semilogy(tt, res[True]["norms"], label="switch on |x| (as printed in (16))")
 ax.axhline(float(p.eps), color="r", ls="--", label="eps")
 ax.set_xlabel("t [s]")
-ax.set_ylabel("|x^(t)| [model units]")
+ax.set_ylabel("|x^(t)| [1]")
 ax.set_title("The two readings of the switch in (16)")
 ax.grid(True, which="both", alpha=0.3)
 ax.legend()
@@ -308,7 +308,7 @@ ax.semilogy(t[before], V[before], label="V(t) = |x~|²/2")
 ax.semilogy(t[before], V[before][-1] * np.exp(-2 * (t[before] - t[before][-1]) / efold), "--",
             label=f"slope of exp(-2t / {efold:.0f} s) (Floquet rate)")
 ax.set_xlabel("t [s]")
-ax.set_ylabel("V [model units²]")
+ax.set_ylabel("V [1]")
 ax.set_title("Lyapunov function until the hit")
 ax.legend()
 ax = axes[1]
@@ -320,15 +320,15 @@ ax.semilogy(kk * float(p.T), pn[0] * mult[1] ** (kk - 1), ":",
             label=f"slope of the 2nd multiplier {mult[1]:.3f}")
 ax.axhline(float(p.eps), color="r", lw=0.8, label="eps")
 ax.set_xlabel("t = kT [s]")
-ax.set_ylabel("|x^(kT)| [model units]")
+ax.set_ylabel("|x^(kT)| [1]")
 ax.set_title("Period samples")
 ax.legend(fontsize=8)
 ax = axes[2]
 ax.plot(kk[1:], ratio, "o-", label="|x^(kT)| / |x^((k-1)T)|")
 ax.axhline(rho, color="k", ls="--", label="rho (slowest mode)")
 ax.axhline(mult[1], color="gray", ls=":", label="2nd multiplier")
-ax.set_xlabel("period k [-]")
-ax.set_ylabel("contraction per period [-]")
+ax.set_xlabel("period k [1]")
+ax.set_ylabel("contraction per period [1]")
 ax.set_title("Per-period contraction")
 ax.legend(fontsize=8)
 for a in axes:

@@ -183,8 +183,10 @@ class Solution:
         """max(|u|, |v|) over the run."""
         return np.maximum(self.peak_u, self.peak_v)
 
-    def summary(self) -> dict:
-        """Counts by status and hitting-time statistics. ``hitting_time_max`` is the worst case,
+    def summary(self):
+        """Counts by status and hitting-time statistics, as a dict that prints as ``rsjax
+        simulate``'s text (rsjax.Summary: ``print(sol.summary())``; one line per trajectory, each
+        naming its point, for the first ten). ``hitting_time_max`` is the worst case,
         as in rsjax sweep: inf where some trajectory did not converge (not_converged or failed;
         the worst case is then unbounded within tf), None where there are no trajectories to take
         it over; ``hitting_time_max_converged`` is the max over the converged ones only, and the
@@ -203,7 +205,21 @@ class Solution:
         else:
             out.update(hitting_time_max_converged=None, hitting_time_mean=None,
                        hitting_time_median=None)
-        return out
+        from ._summary import Summary, solution_lines
+
+        return Summary(out, solution_lines(self, out))
+
+    def __repr__(self) -> str:
+        from ._summary import short_repr, solution_head
+
+        return short_repr("Solution", solution_head(self), self.summary().lines)
+
+    def _repr_html_(self) -> str:
+        from ._summary import html_repr, solution_head
+
+        s = self.summary()
+        return html_repr("Solution", solution_head(self), s.lines,
+                         {k: v for k, v in s.items() if v is not None})
 
     def to_dict(self) -> dict:
         """A JSON-ready dict: per-trajectory lists (null where there is no number) and the config."""
@@ -310,7 +326,11 @@ class Solution:
         return Solution(**out)
 
     def controls(self):
-        """(u, v) along the stored trajectory, from (16)-(17) (zero once converged)."""
+        """(u, v) the closed loop applied along the stored trajectory: (16)-(17), which is the
+        tracking law (13)-(14) before the hitting time and zero from it on. The switch latches, as
+        the paper's text before Theorem 2 says ("as soon as the norm ... is less than eps at some
+        time instant, the controllers will be set as the zero value"): the frozen state sits on
+        the sphere |x^| = eps, where (16)-(17) evaluated afresh would switch the law back on."""
         if self.states is None:
             raise ValueError("store_every: the trajectory was not stored; rerun with "
                              "Options(store_every=m)")
@@ -324,7 +344,10 @@ class Solution:
         ref = reference_values(self.reference, jnp.asarray(self.times), P["M"], P["T"])
         s = as_state(jnp.asarray(self.states))
         u, v = regulator(s, ref, P["k_u"], P["k_v"], P["eps"])
-        return np.asarray(u), np.asarray(v)
+        hit = np.asarray(self.hitting_time)[..., None]
+        with np.errstate(invalid="ignore"):
+            off = np.asarray(self.times) >= hit      # NaN hitting time (no entry): never off
+        return np.where(off, 0.0, np.asarray(u)), np.where(off, 0.0, np.asarray(v))
 
     def plot(self, kind: str | None = None, index=0, ax=None):
         """Plot one stored trajectory (``index`` into the batch). kind None (default): a figure of
