@@ -204,13 +204,7 @@ def configure(path: str, assignments=(), count: int | None = None):
     """Read a sweep TOML, apply ``override`` and validate (SweepConfig), relative IC file paths
     taken from the TOML's directory."""
     from ._sweep import SweepConfig
+    from ._sweep._config import read_toml
 
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except OSError as e:
-        raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
-    return SweepConfig.from_dict(override(raw, assignments, count),
+    return SweepConfig.from_dict(override(read_toml(path), assignments, count),
                                  base=os.path.dirname(os.path.abspath(path)))

@@ -53,6 +53,21 @@ def _grid_values(name, spec) -> np.ndarray:
     return _checks.positive(key, vals)
 
 
+def read_toml(path) -> dict:
+    """The raw dict of a sweep TOML file; a file that cannot be read, or is not UTF-8 TOML, is one
+    ValueError naming it."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:     # binary, UTF-16, Latin-1: TOML is UTF-8
+        raise ValueError(f"config: {path!r} is not a UTF-8 text file, as TOML must be (byte "
+                         f"{e.start} is {e.object[e.start:e.start + 1]!r})") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepConfig(collections.abc.Mapping):
     """A validated sweep configuration: the four TOML sections, normalised (defaults filled in,
@@ -67,17 +82,7 @@ class SweepConfig(collections.abc.Mapping):
 
     @classmethod
     def from_toml(cls, path) -> SweepConfig:
-        try:
-            with open(path, "rb") as f:
-                raw = tomllib.load(f)
-        except OSError as e:
-            raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
-        except UnicodeDecodeError as e:     # binary, UTF-16, Latin-1: TOML is UTF-8
-            raise ValueError(f"config: {path!r} is not a UTF-8 text file, as TOML must be (byte "
-                             f"{e.start} is {e.object[e.start:e.start + 1]!r})") from None
-        return cls.from_dict(raw, base=os.path.dirname(os.path.abspath(path)))
+        return cls.from_dict(read_toml(path), base=os.path.dirname(os.path.abspath(path)))
 
     @classmethod
     def from_dict(cls, raw, base: str = ".") -> SweepConfig:
