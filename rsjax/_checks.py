@@ -149,12 +149,14 @@ def step_count(tf: float, h: float, name: str = "tf") -> None:
         raise ValueError(f"{name}: {tf:g} s at a step of {h:g} s needs more than 2^31 steps")
 
 
-def step(dt, tol) -> None:
-    """dt or tol, as simulate takes them: not both, and tol a positive number."""
-    if tol is not None:
-        if dt is not None:
-            raise ValueError("dt: give dt or tol, not both")
-        positive_scalar("tol", tol)
+def step(dt, tol) -> float | None:
+    """dt or tol, as simulate takes them: not both, and tol a positive number; returns tol (a
+    float, or None)."""
+    if tol is None:
+        return None
+    if dt is not None:
+        raise ValueError("dt: give dt or tol, not both")
+    return positive_scalar("tol", tol)
 
 
 def writable(path, name: str, directory: bool = False) -> str:

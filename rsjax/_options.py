@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 from . import _checks
-from ._engine import WINDOW
+from ._margins import WINDOW
 from ._params import MIN_STEPS_PER_PERIOD
 from ._steppers import METHODS
 

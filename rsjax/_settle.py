@@ -245,7 +245,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     conv = sol.converged
     near = np.asarray(sol.near_miss, bool)
     tau = np.where(conv, ht, np.inf)        # censored at tf (a failed lane too: conservative)
-    tf_used = float(sol.config["tf"])
+    tf_used = float(sol.tf)
     worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
     T_est = float(ht[worst_i]) if worst_i is not None else None
     worst_x0 = x0[worst_i].tolist() if worst_i is not None else None
@@ -294,7 +294,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
         failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=tf_used,
         hitting_times=ht, initial_states=x0, adversarial=adv, near_miss=int(near.sum()),
         worst_near_miss=worst_nm, near_miss_flags=near,
-        tol=sol.config.get("tol"), dt=float(sol.config["dt"]), measure=measure,
+        tol=sol.tol, dt=float(sol.dt), measure=measure,
         confidence=confidence, survival_curve=kaplan_meier(tau, tf_used, confidence),
         exceedance=exceedance, worst_hitting_time_reference=t_ref, worst_verified=verified)
 

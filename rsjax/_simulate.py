@@ -10,6 +10,7 @@ Every output then has the batch shape B in front (``final_state`` is (*B, 5)).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 
@@ -124,10 +125,8 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     if options.devices is not None and options.devices > n_dev:
         raise ValueError(f"devices: {options.devices} asked, {n_dev} available "
                          "(rsjax.use_all_cores(n) before any JAX work makes n)")
+    tol = _checks.step(dt, tol)
     if tol is not None:
-        if dt is not None:
-            raise ValueError("dt: give dt or tol, not both")
-        tol = _checks.positive_scalar("tol", tol)
         if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
@@ -186,7 +185,9 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         config = dict(dataclasses.asdict(options), tf=tf, dt=dt_used, steps_per_period=n_p_used,
                       store_every=store_every, stiff_limit=cfg.stiff_limit,
                       reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
-        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
+        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref, options=options, tf=tf,
+                                    dt=dt_used, tol=tol, steps_per_period=n_p_used,
+                                    rerun=functools.partial(simulate, tf=tf, reference=ref))
 
     plan = SimulationPlan(trajectories=n, batch_shape=shape, tf=tf, dt=dt, tol=tol, steps_per_period=n_p,
                           steps_max=steps_max, memory_bytes=nbytes, devices=options.devices or n_dev,

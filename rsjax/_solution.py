@@ -3,32 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
-from ._engine import WINDOW
+from ._margins import margins, near_miss
+from ._options import Options
 from ._status import FINAL, Status
-
-CONVERGED, FAILED, NOT_CONVERGED, RUNNING = (int(Status[k]) for k in
-                                             ("CONVERGED", "FAILED", "NOT_CONVERGED", "RUNNING"))
-
-
-def margins(raw, eps):
-    """(entry_margin, prior_margin) of Solution from the engine's per-lane depths: NaN entry margins
-    where a lane did not converge, +inf prior margins past the window (the careful path measures
-    every minimum it meets, the fast path only those within it: past it, which ones are seen
-    depends on the step, so none is reported)."""
-    converged = raw["status"] == CONVERGED
-    with np.errstate(invalid="ignore"):
-        entry = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
-        prior = np.sqrt(raw["prior_n2"]) / eps - 1.0
-    return entry, np.where(prior > WINDOW, np.inf, prior)
-
-
-def near_miss(entry_margin, prior_margin, delta):
-    """Solution.near_miss from the two margins (a NaN entry margin, no entry, never flags)."""
-    with np.errstate(invalid="ignore"):
-        return (entry_margin < delta) | (prior_margin < delta)
 
 
 def _none_if_nan(a):
@@ -53,14 +34,17 @@ class Solution:
     entry_margin: how far below eps the dip that entered went, 1 - min|x^| / eps over it (the
         tracking law continued past the entry to its lowest point); NaN unless converged.
     prior_margin: how close the closest earlier approach came, min over the local minima of |x^|
-        before the entry of |x^| / eps - 1. Approaches are measured where they come within 2.5%
-        of eps (closer ones are what make a hitting time fragile): +inf
+        before the entry of |x^| / eps - 1. Approaches are measured where they come within
+        rsjax._margins.WINDOW of eps (closer ones are what make a hitting time fragile): +inf
         where none did.
     near_miss: the hitting time is ill-conditioned: entry_margin or prior_margin is below
-        ``config["near_miss_margin"]`` (Options.near_miss_margin). There a change of eps, of the
+        ``options.near_miss_margin``. There a change of eps, of the
         state or of the step by that relative amount can move the hitting time by about T/2.
     times, states: the stored coarse trajectory, when Options.store_every > 0.
-    params: the parameters of each trajectory (broadcast to B); config: how it was run.
+    params: the parameters of each trajectory (broadcast to B).
+    options, tf, dt, tol, steps_per_period: how it was run, typed (dt: the step, the largest one
+        with tol; steps_per_period: None with tol); config: the same and the rest of the run's
+        settings as a JSON-ready dict, the recorded view (to_dict, to_xarray's attributes).
     """
 
     status: np.ndarray
@@ -81,23 +65,34 @@ class Solution:
     times: np.ndarray | None = None
     states: np.ndarray | None = None
     reference: object = None
+    options: Options = dataclasses.field(default_factory=Options)
+    tf: float | None = None
+    dt: float | None = None
+    tol: float | None = None
+    steps_per_period: int | None = None
+    # simulate with tf and the reference bound: (initial_state, params, options) -> Solution, for
+    # with_trajectory (given by simulate, which this module does not import)
+    rerun: Callable[..., Solution] | None = dataclasses.field(default=None, repr=False)
 
     @classmethod
-    def from_engine(cls, raw, flat_x, flat_p, shape, config, reference):
+    def from_engine(cls, raw, flat_x, flat_p, shape, config, reference, **run):
+        """The Solution of the engine's per-lane output ``raw``; ``run``: the typed fields (options,
+        tf, dt, tol, steps_per_period, rerun)."""
         # a failed lane may hold huge values: its norms may overflow to inf, which is what they are
         with np.errstate(over="ignore", invalid="ignore"):
-            return cls._from_engine(raw, flat_x, flat_p, shape, config, reference)
+            return cls._from_engine(raw, flat_x, flat_p, shape, config, reference, run)
 
     @classmethod
-    def _from_engine(cls, raw, flat_x, flat_p, shape, config, reference):
+    def _from_engine(cls, raw, flat_x, flat_p, shape, config, reference, run):
+        options = run["options"]
         n = flat_x.shape[0]
         h = raw["h"]
         code = raw["status"].astype(np.int64)
-        code = np.where(code == RUNNING, NOT_CONVERGED, code)
+        code = np.where(code == Status.RUNNING, Status.NOT_CONVERGED, code)
         hit_k = raw["hit_k"].astype(np.float64)
         t_event = np.where(hit_k >= 0, hit_k * h + raw["tau_hit"], 0.0)
         horizon = raw["nsteps"] * h
-        converged = code == CONVERGED
+        converged = code == Status.CONVERGED
         hitting = np.where(converged, t_event, np.nan)
         final = raw["state"].T.copy()
         n2max = np.maximum(raw["n2max"], (final ** 2).sum(axis=1))
@@ -108,15 +103,15 @@ class Solution:
         # a converged trajectory is frozen from its hitting time on, at its final state
         pn = np.where(converged[:, None] & (tk >= hitting[:, None]), norm_final[:, None], pn)
         pn = np.where(tk > horizon[:, None] + 1e-9 * h[:, None], np.nan, pn)
-        failed = code == FAILED
+        failed = code == Status.FAILED
         pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
         entry_margin, prior_margin = margins(raw, flat_p["eps"])
-        flagged = near_miss(entry_margin, prior_margin, config["near_miss_margin"])
+        flagged = near_miss(entry_margin, prior_margin, options.near_miss_margin)
         if "unverified" in raw:   # simulate(tol=): the step doubling could not vouch for it
             flagged = flagged | raw["unverified"]
         times = states = None
-        if config["store_every"]:
-            m = config["store_every"]
+        if options.store_every:
+            m = options.store_every
             st = np.moveaxis(raw["store"], 2, 0)          # (n, n_store, 5)
             ts = (np.arange(1, st.shape[1] + 1)[None, :] * m) * h[:, None]
             st = np.concatenate([flat_x[:, None, :], st], axis=1)
@@ -136,7 +131,7 @@ class Solution:
                    effort=r(raw["effort"]), period_norms=r(pn), entry_margin=r(entry_margin),
                    prior_margin=r(prior_margin), near_miss=r(flagged), horizon=r(horizon),
                    initial_state=r(flat_x.copy()), params={k: r(v) for k, v in flat_p.items()},
-                   config=config, times=times, states=states, reference=reference)
+                   config=config, times=times, states=states, reference=reference, **run)
 
     # ---- views -------------------------------------------------------------------------------
     @property
@@ -154,17 +149,17 @@ class Solution:
     @property
     def converged(self) -> np.ndarray:
         """Whether each trajectory entered the eps-ball within its horizon."""
-        return self.status == CONVERGED
+        return self.status == Status.CONVERGED
 
     @property
     def failed(self) -> np.ndarray:
         """Whether each trajectory failed (a non-finite or diverging state)."""
-        return self.status == FAILED
+        return self.status == Status.FAILED
 
     @property
     def success(self) -> bool:
         """Every trajectory converged (scipy's OptimizeResult.success, for the whole batch)."""
-        return bool(np.all(self.status == CONVERGED))
+        return bool(np.all(self.status == Status.CONVERGED))
 
     @property
     def message(self) -> str:
@@ -189,7 +184,7 @@ class Solution:
         ht = self.hitting_time[self.converged]
         n = int(self.status.size)
         out = {"count": n, "converged": int(self.converged.sum()), "failed": int(self.failed.sum()),
-               "not_converged": int((self.status == NOT_CONVERGED).sum()),
+               "not_converged": int((self.status == Status.NOT_CONVERGED).sum()),
                "near_miss": int(self.near_miss.sum())}
         out["hitting_time_max"] = (float("inf") if ht.size < n else float(ht.max())) if n else None
         if ht.size:
@@ -265,36 +260,33 @@ class Solution:
         that trajectory alone with storing. The rerun takes the same step and the same parameter
         path (scalar or per-lane) as the batch did, and storing changes no result, so it is the
         same trajectory."""
-        import dataclasses as dc
-
         idx = () if not self.shape else (np.unravel_index(index, self.shape) if np.ndim(index) == 0
                                            else tuple(index))
         if self.states is not None:
             return self if not self.shape else self._pick(idx)
-        c = self.config
-        if c.get("tol") is not None:
+        if self.tol is not None:
             raise ValueError("store_every: a run with tol keeps no trajectory and chooses its step per "
                              "trajectory; rerun with dt and Options(store_every=m) to plot one")
-        from ._options import Options
+        if self.rerun is None or self.tf is None or self.steps_per_period is None:
+            raise ValueError("with_trajectory: this Solution kept no trajectory and was not made by "
+                             "simulate, so it cannot rerun one")
         from ._params import Params
-        from ._simulate import simulate
 
-        steps = c["tf"] * c["steps_per_period"] / float(np.asarray(self.params["T"])[idx])
-        shared = c["share_params"] and all(np.all(np.asarray(v) == np.asarray(v).reshape(-1)[0])
-                                           for v in self.params.values())
-        fields = {f.name for f in dc.fields(Options)}
-        opts = Options(**{**{k: v for k, v in c.items() if k in fields}, "steps_per_period": c["steps_per_period"],
-                          "store_every": max(1, int(np.ceil(steps / points))), "share_params": shared,
-                          "pad_to": None, "devices": None})
+        steps = self.tf * self.steps_per_period / float(np.asarray(self.params["T"])[idx])
+        shared = self.options.share_params and all(np.all(np.asarray(v) == np.asarray(v).reshape(-1)[0])
+                                                   for v in self.params.values())
+        # the batch's options at the batch's step (stiff_limit None resolves as it did for the
+        # batch, a run with dt), storing; storing changes no result
+        opts = dataclasses.replace(self.options, steps_per_period=self.steps_per_period,
+                                   store_every=max(1, int(np.ceil(steps / points))), share_params=shared,
+                                   pad_to=None, devices=None)
         p = Params(**{k: float(np.asarray(v)[idx]) for k, v in self.params.items()})
-        return simulate(self.initial_state[idx], p, tf=c["tf"], reference=self.reference, options=opts)
+        return self.rerun(self.initial_state[idx], p, options=opts)
 
     def _pick(self, idx) -> Solution:
         """One trajectory of a stored batch, as a Solution of shape ()."""
-        import dataclasses as dc
-
         out = {}
-        for f in dc.fields(self):
+        for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, np.ndarray):
                 out[f.name] = v[idx]

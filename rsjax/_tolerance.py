@@ -20,7 +20,7 @@ import numpy as np
 
 from . import _engine
 from ._rosenbrock import ORDER as W_ORDER
-from ._solution import margins, near_miss
+from ._margins import margins, near_miss
 from ._steppers import TABLEAUX
 
 MAX_HALVINGS = 3

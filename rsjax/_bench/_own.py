@@ -64,7 +64,7 @@ def _tol(case, tol):
     fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
     ok = ~sol.near_miss & sol.converged & fine.converged
     return dict(seconds=seconds, compile_s=first - seconds, hits=sol.hitting_time,
-                dt=sol.config["dt"], dt_min=sol.config["dt_min"], tol=tol,
+                dt=sol.dt, dt_min=sol.config["dt_min"], tol=tol,
                 near_miss=int(sol.near_miss.sum()), tol_halvings=sol.config["tol_halvings"],
                 max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
                 status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()))

@@ -18,7 +18,7 @@ can ask for it, so each step's outputs are computed once; it therefore holds no 
 
 from ._compile import compiled, compiles, fusion_mode
 from ._config import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, EngineConfig
-from ._fast import WINDOW
+from .._margins import WINDOW
 from ._layout import Prepared, block_size, prepare, run
 
 __all__ = ["EngineConfig", "Prepared", "prepare", "run", "block_size", "compiled", "compiles", "fusion_mode",

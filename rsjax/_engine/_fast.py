@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .._events import cubic_min, slope2, slope2_uv
 from .._laws import tracking_law
+from .._margins import WINDOW
 from .._model import State, lyapunov, norm2, stiffness, vector_field
 from .._reference import Reference, scale
 from .._steppers import effort_increment, hermite, rk_stages
@@ -67,11 +68,6 @@ def _last_step_careful(lane: Lane, c: Const, shape_end, k):
     u, v = tracking_law(s, scale(shape_end, c.M, c.T), c.k_u, c.k_v)
     near = _within_reach(lane.g_prev, lane.d_prev, norm2(s), slope2_uv(s, u, v), c.h, c.eps2)
     return lane.careful | (_active(lane, c, k) & near)
-
-
-# |x^| within this relative window of eps is watched closely: the careful path measures every
-# approach that comes this close (Solution.prior_margin), and finds every dip into the ball
-WINDOW = 0.025
 
 
 def _within_reach(g0, d0, g1, d1, h, eps2):

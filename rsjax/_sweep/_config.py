@@ -167,7 +167,7 @@ def _normalise(raw, base: str) -> dict:
         run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", 0.01))
     run["dtype"] = _checks.choice("run.dtype", given.get("dtype", "float64"), ("float64", "float32"))
     run["floquet"] = _checks.boolean("run.floquet", given.get("floquet", True))
-    from .._engine import WINDOW
+    from .._margins import WINDOW
 
     run["near_miss_margin"] = _checks.number_in("run.near_miss_margin",
                                                 given.get("near_miss_margin", NEAR_MISS_MARGIN), 0.0, WINDOW)
