@@ -42,7 +42,7 @@ def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
     """Re-solve one initial condition with SciPy's LSODA at rtol 1e-10, atol 1e-12 (an independent
     adaptive solver with its own event location): (reference hitting time or None, verified), where
     verified means both hit and agree within ``tolerance`` seconds."""
-    from ._bench._oracles import scipy_hitting_time
+    from ._oracles import scipy_hitting_time
 
     q = Params(*(float(np.asarray(v)) for v in p))
     try:

@@ -112,7 +112,7 @@ def _params(**kw):
 def paper_tsit5():
     """diffrax Tsit5 (rtol 1e-10) at the paper's point, to 600 s: [t_hit, state at the hit]."""
     import rsjax
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     t, y = R.diffrax_hitting_time(rsjax.PAPER_X0, _params(), solver="tsit5")
     return [t, y]
@@ -133,7 +133,7 @@ def random_settings():
 @oracle
 def random_settings_tsit5():
     """Tsit5 hitting times (None: not by 600 s) of the 12 random settings."""
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     X, ku, kv, M, T = random_settings()
     return [R.diffrax_hitting_time(X[i], _params(k_u=ku[i], k_v=kv[i], M=M[i], T=T[i]), tf=600.0,
@@ -156,7 +156,7 @@ def stiff_cases():
 @oracle
 def stiff_lsoda():
     """LSODA (rtol 1e-10, atol 1e-12) hitting times of the stiff cases, to 600 s."""
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     X, kv, M, T = stiff_cases()
     return [R.scipy_hitting_time(X[i], _params(k_v=kv[i], M=M[i], T=T[i]), tf=600.0, method="LSODA",
@@ -172,7 +172,7 @@ def order_dop853():
     """DOP853 (rtol 1e-13) state at ORDER_TF from the paper's point with eps tiny (nothing
     converges)."""
     import rsjax
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     t, y = R.scipy_hitting_time(rsjax.PAPER_X0, _params(eps=1e-12), tf=ORDER_TF, method="DOP853",
                                 rtol=1e-13, atol=1e-15)
@@ -189,7 +189,7 @@ def switch_x0():
 @oracle
 def switch_dop853():
     """DOP853 (rtol 1e-10) hitting time from |x0| = 0.06 at the paper's gains, by SWITCH_TF."""
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     return R.scipy_hitting_time(switch_x0(), _params(), tf=SWITCH_TF, method="DOP853")[0]
 
@@ -204,7 +204,7 @@ def corner_cases():
 @oracle
 def corner_lsoda():
     """LSODA (rtol 1e-10) hitting times at k_u = 20, M T = 40 from radius 10, to 600 s."""
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     X, kw = corner_cases()
     return [R.scipy_hitting_time(x, _params(**kw), tf=600.0, method="LSODA", rtol=1e-10,
@@ -217,7 +217,7 @@ def corner_lsoda():
 def paper_lsoda():
     """LSODA (rtol 1e-10) at the paper's point, to 600 s: [t_hit, state at the hit]."""
     import rsjax
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     t, y = R.scipy_hitting_time(rsjax.PAPER_X0, _params(), method="LSODA")
     return [t, y]
@@ -293,7 +293,7 @@ def rosenbrock_radau(case: str):
     are never stepped over)."""
     from scipy.integrate import solve_ivp
 
-    from rsjax._bench import _oracles as R
+    from rsjax import _oracles as R
 
     x0, kw, tf = ROSENBROCK_CASES[case]
     p = _params(**kw)
@@ -308,7 +308,7 @@ def rosenbrock_radau(case: str):
 
 # ---- test_dips: the dense reference --------------------------------------------------------------
 #
-# scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's equations (rsjax._bench._oracles.paper_rhs, an
+# scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's equations (rsjax._oracles.paper_rhs, an
 # independent numpy transcription), one half period [kT/2, (k+1)T/2] at a time (the reference
 # (5)-(8) has kinks there). solve_ivp detects events only at its own step ends, so a dip could
 # hide between them; here every local minimum of |x^|^2 is also found (a sign change of
@@ -392,7 +392,7 @@ def _half_period(y0, t0, t1, p, first: bool, max_step: float, events: bool):
     from scipy.integrate import solve_ivp
     from scipy.optimize import minimize_scalar
 
-    from rsjax._bench._oracles import paper_rhs
+    from rsjax._oracles import paper_rhs
 
     eps2 = p.eps * p.eps
 
@@ -517,7 +517,7 @@ def dips_last_step_entry(eps: float = 0.08875, tf: float = 0.5):
     at rtol 1e-12 with max_step 1e-4 (no dip hides)."""
     from scipy.integrate import solve_ivp
 
-    from rsjax._bench._oracles import paper_rhs
+    from rsjax._oracles import paper_rhs
 
     p = _params(eps=eps)
     x0 = np.array([0.1, 0.0, 0.0, 0.0, 0.0])

@@ -59,7 +59,7 @@ def test_initial_state_list_promotes_one_state():
 
 def test_every_entry_point_uses_the_same_initial_state_check():
     """simulate, gradient, tune and the oracles refuse the same bad state with the same message."""
-    from rsjax._bench._oracles import scipy_hitting_time
+    from rsjax._oracles import scipy_hitting_time
 
     bad = (0.0, 0.0, np.nan, -1.0, 1.0)
     messages = set()

@@ -445,7 +445,7 @@ def test_one_default_horizon_everywhere():
     import inspect
 
     import rsjax
-    from rsjax._bench import _oracles as _refsolve
+    from rsjax import _oracles as _refsolve
     from rsjax.cli import build_parser
 
     sig = (lambda f, name="tf": inspect.signature(f).parameters[name].default)  # noqa: E731

@@ -34,7 +34,7 @@ What is checked:
 
 The reference (``dense_reference``, in tests/oracles.py: its values are stored in tests/data and
 recomputed under --runslow) is scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's
-equations (rsjax._bench._oracles.paper_rhs, an independent numpy transcription), one half period
+equations (rsjax._oracles.paper_rhs, an independent numpy transcription), one half period
 [kT/2, (k+1)T/2] at a time (the reference (5)-(8) has kinks there). solve_ivp detects events only at
 its own step ends, so a dip could hide between them; here every local minimum of |x^|^2 is also
 found (a sign change of d|x^|^2/dt between step ends, refined on the dense output), a minimum below
@@ -54,7 +54,7 @@ import pytest
 import oracles
 import rsjax
 from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
-from rsjax._bench._oracles import paper_rhs
+from rsjax._oracles import paper_rhs
 
 P = rsjax.params()                 # the paper's point (18): eps = 0.05, T = 6
 EPS = float(P.eps)

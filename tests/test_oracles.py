@@ -1,4 +1,4 @@
-"""rsjax._bench._oracles: the independent reference solvers agree with each other.
+"""rsjax._oracles: the independent reference solvers agree with each other.
 
 The scipy solver uses its own numpy transcription of (1), (13)-(14), (5)-(8); the diffrax solver
 uses rsjax.closed_loop(..., switch=False). Their agreement therefore also checks the kernels.
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import rsjax
-from rsjax._bench import _oracles as R
+from rsjax import _oracles as R
 
 PAPER_HIT = 137.916  # the hitting time at the paper's point, eq. (18)
 

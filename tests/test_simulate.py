@@ -1,4 +1,4 @@
-"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._bench._oracles; their
+"""Tests of rsjax.simulate against independent adaptive reference solves (rsjax._oracles; their
 values are stored, see tests/oracles.py).
 
 Engine compilations are keyed by (Options, flat batch size); the tests reuse a few batch sizes
@@ -17,7 +17,7 @@ import oracles
 import rsjax
 from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
 from rsjax import _engine
-from rsjax._bench import _oracles as R
+from rsjax import _oracles as R
 
 SOLUTION_ARRAYS = ("status", "hitting_time", "final_state", "max_norm", "peak_u", "peak_v", "effort",
                    "period_norms", "horizon", "initial_state")

@@ -63,7 +63,7 @@ def _diffrax(case, adaptive: bool):
 
 def _scipy(case):
     import rsjax
-    from ._oracles import scipy_hitting_time
+    from .._oracles import scipy_hitting_time
 
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")

@@ -25,11 +25,11 @@ import math
 
 import numpy as np
 
-from .. import _checks
-from .._laws import closed_loop
-from .._model import State
-from .._params import Params
-from .._reference import PAPER, Reference
+from . import _checks
+from ._laws import closed_loop
+from ._model import State
+from ._params import Params
+from ._reference import PAPER, Reference
 
 __all__ = ["scipy_hitting_time", "diffrax_hitting_time", "paper_rhs"]
 
