@@ -41,7 +41,7 @@ from ._settle import Settle, adversarial_search, settle  # noqa: E402
 from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
-from ._plot import plot_landscape  # noqa: E402
+from ._sweep._figures import plot_landscape  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402

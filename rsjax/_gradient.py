@@ -11,11 +11,11 @@ import numpy as np
 
 from ._metrics import PER_SETTING, grid_for, metric, split_name
 from . import _checks
-from ._params import PAPER_X0, Params
+from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
-THETA = ("k_u", "k_v", "M", "T")
+THETA = GAINS
 MODES = ("reverse", "forward")
 
 

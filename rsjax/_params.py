@@ -12,6 +12,9 @@ PAPER_VALUES = {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0, "eps": 0.05}
 switch radius eps = 0.05."""
 PAPER_X0 = (0.0, 0.0, 0.0, -1.0, 1.0)
 """The initial condition of the paper's Section IV, (x, y, z1, z2, z3) = (0, 0, 0, -1, 1)."""
+GAINS = ("k_u", "k_v", "M", "T")
+"""The regulator's tunable parameters (eps is the goal, not a gain): the axes of a sweep's grid
+(GRID_KEYS), the parameters a gradient is taken over and a tuning run moves (THETA)."""
 
 # dt must leave at least this many steps in one period of the reference: the reference has kinks at
 # multiples of T/2, and fewer steps per period stop resolving it at all.

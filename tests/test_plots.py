@@ -142,7 +142,7 @@ def test_tuning_path_plot():
 
 
 def test_paper_figures_in_every_format(tmp_path):
-    from rsjax._plot import reproduce
+    from rsjax.cli._paper import reproduce
 
     out = reproduce(str(tmp_path), tf=150.0, formats=("png", "pdf"))
     assert len(out["figures"]) == 8

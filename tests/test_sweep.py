@@ -180,7 +180,7 @@ def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypat
         return save(fig, path, *a, **k)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
-    from rsjax._plot import plot_landscape
+    from rsjax import plot_landscape
 
     varying = [k for k in ("k_u", "k_v", "M", "T") if ds.sizes[k] > 1]
     assert len(varying) == 3

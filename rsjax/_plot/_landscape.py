@@ -7,10 +7,8 @@ import os
 
 import numpy as np
 
-from .._params import PAPER_VALUES
-from .._sweep._config import GRID_KEYS
-from .._sweep._dataset import CONFIDENCE, QUANTILE, best_point
-from ._paper import FORMATS
+from .._params import GAINS as GRID_KEYS, PAPER_VALUES
+from ._paper import check_formats
 
 
 def _title(ds, shown) -> str:
@@ -40,25 +38,19 @@ def _axis_label(k):
     return f"{k} [{units(k)}]"
 
 
-def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
+def draw_landscape(ds, out_dir: str, best: dict, interval: tuple[float, float],
                    formats=("png",)) -> list:
-    """Figures of hitting_time_max over the grid, every grid point shown. One varying axis: a line
-    plot with each point's q90 interval. Two: a heatmap. Three or four: for each pair of axes, a
-    grid of heatmaps (xarray facets, ``col=`` and ``row=``) over the other varying axes. The
-    paper's point is marked where it lies in the range, the best point (best_point under
-    ``peak_control_bound``) in the panel that holds it; titles give eps, tf, the number of initial
-    conditions and the values held fixed. Each figure is written once per format (png, pdf, svg)."""
+    """The figures of rsjax.plot_landscape (rsjax._sweep._figures, which finds ``best``, a
+    best_point dict, and gives ``interval``, the (quantile, confidence) of the dataset's q90
+    interval), written into ``out_dir``; returns the paths."""
     import matplotlib.pyplot as plt
 
-    from .._checks import choice
-
-    for ext in formats:
-        choice("format", ext, FORMATS)
+    check_formats(formats)
+    quantile, confidence = interval
     varying = [k for k in GRID_KEYS if ds.sizes[k] > 1]
     os.makedirs(out_dir, exist_ok=True)
     paths = []
     worst = ds["hitting_time_max"]
-    best = best_point(ds, peak_control_bound)
     if len(varying) == 1:
         k = varying[0]
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -70,7 +62,7 @@ def plot_landscape(ds, out_dir: str, peak_control_bound: float | None = None,
             hi = np.where(np.isfinite(hi), hi, q)      # an unbounded end is not drawn
             ok = np.isfinite(q)
             ax.errorbar(ds[k].values[ok], q[ok], yerr=[q[ok] - lo[ok], np.maximum(hi[ok] - q[ok], 0)],
-                        fmt="s", ms=3, color="gray", capsize=2, label=f"q{QUANTILE:g}, {CONFIDENCE:.0%} interval")
+                        fmt="s", ms=3, color="gray", capsize=2, label=f"q{quantile:g}, {confidence:.0%} interval")
         ax.axvline(PAPER_VALUES[k], color="r", ls=":", label="paper")
         if best["found"]:
             ax.plot(best["params"][k], best["hitting_time_max"], "wX", mec="k", ms=11, label="best")

@@ -1,33 +1,29 @@
-"""Section IV of the paper reproduced: initial condition (0, 0, 0, -1, 1), the values (18), the
-reference (5)-(8), and Figures 1-3."""
+"""The paper's figures of one stored Solution: Figures 1-3 and |x^(t)| against eps, one file per
+format (rsjax paper, rsjax.cli._paper, runs Section IV and draws them with this)."""
 
 from __future__ import annotations
 
 import os
 
-import numpy as np
-
-from .._checks import choice, writable
-from .._params import PAPER_X0, params
-from .._simulate import Options, simulate
+from .._checks import choice
 
 FIGURES = {"state": "fig1_state", "controls": "fig2_velocities", "path": "fig3_displacement",
            "norm": "norm"}
 FORMATS = ("png", "pdf", "svg")
 
 
-def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5,
-              formats=("png",)) -> dict:
-    """Run Section IV and write Figures 1-3 (and |x^(t)| against eps) into ``out_dir``, one file
-    per format in ``formats`` (png, pdf, svg). Returns a dict with the hitting time, status, final
-    state, peak controls and the figure paths. Uses matplotlib's current backend."""
-    import matplotlib.pyplot as plt
-
+def check_formats(formats) -> None:
+    """Each of ``formats`` one of FORMATS (a ValueError naming the first that is not)."""
     for ext in formats:
         choice("format", ext, FORMATS)
-    writable(os.path.join(out_dir, "figure.png"), "plots")
-    sol = simulate(np.asarray(PAPER_X0), params(), tf=tf, dt=dt,
-                   options=Options(store_every=store_every))
+
+
+def save_figures(sol, out_dir: str, formats=("png",)) -> list:
+    """Figures 1-3 and |x^(t)| of ``sol`` (its first trajectory) written into ``out_dir`` as
+    FIGURES[kind].<ext> for each format; returns the paths. Uses matplotlib's current backend."""
+    import matplotlib.pyplot as plt
+
+    check_formats(formats)
     paths = []
     for kind, name in FIGURES.items():
         fig, ax = plt.subplots(figsize=(7, 4))
@@ -38,18 +34,4 @@ def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, s
             fig.savefig(path, dpi=120)
             paths.append(path)
         plt.close(fig)
-    d = sol.to_dict()
-    return {
-        "initial_state": list(PAPER_X0),
-        "params": {k: float(v) for k, v in params()._asdict().items()},
-        "hitting_time": d["hitting_time"][0],
-        "status": d["status"][0],
-        "final_state": d["final_state"][0],
-        "final_norm": float(np.linalg.norm(sol.final_state)),
-        "peak_u": d["peak_u"][0],
-        "peak_v": d["peak_v"][0],
-        "effort": d["effort"][0],
-        "figures": paths,
-        "config": sol.config,
-    }
-
+    return paths

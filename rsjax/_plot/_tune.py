@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._gradient import THETA
+from .._params import GAINS as THETA
 
 
 PLANES = (("M", "T", "M [rad/s]", "T [s]"), ("k_u", "k_v", "k_u [1/s]", "k_v [1/s]"))

@@ -15,9 +15,9 @@ import numpy as np
 
 from .. import _checks
 from .._ics import MAX_SAMPLES, load_ics, sample_ics
-from .._params import PAPER_VALUES
+from .._params import GAINS, PAPER_VALUES
 
-GRID_KEYS = ("k_u", "k_v", "M", "T")
+GRID_KEYS = GAINS
 SCHEMA = {
     "grid": {"k_u", "k_v", "M", "T"},
     "initial_conditions": {"kind", "radius", "count", "seed", "path"},

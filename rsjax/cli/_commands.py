@@ -38,7 +38,7 @@ def _initial_conditions(a, default_paper=True):
 
 
 def paper(a):
-    from .._plot._paper import reproduce
+    from ._paper import reproduce
 
     res = reproduce(out_dir=a.plots, formats=a.format)
     write_result(a.out, res)
@@ -124,7 +124,7 @@ def settle(a):
 
 
 def sweep(a):
-    from .._plot import plot_landscape
+    from .._sweep._figures import plot_landscape
     from .._sweep import best_point, describe_plan, load_config, plan_sweep, run_sweep
     from .._sweep._store import default_store_path
 
