@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import _checks
 from .._ics import MAX_SAMPLES, load_ics, sample_ics
+from .._options import DTYPES, Options
 from .._params import GAINS, PAPER_VALUES
 
 GRID_KEYS = GAINS
@@ -26,7 +27,6 @@ SCHEMA = {
     "output": {"path"},
 }
 DEFAULT_CHUNK_SIZE = 4096
-NEAR_MISS_MARGIN = 1e-4     # Options.near_miss_margin's default
 KINDS = ("sphere", "ball", "file")
 
 
@@ -165,12 +165,12 @@ def _normalise(raw, base: str) -> dict:
         run["dt"] = None
     else:
         run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", 0.01))
-    run["dtype"] = _checks.choice("run.dtype", given.get("dtype", "float64"), ("float64", "float32"))
+    run["dtype"] = _checks.choice("run.dtype", given.get("dtype", Options.dtype), DTYPES)
     run["floquet"] = _checks.boolean("run.floquet", given.get("floquet", True))
     from .._margins import WINDOW
 
     run["near_miss_margin"] = _checks.number_in("run.near_miss_margin",
-                                                given.get("near_miss_margin", NEAR_MISS_MARGIN), 0.0, WINDOW)
+                                                given.get("near_miss_margin", Options.near_miss_margin), 0.0, WINDOW)
     if "tol" in given:
         run["tol"] = _checks.positive_scalar("run.tol", given["tol"])
     if "peak_control_bound" in given:
@@ -206,7 +206,7 @@ def config_hash(cfg: dict, x0: np.ndarray, n_p: int | None) -> str:
     peak_control_bound and floquet are left out: they change no stored number."""
     r = cfg["run"]
     run = {k: r[k] for k in ("eps", "tf", "dt", "dtype")}
-    run.update(tol=r.get("tol"), near_miss_margin=r.get("near_miss_margin", NEAR_MISS_MARGIN))
+    run.update(tol=r.get("tol"), near_miss_margin=r["near_miss_margin"])
     doc = json.dumps({"grid": cfg["grid"], "run": run,
                       "steps_per_period": None if n_p is None else int(n_p), "method": "rk4",
                       "x0_sha256": hashlib.sha256(np.ascontiguousarray(x0, "<f8").tobytes()).hexdigest()},

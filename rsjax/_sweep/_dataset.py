@@ -8,7 +8,7 @@ import numpy as np
 
 from .._params import Params
 from .._status import Status
-from ._config import GRID_KEYS, NEAR_MISS_MARGIN
+from ._config import GRID_KEYS
 from ._store import READ_TRAJECTORIES, VARIABLES
 
 PER_TRAJECTORY = ("hitting_time", "status", "peak_control", "effort", "near_miss", "entry_margin",
@@ -177,7 +177,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         rho, efold = _floquet_rates(axes, grid_shape)
         ds["spectral_radius"] = (GRID_KEYS, rho)
         ds["efold_time"] = (GRID_KEYS, efold)
-    delta = cfg["run"].get("near_miss_margin", NEAR_MISS_MARGIN)
+    delta = cfg["run"]["near_miss_margin"]
     ds["hitting_time_max"].attrs["note"] = ("inf where some initial condition did not converge within tf; "
                                             "hitting_time_max_near_miss says whether it is fragile")
     ds["hitting_time_max_near_miss"].attrs["note"] = (

@@ -48,8 +48,8 @@ class ChunkPlan:
     steps_per_period: int | None   # from the largest T of the whole grid; None with tol
     chunk_size: int
     n_total: int
+    near_miss_margin: float   # Options.near_miss_margin (the sweep's run.near_miss_margin)
     tol: float | None = None  # simulate(tol=): each trajectory's step from tol and its own T
-    near_miss_margin: float = 1e-4
     store_id: str | None = None   # the store this plan writes into (ChunkStore.attach checks it)
 
     def bounds(self, i: int) -> tuple[int, int]:

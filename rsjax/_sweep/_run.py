@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import _checks
 from .._params import steps_per_period
-from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, NEAR_MISS_MARGIN, SweepConfig, config_hash,
+from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash,
                       initial_conditions, output_path, sweep_shape)
 from ._dataset import build_dataset
 from ._io import write
@@ -122,7 +122,7 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
             log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
         plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
                          steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total, tol=tol,
-                         near_miss_margin=run.get("near_miss_margin", NEAR_MISS_MARGIN),
+                         near_miss_margin=run["near_miss_margin"],
                          store_id=cstore.store_id)
         done = cstore.done()
         # the chunks marked done, each against its checksums: what does not check out is redone

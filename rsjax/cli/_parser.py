@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .._options import DTYPES, Options
 from .._params import PAPER_VALUES
 from .._plot._paper import FORMATS
 from .._version import __version__
@@ -64,9 +65,9 @@ def _step(p):
     g.add_argument("--tol", type=float, metavar="SECONDS",
                    help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
                         "within SECONDS, checked by step doubling (else it is flagged near miss)")
-    p.add_argument("--near-miss-margin", type=float, default=1e-4, metavar="DELTA",
+    p.add_argument("--near-miss-margin", type=float, default=Options.near_miss_margin, metavar="DELTA",
                    help="flag a hitting time whose entry or earlier approach is within DELTA * eps of "
-                        "eps (default 1e-4)")
+                        f"eps (default {Options.near_miss_margin:g})")
 
 
 def _tf(p, default=600.0, what="horizon in seconds"):
@@ -105,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     _params(sp, many=True)
     _tf(sp)
     _step(sp)
-    sp.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    sp.add_argument("--dtype", choices=DTYPES, default=Options.dtype)
     sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
                     help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)")
     sp.add_argument("--dry-run", action="store_true",
