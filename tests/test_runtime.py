@@ -1,14 +1,38 @@
-"""rsjax._runtime: the engine-only multi-output fusion option."""
+"""rsjax._engine._fusion: the engine-only multi-output fusion option and its RSJAX_FUSION switch;
+rsjax._runtime: the process set-up (the compilation cache)."""
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import pytest
 
-from rsjax._engine._fusion import MOF_KEY, multi_output_fusion
+from rsjax._engine._fusion import FUSION_ENV, MOF_KEY, TESTED_JAX, multi_output_fusion
+
+TESTED = tuple(int(x) for x in jax.__version__.split(".")[:2]) in TESTED_JAX
+
+
+def _hook_or_fail():
+    """On a JAX the hook lists as tested, a hook that does not install is a failure (the engine
+    would silently lose its fusion); elsewhere the tests of the hook skip."""
+    if multi_output_fusion():
+        return
+    if TESTED:
+        pytest.fail(f"the fusion hook did not install on JAX {jax.__version__}, which TESTED_JAX lists "
+                    "(jax._src.compiler changed, or RSJAX_FUSION=off is set)")
+    pytest.skip(f"JAX {jax.__version__} is not in TESTED_JAX: the hook stays off by design")
+
+
+def test_the_hook_installs_on_a_tested_jax():
+    _hook_or_fail()
+    from jax._src import compiler
+
+    assert hasattr(compiler.get_compile_options, "__wrapped__")
 
 
 def _two_outputs(a, b):
@@ -21,8 +45,7 @@ def _tuple_fusions(fn, *args):
 
 
 def test_marked_compilations_fuse_their_outputs():
-    if not multi_output_fusion():
-        pytest.skip("this JAX's compile path is not the one the option is added to")
+    _hook_or_fail()
     a = jnp.arange(64.0)
     assert _tuple_fusions(jax.jit(_two_outputs, compiler_options={MOF_KEY: True}), a, a) == 1
     # unmarked compilations keep XLA's default: one fusion per output
@@ -49,3 +72,21 @@ def test_an_unusable_compilation_cache_is_a_warning_not_a_crash(tmp_path):
     with pytest.warns(UserWarning, match="compilation cache: cannot use"):
         assert rsjax.enable_compilation_cache(str(blocker / "jax")) is None
     assert jax.config.jax_compilation_cache_dir == before
+
+
+def test_rsjax_fusion_off_leaves_jax_alone():
+    """RSJAX_FUSION=off: the hook is not installed (JAX's get_compile_options stays its own) and the
+    engine compiles without it ("barriers"); unset, the same process installs it."""
+    code = ("from jax._src import compiler; before = compiler.get_compile_options; "
+            "from rsjax._engine import fusion_mode; mode = fusion_mode(); "
+            "print(mode, compiler.get_compile_options is before)")
+    env = {k: v for k, v in os.environ.items() if k != FUSION_ENV}
+    off = subprocess.run([sys.executable, "-c", code], env={**env, FUSION_ENV: "off"},
+                         capture_output=True, text=True, timeout=120)
+    assert off.returncode == 0, off.stderr
+    assert off.stdout.split() == ["barriers", "True"], off.stdout
+    if TESTED:
+        on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                            timeout=120)
+        assert on.returncode == 0, on.stderr
+        assert on.stdout.split() == ["multi-output", "False"], on.stdout

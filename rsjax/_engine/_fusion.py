@@ -35,9 +35,11 @@ def prefer_vector_width() -> int | None:
 # does. So the option is added to the serialized CompileOptions of the engine's compilations only,
 # marked by the key below in their compiler_options. The engine is written without scatters.
 # If JAX's internals differ from what this expects, nothing is patched and the engine falls back to
-# its barrier formulation (slower, same numbers).
+# its barrier formulation (slower, same numbers). RSJAX_FUSION=off (read once, at the engine's first
+# compilation) leaves JAX untouched in the same way: the process's compile path is then JAX's own.
 
 MOF_KEY = "rsjax_multi_output_fusion"
+FUSION_ENV = "RSJAX_FUSION"   # "off": never install the hook
 TESTED_JAX = {(0, 10)}   # (major, minor) releases the hook below was checked on; see pyproject's bound
 
 
@@ -63,11 +65,14 @@ def multi_output_fusion() -> bool:
     """Install (once) the hook that gives compilations marked with MOF_KEY XLA:CPU's multi-output
     fusion. Returns whether it is available. On a JAX outside the versions the hook was written
     and tested against (TESTED_JAX), it warns once and is not installed: the engine then uses its
-    barrier formulation (same numbers, slower)."""
+    barrier formulation (same numbers, slower). With RSJAX_FUSION=off it is not installed either
+    (JAX's compile path stays as shipped), silently: that is what was asked."""
     import warnings
 
     import jax
 
+    if os.environ.get(FUSION_ENV, "").strip().lower() == "off":
+        return False
     if tuple(int(x) for x in jax.__version__.split(".")[:2]) not in TESTED_JAX:
         warnings.warn(f"rsjax's XLA fusion hook is tested on JAX {', '.join('.'.join(map(str, v)) for v in TESTED_JAX)}, "
                       f"not {jax.__version__}: it stays off, and the engine runs without XLA's "
