@@ -12,7 +12,7 @@ has its chunk discarded and rerun (with the other such lanes of its block) on th
 step split into explicit substeps bounded by the local gain, or Rosenbrock-W steps where the gain is
 large (rsjax._rosenbrock), with entries into the ball looked for inside every substep (the fast
 path sees them at grid points only). Results are accumulated on the fly, so memory does not grow
-with the number of steps. The program is compiled with XLA:CPU's multi-output fusion where rsjax._runtime
+with the number of steps. The program is compiled with XLA:CPU's multi-output fusion where _fusion
 can ask for it, so each step's outputs are computed once; it therefore holds no scatter.
 """
 

@@ -1,5 +1,5 @@
 """Compilation: the device loop sharded over a mesh of local devices, jitted with the fusion hook's
-options (rsjax._runtime)."""
+options (rsjax._engine._fusion)."""
 
 from __future__ import annotations
 

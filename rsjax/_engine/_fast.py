@@ -102,7 +102,7 @@ def _identity(tree):
 
 
 def _barrier(one, tree):
-    """Materialise ``tree`` once. Without XLA:CPU's multi-output fusion (see rsjax._runtime) every
+    """Materialise ``tree`` once. Without XLA:CPU's multi-output fusion (see _fusion) every
     output of the step (five state components, the metrics, the flags) would recompute the whole
     step inside its own fusion. Values passed through a conditional on a traced predicate must exist
     as buffers, so everything downstream reads them instead of recomputing them."""
