@@ -24,11 +24,12 @@ import pytest
 import xarray as xr
 
 import rsjax
-from rsjax._sweep._executors import KILL_HOOK_ENV, local_cluster
+from rsjax._sweep._executors import local_cluster
 from rsjax._ics import sample_ics
 from rsjax._sweep._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
 
+import kill_hook
 from helpers import run_cli_here
 
 CFG = """
@@ -80,8 +81,7 @@ def cluster(kill_flag):
     """One LocalCluster of two spawned worker processes for the module (they start in seconds, and
     keep their compiled engine from one test to the next); the workers inherit the run's
     compilation cache and the kill hook from the environment they are spawned with."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv(KILL_HOOK_ENV, str(kill_flag))
+    with kill_hook.armed(kill_flag):
         c = local_cluster(2)
     yield c
     c.close()

@@ -27,8 +27,10 @@ import rsjax
 from rsjax import _checks
 from rsjax._sweep import _dataset, _plan, load_config, plan_sweep, run_sweep
 from rsjax._sweep import _store as store_mod
-from rsjax._sweep._executors import KILL_HOOK_ENV, ChunkFailed, local_cluster
+from rsjax._sweep._executors import ChunkFailed, local_cluster
 from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
+
+import kill_hook
 
 CFG = """
 [grid]
@@ -407,9 +409,9 @@ def test_dask_losing_its_only_worker_is_healed(cfg, reference, tmp_path, env, mo
     # "FutureCancelledError ... already forgotten"
     flag = tmp_path / "kill-one-worker"
     flag.touch()
-    monkeypatch.setenv(KILL_HOOK_ENV, str(flag))
     monkeypatch.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
-    ds = run_sweep(cfg, store=str(tmp_path / "s.chunks.zarr"), executor="dask", workers=1)
+    with kill_hook.armed(flag):     # the cluster run_sweep makes carries the hook
+        ds = run_sweep(cfg, store=str(tmp_path / "s.chunks.zarr"), executor="dask", workers=1)
     assert not flag.exists() and (tmp_path / "kill-one-worker.killed").exists(), "no worker was killed"
     assert_same(ds, reference)
 
@@ -425,9 +427,9 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
     store.unmark(2)
     flag = os.path.join(os.path.dirname(copy), "kill-one-worker")
     open(flag, "w").close()
-    monkeypatch.setenv(KILL_HOOK_ENV, flag)
     monkeypatch.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
-    cluster = local_cluster(1)
+    with kill_hook.armed(flag):
+        cluster = local_cluster(1)
 
     def close_once_killed():
         deadline = time.monotonic() + 120

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import errno
 import os
-import signal
 import time
 
 import numpy as np
@@ -30,9 +29,6 @@ from .._runtime import usable_cores
 from ._store import ChunkStore, chunk_bounds
 
 EXECUTORS = ("local", "dask")
-# A test hook: while the file this names exists, the first Dask task to claim it (by deleting it)
-# writes half a chunk of garbage and kills its own worker process with SIGKILL.
-KILL_HOOK_ENV = "RSJAX_TEST_KILL_WORKER"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,21 +155,6 @@ def _worker_setup() -> None:
     _WORKER_READY = True
 
 
-def _kill_hook(store: ChunkStore, i: int, data: dict) -> None:
-    flag = os.environ.get(KILL_HOOK_ENV)
-    if not flag:
-        return
-    try:
-        os.remove(flag)          # only one task can win the claim
-    except FileNotFoundError:
-        return
-    garbage = dict(data, hitting_time=np.zeros_like(data["hitting_time"]))
-    store.write_chunk(i, garbage, names=("hitting_time",))
-    with open(flag + ".killed", "w") as f:     # who died, for the test to check
-        f.write(str(os.getpid()))
-    os.kill(os.getpid(), signal.SIGKILL)
-
-
 def _the_plan(plan: ChunkPlan) -> ChunkPlan:
     return plan
 
@@ -185,7 +166,6 @@ def dask_task(plan: ChunkPlan, store_path: str, i: int) -> tuple[int, bytes]:
     _worker_setup()
     data = compute_chunk(plan, i)
     store = ChunkStore.attach(store_path, plan.store_id)
-    _kill_hook(store, i, data)
     return i, store.write_chunk(i, data)
 
 
