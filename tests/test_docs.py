@@ -11,6 +11,7 @@ lists. The full ``mkdocs build --strict`` runs too (the test extra installs the 
 from __future__ import annotations
 
 import ast
+import importlib
 import importlib.util
 import inspect
 import pathlib
@@ -130,6 +131,62 @@ def test_every_public_name_has_a_docstring():
     fixed = sorted(KNOWN_UNDOCUMENTED - missing)
     assert not new, f"public names without a docstring: {new}"
     assert not fixed, f"these have a docstring now: remove them from KNOWN_UNDOCUMENTED: {fixed}"
+
+
+# The modules the README and the docs name: ``rsjax._x`` (dotted, perhaps with an attribute after
+# it), ``rsjax/_x.py`` and, in backticks, paths relative to rsjax/ (``_x.py``, ``_x/``, ``_x/_y.py``).
+_DOTTED = re.compile(r"\brsjax((?:\._?[A-Za-z]\w*)+)")
+_PATH = re.compile(r"\brsjax/((?:_?\w+/)*_?\w+\.py)\b")
+_BARE = re.compile(r"`(_[a-z]\w*(?:/_?\w+)*(?:\.py|/))`")
+
+
+def _module_mentions() -> list[tuple[str, str]]:
+    out = []
+    for page in [ROOT / "README.md", *sorted(DOCS.glob("*.md")), *API_PAGES]:
+        text = page.read_text()
+        name = page.relative_to(ROOT).as_posix()
+        out += [(name, "rsjax" + m.group(1)) for m in _DOTTED.finditer(text)]
+        out += [(name, "rsjax/" + m.group(1)) for m in _PATH.finditer(text)]
+        out += [(name, "rsjax/" + m.group(1)) for m in _BARE.finditer(text)]
+    return out
+
+
+def _resolves(mention: str) -> bool:
+    """A path names a file or folder of the package; a dotted name is a module, or a module and
+    attributes of it (rsjax._margins.WINDOW)."""
+    if "/" in mention:
+        return (ROOT / mention).exists()
+    parts = mention.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            if importlib.util.find_spec(".".join(parts[:i])) is None:
+                continue
+        except ModuleNotFoundError:    # a module's attribute asked for as a submodule
+            continue
+        obj = importlib.import_module(".".join(parts[:i]))
+        try:
+            for attr in parts[i:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+# Mentions known to be stale, each to be fixed where it is written and then removed here (the test
+# fails both on a new stale mention and on a listed one that has been fixed). The reference solvers
+# moved from rsjax._bench._oracles to rsjax._oracles (issue 22) while the README was being
+# rewritten on another branch.
+KNOWN_STALE = {"README.md: rsjax._bench._oracles", "README.md: rsjax._bench._oracles.scipy_hitting_time"}
+
+
+def test_every_module_the_docs_name_exists():
+    mentions = _module_mentions()
+    assert len(mentions) > 20          # the patterns still match how the docs write modules
+    missing = {f"{page}: {m}" for page, m in mentions if not _resolves(m)}
+    assert not missing - KNOWN_STALE, "names of modules that do not exist:\n" + "\n".join(
+        sorted(missing - KNOWN_STALE))
+    assert not KNOWN_STALE - missing, f"fixed, so to be removed from KNOWN_STALE: {sorted(KNOWN_STALE - missing)}"
 
 
 def test_cli_page_is_generated_for_every_subcommand(monkeypatch):
