@@ -115,6 +115,9 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
 
     half = 0.5 * p.T
     n_seg = int(math.ceil(tf / half - 1e-12))
+    def reference_rhs(t, yv):
+        return np.asarray(jrhs(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
+
     t0 = 0.0
     for k in range(n_seg):
         t1 = min((k + 1) * half, tf)
@@ -124,8 +127,7 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
             def rhs(t, yv, _first=first):
                 return paper_rhs(t, yv, p.k_u, p.k_v, p.M, p.T, _first)
         else:
-            def rhs(t, yv):
-                return np.asarray(jrhs(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
+            rhs = reference_rhs
 
         kw = dict(jac=jac) if implicit else {}
         sol = solve_ivp(rhs, (t0, t1), y, method=method, rtol=rtol, atol=atol, events=event,

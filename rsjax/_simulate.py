@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -97,13 +98,14 @@ class SimulationPlan:
     device_calls: int
     stored_states: int            # per trajectory
     recorded_periods: int
-    _run: object = dataclasses.field(repr=False, default=None)
+    _run: Callable[[bool], Solution] | None = dataclasses.field(repr=False, default=None)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")} | \
             {"batch_shape": list(self.batch_shape)}
 
     def run(self, progress: bool = False) -> Solution:
+        assert self._run is not None, "a SimulationPlan is made by plan_simulation"
         return self._run(progress)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from ._margins import margins, near_miss
 from ._options import Options
+from ._reference import Reference
 from ._status import FINAL, Status
 
 
@@ -64,7 +65,7 @@ class Solution:
     config: dict
     times: np.ndarray | None = None
     states: np.ndarray | None = None
-    reference: object = None
+    reference: Reference | None = None
     options: Options = dataclasses.field(default_factory=Options)
     tf: float | None = None
     dt: float | None = None

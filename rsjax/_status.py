@@ -23,8 +23,13 @@ class Status(enum.IntEnum):
 
     RUNNING = 0, "not computed yet"
     CONVERGED = 1, "entered the eps-ball before the horizon"
-    FAILED = 2, ("the state became non-finite, or V rose above V(0) (a numerical failure: "
-                 "Theorem 1 makes V non-increasing)")
+    FAILED = (
+        2,
+        (
+            "the state became non-finite, or V rose above V(0) (a numerical failure: "
+            "Theorem 1 makes V non-increasing)"
+        ),
+    )
     NOT_CONVERGED = 3, "reached the horizon outside the eps-ball"
 
     @property

@@ -23,8 +23,10 @@ def armed(flag):
     import dask
     import pytest
 
-    with pytest.MonkeyPatch.context() as mp, \
-            dask.config.set({"distributed.worker.preload": [os.path.abspath(__file__)]}):
+    with (
+        pytest.MonkeyPatch.context() as mp,
+        dask.config.set({"distributed.worker.preload": [os.path.abspath(__file__)]}),
+    ):
         mp.setenv(KILL_HOOK_ENV, str(flag))
         yield
 
@@ -42,12 +44,12 @@ def dask_setup(worker) -> None:
         if not flag or names is not None:
             return original(self, i, data, names)
         try:
-            os.remove(flag)          # only one task can win the claim
+            os.remove(flag)  # only one task can win the claim
         except FileNotFoundError:
             return original(self, i, data, names)
         garbage = dict(data, hitting_time=np.zeros_like(data["hitting_time"]))
         original(self, i, garbage, names=("hitting_time",))
-        with open(flag + ".killed", "w") as f:     # who died, for the test to check
+        with open(flag + ".killed", "w") as f:  # who died, for the test to check
             f.write(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 
 import numpy as np
@@ -169,7 +170,7 @@ def test_sweep_config_names_the_key(raw, key):
 def test_sweep_config_is_a_read_only_mapping_of_its_sections():
     cfg = rsjax.SweepConfig.from_dict({"grid": {"k_u": [1.0, 2.0]}})
     assert cfg["grid"]["k_u"] == [1.0, 2.0] and set(cfg) == {"grid", "initial_conditions", "run", "output"}
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.run = {}
     assert cfg.replace(output={"path": "x.zarr"})["output"]["path"] == "x.zarr"
     assert rsjax.SweepConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()

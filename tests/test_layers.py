@@ -19,14 +19,35 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "rsjax"
 
 LAYERS = [
-    ("kernels", ["_version", "_status", "_margins", "_params", "_checks", "_model", "_reference",
-                 "_laws", "_steppers", "_events", "_rosenbrock", "_coordinates", "_runtime", "_cf",
-                 "_ics", "_stats", "_options", "_rollout", "_oracles"]),
+    (
+        "kernels",
+        [
+            "_version",
+            "_status",
+            "_margins",
+            "_params",
+            "_checks",
+            "_model",
+            "_reference",
+            "_laws",
+            "_steppers",
+            "_events",
+            "_rosenbrock",
+            "_coordinates",
+            "_runtime",
+            "_cf",
+            "_ics",
+            "_stats",
+            "_options",
+            "_rollout",
+            "_oracles",
+        ],
+    ),
     ("engine", ["_engine"]),
     ("figures", ["_plot"]),
     ("results", ["_simulate", "_solution", "_tolerance"]),
     ("analyses", ["_floquet", "_metrics", "_gradient", "_tune", "_settle", "_surface", "_sweep"]),
-    ("api", [""]),            # rsjax/__init__.py
+    ("api", [""]),  # rsjax/__init__.py
     ("bench", ["_bench"]),
     ("cli", ["cli"]),
     ("main", ["__main__"]),
@@ -60,7 +81,7 @@ def _resolve(module: str, node: ast.ImportFrom) -> str:
         return node.module or ""
     package = module if MODULES[module].name == "__init__.py" else module.rsplit(".", 1)[0]
     base = package.split(".")
-    base = base[:len(base) - (node.level - 1)]
+    base = base[: len(base) - (node.level - 1)]
     return ".".join(base + ([node.module] if node.module else []))
 
 
@@ -83,7 +104,7 @@ def imports(module: str) -> set[str]:
         if name != "rsjax" and not name.startswith("rsjax."):
             continue
         parts = name.split(".")
-        for i in range(2, len(parts) + 1):          # its parent packages, rsjax itself aside
+        for i in range(2, len(parts) + 1):  # its parent packages, rsjax itself aside
             parent = ".".join(parts[:i])
             if parent in MODULES and not module.startswith(parent + ".") and parent != module:
                 out.add(parent)
@@ -101,13 +122,17 @@ def test_every_module_is_in_a_layer():
 
 
 def test_no_import_runs_up_a_layer():
-    up = [f"{m} ({LAYERS[_layer(m)][0]}) imports {t} ({LAYERS[_layer(t)][0]})"
-          for m, targets in sorted(GRAPH.items()) for t in sorted(targets) if _layer(t) > _layer(m)]
+    up = [
+        f"{m} ({LAYERS[_layer(m)][0]}) imports {t} ({LAYERS[_layer(t)][0]})"
+        for m, targets in sorted(GRAPH.items())
+        for t in sorted(targets)
+        if _layer(t) > _layer(m)
+    ]
     assert not up, "imports that run back up:\n" + "\n".join(up)
 
 
 def test_no_circle():
-    state: dict[str, int] = {}      # 1: on the current path, 2: done
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
     path: list[str] = []
     circles = []
 
@@ -116,7 +141,7 @@ def test_no_circle():
         path.append(m)
         for t in sorted(GRAPH[m]):
             if state.get(t) == 1:
-                circles.append(" -> ".join(path[path.index(t):] + [t]))
+                circles.append(" -> ".join(path[path.index(t) :] + [t]))
             elif t not in state:
                 visit(t)
         path.pop()
@@ -130,8 +155,8 @@ def test_no_circle():
 
 def test_the_checker_sees_lazy_relative_and_absolute_imports():
     # the circle issue 22 found, and the arrows it named, are the kind of edge read here
-    assert "rsjax._plot._solution" in GRAPH["rsjax._solution"]       # lazy, relative
-    assert "rsjax._engine" in GRAPH["rsjax._bench._own"]            # lazy, absolute
+    assert "rsjax._plot._solution" in GRAPH["rsjax._solution"]  # lazy, relative
+    assert "rsjax._engine" in GRAPH["rsjax._bench._own"]  # lazy, absolute
     assert "rsjax._oracles" in GRAPH["rsjax._settle"]
-    assert "rsjax._plot" in GRAPH["rsjax._sweep._figures"]             # a package's __init__ runs first
-    assert "rsjax" in GRAPH["rsjax._bench._peers"]                   # import rsjax
+    assert "rsjax._plot" in GRAPH["rsjax._sweep._figures"]  # a package's __init__ runs first
+    assert "rsjax" in GRAPH["rsjax._bench._peers"]  # import rsjax

@@ -77,7 +77,7 @@ def _scipy(case):
 
 
 def _numba(case):
-    import numba
+    import numba  # pyright: ignore[reportMissingImports]  (optional: the bench extra)
 
     k_u, k_v, M, T, eps = (case[k] for k in ("k_u", "k_v", "M", "T", "eps"))
     dt, nsteps = case["dt"], int(round(case["tf"] / case["dt"]))

@@ -79,7 +79,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         plan += [("diffrax-tsit5-fixed", small), ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
                  ("scipy-rk45", dict(case, n=4 if quick else 16))]
         try:
-            import numba  # noqa: F401  (the worker needs it)
+            import numba  # noqa: F401  # pyright: ignore[reportMissingImports]  (the worker needs it)
 
             plan.append(("numba-rk4", case))
         except ImportError:

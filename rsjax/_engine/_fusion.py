@@ -27,13 +27,14 @@ def prefer_vector_width() -> int | None:
 
 # XLA:CPU fuses element-wise work into single-output loops by default: each of a step's outputs (five
 # state components, the flags, the records) recomputes the whole step inside its own loop. Its
-# multi-output fusion pass computes them once (rsjax bench records which of the two the engine got), but it is switched
-# on only by the backend extra option ``xla_cpu_use_multi_output_fusion``, a map entry of DebugOptions
-# that neither XLA_FLAGS-per-call nor jax.jit(compiler_options=...) can set. Turning it on for the
-# whole process (XLA_FLAGS) is not safe: XLA 0.10 aborts the process when it fuses sibling scatters
-# (``symbolic_map.cc: Check failed: GetNumDims() == other.GetNumResults()``), which ordinary user code
-# does. So the option is added to the serialized CompileOptions of the engine's compilations only,
-# marked by the key below in their compiler_options. The engine is written without scatters.
+# multi-output fusion pass computes them once (rsjax bench records which of the two the engine got),
+# but it is switched on only by the backend extra option ``xla_cpu_use_multi_output_fusion``, a map
+# entry of DebugOptions that neither XLA_FLAGS-per-call nor jax.jit(compiler_options=...) can set.
+# Turning it on for the whole process (XLA_FLAGS) is not safe: XLA 0.10 aborts the process when it
+# fuses sibling scatters (``symbolic_map.cc: Check failed: GetNumDims() == other.GetNumResults()``),
+# which ordinary user code does. So the option is added to the serialized CompileOptions of the
+# engine's compilations only, marked by the key below in their compiler_options. The engine is
+# written without scatters.
 # If JAX's internals differ from what this expects, nothing is patched and the engine falls back to
 # its barrier formulation (slower, same numbers). RSJAX_FUSION=off (read once, at the engine's first
 # compilation) leaves JAX untouched in the same way: the process's compile path is then JAX's own.
@@ -74,7 +75,8 @@ def multi_output_fusion() -> bool:
     if os.environ.get(FUSION_ENV, "").strip().lower() == "off":
         return False
     if tuple(int(x) for x in jax.__version__.split(".")[:2]) not in TESTED_JAX:
-        warnings.warn(f"rsjax's XLA fusion hook is tested on JAX {', '.join('.'.join(map(str, v)) for v in TESTED_JAX)}, "
+        tested = ", ".join(".".join(map(str, v)) for v in TESTED_JAX)
+        warnings.warn(f"rsjax's XLA fusion hook is tested on JAX {tested}, "
                       f"not {jax.__version__}: it stays off, and the engine runs without XLA's "
                       "multi-output fusion (the same numbers, more slowly)", stacklevel=2)
         return False

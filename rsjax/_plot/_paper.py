@@ -7,8 +7,7 @@ import os
 
 from .._checks import choice
 
-FIGURES = {"state": "fig1_state", "controls": "fig2_velocities", "path": "fig3_displacement",
-           "norm": "norm"}
+FIGURES = {"state": "fig1_state", "controls": "fig2_velocities", "path": "fig3_displacement", "norm": "norm"}
 FORMATS = ("png", "pdf", "svg")
 
 

@@ -90,7 +90,8 @@ def _kept(store: ChunkStore) -> str:
     try:
         n_done = int(store.done().sum())
     except Exception:       # the store itself is gone: say so rather than hide the first error
-        return f"the chunks marked done are kept in {store.path}, and a rerun of the same command resumes from them"
+        return (f"the chunks marked done are kept in {store.path}, and a rerun of the same command "
+                "resumes from them")
     return (f"{n_done} of {store.n_chunks} chunks are complete and kept in "
             f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them")
 

@@ -14,15 +14,15 @@ from .._plot._paper import check_formats, save_figures
 from .._simulate import simulate
 
 
-def reproduce(out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5,
-              formats=("png",)) -> dict:
+def reproduce(
+    out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5, formats=("png",)
+) -> dict:
     """Run Section IV and write Figures 1-3 (and |x^(t)| against eps) into ``out_dir``, one file
     per format in ``formats`` (png, pdf, svg). Returns a dict with the hitting time, status, final
     state, peak controls and the figure paths. Uses matplotlib's current backend."""
     check_formats(formats)
     writable(os.path.join(out_dir, "figure.png"), "plots")
-    sol = simulate(np.asarray(PAPER_X0), params(), tf=tf, dt=dt,
-                   options=Options(store_every=store_every))
+    sol = simulate(np.asarray(PAPER_X0), params(), tf=tf, dt=dt, options=Options(store_every=store_every))
     paths = save_figures(sol, out_dir, formats)
     d = sol.to_dict()
     return {
