@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._margins import WINDOW
 from .._params import Params
 from .._status import Status
 from ._config import GRID_KEYS
@@ -211,7 +212,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
                                                  "vouch for it" if cfg["run"].get("tol") else ""))
     ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
     ds["prior_margin"].attrs["note"] = ("min |x^|/eps - 1 over the earlier approaches measured (every "
-                                        "one within 2.5% of eps is); inf where none was")
+                                        f"one within {WINDOW:.1%} of eps is); inf where none was")
     annotate(ds, title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",
              config=cfg.to_dict())
     ds.attrs.update(rsjax_version=__version__,
