@@ -17,6 +17,11 @@ Public API (everything else is private):
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
     NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
     tune, Tuning                      -- optax tuning, judged by plain simulation
+
+Process-wide settings: importing rsjax turns on JAX's float64 (jax_enable_x64) for the whole
+process, which other JAX code in it then shares. The engine's compilations get XLA:CPU's
+multi-output fusion through a hook into JAX's private compile path (rsjax._engine._fusion);
+RSJAX_FUSION=off in the environment leaves JAX's compile path untouched (the same numbers, slower).
 """
 
 import jax as _jax
