@@ -34,8 +34,9 @@ import uuid
 
 import numpy as np
 
-from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,  # noqa: F401
-                      _first_line, _fsync, chunk_bounds, default_store_path, digest)
+from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,
+                      _first_line, _fsync, chunk_bounds, digest)
+from ._chunks import default_store_path  # noqa: F401  (re-exported: the store's API)
 from ._lock import HOST, StoreBusy, StoreLock, pid_alive  # noqa: F401  (re-exported: the store's API)
 
 
