@@ -19,6 +19,11 @@ Public API (everything else is private):
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
     NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
     tune, Tuning                      -- optax tuning, judged by plain simulation
+
+Process-wide settings: importing rsjax turns on JAX's float64 (jax_enable_x64) for the whole
+process, which other JAX code in it then shares. The engine's compilations get XLA:CPU's
+multi-output fusion through a hook into JAX's private compile path (rsjax._engine._fusion);
+RSJAX_FUSION=off in the environment leaves JAX's compile path untouched (the same numbers, slower).
 """
 
 # first of all: Ctrl-C in the CLI is one line and exit 130 from its first instant (rsjax._interrupt)
@@ -48,7 +53,7 @@ from ._settle import Settle, adversarial_search, settle  # noqa: E402
 from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
-from ._plot import plot_landscape  # noqa: E402
+from ._sweep._figures import plot_landscape  # noqa: E402
 from ._landscape import Landscape, landscape  # noqa: E402
 from ._summary import Summary  # noqa: E402
 from ._metrics import METRICS, metric, reduce  # noqa: E402

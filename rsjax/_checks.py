@@ -205,12 +205,14 @@ def tolerance(name: str, tol, T=None, method: str = "rk4", T_name: str = "T") ->
     return v
 
 
-def step(dt, tol) -> None:
-    """dt or tol, as simulate takes them: not both, and tol a positive number."""
-    if tol is not None:
-        if dt is not None:
-            raise ValueError("dt: give dt or tol, not both")
-        tolerance("tol", tol)
+def step(dt, tol, T=None, method: str = "rk4") -> float | None:
+    """dt or tol, as simulate takes them: not both, and tol as tolerance() checks it; returns tol (a
+    float, or None)."""
+    if tol is None:
+        return None
+    if dt is not None:
+        raise ValueError("dt: give dt or tol, not both")
+    return tolerance("tol", tol, T=T, method=method)
 
 
 def writable(path, name: str, directory: bool = False) -> str:

@@ -10,8 +10,10 @@ Every output then has the batch shape B in front (``final_state`` is (*B, 5)).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -96,13 +98,14 @@ class SimulationPlan:
     device_calls: int
     stored_states: int            # per trajectory
     recorded_periods: int
-    _run: object = dataclasses.field(repr=False, default=None)
+    _run: Callable[[bool], Solution] | None = dataclasses.field(repr=False, default=None)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")} | \
             {"batch_shape": list(self.batch_shape)}
 
     def run(self, progress: bool = False) -> Solution:
+        assert self._run is not None, "a SimulationPlan is made by plan_simulation"
         return self._run(progress)
 
 
@@ -124,10 +127,8 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     if options.devices is not None and options.devices > n_dev:
         raise ValueError(f"devices: {options.devices} asked, {n_dev} available "
                          "(rsjax.use_all_cores(n) before any JAX work makes n)")
+    tol = _checks.step(dt, tol, T=p.T, method=options.method)
     if tol is not None:
-        if dt is not None:
-            raise ValueError("dt: give dt or tol, not both")
-        tol = _checks.tolerance("tol", tol, T=p.T, method=options.method)
         if options.store_every:
             raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
         if options.steps_per_period is not None:
@@ -185,7 +186,9 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         config = dict(dataclasses.asdict(options), tf=tf, dt=dt_used, steps_per_period=n_p_used,
                       store_every=store_every, stiff_limit=cfg.stiff_limit,
                       reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
-        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref)
+        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref, options=options, tf=tf,
+                                    dt=dt_used, tol=tol, steps_per_period=n_p_used,
+                                    rerun=functools.partial(simulate, tf=tf, reference=ref))
 
     plan = SimulationPlan(trajectories=n, batch_shape=shape, tf=tf, dt=dt, tol=tol, steps_per_period=n_p,
                           steps_max=steps_max, memory_bytes=nbytes, devices=options.devices or n_dev,

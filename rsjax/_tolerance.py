@@ -20,8 +20,7 @@ import numpy as np
 
 from . import _engine
 from ._rosenbrock import ORDER as W_ORDER
-from ._engine import WINDOW
-from ._solution import margins, near_miss
+from ._margins import WINDOW, margins, near_miss
 from ._steppers import TABLEAUX
 
 MAX_HALVINGS = 3

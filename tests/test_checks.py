@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 
 import numpy as np
@@ -59,7 +60,7 @@ def test_initial_state_list_promotes_one_state():
 
 def test_every_entry_point_uses_the_same_initial_state_check():
     """simulate, gradient, tune and the oracles refuse the same bad state with the same message."""
-    from rsjax._bench._oracles import scipy_hitting_time
+    from rsjax._oracles import scipy_hitting_time
 
     bad = (0.0, 0.0, np.nan, -1.0, 1.0)
     messages = set()
@@ -169,7 +170,7 @@ def test_sweep_config_names_the_key(raw, key):
 def test_sweep_config_is_a_read_only_mapping_of_its_sections():
     cfg = rsjax.SweepConfig.from_dict({"grid": {"k_u": [1.0, 2.0]}})
     assert cfg["grid"]["k_u"] == [1.0, 2.0] and set(cfg) == {"grid", "initial_conditions", "run", "output"}
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.run = {}
     assert cfg.replace(output={"path": "x.zarr"})["output"]["path"] == "x.zarr"
     assert rsjax.SweepConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()

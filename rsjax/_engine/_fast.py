@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from .._events import cubic_min, slope2, slope2_uv
 from .._laws import tracking_law
+from .._margins import WINDOW
 from .._model import State, lyapunov, norm2, stiffness, vector_field
 from .._reference import Reference, scale
 from .._steppers import effort_increment, hermite, rk_stages
@@ -92,9 +93,6 @@ def _light_lane(tab, cfg, lane: Lane, c: Const, shapes, k):
     return out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
 
 
-# |x^| within this relative window of eps is watched closely: the careful path measures every
-# approach that comes this close (Solution.prior_margin), and finds every dip into the ball
-WINDOW = 0.025
 
 
 def _within_reach(g0, d0, g1, d1, h, eps2):
@@ -129,7 +127,7 @@ def _identity(tree):
 
 
 def _barrier(one, tree):
-    """Materialise ``tree`` once. Without XLA:CPU's multi-output fusion (see rsjax._runtime) every
+    """Materialise ``tree`` once. Without XLA:CPU's multi-output fusion (see _fusion) every
     output of the step (five state components, the metrics, the flags) would recompute the whole
     step inside its own fusion. Values passed through a conditional on a traced predicate must exist
     as buffers, so everything downstream reads them instead of recomputing them."""

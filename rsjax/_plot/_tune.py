@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._gradient import THETA
+from .._params import GAINS as THETA
 
 
 PLANES = (("M", "T", "M [rad s-1]", "T [s]"), ("k_u", "k_v", "k_u [s-1]", "k_v [s-1]"))

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._margins import WINDOW
 from .._params import Params
 from .._status import Status
-from ._config import GRID_KEYS, NEAR_MISS_MARGIN
+from ._config import GRID_KEYS
 from ._store import READ_TRAJECTORIES, VARIABLES
 
 PER_TRAJECTORY = ("hitting_time", "status", "peak_control", "effort", "near_miss", "entry_margin",
@@ -177,7 +178,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         rho, efold = _floquet_rates(axes, grid_shape)
         ds["spectral_radius"] = (GRID_KEYS, rho)
         ds["efold_time"] = (GRID_KEYS, efold)
-    delta = cfg["run"].get("near_miss_margin", NEAR_MISS_MARGIN)
+    delta = cfg["run"]["near_miss_margin"]
     ds["hitting_time_max"].attrs["note"] = ("inf where some initial condition did not converge within tf; "
                                             "hitting_time_max_near_miss says whether it is fragile")
     ds["hitting_time_max_near_miss"].attrs["note"] = (
@@ -211,7 +212,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
                                                  "vouch for it" if cfg["run"].get("tol") else ""))
     ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
     ds["prior_margin"].attrs["note"] = ("min |x^|/eps - 1 over the earlier approaches measured (every "
-                                        "one within 2.5% of eps is); inf where none was")
+                                        f"one within {WINDOW:.1%} of eps is); inf where none was")
     annotate(ds, title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",
              config=cfg.to_dict())
     ds.attrs.update(rsjax_version=__version__,

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import errno
 import os
-import signal
 import time
 
 import numpy as np
@@ -30,9 +29,6 @@ from .._runtime import usable_cores
 from ._store import ChunkStore, chunk_bounds
 
 EXECUTORS = ("local", "dask")
-# A test hook: while the file this names exists, the first Dask task to claim it (by deleting it)
-# writes half a chunk of garbage and kills its own worker process with SIGKILL.
-KILL_HOOK_ENV = "RSJAX_TEST_KILL_WORKER"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,8 +44,8 @@ class ChunkPlan:
     steps_per_period: int | None   # from the largest T of the whole grid; None with tol
     chunk_size: int
     n_total: int
+    near_miss_margin: float   # Options.near_miss_margin (the sweep's run.near_miss_margin)
     tol: float | None = None  # simulate(tol=): each trajectory's step from tol and its own T
-    near_miss_margin: float = 1e-4
     store_id: str | None = None   # the store this plan writes into (ChunkStore.attach checks it)
 
     def bounds(self, i: int) -> tuple[int, int]:
@@ -94,7 +90,8 @@ def _kept(store: ChunkStore) -> str:
     try:
         n_done = int(store.done().sum())
     except Exception:       # the store itself is gone: say so rather than hide the first error
-        return f"the chunks marked done are kept in {store.path}, and a rerun of the same command resumes from them"
+        return (f"the chunks marked done are kept in {store.path}, and a rerun of the same command "
+                "resumes from them")
     return (f"{n_done} of {store.n_chunks} chunks are complete and kept in "
             f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them")
 
@@ -159,21 +156,6 @@ def _worker_setup() -> None:
     _WORKER_READY = True
 
 
-def _kill_hook(store: ChunkStore, i: int, data: dict) -> None:
-    flag = os.environ.get(KILL_HOOK_ENV)
-    if not flag:
-        return
-    try:
-        os.remove(flag)          # only one task can win the claim
-    except FileNotFoundError:
-        return
-    garbage = dict(data, hitting_time=np.zeros_like(data["hitting_time"]))
-    store.write_chunk(i, garbage, names=("hitting_time",))
-    with open(flag + ".killed", "w") as f:     # who died, for the test to check
-        f.write(str(os.getpid()))
-    os.kill(os.getpid(), signal.SIGKILL)
-
-
 def _the_plan(plan: ChunkPlan) -> ChunkPlan:
     return plan
 
@@ -185,7 +167,6 @@ def dask_task(plan: ChunkPlan, store_path: str, i: int) -> tuple[int, bytes]:
     _worker_setup()
     data = compute_chunk(plan, i)
     store = ChunkStore.attach(store_path, plan.store_id)
-    _kill_hook(store, i, data)
     return i, store.write_chunk(i, data)
 
 

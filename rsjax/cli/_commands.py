@@ -40,7 +40,7 @@ def _initial_conditions(a, default_paper=True):
 
 
 def paper(a):
-    from .._plot._paper import reproduce
+    from ._paper import reproduce
 
     res = reproduce(out_dir=a.plots, formats=a.format)
     write_result(a.out, res)
