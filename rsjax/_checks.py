@@ -195,7 +195,7 @@ def tolerance(name: str, tol, T=None, method: str = "rk4", T_name: str = "T") ->
                          f"time finer), got {v:g}")
     if T is not None:
         from ._steppers import TABLEAUX
-        from ._tolerance import H_AT_1E3, MAX_HALVINGS
+        from ._params import H_AT_1E3, MAX_HALVINGS
 
         h = H_AT_1E3 * (v / 1e-3) ** (1.0 / TABLEAUX[method].order) / 2**MAX_HALVINGS
         t_max = float(np.max(positive(T_name, T)))

@@ -83,7 +83,7 @@ class Landscape:
 
     def plot(self, out_dir: str, formats=("png",)) -> list:
         """rsjax.plot_landscape's figures of this landscape into ``out_dir``; returns the paths."""
-        from ._plot import plot_landscape
+        from ._sweep._figures import plot_landscape
 
         return plot_landscape(self.dataset, out_dir, self.best.get("peak_control_bound"), formats=formats)
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import _checks, _engine, _tolerance
 from ._options import Options
-from ._params import Params, steps_per_period
+from ._params import MAX_HALVINGS, Params, steps_for_tol, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
 
@@ -134,7 +134,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
         tf = _checks.positive_scalar("tf", tf)
-        most = _tolerance.steps_for_tol(tol, np.min(p.T), options.method) * 2 ** _tolerance.MAX_HALVINGS
+        most = steps_for_tol(tol, np.min(p.T), options.method) * 2 ** MAX_HALVINGS
         _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
         steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
     else:

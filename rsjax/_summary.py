@@ -247,9 +247,9 @@ def tuning_lines(d) -> list:
 # ---- a landscape ------------------------------------------------------------------------------
 
 def landscape_lines(ds, best) -> list:
-    from ._sweep._config import GRID_KEYS
+    from ._params import GAINS
 
-    grid = " x ".join(f"{ds.sizes[k]} {k}" for k in GRID_KEYS)
+    grid = " x ".join(f"{ds.sizes[k]} {k}" for k in GAINS)
     elapsed = ds.attrs.get("elapsed_s")
     out = [f"landscape: {grid} grid points x {ds.sizes['ic']} initial conditions"
            + (f" ({elapsed:.1f} s)" if elapsed is not None else "")

@@ -21,23 +21,8 @@ import numpy as np
 from . import _engine
 from ._rosenbrock import ORDER as W_ORDER
 from ._margins import WINDOW, margins, near_miss
+from ._params import MAX_HALVINGS, steps_for_tol
 from ._steppers import TABLEAUX
-
-MAX_HALVINGS = 3
-# The a-priori step for tol = 1e-3 s with RK4 (hitting-time error about C h^4): the step at which
-# the paper's point and the unit sphere need few refinements; the check, not this rule, is what
-# vouches for the result.
-H_AT_1E3 = 0.025
-MIN_STEPS = 32          # the coarse run keeps at least MIN_STEPS / 2 steps per period
-
-
-def steps_for_tol(tol: float, T: np.ndarray, method: str) -> np.ndarray:
-    """The a-priori steps per period for tol, per trajectory: a multiple of 4 (the coarse run's
-    count stays even, so T/2, where the paper's reference has kinks, is on both grids)."""
-    order = TABLEAUX[method].order
-    h = H_AT_1E3 * (tol / 1e-3) ** (1.0 / order)
-    return np.maximum(MIN_STEPS, 4 * np.ceil(T / (4.0 * h) - 1e-9)).astype(np.int64)
-
 
 def _time(raw):
     hit = np.where(raw["hit_k"] >= 0, raw["hit_k"] * raw["h"] + raw["tau_hit"], 0.0)

@@ -177,7 +177,7 @@ def _resolves(mention: str) -> bool:
 # fails both on a new stale mention and on a listed one that has been fixed). The reference solvers
 # moved from rsjax._bench._oracles to rsjax._oracles (issue 22) while the README was being
 # rewritten on another branch.
-KNOWN_STALE = {"README.md: rsjax._bench._oracles", "README.md: rsjax._bench._oracles.scipy_hitting_time"}
+KNOWN_STALE: set = set()
 
 
 def test_every_module_the_docs_name_exists():

@@ -120,7 +120,7 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         _checks.step_count(tf, h_min, name="run.tf")
     else:
         from .._simulate import Options
-        from .._tolerance import MAX_HALVINGS, steps_for_tol
+        from .._params import MAX_HALVINGS, steps_for_tol
 
         n_p = None
         _checks.tolerance("run.tol", run["tol"], T=axes[3], method=Options().method, T_name="grid.T")
