@@ -56,7 +56,7 @@ class Options:
     record_periods: int = 32
     store_every: int = 0
     stiff_limit: float | None = None
-    chunk: int = 512
+    chunk: int = 1024
     block: int = 256
     steps_per_period: int | None = None
     devices: int | None = None

@@ -42,9 +42,10 @@ class Solution:
         ``options.near_miss_margin``. There a change of eps, of the
         state or of the step by that relative amount can move the hitting time by about T/2. Or the
         step cannot vouch for it: a lane whose margin is within reach of the step's error is
-        refined at half the step (config["refined"] counts them) and flagged where a margin lies
-        within its estimated error of the near-miss margin, or the two steps disagree on the
-        status or on the pass that entered (config["refined_unverified"]); with tol, where step
+        flagged at a fine step, and at a coarse one refined at half the step (config["refined"]
+        counts them) and flagged where a margin lies within its estimated error of the near-miss
+        margin, or the two steps disagree on the status or on the pass that entered
+        (config["refined_unverified"] counts the lanes these rules flag); with tol, where step
         doubling could not vouch for it.
     times, states: the stored coarse trajectory, when Options.store_every > 0.
     params: the parameters of each trajectory (broadcast to B).

@@ -70,7 +70,8 @@ SCREEN = 3e6
 
 def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delta: float, devices=None):
     """Fixed step: the lanes whose margin is small enough for the step's error to matter (below
-    delta + SCREEN (h / T)^p) are refined: run again at half the step, whose results they report.
+    delta + SCREEN (h / T)^p) are refined: run again at half the step, whose results they report
+    (where that bound is below delta, at fine steps, they are flagged instead).
     A refined lane is flagged (raw["unverified"]) where its margin lies within its estimated error
     (Richardson's, from the two runs) of delta, or where the two runs disagree on the status or on
     the pass that entered. Then near_miss means the same at every dt, and no unflagged hitting
@@ -79,9 +80,14 @@ def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delt
     eps = prm["eps"]
     entry, prior = margins(raw, eps)
     low = np.fmin(np.where(np.isnan(entry), np.inf, entry), prior)
-    screen = np.minimum(WINDOW, delta + SCREEN * (raw["h"] / prm["T"]) ** order)
-    sel = np.flatnonzero((low >= delta) & (low < screen))
-    raw["unverified"] = np.zeros(len(low), bool)
+    bound = SCREEN * (raw["h"] / prm["T"]) ** order
+    within = (low >= delta) & (low < np.minimum(WINDOW, delta + bound))
+    # Where the bound is below delta itself (fine steps: at dt 0.01 it is about delta / 4), the few
+    # lanes within it are flagged as they are: a rerun would cost the whole horizon's steps (the
+    # kernels' cost per step hardly depends on how many lanes they carry) to clear a lane or two.
+    fine_step = bound < delta
+    raw["unverified"] = within & fine_step
+    sel = np.flatnonzero(within & ~fine_step)
     if sel.size == 0:
         return 0
     fine = _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, 2 * n_p, tf, devices)

@@ -258,9 +258,10 @@ def test_dip_lanes_at_coarse_dt(search, runs, dt):
                                             | {(dt, d) for dt, d, _ in BROAD}))
 def test_near_miss_definition(runs, dt, delta):
     """near_miss = (converged and entry_margin < delta) or prior_margin < delta, or the step could
-    not vouch for the lane: refined at half the step (its margin was within reach of the step's
-    error), it was flagged there (config["refined_unverified"] counts those); entry_margin is NaN
-    unless converged; summary() counts the flags."""
+    not vouch for the lane (its margin within reach of the step's error: flagged at a fine step,
+    refined at half the step at a coarse one and flagged there where still unsure;
+    config["refined_unverified"] counts those); entry_margin is NaN unless converged; summary()
+    counts the flags."""
     from rsjax._tolerance import SCREEN
 
     sol = runs(dt, delta)
@@ -277,7 +278,7 @@ def test_near_miss_definition(runs, dt, delta):
     # the extra flags are refined lanes, each near the ball (a refined lane reports the finer run)
     screen = min(rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4)
     assert np.all(low[extra] < 2 * screen)
-    assert extra.sum() <= sol.config["refined_unverified"] <= sol.config["refined"]
+    assert extra.sum() <= sol.config["refined_unverified"]
     assert sol.summary()["near_miss"] == int(near.sum())
 
 

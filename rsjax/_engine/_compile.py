@@ -52,39 +52,40 @@ def const_dtypes(dtype) -> Const:
 
 class Layout:
     """A tree of per-lane leaves carried as two arrays, the float leaves as the rows of one and the
-    integer and boolean ones as the rows of an int32 one (0-d leaves, parameters shared by every
-    lane, ride separately): a kernel call moves a few arrays instead of dozens of leaves."""
+    integer and boolean ones as the rows of an int32 one; 0-d leaves (parameters shared by every
+    lane) ride in two short vectors, floats and ints. A kernel call moves four arrays instead of
+    dozens of leaves, and the host keeps its lanes in the same two arrays."""
 
     def __init__(self, dtypes, per_lane):
         leaves, self.treedef = jax.tree_util.tree_flatten(dtypes)
         lanes = jax.tree_util.tree_leaves(per_lane)
-        self.kinds = [("s" if not pl else "f" if jnp.issubdtype(dt, jnp.floating) else "i", dt)
+        self.kinds = [(("f" if jnp.issubdtype(dt, jnp.floating) else "i") + ("" if pl else "s"), dt)
                       for dt, pl in zip(leaves, lanes)]
         self.n_f = sum(k == "f" for k, _ in self.kinds)
         self.n_i = sum(k == "i" for k, _ in self.kinds)
 
     def pack(self, tree, fdtype):
-        """Host side: (floats, ints, shared) of a tree of numpy arrays."""
+        """Host side: (floats, ints, shared floats, shared ints) of a tree of numpy arrays."""
         leaves = jax.tree_util.tree_leaves(tree)
-        f = [a for a, (k, _) in zip(leaves, self.kinds) if k == "f"]
-        i = [a for a, (k, _) in zip(leaves, self.kinds) if k == "i"]
-        shared = [a for a, (k, _) in zip(leaves, self.kinds) if k == "s"]
-        return np.stack(f).astype(fdtype, copy=False), np.stack(i).astype(np.int32, copy=False), shared
 
-    def unpack(self, F, I, shared):
-        """Either side: the tree back from (floats, ints, shared)."""
-        fi = ii = si = 0
+        def rows(kind, dtype):
+            got = [np.asarray(a) for a, (k, _) in zip(leaves, self.kinds) if k == kind]
+            shape = (len(got),) + (got[0].shape if got else ())
+            return np.stack(got).astype(dtype) if got else np.zeros(shape, dtype)
+        return rows("f", fdtype), rows("i", np.int32), rows("fs", fdtype), rows("is", np.int32)
+
+    def unpack(self, F, I, SF, SI, cast: bool = True):
+        """The tree from its four arrays, each leaf a row (a view where ``cast`` is False: the
+        host's lanes, written in place; True, inside a kernel: each leaf in its own dtype)."""
+        at = {"f": 0, "i": 0, "fs": 0, "is": 0}
+        src = {"f": F, "i": I, "fs": SF, "is": SI}
         leaves = []
         for kind, dt in self.kinds:
-            if kind == "f":
-                leaves.append(F[fi])
-                fi += 1
-            elif kind == "i":
-                leaves.append(I[ii] != 0 if dt == jnp.dtype(bool) else I[ii].astype(dt))
-                ii += 1
-            else:
-                leaves.append(shared[si])
-                si += 1
+            v = src[kind][at[kind]]
+            at[kind] += 1
+            if cast and kind[0] == "i":
+                v = v != 0 if dt == jnp.dtype(bool) else v.astype(dt)
+            leaves.append(v)
         return jax.tree_util.tree_unflatten(self.treedef, leaves)
 
     def pack_device(self, tree, fdtype):
@@ -95,25 +96,36 @@ class Layout:
         return jnp.stack(f), jnp.stack(i)
 
 
-class Kernel:
-    """A compiled kernel: host lanes in, host arrays out. ``__call__(lane, c, *scalars)`` takes
-    numpy trees in the kernel's layout (``size`` lanes per device) and returns (lane, *rest) for the
-    stepping kernels, a Located for locate, as numpy arrays."""
+@functools.lru_cache(maxsize=64)
+def layout(cfg: EngineConfig) -> tuple:
+    """(the kernels' input layout of (lane, const), the output layout of a lane) for cfg: the rows
+    of a lane come first in both, so a kernel's output rows are the first rows of its input."""
+    lane_dt = lane_dtypes(cfg.dtype)
+    every = jax.tree_util.tree_map(lambda _: True, lane_dt)
+    c_per_lane = Const(*(not (cfg.shared and f in SHARED) for f in Const._fields))
+    return Layout((lane_dt, const_dtypes(cfg.dtype)), (every, c_per_lane)), Layout(lane_dt, every)
 
-    def __init__(self, compiled, layout: Layout, out_layout: Layout | None, fdtype, shardings):
-        self.compiled, self.layout, self.out_layout, self.fdtype = compiled, layout, out_layout, fdtype
+
+class Kernel:
+    """A compiled kernel. ``__call__(F, I, SF, SI, fscalars, iscalars)``: the host's four arrays of
+    (lane, const) in the kernel's layout (``size`` lanes per device) and the call's own scalars;
+    returns the lanes' (F, I) and the kernel's other outputs for a stepping kernel, a Located for
+    locate, as numpy arrays."""
+
+    def __init__(self, compiled, located: bool, shardings):
+        self.compiled, self.located = compiled, located
         self.rows, self.scalar = shardings
 
-    def __call__(self, lane, c, *scalars):
-        F, I, shared = self.layout.pack((lane, c), self.fdtype)
-        args = [jax.device_put(F, self.rows), jax.device_put(I, self.rows)]
-        args += [jax.device_put(a, self.scalar) for a in list(shared) + list(scalars)]
-        out = self.compiled(*args)
-        if self.out_layout is None:
+    def __call__(self, F, I, SF, SI, fscalars=(), iscalars=()):
+        fdtype = F.dtype
+        SF = np.concatenate([SF, np.asarray(fscalars, fdtype)])
+        SI = np.concatenate([SI, np.asarray(iscalars, np.int32)])
+        out = self.compiled(jax.device_put(F, self.rows), jax.device_put(I, self.rows),
+                            jax.device_put(SF, self.scalar), jax.device_put(SI, self.scalar))
+        if self.located:
             return jax.tree_util.tree_map(np.asarray, out)
         (Fo, Io), rest = out[0], out[1:]
-        lane = self.out_layout.unpack(np.asarray(Fo), np.asarray(Io), [])
-        return (lane,) + tuple(np.asarray(r) for r in rest)
+        return (np.asarray(Fo), np.asarray(Io)) + tuple(np.asarray(r) for r in rest)
 
 
 _BUILT: list = []
@@ -152,47 +164,45 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
     cfg = dataclasses.replace(cfg, barriers=not mof)
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
     fdtype = jnp.dtype(cfg.dtype)
-    lane_dt = lane_dtypes(cfg.dtype)
-    every = jax.tree_util.tree_map(lambda _: True, lane_dt)
-    c_per_lane = Const(*(not (cfg.shared and f in SHARED) for f in Const._fields))
-    layout = Layout((lane_dt, const_dtypes(cfg.dtype)), (every, c_per_lane))
-    out_layout = Layout(lane_dt, every)
-    n_shared = sum(k == "s" for k, _ in layout.kinds)
-    i32 = jnp.int32
-    scalars = {"fast": (i32, i32, i32, fdtype), "careful": (i32, i32, i32), "stiff": (i32, i32, i32)}.get(
-        kind, (i32,))
+    in_layout, out_layout = layout(cfg)
+    n_fs = sum(k == "fs" for k, _ in in_layout.kinds)
+    n_is = sum(k == "is" for k, _ in in_layout.kinds)
+    # the call's own scalars, after the shared parameters: (floats, ints)
+    f_sc, i_sc = {"fast": (1, 3), "careful": (0, 3), "stiff": (0, 3)}.get(kind, (0, 1))
     if kind == "fast":
         body = functools.partial(_kernels.fast, cfg)
     elif kind in ("careful", "stiff"):
         body = functools.partial(_kernels.careful, cfg, kind == "stiff")
     else:
         body = functools.partial(_kernels.locate, cfg, kind == "locate_w")
-        out_layout = None
 
-    def packed(F, I, *rest):
-        lane, c = layout.unpack(F, I, rest[:n_shared])
-        out = body(lane, c, *rest[n_shared:])
-        if out_layout is None:
+    def packed(F, I, SF, SI):
+        lane, c = in_layout.unpack(F, I, SF[:n_fs], SI[:n_is])
+        iscal = [SI[n_is + j] for j in range(i_sc)]
+        fscal = [SF[n_fs + j] for j in range(f_sc)]
+        out = body(lane, c, *iscal, *fscal)
+        if kind.startswith("locate"):
             return out
         return (out_layout.pack_device(out[0], fdtype),) + tuple(out[1:])
 
     rows, lanes, one = P(None, "lanes"), P("lanes"), P()
     store = P(None, None, "lanes")
-    out_specs = (_kernels.Located(rows, lanes, lanes, lanes) if out_layout is None else
+    out_specs = (_kernels.Located(rows, lanes, lanes, lanes) if kind.startswith("locate") else
                  ((rows, rows), store) + ((lanes,) if kind in ("careful", "stiff") else ()))
-    fn = jax.shard_map(packed, mesh=mesh, in_specs=(rows, rows) + (one,) * (n_shared + len(scalars)),
-                       out_specs=out_specs, check_vma=False)
+    fn = jax.shard_map(packed, mesh=mesh, in_specs=(rows, rows, one, one), out_specs=out_specs,
+                       check_vma=False)
     options = {MOF_KEY: True} if mof else {}
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
     sh = NamedSharding(mesh, rows), NamedSharding(mesh, one)
     n = n_dev * size
-    shared_dt = [dt for k, dt in layout.kinds if k == "s"]
-    avals = [jax.ShapeDtypeStruct((layout.n_f, n), fdtype, sharding=sh[0]),
-             jax.ShapeDtypeStruct((layout.n_i, n), jnp.int32, sharding=sh[0])]
-    avals += [jax.ShapeDtypeStruct((), dt, sharding=sh[1]) for dt in shared_dt + list(scalars)]
+    avals = [jax.ShapeDtypeStruct((in_layout.n_f, n), fdtype, sharding=sh[0]),
+             jax.ShapeDtypeStruct((in_layout.n_i, n), jnp.int32, sharding=sh[0]),
+             jax.ShapeDtypeStruct((n_fs + f_sc,), fdtype, sharding=sh[1]),
+             jax.ShapeDtypeStruct((n_is + i_sc,), jnp.int32, sharding=sh[1])]
     compiled = jax.jit(fn, compiler_options=options or None).trace(*avals).lower().compile()
-    return Kernel(compiled, layout, out_layout, fdtype, sh)
+    return Kernel(compiled, kind.startswith("locate"), sh)
+
 
 
 

@@ -21,7 +21,7 @@ class EngineConfig:
     record_periods: int = 32     # |x^(kT)| recorded for k = 1..record_periods
     store_every: int = 0         # keep every m-th state for plots (0: none)
     n_store: int = 0
-    segment: int = 512           # most steps per kernel call: the scheduler's unit of work, after
+    segment: int = 1024          # most steps per kernel call: the scheduler's unit of work, after
                                  # which lanes are compacted and routed (segments also end on
                                  # period boundaries)
     block: int = 256             # lanes the fast kernel steps together through a segment (their
