@@ -26,7 +26,8 @@ class EngineConfig:
                                  # period boundaries)
     block: int = 256             # lanes the fast kernel steps together through a segment (their
                                  # state stays in cache); the unit of work skipped when inactive
-    careful_block: int = 32      # lanes the careful kernels step together
+    careful_block: int = 256     # lanes the careful kernels step together (a step costs about the
+                                 # same for 32 lanes as for 256: the cost is per operation)
     dtype: str = "float64"
     stiff_limit: float = 1.0     # bound on (stiffness bound) x step; RK4 is stable to 2.78
     max_substeps: int = 200_000  # per step, before a lane is declared failed
