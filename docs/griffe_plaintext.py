@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import re
 
-try:   # the text transform is plain Python (tests/test_docs.py checks it without griffe installed)
+try:  # the text transform is plain Python (tests/test_docs.py checks it without griffe installed)
     import griffe
-except ImportError:   # pragma: no cover
+except ImportError:  # pragma: no cover
     griffe = None
 
 # "name: text", "name (shape): text" or "a, b, c (unit): text"; not a lone "Header:" line
@@ -33,10 +33,35 @@ _ROLE = re.compile(r":(?:py:)?(?:class|func|meth|attr|mod|obj|data|exc):`~?([^`]
 _STAR = re.compile(r"(?<=[(\[\s,])\*(?=\w)")
 # Google-style section and admonition headers ("Note: text", capitalised) stay for mkdocstrings'
 # parser; a lower-case field called "params" is a field
-_GOOGLE = {"args", "arguments", "params", "parameters", "attributes", "returns", "return", "yields",
-           "raises", "warns", "examples", "example", "note", "notes", "warning", "warnings",
-           "see also", "references", "todo", "other parameters", "keyword args",
-           "keyword arguments", "receives", "methods", "functions", "classes", "modules"}
+_GOOGLE = {
+    "args",
+    "arguments",
+    "params",
+    "parameters",
+    "attributes",
+    "returns",
+    "return",
+    "yields",
+    "raises",
+    "warns",
+    "examples",
+    "example",
+    "note",
+    "notes",
+    "warning",
+    "warnings",
+    "see also",
+    "references",
+    "todo",
+    "other parameters",
+    "keyword args",
+    "keyword arguments",
+    "receives",
+    "methods",
+    "functions",
+    "classes",
+    "modules",
+}
 
 
 def _is_label(line: str) -> bool:
@@ -60,7 +85,7 @@ def _convert(paragraph: list[str]) -> list[str]:
     """One paragraph: runs of ``label: text`` lines (with their indented continuations) become
     bullet lists where the run has two items or more, or an item continued on indented lines;
     everything else stays as written."""
-    blocks: list[tuple[str, list[str]]] = []   # ("item", [first, continuation...]) or ("prose", [line])
+    blocks: list[tuple[str, list[str]]] = []  # ("item", [first, continuation...]) or ("prose", [line])
     for line in paragraph:
         if _is_label(line):
             blocks.append(("item", [line]))

@@ -28,7 +28,7 @@ _ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
-    for action in parser._actions:   # argparse keeps subparsers as one action; no public accessor
+    for action in parser._actions:  # argparse keeps subparsers as one action; no public accessor
         if isinstance(action, argparse._SubParsersAction):
             return dict(action.choices)
     return {}
@@ -36,7 +36,7 @@ def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.Argument
 
 def _formatted(parser: argparse.ArgumentParser) -> str:
     old = os.environ.get("COLUMNS")
-    os.environ["COLUMNS"] = str(WIDTH)   # argparse's HelpFormatter reads the width from here
+    os.environ["COLUMNS"] = str(WIDTH)  # argparse's HelpFormatter reads the width from here
     try:
         return parser.format_help().rstrip()
     finally:
@@ -88,18 +88,24 @@ def _bench() -> dict:
 
 def bench_table(report: dict) -> str:
     """The table of every row of the report, in the JSON's order."""
-    out = ["| what | N | traj-steps/s | vs rsjax-float64 | vs C yardstick | compile s | peak RSS MB | "
-           "max abs hit diff s |", "|---|---|---|---|---|---|---|---|"]
+    out = [
+        "| what | N | traj-steps/s | vs rsjax-float64 | vs C yardstick | compile s | peak RSS MB | "
+        "max abs hit diff s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["results"]:
         if "error" in r:
             out.append(f"| {r['name']} | {r.get('n', '-')} | error: {r['error'][:60]} | | | | | |")
             continue
         d = r.get("max_abs_hit_diff_s")
         c = r.get("ratio_to_c_yardstick", 1.0 if r["name"] == "c-yardstick" else None)
-        out.append(f"| {r['name']} | {r['n']} | {r['traj_steps_per_s']:.3g} | "
-                   f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g} | "
-                   + ("-" if c is None else f"{c:.3g}") + f" | {r['compile_s']:.1f} | "
-                   f"{r['peak_rss_mb']:.0f} | " + ("-" if d is None else f"{d:.1e}") + " |")
+        out.append(
+            f"| {r['name']} | {r['n']} | {r['traj_steps_per_s']:.3g} | "
+            f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g} | "
+            + ("-" if c is None else f"{c:.3g}")
+            + f" | {r['compile_s']:.1f} | "
+            f"{r['peak_rss_mb']:.0f} | " + ("-" if d is None else f"{d:.1e}") + " |"
+        )
     return "\n".join(out)
 
 
@@ -113,8 +119,11 @@ def bench_figure(report: dict) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in report["results"] if "error" not in r and r["name"] not in
-            ("early-exit-90-10", "stiff-cost-8x8-gains")]   # those two price a batch, not the case
+    rows = [
+        r
+        for r in report["results"]
+        if "error" not in r and r["name"] not in ("early-exit-90-10", "stiff-cost-8x8-gains")
+    ]  # those two price a batch, not the case
     fig, ax = plt.subplots(figsize=(7, 0.32 * len(rows) + 1.2))
     names = [r["name"] + ("" if r["n"] == report["case"]["n"] else f" (N={r['n']})") for r in rows][::-1]
     rates = [r["traj_steps_per_s"] for r in rows][::-1]
@@ -126,9 +135,12 @@ def bench_figure(report: dict) -> str:
     ax.set_xscale("log")
     ax.set_xlim(min(rates) / 3, max(rates) * 6)
     ax.set_xlabel("trajectory-steps per second [s-1] (log scale; higher is faster)")
-    ax.set_title(f"Standard case, N={report['case']['n']}, tf={report['case']['tf']:g} s, "
-                 f"dt={report['case']['dt']:g} s; {report['machine'].get('cpu', '')}, "
-                 f"{report['machine'].get('cores', '?')} cores", fontsize=9)
+    ax.set_title(
+        f"Standard case, N={report['case']['n']}, tf={report['case']['tf']:g} s, "
+        f"dt={report['case']['dt']:g} s; {report['machine'].get('cpu', '')}, "
+        f"{report['machine'].get('cores', '?')} cores",
+        fontsize=9,
+    )
     ax.grid(True, axis="x", alpha=0.3)
     ax.tick_params(axis="y", labelsize=8)
     fig.tight_layout()
@@ -136,7 +148,7 @@ def bench_figure(report: dict) -> str:
     fig.savefig(buf, format="svg")
     plt.close(fig)
     svg = buf.getvalue()
-    return svg[svg.index("<svg"):]
+    return svg[svg.index("<svg") :]
 
 
 def _fill(markdown: str, report: dict) -> str:
@@ -165,10 +177,16 @@ LAYERS = [
     ("rsjax.cli", "parser -> one command per subcommand -> the result's summary(); --out / --plots"),
     ("API", "simulate  settle  settle_surface  floquet  landscape  run_sweep  gradient  tune  bench"),
     ("inputs", "_checks.py: every check, before anything compiles (ValueError naming the input)"),
-    ("results", "Solution  Settle  SettleSurface  Floquet  Gradient  Tuning  Landscape\n"
-                "_summary (summary, repr)   _cf (CF datasets)   _plot/ (figures)"),
-    ("_engine/", "the one batched layer: vmap, blocks, early exit, shard_map over the cores\n"
-                 "_config _layout _compile _fusion _loop _fast _careful _locate"),
+    (
+        "results",
+        "Solution  Settle  SettleSurface  Floquet  Gradient  Tuning  Landscape\n"
+        "_summary (summary, repr)   _cf (CF datasets)   _plot/ (figures)",
+    ),
+    (
+        "_engine/",
+        "the one batched layer: vmap, blocks, early exit, shard_map over the cores\n"
+        "_config _layout _compile _fusion _loop _fast _careful _locate",
+    ),
     ("kernels", "_model _laws _reference _steppers _events _rosenbrock  (ONE trajectory each)"),
 ]
 
@@ -190,22 +208,35 @@ def architecture_figure() -> str:
     ax.axis("off")
     for i, (name, what) in enumerate(LAYERS):
         y = n - 1 - i
-        ax.add_patch(FancyBboxPatch((0.1, y + 0.12), 9.8, 0.7, boxstyle="round,pad=0.02",
-                                    fc=plt.cm.Blues(0.08 + 0.07 * i), ec="0.3"))
+        ax.add_patch(
+            FancyBboxPatch(
+                (0.1, y + 0.12),
+                9.8,
+                0.7,
+                boxstyle="round,pad=0.02",
+                fc=plt.cm.Blues(0.08 + 0.07 * i),
+                ec="0.3",
+            )
+        )
         ax.text(0.3, y + 0.47, name, fontsize=10, weight="bold", va="center")
         ax.text(2.0, y + 0.47, what, fontsize=7.5, va="center", family="monospace")
         if i < n - 1:
-            ax.annotate("", xy=(5.0, y - 0.17), xytext=(5.0, y + 0.11),
-                        arrowprops={"arrowstyle": "-|>", "lw": 1.2, "color": "0.2"})
+            ax.annotate(
+                "",
+                xy=(5.0, y - 0.17),
+                xytext=(5.0, y + 0.11),
+                arrowprops={"arrowstyle": "-|>", "lw": 1.2, "color": "0.2"},
+            )
     fig.tight_layout()
     buf = io.StringIO()
     fig.savefig(buf, format="svg")
     plt.close(fig)
     svg = buf.getvalue()
-    return svg[svg.index("<svg"):]
+    return svg[svg.index("<svg") :]
 
 
 # ---- the notebook studies ----------------------------------------------------------------------
+
 
 def _notebooks():
     import importlib.util
@@ -224,8 +255,11 @@ def on_files(files, config):
     quick = nbs.quick_mode()
     for path in nbs.NOTEBOOKS:
         nb, _ = nbs.executed(path, quick)
-        files.append(File.generated(config, nbs.page_name(path),
-                                    content=nbs.to_markdown(nb, f"notebooks/{path.name}", quick)))
+        files.append(
+            File.generated(
+                config, nbs.page_name(path), content=nbs.to_markdown(nb, f"notebooks/{path.name}", quick)
+            )
+        )
     return files
 
 

@@ -30,7 +30,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 # the kernel's matplotlib backend: Jupyter's inline one, so that every figure a cell shows is kept
 # in its outputs as a PNG (Agg would draw nothing there)
 BACKEND = "module://matplotlib_inline.backend_inline"
-FORMAT = "2"     # of a cache entry: bump when how a notebook is executed changes
+FORMAT = "2"  # of a cache entry: bump when how a notebook is executed changes
 
 
 def quick_mode() -> bool:
@@ -66,8 +66,14 @@ def _locked(lock: pathlib.Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def execute(path: pathlib.Path, quick: bool, kernel: str | None = None, workdir=None,
-            timeout: int = 1800, env: dict | None = None):
+def execute(
+    path: pathlib.Path,
+    quick: bool,
+    kernel: str | None = None,
+    workdir=None,
+    timeout: int = 1800,
+    env: dict | None = None,
+):
     """Run the notebook top to bottom in a fresh kernel; returns (notebook, seconds)."""
     import time
 
@@ -77,15 +83,23 @@ def execute(path: pathlib.Path, quick: bool, kernel: str | None = None, workdir=
     nb = jupytext.read(path)
     if kernel is not None:
         nb.metadata["kernelspec"] = {"name": kernel, "display_name": kernel, "language": "python"}
-    env = {"PYDEVD_DISABLE_FILE_VALIDATION": "1", **(env or {}), "MPLBACKEND": BACKEND,
-           "RSJAX_NOTEBOOK_QUICK": "1" if quick else "0"}
+    env = {
+        "PYDEVD_DISABLE_FILE_VALIDATION": "1",
+        **(env or {}),
+        "MPLBACKEND": BACKEND,
+        "RSJAX_NOTEBOOK_QUICK": "1" if quick else "0",
+    }
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
         workdir = workdir or cache_dir() / "work"
         os.makedirs(workdir, exist_ok=True)
-        client = nbclient.NotebookClient(nb, kernel_name=nb.metadata.get("kernelspec", {}).get("name", "python3"),
-                                         timeout=timeout, resources={"metadata": {"path": str(workdir)}})
+        client = nbclient.NotebookClient(
+            nb,
+            kernel_name=nb.metadata.get("kernelspec", {}).get("name", "python3"),
+            timeout=timeout,
+            resources={"metadata": {"path": str(workdir)}},
+        )
         t0 = time.perf_counter()
         client.execute()
         return nb, time.perf_counter() - t0
@@ -113,7 +127,7 @@ def executed(path: pathlib.Path, quick: bool | None = None, **kwargs):
         nbformat.write(nb, tmp)
         os.replace(tmp, entry)
         mode = ".quick." if quick else ".full."
-        for old in d.glob(f"{path.stem}{mode}*.ipynb"):   # other sources' entries: never read again
+        for old in d.glob(f"{path.stem}{mode}*.ipynb"):  # other sources' entries: never read again
             if old != entry:
                 old.unlink(missing_ok=True)
         return nb, seconds
@@ -129,9 +143,9 @@ def _output(o) -> str:
     if "image/png" in data:
         png = data["image/png"].replace("\n", "")
         return f'<img alt="figure" class="rsjax-notebook-figure" src="data:image/png;base64,{png}">'
-    if "text/html" in data:   # one raw HTML block for Markdown: no blank line may end it early
+    if "text/html" in data:  # one raw HTML block for Markdown: no blank line may end it early
         body = "\n".join(ln for ln in "".join(data["text/html"]).splitlines() if ln.strip())
-        return "<div class=\"rsjax-notebook-html\">\n" + body + "\n</div>"
+        return '<div class="rsjax-notebook-html">\n' + body + "\n</div>"
     if "text/markdown" in data:
         return "".join(data["text/markdown"])
     if "text/plain" in data:
@@ -141,16 +155,24 @@ def _output(o) -> str:
 
 def to_markdown(nb, source: str, quick: bool) -> str:
     """A docs page of the executed notebook ``nb`` (``source``: its path in the repository)."""
-    mode = ("Executed at build time in **quick mode** (`RSJAX_NOTEBOOK_QUICK=1`: small samples, "
+    mode = (
+        (
+            "Executed at build time in **quick mode** (`RSJAX_NOTEBOOK_QUICK=1`: small samples, "
             "grids and horizons, so its numbers are not the study's; `RSJAX_DOCS_NOTEBOOKS=full "
-            "mkdocs build` runs the full sizes)") if quick else "Executed at build time at full size"
+            "mkdocs build` runs the full sizes)"
+        )
+        if quick
+        else "Executed at build time at full size"
+    )
     out = []
     for i, cell in enumerate(nb.cells):
         if cell.cell_type == "markdown":
             out.append(cell.source)
             if i == 0:
-                out.append(f'!!! note "Executed from `{source}`"\n    {mode}. Open the source in '
-                           "Jupyter with jupytext to rerun or change it.")
+                out.append(
+                    f'!!! note "Executed from `{source}`"\n    {mode}. Open the source in '
+                    "Jupyter with jupytext to rerun or change it."
+                )
         elif cell.cell_type == "code":
             if cell.source.strip():
                 out.append("```python\n" + cell.source + "\n```")
@@ -162,7 +184,7 @@ def page_name(path: pathlib.Path) -> str:
     return f"notebooks/{path.stem}.md"
 
 
-if __name__ == "__main__":   # python docs/notebooks.py: execute (or find) every study, say how long
+if __name__ == "__main__":  # python docs/notebooks.py: execute (or find) every study, say how long
     for p in NOTEBOOKS:
         _, s = executed(p)
         print(f"{p.name}: {s:.1f} s", file=sys.stderr)

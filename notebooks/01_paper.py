@@ -25,7 +25,7 @@
 # %%
 import os
 
-QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"   # the test suite's small, fast mode
+QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
 
 import jax
 import jax.numpy as jnp
@@ -35,12 +35,12 @@ from IPython.display import Markdown, display
 
 import rsjax
 
-rsjax.use_all_cores()              # one XLA CPU device per core, before any JAX work
-rsjax.enable_compilation_cache()   # compiled engines persist across sessions ($RSJAX_CACHE_DIR)
+rsjax.use_all_cores()  # one XLA CPU device per core, before any JAX work
+rsjax.enable_compilation_cache()  # compiled engines persist across sessions ($RSJAX_CACHE_DIR)
 
-p = rsjax.params()                 # the paper's (18): k_u = 3, k_v = 4, M = 1.5, T = 6, eps = 0.05
+p = rsjax.params()  # the paper's (18): k_u = 3, k_v = 4, M = 1.5, T = 6, eps = 0.05
 x0 = np.asarray(rsjax.PAPER_X0)
-TF, STORE = 200.0, 5               # horizon [s]; keep every 5th step (dt = 0.01 s) for the figures
+TF, STORE = 200.0, 5  # horizon [s]; keep every 5th step (dt = 0.01 s) for the figures
 print(p, x0, f"QUICK={QUICK}")
 
 # %% [markdown]
@@ -127,7 +127,7 @@ def V_corrected(t, s):
     return rsjax.lyapunov(rsjax.State(*s), rsjax.reference_values(rsjax.PAPER, t, p.M, p.T))
 
 
-def V_sign_slip(t, s):       # x_e = x + x_r, y_e = y + y_r
+def V_sign_slip(t, s):  # x_e = x + x_r, y_e = y + y_r
     ref = rsjax.reference_values(rsjax.PAPER, t, p.M, p.T)
     return 0.5 * ((s[0] + ref.x_r) ** 2 + (s[1] + ref.y_r) ** 2 + s[2] ** 2 + s[3] ** 2 + s[4] ** 2)
 
@@ -136,6 +136,7 @@ def dVdt(V):
     def g(t, s):
         dt_, ds_ = jax.grad(V, argnums=(0, 1))(t, s)
         return dt_ + ds_ @ f_tracking(t, s)
+
     return jax.jit(jax.vmap(g))
 
 
@@ -143,7 +144,7 @@ def A1(t, s):
     ref = rsjax.reference_values(rsjax.PAPER, t, p.M, p.T)
     st_ = rsjax.State(*s)
     e = rsjax.tracking_error(st_, ref)
-    return -p.k_u * e.x ** 2 - p.k_v * (e.y + st_.x * rsjax.bracket(st_)) ** 2
+    return -p.k_u * e.x**2 - p.k_v * (e.y + st_.x * rsjax.bracket(st_)) ** 2
 
 
 a1 = np.asarray(jax.vmap(A1)(Ts, S))
@@ -152,8 +153,10 @@ d_bad = np.asarray(dVdt(V_sign_slip)(Ts, S))
 err9 = float(np.max(np.abs(d_ok - a1)))
 bad_pos = float(np.mean(d_bad > 0))
 print(f"corrected (9): max |dV/dt - (A1)| = {err9:.2e} over {n_chk} points; max dV/dt = {d_ok.max():.2e}")
-print(f"sign slip:     max |dV/dt - (A1)| = {np.max(np.abs(d_bad - a1)):.2e}; "
-      f"dV/dt > 0 at {bad_pos:.0%} of the points")
+print(
+    f"sign slip:     max |dV/dt - (A1)| = {np.max(np.abs(d_bad - a1)):.2e}; "
+    f"dV/dt > 0 at {bad_pos:.0%} of the points"
+)
 
 # %% [markdown]
 # ### (16): the switch is on |x^|, not on |x|
@@ -162,6 +165,7 @@ print(f"sign slip:     max |dV/dt - (A1)| = {np.max(np.abs(d_bad - a1)):.2e}; "
 # integrate both readings with the same hand-written RK4 loop (dt = 0.01 s) from the paper's
 # initial condition: the corrected one uses `rsjax.regulator`, the printed one replaces its u by
 # the tracking law gated on |x|.
+
 
 # %%
 def rhs(t, s, printed):
@@ -197,13 +201,18 @@ for printed in (False, True):
     s_end, norms = run(printed, tf_sw)
     norms = np.asarray(norms)
     inside = norms < float(p.eps)
-    res[printed] = {"norms": norms, "end": np.asarray(s_end),
-                    "hit": (np.argmax(inside) + 1) * 0.01 if inside.any() else None}
+    res[printed] = {
+        "norms": norms,
+        "end": np.asarray(s_end),
+        "hit": (np.argmax(inside) + 1) * 0.01 if inside.any() else None,
+    }
 hand_hit = res[False]["hit"]
 stuck = res[True]["end"]
 print(f"corrected switch: enters the ball at {hand_hit:.2f} s (rsjax.simulate: {t_hit:.4f} s)")
-print(f"printed switch:   min |x^| over {tf_sw:g} s = {res[True]['norms'].min():.4f}, "
-      f"final state {np.round(stuck, 6).tolist()}")
+print(
+    f"printed switch:   min |x^| over {tf_sw:g} s = {res[True]['norms'].min():.4f}, "
+    f"final state {np.round(stuck, 6).tolist()}"
+)
 
 # %%
 tt = np.arange(1, res[False]["norms"].size + 1) * 0.01
@@ -241,10 +250,11 @@ print(f"max |x_r(kT)| + |y_r(kT)|, k = 0..5: {xr_int:.2e};  min |x_r((k + 1/4) T
 # (`rsjax.from_nilpotent`, `rsjax.to_nilpotent`) is invertible, and it carries the nilpotent
 # system onto (1) with (v, u) = (w1, w2).
 
+
 # %%
 def printed_map(z):
-    z1, z2, z3, z4, _ = z          # zh5 never appears
-    return jnp.stack([z2, z1, z3, 2 * (z3 + z2 * z3), z4 + z3 * z1 + z3 ** 3 / 6])
+    z1, z2, z3, z4, _ = z  # zh5 never appears
+    return jnp.stack([z2, z1, z3, 2 * (z3 + z2 * z3), z4 + z3 * z1 + z3**3 / 6])
 
 
 def rsjax_map(z):
@@ -255,10 +265,15 @@ def remark2_checks(z, w):
     J_printed, J_rsjax = jax.jacfwd(printed_map)(z), jax.jacfwd(rsjax_map)(z)
     back = jnp.stack(list(rsjax.to_nilpotent(rsjax.from_nilpotent(tuple(z)))))
     zdot = jnp.stack(list(rsjax.nilpotent_vector_field(tuple(z), w[0], w[1])))
-    pushed = J_rsjax @ zdot                                     # d/dt of (x, y, z1, z2, z3)
+    pushed = J_rsjax @ zdot  # d/dt of (x, y, z1, z2, z3)
     target = jnp.stack(list(rsjax.vector_field(rsjax.from_nilpotent(tuple(z)), w[1], w[0])))
-    return (J_printed, jnp.abs(jnp.linalg.det(J_printed)), jnp.abs(jnp.linalg.det(J_rsjax)),
-            jnp.max(jnp.abs(back - z)), jnp.max(jnp.abs(pushed - target)))
+    return (
+        J_printed,
+        jnp.abs(jnp.linalg.det(J_printed)),
+        jnp.abs(jnp.linalg.det(J_rsjax)),
+        jnp.max(jnp.abs(back - z)),
+        jnp.max(jnp.abs(pushed - target)),
+    )
 
 
 Z, W = rng.normal(size=(n_chk, 5)), rng.normal(size=(n_chk, 2))
@@ -266,8 +281,10 @@ J_printed, det_printed, det_rsjax, rt, pf = map(np.asarray, jax.jit(jax.vmap(rem
 rank_printed = int(np.max(np.linalg.matrix_rank(J_printed)))
 roundtrip, push = float(rt.max()), float(pf.max())
 print(f"printed map: max |det J| = {det_printed.max():.1e}, rank of J <= {rank_printed}")
-print(f"rsjax map:   min |det J| = {det_rsjax.min():.3f}; round trip error {roundtrip:.1e}; "
-      f"pushed-forward field vs (1): {push:.1e}")
+print(
+    f"rsjax map:   min |det J| = {det_rsjax.min():.3f}; round trip error {roundtrip:.1e}; "
+    f"pushed-forward field vs (1): {push:.1e}"
+)
 
 # %% [markdown]
 # ## 3. The decay of V(t) and of |x^(kT)|, against the Floquet rate
@@ -288,25 +305,33 @@ print(f"rho = {rho:.6f} per period of {float(p.T):g} s, e-folding time {efold:.1
 ref_t = rsjax.reference_values(rsjax.PAPER, jnp.asarray(t), p.M, p.T)
 V = np.asarray(rsjax.lyapunov(rsjax.State(*np.moveaxis(st, -1, 0)), ref_t))
 before = t <= t_hit
-V_rise = float(np.max(np.diff(V[before])))        # Theorem 1: never positive beyond rounding
+V_rise = float(np.max(np.diff(V[before])))  # Theorem 1: never positive beyond rounding
 K = np.arange(1, sol.period_norms.size + 1)
 pn = sol.period_norms
-kk = K[K * float(p.T) < t_hit]                    # the periods completed before the hit
-ratio = pn[kk[1:] - 1] / pn[kk[:-1] - 1]          # contraction over each period
+kk = K[K * float(p.T) < t_hit]  # the periods completed before the hit
+ratio = pn[kk[1:] - 1] / pn[kk[:-1] - 1]  # contraction over each period
 late = ratio[-5:]
 late_rate = float(np.exp(np.mean(np.log(late))))
 early_rate = float(np.exp(np.mean(np.log(ratio[:5]))))
-print(f"V(0) = {V[0]:.4f}, V at the hit = {V[before][-1]:.2e}, largest change of V between stored "
-      f"samples {V_rise:.1e} (a rise would be positive)")
-print(f"contraction per period: first 5 periods {early_rate:.4f}, last 5 before the hit "
-      f"{late_rate:.4f}; Floquet rho = {rho:.4f}, second multiplier {mult[1]:.4f}")
+print(
+    f"V(0) = {V[0]:.4f}, V at the hit = {V[before][-1]:.2e}, largest change of V between stored "
+    f"samples {V_rise:.1e} (a rise would be positive)"
+)
+print(
+    f"contraction per period: first 5 periods {early_rate:.4f}, last 5 before the hit "
+    f"{late_rate:.4f}; Floquet rho = {rho:.4f}, second multiplier {mult[1]:.4f}"
+)
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
 ax = axes[0]
 ax.semilogy(t[before], V[before], label="V(t) = |x~|²/2")
-ax.semilogy(t[before], V[before][-1] * np.exp(-2 * (t[before] - t[before][-1]) / efold), "--",
-            label=f"slope of exp(-2t / {efold:.0f} s) (Floquet rate)")
+ax.semilogy(
+    t[before],
+    V[before][-1] * np.exp(-2 * (t[before] - t[before][-1]) / efold),
+    "--",
+    label=f"slope of exp(-2t / {efold:.0f} s) (Floquet rate)",
+)
 ax.set_xlabel("t [s]")
 ax.set_ylabel("V [1]")
 ax.set_title("Lyapunov function until the hit")
@@ -314,10 +339,12 @@ ax.legend()
 ax = axes[1]
 ax.semilogy(kk * float(p.T), pn[kk - 1], "o-", label="|x^(kT)|")
 anchor = kk[-1]
-ax.semilogy(kk * float(p.T), pn[anchor - 1] * rho ** (kk - anchor), "--",
-            label=f"slope of rho^k, rho = {rho:.4f}")
-ax.semilogy(kk * float(p.T), pn[0] * mult[1] ** (kk - 1), ":",
-            label=f"slope of the 2nd multiplier {mult[1]:.3f}")
+ax.semilogy(
+    kk * float(p.T), pn[anchor - 1] * rho ** (kk - anchor), "--", label=f"slope of rho^k, rho = {rho:.4f}"
+)
+ax.semilogy(
+    kk * float(p.T), pn[0] * mult[1] ** (kk - 1), ":", label=f"slope of the 2nd multiplier {mult[1]:.3f}"
+)
 ax.axhline(float(p.eps), color="r", lw=0.8, label="eps")
 ax.set_xlabel("t = kT [s]")
 ax.set_ylabel("|x^(kT)| [1]")
@@ -342,23 +369,25 @@ plt.show()
 # %% tags=["answer"]
 faster = "faster than" if early_rate < rho else "no faster than"
 v_word = "never rises" if V_rise <= 1e-9 else "rises (numerically)"
-display(Markdown(
-    f"**Answer.** Yes: at the paper's point rsjax enters the ball |x^| < {float(p.eps):g} at "
-    f"t = {t_hit:.3f} s ({t_hit / float(p.T):.1f} periods of T = {float(p.T):g} s; peak |u| = "
-    f"{float(sol.peak_u):.3f}, peak |v| = {float(sol.peak_v):.3f}), and stays frozen there (spread "
-    f"of the later period samples {frozen_spread:.0e}); Figures 1-3 are drawn above. The "
-    f"corrections are forced by computation: with x_e = x - x_r and the bracket z1 + x z2 + y z3, "
-    f"dV/dt equals (A1) to {err9:.0e}, while a sign slip makes dV/dt > 0 at {bad_pos:.0%} of random "
-    f"points; with the switch of (16) on |x| as printed, the paper's own initial condition never "
-    f"moves (min |x^| = {res[True]['norms'].min():.3f} over {tf_sw:g} s), while the switch on |x^| "
-    f"hits at {hand_hit:.2f} s; x_r(kT) vanishes for integer k only ({xr_int:.0e} against "
-    f"{xr_qtr:.3f} at k + 1/4); Remark 2's printed map has rank {rank_printed} (det = 0) where "
-    f"rsjax's reading is invertible (round trip {roundtrip:.0e}) and carries the nilpotent system "
-    f"onto (1) to {push:.0e}. V(t) {v_word} (largest change between stored samples {V_rise:.0e}) "
-    f"and |x^(kT)| falls "
-    f"{faster} the Floquet rate at first ({early_rate:.3f} per period over the first five periods; "
-    f"rho = {rho:.4f}, second multiplier {mult[1]:.3f}), then its contraction tends to "
-    f"{late_rate:.4f} over the last five periods before the hit, {abs(late_rate - rho) / rho:.1%} "
-    f"from rho: the slowest Floquet mode, with an e-folding time of {efold:.1f} s, governs the end "
-    f"of the approach."
-))
+display(
+    Markdown(
+        f"**Answer.** Yes: at the paper's point rsjax enters the ball |x^| < {float(p.eps):g} at "
+        f"t = {t_hit:.3f} s ({t_hit / float(p.T):.1f} periods of T = {float(p.T):g} s; peak |u| = "
+        f"{float(sol.peak_u):.3f}, peak |v| = {float(sol.peak_v):.3f}), and stays frozen there (spread "
+        f"of the later period samples {frozen_spread:.0e}); Figures 1-3 are drawn above. The "
+        f"corrections are forced by computation: with x_e = x - x_r and the bracket z1 + x z2 + y z3, "
+        f"dV/dt equals (A1) to {err9:.0e}, while a sign slip makes dV/dt > 0 at {bad_pos:.0%} of random "
+        f"points; with the switch of (16) on |x| as printed, the paper's own initial condition never "
+        f"moves (min |x^| = {res[True]['norms'].min():.3f} over {tf_sw:g} s), while the switch on |x^| "
+        f"hits at {hand_hit:.2f} s; x_r(kT) vanishes for integer k only ({xr_int:.0e} against "
+        f"{xr_qtr:.3f} at k + 1/4); Remark 2's printed map has rank {rank_printed} (det = 0) where "
+        f"rsjax's reading is invertible (round trip {roundtrip:.0e}) and carries the nilpotent system "
+        f"onto (1) to {push:.0e}. V(t) {v_word} (largest change between stored samples {V_rise:.0e}) "
+        f"and |x^(kT)| falls "
+        f"{faster} the Floquet rate at first ({early_rate:.3f} per period over the first five periods; "
+        f"rho = {rho:.4f}, second multiplier {mult[1]:.3f}), then its contraction tends to "
+        f"{late_rate:.4f} over the last five periods before the hit, {abs(late_rate - rho) / rho:.1%} "
+        f"from rho: the slowest Floquet mode, with an e-folding time of {efold:.1f} s, governs the end "
+        f"of the approach."
+    )
+)

@@ -27,7 +27,7 @@
 # %%
 import os
 
-QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"   # the test suite's small, fast mode
+QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -38,16 +38,16 @@ import rsjax
 rsjax.use_all_cores()
 rsjax.enable_compilation_cache()
 
-p = rsjax.params()                                  # (18): k_u = 3, k_v = 4, M = 1.5, T = 6, eps = 0.05
-if QUICK:   # a smoke test: two (eps, r) pairs, few samples, a coarser step
+p = rsjax.params()  # (18): k_u = 3, k_v = 4, M = 1.5, T = 6, eps = 0.05
+if QUICK:  # a smoke test: two (eps, r) pairs, few samples, a coarser step
     EPS, R, PAIRS = [0.2, 0.1], [0.5], [(0.2, 0.5), (0.1, 0.5)]
     N, N_SURV, ADV_GENERATIONS, ADV_BUDGET, TF, DT = 64, 64, 2, 128, 600.0, 0.02
-    E0, R0 = 0.1, 0.5                               # where the adversarial search and survival look
+    E0, R0 = 0.1, 0.5  # where the adversarial search and survival look
 else:
     EPS, R = [0.2, 0.1, 0.05, 0.02, 0.01], [0.25, 0.5, 1.0, 2.0]
     PAIRS = [(e, r) for e in EPS for r in R]
     N, N_SURV, ADV_GENERATIONS, ADV_BUDGET, TF, DT = 1024, 4096, 4, 2048, 900.0, 0.01
-    E0, R0 = 0.05, 1.0                              # the paper's eps, the unit ball
+    E0, R0 = 0.05, 1.0  # the paper's eps, the unit ball
 SEED = 0
 print(f"QUICK={QUICK}: (eps, r) in {PAIRS}, {N} samples each, tf = {TF:g} s, dt = {DT:g} s")
 
@@ -83,10 +83,11 @@ rows = []
 for e, r in PAIRS:
     s = rsjax.settle(e, r, count=N, seed=SEED, params=p, tf=TF, dt=DT)
     settles[e, r] = s
-    rows.append((e, r, s.T_estimate, s.quantiles["0.5"]["value"], floquet_T(e, r),
-                 s.not_converged_fraction))
-print(f"{'eps':>6} {'r':>5} {'T sampled [s]':>14} {'median [s]':>11} {'Floquet [s]':>12} "
-      f"{'ratio':>6} {'not conv.':>9}")
+    rows.append((e, r, s.T_estimate, s.quantiles["0.5"]["value"], floquet_T(e, r), s.not_converged_fraction))
+print(
+    f"{'eps':>6} {'r':>5} {'T sampled [s]':>14} {'median [s]':>11} {'Floquet [s]':>12} "
+    f"{'ratio':>6} {'not conv.':>9}"
+)
 for e, r, T_s, med, T_f, nc in rows:
     T_txt = f"{T_s:14.1f}" if T_s is not None else f"{'none':>14}"
     ratio = f"{T_s / T_f:6.3f}" if T_s is not None else f"{'-':>6}"
@@ -103,8 +104,10 @@ pred = np.array([floquet_T(e, r) for e, r, _ in ok])
 slope, intercept = np.polyfit(arr[:, 0], arr[:, 1], 1)
 worst_gap = float(np.max(np.abs(arr[:, 1] - pred) / pred))
 fit_txt = f"{slope:.1f} s · ln(r/eps) {'+' if intercept >= 0 else '-'} {abs(intercept):.1f} s"
-print(f"fit: T ≈ {fit_txt}   (Floquet: {efold:.1f} s · ln(r/eps)); "
-      f"largest relative gap sampled vs Floquet {worst_gap:.1%}")
+print(
+    f"fit: T ≈ {fit_txt}   (Floquet: {efold:.1f} s · ln(r/eps)); "
+    f"largest relative gap sampled vs Floquet {worst_gap:.1%}"
+)
 
 # %% [markdown]
 # ## 3. Adversarial search
@@ -115,8 +118,9 @@ print(f"fit: T ≈ {fit_txt}   (Floquet: {efold:.1f} s · ln(r/eps)); "
 # %%
 e0, r0 = E0, R0
 p0 = p._replace(eps=e0)
-xs, ts = rsjax.adversarial_search(ADV_BUDGET, r0, SEED, p0, TF, DT, rsjax.Options(),
-                                  generations=ADV_GENERATIONS)
+xs, ts = rsjax.adversarial_search(
+    ADV_BUDGET, r0, SEED, p0, TF, DT, rsjax.Options(), generations=ADV_GENERATIONS
+)
 finite = np.isfinite(ts)
 adv_max = float(ts[finite].max()) if finite.any() else None
 adv_worst = xs[np.argmax(np.where(finite, ts, -np.inf))]
@@ -124,10 +128,14 @@ base = settles.get((e0, r0)) or rsjax.settle(e0, r0, count=N, seed=SEED, params=
 uni_max = base.T_estimate
 T_lower = max(v for v in (adv_max, uni_max) if v is not None)
 per_gen = np.array_split(ts, ADV_GENERATIONS)
-print(f"adversarial: {len(ts)} simulations, {int(np.isposinf(ts).sum())} not converged, "
-      f"max {adv_max:.2f} s at x0 = {np.round(adv_worst, 3).tolist()}")
-print(f"uniform sampling max {uni_max:.2f} s; lower bound T({e0:g}, {r0:g}) >= {T_lower:.2f} s; "
-      f"Floquet {floquet_T(e0, r0):.2f} s")
+print(
+    f"adversarial: {len(ts)} simulations, {int(np.isposinf(ts).sum())} not converged, "
+    f"max {adv_max:.2f} s at x0 = {np.round(adv_worst, 3).tolist()}"
+)
+print(
+    f"uniform sampling max {uni_max:.2f} s; lower bound T({e0:g}, {r0:g}) >= {T_lower:.2f} s; "
+    f"Floquet {floquet_T(e0, r0):.2f} s"
+)
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
@@ -147,8 +155,12 @@ ax.set_title("Settling time against the Floquet prediction")
 ax.legend(fontsize=8)
 ax = axes[1]
 for g, tg in enumerate(per_gen):
-    ax.plot(np.full(tg.size, g) + np.random.default_rng(g).uniform(-0.2, 0.2, tg.size),
-            np.where(np.isfinite(tg), tg, np.nan), ".", alpha=0.5)
+    ax.plot(
+        np.full(tg.size, g) + np.random.default_rng(g).uniform(-0.2, 0.2, tg.size),
+        np.where(np.isfinite(tg), tg, np.nan),
+        ".",
+        alpha=0.5,
+    )
 if uni_max is not None:
     ax.axhline(uni_max, color="k", ls=":", label=f"uniform max {uni_max:.1f} s")
 ax.axhline(floquet_T(e0, r0), color="k", ls="--", label=f"Floquet {floquet_T(e0, r0):.1f} s")
@@ -196,7 +208,7 @@ ax = axes[1]
 for (e, r), s in settles.items():
     if r != r0:
         continue
-    line, = ax.step(tgrid, s.survival(tgrid), where="post", label=f"eps = {e:g}")
+    (line,) = ax.step(tgrid, s.survival(tgrid), where="post", label=f"eps = {e:g}")
     ax.axvline(floquet_T(e, r0), color=line.get_color(), ls="--", lw=0.8)
 ax.set_yscale("log")
 ax.set_ylim(1.0 / (2 * N), 1.5)
@@ -211,8 +223,10 @@ plt.show()
 q = {k: v["value"] for k, v in surv.quantiles.items()}
 print("hitting-time quantiles [s]:", {k: (None if v is None else round(v, 1)) for k, v in q.items()})
 exc = surv.exceedance
-print(f"with confidence {exc['confidence']:g}, less than {exc['probability']:.2%} of the initial "
-      f"conditions ({surv.measure}) take longer than {exc['threshold']:.1f} s ({exc['samples']} draws)")
+print(
+    f"with confidence {exc['confidence']:g}, less than {exc['probability']:.2%} of the initial "
+    f"conditions ({surv.measure}) take longer than {exc['threshold']:.1f} s ({exc['samples']} draws)"
+)
 
 # %% [markdown]
 # ## 5. The paper's initial condition among its peers
@@ -247,33 +261,41 @@ print(f"paper's x0: {t_paper:.2f} s; {slower:.0%} of its peers take longer; the 
 halving = efold * np.log(2.0)
 periods = T_lower / T_per
 n_sim = sum(s.samples for s in settles.values()) + len(ts) + sol.hitting_time.size
-n_nc = (sum(round(s.not_converged_fraction * s.samples) for s in settles.values())
-        + int(np.isposinf(ts).sum()) + int(np.sum(~sol.converged)))
-conv_txt = (f"all {n_sim} simulated trajectories converged within {TF:g} s" if n_nc == 0 else
-            f"{n_nc} of {n_sim} simulated trajectories did not converge within {TF:g} s")
+n_nc = (
+    sum(round(s.not_converged_fraction * s.samples) for s in settles.values())
+    + int(np.isposinf(ts).sum())
+    + int(np.sum(~sol.converged))
+)
+conv_txt = (
+    f"all {n_sim} simulated trajectories converged within {TF:g} s"
+    if n_nc == 0
+    else f"{n_nc} of {n_sim} simulated trajectories did not converge within {TF:g} s"
+)
 surv_end = surv.T_estimate
 fav = "a favourable" if slower > 0.5 else "not a favourable"
-display(Markdown(
-    f"**Answer.** At the paper's parameters {conv_txt}, and "
-    f"T({e0:g}, {r0:g}) is at least {T_lower:.1f} s ({periods:.0f} periods of {T_per:g} s; uniform "
-    f"sampling {uni_max:.1f} s, adversarial search {adv_max:.1f} s), against a Floquet prediction "
-    f"of {floquet_T(e0, r0):.1f} s. Over {len(PAIRS)} pairs (eps, r) with eps in {EPS} and r in {R} "
-    f"the sampled worst case grows like "
-    f"{fit_txt}, beside the Floquet slope of {efold:.1f} s "
-    f"(largest gap {worst_gap:.0%}): T is logarithmic in r/eps, each halving of eps costs about "
-    f"{halving:.0f} s. The median hitting time on |x^(0)| <= {r0:g} (eps = {e0:g}) is {q['0.5']:.0f} s, "
-    f"{q['0.5'] / T_lower:.0%} of "
-    f"the worst case, and the survival curve reaches zero at {surv_end:.0f} s, "
-    f"{surv_end / floquet_T(e0, r0):.2f} "
-    f"times the Floquet time; from its {exc['samples']} draws, with confidence "
-    f"{exc['confidence']:g} less "
-    f"than {exc['probability']:.2%} of initial conditions take longer. The paper's initial condition "
-    f"(0, 0, 0, -1, 1) converges in {t_paper:.1f} s at eps = {e0:g}, {fav} start: {slower:.0%} of "
-    f"initial conditions of the same norm take longer, the slowest {peer_max:.0f} s. "
-    f"So \"fast\" holds in the sense of Theorem 1 and Remark 6, "
-    f"exponential convergence (the error contracts by rho = {rho:.4f} per period, so settling time "
-    f"grows only like ln(r/eps)), but not in absolute terms: the "
-    f"e-folding time is {efold:.1f} s ({efold / T_per:.1f} periods of the virtual trajectory), and "
-    f"the worst case near the origin is set by that slowest linear mode, which the Floquet formula "
-    f"predicts to within {worst_gap:.0%} without any sampling."
-))
+display(
+    Markdown(
+        f"**Answer.** At the paper's parameters {conv_txt}, and "
+        f"T({e0:g}, {r0:g}) is at least {T_lower:.1f} s ({periods:.0f} periods of {T_per:g} s; uniform "
+        f"sampling {uni_max:.1f} s, adversarial search {adv_max:.1f} s), against a Floquet prediction "
+        f"of {floquet_T(e0, r0):.1f} s. Over {len(PAIRS)} pairs (eps, r) with eps in {EPS} and r in {R} "
+        f"the sampled worst case grows like "
+        f"{fit_txt}, beside the Floquet slope of {efold:.1f} s "
+        f"(largest gap {worst_gap:.0%}): T is logarithmic in r/eps, each halving of eps costs about "
+        f"{halving:.0f} s. The median hitting time on |x^(0)| <= {r0:g} (eps = {e0:g}) is {q['0.5']:.0f} s, "
+        f"{q['0.5'] / T_lower:.0%} of "
+        f"the worst case, and the survival curve reaches zero at {surv_end:.0f} s, "
+        f"{surv_end / floquet_T(e0, r0):.2f} "
+        f"times the Floquet time; from its {exc['samples']} draws, with confidence "
+        f"{exc['confidence']:g} less "
+        f"than {exc['probability']:.2%} of initial conditions take longer. The paper's initial condition "
+        f"(0, 0, 0, -1, 1) converges in {t_paper:.1f} s at eps = {e0:g}, {fav} start: {slower:.0%} of "
+        f"initial conditions of the same norm take longer, the slowest {peer_max:.0f} s. "
+        f'So "fast" holds in the sense of Theorem 1 and Remark 6, '
+        f"exponential convergence (the error contracts by rho = {rho:.4f} per period, so settling time "
+        f"grows only like ln(r/eps)), but not in absolute terms: the "
+        f"e-folding time is {efold:.1f} s ({efold / T_per:.1f} periods of the virtual trajectory), and "
+        f"the worst case near the origin is set by that slowest linear mode, which the Floquet formula "
+        f"predicts to within {worst_gap:.0%} without any sampling."
+    )
+)

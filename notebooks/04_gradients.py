@@ -27,7 +27,7 @@
 # %%
 import os
 
-QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"   # the test suite's small, fast mode
+QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
 
 import jax
 import jax.numpy as jnp
@@ -84,7 +84,7 @@ plt.show()
 # next to a jump and no derivative describes it.
 
 # %%
-batch = jax.jit(jax.vmap(at_M))    # the compiled slice function, reused at shifted points
+batch = jax.jit(jax.vmap(at_M))  # the compiled slice function, reused at shifted points
 
 
 def central(rel):
@@ -97,8 +97,10 @@ smooth = np.all(np.abs(d1 - d2) <= 1e-5 * np.abs(d1), axis=1)
 rel_err = np.max(np.abs(dvals - d1) / np.abs(d1), axis=1)
 print(f"{'M':>8} {'dtau AD':>12} {'dtau FD':>12} {'dsur AD':>12} {'dsur FD':>12}  smooth  rel.err")
 for i in range(0, N_SLICE, max(1, N_SLICE // 10)):
-    print(f"{float(ms[i]):8.4f} {dvals[i, 0]:12.6f} {d1[i, 0]:12.6f} {dvals[i, 1]:12.4f} "
-          f"{d1[i, 1]:12.4f}  {str(bool(smooth[i])):6} {rel_err[i]:.1e}")
+    print(
+        f"{float(ms[i]):8.4f} {dvals[i, 0]:12.6f} {d1[i, 0]:12.6f} {dvals[i, 1]:12.4f} "
+        f"{d1[i, 1]:12.4f}  {str(bool(smooth[i])):6} {rel_err[i]:.1e}"
+    )
 inside = int(smooth.sum())
 worst_rel = float(rel_err[smooth].max()) if inside else float("nan")
 print(f"largest relative error inside smooth pieces: {worst_rel:.1e} over {inside} of {N_SLICE} points")
@@ -108,8 +110,10 @@ print(f"largest relative error inside smooth pieces: {worst_rel:.1e} over {insid
 
 # %%
 gap = np.abs(sur - tau)
-print(f"|surrogate - tau| on the slice: median {np.median(gap):.2f} s, max {gap.max():.2f} s "
-      f"(the period T is 6 s)")
+print(
+    f"|surrogate - tau| on the slice: median {np.median(gap):.2f} s, max {gap.max():.2f} s "
+    f"(the period T is 6 s)"
+)
 
 # %% [markdown]
 # ## 4. Tuning from the paper's point, judged by plain simulation
@@ -121,17 +125,28 @@ print(f"|surrogate - tau| on the slice: median {np.median(gap):.2f} s, max {gap.
 N_TRAIN, N_HELD, STEPS = (4, 4, 2) if QUICK else (64, 64, 40)
 train = rsjax.sample_ics(N_TRAIN, 1.0, 0, "sphere")
 held = rsjax.sample_ics(N_HELD, 1.0, 2024, "sphere")
-res = rsjax.tune(train, rsjax.params(), steps=STEPS, learning_rate=0.1, held_out=held,
-                 peak_control_bound="initial", horizon=60.0 if QUICK else 150.0,
-                 dt=0.01 if QUICK else 0.02)
+res = rsjax.tune(
+    train,
+    rsjax.params(),
+    steps=STEPS,
+    learning_rate=0.1,
+    held_out=held,
+    peak_control_bound="initial",
+    horizon=60.0 if QUICK else 150.0,
+    dt=0.01 if QUICK else 0.02,
+)
 d = res.to_dict()
 print("start:", d["initial"])
 print("end:  ", {k: round(v, 4) for k, v in d["final"].items()})
-print(f"training worst case {d['worst_hitting_time_initial']:.1f} s -> "
-      f"{d['worst_hitting_time_final']:.1f} s; held out {d['held_out']['worst_hitting_time_initial']:.1f}"
-      f" s -> {d['held_out']['worst_hitting_time_final']:.1f} s")
-print(f"peak control {d['peak_control_initial']:.3f} -> {d['peak_control_final']:.3f} "
-      f"(bound {d['peak_control_bound']:.3f})")
+print(
+    f"training worst case {d['worst_hitting_time_initial']:.1f} s -> "
+    f"{d['worst_hitting_time_final']:.1f} s; held out {d['held_out']['worst_hitting_time_initial']:.1f}"
+    f" s -> {d['held_out']['worst_hitting_time_final']:.1f} s"
+)
+print(
+    f"peak control {d['peak_control_initial']:.3f} -> {d['peak_control_final']:.3f} "
+    f"(bound {d['peak_control_bound']:.3f})"
+)
 ax = res.plot()
 plt.tight_layout()
 plt.show()
@@ -141,20 +156,22 @@ plt.show()
 
 # %% tags=["answer"]
 h = d["held_out"]
-display(Markdown(
-    f"**Answer.** The hitting time is a staircase in the parameters: on the slice M in [1.40, 1.60] "
-    f"it jumps {jumps} times by about a half-period, so its derivative (the implicit-function value, "
-    f"e.g. {dvals[N_SLICE // 2, 0]:.3f} s per unit M at M = {float(ms[N_SLICE // 2]):.2f}) only "
-    f"describes the tread of each step. Inside smooth pieces it matches central differences to "
-    f"{worst_rel:.0e} (relative, at {inside} of {N_SLICE} points; the others sit next to a jump). "
-    f"The settling surrogate has no steps, stays "
-    f"within {gap.max():.1f} s of tau here, and its slope ({dvals[N_SLICE // 2, 1]:.0f} s per unit M) "
-    f"is the trend of the staircase, which is what an optimiser needs. Tuning on it from the paper's "
-    f"point for {STEPS} steps, under the paper's own peak control {d['peak_control_bound']:.2f}, "
-    f"moved to k_u = {d['final']['k_u']:.2f}, k_v = {d['final']['k_v']:.2f}, M = {d['final']['M']:.2f}, "
-    f"T = {d['final']['T']:.2f}; plain simulation confirms the worst hitting time fell from "
-    f"{d['worst_hitting_time_initial']:.0f} s to {d['worst_hitting_time_final']:.0f} s on the "
-    f"{N_TRAIN} training initial conditions and from {h['worst_hitting_time_initial']:.0f} s to "
-    f"{h['worst_hitting_time_final']:.0f} s on {N_HELD} it never saw, with peak control "
-    f"{d['peak_control_final']:.2f}."
-))
+display(
+    Markdown(
+        f"**Answer.** The hitting time is a staircase in the parameters: on the slice M in [1.40, 1.60] "
+        f"it jumps {jumps} times by about a half-period, so its derivative (the implicit-function value, "
+        f"e.g. {dvals[N_SLICE // 2, 0]:.3f} s per unit M at M = {float(ms[N_SLICE // 2]):.2f}) only "
+        f"describes the tread of each step. Inside smooth pieces it matches central differences to "
+        f"{worst_rel:.0e} (relative, at {inside} of {N_SLICE} points; the others sit next to a jump). "
+        f"The settling surrogate has no steps, stays "
+        f"within {gap.max():.1f} s of tau here, and its slope ({dvals[N_SLICE // 2, 1]:.0f} s per unit M) "
+        f"is the trend of the staircase, which is what an optimiser needs. Tuning on it from the paper's "
+        f"point for {STEPS} steps, under the paper's own peak control {d['peak_control_bound']:.2f}, "
+        f"moved to k_u = {d['final']['k_u']:.2f}, k_v = {d['final']['k_v']:.2f}, M = {d['final']['M']:.2f}, "
+        f"T = {d['final']['T']:.2f}; plain simulation confirms the worst hitting time fell from "
+        f"{d['worst_hitting_time_initial']:.0f} s to {d['worst_hitting_time_final']:.0f} s on the "
+        f"{N_TRAIN} training initial conditions and from {h['worst_hitting_time_initial']:.0f} s to "
+        f"{h['worst_hitting_time_final']:.0f} s on {N_HELD} it never saw, with peak control "
+        f"{d['peak_control_final']:.2f}."
+    )
+)

@@ -36,40 +36,93 @@ import jax as _jax
 # float64 is the package default: set at the package's entry point, as JAX requires.
 _jax.config.update("jax_enable_x64", True)
 
-from ._runtime import enable_compilation_cache, use_all_cores  # noqa: E402
 from ._coordinates import from_nilpotent, nilpotent_vector_field, to_nilpotent  # noqa: E402
-from ._laws import closed_loop, regulator, tracking_law  # noqa: E402
-from ._model import State, bracket, lyapunov, norm2, tracking_error, vector_field  # noqa: E402
-from ._params import PAPER_X0, PAPER_VALUES, Params, params  # noqa: E402
-from ._reference import (PAPER, SMOOTH, Reference, RefValues, check_reference,  # noqa: E402
-                         custom_reference, reference_values)
-from ._options import Options  # noqa: E402
-from ._simulate import SimulationPlan, plan_simulation, simulate  # noqa: E402
-from ._status import Status  # noqa: E402
-from ._solution import Solution  # noqa: E402
-from ._steppers import step  # noqa: E402
-from ._ics import sample_ics  # noqa: E402
-from ._settle import Settle, adversarial_search, settle  # noqa: E402
-from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
+from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
+from ._ics import sample_ics  # noqa: E402
+from ._landscape import Landscape, landscape  # noqa: E402
+from ._laws import closed_loop, regulator, tracking_law  # noqa: E402
+from ._metrics import METRICS, metric, reduce  # noqa: E402
+from ._model import State, bracket, lyapunov, norm2, tracking_error, vector_field  # noqa: E402
+from ._options import Options  # noqa: E402
+from ._params import PAPER_VALUES, PAPER_X0, Params, params  # noqa: E402
+from ._reference import (  # noqa: E402
+    PAPER,
+    SMOOTH,
+    Reference,
+    RefValues,
+    check_reference,
+    custom_reference,
+    reference_values,
+)
+from ._runtime import enable_compilation_cache, use_all_cores  # noqa: E402
+from ._settle import Settle, adversarial_search, settle  # noqa: E402
+from ._simulate import SimulationPlan, plan_simulation, simulate  # noqa: E402
+from ._solution import Solution  # noqa: E402
+from ._status import Status  # noqa: E402
+from ._steppers import step  # noqa: E402
+from ._summary import Summary  # noqa: E402
+from ._surface import SettleSurface, settle_surface  # noqa: E402
 from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E402
 from ._sweep._figures import plot_landscape  # noqa: E402
-from ._landscape import Landscape, landscape  # noqa: E402
-from ._summary import Summary  # noqa: E402
-from ._metrics import METRICS, metric, reduce  # noqa: E402
-from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
-
 from ._version import __version__  # noqa: E402, F401  (the package metadata's)
 
 __all__ = [
-    "simulate", "plan_simulation", "SimulationPlan", "Options", "Solution", "Status", "Params", "params", "PAPER_X0", "PAPER_VALUES", "State",
-    "vector_field", "tracking_law", "regulator", "closed_loop", "step", "bracket", "lyapunov",
-    "norm2", "tracking_error", "Reference", "RefValues", "PAPER", "SMOOTH", "custom_reference",
-    "check_reference", "reference_values", "to_nilpotent", "from_nilpotent",
-    "nilpotent_vector_field", "use_all_cores", "enable_compilation_cache",
-    "settle", "settle_surface", "sample_ics", "adversarial_search", "Settle", "SettleSurface",
-    "floquet", "Floquet", "load_config", "SweepConfig", "run_sweep", "best_point", "plot_landscape",
-    "landscape", "Landscape", "Summary",
-    "metric", "METRICS", "reduce", "gradient", "Gradient", "NonFiniteMetric", "tune", "Tuning",
+    "simulate",
+    "plan_simulation",
+    "SimulationPlan",
+    "Options",
+    "Solution",
+    "Status",
+    "Params",
+    "params",
+    "PAPER_X0",
+    "PAPER_VALUES",
+    "State",
+    "vector_field",
+    "tracking_law",
+    "regulator",
+    "closed_loop",
+    "step",
+    "bracket",
+    "lyapunov",
+    "norm2",
+    "tracking_error",
+    "Reference",
+    "RefValues",
+    "PAPER",
+    "SMOOTH",
+    "custom_reference",
+    "check_reference",
+    "reference_values",
+    "to_nilpotent",
+    "from_nilpotent",
+    "nilpotent_vector_field",
+    "use_all_cores",
+    "enable_compilation_cache",
+    "settle",
+    "settle_surface",
+    "sample_ics",
+    "adversarial_search",
+    "Settle",
+    "SettleSurface",
+    "floquet",
+    "Floquet",
+    "load_config",
+    "SweepConfig",
+    "run_sweep",
+    "best_point",
+    "plot_landscape",
+    "landscape",
+    "Landscape",
+    "Summary",
+    "metric",
+    "METRICS",
+    "reduce",
+    "gradient",
+    "Gradient",
+    "NonFiniteMetric",
+    "tune",
+    "Tuning",
 ]

@@ -91,7 +91,7 @@ def units(name: str) -> str | None:
 
 
 def _history() -> str:
-    when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    when = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     argv = " ".join(sys.argv) if sys.argv and sys.argv[0] else "python"
     return f"{when} {argv}"
 
@@ -112,12 +112,13 @@ def annotate(ds, *, title: str, config: dict | None = None, history: str | None 
             attrs["flag_meanings"] = " ".join(s.label for s in FINAL) + " not_computed"
             continue
         if ds[name].dtype == bool or ds[name].dtype.kind in "US":
-            continue   # no units for a flag or a label (xarray writes booleans as int8 with a dtype attr)
+            continue  # no units for a flag or a label (xarray writes booleans as int8 with a dtype attr)
         attrs.setdefault("units", u)
         if name == "time":
             attrs.update(standard_name="time", axis="T")
-    ds.attrs.update(Conventions=CONVENTIONS, title=title, history=history or _history(),
-                    source=f"rsjax {__version__}")
+    ds.attrs.update(
+        Conventions=CONVENTIONS, title=title, history=history or _history(), source=f"rsjax {__version__}"
+    )
     if config is not None:
         ds.attrs["config"] = json.dumps(config, default=_jsonable)
     return ds
@@ -131,8 +132,9 @@ def _jsonable(v):
     return str(v)
 
 
-def batch_coords(shape: tuple, params: dict, x0: np.ndarray | None, n_ic_dims: int = 0,
-                 dims: tuple | None = None) -> tuple[tuple, dict]:
+def batch_coords(
+    shape: tuple, params: dict, x0: np.ndarray | None, n_ic_dims: int = 0, dims: tuple | None = None
+) -> tuple[tuple, dict]:
     """Dims and coordinates for a batch of shape ``shape`` with per-trajectory ``params`` (each
     broadcast to ``shape``) and initial states ``x0`` (shape + (5,)).
 
@@ -147,21 +149,23 @@ def batch_coords(shape: tuple, params: dict, x0: np.ndarray | None, n_ic_dims: i
 
     def along(a):
         a = np.asarray(a)
-        return [i for i in range(ndim)
-                if a.shape[i] > 1 and not np.all(a == np.take(a, [0], axis=i))]
+        return [i for i in range(ndim) if a.shape[i] > 1 and not np.all(a == np.take(a, [0], axis=i))]
 
     axes_of = {k: along(params[k]) for k in PARAMS if k in params}
     x_axes = along(x0) if x0 is not None else []
     if dims is None:
         names = [f"batch_{i}" for i in range(ndim)]
-        ic_axes = list(range(n_ic_dims)) or [
-            i for i in x_axes if not any(i in a for a in axes_of.values())]
+        ic_axes = list(range(n_ic_dims)) or [i for i in x_axes if not any(i in a for a in axes_of.values())]
         for i in ic_axes:
             names[i] = "ic" if len(ic_axes) == 1 else f"ic_{ic_axes.index(i)}"
         for i in range(ndim):
             own = [k for k, a in axes_of.items() if a == [i]]
-            if i not in ic_axes and i not in x_axes and len(own) == 1 and \
-                    all(i not in a for k, a in axes_of.items() if k != own[0]):
+            if (
+                i not in ic_axes
+                and i not in x_axes
+                and len(own) == 1
+                and all(i not in a for k, a in axes_of.items() if k != own[0])
+            ):
                 names[i] = own[0]
         dims = tuple(names)
     elif len(dims) != ndim:

@@ -14,9 +14,10 @@ import uuid
 
 import numpy as np
 
-from ._params import MIN_STEPS_PER_PERIOD, Params, params as make_params
+from ._params import MIN_STEPS_PER_PERIOD, Params
+from ._params import params as make_params
 
-MAX_STEPS = 2**31 - 2   # the engine counts steps in int32
+MAX_STEPS = 2**31 - 2  # the engine counts steps in int32
 
 
 def real(name: str, value, copy: bool = True) -> np.ndarray:
@@ -31,8 +32,14 @@ def real(name: str, value, copy: bool = True) -> np.ndarray:
     except (TypeError, ValueError):
         raise ValueError(f"{name}: must be a number or an array of numbers, got {value!r}") from None
     if arr.dtype.kind not in "iuf":
-        what = {"b": "booleans", "c": "complex numbers", "M": "datetimes", "m": "time deltas",
-                "U": "strings", "S": "strings"}.get(arr.dtype.kind, f"dtype {arr.dtype}")
+        what = {
+            "b": "booleans",
+            "c": "complex numbers",
+            "M": "datetimes",
+            "m": "time deltas",
+            "U": "strings",
+            "S": "strings",
+        }.get(arr.dtype.kind, f"dtype {arr.dtype}")
         if arr.dtype.kind == "O":
             what = "a ragged or mixed sequence" if arr.ndim else f"{type(value).__name__}"
         raise ValueError(f"{name}: must be real numbers, got {what}")
@@ -42,8 +49,9 @@ def real(name: str, value, copy: bool = True) -> np.ndarray:
 def distinct(arr: np.ndarray) -> np.ndarray:
     """The view of ``arr`` without its broadcast axes (stride 0): every distinct element once, so
     that checking a broadcast view allocates nothing of the size it stands for."""
-    return arr[tuple(slice(0, 1) if st == 0 and n > 1 else slice(None)
-                     for st, n in zip(arr.strides, arr.shape))]
+    return arr[
+        tuple(slice(0, 1) if st == 0 and n > 1 else slice(None) for st, n in zip(arr.strides, arr.shape))
+    ]
 
 
 def positive(name: str, value) -> np.ndarray:
@@ -74,8 +82,10 @@ def number_in(name: str, value, lo: float, hi: float, *, lo_open=False, hi_open=
     v = float(arr.reshape(-1)[0])
     ok = np.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
-        raise ValueError(f"{name}: must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}"
-                         f"{')' if hi_open else ']'}, got {value!r}")
+        raise ValueError(
+            f"{name}: must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}"
+            f"{')' if hi_open else ']'}, got {value!r}"
+        )
     return v
 
 
@@ -111,8 +121,12 @@ def initial_state(x0, kind: str = "batch", name: str = "initial_state") -> np.nd
     # against the memory (simulate copies what it keeps, after that check)
     arr = real(name, x0, copy=False)
     want = {"batch": "(..., 5)", "list": "(5,) or (N, 5)", "one": "(5,)"}[kind]
-    if arr.ndim == 0 or arr.shape[-1] != 5 or (kind == "list" and arr.ndim > 2) or (
-            kind == "one" and arr.ndim != 1):
+    if (
+        arr.ndim == 0
+        or arr.shape[-1] != 5
+        or (kind == "list" and arr.ndim > 2)
+        or (kind == "one" and arr.ndim != 1)
+    ):
         raise ValueError(f"{name}: must have shape {want}, got {arr.shape}")
     if arr.size == 0:
         raise ValueError(f"{name}: is empty")
@@ -161,17 +175,19 @@ def times(tf, dt, T, names=("tf", "dt", "T")) -> tuple[float, float]:
             f"{n_dt}: {dt:g} is not small against the period T={t_min:g}; "
             f"use dt <= T/{MIN_STEPS_PER_PERIOD} = {t_min / MIN_STEPS_PER_PERIOD:g}"
         )
-    if t_max / dt > MAX_STEPS:    # the steps of one period, shared by the batch
+    if t_max / dt > MAX_STEPS:  # the steps of one period, shared by the batch
         name = n_dt if dt < TINY_DT else n_T
-        raise ValueError(f"{name}: the period T={t_max:g} s at a step of dt={dt:g} s is more than 2^31 "
-                         "steps per period (the engine counts them in int32)")
+        raise ValueError(
+            f"{name}: the period T={t_max:g} s at a step of dt={dt:g} s is more than 2^31 "
+            "steps per period (the engine counts them in int32)"
+        )
     step_count(tf, dt, name=n_dt if dt < TINY_DT else n_tf)
     return tf, dt
 
 
 def step_count(tf: float, h: float, name: str = "tf") -> None:
     """The engine counts steps in int32: tf / h must stay below 2^31."""
-    if not tf / h <= MAX_STEPS:     # also NaN (an h that under- or overflowed)
+    if not tf / h <= MAX_STEPS:  # also NaN (an h that under- or overflowed)
         raise ValueError(f"{name}: {tf:g} s at a step of {h:g} s needs more than 2^31 steps")
 
 
@@ -180,8 +196,10 @@ def metric_grid(T, tf, dt) -> None:
     a period and of the horizon within the int32 counters."""
     T, tf, dt = positive_scalar("T", T), positive_scalar("tf", tf), positive_scalar("dt", dt)
     if T / dt > MAX_STEPS:
-        raise ValueError(f"{'dt' if dt < TINY_DT else 'T'}: the period T={T:g} s at a step of dt={dt:g} s "
-                         "is more than 2^31 steps per period")
+        raise ValueError(
+            f"{'dt' if dt < TINY_DT else 'T'}: the period T={T:g} s at a step of dt={dt:g} s "
+            "is more than 2^31 steps per period"
+        )
     step_count(tf, min(dt, T / MIN_STEPS_PER_PERIOD), name="dt" if dt < TINY_DT else "tf")
 
 
@@ -191,17 +209,20 @@ def tolerance(name: str, tol, T=None, method: str = "rk4", T_name: str = "T") ->
     as it may be) must leave a period's steps within the int32 counters (a huge T is named)."""
     v = positive_scalar(name, tol)
     if v < MIN_TOL:
-        raise ValueError(f"{name}: must be at least {MIN_TOL:g} s (float64 cannot resolve a hitting "
-                         f"time finer), got {v:g}")
+        raise ValueError(
+            f"{name}: must be at least {MIN_TOL:g} s (float64 cannot resolve a hitting time finer), got {v:g}"
+        )
     if T is not None:
-        from ._steppers import TABLEAUX
         from ._params import H_AT_1E3, MAX_HALVINGS
+        from ._steppers import TABLEAUX
 
         h = H_AT_1E3 * (v / 1e-3) ** (1.0 / TABLEAUX[method].order) / 2**MAX_HALVINGS
         t_max = float(np.max(positive(T_name, T)))
         if t_max / h > MAX_STEPS:
-            raise ValueError(f"{T_name}: the period T={t_max:g} s at the finest step tol={v:g} s may ask "
-                             f"for ({h:.3g} s) is more than 2^31 steps per period")
+            raise ValueError(
+                f"{T_name}: the period T={t_max:g} s at the finest step tol={v:g} s may ask "
+                f"for ({h:.3g} s) is more than 2^31 steps per period"
+            )
     return v
 
 
@@ -257,12 +278,15 @@ def memory(name: str, nbytes: float, what: str) -> None:
     it would fail with an out-of-memory error or swap for hours instead."""
     ram = physical_memory()
     if ram is not None and nbytes > ram / 2:
-        raise ValueError(f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than half "
-                         f"of this machine's {ram / 2**30:.3g} GiB")
+        raise ValueError(
+            f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than half "
+            f"of this machine's {ram / 2**30:.3g} GiB"
+        )
 
 
-def simulation_memory(n: int, *, n_store: int, record_periods: int, call_lanes: int,
-                      call_store_slots: int) -> float:
+def simulation_memory(
+    n: int, *, n_store: int, record_periods: int, call_lanes: int, call_store_slots: int
+) -> float:
     """Refuse (ValueError naming the option or argument that dominates, with the estimate) a
     simulate call of ``n`` trajectories that cannot fit half this machine's memory; returns the
     estimate in bytes. Per trajectory: the lane (about 64 numbers with its copies), the recorded
@@ -275,8 +299,11 @@ def simulation_memory(n: int, *, n_store: int, record_periods: int, call_lanes: 
     call = {"initial_state": 64 * int(call_lanes), "store_every": 5 * int(call_lanes) * int(call_store_slots)}
     parts = {k: 3 * v * int(n) + call.get(k, 0) for k, v in per_lane.items()}
     nbytes = 8.0 * sum(parts.values())
-    memory(max(parts, key=parts.get), nbytes,
-           f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each")
+    memory(
+        max(parts, key=parts.get),
+        nbytes,
+        f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each",
+    )
     return nbytes
 
 
@@ -326,10 +353,14 @@ def disk_space(writes) -> None:
         reserve = min(usage.total * DISK_RESERVE, DISK_RESERVE_MAX)
         if need + reserve > usage.free:
             name = max(items, key=lambda i: i[2])[0]
-            detail = " and ".join(f"{what} {path!r} (about {_size(nbytes)})" for _n, path, nbytes, what in items)
-            raise ValueError(f"{name}: {detail} need about {_size(need)} on the file system of {where}, "
-                             f"which has {_size(usage.free)} free (of which {_size(reserve)} is left to "
-                             "the rest of the machine); choose a place with more room, or a smaller sweep")
+            detail = " and ".join(
+                f"{what} {path!r} (about {_size(nbytes)})" for _n, path, nbytes, what in items
+            )
+            raise ValueError(
+                f"{name}: {detail} need about {_size(need)} on the file system of {where}, "
+                f"which has {_size(usage.free)} free (of which {_size(reserve)} is left to "
+                "the rest of the machine); choose a place with more room, or a smaller sweep"
+            )
 
 
 def _size(n: float) -> str:

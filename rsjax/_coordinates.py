@@ -16,13 +16,13 @@ from ._model import State
 def from_nilpotent(zh) -> State:
     """(x, y, z1, z2, z3) of system (1) from the nilpotent coordinates zh = (zh1, ..., zh5)."""
     z1h, z2h, z3h, z4h, z5h = zh
-    return State(z2h, z1h, z3h, 2.0 * (z5h + z2h * z3h), z4h + z3h * z1h + z2h ** 3 / 6.0)
+    return State(z2h, z1h, z3h, 2.0 * (z5h + z2h * z3h), z4h + z3h * z1h + z2h**3 / 6.0)
 
 
 def to_nilpotent(s: State):
     """The nilpotent coordinates (zh1, ..., zh5) of a state of (1); the inverse of from_nilpotent."""
     x, y, z1, z2, z3 = s
-    return (y, x, z1, z3 - y * z1 - x ** 3 / 6.0, 0.5 * z2 - x * z1)
+    return (y, x, z1, z3 - y * z1 - x**3 / 6.0, 0.5 * z2 - x * z1)
 
 
 def nilpotent_vector_field(zh, w1, w2):

@@ -53,4 +53,3 @@ def cubic_min(g0, d0, g1, d1, h):
     th = jnp.clip(th, 0.0, 1.0)
     val = g0 + th * (a1 + th * (a2 + th * a3))
     return exists, jnp.where(exists, val, jnp.inf), th
-

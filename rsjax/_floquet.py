@@ -18,12 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _checks
 from ._laws import closed_loop
 from ._model import State
-from . import _checks
 from ._params import Params
 from ._reference import PAPER, Reference, reference_values
-
 
 log = logging.getLogger("rsjax")
 
@@ -59,11 +58,15 @@ class Floquet:
         params = {k: np.asarray(v).tolist() for k, v in self.params.items()}
         eps = np.asarray(self.params.get("eps", np.nan))
         if eps.size and np.all(eps == eps.reshape(-1)[0]):
-            params["eps"] = float(eps.reshape(-1)[0])   # one number: the linearisation does not use it
-        return {"shape": list(self.shape), "params": params,
-                "spectral_radius": fin(self.spectral_radius).tolist(),
-                "efold_time": fin(self.efold_time).tolist(),
-                "multipliers": mult.tolist(), "steps_per_period": np.asarray(self.steps).tolist()}
+            params["eps"] = float(eps.reshape(-1)[0])  # one number: the linearisation does not use it
+        return {
+            "shape": list(self.shape),
+            "params": params,
+            "spectral_radius": fin(self.spectral_radius).tolist(),
+            "efold_time": fin(self.efold_time).tolist(),
+            "multipliers": mult.tolist(),
+            "steps_per_period": np.asarray(self.steps).tolist(),
+        }
 
     def to_xarray(self, dims: tuple | None = None):
         """A CF-conventional Dataset; a grid (meshgrid of values) gets the dims k_u, k_v, M, T as
@@ -73,14 +76,17 @@ class Floquet:
         from ._cf import annotate, batch_coords
 
         d, coords = batch_coords(self.shape, self.params, None, 0, dims)
-        ds = xr.Dataset({
-            "spectral_radius": (d, self.spectral_radius),
-            "efold_time": (d, self.efold_time),
-            "multipliers_real": (d + ("multiplier",), self.multipliers.real),
-            "multipliers_imag": (d + ("multiplier",), self.multipliers.imag),
-            "monodromy": (d + ("row", "col"), self.monodromy),
-            "steps": (d, np.asarray(self.steps)),
-        }, coords={**coords, "multiplier": np.arange(5)})
+        ds = xr.Dataset(
+            {
+                "spectral_radius": (d, self.spectral_radius),
+                "efold_time": (d, self.efold_time),
+                "multipliers_real": (d + ("multiplier",), self.multipliers.real),
+                "multipliers_imag": (d + ("multiplier",), self.multipliers.imag),
+                "monodromy": (d + ("row", "col"), self.monodromy),
+                "steps": (d, np.asarray(self.steps)),
+            },
+            coords={**coords, "multiplier": np.arange(5)},
+        )
         return annotate(ds, title="rsjax.floquet: Floquet multipliers of the linearised error system")
 
     def summary(self):
@@ -124,7 +130,7 @@ def jacobian(t, p: Params, reference: Reference = PAPER):
 
 def _stiffness_along_reference(t, p: Params, reference: Reference):
     ref = reference_values(reference, t, p.M, p.T)
-    x2, y2 = ref.x_r ** 2, ref.y_r ** 2
+    x2, y2 = ref.x_r**2, ref.y_r**2
     return p.k_u + p.k_v * (1.0 + x2 * (1.0 + x2 + y2)) + jnp.abs(ref.v_r) * (1.0 + jnp.abs(ref.x_r))
 
 
@@ -167,8 +173,14 @@ def _radius(mono):
     return np.abs(np.linalg.eigvals(mono)).max(axis=-1)
 
 
-def floquet(params: Params | None = None, reference: Reference = PAPER, steps: int = 2048, rtol: float = 1e-6,
-            max_steps: int = 1 << 17, strict: bool = True) -> Floquet:
+def floquet(
+    params: Params | None = None,
+    reference: Reference = PAPER,
+    steps: int = 2048,
+    rtol: float = 1e-6,
+    max_steps: int = 1 << 17,
+    strict: bool = True,
+) -> Floquet:
     """Floquet multipliers, spectral radius and e-folding time, vectorised over the (broadcast)
     parameter shapes (``params`` default: the paper's values (18), as in gradient, tune and
     settle). eps is not used (the linearisation does not see the switch).
@@ -201,15 +213,17 @@ def floquet(params: Params | None = None, reference: Reference = PAPER, steps: i
         if steps > max_steps:
             if strict:
                 bad = {k: float(v[todo[0]]) for k, v in flat._asdict().items()}
-                raise ValueError(f"steps: the monodromy did not settle to rtol={rtol:g} within "
-                                 f"{max_steps} steps per period at {bad}")
+                raise ValueError(
+                    f"steps: the monodromy did not settle to rtol={rtol:g} within "
+                    f"{max_steps} steps per period at {bad}"
+                )
             unsettled[todo] = True
             break
         # subsets padded to a power of two: a handful of sizes compile, not one per count
         size = 1 << max(0, (todo.size - 1).bit_length())
         idx = np.concatenate([todo, np.repeat(todo[:1], size - todo.size)])
         sub = Params(*(jnp.asarray(a[idx]) for a in flat))
-        finer = np.asarray(_batched(sub, reference, steps))[:todo.size]
+        finer = np.asarray(_batched(sub, reference, steps))[: todo.size]
         r0, r1 = _radius(mono[todo]), _radius(finer)
         mono[todo] = finer
         used[todo] = steps
@@ -220,6 +234,11 @@ def floquet(params: Params | None = None, reference: Reference = PAPER, steps: i
     with np.errstate(divide="ignore"):
         efold = np.where(rho < 1, flat.T / np.log(1.0 / np.where(rho < 1, rho, 0.5)), np.inf)
     efold = np.where(unsettled, np.nan, efold)
-    return Floquet(mono.reshape(shape + (5, 5)), ev.reshape(shape + (5,)), rho.reshape(shape),
-                   efold.reshape(shape), used.reshape(shape),
-                   {k: np.broadcast_to(v, shape).copy() for k, v in p._asdict().items()})
+    return Floquet(
+        mono.reshape(shape + (5, 5)),
+        ev.reshape(shape + (5,)),
+        rho.reshape(shape),
+        efold.reshape(shape),
+        used.reshape(shape),
+        {k: np.broadcast_to(v, shape).copy() for k, v in p._asdict().items()},
+    )

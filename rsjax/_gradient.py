@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._metrics import PER_SETTING, grid_for, metric, split_name
 from . import _checks
+from ._metrics import PER_SETTING, grid_for, metric, split_name
 from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -43,17 +43,22 @@ class Gradient:
     config: dict
     nan_reason: str | None = None
     check: dict | None = None
-    suggestion: dict | None = None    # where value is not finite: a tf or dt that should give one
+    suggestion: dict | None = None  # where value is not finite: a tf or dt that should give one
 
     @property
     def finite(self) -> bool:
         return bool(np.isfinite(self.value))
 
     def to_dict(self) -> dict:
-        fin = (lambda v: float(v) if np.isfinite(v) else None)
-        d = {"metric": self.metric, "value": fin(self.value),
-             "gradient": {k: fin(v) for k, v in self.gradient.items()}, "params": self.params,
-             "mode": self.mode, "config": self.config}
+        fin = lambda v: float(v) if np.isfinite(v) else None
+        d = {
+            "metric": self.metric,
+            "value": fin(self.value),
+            "gradient": {k: fin(v) for k, v in self.gradient.items()},
+            "params": self.params,
+            "mode": self.mode,
+            "config": self.config,
+        }
         if self.nan_reason:
             d["nan_reason"] = self.nan_reason
         if self.suggestion:
@@ -61,7 +66,6 @@ class Gradient:
         if self.check is not None:
             d["check"] = self.check
         return d
-
 
     def summary(self):
         """The value and gradient (and the check, where run) as a dict that prints as ``rsjax
@@ -88,9 +92,11 @@ class Gradient:
 
 def _theta_fn(f, p: Params, x0):
     """The metric as a function of the vector (k_u, k_v, M, T), eps held at its value."""
+
     def g(theta):
         q = Params(theta[0], theta[1], theta[2], theta[3], jnp.asarray(p.eps))
         return f(q, x0)
+
     return g
 
 
@@ -102,8 +108,11 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
     if split_name(name)[0] in PER_SETTING:
         return "the Floquet rate is not below 1 (no local decay)", {}
     n_periods, n_p = grid_for(p.T, tf, dt)
-    r = jax.jit(jax.vmap(lambda x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p,
-                                           reference=reference), in_axes=0))(jnp.asarray(x0))
+    r = jax.jit(
+        jax.vmap(
+            lambda x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p, reference=reference), in_axes=0
+        )
+    )(jnp.asarray(x0))
     worst_stiff = float(np.max(np.asarray(r.stiffness_h)))
     n_stiff = int(np.sum(np.asarray(r.stiffness_h) > stiff_limit))
     missed = ~np.asarray(r.hit)
@@ -113,31 +122,49 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
         # h scales the bound: a step shrunk by the excess, with a 10% margin, keeps it in the limit
         new_dt = float(f"{0.9 * dt * stiff_limit / worst_stiff:.2g}")
         suggestion["dt"] = new_dt
-        parts.append(f"{n_stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
-                     f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do")
+        parts.append(
+            f"{n_stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
+            f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do"
+        )
     if missed.any():
         from ._simulate import Options, simulate
 
         long_tf = max(4.0 * tf, 3600.0)
-        sol = simulate(x0[missed], p, tf=long_tf, dt=0.01, reference=reference,
-                       options=Options(records=False))
+        sol = simulate(
+            x0[missed], p, tf=long_tf, dt=0.01, reference=reference, options=Options(records=False)
+        )
         msg = f"{int(missed.sum())} of {n} trajectories did not reach the eps-ball within tf={tf:g} s"
         if np.all(sol.converged):
             need = 10.0 * np.ceil((float(np.max(sol.hitting_time)) + p.T) / 10.0)
             suggestion["tf"] = need
-            msg += (f"; {flag} {need:g} should do (the slowest enters at "
-                    f"{float(np.max(sol.hitting_time)):.1f} s in rsjax.simulate)")
+            msg += (
+                f"; {flag} {need:g} should do (the slowest enters at "
+                f"{float(np.max(sol.hitting_time)):.1f} s in rsjax.simulate)"
+            )
         else:
-            msg += (f"; {int((~sol.converged).sum())} of them do not reach it within {long_tf:g} s "
-                    "either (no horizon up to that would do)")
+            msg += (
+                f"; {int((~sol.converged).sum())} of them do not reach it within {long_tf:g} s "
+                "either (no horizon up to that would do)"
+            )
         parts.append(msg)
     return "; ".join(parts) or "a non-finite value", suggestion
 
 
-def gradient(name: str, params: Params | None = None, initial_state=None, *, tf: float = 600.0,
-             dt: float = 0.01, mode: str = "reverse", reference: Reference = PAPER,
-             temperature: float = 1.0, floquet_steps: int = 2048, stiff_limit: float = 1.0,
-             check: bool = False, fd_step: float = 1e-5) -> Gradient:
+def gradient(
+    name: str,
+    params: Params | None = None,
+    initial_state=None,
+    *,
+    tf: float = 600.0,
+    dt: float = 0.01,
+    mode: str = "reverse",
+    reference: Reference = PAPER,
+    temperature: float = 1.0,
+    floquet_steps: int = 2048,
+    stiff_limit: float = 1.0,
+    check: bool = False,
+    fd_step: float = 1e-5,
+) -> Gradient:
     """The value of metric ``name`` (see rsjax.metric) and its gradient over (k_u, k_v, M, T).
 
     ``initial_state`` is (5,) or (N, 5) (default: the paper's); per-trajectory metrics on several
@@ -157,10 +184,20 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     tf, dt = _checks.times(tf, dt, p.T)
     temperature = _checks.positive_scalar("temperature", temperature)
     if base not in PER_SETTING and how is None and x0.shape[0] > 1:
-        raise ValueError(f"metric: {name!r} is per trajectory; for {x0.shape[0]} initial "
-                         f"conditions use mean_{name}, max_{name} or softmax_{name}")
-    f = metric(name, T=p.T, tf=tf, dt=dt, reference=reference, temperature=temperature,
-               floquet_steps=floquet_steps, stiff_limit=stiff_limit)
+        raise ValueError(
+            f"metric: {name!r} is per trajectory; for {x0.shape[0]} initial "
+            f"conditions use mean_{name}, max_{name} or softmax_{name}"
+        )
+    f = metric(
+        name,
+        T=p.T,
+        tf=tf,
+        dt=dt,
+        reference=reference,
+        temperature=temperature,
+        floquet_steps=floquet_steps,
+        stiff_limit=stiff_limit,
+    )
     xj = jnp.asarray(x0[0] if how is None else x0)
     g = _theta_fn(f, p, xj)
     theta = jnp.asarray([p.k_u, p.k_v, p.M, p.T])
@@ -177,10 +214,21 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
     if not finite:
         # a masked NaN differentiates to zero: a metric without a value has no gradient at all
         grad = np.full_like(grad, np.nan)
-    res = Gradient(metric=name, value=value, gradient=dict(zip(THETA, map(float, grad))),
-                   params=p._asdict(), mode=mode,
-                   config={"tf": tf, "dt": dt, "reference": reference.name, "count": int(x0.shape[0]),
-                           "temperature": temperature, "floquet_steps": floquet_steps})
+    res = Gradient(
+        metric=name,
+        value=value,
+        gradient=dict(zip(THETA, map(float, grad))),
+        params=p._asdict(),
+        mode=mode,
+        config={
+            "tf": tf,
+            "dt": dt,
+            "reference": reference.name,
+            "count": int(x0.shape[0]),
+            "temperature": temperature,
+            "floquet_steps": floquet_steps,
+        },
+    )
     if not finite:
         reason, suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
         res = dataclasses.replace(res, nan_reason=reason, suggestion=suggestion)
@@ -191,9 +239,13 @@ def gradient(name: str, params: Params | None = None, initial_state=None, *, tf:
         vals = np.asarray(jax.jit(jax.vmap(g))(theta[None] + jnp.asarray(shifts)))
         fd = (vals[:4] - vals[4:]) / (2 * steps)
         scale = np.maximum(np.abs(grad), 1e-12)
-        res = dataclasses.replace(res, check={
-            "other_mode": dict(zip(THETA, map(float, other))),
-            "finite_difference": dict(zip(THETA, map(float, fd))),
-            "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
-            "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale))})
+        res = dataclasses.replace(
+            res,
+            check={
+                "other_mode": dict(zip(THETA, map(float, other))),
+                "finite_difference": dict(zip(THETA, map(float, fd))),
+                "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
+                "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale)),
+            },
+        )
     return res

@@ -13,7 +13,7 @@ def load_ics(path: str, name: str = "--ics") -> np.ndarray:
 
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")     # numpy's "no data" warning: the error below says it
+            warnings.simplefilter("ignore")  # numpy's "no data" warning: the error below says it
             if path.endswith(".npy"):
                 arr = np.load(path, allow_pickle=False)
             else:

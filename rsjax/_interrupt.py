@@ -29,9 +29,8 @@ import signal
 import sys
 import threading
 
-GRACE_S = 5.0      # after a Ctrl-C, the CLI's own unwinding gets this long before the hard exit
-SWEEP_NOTE = ("; the finished chunks are kept in the store, and a rerun of the same command "
-              "resumes from them")
+GRACE_S = 5.0  # after a Ctrl-C, the CLI's own unwinding gets this long before the hard exit
+SWEEP_NOTE = "; the finished chunks are kept in the store, and a rerun of the same command resumes from them"
 
 _state = {"installed": False, "armed": False, "command": None, "count": 0}
 _said = threading.Lock()
@@ -55,8 +54,11 @@ def _command() -> str | None:
 def line(command: str | None = None) -> str:
     """The one line a Ctrl-C leaves on stderr."""
     command = command or _command()
-    return (f"rsjax {command}: interrupted" if command else "rsjax: interrupted") + \
-        (SWEEP_NOTE if command == "sweep" else "") + "\n"
+    return (
+        (f"rsjax {command}: interrupted" if command else "rsjax: interrupted")
+        + (SWEEP_NOTE if command == "sweep" else "")
+        + "\n"
+    )
 
 
 def say(command: str | None = None, raw: bool = False) -> None:
@@ -111,8 +113,9 @@ def _watch(r: int) -> None:
 def _unraisable(hook):
     def unraisable(u):
         if u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
-            _hard_exit()      # a Ctrl-C swallowed in a gc callback or a __del__
+            _hard_exit()  # a Ctrl-C swallowed in a gc callback or a __del__
         hook(u)
+
     return unraisable
 
 
@@ -121,7 +124,7 @@ def install() -> None:
     if _state["installed"] or not _is_cli() or threading.current_thread() is not threading.main_thread():
         return
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        return     # started with Ctrl-C ignored (nohup, a shell's background job): as Python does
+        return  # started with Ctrl-C ignored (nohup, a shell's background job): as Python does
     try:
         signal.signal(signal.SIGINT, _handler)
     except (ValueError, OSError):

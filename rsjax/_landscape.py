@@ -61,8 +61,12 @@ class Landscape:
         from ._sweep import GRID_KEYS
 
         ds = self.dataset
-        data = {"grid": {k: int(ds.sizes[k]) for k in GRID_KEYS}, "initial_conditions": int(ds.sizes["ic"]),
-                "elapsed_s": ds.attrs.get("elapsed_s"), "best": self.best}
+        data = {
+            "grid": {k: int(ds.sizes[k]) for k in GRID_KEYS},
+            "initial_conditions": int(ds.sizes["ic"]),
+            "elapsed_s": ds.attrs.get("elapsed_s"),
+            "best": self.best,
+        }
         return Summary(data, landscape_lines(ds, self.best))
 
     def _head(self) -> str:
@@ -98,14 +102,34 @@ def _grid_spec(name, value):
     return a.tolist() if isinstance(a, np.ndarray) else a
 
 
-def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: float = 1.0,
-              seed: int = 0, kind: str = "sphere", ics: str | None = None,
-              eps: float = PAPER_VALUES["eps"], tf: float = 600.0, dt: float | None = None,
-              tol: float | None = None, dtype: str = "float64", floquet: bool = True,
-              peak_control_bound: float | None = None, near_miss_margin: float | None = None,
-              chunk_size: int | None = None, store: str | None = None, output: str | None = None,
-              overwrite: bool = False, executor: str = "local", workers: int | None = None,
-              scheduler: str | None = None, progress: bool = False) -> Landscape:
+def landscape(
+    k_u=None,
+    k_v=None,
+    M=None,
+    T=None,
+    *,
+    count: int = 64,
+    radius: float = 1.0,
+    seed: int = 0,
+    kind: str = "sphere",
+    ics: str | None = None,
+    eps: float = PAPER_VALUES["eps"],
+    tf: float = 600.0,
+    dt: float | None = None,
+    tol: float | None = None,
+    dtype: str = "float64",
+    floquet: bool = True,
+    peak_control_bound: float | None = None,
+    near_miss_margin: float | None = None,
+    chunk_size: int | None = None,
+    store: str | None = None,
+    output: str | None = None,
+    overwrite: bool = False,
+    executor: str = "local",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = False,
+) -> Landscape:
     """The worst-case hitting time (and every per-point statistic) over a grid of (k_u, k_v, M, T),
     each IC set evaluated at every point: rsjax.run_sweep on the config these arguments make.
 
@@ -128,8 +152,11 @@ def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: fl
     from ._sweep import SweepConfig, run_sweep, write
     from ._sweep._config import output_path
 
-    ic = {"kind": "file", "path": os.path.abspath(ics)} if ics is not None else {
-        "kind": kind, "radius": radius, "count": count, "seed": seed}
+    ic = (
+        {"kind": "file", "path": os.path.abspath(ics)}
+        if ics is not None
+        else {"kind": kind, "radius": radius, "count": count, "seed": seed}
+    )
     if ics is not None:
         ic["seed"] = seed
     run = {"eps": eps, "tf": tf, "dtype": dtype, "floquet": floquet}
@@ -137,25 +164,39 @@ def landscape(k_u=None, k_v=None, M=None, T=None, *, count: int = 64, radius: fl
         run["tol"] = tol
     if dt is not None or tol is None:
         run["dt"] = 0.01 if dt is None else dt
-    for key, value in (("peak_control_bound", peak_control_bound), ("near_miss_margin", near_miss_margin),
-                       ("chunk_size", chunk_size)):
+    for key, value in (
+        ("peak_control_bound", peak_control_bound),
+        ("near_miss_margin", near_miss_margin),
+        ("chunk_size", chunk_size),
+    ):
         if value is not None:
             run[key] = value
-    raw = {"grid": {k: _grid_spec(k, v) for k, v in zip(("k_u", "k_v", "M", "T"), (k_u, k_v, M, T))},
-           "initial_conditions": ic, "run": run}
+    raw = {
+        "grid": {k: _grid_spec(k, v) for k, v in zip(("k_u", "k_v", "M", "T"), (k_u, k_v, M, T))},
+        "initial_conditions": ic,
+        "run": run,
+    }
     if output is not None:
         raw["output"] = {"path": output}
     cfg = SweepConfig.from_dict(raw)
-    if output is not None:     # checked before any work, as run_sweep checks its own
+    if output is not None:  # checked before any work, as run_sweep checks its own
         _checks.writable(output_path(output, "output"), "output")
-    ds = run_sweep(cfg, store=store, executor=executor, workers=workers, scheduler=scheduler,
-                   overwrite=overwrite, progress=progress)
+    ds = run_sweep(
+        cfg,
+        store=store,
+        executor=executor,
+        workers=workers,
+        scheduler=scheduler,
+        overwrite=overwrite,
+        progress=progress,
+    )
     if output is not None:
         write(ds, output)
     return Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
 
 
 # ---- the CLI's overrides of a sweep TOML ------------------------------------------------------
+
 
 def _toml_value(text: str):
     """``4`` -> 4, ``[1, 2]`` -> [1.0, 2.0], ``true`` -> True, ``"x.nc"`` or x.nc -> "x.nc"."""
@@ -193,9 +234,11 @@ def override(raw: dict, assignments=(), count: int | None = None) -> dict:
             raise ValueError(f"{key}: only a grid axis has fields (grid.AXIS.start, stop, num, log)")
         axis = section.get(parts[1])
         if not isinstance(axis, collections.abc.Mapping):
-            raise ValueError(f"{key}: grid.{parts[1]} is {axis!r} in the config, not a "
-                             "{start, stop, num} range; set the whole axis (grid."
-                             f"{parts[1]}=[...]) instead")
+            raise ValueError(
+                f"{key}: grid.{parts[1]} is {axis!r} in the config, not a "
+                "{start, stop, num} range; set the whole axis (grid."
+                f"{parts[1]}=[...]) instead"
+            )
         section[parts[1]] = {**axis, parts[2]: v}
     return out
 
@@ -206,5 +249,6 @@ def configure(path: str, assignments=(), count: int | None = None):
     from ._sweep import SweepConfig
     from ._sweep._config import read_toml
 
-    return SweepConfig.from_dict(override(read_toml(path), assignments, count),
-                                 base=os.path.dirname(os.path.abspath(path)))
+    return SweepConfig.from_dict(
+        override(read_toml(path), assignments, count), base=os.path.dirname(os.path.abspath(path))
+    )

@@ -125,8 +125,7 @@ def monodromy_rk4(params, *, reference: Reference = PAPER, steps: int = 2048):
     return jax.lax.fori_loop(0, steps, body, (eye, jnp.zeros((), eye.dtype)))
 
 
-def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048,
-                    stiff_limit: float = 1.0):
+def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = 1.0):
     """rho, the largest Floquet multiplier's modulus, from the RK4 monodromy on a fixed number of
     steps per period (rsjax.floquet adapts the steps; they are fixed here to differentiate). NaN
     where h |A|_inf exceeds stiff_limit: the grid would not resolve the linearisation."""
@@ -135,8 +134,7 @@ def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048,
     return jnp.where(worst <= stiff_limit, rho, jnp.nan)
 
 
-def efold_time(params, *, reference: Reference = PAPER, steps: int = 2048,
-               stiff_limit: float = 1.0):
+def efold_time(params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = 1.0):
     """T / ln(1/rho); +inf where rho >= 1 (no local decay), as in rsjax.floquet; NaN where rho is
     (the grid does not resolve the linearisation). Neither has a gradient (rsjax.gradient)."""
     rho = spectral_radius(params, reference=reference, steps=steps, stiff_limit=stiff_limit)
@@ -160,8 +158,8 @@ def reduce(values, how: str, temperature=1.0):
 def split_name(name: str):
     """'max_hitting_time' -> ('hitting_time', 'max'); 'cost' -> ('cost', None)."""
     for how in REDUCTIONS:
-        if name.startswith(how + "_") and name[len(how) + 1:] in METRICS:
-            return name[len(how) + 1:], how
+        if name.startswith(how + "_") and name[len(how) + 1 :] in METRICS:
+            return name[len(how) + 1 :], how
     if name in METRICS:
         return name, None
     forms = ", ".join(METRICS) + "; batch forms mean_NAME, max_NAME, softmax_NAME"
@@ -173,8 +171,9 @@ def grid_for(T: float, tf: float, dt: float) -> tuple[int, int]:
     return max(1, math.ceil(tf / T - 1e-9)), steps_per_period(T, dt)
 
 
-def value_from(base: str, r, params, *, steps_per_period: int, reference: Reference = PAPER,
-               extrapolate: bool = False):
+def value_from(
+    base: str, r, params, *, steps_per_period: int, reference: Reference = PAPER, extrapolate: bool = False
+):
     """The per-trajectory metric ``base`` (one of PER_TRAJECTORY) from a rollout."""
     if base == "hitting_time":
         return hitting_time_from(r, params, steps_per_period=steps_per_period, reference=reference)
@@ -183,9 +182,19 @@ def value_from(base: str, r, params, *, steps_per_period: int, reference: Refere
     return {"cost": r.cost, "effort": r.effort, "peak_control": r.peak}[base]
 
 
-def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER,
-           method: str = "rk4", temperature: float = 1.0, stiff_limit: float = 1.0,
-           floquet_steps: int = 2048, extrapolate: bool = False):
+def metric(
+    name,
+    *,
+    T: float,
+    tf: float,
+    dt: float,
+    reference: Reference = PAPER,
+    method: str = "rk4",
+    temperature: float = 1.0,
+    stiff_limit: float = 1.0,
+    floquet_steps: int = 2048,
+    extrapolate: bool = False,
+):
     """Build ``f(params, x0) -> value``, a pure JAX function, for the metric ``name``.
 
     ``name`` is one of METRICS, optionally prefixed by a reduction over initial conditions
@@ -206,14 +215,14 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
     n_periods, n_p = grid_for(T, tf, dt)
 
     def per_trajectory(params, x0):
-        r = rollout(params, x0, n_periods=n_periods, steps_per_period=n_p, reference=reference,
-                    method=method)
+        r = rollout(params, x0, n_periods=n_periods, steps_per_period=n_p, reference=reference, method=method)
         vals = {}
         for base, _ in parts:
             if base in PER_SETTING or base in vals:
                 continue
-            v = value_from(base, r, params, steps_per_period=n_p, reference=reference,
-                           extrapolate=extrapolate)
+            v = value_from(
+                base, r, params, steps_per_period=n_p, reference=reference, extrapolate=extrapolate
+            )
             # a grid too coarse for the gains gives a number the integrator cannot vouch for
             vals[base] = jnp.where(r.stiffness_h <= stiff_limit, v, jnp.nan)
         return vals
@@ -228,8 +237,7 @@ def metric(name, *, T: float, tf: float, dt: float, reference: Reference = PAPER
         for base, how in parts:
             if base in PER_SETTING:
                 fn = spectral_radius if base == "spectral_radius" else efold_time
-                out.append(fn(params, reference=reference, steps=floquet_steps,
-                              stiff_limit=stiff_limit))
+                out.append(fn(params, reference=reference, steps=floquet_steps, stiff_limit=stiff_limit))
             elif how is not None:
                 out.append(reduce(traj[base], how, temperature))
             else:

@@ -98,7 +98,9 @@ class Options:
         if isinstance(d, cls):
             return d
         if not isinstance(d, dict):
-            raise ValueError(f"options: expected rsjax.Options or a dict of its fields, got {type(d).__name__}")
+            raise ValueError(
+                f"options: expected rsjax.Options or a dict of its fields, got {type(d).__name__}"
+            )
         fields = {f.name for f in dataclasses.fields(cls)}
         for k in d:
             if k not in fields:

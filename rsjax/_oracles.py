@@ -39,6 +39,7 @@ DIFFRAX_SOLVERS = ("tsit5", "kvaerno5", "dopri8")
 
 # ---- the paper's equations in numpy ------------------------------------------------------------
 
+
 def paper_reference(t: float, M: float, T: float, first: bool):
     """(u_r, v_r, x_r, y_r) of (5)-(8) at time t, on a half period where ``first`` says which branch
     holds (u_r active on [kT, kT + T/2], v_r on [kT + T/2, (k+1)T]). Both branches are T/2-periodic
@@ -63,6 +64,7 @@ def paper_rhs(t: float, y, k_u: float, k_v: float, M: float, T: float, first: bo
 
 # ---- jax helpers (jitted once per reference) -----------------------------------------------------
 
+
 def _jax_rhs_fn(reference: Reference):
     import jax.numpy as jnp
 
@@ -81,8 +83,15 @@ def _jitted_rhs_and_jac(reference: Reference):
     return jax.jit(f), jax.jit(jax.jacfwd(f, argnums=1))
 
 
-def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 600.0,
-                       method: str = "LSODA", rtol: float = 1e-10, atol: float = 1e-12):
+def scipy_hitting_time(
+    x0,
+    params: Params,
+    reference: Reference = PAPER,
+    tf: float = 600.0,
+    method: str = "LSODA",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+):
     """First time |x^(t)| = eps of the tracking closed loop from x0, with scipy's solve_ivp.
 
     Returns ``(t_hit, state_at_hit)``, or ``(None, state_at_tf)`` if the ball is not reached by tf.
@@ -102,6 +111,7 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
     implicit = method in ("Radau", "BDF", "LSODA")
     jrhs, jjac = _jitted_rhs_and_jac(reference)
     if implicit:
+
         def jac(t, yv):
             return np.asarray(jjac(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
     else:
@@ -115,6 +125,7 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
 
     half = 0.5 * p.T
     n_seg = int(math.ceil(tf / half - 1e-12))
+
     def reference_rhs(t, yv):
         return np.asarray(jrhs(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
 
@@ -130,11 +141,12 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
             rhs = reference_rhs
 
         kw = dict(jac=jac) if implicit else {}
-        sol = solve_ivp(rhs, (t0, t1), y, method=method, rtol=rtol, atol=atol, events=event,
-                        dense_output=False, **kw)
+        sol = solve_ivp(
+            rhs, (t0, t1), y, method=method, rtol=rtol, atol=atol, events=event, dense_output=False, **kw
+        )
         if sol.status == -1:
             raise RuntimeError(f"solve_ivp({method}) failed at t={sol.t[-1]:.6g}: {sol.message}")
-        if sol.status == 1 and len(sol.t_events[0]):   # solve_ivp: 1 = a terminal event
+        if sol.status == 1 and len(sol.t_events[0]):  # solve_ivp: 1 = a terminal event
             return float(sol.t_events[0][0]), np.asarray(sol.y_events[0][0], dtype=np.float64)
         y = np.asarray(sol.y[:, -1], dtype=np.float64)
         if not np.all(np.isfinite(y)):
@@ -145,14 +157,16 @@ def scipy_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: flo
 
 # ---- diffrax ---------------------------------------------------------------------------------------
 
+
 def _bucket(n: int) -> int:
     # one compiled solve serves every run with up to 1024 kinks before tf (tf <= 512 T)
     return 1 << max(10, int(math.ceil(math.log2(max(n, 1)))))
 
 
 @functools.lru_cache(maxsize=32)
-def _diffrax_solver(reference: Reference, solver: str, rtol: float, atol: float, max_steps: int,
-                    n_jumps: int):
+def _diffrax_solver(
+    reference: Reference, solver: str, rtol: float, atol: float, max_steps: int, n_jumps: int
+):
     import diffrax
     import jax
     import jax.numpy as jnp
@@ -170,14 +184,24 @@ def _diffrax_solver(reference: Reference, solver: str, rtol: float, atol: float,
     def cond_fn(t, y, args, **kwargs):
         return jnp.sum(y * y) - args.eps * args.eps
 
-    event = diffrax.Event(cond_fn, root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
-                          direction=False)
+    event = diffrax.Event(cond_fn, root_finder=optx.Newton(rtol=1e-12, atol=1e-12), direction=False)
 
     def solve(y0, p, tf, jump_ts):
         ctrl = diffrax.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts, **pid)
-        sol = diffrax.diffeqsolve(term, slv, 0.0, tf, None, y0, args=p, saveat=diffrax.SaveAt(t1=True),
-                                  stepsize_controller=ctrl, event=event, max_steps=max_steps,
-                                  throw=False)
+        sol = diffrax.diffeqsolve(
+            term,
+            slv,
+            0.0,
+            tf,
+            None,
+            y0,
+            args=p,
+            saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=ctrl,
+            event=event,
+            max_steps=max_steps,
+            throw=False,
+        )
         hit = sol.result == diffrax.RESULTS.event_occurred
         ok = (sol.result == diffrax.RESULTS.successful) | hit
         return sol.ts[0], sol.ys[0], hit, ok, sol.stats["num_steps"]
@@ -185,9 +209,16 @@ def _diffrax_solver(reference: Reference, solver: str, rtol: float, atol: float,
     return jax.jit(solve)
 
 
-def diffrax_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: float = 600.0,
-                         solver: str = "tsit5", rtol: float = 1e-10, atol: float = 1e-12,
-                         max_steps: int = 1_000_000):
+def diffrax_hitting_time(
+    x0,
+    params: Params,
+    reference: Reference = PAPER,
+    tf: float = 600.0,
+    solver: str = "tsit5",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+    max_steps: int = 1_000_000,
+):
     """First time |x^(t)| = eps of the tracking closed loop from x0, with diffrax.
 
     ``solver``: "tsit5" (explicit), "kvaerno5" (implicit, for stiff cases) or "dopri8".
@@ -212,8 +243,9 @@ def diffrax_hitting_time(x0, params: Params, reference: Reference = PAPER, tf: f
     # pad with times past the horizon (never reached) so the jitted solve sees one shape per bucket
     jumps = np.concatenate([jumps, tf + 1.0 + np.arange(nb - len(jumps), dtype=np.float64)])
     fn = _diffrax_solver(reference, solver, float(rtol), float(atol), int(max_steps), nb)
-    t, y, hit, ok, nsteps = fn(jnp.asarray(y0), Params(*(jnp.asarray(v) for v in p)),
-                               jnp.asarray(tf), jnp.asarray(jumps))
+    t, y, hit, ok, nsteps = fn(
+        jnp.asarray(y0), Params(*(jnp.asarray(v) for v in p)), jnp.asarray(tf), jnp.asarray(jumps)
+    )
     y = np.asarray(y, dtype=np.float64)
     if not bool(ok):
         raise RuntimeError(f"diffrax {solver} solve failed (after {int(nsteps)} steps, t={float(t):.6g})")

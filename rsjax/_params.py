@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import math
-
-import numpy as np
 from typing import NamedTuple
 
+import numpy as np
 
 # The paper's Section IV values, eq. (18), and its initial condition.
 PAPER_VALUES = {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0, "eps": 0.05}
@@ -55,7 +54,7 @@ MAX_HALVINGS = 3
 # the paper's point and the unit sphere need few refinements; the check, not this rule, is what
 # vouches for the result.
 H_AT_1E3 = 0.025
-MIN_STEPS = 32          # the coarse run keeps at least MIN_STEPS / 2 steps per period
+MIN_STEPS = 32  # the coarse run keeps at least MIN_STEPS / 2 steps per period
 
 
 def steps_for_tol(tol: float, T: np.ndarray, method: str) -> np.ndarray:

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -62,8 +63,12 @@ def _paper_shape(s):
     a = (1.0 - jnp.cos(th)) / (4.0 * math.pi)
     first = s < 0.5
     zero = jnp.zeros_like(sn)
-    return (jnp.where(first, sn, zero), jnp.where(first, zero, sn),
-            jnp.where(first, a, zero), jnp.where(first, zero, a))
+    return (
+        jnp.where(first, sn, zero),
+        jnp.where(first, zero, sn),
+        jnp.where(first, a, zero),
+        jnp.where(first, zero, a),
+    )
 
 
 def _smooth_shape(s):
@@ -77,8 +82,12 @@ def _smooth_shape(s):
     a = (2.0 / 3.0 - c + c * c * c / 3.0) / (4.0 * math.pi)
     first = s < 0.5
     zero = jnp.zeros_like(sn)
-    return (jnp.where(first, pulse, zero), jnp.where(first, zero, pulse),
-            jnp.where(first, a, zero), jnp.where(first, zero, a))
+    return (
+        jnp.where(first, pulse, zero),
+        jnp.where(first, zero, pulse),
+        jnp.where(first, a, zero),
+        jnp.where(first, zero, a),
+    )
 
 
 PAPER = Reference("paper", _paper_shape, "C0: (5)-(8), kinks at multiples of T/2")
@@ -89,9 +98,15 @@ SMOOTH = Reference("smooth", _smooth_shape, "C2: sin^3 pulses on the same half p
 REFERENCES = {"paper": PAPER, "smooth": SMOOTH}
 
 
-def custom_reference(u_bar: Callable, v_bar: Callable, x_bar: Callable | None = None,
-                     y_bar: Callable | None = None, *, name: str = "custom",
-                     check: bool = True) -> Reference:
+def custom_reference(
+    u_bar: Callable,
+    v_bar: Callable,
+    x_bar: Callable | None = None,
+    y_bar: Callable | None = None,
+    *,
+    name: str = "custom",
+    check: bool = True,
+) -> Reference:
     """A reference from unit-period, unit-amplitude shapes ubar(s), vbar(s), s in [0, 1).
 
     If the integrals xbar, ybar are not given they are tabulated on a fine grid (Gauss-Legendre per
@@ -159,13 +174,16 @@ def check_reference(ref: Reference, n: int = 1 << 16, tol: float = 1e-6) -> None
         if not np.all(np.isfinite(v)):
             raise ValueError(f"reference {ref.name!r}: {nm} is not finite everywhere")
     ub, vb, xb, yb = vals
-    ends = [float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
-            for a in ref.shape(jnp.asarray([1.0 - 1e-12]))]
+    ends = [
+        float(np.asarray(a, dtype=np.float64).reshape(-1)[0]) for a in ref.shape(jnp.asarray([1.0 - 1e-12]))
+    ]
 
     def periodic(i):
         if abs(ends[i] - vals[i][0]) > 1e-6 * max(1.0, np.abs(vals[i]).max()):
-            raise ValueError(f"reference {ref.name!r}: {names[i]} is not periodic (value at the end "
-                             f"of the period {ends[i]:.6g} != value at its start {vals[i][0]:.6g})")
+            raise ValueError(
+                f"reference {ref.name!r}: {names[i]} is not periodic (value at the end "
+                f"of the period {ends[i]:.6g} != value at its start {vals[i][0]:.6g})"
+            )
 
     periodic(0)
     periodic(1)
@@ -176,27 +194,37 @@ def check_reference(ref: Reference, n: int = 1 << 16, tol: float = 1e-6) -> None
         jump_coarse = np.abs(np.diff(np.append(v[coarse], v[0]))).max()
         # A continuous function's largest step between neighbours shrinks with the grid; a jump does not.
         if jump_fine > 1e-3 and jump_fine > 0.5 * jump_coarse:
-            raise ValueError(f"reference {ref.name!r}: {nm} is not continuous "
-                             f"(a jump of {jump_fine:.3g} does not shrink as the grid is refined)")
+            raise ValueError(
+                f"reference {ref.name!r}: {nm} is not continuous "
+                f"(a jump of {jump_fine:.3g} does not shrink as the grid is refined)"
+            )
     for nm, v in zip(names[:2], (ub, vb)):
         mean = v.mean()
         if abs(mean) > tol:
-            raise ValueError(f"reference {ref.name!r}: {nm} does not have zero mean over the period "
-                             f"(mean {mean:.3g} M); Definition 1, condition 1")
+            raise ValueError(
+                f"reference {ref.name!r}: {nm} does not have zero mean over the period "
+                f"(mean {mean:.3g} M); Definition 1, condition 1"
+            )
         if abs(v.max() - 1.0) > tol or abs(v.min() + 1.0) > tol:
-            raise ValueError(f"reference {ref.name!r}: {nm} must reach +M and -M (Definition 1, "
-                             f"condition 2); its range is [{v.min():.6g}, {v.max():.6g}] M")
+            raise ValueError(
+                f"reference {ref.name!r}: {nm} must reach +M and -M (Definition 1, "
+                f"condition 2); its range is [{v.min():.6g}, {v.max():.6g}] M"
+            )
     for nm, f, F in (("x_r", ub, xb), ("y_r", vb, yb)):
         # trapezoid integral of the control on the fine grid against the stored integral
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) / n)])
         err = np.abs(cum - F).max()
         if err > 1e-6 or abs(F[0]) > 1e-9:
-            raise ValueError(f"reference {ref.name!r}: {nm} is not the integral of its control from 0 "
-                             f"(eq. (2)); largest difference {err:.3g}")
+            raise ValueError(
+                f"reference {ref.name!r}: {nm} is not the integral of its control from 0 "
+                f"(eq. (2)); largest difference {err:.3g}"
+            )
     periodic(2)
     periodic(3)
     bad = np.abs(xb * vb)
     if bad.max() > 1e-9:
         i = int(bad.argmax())
-        raise ValueError(f"reference {ref.name!r}: condition (4) x_r v_r = 0 fails at s = {s[i]:.6g} "
-                         f"(x_r v_r = {xb[i] * vb[i]:.3g} M^2 T)")
+        raise ValueError(
+            f"reference {ref.name!r}: condition (4) x_r v_r = 0 fails at s = {s[i]:.6g} "
+            f"(x_r v_r = {xb[i] * vb[i]:.3g} M^2 T)"
+        )

@@ -32,20 +32,21 @@ from ._steppers import TABLEAUX, rk_step
 class Rollout(NamedTuple):
     """What one trajectory's rollout collects; see the module docstring."""
 
-    final: State          # the state after n_periods periods (tracking law throughout)
-    period_n2: object     # (n_periods + 1,) |x^(kT)|^2, k = 0..n_periods
-    hit: object           # bool: some grid point lies inside the eps-ball
-    hit_k: object         # int: index of the step that enters it (valid if hit)
-    before: State         # the grid state at the start of that step
-    entered: State        # and at its end, the first grid state inside the ball
-    cost: object          # integral of |x^|^2 dt over the whole horizon
-    effort: object        # integral of u^2 + v^2 dt over the whole horizon
-    peak: object          # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
-    stiffness_h: object   # max over steps of the stiffness bound times h
+    final: State  # the state after n_periods periods (tracking law throughout)
+    period_n2: object  # (n_periods + 1,) |x^(kT)|^2, k = 0..n_periods
+    hit: object  # bool: some grid point lies inside the eps-ball
+    hit_k: object  # int: index of the step that enters it (valid if hit)
+    before: State  # the grid state at the start of that step
+    entered: State  # and at its end, the first grid state inside the ball
+    cost: object  # integral of |x^|^2 dt over the whole horizon
+    effort: object  # integral of u^2 + v^2 dt over the whole horizon
+    peak: object  # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
+    stiffness_h: object  # max over steps of the stiffness bound times h
 
 
-def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Reference = PAPER,
-            method: str = "rk4") -> Rollout:
+def rollout(
+    params, x0, *, n_periods: int, steps_per_period: int, reference: Reference = PAPER, method: str = "rk4"
+) -> Rollout:
     """Run the tracking closed loop (1) + (13)-(14) from x0 (a length-5 array) for n_periods periods
     at h = T / steps_per_period. ``params`` is an rsjax.Params of scalars (traced, differentiable)."""
     tab = TABLEAUX[method]
@@ -86,10 +87,29 @@ def rollout(params, x0, *, n_periods: int, steps_per_period: int, reference: Ref
         carry, _ = jax.lax.scan(one_step, carry, None, length=n_p)
         return carry, norm2(carry[0])
 
-    carry0 = (s0, jnp.zeros((), jnp.int32), jnp.asarray(norm2(s0) < eps2), jnp.zeros((), jnp.int32),
-              s0, s0, zero, zero, zero, zero)
+    carry0 = (
+        s0,
+        jnp.zeros((), jnp.int32),
+        jnp.asarray(norm2(s0) < eps2),
+        jnp.zeros((), jnp.int32),
+        s0,
+        s0,
+        zero,
+        zero,
+        zero,
+        zero,
+    )
     carry, n2 = jax.lax.scan(one_period, carry0, None, length=n_periods)
     s, _, hit, hit_k, before, entered, cost, effort, peak, stiffness_h = carry
-    return Rollout(final=s, period_n2=jnp.concatenate([norm2(s0)[None], n2]), hit=hit, hit_k=hit_k,
-                   before=before, entered=entered, cost=cost, effort=effort, peak=peak, stiffness_h=stiffness_h)
-
+    return Rollout(
+        final=s,
+        period_n2=jnp.concatenate([norm2(s0)[None], n2]),
+        hit=hit,
+        hit_k=hit_k,
+        before=before,
+        entered=entered,
+        cost=cost,
+        effort=effort,
+        peak=peak,
+        stiffness_h=stiffness_h,
+    )

@@ -26,8 +26,12 @@ GAMMA = 0.435866521508459
 # and b; the transformed A = alpha Gamma^-1, C = diag(1/gamma) - Gamma^-1, m = b Gamma^-1 below are
 # computed from them once, at import (tests/test_rosenbrock.py checks the order conditions).
 _ALPHA = ((), (0.87173304301691801,), (0.84457060015369423, -0.11299064236484185), (0.0, 0.0, 1.0))
-_GAMMA = ((), (-0.87173304301691801,), (-0.90338057013044082, 0.054180672388095326),
-          (0.24212380706095346, -1.2232505839045147, 0.54526025533510214))
+_GAMMA = (
+    (),
+    (-0.87173304301691801,),
+    (-0.90338057013044082, 0.054180672388095326),
+    (0.24212380706095346, -1.2232505839045147, 0.54526025533510214),
+)
 _B = (0.24212380706095346, -1.2232505839045147, 1.5452602553351020, GAMMA)
 ORDER = 3
 
@@ -47,9 +51,12 @@ def _transformed():
     m = np.asarray(_B) @ Gi
     c = al.sum(axis=1)
     tidy = lambda v: 0.0 if abs(v) < 1e-14 else float(v)  # noqa: E731 (exact zeros stay zeros)
-    return (tuple(tuple(tidy(A[i, j]) for j in range(i)) for i in range(s)),
-            tuple(tuple(tidy(C[i, j]) for j in range(i)) for i in range(s)),
-            tuple(tidy(v) for v in m), tuple(tidy(v) for v in c))
+    return (
+        tuple(tuple(tidy(A[i, j]) for j in range(i)) for i in range(s)),
+        tuple(tuple(tidy(C[i, j]) for j in range(i)) for i in range(s)),
+        tuple(tidy(v) for v in m),
+        tuple(tidy(v) for v in c),
+    )
 
 
 A_T, C_T, M_T, C_STAGE = _transformed()
@@ -91,8 +98,10 @@ def w_step(s: State, refs, k_u, k_v, h):
         u, v = tracking_law(yi, refs[i], k_u, k_v)
         ctrls.append((u, v))
         f = vector_field(yi, u, v)
-        r = tuple(hg * fk + GAMMA * sum(cij * uj[k] for cij, uj in zip(C_T[i], us) if cij != 0.0)
-                  for k, fk in enumerate(f))
+        r = tuple(
+            hg * fk + GAMMA * sum(cij * uj[k] for cij, uj in zip(C_T[i], us) if cij != 0.0)
+            for k, fk in enumerate(f)
+        )
         us.append(solve(r))
     new = State(*(si + sum(mi * ui[k] for mi, ui in zip(M_T, us) if mi != 0.0) for k, si in enumerate(s)))
     return new, ctrls

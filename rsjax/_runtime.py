@@ -35,8 +35,11 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
 
     import jax
 
-    path = path or os.environ.get("RSJAX_CACHE_DIR") or os.path.join(
-        os.path.expanduser("~"), ".cache", "rsjax", "jax")
+    path = (
+        path
+        or os.environ.get("RSJAX_CACHE_DIR")
+        or os.path.join(os.path.expanduser("~"), ".cache", "rsjax", "jax")
+    )
     try:
         os.makedirs(path, exist_ok=True)
         probe = os.path.join(path, f".probe-{os.getpid()}")
@@ -44,8 +47,11 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
             pass
         os.remove(probe)
     except OSError as e:
-        warnings.warn(f"compilation cache: cannot use {path!r} ({e.strerror or e}); set RSJAX_CACHE_DIR "
-                      "to a writable directory to keep compiled engines across runs", stacklevel=2)
+        warnings.warn(
+            f"compilation cache: cannot use {path!r} ({e.strerror or e}); set RSJAX_CACHE_DIR "
+            "to a writable directory to keep compiled engines across runs",
+            stacklevel=2,
+        )
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

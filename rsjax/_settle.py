@@ -20,9 +20,10 @@ import logging
 
 import numpy as np
 
-from ._ics import sample_ics
 from . import _checks
-from ._params import Params, params as make_params
+from ._ics import sample_ics
+from ._params import Params
+from ._params import params as make_params
 from ._simulate import Options, simulate
 from ._stats import alpha_of, exceedance_bound, kaplan_meier, quantile_interval, survival_at
 
@@ -31,14 +32,15 @@ MEASURES = {
     "sphere": "uniform on the sphere |x^(0)| = r",
     "ball": "uniform in the ball |x^(0)| <= r",
     "mixed": "the 50/50 mixture of uniform on the sphere |x^(0)| = r and uniform in the ball "
-             "|x^(0)| <= r, sampled stratified (the first half on the sphere)",
+    "|x^(0)| <= r, sampled stratified (the first half on the sphere)",
 }
 log = logging.getLogger("rsjax")
-VERIFY_TOLERANCE = 0.02   # s: the engine's worst hitting time and LSODA's must agree this well
+VERIFY_TOLERANCE = 0.02  # s: the engine's worst hitting time and LSODA's must agree this well
 
 
-def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
-                        tolerance: float = VERIFY_TOLERANCE) -> tuple:
+def verify_hitting_time(
+    x0, p: Params, tf: float, t_engine: float, tolerance: float = VERIFY_TOLERANCE
+) -> tuple:
     """Re-solve one initial condition with SciPy's LSODA at rtol 1e-10, atol 1e-12 (an independent
     adaptive solver with its own event location): (reference hitting time or None, verified), where
     verified means both hit and agree within ``tolerance`` seconds."""
@@ -46,8 +48,7 @@ def verify_hitting_time(x0, p: Params, tf: float, t_engine: float,
 
     q = Params(*(float(np.asarray(v)) for v in p))
     try:
-        t_ref, _ = scipy_hitting_time(np.asarray(x0, float), q, tf=tf, method="LSODA",
-                                      rtol=1e-10, atol=1e-12)
+        t_ref, _ = scipy_hitting_time(np.asarray(x0, float), q, tf=tf, method="LSODA", rtol=1e-10, atol=1e-12)
     except RuntimeError:
         return None, False
     return t_ref, bool(t_ref is not None and abs(t_ref - t_engine) <= tolerance)
@@ -60,27 +61,27 @@ class Settle:
 
     eps: float
     r: float
-    T_estimate: float | None         # max hitting time found: a lower bound of T(eps, r)
+    T_estimate: float | None  # max hitting time found: a lower bound of T(eps, r)
     worst_x0: list | None
-    quantiles: dict                  # q -> {"value", "ci_low", "ci_high"} (q < 1), {"value"} at q = 1
+    quantiles: dict  # q -> {"value", "ci_low", "ci_high"} (q < 1), {"value"} at q = 1
     not_converged_fraction: float
     failed_fraction: float
-    samples: int                     # draws from the measure (adversarial candidates not included)
+    samples: int  # draws from the measure (adversarial candidates not included)
     tf: float
-    hitting_times: np.ndarray        # NaN where not converged
+    hitting_times: np.ndarray  # NaN where not converged
     initial_states: np.ndarray
     adversarial: dict | None = None
-    near_miss: int = 0               # samples whose hitting time is a near miss (Solution.near_miss)
-    worst_near_miss: bool | None = None   # whether T_estimate's trajectory is one (None: no T_estimate)
-    near_miss_flags: np.ndarray | None = None   # per sample
-    tol: float | None = None         # simulate(tol=), else None (the step was dt)
-    dt: float | None = None          # the step used (with tol: the largest)
-    measure: str = "mixed"           # what the samples were drawn from (MEASURES)
+    near_miss: int = 0  # samples whose hitting time is a near miss (Solution.near_miss)
+    worst_near_miss: bool | None = None  # whether T_estimate's trajectory is one (None: no T_estimate)
+    near_miss_flags: np.ndarray | None = None  # per sample
+    tol: float | None = None  # simulate(tol=), else None (the step was dt)
+    dt: float | None = None  # the step used (with tol: the largest)
+    measure: str = "mixed"  # what the samples were drawn from (MEASURES)
     confidence: float = 0.95
-    survival_curve: dict | None = None    # Kaplan-Meier {t, S, lo, hi} of the samples
-    exceedance: dict | None = None        # {probability, confidence, samples, measure, ...}
-    worst_hitting_time_reference: float | None = None   # LSODA's, from worst_x0
-    worst_verified: bool | None = None    # engine and LSODA agree within VERIFY_TOLERANCE
+    survival_curve: dict | None = None  # Kaplan-Meier {t, S, lo, hi} of the samples
+    exceedance: dict | None = None  # {probability, confidence, samples, measure, ...}
+    worst_hitting_time_reference: float | None = None  # LSODA's, from worst_x0
+    worst_verified: bool | None = None  # engine and LSODA agree within VERIFY_TOLERANCE
 
     def survival(self, t):
         """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not
@@ -92,32 +93,56 @@ class Settle:
         unverified worst case."""
         out = []
         if self.not_converged_fraction > 0 or self.failed_fraction > 0:
-            out.append(f"{self.not_converged_fraction + self.failed_fraction:.3%} of the samples did "
-                       f"not converge within tf={self.tf:g} s: T(eps, r) exceeds tf, T_estimate is only "
-                       "the largest hitting time seen")
+            out.append(
+                f"{self.not_converged_fraction + self.failed_fraction:.3%} of the samples did "
+                f"not converge within tf={self.tf:g} s: T(eps, r) exceeds tf, T_estimate is only "
+                "the largest hitting time seen"
+            )
         if self.worst_near_miss:
-            out.append("the worst case is a near miss: its hitting time is ill-conditioned and can "
-                       "move by about T/2 under a relative change of near_miss_margin in eps, the "
-                       "state or the step")
+            out.append(
+                "the worst case is a near miss: its hitting time is ill-conditioned and can "
+                "move by about T/2 under a relative change of near_miss_margin in eps, the "
+                "state or the step"
+            )
         if self.worst_verified is False:
-            ref = ("no entry within tf" if self.worst_hitting_time_reference is None
-                   else f"{self.worst_hitting_time_reference:.4f} s")
-            out.append(f"the worst case is NOT verified: LSODA (rtol 1e-10) gives {ref} against "
-                       f"{self.T_estimate:.4f} s (tolerance {VERIFY_TOLERANCE:g} s)")
+            ref = (
+                "no entry within tf"
+                if self.worst_hitting_time_reference is None
+                else f"{self.worst_hitting_time_reference:.4f} s"
+            )
+            out.append(
+                f"the worst case is NOT verified: LSODA (rtol 1e-10) gives {ref} against "
+                f"{self.T_estimate:.4f} s (tolerance {VERIFY_TOLERANCE:g} s)"
+            )
         return out
 
     def to_dict(self) -> dict:
-        d = {"eps": self.eps, "r": self.r, "T_estimate": self.T_estimate, "worst_x0": self.worst_x0,
-             "T_estimate_is": "a lower bound of T(eps, r): the largest hitting time found",
-             "quantiles": self.quantiles, "not_converged_fraction": self.not_converged_fraction,
-             "failed_fraction": self.failed_fraction, "samples": self.samples, "tf": self.tf,
-             "measure": self.measure, "measure_description": MEASURES[self.measure],
-             "confidence": self.confidence, "survival": self.survival_curve,
-             "exceedance": self.exceedance,
-             "worst_hitting_time_reference": self.worst_hitting_time_reference,
-             "worst_verified": self.worst_verified, "verify_tolerance": VERIFY_TOLERANCE,
-             "near_miss": self.near_miss, "worst_near_miss": self.worst_near_miss,
-             "tol": self.tol, "dt": self.dt, "lower_bound_only": True, "notes": self.notes()}
+        d = {
+            "eps": self.eps,
+            "r": self.r,
+            "T_estimate": self.T_estimate,
+            "worst_x0": self.worst_x0,
+            "T_estimate_is": "a lower bound of T(eps, r): the largest hitting time found",
+            "quantiles": self.quantiles,
+            "not_converged_fraction": self.not_converged_fraction,
+            "failed_fraction": self.failed_fraction,
+            "samples": self.samples,
+            "tf": self.tf,
+            "measure": self.measure,
+            "measure_description": MEASURES[self.measure],
+            "confidence": self.confidence,
+            "survival": self.survival_curve,
+            "exceedance": self.exceedance,
+            "worst_hitting_time_reference": self.worst_hitting_time_reference,
+            "worst_verified": self.worst_verified,
+            "verify_tolerance": VERIFY_TOLERANCE,
+            "near_miss": self.near_miss,
+            "worst_near_miss": self.worst_near_miss,
+            "tol": self.tol,
+            "dt": self.dt,
+            "lower_bound_only": True,
+            "notes": self.notes(),
+        }
         if self.not_converged_fraction > 0:
             d["warning"] = self.notes()[0]
         if self.adversarial is not None:
@@ -132,21 +157,41 @@ class Settle:
         from ._cf import annotate
 
         c = self.survival_curve
-        ds = xr.Dataset({
-            "hitting_time": (("sample",), self.hitting_times),
-            "initial_state": (("sample", "state"), self.initial_states),
-            "near_miss": (("sample",), np.asarray(self.near_miss_flags, bool)),
-            "survival": (("time",), np.asarray(c["S"])),
-            "survival_low": (("time",), np.asarray(c["lo"])),
-            "survival_high": (("time",), np.asarray(c["hi"])),
-        }, coords={"sample": np.arange(self.samples), "state": ["x", "y", "z1", "z2", "z3"],
-                   "time": np.asarray(c["t"])})
-        ds.attrs.update({k: v for k, v in dict(
-            eps=self.eps, r=self.r, tf=self.tf, measure=self.measure, confidence=self.confidence,
-            T_estimate=self.T_estimate, near_miss_count=self.near_miss).items() if v is not None})
-        return annotate(ds, title="rsjax.settle: T(eps, r) of Theorem 2 from below",
-                        config={k: v for k, v in self.to_dict().items()
-                                if k not in ("survival", "quantiles")})
+        ds = xr.Dataset(
+            {
+                "hitting_time": (("sample",), self.hitting_times),
+                "initial_state": (("sample", "state"), self.initial_states),
+                "near_miss": (("sample",), np.asarray(self.near_miss_flags, bool)),
+                "survival": (("time",), np.asarray(c["S"])),
+                "survival_low": (("time",), np.asarray(c["lo"])),
+                "survival_high": (("time",), np.asarray(c["hi"])),
+            },
+            coords={
+                "sample": np.arange(self.samples),
+                "state": ["x", "y", "z1", "z2", "z3"],
+                "time": np.asarray(c["t"]),
+            },
+        )
+        ds.attrs.update(
+            {
+                k: v
+                for k, v in dict(
+                    eps=self.eps,
+                    r=self.r,
+                    tf=self.tf,
+                    measure=self.measure,
+                    confidence=self.confidence,
+                    T_estimate=self.T_estimate,
+                    near_miss_count=self.near_miss,
+                ).items()
+                if v is not None
+            }
+        )
+        return annotate(
+            ds,
+            title="rsjax.settle: T(eps, r) of Theorem 2 from below",
+            config={k: v for k, v in self.to_dict().items() if k not in ("survival", "quantiles")},
+        )
 
     def summary(self):
         """The headline numbers (T_estimate, the quantiles, the exceedance bound, the verdicts) as a
@@ -168,9 +213,15 @@ class Settle:
         from ._summary import html_repr
 
         s = self.summary()
-        return html_repr("Settle", self._head(), s.lines,
-                         {k: s[k] for k in ("T_estimate", "samples", "not_converged_fraction",
-                                            "near_miss", "worst_verified")})
+        return html_repr(
+            "Settle",
+            self._head(),
+            s.lines,
+            {
+                k: s[k]
+                for k in ("T_estimate", "samples", "not_converged_fraction", "near_miss", "worst_verified")
+            },
+        )
 
     def plot(self, ax=None):
         """The Kaplan-Meier survival curve P(tau > t) on a log scale with its pointwise band, the
@@ -189,14 +240,28 @@ def _quantiles(tau: np.ndarray, confidence: float) -> dict:
             out[str(q)] = quantile_interval(tau, q, confidence)
         else:
             m = float(np.max(tau))
-            out[str(q)] = {"value": m if np.isfinite(m) else None, "lower_bound": True,
-                           "note": "the sample maximum: a lower bound, no interval (see exceedance)"}
+            out[str(q)] = {
+                "value": m if np.isfinite(m) else None,
+                "lower_bound": True,
+                "note": "the sample maximum: a lower bound, no interval (see exceedance)",
+            }
     return out
 
 
-def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, dt: float | None,
-                       options: Options, generations: int = 4, *, tol: float | None = None,
-                       with_near_miss: bool = False, progress: bool = False) -> tuple:
+def adversarial_search(
+    budget: int,
+    r: float,
+    seed: int,
+    p: Params,
+    tf: float,
+    dt: float | None,
+    options: Options,
+    generations: int = 4,
+    *,
+    tol: float | None = None,
+    with_near_miss: bool = False,
+    progress: bool = False,
+) -> tuple:
     """A (mu, lambda) evolution strategy on the sphere |x| = r maximising the hitting time, with
     ``budget`` simulations in all. Generation 0 is uniform; each later one perturbs the best eighth
     with a shrinking step and projects back on the sphere. Returns every candidate and its hitting
@@ -210,8 +275,13 @@ def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, d
     pop = sample_ics(per, r, seed + 7919, "sphere")
     xs, ts, nms = [], [], []
     sigma = 0.3
-    for g in tqdm(range(generations), desc="adversarial search", unit="generation", disable=not progress,
-                  dynamic_ncols=True):
+    for g in tqdm(
+        range(generations),
+        desc="adversarial search",
+        unit="generation",
+        disable=not progress,
+        dynamic_ncols=True,
+    ):
         n_this = per if g < generations - 1 else budget - per * (generations - 1)
         if g:
             elite = np.concatenate(xs)[np.argsort(-np.concatenate(ts))[: max(1, per // 8)]]
@@ -231,11 +301,24 @@ def adversarial_search(budget: int, r: float, seed: int, p: Params, tf: float, d
     return np.concatenate(xs), np.concatenate(ts)
 
 
-def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: int = 0,
-           params: Params | None = None, tf: float = 600.0, dt: float | None = None,
-           tol: float | None = None, adversarial: bool = False, measure: str = "mixed",
-           confidence: float = 0.95, verify: bool = True, options: Options | None = None,
-           progress: bool = False, **renamed) -> Settle:
+def settle(
+    eps: float = 0.05,
+    radius: float = 1.0,
+    *,
+    count: int = 4096,
+    seed: int = 0,
+    params: Params | None = None,
+    tf: float = 600.0,
+    dt: float | None = None,
+    tol: float | None = None,
+    adversarial: bool = False,
+    measure: str = "mixed",
+    confidence: float = 0.95,
+    verify: bool = True,
+    options: Options | None = None,
+    progress: bool = False,
+    **renamed,
+) -> Settle:
     """Estimate T(eps, r) from below, r = ``radius``, by sampling ``count`` initial conditions
     from ``measure`` (the names of the TOML's [initial_conditions]; ``r=`` and ``samples=`` are
     accepted as their former spellings)
@@ -268,7 +351,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     ht = sol.hitting_time
     conv = sol.converged
     near = np.asarray(sol.near_miss, bool)
-    tau = np.where(conv, ht, np.inf)        # censored at tf (a failed lane too: conservative)
+    tau = np.where(conv, ht, np.inf)  # censored at tf (a failed lane too: conservative)
     tf_used = float(sol.tf)
     worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
     T_est = float(ht[worst_i]) if worst_i is not None else None
@@ -276,8 +359,9 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
     worst_nm = bool(near[worst_i]) if worst_i is not None else None
     adv = None
     if adversarial:
-        xs, ts, nms = adversarial_search(int(samples), r, seed, p, tf, dt, options, tol=tol,
-                                         with_near_miss=True, progress=progress)
+        xs, ts, nms = adversarial_search(
+            int(samples), r, seed, p, tf, dt, options, tol=tol, with_near_miss=True, progress=progress
+        )
         finite = np.isfinite(ts)
         i = int(np.argmax(np.where(finite, ts, -np.inf)))
         # the sphere draws of the measure: all of "sphere", half of "mixed", none of "ball"
@@ -291,7 +375,7 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
             "worst_near_miss": bool(nms[i]) if finite.any() else None,
             "simulations": int(len(ts)),
             "measure": "none: an evolution-strategy search on the sphere |x^(0)| = r; its candidates "
-                       "are not draws from the sampled measure and are not counted in samples",
+            "are not draws from the sampled measure and are not counted in samples",
             "uniform_max": T_est,
             "uniform_sphere_max": sphere_max,
         }
@@ -302,25 +386,45 @@ def settle(eps: float = 0.05, radius: float = 1.0, *, count: int = 4096, seed: i
         above = int(np.sum(tau > T_est))
         exceedance = {
             "probability": exceedance_bound(above, int(samples), confidence),
-            "confidence": confidence, "alpha": alpha_of(confidence), "samples": int(samples),
+            "confidence": confidence,
+            "alpha": alpha_of(confidence),
+            "samples": int(samples),
             "measure": measure,
-            "threshold": T_est, "draws_above": above,
+            "threshold": T_est,
+            "draws_above": above,
             "statement": f"with confidence {confidence:g}, the share of initial conditions under the "
-                         f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
-                         f"below probability" + (" = 1 - (1 - confidence)^(1/samples)" if not above
-                                                else f" ({above} of the draws exceed it)")}
+            f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
+            f"below probability"
+            + (" = 1 - (1 - confidence)^(1/samples)" if not above else f" ({above} of the draws exceed it)"),
+        }
         if verify:
             log.info("settle: re-solving the worst case (%.4f s) with LSODA", T_est)
             t_ref, verified = verify_hitting_time(worst_x0, p, tf_used, T_est)
     return Settle(
-        eps=eps, r=r, T_estimate=T_est, worst_x0=worst_x0, quantiles=_quantiles(tau, confidence),
+        eps=eps,
+        r=r,
+        T_estimate=T_est,
+        worst_x0=worst_x0,
+        quantiles=_quantiles(tau, confidence),
         not_converged_fraction=float((~conv & ~sol.failed).mean()),
-        failed_fraction=float(sol.failed.mean()), samples=int(samples), tf=tf_used,
-        hitting_times=ht, initial_states=x0, adversarial=adv, near_miss=int(near.sum()),
-        worst_near_miss=worst_nm, near_miss_flags=near,
-        tol=sol.tol, dt=float(sol.dt), measure=measure,
-        confidence=confidence, survival_curve=kaplan_meier(tau, tf_used, confidence),
-        exceedance=exceedance, worst_hitting_time_reference=t_ref, worst_verified=verified)
+        failed_fraction=float(sol.failed.mean()),
+        samples=int(samples),
+        tf=tf_used,
+        hitting_times=ht,
+        initial_states=x0,
+        adversarial=adv,
+        near_miss=int(near.sum()),
+        worst_near_miss=worst_nm,
+        near_miss_flags=near,
+        tol=sol.tol,
+        dt=float(sol.dt),
+        measure=measure,
+        confidence=confidence,
+        survival_curve=kaplan_meier(tau, tf_used, confidence),
+        exceedance=exceedance,
+        worst_hitting_time_reference=t_ref,
+        worst_verified=verified,
+    )
 
 
 def _renamed(renamed: dict, radius, count):

@@ -31,8 +31,9 @@ def resolve_reference(reference) -> Reference:
         return reference
     if isinstance(reference, str) and reference in REFERENCES:
         return REFERENCES[reference]
-    raise ValueError(f"reference: must be an rsjax.Reference or one of {', '.join(REFERENCES)}, "
-                     f"got {reference!r}")
+    raise ValueError(
+        f"reference: must be an rsjax.Reference or one of {', '.join(REFERENCES)}, got {reference!r}"
+    )
 
 
 def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
@@ -40,9 +41,10 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
     try:
         return x0.shape[:-1] + pshape if product else np.broadcast_shapes(x0.shape[:-1], pshape)
     except ValueError:
-        raise ValueError(f"initial_state: batch shape {x0.shape[:-1]} does not broadcast with the "
-                         f"parameter shape {pshape} (use product=True for a cartesian product)") from None
-
+        raise ValueError(
+            f"initial_state: batch shape {x0.shape[:-1]} does not broadcast with the "
+            f"parameter shape {pshape} (use product=True for a cartesian product)"
+        ) from None
 
 
 # tol's step doubling vouches for the step, so it may take RK4 closer to its stability edge
@@ -55,7 +57,7 @@ def _stiff_limit(options: Options, tol) -> float:
     return STIFF_LIMIT["dt" if tol is None else "tol"]
 
 
-PIECE = 1 << 15   # lanes per device call: enough to fill the cores, small enough to show progress
+PIECE = 1 << 15  # lanes per device call: enough to fill the cores, small enough to show progress
 
 
 def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
@@ -71,12 +73,16 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
     cfg = dataclasses.replace(cfg, shared=bool(shared))
     lanes = max(PIECE, options.pad_to or 0)
     parts = []
-    with tqdm(total=n, unit="traj", unit_scale=True, desc="simulate", disable=not progress,
-              dynamic_ncols=True) as bar:
+    with tqdm(
+        total=n, unit="traj", unit_scale=True, desc="simulate", disable=not progress, dynamic_ncols=True
+    ) as bar:
         for lo in range(0, n, PIECE):
             sl = slice(lo, min(lo + PIECE, n))
-            parts.append(_engine.run(cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf,
-                                     options.devices, lanes))
+            parts.append(
+                _engine.run(
+                    cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf, options.devices, lanes
+                )
+            )
             bar.update(sl.stop - sl.start)
     return {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
 
@@ -89,30 +95,38 @@ class SimulationPlan:
     trajectories: int
     batch_shape: tuple
     tf: float
-    dt: float | None              # with tol: None until run (the step is chosen per trajectory)
+    dt: float | None  # with tol: None until run (the step is chosen per trajectory)
     tol: float | None
     steps_per_period: int | None
-    steps_max: int                # steps of the longest trajectory (with tol: at the finest step)
-    memory_bytes: float           # the estimate the run was checked against
+    steps_max: int  # steps of the longest trajectory (with tol: at the finest step)
+    memory_bytes: float  # the estimate the run was checked against
     devices: int
     device_calls: int
-    stored_states: int            # per trajectory
+    stored_states: int  # per trajectory
     recorded_periods: int
     _run: Callable[[bool], Solution] | None = dataclasses.field(repr=False, default=None)
 
     def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")} | \
-            {"batch_shape": list(self.batch_shape)}
+        return {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")
+        } | {"batch_shape": list(self.batch_shape)}
 
     def run(self, progress: bool = False) -> Solution:
         assert self._run is not None, "a SimulationPlan is made by plan_simulation"
         return self._run(progress)
 
 
-def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 600.0,
-                    dt: float | None = None, tol: float | None = None,
-                    reference: Reference | str = PAPER, options: Options | dict | None = None,
-                    product: bool = False) -> SimulationPlan:
+def plan_simulation(
+    initial_state,
+    params: Params | None = None,
+    *,
+    tf: float = 600.0,
+    dt: float | None = None,
+    tol: float | None = None,
+    reference: Reference | str = PAPER,
+    options: Options | dict | None = None,
+    product: bool = False,
+) -> SimulationPlan:
     """Check everything simulate would be given and plan the run, compiling nothing: the step grid,
     the steps, the device calls and the memory, refused (ValueError naming the parameter, with the
     estimate) where it cannot fit this machine's memory or the engine's int32 step counter."""
@@ -125,8 +139,10 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     _checks.boolean("product", product)
     n_dev = len(jax.devices())
     if options.devices is not None and options.devices > n_dev:
-        raise ValueError(f"devices: {options.devices} asked, {n_dev} available "
-                         "(rsjax.use_all_cores(n) before any JAX work makes n)")
+        raise ValueError(
+            f"devices: {options.devices} asked, {n_dev} available "
+            "(rsjax.use_all_cores(n) before any JAX work makes n)"
+        )
     tol = _checks.step(dt, tol, T=p.T, method=options.method)
     if tol is not None:
         if options.store_every:
@@ -134,7 +150,7 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
         tf = _checks.positive_scalar("tf", tf)
-        most = steps_for_tol(tol, np.min(p.T), options.method) * 2 ** MAX_HALVINGS
+        most = steps_for_tol(tol, np.min(p.T), options.method) * 2**MAX_HALVINGS
         _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
         steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
     else:
@@ -150,8 +166,9 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
     else:
         pb, xb = list(p), x0
     flat_x = np.broadcast_to(xb, shape + (5,)).reshape(-1, 5)
-    flat_p = {name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64)
-              for name, a in zip(Params._fields, pb)}
+    flat_p = {
+        name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64) for name, a in zip(Params._fields, pb)
+    }
     n_p = None
     if tol is None:
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
@@ -160,48 +177,106 @@ def plan_simulation(initial_state, params: Params | None = None, *, tf: float = 
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
-    cfg = _engine.EngineConfig(method=options.method, reference=ref, record_periods=options.record_periods,
-                               store_every=store_every, n_store=n_store, segment=options.chunk,
-                               block=options.block,
-                               dtype=options.dtype, stiff_limit=_stiff_limit(options, tol),
-                               records=options.records, shared=options.share_params)
+    cfg = _engine.EngineConfig(
+        method=options.method,
+        reference=ref,
+        record_periods=options.record_periods,
+        store_every=store_every,
+        n_store=n_store,
+        segment=options.chunk,
+        block=options.block,
+        dtype=options.dtype,
+        stiff_limit=_stiff_limit(options, tol),
+        records=options.records,
+        shared=options.share_params,
+    )
     # the lanes of every trajectory, and one kernel call's buffers, stored states included
     call_lanes = _engine.size_of("fast", cfg) * (options.devices or n_dev)
-    nbytes = _checks.simulation_memory(n, n_store=n_store, record_periods=options.record_periods,
-                                       call_lanes=call_lanes, call_store_slots=_engine.store_slots(cfg))
+    nbytes = _checks.simulation_memory(
+        n,
+        n_store=n_store,
+        record_periods=options.record_periods,
+        call_lanes=call_lanes,
+        call_store_slots=_engine.store_slots(cfg),
+    )
 
     def run(progress):
         extra, dt_used, n_p_used = {}, dt, n_p
         if tol is None:
             raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-            checked = _tolerance.recheck(cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin,
-                                         options.devices)
+            checked = _tolerance.recheck(
+                cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin, options.devices
+            )
             extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
         else:
-            raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin,
-                                       options.devices)
+            raw, info = _tolerance.run(
+                cfg, flat_x, flat_p, tf, tol, options.near_miss_margin, options.devices
+            )
             dt_used, n_p_used = info["dt_max"], None
-            extra = dict(tol=tol, dt_min=info["dt_min"], tol_halvings=int((info["halvings"] > 0).sum()),
-                         tol_unverified=info["unverified"])
-        config = dict(dataclasses.asdict(options), tf=tf, dt=dt_used, steps_per_period=n_p_used,
-                      store_every=store_every, stiff_limit=cfg.stiff_limit,
-                      reference=ref.name, product=product, ic_ndim=x0.ndim - 1, **extra)
-        return Solution.from_engine(raw, flat_x, flat_p, shape, config, ref, options=options, tf=tf,
-                                    dt=dt_used, tol=tol, steps_per_period=n_p_used,
-                                    rerun=functools.partial(simulate, tf=tf, reference=ref))
+            extra = dict(
+                tol=tol,
+                dt_min=info["dt_min"],
+                tol_halvings=int((info["halvings"] > 0).sum()),
+                tol_unverified=info["unverified"],
+            )
+        config = dict(
+            dataclasses.asdict(options),
+            tf=tf,
+            dt=dt_used,
+            steps_per_period=n_p_used,
+            store_every=store_every,
+            stiff_limit=cfg.stiff_limit,
+            reference=ref.name,
+            product=product,
+            ic_ndim=x0.ndim - 1,
+            **extra,
+        )
+        return Solution.from_engine(
+            raw,
+            flat_x,
+            flat_p,
+            shape,
+            config,
+            ref,
+            options=options,
+            tf=tf,
+            dt=dt_used,
+            tol=tol,
+            steps_per_period=n_p_used,
+            rerun=functools.partial(simulate, tf=tf, reference=ref),
+        )
 
-    plan = SimulationPlan(trajectories=n, batch_shape=shape, tf=tf, dt=dt, tol=tol, steps_per_period=n_p,
-                          steps_max=steps_max, memory_bytes=nbytes, devices=options.devices or n_dev,
-                          device_calls=-(-n // PIECE) if tol is None else 0, stored_states=n_store,
-                          recorded_periods=options.record_periods, _run=run)
+    plan = SimulationPlan(
+        trajectories=n,
+        batch_shape=shape,
+        tf=tf,
+        dt=dt,
+        tol=tol,
+        steps_per_period=n_p,
+        steps_max=steps_max,
+        memory_bytes=nbytes,
+        devices=options.devices or n_dev,
+        device_calls=-(-n // PIECE) if tol is None else 0,
+        stored_states=n_store,
+        recorded_periods=options.record_periods,
+        _run=run,
+    )
     log.debug("plan: %s", plan.to_dict())
     return plan
 
 
-def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
-             dt: float | None = None, tol: float | None = None,
-             reference: Reference | str = PAPER, options: Options | dict | None = None,
-             product: bool = False, progress: bool = False) -> Solution:
+def simulate(
+    initial_state,
+    params: Params | None = None,
+    *,
+    tf: float = 600.0,
+    dt: float | None = None,
+    tol: float | None = None,
+    reference: Reference | str = PAPER,
+    options: Options | dict | None = None,
+    product: bool = False,
+    progress: bool = False,
+) -> Solution:
     """Simulate the closed loop (1) + (16)-(17) from ``initial_state`` with ``params``.
 
     Returns a :class:`Solution` with, per trajectory, the hitting time of the eps-ball (located inside
@@ -220,5 +295,6 @@ def simulate(initial_state, params: Params | None = None, *, tf: float = 600.0,
     compiled engine; the results are the same as in one call); ``progress`` shows a tqdm bar over
     them on stderr.
     """
-    return plan_simulation(initial_state, params, tf=tf, dt=dt, tol=tol, reference=reference,
-                           options=options, product=product).run(progress)
+    return plan_simulation(
+        initial_state, params, tf=tf, dt=dt, tol=tol, reference=reference, options=options, product=product
+    ).run(progress)

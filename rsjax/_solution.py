@@ -102,11 +102,11 @@ class Solution:
         converged = code == Status.CONVERGED
         hitting = np.where(converged, t_event, np.nan)
         final = raw["state"].T.copy()
-        n2max = np.maximum(raw["n2max"], (final ** 2).sum(axis=1))
+        n2max = np.maximum(raw["n2max"], (final**2).sum(axis=1))
         K = raw["periods"].shape[0]
         pn = raw["periods"].T.copy()
         tk = (np.arange(1, K + 1)[None, :]) * flat_p["T"][:, None]
-        norm_final = np.sqrt((final ** 2).sum(axis=1))
+        norm_final = np.sqrt((final**2).sum(axis=1))
         # a converged trajectory is frozen from its hitting time on, at its final state
         pn = np.where(converged[:, None] & (tk >= hitting[:, None]), norm_final[:, None], pn)
         pn = np.where(tk > horizon[:, None] + 1e-9 * h[:, None], np.nan, pn)
@@ -114,12 +114,12 @@ class Solution:
         pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
         entry_margin, prior_margin = margins(raw, flat_p["eps"])
         flagged = near_miss(entry_margin, prior_margin, options.near_miss_margin)
-        if "unverified" in raw:   # simulate(tol=): the step doubling could not vouch for it
+        if "unverified" in raw:  # simulate(tol=): the step doubling could not vouch for it
             flagged = flagged | raw["unverified"]
         times = states = None
         if options.store_every:
             m = options.store_every
-            st = np.moveaxis(raw["store"], 2, 0)          # (n, n_store, 5)
+            st = np.moveaxis(raw["store"], 2, 0)  # (n, n_store, 5)
             ts = (np.arange(1, st.shape[1] + 1)[None, :] * m) * h[:, None]
             st = np.concatenate([flat_x[:, None, :], st], axis=1)
             ts = np.concatenate([np.zeros((n, 1)), ts], axis=1)
@@ -133,12 +133,27 @@ class Solution:
         def r(a):
             return a.reshape(shape + a.shape[1:])
 
-        return cls(status=r(code), hitting_time=r(hitting), final_state=r(final),
-                   max_norm=r(np.sqrt(n2max)), peak_u=r(raw["peak_u"]), peak_v=r(raw["peak_v"]),
-                   effort=r(raw["effort"]), period_norms=r(pn), entry_margin=r(entry_margin),
-                   prior_margin=r(prior_margin), near_miss=r(flagged), horizon=r(horizon),
-                   initial_state=r(flat_x.copy()), params={k: r(v) for k, v in flat_p.items()},
-                   config=config, times=times, states=states, reference=reference, **run)
+        return cls(
+            status=r(code),
+            hitting_time=r(hitting),
+            final_state=r(final),
+            max_norm=r(np.sqrt(n2max)),
+            peak_u=r(raw["peak_u"]),
+            peak_v=r(raw["peak_v"]),
+            effort=r(raw["effort"]),
+            period_norms=r(pn),
+            entry_margin=r(entry_margin),
+            prior_margin=r(prior_margin),
+            near_miss=r(flagged),
+            horizon=r(horizon),
+            initial_state=r(flat_x.copy()),
+            params={k: r(v) for k, v in flat_p.items()},
+            config=config,
+            times=times,
+            states=states,
+            reference=reference,
+            **run,
+        )
 
     # ---- views -------------------------------------------------------------------------------
     @property
@@ -171,8 +186,11 @@ class Solution:
     @property
     def message(self) -> str:
         """What happened, in one line: the counts by status and what each means."""
-        parts = [f"{int((self.status == code).sum())} {code.label} ({code.message})"
-                 for code in FINAL if np.any(self.status == code)]
+        parts = [
+            f"{int((self.status == code).sum())} {code.label} ({code.message})"
+            for code in FINAL
+            if np.any(self.status == code)
+        ]
         return f"{self.status.size} trajectories: " + "; ".join(parts)
 
     @property
@@ -192,16 +210,22 @@ class Solution:
         Solution.near_miss). to_dict() writes inf as null."""
         ht = self.hitting_time[self.converged]
         n = int(self.status.size)
-        out = {"count": n, "converged": int(self.converged.sum()), "failed": int(self.failed.sum()),
-               "not_converged": int((self.status == Status.NOT_CONVERGED).sum()),
-               "near_miss": int(self.near_miss.sum())}
+        out = {
+            "count": n,
+            "converged": int(self.converged.sum()),
+            "failed": int(self.failed.sum()),
+            "not_converged": int((self.status == Status.NOT_CONVERGED).sum()),
+            "near_miss": int(self.near_miss.sum()),
+        }
         out["hitting_time_max"] = (float("inf") if ht.size < n else float(ht.max())) if n else None
         if ht.size:
-            out.update(hitting_time_max_converged=float(ht.max()), hitting_time_mean=float(ht.mean()),
-                       hitting_time_median=float(np.median(ht)))
+            out.update(
+                hitting_time_max_converged=float(ht.max()),
+                hitting_time_mean=float(ht.mean()),
+                hitting_time_median=float(np.median(ht)),
+            )
         else:
-            out.update(hitting_time_max_converged=None, hitting_time_mean=None,
-                       hitting_time_median=None)
+            out.update(hitting_time_max_converged=None, hitting_time_mean=None, hitting_time_median=None)
         from ._summary import Summary, solution_lines
 
         return Summary(out, solution_lines(self, out))
@@ -215,12 +239,13 @@ class Solution:
         from ._summary import html_repr, solution_head
 
         s = self.summary()
-        return html_repr("Solution", solution_head(self), s.lines,
-                         {k: v for k, v in s.items() if v is not None})
+        return html_repr(
+            "Solution", solution_head(self), s.lines, {k: v for k, v in s.items() if v is not None}
+        )
 
     def to_dict(self) -> dict:
         """A JSON-ready dict: per-trajectory lists (null where there is no number) and the config."""
-        flat = lambda a: a.reshape((-1,) + a.shape[len(self.shape):])  # noqa: E731
+        flat = lambda a: a.reshape((-1,) + a.shape[len(self.shape) :])  # noqa: E731
         return {
             "shape": list(self.shape),
             "hitting_time": _none_if_nan(flat(self.hitting_time)),
@@ -234,8 +259,10 @@ class Solution:
             "near_miss": [bool(b) for b in flat(self.near_miss)],
             "entry_margin": _none_if_nan(flat(self.entry_margin)),
             "prior_margin": _none_if_nan(flat(self.prior_margin)),
-            "summary": {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                        for k, v in self.summary().items()},
+            "summary": {
+                k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                for k, v in self.summary().items()
+            },
             "config": self.config,
         }
 
@@ -269,13 +296,23 @@ class Solution:
         if self.states is not None:
             data["trajectory"] = (dims + ("sample", "state"), self.states)
             data["times"] = (dims + ("sample",), self.times)
-        ds = xr.Dataset(data, coords={**coords, "state": ["x", "y", "z1", "z2", "z3"],
-                                      "period": np.arange(1, self.period_norms.shape[-1] + 1)})
+        ds = xr.Dataset(
+            data,
+            coords={
+                **coords,
+                "state": ["x", "y", "z1", "z2", "z3"],
+                "period": np.arange(1, self.period_norms.shape[-1] + 1),
+            },
+        )
         # netCDF attributes hold numbers and strings only: None and booleans are written as text
-        ds.attrs.update({k: (str(v) if v is None or isinstance(v, bool) else v)
-                         for k, v in self.config.items() if not isinstance(v, dict)})
-        return annotate(ds, title="rsjax.simulate: the closed loop (1) + (16)-(17)",
-                        config=self.config)
+        ds.attrs.update(
+            {
+                k: (str(v) if v is None or isinstance(v, bool) else v)
+                for k, v in self.config.items()
+                if not isinstance(v, dict)
+            }
+        )
+        return annotate(ds, title="rsjax.simulate: the closed loop (1) + (16)-(17)", config=self.config)
 
     def with_trajectory(self, index=0, points: int = 2000) -> Solution:
         """The trajectory ``index`` of the batch (a flat index or a tuple) as a one-trajectory
@@ -283,26 +320,39 @@ class Solution:
         that trajectory alone with storing. The rerun takes the same step and the same parameter
         path (scalar or per-lane) as the batch did, and storing changes no result, so it is the
         same trajectory."""
-        idx = () if not self.shape else (np.unravel_index(index, self.shape) if np.ndim(index) == 0
-                                           else tuple(index))
+        idx = (
+            ()
+            if not self.shape
+            else (np.unravel_index(index, self.shape) if np.ndim(index) == 0 else tuple(index))
+        )
         if self.states is not None:
             return self if not self.shape else self._pick(idx)
         if self.tol is not None:
-            raise ValueError("store_every: a run with tol keeps no trajectory and chooses its step per "
-                             "trajectory; rerun with dt and Options(store_every=m) to plot one")
+            raise ValueError(
+                "store_every: a run with tol keeps no trajectory and chooses its step per "
+                "trajectory; rerun with dt and Options(store_every=m) to plot one"
+            )
         if self.rerun is None or self.tf is None or self.steps_per_period is None:
-            raise ValueError("with_trajectory: this Solution kept no trajectory and was not made by "
-                             "simulate, so it cannot rerun one")
+            raise ValueError(
+                "with_trajectory: this Solution kept no trajectory and was not made by "
+                "simulate, so it cannot rerun one"
+            )
         from ._params import Params
 
         steps = self.tf * self.steps_per_period / float(np.asarray(self.params["T"])[idx])
-        shared = self.options.share_params and all(np.all(np.asarray(v) == np.asarray(v).reshape(-1)[0])
-                                                   for v in self.params.values())
+        shared = self.options.share_params and all(
+            np.all(np.asarray(v) == np.asarray(v).reshape(-1)[0]) for v in self.params.values()
+        )
         # the batch's options at the batch's step (stiff_limit None resolves as it did for the
         # batch, a run with dt), storing; storing changes no result
-        opts = dataclasses.replace(self.options, steps_per_period=self.steps_per_period,
-                                   store_every=max(1, int(np.ceil(steps / points))), share_params=shared,
-                                   pad_to=None, devices=None)
+        opts = dataclasses.replace(
+            self.options,
+            steps_per_period=self.steps_per_period,
+            store_every=max(1, int(np.ceil(steps / points))),
+            share_params=shared,
+            pad_to=None,
+            devices=None,
+        )
         p = Params(**{k: float(np.asarray(v)[idx]) for k, v in self.params.items()})
         return self.rerun(self.initial_state[idx], p, options=opts)
 
@@ -326,8 +376,7 @@ class Solution:
         time instant, the controllers will be set as the zero value"): the frozen state sits on
         the sphere |x^| = eps, where (16)-(17) evaluated afresh would switch the law back on."""
         if self.states is None:
-            raise ValueError("store_every: the trajectory was not stored; rerun with "
-                             "Options(store_every=m)")
+            raise ValueError("store_every: the trajectory was not stored; rerun with Options(store_every=m)")
         import jax.numpy as jnp
 
         from ._laws import regulator
@@ -340,7 +389,7 @@ class Solution:
         u, v = regulator(s, ref, P["k_u"], P["k_v"], P["eps"])
         hit = np.asarray(self.hitting_time)[..., None]
         with np.errstate(invalid="ignore"):
-            off = np.asarray(self.times) >= hit      # NaN hitting time (no entry): never off
+            off = np.asarray(self.times) >= hit  # NaN hitting time (no entry): never off
         return np.where(off, 0.0, np.asarray(u)), np.where(off, 0.0, np.asarray(v))
 
     def plot(self, kind: str | None = None, index=0, ax=None):

@@ -39,11 +39,15 @@ def quantile_interval(tau: np.ndarray, q: float, confidence: float = 0.95) -> di
     srt = np.sort(np.asarray(tau, dtype=float))
     n = srt.size
     fin = lambda v: float(v) if np.isfinite(v) else None  # noqa: E731
-    val = srt[min(n - 1, max(0, int(np.ceil(q * n)) - 1))]    # numpy's inverted_cdf quantile
+    val = srt[min(n - 1, max(0, int(np.ceil(q * n)) - 1))]  # numpy's inverted_cdf quantile
     lo, hi = order_statistic_ranks(n, q, confidence)
-    return {"value": fin(val), "ci_low": None if lo is None else fin(srt[lo]),
-            "ci_high": None if hi is None else fin(srt[hi]), "confidence": confidence,
-            "method": "order statistics (binomial, distribution-free)"}
+    return {
+        "value": fin(val),
+        "ci_low": None if lo is None else fin(srt[lo]),
+        "ci_high": None if hi is None else fin(srt[hi]),
+        "confidence": confidence,
+        "method": "order statistics (binomial, distribution-free)",
+    }
 
 
 def exceedance_bound(exceeding: int, n: int, confidence: float = 0.95) -> float:
@@ -53,10 +57,11 @@ def exceedance_bound(exceeding: int, n: int, confidence: float = 0.95) -> float:
     it is 1 - alpha^(1/n), alpha = 1 - confidence."""
     from scipy.stats import binomtest
 
-    if exceeding == 0:   # the closed form, exactly (binomtest finds the same root numerically)
+    if exceeding == 0:  # the closed form, exactly (binomtest finds the same root numerically)
         return float(1.0 - alpha_of(confidence) ** (1.0 / n))
-    return float(binomtest(int(exceeding), int(n), alternative="less")
-                 .proportion_ci(confidence_level=confidence).high)
+    return float(
+        binomtest(int(exceeding), int(n), alternative="less").proportion_ci(confidence_level=confidence).high
+    )
 
 
 def kaplan_meier(tau: np.ndarray, tf: float, confidence: float = 0.95) -> dict:
@@ -72,12 +77,18 @@ def kaplan_meier(tau: np.ndarray, tf: float, confidence: float = 0.95) -> dict:
     hit = tau[np.isfinite(tau)]
     n = tau.size
     if hit.size == 0:
-        return {"t": [0.0, float(tf)], "S": [1.0, 1.0], "lo": [1.0, float(1 - exceedance_bound(0, n, confidence))],
-                "hi": [1.0, 1.0], "confidence": confidence, "censored_at": float(tf),
-                "censored": int(n)}
+        return {
+            "t": [0.0, float(tf)],
+            "S": [1.0, 1.0],
+            "lo": [1.0, float(1 - exceedance_bound(0, n, confidence))],
+            "hi": [1.0, 1.0],
+            "confidence": confidence,
+            "censored_at": float(tf),
+            "censored": int(n),
+        }
     data = CensoredData(uncensored=hit, right=np.full(n - hit.size, float(tf)))
     sf = ecdf(data).sf
-    with warnings.catch_warnings():   # undefined at S = 0: filled in below
+    with warnings.catch_warnings():  # undefined at S = 0: filled in below
         warnings.filterwarnings("ignore", message="The confidence interval is undefined")
         band = sf.confidence_interval(confidence, method="log-log")
     t = np.concatenate([[0.0], sf.quantiles])
@@ -90,8 +101,15 @@ def kaplan_meier(tau: np.ndarray, tf: float, confidence: float = 0.95) -> dict:
         lo[zero] = np.where(S[zero] == 0, 0.0, lo[zero])
         hi[zero] = np.where(S[zero] == 0, 1.0 - (alpha / 2) ** (1.0 / n), hi[zero])
     lo, hi = np.minimum(lo, S), np.maximum(hi, S)
-    return {"t": t.tolist(), "S": S.tolist(), "lo": lo.tolist(), "hi": hi.tolist(),
-            "confidence": confidence, "censored_at": float(tf), "censored": int(n - hit.size)}
+    return {
+        "t": t.tolist(),
+        "S": S.tolist(),
+        "lo": lo.tolist(),
+        "hi": hi.tolist(),
+        "confidence": confidence,
+        "censored_at": float(tf),
+        "censored": int(n - hit.size),
+    }
 
 
 def survival_at(curve: dict, t) -> np.ndarray:

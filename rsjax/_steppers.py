@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-
 from ._laws import tracking_law
 from ._model import State, vector_field
 from ._reference import Reference, reference_values
@@ -22,8 +21,9 @@ class Tableau(NamedTuple):
 
 
 TABLEAUX = {
-    "rk4": Tableau((0.0, 0.5, 0.5, 1.0), ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
-                   (1 / 6, 1 / 3, 1 / 3, 1 / 6), 4),
+    "rk4": Tableau(
+        (0.0, 0.5, 0.5, 1.0), ((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), (1 / 6, 1 / 3, 1 / 3, 1 / 6), 4
+    ),
     "heun": Tableau((0.0, 1.0), ((), (1.0,)), (0.5, 0.5), 2),
     "euler": Tableau((0.0,), ((),), (1.0,), 1),
 }
@@ -86,5 +86,4 @@ def hermite(sa: State, fa: State, sb: State, fb: State, hs, th) -> State:
     h10 = th * (1 - th) ** 2
     h01 = th * th * (3 - 2 * th)
     h11 = th * th * (th - 1)
-    return State(*(h00 * a + h10 * hs * da + h01 * b + h11 * hs * db
-                   for a, da, b, db in zip(sa, fa, sb, fb)))
+    return State(*(h00 * a + h10 * hs * da + h01 * b + h11 * hs * db for a, da, b, db in zip(sa, fa, sb, fb)))

@@ -13,8 +13,8 @@ import html
 
 import numpy as np
 
-REPR_LINES = 12     # a repr shows the summary's first lines, never more than this many
-LISTED = 10         # per-trajectory lines shown by Solution.summary() before "... N more"
+REPR_LINES = 12  # a repr shows the summary's first lines, never more than this many
+LISTED = 10  # per-trajectory lines shown by Solution.summary() before "... N more"
 
 
 class Summary(dict):
@@ -39,7 +39,7 @@ def short_repr(name: str, head: str, lines: list) -> str:
     """``<rsjax.NAME head>`` then at most REPR_LINES - 1 lines of the summary, indented."""
     body = [f"  {ln.strip()}" for ln in lines]
     if len(body) > REPR_LINES - 1:
-        body = body[:REPR_LINES - 2] + [f"  ... {len(lines) - (REPR_LINES - 2)} more lines: summary()"]
+        body = body[: REPR_LINES - 2] + [f"  ... {len(lines) - (REPR_LINES - 2)} more lines: summary()"]
     return "\n".join([f"<rsjax.{name} {head}>"] + body)
 
 
@@ -47,9 +47,15 @@ def html_repr(name: str, head: str, lines: list, table: dict | None = None) -> s
     """A notebook's view: the title, a table of the headline numbers where given, the summary."""
     out = [f"<div><p><strong>rsjax.{html.escape(name)}</strong> {html.escape(head)}</p>"]
     if table:
-        out.append("<table>" + "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th>"
-                                       f"<td style='text-align:left'>{html.escape(str(v))}</td></tr>"
-                                       for k, v in table.items()) + "</table>")
+        out.append(
+            "<table>"
+            + "".join(
+                f"<tr><th style='text-align:left'>{html.escape(str(k))}</th>"
+                f"<td style='text-align:left'>{html.escape(str(v))}</td></tr>"
+                for k, v in table.items()
+            )
+            + "</table>"
+        )
     out.append(f"<pre>{html.escape(chr(10).join(lines))}</pre></div>")
     return "".join(out)
 
@@ -71,6 +77,7 @@ def _fin(v):
 
 
 # ---- Solution ---------------------------------------------------------------------------------
+
 
 def _varying(sol) -> list:
     """The parameters that differ between the trajectories of a batch."""
@@ -108,24 +115,34 @@ def point_labels(sol) -> list:
 
 def solution_lines(sol, s: dict) -> list:
     c = sol.config
-    out = [f"{s['count']} trajectories: {s['converged']} converged, {s['not_converged']} not "
-           f"converged, {s['failed']} failed; {s['near_miss']} near misses (margin "
-           f"{c['near_miss_margin']:g})"]
+    out = [
+        f"{s['count']} trajectories: {s['converged']} converged, {s['not_converged']} not "
+        f"converged, {s['failed']} failed; {s['near_miss']} near misses (margin "
+        f"{c['near_miss_margin']:g})"
+    ]
     if c.get("tol") is not None:
-        out.append(f"step for tol {c['tol']:g} s: dt {c['dt']:g} s (smallest {c['dt_min']:g} s); "
-                   f"{c['tol_halvings']} trajectories needed a finer step, {c['tol_unverified']} "
-                   f"could not be verified (flagged near miss)")
+        out.append(
+            f"step for tol {c['tol']:g} s: dt {c['dt']:g} s (smallest {c['dt_min']:g} s); "
+            f"{c['tol_halvings']} trajectories needed a finer step, {c['tol_unverified']} "
+            f"could not be verified (flagged near miss)"
+        )
     if s["hitting_time_max_converged"] is not None:
-        worst = (_t(s["hitting_time_max"]) if np.isfinite(s["hitting_time_max"]) else
-                 f"inf ({s['count'] - s['converged']} did not converge within tf={c['tf']:g} s)")
-        out.append(f"worst hitting time: {worst}; over the converged only: max "
-                   f"{_t(s['hitting_time_max_converged'])}, median {_t(s['hitting_time_median'])}")
+        worst = (
+            _t(s["hitting_time_max"])
+            if np.isfinite(s["hitting_time_max"])
+            else f"inf ({s['count'] - s['converged']} did not converge within tf={c['tf']:g} s)"
+        )
+        out.append(
+            f"worst hitting time: {worst}; over the converged only: max "
+            f"{_t(s['hitting_time_max_converged'])}, median {_t(s['hitting_time_median'])}"
+        )
     n = s["count"]
     if n:
         labels = point_labels(sol)
-        flat = (lambda a: np.asarray(a).reshape(-1))
-        for label, t, st, nm in zip(labels[:LISTED], flat(sol.hitting_time), flat(sol.status_names),
-                                    flat(sol.near_miss)):
+        flat = lambda a: np.asarray(a).reshape(-1)
+        for label, t, st, nm in zip(
+            labels[:LISTED], flat(sol.hitting_time), flat(sol.status_names), flat(sol.near_miss)
+        ):
             out.append(f"  [{label}] {st}: {_t(_fin(t), 6)}" + (" (near miss)" if nm else ""))
         if n > LISTED:
             out.append(f"  ... {n - LISTED} more (to_dict(), to_xarray(); --json or --out for all)")
@@ -137,53 +154,92 @@ def solution_head(sol) -> str:
     step = f"tol {c['tol']:g} s" if c.get("tol") is not None else f"dt {c['dt']:g} s"
     shape = str(tuple(sol.shape)) if len(sol.shape) != 1 else f"({sol.shape[0]},)"
     vary = _varying(sol)
-    fixed = ", ".join(f"{k}={float(np.asarray(sol.params[k]).reshape(-1)[0]):g}"
-                      for k in ("k_u", "k_v", "M", "T", "eps") if k not in vary)
+    fixed = ", ".join(
+        f"{k}={float(np.asarray(sol.params[k]).reshape(-1)[0]):g}"
+        for k in ("k_u", "k_v", "M", "T", "eps")
+        if k not in vary
+    )
     return f"shape {shape}, tf {c['tf']:g} s, {step}; {fixed}" + (
-        f"; varying {', '.join(vary)}" if vary else "")
+        f"; varying {', '.join(vary)}" if vary else ""
+    )
 
 
 # ---- Settle, SettleSurface --------------------------------------------------------------------
 
+
 def settle_lines(res, d) -> list:
     n_adv = f" and {res.adversarial['simulations']} adversarial candidates" if res.adversarial else ""
     est = "none converged" if res.T_estimate is None else _t(res.T_estimate)
-    out = [f"T(eps={res.eps:g}, r={res.r:g}) >= {est}: a lower bound, the largest hitting time found "
-           f"in {res.samples} draws{n_adv}; not converged: {res.not_converged_fraction:.2%}",
-           f"measure: {d['measure_description']}"]
+    out = [
+        f"T(eps={res.eps:g}, r={res.r:g}) >= {est}: a lower bound, the largest hitting time found "
+        f"in {res.samples} draws{n_adv}; not converged: {res.not_converged_fraction:.2%}",
+        f"measure: {d['measure_description']}",
+    ]
     if res.worst_x0 is not None:
         out.append(f"worst initial condition: {_state(res.worst_x0)}")
     if res.worst_verified is not None:
         ref = res.worst_hitting_time_reference
-        out.append("worst case re-solved by LSODA (rtol 1e-10): "
-                   + ("no entry within tf" if ref is None else _t(ref))
-                   + ("; verified" if res.worst_verified else
-                      f"; NOT verified: differs by more than {d['verify_tolerance']:g} s"))
+        out.append(
+            "worst case re-solved by LSODA (rtol 1e-10): "
+            + ("no entry within tf" if ref is None else _t(ref))
+            + (
+                "; verified"
+                if res.worst_verified
+                else f"; NOT verified: differs by more than {d['verify_tolerance']:g} s"
+            )
+        )
     if res.exceedance is not None:
         e = res.exceedance
-        out.append(f"with confidence {e['confidence']:g}, less than {e['probability']:.3%} of the "
-                   f"measure has a hitting time above {_t(e['threshold'])} (from {e['samples']} "
-                   f"draws, {e['draws_above']} above it)")
+        out.append(
+            f"with confidence {e['confidence']:g}, less than {e['probability']:.3%} of the "
+            f"measure has a hitting time above {_t(e['threshold'])} (from {e['samples']} "
+            f"draws, {e['draws_above']} above it)"
+        )
     if res.tol is not None:
         out.append(f"step for tol {res.tol:g} s: dt up to {res.dt:g} s")
-    out.append(f"near misses among the samples: {res.near_miss}"
-               + ("" if res.worst_near_miss is None else
-                  f"; the worst case is {'' if res.worst_near_miss else 'not '}a near miss"))
-    beyond = (lambda v: "beyond tf" if v is None else f"{v:.4f} s")
+    out.append(
+        f"near misses among the samples: {res.near_miss}"
+        + (
+            ""
+            if res.worst_near_miss is None
+            else f"; the worst case is {'' if res.worst_near_miss else 'not '}a near miss"
+        )
+    )
+    beyond = lambda v: "beyond tf" if v is None else f"{v:.4f} s"
     for q, v in d["quantiles"].items():
         if float(q) < 1:
-            out.append(f"  quantile {q}: {beyond(v['value'])}  ({v['confidence']:.0%} CI "
-                       f"{beyond(v['ci_low'])} .. {beyond(v['ci_high'])}, order statistics)")
+            out.append(
+                f"  quantile {q}: {beyond(v['value'])}  ({v['confidence']:.0%} CI "
+                f"{beyond(v['ci_low'])} .. {beyond(v['ci_high'])}, order statistics)"
+            )
         else:
-            out.append(f"  quantile {q} (the sample maximum): {beyond(v['value'])}, a lower bound, "
-                       "no interval")
+            out.append(
+                f"  quantile {q} (the sample maximum): {beyond(v['value'])}, a lower bound, no interval"
+            )
     return out + ["note: " + note for note in d["notes"]]
 
 
-SETTLE_KEYS = ("eps", "r", "T_estimate", "T_estimate_is", "worst_x0", "samples", "measure", "tf",
-               "not_converged_fraction", "failed_fraction", "near_miss", "worst_near_miss",
-               "worst_verified", "worst_hitting_time_reference", "exceedance", "quantiles", "tol",
-               "dt", "notes")
+SETTLE_KEYS = (
+    "eps",
+    "r",
+    "T_estimate",
+    "T_estimate_is",
+    "worst_x0",
+    "samples",
+    "measure",
+    "tf",
+    "not_converged_fraction",
+    "failed_fraction",
+    "near_miss",
+    "worst_near_miss",
+    "worst_verified",
+    "worst_hitting_time_reference",
+    "exceedance",
+    "quantiles",
+    "tol",
+    "dt",
+    "notes",
+)
 
 
 def surface_lines(surf) -> list:
@@ -191,26 +247,33 @@ def surface_lines(surf) -> list:
     for i, e in enumerate(surf.eps):
         for j, r in enumerate(surf.r):
             t = surf.T_estimate[i, j]
-            out.append(f"eps={e:g} r={r:g}: T >= " + (f"{t:.1f} s" if np.isfinite(t) else "- (none converged)")
-                       + f" (Floquet {surf.floquet_prediction[i, j]:.1f} s); "
-                       f"{surf.near_miss[i, j]} near misses")
+            out.append(
+                f"eps={e:g} r={r:g}: T >= "
+                + (f"{t:.1f} s" if np.isfinite(t) else "- (none converged)")
+                + f" (Floquet {surf.floquet_prediction[i, j]:.1f} s); "
+                f"{surf.near_miss[i, j]} near misses"
+            )
     return out
 
 
 # ---- Floquet ----------------------------------------------------------------------------------
+
 
 def floquet_lines(f) -> list:
     out = []
     P = f.params
     for idx in np.ndindex(f.shape):
         e = f.efold_time[idx]
-        out.append(f"k_u={P['k_u'][idx]:g} k_v={P['k_v'][idx]:g} M={P['M'][idx]:g} T={P['T'][idx]:g}: "
-                   f"rho={f.spectral_radius[idx]:.6f} e-fold " + (f"{e:.2f} s" if np.isfinite(e) else
-                                                                 "inf (no local decay)" if e > 0 else "-"))
+        out.append(
+            f"k_u={P['k_u'][idx]:g} k_v={P['k_v'][idx]:g} M={P['M'][idx]:g} T={P['T'][idx]:g}: "
+            f"rho={f.spectral_radius[idx]:.6f} e-fold "
+            + (f"{e:.2f} s" if np.isfinite(e) else "inf (no local decay)" if e > 0 else "-")
+        )
     return out
 
 
 # ---- Gradient, Tuning -------------------------------------------------------------------------
+
 
 def gradient_lines(res, d) -> list:
     out = [f"{d['metric']} = {d['value']:.10g}" if d["value"] is not None else f"{d['metric']} = NaN"]
@@ -219,54 +282,77 @@ def gradient_lines(res, d) -> list:
     for k, v in d["gradient"].items():
         line = f"  d/d{k:<3} = " + ("NaN" if v is None else f"{v: .8g}")
         if res.check:
-            line += (f"   other mode {res.check['other_mode'][k]: .8g}"
-                     f"   central difference {res.check['finite_difference'][k]: .8g}")
+            line += (
+                f"   other mode {res.check['other_mode'][k]: .8g}"
+                f"   central difference {res.check['finite_difference'][k]: .8g}"
+            )
         out.append(line)
     if res.check:
-        out.append(f"  max relative difference: other mode {res.check['max_rel_diff_other_mode']:.2e}, "
-                   f"finite differences {res.check['max_rel_diff_finite_difference']:.2e}")
+        out.append(
+            f"  max relative difference: other mode {res.check['max_rel_diff_other_mode']:.2e}, "
+            f"finite differences {res.check['max_rel_diff_finite_difference']:.2e}"
+        )
     return out
 
 
 def tuning_lines(d) -> list:
-    p = (lambda q: ", ".join(f"{k}={v:.4g}" for k, v in q.items()))
-    w = (lambda v: "inf" if v is None else f"{v:.2f}")
-    out = [f"initial: {p(d['initial'])}", f"final:   {p(d['final'])}",
-           f"worst hitting time (plain simulation, {d['config']['count']} training ICs): "
-           f"{w(d['worst_hitting_time_initial'])} s -> {w(d['worst_hitting_time_final'])} s; peak control "
-           f"{d['peak_control_initial']:.4g} -> {d['peak_control_final']:.4g}"
-           + (f" (bound {d['peak_control_bound']:.4g})" if d["peak_control_bound"] else "")]
+    p = lambda q: ", ".join(f"{k}={v:.4g}" for k, v in q.items())
+    w = lambda v: "inf" if v is None else f"{v:.2f}"
+    out = [
+        f"initial: {p(d['initial'])}",
+        f"final:   {p(d['final'])}",
+        f"worst hitting time (plain simulation, {d['config']['count']} training ICs): "
+        f"{w(d['worst_hitting_time_initial'])} s -> {w(d['worst_hitting_time_final'])} s; peak control "
+        f"{d['peak_control_initial']:.4g} -> {d['peak_control_final']:.4g}"
+        + (f" (bound {d['peak_control_bound']:.4g})" if d["peak_control_bound"] else ""),
+    ]
     if d["held_out"]:
         h = d["held_out"]
-        out.append(f"held out ({int(h['count'])} fresh ICs): {w(h['worst_hitting_time_initial'])} s -> "
-                   f"{w(h['worst_hitting_time_final'])} s; peak control {h['peak_control_initial']:.4g} -> "
-                   f"{h['peak_control_final']:.4g}")
+        out.append(
+            f"held out ({int(h['count'])} fresh ICs): {w(h['worst_hitting_time_initial'])} s -> "
+            f"{w(h['worst_hitting_time_final'])} s; peak control {h['peak_control_initial']:.4g} -> "
+            f"{h['peak_control_final']:.4g}"
+        )
     return out
 
 
 # ---- a landscape ------------------------------------------------------------------------------
+
 
 def landscape_lines(ds, best) -> list:
     from ._params import GAINS
 
     grid = " x ".join(f"{ds.sizes[k]} {k}" for k in GAINS)
     elapsed = ds.attrs.get("elapsed_s")
-    out = [f"landscape: {grid} grid points x {ds.sizes['ic']} initial conditions"
-           + (f" ({elapsed:.1f} s)" if elapsed is not None else "")
-           + "; best worst-case hitting time: "
-           + (f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
-              f"{best['peak_control_max']:.3f}" + ("; a near miss: it can move by about T/2" if
-                                                   best.get("near_miss") else "") + ")"
-              if best["found"] else "none where every IC converged")]
+    out = [
+        f"landscape: {grid} grid points x {ds.sizes['ic']} initial conditions"
+        + (f" ({elapsed:.1f} s)" if elapsed is not None else "")
+        + "; best worst-case hitting time: "
+        + (
+            f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
+            f"{best['peak_control_max']:.3f}"
+            + ("; a near miss: it can move by about T/2" if best.get("near_miss") else "")
+            + ")"
+            if best["found"]
+            else "none where every IC converged"
+        )
+    ]
     if best["found"] and "exceedance" in best:
-        out.append(f"  a lower bound from {ds.sizes['ic']} ICs: with confidence 0.95 less than "
-                   f"{best['exceedance']:.2%} of the IC measure ({ds.attrs['measure']}) exceeds it")
-        iv = (lambda v: "[" + ", ".join("inf" if x is None else f"{x:.1f}" for x in v) + "] s")  # noqa: E731
+        out.append(
+            f"  a lower bound from {ds.sizes['ic']} ICs: with confidence 0.95 less than "
+            f"{best['exceedance']:.2%} of the IC measure ({ds.attrs['measure']}) exceeds it"
+        )
+        iv = lambda v: "[" + ", ".join("inf" if x is None else f"{x:.1f}" for x in v) + "] s"  # noqa: E731
         if best["runner_up"] is not None:
             ru = best["runner_up"]
-            out.append(f"  q0.9 {best['q90']:.1f} s, 95% interval {iv(best['q90_interval'])}; runner-up "
-                       f"{ru['hitting_time_max']:.2f} s at {ru['params']}, q0.9 interval "
-                       f"{iv(ru['q90_interval'])}: " + ("the intervals overlap, the sample cannot tell "
-                                                         "them apart" if best["overlaps_runner_up"]
-                                                         else "the intervals do not overlap"))
+            out.append(
+                f"  q0.9 {best['q90']:.1f} s, 95% interval {iv(best['q90_interval'])}; runner-up "
+                f"{ru['hitting_time_max']:.2f} s at {ru['params']}, q0.9 interval "
+                f"{iv(ru['q90_interval'])}: "
+                + (
+                    "the intervals overlap, the sample cannot tell them apart"
+                    if best["overlaps_runner_up"]
+                    else "the intervals do not overlap"
+                )
+            )
     return out

@@ -8,15 +8,28 @@ import dataclasses
 import numpy as np
 
 from . import _checks
-from ._params import Params, params as make_params
+from ._params import Params
+from ._params import params as make_params
 from ._settle import MEASURES, _renamed, settle
 from ._simulate import Options
 
 
-def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
-                   params: Params | None = None, tf: float = 600.0, dt: float | None = None,
-                   tol: float | None = None, measure: str = "mixed", verify: bool = False,
-                   options: Options | None = None, progress: bool = False, **renamed) -> SettleSurface:
+def settle_surface(
+    eps_values,
+    r_values,
+    *,
+    count: int = 512,
+    seed: int = 0,
+    params: Params | None = None,
+    tf: float = 600.0,
+    dt: float | None = None,
+    tol: float | None = None,
+    measure: str = "mixed",
+    verify: bool = False,
+    options: Options | None = None,
+    progress: bool = False,
+    **renamed,
+) -> SettleSurface:
     """T(eps, r) lower bounds over grids of eps and r, with the local Floquet prediction
     T ~ period * ln(r / eps) / ln(1 / rho) beside them; ``near_miss`` counts, per (eps, r), the
     samples whose hitting time is a near miss. dt or tol, measure, verify and options as in settle
@@ -43,18 +56,39 @@ def settle_surface(eps_values, r_values, *, count: int = 512, seed: int = 0,
     from tqdm import tqdm
 
     points = [(i, e, j, r) for i, e in enumerate(eps_values) for j, r in enumerate(r_values)]
-    for i, e, j, r in tqdm(points, desc="settle_surface", unit="point",
-                           disable=not _checks.boolean("progress", progress)):
-        s = settle(e, r, count=count, seed=seed, params=p, tf=tf, dt=dt, tol=tol,
-                   measure=measure, verify=verify, options=options)
+    for i, e, j, r in tqdm(
+        points, desc="settle_surface", unit="point", disable=not _checks.boolean("progress", progress)
+    ):
+        s = settle(
+            e,
+            r,
+            count=count,
+            seed=seed,
+            params=p,
+            tf=tf,
+            dt=dt,
+            tol=tol,
+            measure=measure,
+            verify=verify,
+            options=options,
+        )
         est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
         near[i, j] = s.near_miss
         exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
         verified[i, j] = s.worst_verified
     pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
-    return SettleSurface(eps=eps_values, r=r_values, T_estimate=est, floquet_prediction=pred,
-                         spectral_radius=rho, near_miss=near, exceedance=exceed,
-                         worst_verified=verified, samples=int(count), measure=measure)
+    return SettleSurface(
+        eps=eps_values,
+        r=r_values,
+        T_estimate=est,
+        floquet_prediction=pred,
+        spectral_radius=rho,
+        near_miss=near,
+        exceedance=exceed,
+        worst_verified=verified,
+        samples=int(count),
+        measure=measure,
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,12 +113,19 @@ class SettleSurface:
 
     def to_dict(self) -> dict:
         """JSON-ready: lists, null where there is no number."""
-        fin = (lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a])
-        return {"eps": self.eps.tolist(), "r": self.r.tolist(), "T_estimate": fin(self.T_estimate),
-                "floquet_prediction": fin(self.floquet_prediction),
-                "spectral_radius": self.spectral_radius, "near_miss": self.near_miss.tolist(),
-                "exceedance": fin(self.exceedance), "worst_verified": self.worst_verified.tolist(),
-                "samples": self.samples, "measure": self.measure}
+        fin = lambda a: [[float(x) if np.isfinite(x) else None for x in row] for row in a]
+        return {
+            "eps": self.eps.tolist(),
+            "r": self.r.tolist(),
+            "T_estimate": fin(self.T_estimate),
+            "floquet_prediction": fin(self.floquet_prediction),
+            "spectral_radius": self.spectral_radius,
+            "near_miss": self.near_miss.tolist(),
+            "exceedance": fin(self.exceedance),
+            "worst_verified": self.worst_verified.tolist(),
+            "samples": self.samples,
+            "measure": self.measure,
+        }
 
     def to_xarray(self):
         """A CF-conventional Dataset over the dims (eps, r)."""
@@ -93,11 +134,15 @@ class SettleSurface:
         from ._cf import annotate
 
         dims = ("eps", "r")
-        ds = xr.Dataset({"T_estimate": (dims, self.T_estimate),
-                         "floquet_prediction": (dims, self.floquet_prediction),
-                         "near_miss_count": (dims, self.near_miss),
-                         "exceedance": (dims, self.exceedance)},
-                        coords={"eps": self.eps, "r": self.r})
+        ds = xr.Dataset(
+            {
+                "T_estimate": (dims, self.T_estimate),
+                "floquet_prediction": (dims, self.floquet_prediction),
+                "near_miss_count": (dims, self.near_miss),
+                "exceedance": (dims, self.exceedance),
+            },
+            coords={"eps": self.eps, "r": self.r},
+        )
         ds.attrs.update(spectral_radius=self.spectral_radius, samples=self.samples, measure=self.measure)
         return annotate(ds, title="rsjax.settle_surface: T(eps, r) of Theorem 2 from below")
 
@@ -109,8 +154,10 @@ class SettleSurface:
         return Summary(self.to_dict(), surface_lines(self))
 
     def _head(self) -> str:
-        return (f"{self.eps.size} eps x {self.r.size} r, {self.samples} draws per point ({self.measure}); "
-                f"Floquet rho {self.spectral_radius:.6f}")
+        return (
+            f"{self.eps.size} eps x {self.r.size} r, {self.samples} draws per point ({self.measure}); "
+            f"Floquet rho {self.spectral_radius:.6f}"
+        )
 
     def __repr__(self) -> str:
         from ._summary import short_repr, surface_lines

@@ -19,10 +19,11 @@ from __future__ import annotations
 import numpy as np
 
 from . import _engine
-from ._rosenbrock import ORDER as W_ORDER
 from ._margins import WINDOW, margins, near_miss
 from ._params import MAX_HALVINGS, steps_for_tol
+from ._rosenbrock import ORDER as W_ORDER
 from ._steppers import TABLEAUX
+
 
 def _time(raw):
     hit = np.where(raw["hit_k"] >= 0, raw["hit_k"] * raw["h"] + raw["tau_hit"], 0.0)
@@ -48,8 +49,9 @@ def margin_error(fine, coarse, eps, richardson):
     with np.errstate(invalid="ignore"):
         d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
         one = np.isfinite(pf) != np.isfinite(pc)
-        d_prior = np.where(np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc),
-                           np.where(one, WINDOW - np.fmin(pf, pc), 0.0))
+        d_prior = np.where(
+            np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc), np.where(one, WINDOW - np.fmin(pf, pc), 0.0)
+        )
     return np.maximum(d_entry, d_prior) / richardson
 
 
@@ -96,10 +98,13 @@ def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delt
     t_h, t_fine = _time(here), _time(fine)
     with np.errstate(invalid="ignore"):
         other_pass = np.abs(t_h - t_fine) >= prm["T"][sel] / 8
-    bad = (here["status"] != fine["status"]) | other_pass | \
-        unsure(fine, here, eps[sel], delta, 2.0 ** p_lane - 1.0)
+    bad = (
+        (here["status"] != fine["status"])
+        | other_pass
+        | unsure(fine, here, eps[sel], delta, 2.0**p_lane - 1.0)
+    )
     for k, v in fine.items():
-        if k != "store":   # a stored trajectory stays the one of the step asked for
+        if k != "store":  # a stored trajectory stays the one of the step asked for
             raw[k][..., sel] = v
     raw["unverified"][sel] = bad
     return int(sel.size)
@@ -150,7 +155,7 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
         p_lane = np.where(f_all["w_used"] | c_all["w_used"], min(order, W_ORDER), order)
         with np.errstate(invalid="ignore"):
             diff = np.abs(tf_ - tc_)
-            est = diff / (2.0 ** p_lane - 1.0)
+            est = diff / (2.0**p_lane - 1.0)
         same_status = f_all["status"] == c_all["status"]
         # entries through different minima of |x^| (T/2 apart) are never accepted, whatever tol
         same_pass = np.isnan(tf_) | (diff < prm["T"][pending] / 8)
@@ -158,7 +163,7 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
         ok &= _near(f_all, eps, delta) == _near(c_all, eps, delta)
         # and no margin within the runs' own estimate of its error: there the pass that entered
         # (or the approach that stayed outside) is not decided by the step
-        ok &= ~unsure(f_all, c_all, eps, delta, 2.0 ** p_lane - 1.0)
+        ok &= ~unsure(f_all, c_all, eps, delta, 2.0**p_lane - 1.0)
         fails = pending[~ok]
         if fails.size == 0 or it == MAX_HALVINGS:
             break
@@ -172,8 +177,12 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
     unverified = np.zeros(n, bool)
     unverified[fails] = True
     raw["unverified"] = unverified
-    info = dict(halvings=halvings, unverified=int(unverified.sum()),
-                dt_max=float(np.max(raw["h"])), dt_min=float(np.min(raw["h"])))
+    info = dict(
+        halvings=halvings,
+        unverified=int(unverified.sum()),
+        dt_max=float(np.max(raw["h"])),
+        dt_min=float(np.min(raw["h"])),
+    )
     return raw, info
 
 

@@ -28,8 +28,13 @@ from ._params import Params, steps_per_period
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
-TUNE_METRICS = ("softmax_settling_surrogate", "max_settling_surrogate", "mean_settling_surrogate",
-                "mean_cost", "softmax_hitting_time")
+TUNE_METRICS = (
+    "softmax_settling_surrogate",
+    "max_settling_surrogate",
+    "mean_settling_surrogate",
+    "mean_cost",
+    "softmax_hitting_time",
+)
 DEFAULT_BOUNDS = {"k_u": (0.1, 20.0), "k_v": (0.1, 20.0), "M": (0.1, 10.0), "T": (1.0, 20.0)}
 
 
@@ -40,13 +45,13 @@ class Tuning:
     metric: str
     initial: dict
     final: dict
-    history: list            # per accepted step: {"k_u", "k_v", "M", "T", "loss", "metric", "peak"}
-    final_step: int          # the history entry reported as final (see _pick_final)
+    history: list  # per accepted step: {"k_u", "k_v", "M", "T", "loss", "metric", "peak"}
+    final_step: int  # the history entry reported as final (see _pick_final)
     worst_hitting_time_initial: float
     worst_hitting_time_final: float
     peak_control_initial: float
     peak_control_final: float
-    held_out: dict           # the same four numbers on the held-out initial conditions
+    held_out: dict  # the same four numbers on the held-out initial conditions
     peak_control_bound: float | None
     config: dict
 
@@ -54,17 +59,24 @@ class Tuning:
         def fin(v):
             return float(v) if v is not None and np.isfinite(v) else None
 
-        return {"metric": self.metric, "initial": self.initial, "final": self.final,
-                "worst_hitting_time_initial": fin(self.worst_hitting_time_initial),
-                "worst_hitting_time_final": fin(self.worst_hitting_time_final),
-                "peak_control_initial": fin(self.peak_control_initial),
-                "peak_control_final": fin(self.peak_control_final),
-                "held_out": {k: fin(v) for k, v in self.held_out.items()},
-                "peak_control_bound": self.peak_control_bound,
-                "improvement": fin(self.worst_hitting_time_initial / self.worst_hitting_time_final)
-                if self.worst_hitting_time_final else None,
-                "steps": len(self.history) - 1, "final_step": self.final_step,
-                "history": self.history, "config": self.config}
+        return {
+            "metric": self.metric,
+            "initial": self.initial,
+            "final": self.final,
+            "worst_hitting_time_initial": fin(self.worst_hitting_time_initial),
+            "worst_hitting_time_final": fin(self.worst_hitting_time_final),
+            "peak_control_initial": fin(self.peak_control_initial),
+            "peak_control_final": fin(self.peak_control_final),
+            "held_out": {k: fin(v) for k, v in self.held_out.items()},
+            "peak_control_bound": self.peak_control_bound,
+            "improvement": fin(self.worst_hitting_time_initial / self.worst_hitting_time_final)
+            if self.worst_hitting_time_final
+            else None,
+            "steps": len(self.history) - 1,
+            "final_step": self.final_step,
+            "history": self.history,
+            "config": self.config,
+        }
 
     def summary(self):
         """Start, result and the plain-simulation verdict (training and held-out) as a dict that
@@ -107,8 +119,13 @@ class _progress:
         elif progress is not None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=steps + 1, desc="tune", unit="step", disable=not _checks.boolean(
-                "progress", progress), dynamic_ncols=True)
+            self.bar = tqdm(
+                total=steps + 1,
+                desc="tune",
+                unit="step",
+                disable=not _checks.boolean("progress", progress),
+                dynamic_ncols=True,
+            )
 
     def __call__(self, done, entry):
         if self.fn is not None:
@@ -141,16 +158,30 @@ def _refuse_start(metric, p, x0, horizon, h, reference, stiff_limit, loss, g):
     from ._gradient import NonFiniteMetric, _diagnose
 
     what = "loss" if not np.isfinite(float(loss)) else "loss's gradient"
-    reason, suggestion = _diagnose(metric, p, np.asarray(x0), horizon, h, reference, stiff_limit,
-                                   flag="--horizon")
+    reason, suggestion = _diagnose(
+        metric, p, np.asarray(x0), horizon, h, reference, stiff_limit, flag="--horizon"
+    )
     if "tf" in suggestion:
         suggestion = {"horizon": suggestion.pop("tf"), **suggestion}
-    raise NonFiniteMetric(f"params: the tuning {what} ({metric}) is not finite at the starting "
-                          f"point, so there is no gradient to start from: {reason}", reason, suggestion)
+    raise NonFiniteMetric(
+        f"params: the tuning {what} ({metric}) is not finite at the starting "
+        f"point, so there is no gradient to start from: {reason}",
+        reason,
+        suggestion,
+    )
 
 
-def _loss_fn(metric: str, x0, n_periods: int, n_p: int, eps: float, bound, weight: float,
-             temperature: float, reference: Reference):
+def _loss_fn(
+    metric: str,
+    x0,
+    n_periods: int,
+    n_p: int,
+    eps: float,
+    bound,
+    weight: float,
+    temperature: float,
+    reference: Reference,
+):
     base, how = split_name(metric)
 
     def loss(th):
@@ -195,12 +226,26 @@ def _pick_final(history, start, x0, bound, tf, dt, reference, as_params, tries: 
     return (history[0], *start)
 
 
-def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_settling_surrogate",
-         peak_control_bound: float | None = None, steps: int = 60, learning_rate: float = 0.1,
-         bounds: dict | None = None, horizon: float = 150.0, dt: float = 0.02,
-         verify_dt: float = 0.01, verify_tf: float = 600.0, held_out=None, temperature: float = 5.0,
-         penalty_weight: float = 1e4, stiff_limit: float = 2.5, reference: Reference = PAPER,
-         progress: bool = False) -> Tuning:
+def tune(
+    initial_state,
+    params: Params | None = None,
+    *,
+    metric: str = "softmax_settling_surrogate",
+    peak_control_bound: float | None = None,
+    steps: int = 60,
+    learning_rate: float = 0.1,
+    bounds: dict | None = None,
+    horizon: float = 150.0,
+    dt: float = 0.02,
+    verify_dt: float = 0.01,
+    verify_tf: float = 600.0,
+    held_out=None,
+    temperature: float = 5.0,
+    penalty_weight: float = 1e4,
+    stiff_limit: float = 2.5,
+    reference: Reference = PAPER,
+    progress: bool = False,
+) -> Tuning:
     """Minimise ``metric`` over (k_u, k_v, M, T) from ``params`` (default: the paper's) with Adam.
 
     ``initial_state`` (N, 5) are the training initial conditions, ``held_out`` (M, 5) the fresh ones
@@ -225,8 +270,10 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     learning_rate = _checks.positive_scalar("learning_rate", learning_rate)
     if isinstance(peak_control_bound, str):
         if peak_control_bound != "initial":
-            raise ValueError("peak_control_bound: a number, or 'initial' for the starting "
-                             f"parameters' own peak control; got {peak_control_bound!r}")
+            raise ValueError(
+                "peak_control_bound: a number, or 'initial' for the starting "
+                f"parameters' own peak control; got {peak_control_bound!r}"
+            )
     elif peak_control_bound is not None:
         peak_control_bound = _checks.positive_scalar("peak_control_bound", peak_control_bound)
     box = _check_bounds(bounds)
@@ -236,8 +283,9 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
     for k in THETA:
         lo, hi = box[k]
         if not lo <= getattr(p, k) <= hi:
-            raise ValueError(f"{k}: the starting value {getattr(p, k):g} is outside its bounds "
-                             f"[{lo:g}, {hi:g}]")
+            raise ValueError(
+                f"{k}: the starting value {getattr(p, k):g} is outside its bounds [{lo:g}, {hi:g}]"
+            )
 
     # the start's verdict on the training set, and its own peak control as the bound if asked
     start = _verdict(x0, p, verify_tf, verify_dt, reference)
@@ -256,8 +304,9 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
         if n_p not in fns:
             # aim half a percent inside the bound: the penalty is soft, the bound is not
             aim = None if peak_control_bound is None else 0.995 * peak_control_bound
-            fns[n_p] = _loss_fn(metric, xj, n_periods, n_p, p.eps, aim,
-                                penalty_weight, temperature, reference)
+            fns[n_p] = _loss_fn(
+                metric, xj, n_periods, n_p, p.eps, aim, penalty_weight, temperature, reference
+            )
         return fns[n_p]
 
     report = _progress(progress, steps)
@@ -289,8 +338,15 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
             continue
         # the first entry is the caller's start exactly, not exp(log(start))
         e = [getattr(p, k) for k in THETA] if not history else np.exp(np.asarray(th))
-        history.append({**dict(zip(THETA, map(float, e))), "loss": float(loss), "metric": float(m),
-                        "peak": float(peak), "steps_per_period": n_p})
+        history.append(
+            {
+                **dict(zip(THETA, map(float, e))),
+                "loss": float(loss),
+                "metric": float(m),
+                "peak": float(peak),
+                "steps_per_period": n_p,
+            }
+        )
         report(done, history[-1])
         if done == steps:
             break
@@ -306,23 +362,45 @@ def tune(initial_state, params: Params | None = None, *, metric: str = "softmax_
 
     first = history[0]
     w0, pk0 = start
-    last, w1, pk1 = _pick_final(history, start, x0, peak_control_bound, verify_tf, verify_dt,
-                                reference, as_params)
+    last, w1, pk1 = _pick_final(
+        history, start, x0, peak_control_bound, verify_tf, verify_dt, reference, as_params
+    )
     held = {}
     if ho is not None:
         hw0, hp0 = _verdict(ho, as_params(first), verify_tf, verify_dt, reference)
         hw1, hp1 = _verdict(ho, as_params(last), verify_tf, verify_dt, reference)
-        held = {"count": int(ho.shape[0]), "worst_hitting_time_initial": hw0,
-                "worst_hitting_time_final": hw1, "peak_control_initial": hp0,
-                "peak_control_final": hp1}
-    pick = (lambda d: {k: d[k] for k in THETA})
-    return Tuning(metric=metric, initial=pick(first), final=pick(last), history=history,
-                  final_step=history.index(last),
-                  worst_hitting_time_initial=w0, worst_hitting_time_final=w1,
-                  peak_control_initial=pk0, peak_control_final=pk1, held_out=held,
-                  peak_control_bound=peak_control_bound,
-                  config={"count": int(x0.shape[0]), "horizon": horizon, "dt": dt,
-                          "verify_dt": verify_dt, "verify_tf": verify_tf, "learning_rate":
-                          learning_rate, "temperature": temperature, "penalty_weight":
-                          penalty_weight, "stiff_limit": stiff_limit, "bounds": box,
-                          "eps": p.eps, "reference": reference.name})
+        held = {
+            "count": int(ho.shape[0]),
+            "worst_hitting_time_initial": hw0,
+            "worst_hitting_time_final": hw1,
+            "peak_control_initial": hp0,
+            "peak_control_final": hp1,
+        }
+    pick = lambda d: {k: d[k] for k in THETA}
+    return Tuning(
+        metric=metric,
+        initial=pick(first),
+        final=pick(last),
+        history=history,
+        final_step=history.index(last),
+        worst_hitting_time_initial=w0,
+        worst_hitting_time_final=w1,
+        peak_control_initial=pk0,
+        peak_control_final=pk1,
+        held_out=held,
+        peak_control_bound=peak_control_bound,
+        config={
+            "count": int(x0.shape[0]),
+            "horizon": horizon,
+            "dt": dt,
+            "verify_dt": verify_dt,
+            "verify_tf": verify_tf,
+            "learning_rate": learning_rate,
+            "temperature": temperature,
+            "penalty_weight": penalty_weight,
+            "stiff_limit": stiff_limit,
+            "bounds": box,
+            "eps": p.eps,
+            "reference": reference.name,
+        },
+    )

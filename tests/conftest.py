@@ -4,7 +4,7 @@ import tempfile
 
 import pytest
 
-os.environ.setdefault("MPLBACKEND", "Agg")   # figures are files here, never windows
+os.environ.setdefault("MPLBACKEND", "Agg")  # figures are files here, never windows
 
 # One persistent compilation cache for the whole test run, shared by this process, the CLI
 # subprocesses, the Dask workers and the notebook kernels (they inherit RSJAX_CACHE_DIR, which every
@@ -40,16 +40,32 @@ def runslow(config) -> bool:
 # engines they compile (the same shapes as the tests') in the shared compilation cache. The rest
 # keep pytest's order, between the two.
 SPREAD = {"test_notebooks"}
-FIRST = ["test_cli", "test_metrics", "test_results", "test_simulate", "test_plots", "test_store_faults",
-         "test_tune", "test_dips", "test_settle", "test_store", "test_cf", "test_engine", "test_batching",
-         "test_failed", "test_floquet", "test_gradient", "test_reference"]
+FIRST = [
+    "test_cli",
+    "test_metrics",
+    "test_results",
+    "test_simulate",
+    "test_plots",
+    "test_store_faults",
+    "test_tune",
+    "test_dips",
+    "test_settle",
+    "test_store",
+    "test_cf",
+    "test_engine",
+    "test_batching",
+    "test_failed",
+    "test_floquet",
+    "test_gradient",
+    "test_reference",
+]
 LAST = ["test_sweep", "test_notebooks"]
 
 
 def pytest_collection_modifyitems(config, items):
     rank = {m: i for i, m in enumerate(FIRST)}
     rank.update({m: len(FIRST) + 1 + i for i, m in enumerate(LAST)})
-    items.sort(key=lambda item: rank.get(item.module.__name__, len(FIRST)))   # stable
+    items.sort(key=lambda item: rank.get(item.module.__name__, len(FIRST)))  # stable
     for item in items:
         if item.module.__name__ not in SPREAD:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))

@@ -17,8 +17,8 @@ import rsjax
 
 # ---- the paper's point -------------------------------------------------------------------------------
 
-PAPER_HITTING_TIME = 137.916       # eq. (18): the hitting time at (0, 0, 0, -1, 1)
-PAPER_RHO = 0.954797               # the Floquet spectral radius there (independent stiff solver)
+PAPER_HITTING_TIME = 137.916  # eq. (18): the hitting time at (0, 0, 0, -1, 1)
+PAPER_RHO = 0.954797  # the Floquet spectral radius there (independent stiff solver)
 EPS = rsjax.PAPER_VALUES["eps"]
 T_PAPER = rsjax.PAPER_VALUES["T"]
 M_PAPER = rsjax.PAPER_VALUES["M"]
@@ -39,6 +39,7 @@ direction = st.tuples(*[st.floats(-1.0, 1.0)] * 5).filter(lambda d: math.fsum(a 
 
 # ---- initial conditions ------------------------------------------------------------------------------
 
+
 def unit(rng, n, radius=1.0):
     """n points drawn uniformly on the sphere of the given radius, from a numpy Generator."""
     d = rng.normal(size=(n, 5))
@@ -51,6 +52,7 @@ def sphere_ics(n, seed, radius=1.0):
 
 
 # ---- compilations ------------------------------------------------------------------------------------
+
 
 class CompileCounter:
     """Counts XLA backend compilations (persistent-cache loads included) while active; ``names``
@@ -77,6 +79,7 @@ class CompileCounter:
 
 
 # ---- the command line, in this process ------------------------------------------------------------
+
 
 class CliResult:
     """What a CompletedProcess offers the checks: returncode, stdout, stderr; and compiles, the XLA

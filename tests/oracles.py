@@ -24,7 +24,7 @@ import warnings
 import numpy as np
 
 DATA = pathlib.Path(__file__).resolve().parent / "data" / "oracles.json"
-RTOL, ATOL = 1e-8, 1e-11      # recomputed against stored: the same solves, up to round-off
+RTOL, ATOL = 1e-8, 1e-11  # recomputed against stored: the same solves, up to round-off
 
 _FUNCS: dict = {}
 
@@ -70,8 +70,9 @@ def assert_close(got, want, where: str, rtol: float = RTOL, atol: float = ATOL):
         if math.isinf(want) or math.isnan(want):
             assert got == want or (math.isnan(got) and math.isnan(want)), (where, got, want)
         else:
-            assert abs(got - want) <= atol + rtol * abs(want), \
+            assert abs(got - want) <= atol + rtol * abs(want), (
                 f"{where}: recomputed {got!r}, stored {want!r}: regenerate tests/data/oracles.json"
+            )
     else:
         assert got == want, (where, got, want)
 
@@ -90,8 +91,11 @@ class Store:
         if k not in self.used:
             fn = _FUNCS[name]
             if k not in self.data:
-                warnings.warn(f"{self.path.name} has no {k!r}: computed now "
-                              f"(python tests/data/regenerate.py stores it)", stacklevel=2)
+                warnings.warn(
+                    f"{self.path.name} has no {k!r}: computed now "
+                    f"(python tests/data/regenerate.py stores it)",
+                    stacklevel=2,
+                )
                 self.used[k] = plain(fn(*args))
             else:
                 if self.recompute:
@@ -101,6 +105,7 @@ class Store:
 
 
 # ---- test_simulate ---------------------------------------------------------------------------------
+
 
 def _params(**kw):
     import rsjax
@@ -136,8 +141,12 @@ def random_settings_tsit5():
     from rsjax import _oracles as R
 
     X, ku, kv, M, T = random_settings()
-    return [R.diffrax_hitting_time(X[i], _params(k_u=ku[i], k_v=kv[i], M=M[i], T=T[i]), tf=600.0,
-                                   solver="tsit5")[0] for i in range(len(X))]
+    return [
+        R.diffrax_hitting_time(X[i], _params(k_u=ku[i], k_v=kv[i], M=M[i], T=T[i]), tf=600.0, solver="tsit5")[
+            0
+        ]
+        for i in range(len(X))
+    ]
 
 
 def stiff_cases():
@@ -145,8 +154,7 @@ def stiff_cases():
     from helpers import M_PAPER, T_PAPER, unit
 
     rng = np.random.default_rng(5)
-    X = np.concatenate([unit(rng, 3, 5.0), unit(rng, 2, 10.0),
-                        [[-1.6228, -0.2072, -1.1168, 0.2390, 0.1381]]])
+    X = np.concatenate([unit(rng, 3, 5.0), unit(rng, 2, 10.0), [[-1.6228, -0.2072, -1.1168, 0.2390, 0.1381]]])
     kv = np.array([4.0] * 5 + [20.0])
     M = np.array([M_PAPER] * 5 + [4.0])
     T = np.array([T_PAPER] * 5 + [10.0])
@@ -159,8 +167,12 @@ def stiff_lsoda():
     from rsjax import _oracles as R
 
     X, kv, M, T = stiff_cases()
-    return [R.scipy_hitting_time(X[i], _params(k_v=kv[i], M=M[i], T=T[i]), tf=600.0, method="LSODA",
-                                 rtol=1e-10, atol=1e-12)[0] for i in range(len(X))]
+    return [
+        R.scipy_hitting_time(
+            X[i], _params(k_v=kv[i], M=M[i], T=T[i]), tf=600.0, method="LSODA", rtol=1e-10, atol=1e-12
+        )[0]
+        for i in range(len(X))
+    ]
 
 
 ORDER_TF = 30.0
@@ -174,8 +186,9 @@ def order_dop853():
     import rsjax
     from rsjax import _oracles as R
 
-    t, y = R.scipy_hitting_time(rsjax.PAPER_X0, _params(eps=1e-12), tf=ORDER_TF, method="DOP853",
-                                rtol=1e-13, atol=1e-15)
+    t, y = R.scipy_hitting_time(
+        rsjax.PAPER_X0, _params(eps=1e-12), tf=ORDER_TF, method="DOP853", rtol=1e-13, atol=1e-15
+    )
     assert t is None
     return y
 
@@ -183,7 +196,7 @@ def order_dop853():
 def switch_x0():
     import rsjax
 
-    return 0.06 * np.asarray(rsjax.PAPER_X0) / math.sqrt(2.0)   # |x0| = 0.06, hits at about 5.9 s
+    return 0.06 * np.asarray(rsjax.PAPER_X0) / math.sqrt(2.0)  # |x0| = 0.06, hits at about 5.9 s
 
 
 @oracle
@@ -207,11 +220,13 @@ def corner_lsoda():
     from rsjax import _oracles as R
 
     X, kw = corner_cases()
-    return [R.scipy_hitting_time(x, _params(**kw), tf=600.0, method="LSODA", rtol=1e-10,
-                                 atol=1e-12)[0] for x in X]
+    return [
+        R.scipy_hitting_time(x, _params(**kw), tf=600.0, method="LSODA", rtol=1e-10, atol=1e-12)[0] for x in X
+    ]
 
 
 # ---- test_tolerance ----------------------------------------------------------------------------------
+
 
 @oracle
 def paper_lsoda():
@@ -224,6 +239,7 @@ def paper_lsoda():
 
 
 # ---- test_floquet ------------------------------------------------------------------------------------
+
 
 @oracle
 def floquet_fd_paper(h: float = 1e-6):
@@ -241,9 +257,15 @@ def floquet_fd_paper(h: float = 1e-6):
         e[i] = h
         ends = []
         for sgn in (1, -1):
-            sol = solve_ivp(lambda t, s: np.stack(rsjax.closed_loop(t, rsjax.State(*s), p, switch=False)),
-                            (0, float(p.T)), x0 + sgn * e, method="DOP853", rtol=1e-12, atol=1e-14,
-                            t_eval=[float(p.T)])
+            sol = solve_ivp(
+                lambda t, s: np.stack(rsjax.closed_loop(t, rsjax.State(*s), p, switch=False)),
+                (0, float(p.T)),
+                x0 + sgn * e,
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-14,
+                t_eval=[float(p.T)],
+            )
             ends.append(sol.y[:, -1])
         cols.append((ends[0] - ends[1]) / (2 * h))
     return np.stack(cols, axis=1)
@@ -300,8 +322,14 @@ def rosenbrock_radau(case: str):
     y, t0, k = np.asarray(x0, float), 0.0, 0
     while t0 < tf - 1e-12:
         t1 = min((k + 1) * p.T / 2, tf)
-        sol = solve_ivp(lambda t, v, first=(k % 2 == 0): R.paper_rhs(t, v, p.k_u, p.k_v, p.M, p.T, first),
-                        (t0, t1), y, method="Radau", rtol=1e-12, atol=1e-13)
+        sol = solve_ivp(
+            lambda t, v, first=(k % 2 == 0): R.paper_rhs(t, v, p.k_u, p.k_v, p.M, p.T, first),
+            (t0, t1),
+            y,
+            method="Radau",
+            rtol=1e-12,
+            atol=1e-13,
+        )
         y, t0, k = sol.y[:, -1], t1, k + 1
     return y
 
@@ -318,11 +346,11 @@ def rosenbrock_radau(case: str):
 # too, so the walk stops once the entering dip has been seen out.
 
 REF_RTOL, REF_ATOL = 1e-10, 1e-12
-FAR_STEP = 0.02      # LSODA's own steps are <= 0.022 s here: no two extrema of |x^| fit in one
-NEAR_STEP = 1e-3     # max_step where |x^| comes within NEAR of eps
+FAR_STEP = 0.02  # LSODA's own steps are <= 0.022 s here: no two extrema of |x^| fit in one
+NEAR_STEP = 1e-3  # max_step where |x^| comes within NEAR of eps
 NEAR = 1e-2
 DIPS_TF = 300.0
-DIPS_GRID_DTS = (0.05, 0.1, 0.01)   # the steps whose grid points around the entry test_dips reads
+DIPS_GRID_DTS = (0.05, 0.1, 0.01)  # the steps whose grid points around the entry test_dips reads
 
 
 @dataclasses.dataclass
@@ -332,12 +360,12 @@ class Ref:
     holds |x^| at the grid points test_dips reads."""
 
     eps: float
-    t_hit: float | None            # first instant with |x^| = eps, downwards (None: not by tf)
-    minima: list                   # (t, |x^|) of every interior local minimum walked over
-    segs: list                     # (t0, t1, dense output) per half period
-    dip: tuple | None = None       # (t, |x^|): the entering dip's minimum
-    t_exit: float | None = None    # where that dip leaves the ball again
-    norms: dict = dataclasses.field(default_factory=dict)   # repr(t) -> |x^(t)|
+    t_hit: float | None  # first instant with |x^| = eps, downwards (None: not by tf)
+    minima: list  # (t, |x^|) of every interior local minimum walked over
+    segs: list  # (t0, t1, dense output) per half period
+    dip: tuple | None = None  # (t, |x^|): the entering dip's minimum
+    t_exit: float | None = None  # where that dip leaves the ball again
+    norms: dict = dataclasses.field(default_factory=dict)  # repr(t) -> |x^(t)|
 
     def norm(self, t: float) -> float:
         for a, b, s in self.segs:
@@ -368,15 +396,30 @@ class Ref:
                 for t in coarse_step(self.t_hit, dt, T):
                     try:
                         norms[repr(float(t))] = self.norm(t)
-                    except ValueError:       # past the end of the walk
+                    except ValueError:  # past the end of the walk
                         pass
-        return plain(dict(eps=self.eps, t_hit=self.t_hit, minima=self.minima, dip=self.dip,
-                          t_exit=self.t_exit, norms=norms))
+        return plain(
+            dict(
+                eps=self.eps,
+                t_hit=self.t_hit,
+                minima=self.minima,
+                dip=self.dip,
+                t_exit=self.t_exit,
+                norms=norms,
+            )
+        )
 
     @classmethod
-    def from_json(cls, d: dict) -> "Ref":
-        return cls(d["eps"], d["t_hit"], [tuple(m) for m in d["minima"]], [],
-                   None if d["dip"] is None else tuple(d["dip"]), d["t_exit"], dict(d["norms"]))
+    def from_json(cls, d: dict) -> Ref:
+        return cls(
+            d["eps"],
+            d["t_hit"],
+            [tuple(m) for m in d["minima"]],
+            [],
+            None if d["dip"] is None else tuple(d["dip"]),
+            d["t_exit"],
+            dict(d["norms"]),
+        )
 
 
 def coarse_step(t: float, dt: float, T: float = 6.0) -> tuple[float, float]:
@@ -403,8 +446,17 @@ def _half_period(y0, t0, t1, p, first: bool, max_step: float, events: bool):
         return float(y @ y) - eps2
 
     event.direction = -1
-    s = solve_ivp(rhs, (t0, t1), y0, method="LSODA", rtol=REF_RTOL, atol=REF_ATOL, max_step=max_step,
-                  dense_output=True, events=event if events else None)
+    s = solve_ivp(
+        rhs,
+        (t0, t1),
+        y0,
+        method="LSODA",
+        rtol=REF_RTOL,
+        atol=REF_ATOL,
+        max_step=max_step,
+        dense_output=True,
+        events=event if events else None,
+    )
     if s.status != 0:
         raise RuntimeError(f"LSODA failed at t={s.t[-1]:.6g}: {s.message}")
     ts, ys = s.t, s.y.T
@@ -417,8 +469,7 @@ def _half_period(y0, t0, t1, p, first: bool, max_step: float, events: bool):
 
     mins = []
     for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
-        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded",
-                            options=dict(xatol=1e-13))
+        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
         mins.append((float(r.x), math.sqrt(r.fun)))
     return s, ts, g, mins
 
@@ -455,8 +506,8 @@ def dense_reference(x0, p, tf: float, near: float = NEAR) -> Ref:
             return float(v @ v) - eps * eps
 
         if ref.t_hit is None:
-            cand = list(s.t_events[0][:1]) if s.t_events else []   # seen at the step ends
-            for tm, m in mins:                      # a dip that starts and ends inside one step
+            cand = list(s.t_events[0][:1]) if s.t_events else []  # seen at the step ends
+            for tm, m in mins:  # a dip that starts and ends inside one step
                 if m < eps:
                     j = int(np.searchsorted(ts, tm)) - 1
                     if g[j] > 0:
@@ -470,7 +521,7 @@ def dense_reference(x0, p, tf: float, near: float = NEAR) -> Ref:
                 ref.dip = after[0]
         if ref.dip is not None and ref.t_exit is None and ref.dip[1] < eps:
             up = [j for j in np.flatnonzero(ts > ref.dip[0]) if g[j] > 0]
-            if up:      # (the dip's minimum may lie in the previous half period)
+            if up:  # (the dip's minimum may lie in the previous half period)
                 ref.t_exit = brentq(gf, max(ref.dip[0], t0), ts[up[0]], xtol=1e-14)
         y = s.y[:, -1]
         k += 1
@@ -529,20 +580,30 @@ def dips_last_step_entry(eps: float = 0.08875, tf: float = 0.5):
         return float(y @ y) - float(p.eps) ** 2
 
     ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(rhs, (0.0, tf), x0, method="DOP853", rtol=1e-12, atol=1e-14, max_step=1e-4,
-                    events=ev)
+    sol = solve_ivp(rhs, (0.0, tf), x0, method="DOP853", rtol=1e-12, atol=1e-14, max_step=1e-4, events=ev)
     return float(sol.t_events[0][0])
 
 
 # ---- the stored set ----------------------------------------------------------------------------------
 
+
 def all_keys():
     """(name, args) of every stored value."""
-    keys = [("paper_tsit5", ()), ("random_settings_tsit5", ()), ("stiff_lsoda", ()),
-            ("order_dop853", ()), ("switch_dop853", ()), ("corner_lsoda", ()), ("paper_lsoda", ()),
-            ("floquet_fd_paper", ()), ("floquet_radau", (10.0, 3.0, 8.0)),
-            ("rosenbrock_radau", ("paper",)), ("rosenbrock_radau", ("corner",)),
-            ("dips_graze", ()), ("dips_last_step_entry", ())]
+    keys = [
+        ("paper_tsit5", ()),
+        ("random_settings_tsit5", ()),
+        ("stiff_lsoda", ()),
+        ("order_dop853", ()),
+        ("switch_dop853", ()),
+        ("corner_lsoda", ()),
+        ("paper_lsoda", ()),
+        ("floquet_fd_paper", ()),
+        ("floquet_radau", (10.0, 3.0, 8.0)),
+        ("rosenbrock_radau", ("paper",)),
+        ("rosenbrock_radau", ("corner",)),
+        ("dips_graze", ()),
+        ("dips_last_step_entry", ()),
+    ]
     return keys
 
 

@@ -42,7 +42,7 @@ def test_pad_to_reuses_one_compiled_engine_and_changes_no_bits(batch):
     a = rsjax.simulate(x0[:5], rsjax.params(M=np.asarray(p.M)[:5]), tf=150.0, options=padded)
     mid = _engine.compiles()
     b = rsjax.simulate(x0[5:18], rsjax.params(M=np.asarray(p.M)[5:18]), tf=150.0, options=padded)
-    assert _engine.compiles() == mid <= before + 1     # the second size reused the first's program
+    assert _engine.compiles() == mid <= before + 1  # the second size reused the first's program
     _same(a, whole, slice(0, 5))
     _same(b, whole, slice(5, 18))
 

@@ -27,8 +27,9 @@ def _assert_cf(ds):
     if "status" in ds:
         meanings = ds["status"].attrs["flag_meanings"].split()
         for value, meaning in zip(ds["status"].attrs["flag_values"], meanings):
-            assert (meaning == "not_computed" and value == rsjax.Status.RUNNING) or \
-                rsjax.Status(int(value)).label == meaning
+            assert (meaning == "not_computed" and value == rsjax.Status.RUNNING) or rsjax.Status(
+                int(value)
+            ).label == meaning
 
 
 def test_status_enum_messages_and_solution_summary():

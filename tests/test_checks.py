@@ -7,17 +7,27 @@ import datetime
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 import rsjax
 from rsjax import _checks
 
 
-@pytest.mark.parametrize("bad, what", [
-    (True, "a number"), ("3", "a number"), (1 + 2j, "complex"), (np.array([1.0, 2.0 + 1j]), "complex"),
-    (np.datetime64("2026-01-01"), "datetimes"), (np.ma.masked_array([1.0, 2.0], mask=[0, 1]), "masked"),
-    ([1.0, [2.0, 3.0]], "an array of numbers"), (np.array([True, False]), "booleans"), (None, "None"),
-])
+@pytest.mark.parametrize(
+    "bad, what",
+    [
+        (True, "a number"),
+        ("3", "a number"),
+        (1 + 2j, "complex"),
+        (np.array([1.0, 2.0 + 1j]), "complex"),
+        (np.datetime64("2026-01-01"), "datetimes"),
+        (np.ma.masked_array([1.0, 2.0], mask=[0, 1]), "masked"),
+        ([1.0, [2.0, 3.0]], "an array of numbers"),
+        (np.array([True, False]), "booleans"),
+        (None, "None"),
+    ],
+)
 def test_real_refuses_what_is_not_a_real_number(bad, what):
     with pytest.raises(ValueError, match=f"^k_u: .*{what}"):
         _checks.real("k_u", bad)
@@ -46,9 +56,16 @@ def test_integer_accepts_numpy_integers_and_bounds_from_above():
         _checks.integer("count", 11, maximum=10)
 
 
-@pytest.mark.parametrize("x0, kind", [((0, 0, 0, -1), "batch"), (np.zeros((2, 2, 5)), "list"),
-                                      (np.zeros((2, 5)), "one"), (np.full(5, np.nan), "batch"),
-                                      (np.zeros((0, 5)), "batch")])
+@pytest.mark.parametrize(
+    "x0, kind",
+    [
+        ((0, 0, 0, -1), "batch"),
+        (np.zeros((2, 2, 5)), "list"),
+        (np.zeros((2, 5)), "one"),
+        (np.full(5, np.nan), "batch"),
+        (np.zeros((0, 5)), "batch"),
+    ],
+)
 def test_initial_state_shapes_and_values(x0, kind):
     with pytest.raises(ValueError, match="^initial_state: "):
         _checks.initial_state(x0, kind)
@@ -64,8 +81,12 @@ def test_every_entry_point_uses_the_same_initial_state_check():
 
     bad = (0.0, 0.0, np.nan, -1.0, 1.0)
     messages = set()
-    for call in (lambda: rsjax.simulate(bad), lambda: rsjax.gradient("hitting_time", initial_state=bad),
-                 lambda: rsjax.tune(bad), lambda: scipy_hitting_time(bad, rsjax.params(), tf=1.0)):
+    for call in (
+        lambda: rsjax.simulate(bad),
+        lambda: rsjax.gradient("hitting_time", initial_state=bad),
+        lambda: rsjax.tune(bad),
+        lambda: scipy_hitting_time(bad, rsjax.params(), tf=1.0),
+    ):
         with pytest.raises(ValueError) as e:
             call()
         messages.add(str(e.value).split(":", 1)[1])
@@ -116,9 +137,19 @@ def test_memory_is_planned_before_a_run():
         rsjax.sample_ics(10**10, 1.0, 0)
 
 
-@pytest.mark.parametrize("field, value", [("steps_per_period", 2), ("steps_per_period", 17), ("records", 1),
-                                          ("near_miss_margin", 0.03), ("stiff_limit", True),
-                                          ("devices", 0), ("pad_to", 0), ("store_every", -1)])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("steps_per_period", 2),
+        ("steps_per_period", 17),
+        ("records", 1),
+        ("near_miss_margin", 0.03),
+        ("stiff_limit", True),
+        ("devices", 0),
+        ("pad_to", 0),
+        ("store_every", -1),
+    ],
+)
 def test_options_refuse(field, value):
     with pytest.raises(ValueError, match=f"^{field}: "):
         rsjax.Options(**{field: value})
@@ -142,26 +173,37 @@ def test_plan_simulation_checks_and_estimates_without_compiling():
     from rsjax import _engine
 
     before = _engine.compiles()
-    plan = rsjax.plan_simulation(rsjax.sample_ics(100, 1.0, 0), rsjax.params(T=np.array([6.0, 3.0])[:, None]),
-                                 tf=300.0, product=True)
+    plan = rsjax.plan_simulation(
+        rsjax.sample_ics(100, 1.0, 0), rsjax.params(T=np.array([6.0, 3.0])[:, None]), tf=300.0, product=True
+    )
     assert _engine.compiles() == before
     assert plan.trajectories == 200 and plan.batch_shape == (100, 2, 1)
-    assert plan.steps_per_period == 600 and plan.steps_max == 60000    # the shortest T steps finest
+    assert plan.steps_per_period == 600 and plan.steps_max == 60000  # the shortest T steps finest
     assert plan.to_dict()["batch_shape"] == [100, 2, 1]
 
 
-@pytest.mark.parametrize("raw, key", [
-    ({"grid": {"k_u": True}}, "grid.k_u"), ({"grid": {"k_u": "abc"}}, "grid.k_u"),
-    ({"grid": {"k_u": [1.0, [2.0]]}}, "grid.k_u"), ({"grid": {"k_u": [[1.0, 2.0]]}}, "grid.k_u"),
-    ({"grid": {"M": {"start": 1, "stop": 2, "num": True}}}, "grid.M.num"),
-    ({"grid": {"M": {"start": 1, "stop": 2, "num": 3, "log": "no"}}}, "grid.M.log"),
-    ({"run": {"floquet": "no"}}, "run.floquet"), ({"initial_conditions": {"seed": -1}}, "initial_conditions.seed"),
-    ({"initial_conditions": {"count": True}}, "initial_conditions.count"),
-    ({"initial_conditions": {"count": 10**10}}, "initial_conditions.count"),
-    ({"initial_conditions": {"kind": "file", "path": "x.npy", "radius": 2.0}}, "initial_conditions.radius"),
-    ({"output": {"path": 5}}, "output.path"), ({"run": {"tf": datetime.date(2026, 1, 1)}}, "run.tf"),
-    ({"run": {"dt": 0.01, "tol": 1e-3}}, "run.tol"),
-])
+@pytest.mark.parametrize(
+    "raw, key",
+    [
+        ({"grid": {"k_u": True}}, "grid.k_u"),
+        ({"grid": {"k_u": "abc"}}, "grid.k_u"),
+        ({"grid": {"k_u": [1.0, [2.0]]}}, "grid.k_u"),
+        ({"grid": {"k_u": [[1.0, 2.0]]}}, "grid.k_u"),
+        ({"grid": {"M": {"start": 1, "stop": 2, "num": True}}}, "grid.M.num"),
+        ({"grid": {"M": {"start": 1, "stop": 2, "num": 3, "log": "no"}}}, "grid.M.log"),
+        ({"run": {"floquet": "no"}}, "run.floquet"),
+        ({"initial_conditions": {"seed": -1}}, "initial_conditions.seed"),
+        ({"initial_conditions": {"count": True}}, "initial_conditions.count"),
+        ({"initial_conditions": {"count": 10**10}}, "initial_conditions.count"),
+        (
+            {"initial_conditions": {"kind": "file", "path": "x.npy", "radius": 2.0}},
+            "initial_conditions.radius",
+        ),
+        ({"output": {"path": 5}}, "output.path"),
+        ({"run": {"tf": datetime.date(2026, 1, 1)}}, "run.tf"),
+        ({"run": {"dt": 0.01, "tol": 1e-3}}, "run.tol"),
+    ],
+)
 def test_sweep_config_names_the_key(raw, key):
     with pytest.raises(ValueError, match=f"^{key}: "):
         rsjax.SweepConfig.from_dict(raw)

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from helpers import EPS, PAPER_HITTING_TIME, PAPER_RHO, run_cli_here
 
 PAPER_X0 = ["0", "0", "0", "-1", "1"]
@@ -28,12 +27,11 @@ BAD_INPUT_WALL_S = 20.0  # generous: validation must happen before any compilati
 
 # The rows of the --ics files: the paper's point, a point already inside the eps-ball, and a point
 # on the unit sphere that converges only after ~340 s (so neither by tf=10 nor by tf=200).
-ICS = np.array([[0.0, 0.0, 0.0, -1.0, 1.0],
-                [0.01, 0.0, 0.0, 0.0, 0.0],
-                [0.0, 0.0, 0.0, 0.0, 1.0]])
+ICS = np.array([[0.0, 0.0, 0.0, -1.0, 1.0], [0.01, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------- helpers
+
 
 def _script() -> str:
     """The console script installed beside this interpreter."""
@@ -62,6 +60,7 @@ def stderr_lines(proc):
 
 # --------------------------------------------------------------------------- 1. help
 
+
 @pytest.mark.parametrize("sub", [None, "paper", "simulate", "bench"])
 def test_help(sub):
     args = ["--help"] if sub is None else [sub, "--help"]
@@ -80,6 +79,7 @@ def test_help(sub):
 
 
 # --------------------------------------------------------------------------- 2. paper
+
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
@@ -107,7 +107,7 @@ def test_paper_final_state_on_eps_sphere(paper_run):
 def test_paper_figures(paper_run):
     res, out = paper_run
     figs = res["figures"]
-    assert isinstance(figs, list) and len(figs) == 4        # Figures 1-3 and |x^(t)| against eps
+    assert isinstance(figs, list) and len(figs) == 4  # Figures 1-3 and |x^(t)| against eps
     assert len(set(figs)) == 4
     for f in figs:
         p = Path(f)
@@ -119,6 +119,7 @@ def test_paper_figures(paper_run):
 
 
 # --------------------------------------------------------------------------- 3. simulate
+
 
 def _check_per_ic_lists(d, n):
     for key in ("hitting_time", "status", "final_state", "peak_control"):
@@ -160,8 +161,10 @@ def ics_files(tmp_path_factory):
 @pytest.fixture(scope="module")
 def ics_results(ics_files):
     npy, csv = ics_files
-    return (run_json(["simulate", "--ics", npy, "--tf", "200"]),
-            run_json(["simulate", "--ics", csv, "--tf", "200"]))
+    return (
+        run_json(["simulate", "--ics", npy, "--tf", "200"]),
+        run_json(["simulate", "--ics", csv, "--tf", "200"]),
+    )
 
 
 def _check_ics_rows(d):
@@ -207,6 +210,7 @@ def test_simulate_batch_row_matches_single(ics_results, x0_run):
 
 # --------------------------------------------------------------------------- near misses, --tol
 
+
 @pytest.fixture(scope="module")
 def api_ics():
     """rsjax.simulate on the --ics rows in this process, keyed by (tol, near-miss margin)."""
@@ -214,6 +218,7 @@ def api_ics():
 
     def sim(tol=None, margin=1e-4):
         return rsjax.simulate(ICS, tf=200.0, tol=tol, options=rsjax.Options(near_miss_margin=margin))
+
     return sim
 
 
@@ -232,8 +237,9 @@ def test_simulate_json_near_miss_and_margins(ics_results, api_ics):
 
 def test_simulate_near_miss_margin_flag(ics_files, api_ics):
     # the paper's point passes within 0.9% of eps before it enters: a 1% margin flags it
-    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200", "--near-miss-margin", "0.01",
-                    "--json"])
+    r = run_cli_here(
+        ["simulate", "--ics", ics_files[0], "--tf", "200", "--near-miss-margin", "0.01", "--json"]
+    )
     assert r.returncode == 0, r.stderr
     d, sol = json.loads(r.stdout), api_ics(margin=0.01)
     assert d["near_miss"] == sol.near_miss.tolist() and d["near_miss"][0] is True
@@ -254,8 +260,9 @@ def test_simulate_tol_json(ics_files, api_ics):
 
 
 def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics):
-    r = run_cli_here(["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3",
-                    "--near-miss-margin", "0.01"])
+    r = run_cli_here(
+        ["simulate", "--ics", ics_files[0], "--tf", "200", "--tol", "1e-3", "--near-miss-margin", "0.01"]
+    )
     assert r.returncode == 0, r.stderr
     sol = api_ics(tol=1e-3, margin=0.01)
     n = int(sol.near_miss.sum())
@@ -270,6 +277,7 @@ def test_simulate_text_says_near_misses_and_dt(ics_files, api_ics):
 
 
 # --------------------------------------------------------------------------- 4-5. bad input
+
 
 def _bad_files(d: Path):
     np.save(d / "shape34.npy", np.zeros((3, 4)))
@@ -331,13 +339,15 @@ BAD = [
     ("tune-lr", ["tune", "--count", "2", "--lr", "0"], "--lr"),
     ("tune-bound", ["tune", "--count", "2", "--peak-control-bound", "paper"], "--peak-control-bound"),
     ("tune-metric", ["tune", "--count", "2", "--metric", "cost"], "--metric"),
-    ("tune-landscape", ["tune", "--count", "2", "--plots", "{d}/o", "--landscape", "{d}/none.nc"],
-     "--landscape"),
+    (
+        "tune-landscape",
+        ["tune", "--count", "2", "--plots", "{d}/o", "--landscape", "{d}/none.nc"],
+        "--landscape",
+    ),
     ("tune-landscape-no-out", ["tune", "--count", "2", "--landscape", "{d}/good.npy"], "--landscape"),
     ("ics-complex", ["simulate", "--ics", "{d}/complex.npy"], "--ics"),
     ("paper-plots-under-a-file", ["paper", "--plots", "{d}/good.npy/figures"], "--plots"),
 ]
-
 
 
 @pytest.fixture(scope="module")
@@ -374,6 +384,7 @@ def test_bad_input(cid, flag, bad_results):
 
 # --------------------------------------------------------------------------- 6. grad and tune
 
+
 def test_grad_json():
     d = run_json(["grad", "--metric", "spectral_radius", "--mode", "forward"])
     assert d["value"] == pytest.approx(PAPER_RHO, abs=5e-6)
@@ -383,8 +394,22 @@ def test_grad_json():
 
 
 def test_grad_of_a_nan_metric_exits_1_without_a_gradient():
-    r = run_cli_here(["grad", "--metric", "max_hitting_time", "--r", "1", "--count", "3", "--tf", "60",
-                    "--mode", "forward", "--json"])
+    r = run_cli_here(
+        [
+            "grad",
+            "--metric",
+            "max_hitting_time",
+            "--r",
+            "1",
+            "--count",
+            "3",
+            "--tf",
+            "60",
+            "--mode",
+            "forward",
+            "--json",
+        ]
+    )
     assert r.returncode == 1, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no gradient" in lines[0] and "of 3 trajectories" in lines[0]
@@ -395,8 +420,9 @@ def test_grad_of_a_nan_metric_exits_1_without_a_gradient():
 
 
 def test_settle_reports_citable_statistics():
-    r = run_cli_here(["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere",
-                    "--json"])
+    r = run_cli_here(
+        ["settle", "--samples", "8", "--seed", "2", "--tf", "450", "--measure", "sphere", "--json"]
+    )
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert d["measure"] == "sphere" and d["exceedance"]["samples"] == 8
@@ -412,10 +438,33 @@ def test_settle_reports_citable_statistics():
 
 
 def test_tune_json():
-    d = run_json(["tune", "--count", "2", "--steps", "1", "--held-out", "2", "--horizon", "60",
-                  "--dt", "0.01", "--peak-control-bound", "initial", "--tf", "600"])
-    for key in ("initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
-                "peak_control_initial", "peak_control_final"):
+    d = run_json(
+        [
+            "tune",
+            "--count",
+            "2",
+            "--steps",
+            "1",
+            "--held-out",
+            "2",
+            "--horizon",
+            "60",
+            "--dt",
+            "0.01",
+            "--peak-control-bound",
+            "initial",
+            "--tf",
+            "600",
+        ]
+    )
+    for key in (
+        "initial",
+        "final",
+        "worst_hitting_time_initial",
+        "worst_hitting_time_final",
+        "peak_control_initial",
+        "peak_control_final",
+    ):
         assert key in d
     assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
     assert set(d["final"]) == {"k_u", "k_v", "M", "T"}
@@ -423,6 +472,7 @@ def test_tune_json():
 
 
 # --------------------------------------------------------------------------- 7. script == module
+
 
 def test_module_and_script_run_as_programs(x0_run, jax_cache_dir):
     """`python -m rsjax` and the installed `rsjax` script, as subprocesses: the same JSON as the
@@ -448,11 +498,17 @@ def test_one_default_horizon_everywhere():
     from rsjax import _oracles as _refsolve
     from rsjax.cli import build_parser
 
-    sig = (lambda f, name="tf": inspect.signature(f).parameters[name].default)  # noqa: E731
-    assert {sig(rsjax.simulate), sig(rsjax.gradient), sig(rsjax.settle), sig(rsjax.settle_surface),
-            sig(_refsolve.scipy_hitting_time), sig(_refsolve.diffrax_hitting_time),
-            sig(rsjax.tune, "verify_tf")} == {600.0}
-    assert rsjax._sweep.normalise({})["run"]["tf"] == 600.0     # a sweep without [run] tf
+    sig = lambda f, name="tf": inspect.signature(f).parameters[name].default  # noqa: E731
+    assert {
+        sig(rsjax.simulate),
+        sig(rsjax.gradient),
+        sig(rsjax.settle),
+        sig(rsjax.settle_surface),
+        sig(_refsolve.scipy_hitting_time),
+        sig(_refsolve.diffrax_hitting_time),
+        sig(rsjax.tune, "verify_tf"),
+    } == {600.0}
+    assert rsjax._sweep.normalise({})["run"]["tf"] == 600.0  # a sweep without [run] tf
     parser = build_parser()
     for cmd in (["simulate"], ["settle"], ["grad", "--metric", "cost"], ["tune", "--count", "2"]):
         assert parser.parse_args(cmd).tf == 600.0, cmd

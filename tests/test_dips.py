@@ -49,20 +49,20 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
-
 import oracles
-import rsjax
+import pytest
 from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
+
+import rsjax
 from rsjax._oracles import paper_rhs
 
-P = rsjax.params()                 # the paper's point (18): eps = 0.05, T = 6
+P = rsjax.params()  # the paper's point (18): eps = 0.05, T = 6
 EPS = float(P.eps)
 N_ICS, SEED, RADIUS = 512, 0, 1.0  # 512 seeded ICs on the unit sphere: fixed, so the lanes are too
-TF = oracles.DIPS_TF               # 300 s
-FINE_DT = 0.0025                   # 2400 steps per period: dips of 0.005 s span two grid points
-SHALLOW = 1e-3                     # the search looks at entering dips shallower than 0.1% of eps
-DELTA = 1e-4                       # near_miss_margin of the contract
+TF = oracles.DIPS_TF  # 300 s
+FINE_DT = 0.0025  # 2400 steps per period: dips of 0.005 s span two grid points
+SHALLOW = 1e-3  # the search looks at entering dips shallower than 0.1% of eps
+DELTA = 1e-4  # near_miss_margin of the contract
 OPTS = rsjax.Options(records=False, near_miss_margin=DELTA)
 
 # Tolerances. What is guarded against is an error of T/2 = 3 s. Below that, the coarse hitting
@@ -100,8 +100,8 @@ COARSE = {
 }
 # (dt, delta, tol): every lane of the batch within tol of the fine run, or flagged
 BROAD = [(0.01, DELTA, 1e-3), (0.05, 2e-3, 0.05), (0.1, 2e-3, 0.1)]
-FINE_CHECK_DT = 0.01      # margins to 2e-5
-FINE_CHECK_TOL = 1e-3     # s: RK4 error ~1e-6 eps moves a dip >= 1e-4 deep by < 1e-4 s
+FINE_CHECK_DT = 0.01  # margins to 2e-5
+FINE_CHECK_TOL = 1e-3  # s: RK4 error ~1e-6 eps moves a dip >= 1e-4 deep by < 1e-4 s
 FINE_MARGIN_TOL = 2e-5
 # An engine may measure only approaches within a few percent of eps (only those can come within
 # near_miss_margin of it) and report +inf beyond: accepted where the reference's is above this.
@@ -119,19 +119,19 @@ def between_grid_points(ref: Ref, dt: float) -> bool:
 
 # ---- the search ----------------------------------------------------------------------------------
 
+
 @dataclasses.dataclass
 class Search:
     x0: np.ndarray
-    fine: object          # Solution at FINE_DT
-    refs: dict            # lane -> Ref, for the lanes with a shallow entering dip
-    dips: dict            # coarse dt -> dip lanes (sorted)
+    fine: object  # Solution at FINE_DT
+    refs: dict  # lane -> Ref, for the lanes with a shallow entering dip
+    dips: dict  # coarse dt -> dip lanes (sorted)
 
 
 def search_runs(x0):
     """The fine run (dt 0.0025) and the same with eps lowered by SHALLOW."""
     fine = rsjax.simulate(x0, P, tf=TF, dt=FINE_DT, options=OPTS)
-    lowered = rsjax.simulate(x0, P._replace(eps=EPS * (1.0 - SHALLOW)), tf=TF, dt=FINE_DT,
-                             options=OPTS)
+    lowered = rsjax.simulate(x0, P._replace(eps=EPS * (1.0 - SHALLOW)), tf=TF, dt=FINE_DT, options=OPTS)
     return fine, lowered
 
 
@@ -162,7 +162,7 @@ def dense_everywhere_lane(refs: dict) -> int:
 @pytest.fixture(scope="module")
 def search(oracle):
     x0 = rsjax.sample_ics(N_ICS, RADIUS, SEED, "sphere")
-    assert np.array_equal(x0, oracles.dips_ics())       # the ICs whose references are stored
+    assert np.array_equal(x0, oracles.dips_ics())  # the ICs whose references are stored
     fine, lowered = search_runs(x0)
     # only the few shallow lanes need the dense reference (stored; computed if missing)
     refs = {i: Ref.from_json(oracle("dips_lane", i)) for i in shallow(fine, lowered)}
@@ -188,7 +188,9 @@ def _table(sol, lanes, refs):
         f"lane {i}: t={sol.hitting_time[i]:.6f} ref={refs[i].t_hit:.6f} "
         f"near_miss={bool(sol.near_miss[i])} entry_margin={sol.entry_margin[i]:.3e} "
         f"(ref {refs[i].entry_margin:.3e}) prior_margin={sol.prior_margin[i]:.3e} "
-        f"(ref {refs[i].prior_margin:.3e})" for i in lanes)
+        f"(ref {refs[i].prior_margin:.3e})"
+        for i in lanes
+    )
 
 
 def _check_prior(got: float, want: float, tol: float) -> bool:
@@ -198,6 +200,7 @@ def _check_prior(got: float, want: float, tol: float) -> bool:
 
 
 # ---- the tests -----------------------------------------------------------------------------------
+
 
 def test_dip_lanes_found_and_verified(search):
     """Each coarse dt has dip lanes, and the reference shows each is a brief dip between grid
@@ -240,7 +243,7 @@ def test_dip_lanes_at_coarse_dt(search, runs, dt):
     lanes = search.dips[dt]
     info = f"dt={dt} near_miss_margin={c['delta']}\n" + _table(sol, lanes, search.refs)
     t_ref = np.array([search.refs[i].t_hit for i in lanes])
-    err = np.abs(sol.hitting_time[lanes] - t_ref)          # NaN where not converged
+    err = np.abs(sol.hitting_time[lanes] - t_ref)  # NaN where not converged
     flagged = np.asarray(sol.near_miss[lanes], dtype=bool)
     accurate = err <= c["tol"]
     assert np.all(flagged | accurate), info
@@ -254,8 +257,9 @@ def test_dip_lanes_at_coarse_dt(search, runs, dt):
             assert _check_prior(sol.prior_margin[i], r.prior_margin, c["margin_tol"]), info
 
 
-@pytest.mark.parametrize("dt,delta", sorted({(dt, c["delta"]) for dt, c in COARSE.items()}
-                                            | {(dt, d) for dt, d, _ in BROAD}))
+@pytest.mark.parametrize(
+    "dt,delta", sorted({(dt, c["delta"]) for dt, c in COARSE.items()} | {(dt, d) for dt, d, _ in BROAD})
+)
 def test_near_miss_definition(runs, dt, delta):
     """near_miss = (converged and entry_margin < delta) or prior_margin < delta, or the step could
     not vouch for the lane (its margin within reach of the step's error: flagged at a fine step,
@@ -276,7 +280,9 @@ def test_near_miss_definition(runs, dt, delta):
     assert np.all(near[want])
     extra = near & ~want
     # the extra flags are refined lanes, each near the ball (a refined lane reports the finer run)
-    screen = min(rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4)
+    screen = min(
+        rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4
+    )
     assert np.all(low[extra] < 2 * screen)
     assert extra.sum() <= sol.config["refined_unverified"]
     assert sol.summary()["near_miss"] == int(near.sum())
@@ -292,8 +298,16 @@ def test_contract_on_every_lane(search, runs, dt, delta, tol):
     flagged = np.asarray(sol.near_miss, bool) | np.asarray(fine.near_miss, bool)
     err = np.abs(sol.hitting_time - fine.hitting_time)
     bad = np.flatnonzero((sol.converged | fine.converged) & ~flagged & ~(err <= tol))
-    assert bad.size == 0, [(int(i), float(sol.hitting_time[i]), float(fine.hitting_time[i]),
-                            float(sol.entry_margin[i]), float(sol.prior_margin[i])) for i in bad]
+    assert bad.size == 0, [
+        (
+            int(i),
+            float(sol.hitting_time[i]),
+            float(fine.hitting_time[i]),
+            float(sol.entry_margin[i]),
+            float(sol.prior_margin[i]),
+        )
+        for i in bad
+    ]
     good = np.sum(fine.converged & ~np.asarray(sol.near_miss, bool) & (err <= tol))
     assert 2 * good >= np.sum(fine.converged), (int(good), int(np.sum(fine.converged)))
 
@@ -329,45 +343,49 @@ def test_graze(search, oracle):
     (eps = m1 / (1 - 0.015)) and missing it by 1.5% (eps = m1 / (1 + 0.015), entering at the next
     minimum instead) are not. The margins agree with the reference's to 2e-5."""
     x0 = search.x0[GRAZE_LANE]
-    graze = oracle("dips_graze")          # the walks with these eps (stored)
-    probe = Ref.from_json(graze["probe"])    # eps = 1e-3: every minimum walked over
+    graze = oracle("dips_graze")  # the walks with these eps (stored)
+    probe = Ref.from_json(graze["probe"])  # eps = 1e-3: every minimum walked over
     t1, m1 = probe.minima[0]
     f0 = paper_rhs(0.0, x0, P.k_u, P.k_v, P.M, P.T, True)
-    assert x0 @ f0 < 0 and 0 < t1 < 1.0     # |x^| falls from t = 0 straight into its first minimum
+    assert x0 @ f0 < 0 and 0 < t1 < 1.0  # |x^| falls from t = 0 straight into its first minimum
     eps = m1 / (1 + np.array([-GRAZE_MARGIN, GRAZE_MARGIN, -GENEROUS, GENEROUS]))
     np.testing.assert_array_equal(eps, graze["eps"])
     refs = [Ref.from_json(r) for r in graze["refs"]]
     # the reference: the first minimum entered by 1e-6 and by 1.5%, missed by 1e-6 and by 1.5%
-    np.testing.assert_allclose([refs[0].entry_margin, refs[1].prior_margin, refs[2].entry_margin,
-                                refs[3].prior_margin],
-                               [GRAZE_MARGIN, GRAZE_MARGIN, GENEROUS, GENEROUS], rtol=1e-3)
+    np.testing.assert_allclose(
+        [refs[0].entry_margin, refs[1].prior_margin, refs[2].entry_margin, refs[3].prior_margin],
+        [GRAZE_MARGIN, GRAZE_MARGIN, GENEROUS, GENEROUS],
+        rtol=1e-3,
+    )
     assert refs[0].t_hit < t1 < refs[0].t_exit and refs[0].t_exit - refs[0].t_hit < GRAZE_DT
     a, b = coarse_step(refs[0].t_hit, GRAZE_DT)
-    assert min(refs[0].norm(a), refs[0].norm(b)) >= eps[0]      # a graze between grid points
-    assert refs[1].t_hit is not None and refs[1].t_hit > 2.0    # missed, entered ~T/2 later
+    assert min(refs[0].norm(a), refs[0].norm(b)) >= eps[0]  # a graze between grid points
+    assert refs[1].t_hit is not None and refs[1].t_hit > 2.0  # missed, entered ~T/2 later
     assert refs[3].t_hit is not None and refs[3].entry_margin > 1e-2
 
     # (records on: the engine of the other small per-lane-parameter batches)
-    sol = rsjax.simulate(x0, P._replace(eps=eps), tf=GRAZE_TF, dt=GRAZE_DT,
-                         options=dataclasses.replace(OPTS, records=True))
-    info = "\n".join(f"eps={e:.9f}: status={s} t={t:.6f} (ref {r.t_hit}) near_miss={bool(n)} "
-                     f"entry_margin={em:.3e} (ref {r.entry_margin if r.dip else None}) "
-                     f"prior_margin={pm:.3e} (ref {r.prior_margin:.3e})"
-                     for e, s, t, n, em, pm, r in zip(eps, sol.status_names, sol.hitting_time,
-                                                      sol.near_miss, sol.entry_margin,
-                                                      sol.prior_margin, refs))
-    np.testing.assert_array_equal(np.asarray(sol.near_miss, bool), [True, True, False, False],
-                                  err_msg=info)
+    sol = rsjax.simulate(
+        x0, P._replace(eps=eps), tf=GRAZE_TF, dt=GRAZE_DT, options=dataclasses.replace(OPTS, records=True)
+    )
+    info = "\n".join(
+        f"eps={e:.9f}: status={s} t={t:.6f} (ref {r.t_hit}) near_miss={bool(n)} "
+        f"entry_margin={em:.3e} (ref {r.entry_margin if r.dip else None}) "
+        f"prior_margin={pm:.3e} (ref {r.prior_margin:.3e})"
+        for e, s, t, n, em, pm, r in zip(
+            eps, sol.status_names, sol.hitting_time, sol.near_miss, sol.entry_margin, sol.prior_margin, refs
+        )
+    )
+    np.testing.assert_array_equal(np.asarray(sol.near_miss, bool), [True, True, False, False], err_msg=info)
     assert sol.summary()["near_miss"] == 2, info
     # the grazes: where the engine's own trajectory enters or misses the 1e-6 dip is up to its
     # RK4 error (~1e-6 eps); either way the signed margin at the first minimum is 1 - m1/eps
     for n in (0, 1):
         want = 1.0 - m1 / eps[n]
         if sol.converged[n] and abs(sol.hitting_time[n] - t1) < 0.1:
-            got = sol.entry_margin[n]                   # entered the first minimum
+            got = sol.entry_margin[n]  # entered the first minimum
             assert np.isinf(sol.prior_margin[n]), info
         else:
-            got = -sol.prior_margin[n]                  # missed it: the closest earlier approach
+            got = -sol.prior_margin[n]  # missed it: the closest earlier approach
         assert abs(got - want) <= FINE_MARGIN_TOL, info
     # the generous ones: entered (at the first minimum, resp. the next), margins as the reference's
     assert np.all(sol.converged[2:]), info
@@ -385,14 +403,14 @@ def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk(oracle):
     # outside eps = 0.08875; the hitting time must not depend on the horizon or the chunk.
     x0 = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
     p = rsjax.params(eps=0.08875)
-    opt = dict(steps_per_period=60)      # (records on: the engine the other 1-lane tests compile)
+    opt = dict(steps_per_period=60)  # (records on: the engine the other 1-lane tests compile)
     short = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(**opt))
     long_ = rsjax.simulate(x0, p, tf=3.0, options=rsjax.Options(**opt))
     one = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(chunk=1, **opt))
     assert long_.status_names == "converged"
-    assert np.sqrt((x0 ** 2).sum()) >= 0.08875       # both grid points of the step are outside
+    assert np.sqrt((x0**2).sum()) >= 0.08875  # both grid points of the step are outside
     for sol in (short, one):
         assert sol.status_names == "converged"
         assert sol.hitting_time == pytest.approx(float(long_.hitting_time), abs=1e-12)
-    t_ref = oracle("dips_last_step_entry")   # DOP853 at rtol 1e-12, max_step 1e-4, to 0.5 s
+    t_ref = oracle("dips_last_step_entry")  # DOP853 at rtol 1e-12, max_step 1e-4, to 0.5 s
     assert abs(float(long_.hitting_time) - t_ref) < 2e-3

@@ -20,7 +20,6 @@ import inspect
 import pathlib
 import re
 
-
 import rsjax
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -77,7 +76,9 @@ def _assigned(node) -> list[str]:
     return []
 
 
-def _defining_module(name: str, module: pathlib.Path, depth: int = 0) -> tuple[ast.Module, pathlib.Path] | None:
+def _defining_module(
+    name: str, module: pathlib.Path, depth: int = 0
+) -> tuple[ast.Module, pathlib.Path] | None:
     """Follow ``from .x import name`` from rsjax/__init__.py to the module that assigns ``name``."""
     tree = ast.parse(module.read_text())
     for node in tree.body:
@@ -86,8 +87,11 @@ def _defining_module(name: str, module: pathlib.Path, depth: int = 0) -> tuple[a
     if depth > 4:
         return None
     for node in tree.body:
-        if isinstance(node, ast.ImportFrom) and node.level >= 1 and any(
-                (a.asname or a.name) == name for a in node.names):
+        if (
+            isinstance(node, ast.ImportFrom)
+            and node.level >= 1
+            and any((a.asname or a.name) == name for a in node.names)
+        ):
             base = module.parent
             for _ in range(node.level - 1):
                 base = base.parent
@@ -108,8 +112,12 @@ def _has_attribute_docstring(name: str) -> bool:
     for i, node in enumerate(body[:-1]):
         if name in _assigned(node):
             nxt = body[i + 1]
-            return (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                    and isinstance(nxt.value.value, str) and bool(nxt.value.value.strip()))
+            return (
+                isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+                and bool(nxt.value.value.strip())
+            )
     return False
 
 
@@ -122,7 +130,7 @@ def _has_docstring(name: str) -> bool:
         return bool(doc.strip()) and not generated
     if inspect.isfunction(obj) or inspect.isbuiltin(obj):
         return bool((obj.__doc__ or "").strip())
-    return _has_attribute_docstring(name)   # a constant: the string right after its assignment
+    return _has_attribute_docstring(name)  # a constant: the string right after its assignment
 
 
 def test_every_public_name_has_a_docstring():
@@ -161,7 +169,7 @@ def _resolves(mention: str) -> bool:
         try:
             if importlib.util.find_spec(".".join(parts[:i])) is None:
                 continue
-        except ModuleNotFoundError:    # a module's attribute asked for as a submodule
+        except ModuleNotFoundError:  # a module's attribute asked for as a submodule
             continue
         obj = importlib.import_module(".".join(parts[:i]))
         try:
@@ -182,11 +190,14 @@ KNOWN_STALE: set = set()
 
 def test_every_module_the_docs_name_exists():
     mentions = _module_mentions()
-    assert len(mentions) > 20          # the patterns still match how the docs write modules
+    assert len(mentions) > 20  # the patterns still match how the docs write modules
     missing = {f"{page}: {m}" for page, m in mentions if not _resolves(m)}
     assert not missing - KNOWN_STALE, "names of modules that do not exist:\n" + "\n".join(
-        sorted(missing - KNOWN_STALE))
-    assert not KNOWN_STALE - missing, f"fixed, so to be removed from KNOWN_STALE: {sorted(KNOWN_STALE - missing)}"
+        sorted(missing - KNOWN_STALE)
+    )
+    assert not KNOWN_STALE - missing, (
+        f"fixed, so to be removed from KNOWN_STALE: {sorted(KNOWN_STALE - missing)}"
+    )
 
 
 def test_cli_page_is_generated_for_every_subcommand(monkeypatch):
@@ -200,22 +211,26 @@ def test_cli_page_is_generated_for_every_subcommand(monkeypatch):
     for name in names:
         assert f"## `rsjax {name}` {{#rsjax-{name}}}" in page
         assert f"usage: rsjax {name}" in page
-    for columns in ("40", "300"):   # the same page whatever terminal builds the site
+    for columns in ("40", "300"):  # the same page whatever terminal builds the site
         monkeypatch.setenv("COLUMNS", columns)
         assert hooks.cli_markdown() in page
 
 
 def test_docstring_transform():
     to_md = _load("griffe_plaintext").plaintext_to_markdown
-    fields = ("Summary line.\n\n"
-              "method: the integrator.\n"
-              "final_state (*B, 5): where it stops,\n"
-              "    continued here.\n"
-              "The rest is prose.")
-    assert to_md(fields) == ("Summary line.\n\n"
-                             "- `method`: the integrator.\n"
-                             "- `final_state (*B, 5)`: where it stops, continued here.\n\n"
-                             "The rest is prose.")
+    fields = (
+        "Summary line.\n\n"
+        "method: the integrator.\n"
+        "final_state (*B, 5): where it stops,\n"
+        "    continued here.\n"
+        "The rest is prose."
+    )
+    assert to_md(fields) == (
+        "Summary line.\n\n"
+        "- `method`: the integrator.\n"
+        "- `final_state (*B, 5)`: where it stops, continued here.\n\n"
+        "The rest is prose."
+    )
     prose = "The step: ``dt`` (default 0.01 s), or tol;\nboth on one line each."
     assert to_md(prose) == prose
     assert to_md("Build :class:`Params` from (*B, 5).") == "Build `Params` from (\\*B, 5)."
@@ -253,14 +268,34 @@ def test_every_docs_page_is_in_the_nav():
 def test_the_facts_the_readme_gave_are_on_the_site():
     """What moved from the README to the docs pages is still said there (spot checks, one per page)."""
     facts = {
-        "concepts.md": ["entry_margin", "prior_margin", "near_miss", "tol_halvings", "ROS34PW2",
-                        "product=True", "Options(records=False)"],
-        "settling-time.md": ["T_estimate", "exceedance", "quantiles", "worst_verified", "survival_curve",
-                             "near_miss_flags", "Kaplan-Meier"],
+        "concepts.md": [
+            "entry_margin",
+            "prior_margin",
+            "near_miss",
+            "tol_halvings",
+            "ROS34PW2",
+            "product=True",
+            "Options(records=False)",
+        ],
+        "settling-time.md": [
+            "T_estimate",
+            "exceedance",
+            "quantiles",
+            "worst_verified",
+            "survival_curve",
+            "near_miss_flags",
+            "Kaplan-Meier",
+        ],
         "floquet.md": ["Magnus", "0.954797"],
         "landscapes.md": ["hitting_time_max", "chunk"],
-        "sweep-config.md": ["SweepConfig.from_dict", "peak_control_bound", "near_miss_margin", "chunk_size",
-                            "log = true", "--set grid.k_u.num=4"],
+        "sweep-config.md": [
+            "SweepConfig.from_dict",
+            "peak_control_bound",
+            "near_miss_margin",
+            "chunk_size",
+            "log = true",
+            "--set grid.k_u.num=4",
+        ],
         "gradients.md": ["jax.checkpoint", "optax"],
         "reliability.md": ["STORE.lock", "SHA-256"],
         "performance.md": ["<!-- rsjax-bench-table -->", "RSJAX_FUSION=off", "{{bench rsjax-float64"],

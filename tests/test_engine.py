@@ -7,9 +7,9 @@ import functools
 
 import numpy as np
 import pytest
+from helpers import sphere_ics
 
 import rsjax
-from helpers import sphere_ics
 from rsjax import _engine
 from rsjax._model import as_state, stiffness
 from rsjax._params import steps_per_period
@@ -36,8 +36,7 @@ def _close(a, b):
 def test_the_substep_path_runs(mixed):
     x0, p, sol = mixed
     # the radius-3 lanes start far outside the fast step's stability bound
-    lam = max(float(stiffness(as_state(x), rsjax.PAPER(0.0, p.M, p.T), p.k_u, p.k_v, 0.0))
-              for x in x0[-4:])
+    lam = max(float(stiffness(as_state(x), rsjax.PAPER(0.0, p.M, p.T), p.k_u, p.k_v, 0.0)) for x in x0[-4:])
     assert lam * float(p.T) / steps_per_period(float(p.T), 0.01) > 1.0
     assert sol.converged.sum() >= 4 and not sol.failed.any()
 
@@ -53,7 +52,7 @@ def test_barrier_formulation_gives_the_same_numbers(mixed, monkeypatch):
     monkeypatch.setattr(_compile, "multi_output_fusion", lambda: False)
     assert _engine.fusion_mode() == "barriers"
     plain = rsjax.simulate(x0, p, tf=TF)
-    assert own.cache_info().misses >= 1      # it did compile the other formulation
+    assert own.cache_info().misses >= 1  # it did compile the other formulation
     _close(fused, plain)
     np.testing.assert_allclose(fused.effort, plain.effort, rtol=1e-9)
     np.testing.assert_allclose(fused.peak_control, plain.peak_control, rtol=1e-12)

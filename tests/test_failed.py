@@ -8,9 +8,14 @@ import pytest
 import rsjax
 
 
-@pytest.mark.parametrize("x0, dtype", [((1e200, 0.0, 0.0, 0.0, 1.0), "float64"),
-                                       ((1e30, 0.0, 0.0, 0.0, 1.0), "float32"),
-                                       ((1e20, 1e20, 0.0, 0.0, 1.0), "float32")])
+@pytest.mark.parametrize(
+    "x0, dtype",
+    [
+        ((1e200, 0.0, 0.0, 0.0, 1.0), "float64"),
+        ((1e30, 0.0, 0.0, 0.0, 1.0), "float32"),
+        ((1e20, 1e20, 0.0, 0.0, 1.0), "float32"),
+    ],
+)
 def test_an_overflowing_state_fails(x0, dtype):
     with np.errstate(all="ignore"):
         sol = rsjax.simulate(x0, tf=20.0, options=rsjax.Options(dtype=dtype))

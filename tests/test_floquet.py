@@ -13,17 +13,17 @@ from rsjax._floquet import floquet
 def test_paper_point_against_finite_differences(oracle):
     p = rsjax.params()
     f = floquet(p)
-    fd = np.asarray(oracle("floquet_fd_paper"))     # central differences of the DOP853 flow
+    fd = np.asarray(oracle("floquet_fd_paper"))  # central differences of the DOP853 flow
     assert np.max(np.abs(f.monodromy - fd)) < 1e-6
     rho_fd = np.abs(np.linalg.eigvals(fd)).max()
     assert abs(f.spectral_radius - rho_fd) < 1e-6
-    assert abs(f.spectral_radius - 0.95480) < 5e-6          # the independent stiff solver's value
+    assert abs(f.spectral_radius - 0.95480) < 5e-6  # the independent stiff solver's value
     assert f.efold_time == pytest.approx(6.0 / np.log(1 / f.spectral_radius))
 
 
 @pytest.mark.slow
 def test_stiff_point_against_radau():
-    p = rsjax.params(k_v=20.0, M=4.0, T=10.0)                # M T = 40, k_v = 20: stiff
+    p = rsjax.params(k_v=20.0, M=4.0, T=10.0)  # M T = 40, k_v = 20: stiff
     f = floquet(p)
     ref = oracles.radau_monodromy(p)
     rho_ref = np.abs(np.linalg.eigvals(ref)).max()
@@ -43,7 +43,7 @@ def test_vectorised_over_grid_matches_pointwise():
     assert f.spectral_radius.shape == (3, 2)
     one = floquet(rsjax.params(k_u=9.0, k_v=2.0))
     assert f.spectral_radius[2, 0] == pytest.approx(float(one.spectral_radius), abs=1e-9)
-    assert np.all(f.spectral_radius < 1)                      # Theorem 1: locally exponentially stable
+    assert np.all(f.spectral_radius < 1)  # Theorem 1: locally exponentially stable
 
 
 def test_bad_input():

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from helpers import PAPER_RHO, CompileCounter
 
 import rsjax
-from helpers import PAPER_RHO, CompileCounter
 from rsjax._gradient import gradient
 from rsjax._ics import sample_ics
 
@@ -15,8 +15,7 @@ def test_gradient_checks_itself_against_the_other_mode_and_differences():
     assert g.value == pytest.approx(PAPER_RHO, abs=5e-6)
     assert g.check["max_rel_diff_other_mode"] < 1e-9
     assert g.check["max_rel_diff_finite_difference"] < 1e-4
-    assert all(g.check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4)
-               for k in g.gradient)
+    assert all(g.check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4) for k in g.gradient)
     d = g.to_dict()
     assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
     assert d["config"]["floquet_steps"] == 512 and d["mode"] == "reverse"
@@ -40,16 +39,19 @@ def test_batch_forms_and_nan_reasons():
     assert ok.finite and all(np.isfinite(v) and v != 0 for v in ok.gradient.values())
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"name": "speed"}, "metric"),
-    ({"name": "cost", "initial_state": np.zeros((2, 5))}, "metric"),   # per trajectory, 2 ICs
-    ({"name": "cost", "mode": "sideways"}, "mode"),
-    ({"name": "cost", "initial_state": [0, 0, 0, np.nan, 1]}, "initial_state"),
-    ({"name": "cost", "initial_state": np.zeros(4)}, "initial_state"),
-    ({"name": "cost", "params": rsjax.params(k_u=-1.0)}, "k_u"),
-    ({"name": "cost", "params": rsjax.params(T=np.array([5.0, 6.0]))}, "T"),
-    ({"name": "cost", "dt": 1.0}, "dt"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"name": "speed"}, "metric"),
+        ({"name": "cost", "initial_state": np.zeros((2, 5))}, "metric"),  # per trajectory, 2 ICs
+        ({"name": "cost", "mode": "sideways"}, "mode"),
+        ({"name": "cost", "initial_state": [0, 0, 0, np.nan, 1]}, "initial_state"),
+        ({"name": "cost", "initial_state": np.zeros(4)}, "initial_state"),
+        ({"name": "cost", "params": rsjax.params(k_u=-1.0)}, "k_u"),
+        ({"name": "cost", "params": rsjax.params(T=np.array([5.0, 6.0]))}, "T"),
+        ({"name": "cost", "dt": 1.0}, "dt"),
+    ],
+)
 def test_bad_input_names_the_parameter_before_compiling(kwargs, match):
     kwargs = dict(kwargs)
     name = kwargs.pop("name")

@@ -5,9 +5,9 @@ Compilations are counted (XLA backend compilations and the engine's own count), 
 from __future__ import annotations
 
 import numpy as np
+from helpers import CompileCounter
 
 import rsjax
-from helpers import CompileCounter
 from rsjax import _engine
 
 LEAN = rsjax.Options(records=False)
@@ -24,8 +24,11 @@ def _no_compile(fn):
 def test_new_ics_gains_horizon_and_batch_size_compile_nothing():
     rsjax.simulate(rsjax.sample_ics(1024, 1.0, 0, "sphere"), tf=120.0, options=LEAN)
     # a batch of 1000 fresh initial conditions, other gains, another horizon: the same kernels
-    sol = _no_compile(lambda: rsjax.simulate(rsjax.sample_ics(1000, 1.0, 7, "sphere"),
-                                             rsjax.params(k_u=4.5, k_v=2.5), tf=90.0, options=LEAN))
+    sol = _no_compile(
+        lambda: rsjax.simulate(
+            rsjax.sample_ics(1000, 1.0, 7, "sphere"), rsjax.params(k_u=4.5, k_v=2.5), tf=90.0, options=LEAN
+        )
+    )
     assert sol.status.shape == (1000,) and sol.converged.any()
     # every batch shares the kernels' sizes: a few trajectories after a thousand build nothing
     _no_compile(lambda: rsjax.simulate(rsjax.sample_ics(17, 1.0, 2, "sphere"), tf=150.0, options=LEAN))
@@ -37,7 +40,7 @@ def test_fresh_tol_batches_compile_nothing():
 
     tol_run(10)
     for seed in (11, 12, 13):
-        sol = _no_compile(lambda: tol_run(seed))
+        sol = _no_compile(lambda seed=seed: tol_run(seed))
         assert sol.config["tol"] == 1e-3
 
 
@@ -45,8 +48,9 @@ def test_a_batch_far_from_the_ball_builds_only_the_fast_kernel():
     # a configuration of its own (float32, records off, scalars): nothing else in the suite built it
     opts = rsjax.Options(records=False, dtype="float32", record_periods=3)
     before = len(_engine.built())
-    sol = rsjax.simulate(rsjax.sample_ics(64, 1.0, 3, "sphere"), rsjax.params(eps=1e-6), tf=30.0,
-                         options=opts)
+    sol = rsjax.simulate(
+        rsjax.sample_ics(64, 1.0, 3, "sphere"), rsjax.params(eps=1e-6), tf=30.0, options=opts
+    )
     assert not sol.converged.any() and not sol.failed.any()
     assert [kind for kind, _ in _engine.built()[before:]] == ["fast"]
 

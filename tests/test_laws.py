@@ -37,6 +37,7 @@ def _error_derivative(t, s, p):
     def err(tt, ss):
         ref = rsjax.reference_values(rsjax.PAPER, tt, p.M, p.T)
         return jnp.stack(list(rsjax.tracking_error(ss, ref)))
+
     return _time_derivative(err, t, s, p, rsjax.PAPER)[1]
 
 
@@ -50,11 +51,10 @@ def test_error_model_11(s, t, k_u, k_v, M, T):
     u_r, v_r, x_r, y_r = paper_ref_by_hand(t, M, T)
     x_e, y_e = x - x_r, y - y_r
     P = z1 + x * z2 + y * z3
-    ut = -v_r * P - k_u * x_e             # (13)
-    vt = -k_v * (y_e + x * P)             # (14)
+    ut = -v_r * P - k_u * x_e  # (13)
+    vt = -k_v * (y_e + x * P)  # (14)
     # (11): x~' = (0, 0, v_r, x v_r, y v_r) x_e + e1 u~ + (0, 1, x, x^2, xy) v~
-    expected = np.array([ut, vt, v_r * x_e + x * vt, x * v_r * x_e + x * x * vt,
-                         y * v_r * x_e + x * y * vt])
+    expected = np.array([ut, vt, v_r * x_e + x * vt, x * v_r * x_e + x * x * vt, y * v_r * x_e + x * y * vt])
     scale = 1.0 + np.abs(expected).max() + abs(v_r * P) + k_v * abs(x * P) * (1 + abs(x) + abs(y))
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * scale)
 
@@ -64,12 +64,13 @@ def _make_lyapunov_derivative(reference):
     def vdot(t, s, p):
         def V(tt, ss):
             return rsjax.lyapunov(ss, rsjax.reference_values(reference, tt, p.M, p.T))
+
         return _time_derivative(V, t, s, p, reference)[1]
+
     return vdot
 
 
-_VDOT = {"paper": _make_lyapunov_derivative(rsjax.PAPER),
-         "smooth": _make_lyapunov_derivative(rsjax.SMOOTH)}
+_VDOT = {"paper": _make_lyapunov_derivative(rsjax.PAPER), "smooth": _make_lyapunov_derivative(rsjax.SMOOTH)}
 
 
 @pytest.mark.parametrize("name", ["paper", "smooth"])
@@ -87,18 +88,23 @@ def test_lyapunov_derivative_A1(name, s, t, k_u, k_v, M, T):
         _, _, x_r, y_r = (float(a) for a in rsjax.reference_values(reference, t, M, T))
     x_e, y_e = x - x_r, y - y_r
     w = y_e + x * (z1 + x * z2 + y * z3)
-    expected = -k_u * x_e ** 2 - k_v * w ** 2          # (A1)
+    expected = -k_u * x_e**2 - k_v * w**2  # (A1)
     assert expected <= 0.0
     # scale: the sizes of the products x~_i x~_i' that sum to V'
     P = z1 + x * z2 + y * z3
     e = np.abs([x_e, y_e, z1, z2, z3])
-    f_scale = (abs(M) * (1 + abs(P)) + k_u * abs(x_e) + k_v * abs(w) * (1 + abs(x) + x * x + abs(x * y))
-               + abs(M) * abs(x_e) * (1 + abs(x) + abs(y)))
+    f_scale = (
+        abs(M) * (1 + abs(P))
+        + k_u * abs(x_e)
+        + k_v * abs(w) * (1 + abs(x) + x * x + abs(x * y))
+        + abs(M) * abs(x_e) * (1 + abs(x) + abs(y))
+    )
     scale = 1.0 + e.sum() * f_scale
     assert abs(got - expected) <= 1e-11 * scale, (got, expected)
 
 
 # --- the regulator (16)-(17) ----------------------------------------------------------------------
+
 
 def _ref_at(t, M, T):
     return rsjax.reference_values(rsjax.PAPER, t, M, T)
@@ -172,6 +178,7 @@ def test_closed_loop_switch_uses_regulator():
 
 # --- x_r(kT) = y_r(kT) = 0 for k = 0, 1, 2, ... (Section III, with k over the non-negative integers)
 
+
 @SETTINGS
 @given(st.integers(0, 1000), amplitude, period)
 def test_reference_vanishes_at_multiples_of_T(k, M, T):
@@ -188,4 +195,6 @@ def test_reference_vanishes_at_first_multiples_of_T():
     np.testing.assert_allclose(np.asarray(r.y_r), 0.0, atol=1e-12)
     # ... and not in between: x_r(T/4) = MT/(2 pi), y_r(3T/4) = MT/(2 pi)
     assert float(rsjax.reference_values(rsjax.PAPER, T / 4, M, T).x_r) == pytest.approx(M * T / (2 * math.pi))
-    assert float(rsjax.reference_values(rsjax.PAPER, 3 * T / 4, M, T).y_r) == pytest.approx(M * T / (2 * math.pi))
+    assert float(rsjax.reference_values(rsjax.PAPER, 3 * T / 4, M, T).y_r) == pytest.approx(
+        M * T / (2 * math.pi)
+    )

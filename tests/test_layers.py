@@ -47,7 +47,10 @@ LAYERS = [
     ("engine", ["_engine"]),
     ("figures", ["_plot"]),
     ("results", ["_summary", "_simulate", "_solution", "_tolerance"]),
-    ("analyses", ["_floquet", "_metrics", "_gradient", "_tune", "_settle", "_surface", "_sweep", "_landscape"]),
+    (
+        "analyses",
+        ["_floquet", "_metrics", "_gradient", "_tune", "_settle", "_surface", "_sweep", "_landscape"],
+    ),
     ("api", [""]),  # rsjax/__init__.py
     ("bench", ["_bench"]),
     ("cli", ["cli"]),

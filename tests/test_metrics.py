@@ -46,12 +46,12 @@ def derivatives():
     # central differences at two steps: where they disagree, the point is not inside a smooth piece
     # (or the differences are round-off), and the comparison would mean nothing
     fds = []
-    f8 = jax.jit(jax.vmap(jax.vmap(_g, in_axes=(0, None))))     # built once: one compile for both
+    f8 = jax.jit(jax.vmap(jax.vmap(_g, in_axes=(0, None))))  # built once: one compile for both
     for rel in (1e-5, 5e-6):
-        steps = rel * np.maximum(np.abs(np.asarray(th)), 1.0)                    # (P, 4)
+        steps = rel * np.maximum(np.abs(np.asarray(th)), 1.0)  # (P, 4)
         shifts = np.concatenate([np.eye(4)[None] * steps[:, None], -np.eye(4)[None] * steps[:, None]], 1)
-        pts = np.asarray(th)[:, None, :] + shifts                                # (P, 8, 4)
-        vals = np.asarray(f8(jnp.asarray(pts), x0))                              # (P, 8, 5)
+        pts = np.asarray(th)[:, None, :] + shifts  # (P, 8, 4)
+        vals = np.asarray(f8(jnp.asarray(pts), x0))  # (P, 8, 5)
         fds.append(np.transpose((vals[:, :4] - vals[:, 4:]) / (2 * steps[:, :, None]), (0, 2, 1)))
     return [(val[i], rev[i], fwd[i], fds[0][i], fds[1][i]) for i in range(len(POINTS))]
 
@@ -120,8 +120,14 @@ def test_batch_reductions_differentiate_like_their_members():
     rng = np.random.default_rng(5)
     x = rng.normal(size=(3, 5))
     x = jnp.asarray(0.8 * x / np.linalg.norm(x, axis=1, keepdims=True))
-    f = metric(("mean_cost", "max_peak_control", "softmax_settling_surrogate"), T=6.0, tf=120.0,
-               dt=0.01, temperature=2.0, extrapolate=True)
+    f = metric(
+        ("mean_cost", "max_peak_control", "softmax_settling_surrogate"),
+        T=6.0,
+        tf=120.0,
+        dt=0.01,
+        temperature=2.0,
+        extrapolate=True,
+    )
 
     def g(t):
         return f(Params(t[0], t[1], t[2], t[3], 0.05), x)
@@ -142,7 +148,7 @@ def test_surrogate_is_continuous_where_tau_jumps():
     ev = jax.jit(jax.vmap(lambda m: f(rsjax.params(M=m), X0)))
     ms = np.linspace(1.40, 1.60, 41)
     tau, sur = np.asarray(ev(jnp.asarray(ms))).T
-    assert np.max(np.abs(sur - tau)) < 6.0   # within a period of tau here (README: measured distance)
+    assert np.max(np.abs(sur - tau)) < 6.0  # within a period of tau here (README: measured distance)
     # zoom in on one jump of tau, 40x per round: it stays a jump, the surrogate closes up
     i = int(np.flatnonzero(np.abs(np.diff(tau)) > 6.0 / 4)[0])
     lo, hi = ms[i], ms[i + 1]
@@ -159,8 +165,9 @@ def test_surrogate_is_continuous_where_tau_jumps():
 def test_metrics_are_nan_when_not_converged_or_too_stiff():
     # jitted: one compile per metric (evaluated eagerly, every operation compiles on its own)
     short = jax.jit(metric(("hitting_time", "settling_surrogate"), T=6.0, tf=30.0, dt=0.01))
-    batch = jax.jit(metric(("mean_hitting_time", "max_hitting_time", "softmax_hitting_time"), T=6.0,
-                           tf=30.0, dt=0.01))
+    batch = jax.jit(
+        metric(("mean_hitting_time", "max_hitting_time", "softmax_hitting_time"), T=6.0, tf=30.0, dt=0.01)
+    )
     ext = jax.jit(metric("settling_surrogate", T=6.0, tf=30.0, dt=0.01, extrapolate=True))
     # the paper's trajectory needs 138 s: not converged in 30 s, so no number; a NaN member (the
     # second trajectory starts inside the ball and converges at once) makes every reduction NaN
@@ -190,7 +197,7 @@ def test_batched_metric_equals_the_per_trajectory_one():
     rng = np.random.default_rng(3)
     x = rng.normal(size=(4, 5))
     x = 0.5 * x / np.linalg.norm(x, axis=1, keepdims=True)
-    one = jax.jit(metric("cost", T=6.0, tf=60.0, dt=0.01))      # one compile for the 4 calls
+    one = jax.jit(metric("cost", T=6.0, tf=60.0, dt=0.01))  # one compile for the 4 calls
     mean = jax.jit(metric("mean_cost", T=6.0, tf=60.0, dt=0.01))
     p = rsjax.params()
     singles = [float(one(p, jnp.asarray(xi))) for xi in x]
@@ -213,5 +220,5 @@ def test_reverse_mode_through_60000_steps_for_256_ics_fits_in_2_gb():
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     peak_mb = float(out.stdout.strip().splitlines()[-1])
-    print(f"peak resident memory: {peak_mb:.0f} MB")   # the README's figure (pytest -s shows it)
+    print(f"peak resident memory: {peak_mb:.0f} MB")  # the README's figure (pytest -s shows it)
     assert peak_mb < 2048

@@ -41,8 +41,7 @@ def test_tracking_error_subtracts_the_reference(s, u_r, v_r, x_r, y_r):
     x, y, z1, z2, z3 = s
     e = rsjax.tracking_error(rsjax.State(*s), ref_values(u_r, v_r, x_r, y_r))
     assert isinstance(e, rsjax.State)
-    np.testing.assert_array_equal(np.array(e, dtype=float),
-                                  np.array([x - x_r, y - y_r, z1, z2, z3]))
+    np.testing.assert_array_equal(np.array(e, dtype=float), np.array([x - x_r, y - y_r, z1, z2, z3]))
 
 
 def test_tracking_error_concrete():
@@ -73,6 +72,7 @@ def test_lyapunov_is_half_squared_error():
 
 # --- stiffness estimate against the spectral radius of the closed-loop Jacobian -------------------
 
+
 @jax.jit
 def _jacobian_and_estimate(s, r, k_u, k_v):
     ref = rsjax.RefValues(*r)
@@ -97,13 +97,15 @@ def _paper_ref(t_frac, M, T):
 
 
 def _check_stiffness(s, r, k_u, k_v):
-    J, est = _jacobian_and_estimate(jnp.asarray(s, dtype=jnp.float64),
-                                    jnp.asarray(r, dtype=jnp.float64), k_u, k_v)
+    J, est = _jacobian_and_estimate(
+        jnp.asarray(s, dtype=jnp.float64), jnp.asarray(r, dtype=jnp.float64), k_u, k_v
+    )
     rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(J)))))
     est = float(est)
     assert est >= rho * (1.0 - 1e-10) - 1e-12, (
         f"stiffness estimate {est:.6g} < spectral radius {rho:.6g} at state={s}, ref={r}, "
-        f"k_u={k_u}, k_v={k_v}")
+        f"k_u={k_u}, k_v={k_v}"
+    )
 
 
 @SETTINGS
@@ -113,8 +115,7 @@ def test_stiffness_bounds_spectral_radius_arbitrary_reference_values(s, r, k_u, 
 
 
 @SETTINGS
-@given(state5, st.floats(0.0, 1.0, exclude_max=True), st.floats(0.1, 5.0), st.floats(1.0, 30.0),
-       gain, gain)
+@given(state5, st.floats(0.0, 1.0, exclude_max=True), st.floats(0.1, 5.0), st.floats(1.0, 30.0), gain, gain)
 # Zero state, the paper's reference (5)-(8) with M = 4, T = 6 pi at t = 7T/8 (v_r = -4, y_r = 6),
 # k_u = k_v = 0.5: v = v_r + k_v y_r = -1 and the (x, z1) block [[-k_u, -v_r], [v, 0]] of the
 # Jacobian has eigenvalues of modulus sqrt(v_r v) = 2, while the estimate is k_v + |v| = 1.5.

@@ -41,17 +41,17 @@ import rsjax
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 LANES_FILE = DATA / "near_miss_lanes.json"
 TF = 600.0
-TOLS = (1e-3, 1e-2)            # simulate(tol=...): unflagged lanes within TOL_FACTOR * tol
+TOLS = (1e-3, 1e-2)  # simulate(tol=...): unflagged lanes within TOL_FACTOR * tol
 TOL_FACTOR = 2.0
-DTS = (0.05, 0.1)              # simulate(dt=...): unflagged lanes within DT_ERR
+DTS = (0.05, 0.1)  # simulate(dt=...): unflagged lanes within DT_ERR
 DT_ERR = 0.02
-RARE_N, RARE_SEED = 256, 123   # fresh lanes for the flag rate
+RARE_N, RARE_SEED = 256, 123  # fresh lanes for the flag rate
 RARE_TOL, RARE_DT = 1e-3, 0.01
-RARE_MAX = 0.01                # at most 1% of them flagged
-SHALLOW = 5e-3                 # the hard lanes' margins (the generator's SHALLOW)
-FINE_AGREE = 1e-4              # s: the fine run (dt 0.001) that picked the lanes against the reference
-RECOMPUTE_AGREE = 1e-8         # s and eps units: a recomputed reference against the stored one
-N_RECOMPUTE = 2                # references of each kind recomputed under --runslow
+RARE_MAX = 0.01  # at most 1% of them flagged
+SHALLOW = 5e-3  # the hard lanes' margins (the generator's SHALLOW)
+FINE_AGREE = 1e-4  # s: the fine run (dt 0.001) that picked the lanes against the reference
+RECOMPUTE_AGREE = 1e-8  # s and eps units: a recomputed reference against the stored one
+N_RECOMPUTE = 2  # references of each kind recomputed under --runslow
 
 
 def _generator():
@@ -112,7 +112,9 @@ def table(sol, lanes, rows) -> str:
         f"ref={lanes.t[j]:.6f} err={abs(sol.hitting_time[j] - lanes.t[j]):.3e} "
         f"near_miss={bool(sol.near_miss[j])} entry_margin={sol.entry_margin[j]:.3e} "
         f"(ref {lanes.entry[j]:.3e}) prior_margin={sol.prior_margin[j]:.3e} "
-        f"(ref {lanes.prior[j]:.3e})" for j in rows)
+        f"(ref {lanes.prior[j]:.3e})"
+        for j in rows
+    )
 
 
 def check_contract(sol, lanes, bound: float, what: str):
@@ -120,14 +122,18 @@ def check_contract(sol, lanes, bound: float, what: str):
     err = errors(sol, lanes)
     bad = np.flatnonzero(~flagged & ~(err <= bound))
     unflagged = err[~flagged]
-    head = (f"{what}: {int(flagged.sum())}/{lanes.n} flagged, max unflagged error "
-            f"{(unflagged.max() if unflagged.size else 0.0):.3e} s (bound {bound:g} s), "
-            f"{bad.size} unflagged lanes off or with the wrong status")
-    assert bad.size == 0, head + ":\n" + table(sol, lanes, bad) + \
-        "\nflagged:\n" + table(sol, lanes, np.flatnonzero(flagged))
+    head = (
+        f"{what}: {int(flagged.sum())}/{lanes.n} flagged, max unflagged error "
+        f"{(unflagged.max() if unflagged.size else 0.0):.3e} s (bound {bound:g} s), "
+        f"{bad.size} unflagged lanes off or with the wrong status"
+    )
+    assert bad.size == 0, (
+        head + ":\n" + table(sol, lanes, bad) + "\nflagged:\n" + table(sol, lanes, np.flatnonzero(flagged))
+    )
 
 
 # ---- the stored lanes --------------------------------------------------------------------------------
+
 
 def test_stored_lanes_are_hard_and_consistent(lanes):
     """The ICs are the generator's seeded ones; the hard lanes' reference margins are below 0.5%;
@@ -157,8 +163,9 @@ def test_stored_references_recompute(lanes):
     recomputed, equals the stored one."""
     gen = _generator()
     for kind in ("entry", "prior", "random"):
-        js = sorted((j for j in range(lanes.n) if lanes.kind[j] == kind and lanes.conv[j]),
-                    key=lambda j: lanes.t[j])[:N_RECOMPUTE]
+        js = sorted(
+            (j for j in range(lanes.n) if lanes.kind[j] == kind and lanes.conv[j]), key=lambda j: lanes.t[j]
+        )[:N_RECOMPUTE]
         for j in js:
             got, want = gen.plain(gen.reference(lanes.x0[j], lanes.params, TF)), lanes.raw[j]["ref"]
             where = f"ic {lanes.ic[j]} ({kind})"
@@ -172,6 +179,7 @@ def test_stored_references_recompute(lanes):
 
 
 # ---- the contract --------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("tol", TOLS)
 def test_contract_at_tol(lanes, runs, tol):
@@ -187,6 +195,7 @@ def test_contract_at_dt(lanes, runs, dt):
 
 # ---- flags stay rare -----------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def fresh():
     return rsjax.sample_ics(RARE_N, 1.0, RARE_SEED, "sphere")
@@ -198,9 +207,12 @@ def test_flags_are_rare(fresh, how, v):
     sol = rsjax.simulate(fresh, tf=TF, **{how: v})
     flagged = np.flatnonzero(sol.near_miss)
     frac = flagged.size / RARE_N
-    info = "\n".join(f"  lane {i}: {sol.status_names[i]} t={sol.hitting_time[i]:.6f} "
-                     f"entry_margin={sol.entry_margin[i]:.3e} prior_margin={sol.prior_margin[i]:.3e}"
-                     for i in flagged)
-    assert frac <= RARE_MAX, f"{how}={v:g}: {flagged.size}/{RARE_N} = {frac:.2%} flagged " \
-                             f"(at most {RARE_MAX:.0%}):\n{info}"
+    info = "\n".join(
+        f"  lane {i}: {sol.status_names[i]} t={sol.hitting_time[i]:.6f} "
+        f"entry_margin={sol.entry_margin[i]:.3e} prior_margin={sol.prior_margin[i]:.3e}"
+        for i in flagged
+    )
+    assert frac <= RARE_MAX, (
+        f"{how}={v:g}: {flagged.size}/{RARE_N} = {frac:.2%} flagged (at most {RARE_MAX:.0%}):\n{info}"
+    )
     assert sol.summary()["near_miss"] == flagged.size

@@ -44,7 +44,7 @@ def kernel_env(tmp_path_factory):
     install(kernel_name=KERNEL, prefix=str(root))
     spec = root / "share" / "jupyter" / "kernels" / KERNEL / "kernel.json"
     assert spec.exists(), spec
-    assert json.loads(spec.read_text())["argv"][0] == sys.executable   # the venv's interpreter
+    assert json.loads(spec.read_text())["argv"][0] == sys.executable  # the venv's interpreter
     return {
         "JUPYTER_PATH": str(root / "share" / "jupyter"),
         "MPLBACKEND": "Agg",
@@ -74,7 +74,7 @@ def shared_cache():
 
 def _execute(path: pathlib.Path, env: dict, quick: bool, workdir: pathlib.Path, timeout: int):
     nbs = _docs_notebooks()
-    if quick:   # through the shared cache: the docs build renders this very execution
+    if quick:  # through the shared cache: the docs build renders this very execution
         return nbs.executed(path, quick=True, kernel=KERNEL, workdir=workdir, timeout=timeout, env=env)
     return nbs.execute(path, quick=False, kernel=KERNEL, workdir=workdir, timeout=timeout, env=env)
 
@@ -85,16 +85,19 @@ def _check(nb, path):
     for i, cell in enumerate(code):
         errors = [o for o in cell.get("outputs", []) if o.get("output_type") == "error"]
         assert not errors, f"{path.name}: code cell {i} raised {errors[0].get('ename')}"
-    assert nb.cells[0].cell_type == "markdown" and "question" in nb.cells[0].source.lower(), \
+    assert nb.cells[0].cell_type == "markdown" and "question" in nb.cells[0].source.lower(), (
         f"{path.name}: must open with a markdown cell stating the question"
+    )
     answers = [c for c in code if "answer" in c.metadata.get("tags", [])]
     assert len(answers) == 1, f"{path.name}: needs exactly one code cell tagged 'answer'"
     assert answers[0] is code[-1], f"{path.name}: the answer must be the last code cell"
     outputs = answers[0].get("outputs", [])
     shown = "".join(
-        o.get("text", "") if o.get("output_type") == "stream"
+        o.get("text", "")
+        if o.get("output_type") == "stream"
         else "".join(o.get("data", {}).get("text/markdown", o.get("data", {}).get("text/plain", "")))
-        for o in outputs)
+        for o in outputs
+    )
     assert len(shown.strip()) > 100, f"{path.name}: the answer cell printed no answer"
 
 
@@ -118,13 +121,17 @@ def test_notebook_full(path, kernel_env, tmp_path):
 
 
 # the docs page each study illustrates, which links to it
-ILLUSTRATES = {"01_paper": "concepts", "02_convergence_time": "settling-time", "03_landscape": "landscapes",
-               "04_gradients": "gradients"}
+ILLUSTRATES = {
+    "01_paper": "concepts",
+    "02_convergence_time": "settling-time",
+    "03_landscape": "landscapes",
+    "04_gradients": "gradients",
+}
 
 
 def _article(html_file):
     html = html_file.read_text()
-    return html[html.index("<article"):html.index("</article>")]
+    return html[html.index("<article") : html.index("</article>")]
 
 
 def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
@@ -135,10 +142,14 @@ def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
     pytest.importorskip("mkdocstrings_handlers.python")
     pytest.importorskip("material")
     nbs = _docs_notebooks()
-    executed = {p: _execute(p, kernel_env, True, tmp_path, 300)[0] for p in NOTEBOOKS}   # cached
-    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
-                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
-                         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    executed = {p: _execute(p, kernel_env, True, tmp_path, 300)[0] for p in NOTEBOOKS}  # cached
+    res = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     site = tmp_path / "site"
     assert (site / "api" / "engine" / "index.html").is_file()
@@ -147,8 +158,10 @@ def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
         page = (site / "notebooks" / path.stem / "index.html").read_text()
         assert "data:image/png;base64," in page, f"{path.name}: no figure on its page"
         answer = [c for c in nb.cells if "answer" in c.metadata.get("tags", [])][0]
-        text = "".join(o.get("text", "") or "".join(o.get("data", {}).get("text/markdown", ""))
-                       for o in answer.get("outputs", []))
+        text = "".join(
+            o.get("text", "") or "".join(o.get("data", {}).get("text/markdown", ""))
+            for o in answer.get("outputs", [])
+        )
         words = [w for w in text.split() if w.isalpha() and len(w) > 6][:5]
         assert words and all(w in page for w in words), (path.name, words)
         # linked from the studies' overview and from the page it illustrates (in the text, not the nav)

@@ -3,9 +3,8 @@ and, under --runslow, what the independent solvers in tests/oracles.py give toda
 
 import math
 
-import pytest
-
 import oracles
+import pytest
 
 
 def _arg(text: str):
@@ -23,7 +22,7 @@ def test_every_fixed_value_is_stored(oracle):
     assert not missing, f"run tests/data/regenerate.py: {missing} not stored"
     lanes = [k for k in stored if k.startswith("dips_lane/")]
     assert lanes and any(k.endswith("/inf") for k in lanes)
-    for k in stored:                   # every key names an oracle and its arguments
+    for k in stored:  # every key names an oracle and its arguments
         name, *args = k.split("/")
         assert name in oracles._FUNCS and oracles.key(name, *map(_arg, args)) == k, k
     assert not any(isinstance(v, float) and math.isnan(v) for v in oracle.data.values())

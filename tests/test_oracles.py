@@ -45,8 +45,7 @@ def test_scipy_matches_diffrax_at_paper_point(diffrax_paper):
     np.testing.assert_allclose(y_s, y_d, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["RK45", "DOP853", "LSODA",
-                                    pytest.param("Radau", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("method", ["RK45", "DOP853", "LSODA", pytest.param("Radau", marks=pytest.mark.slow)])
 def test_scipy_methods_agree(method, diffrax_paper):
     t, y = R.scipy_hitting_time(rsjax.PAPER_X0, rsjax.params(), method=method)
     assert t is not None

@@ -62,7 +62,7 @@ def test_any_trajectory_of_a_batch_is_rerun_as_it_ran():
     for p in (rsjax.params(), rsjax.params(M=np.linspace(1.0, 2.0, 20))):
         batch = rsjax.simulate(x0, p, tf=250.0)
         assert batch.converged.any()
-        i = int(np.flatnonzero(batch.converged)[-1])     # one that enters the ball
+        i = int(np.flatnonzero(batch.converged)[-1])  # one that enters the ball
         one = batch.with_trajectory(i, points=500)
         assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
         for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
@@ -95,18 +95,24 @@ def test_floquet_settle_and_surface_plots(tmp_path):
 def _landscape(shape):
     """A landscape Dataset with the variables the figures read (values made up: this tests the
     drawing, the numbers are tested in test_sweep)."""
-    axes = {k: np.linspace(1.0, 4.0, n) if n > 1 else np.array([rsjax.PAPER_VALUES[k]])
-            for k, n in zip(GRID_KEYS, shape)}
+    axes = {
+        k: np.linspace(1.0, 4.0, n) if n > 1 else np.array([rsjax.PAPER_VALUES[k]])
+        for k, n in zip(GRID_KEYS, shape)
+    }
     rng = np.random.default_rng(0)
     worst = 100 + 50 * rng.random(shape)
-    worst.reshape(-1)[1] = np.inf          # one point where not every IC converged
-    ds = xr.Dataset({"hitting_time_max": (GRID_KEYS, worst),
-                     "peak_control_max": (GRID_KEYS, 2 + rng.random(shape)),
-                     "hitting_time_q90": (GRID_KEYS, worst * 0.8),
-                     "hitting_time_q90_low": (GRID_KEYS, worst * 0.7),
-                     "hitting_time_q90_high": (GRID_KEYS, worst * 0.9),
-                     "hitting_time_max_exceedance": (GRID_KEYS, np.full(shape, 0.05))},
-                    coords=axes)
+    worst.reshape(-1)[1] = np.inf  # one point where not every IC converged
+    ds = xr.Dataset(
+        {
+            "hitting_time_max": (GRID_KEYS, worst),
+            "peak_control_max": (GRID_KEYS, 2 + rng.random(shape)),
+            "hitting_time_q90": (GRID_KEYS, worst * 0.8),
+            "hitting_time_q90_low": (GRID_KEYS, worst * 0.7),
+            "hitting_time_q90_high": (GRID_KEYS, worst * 0.9),
+            "hitting_time_max_exceedance": (GRID_KEYS, np.full(shape, 0.05)),
+        },
+        coords=axes,
+    )
     ds.attrs["config"] = json.dumps({"run": {"eps": 0.05, "tf": 600.0}})
     return ds.assign_coords(ic=np.arange(4))
 
@@ -130,11 +136,23 @@ def test_landscape_format_is_checked(tmp_path):
 def test_tuning_path_plot():
     from rsjax._tune import Tuning
 
-    hist = [dict(k_u=3.0 + i, k_v=4.0, M=1.5, T=6.0 - 0.1 * i, loss=1.0, metric=1.0, peak=2.0) for i in range(3)]
-    res = Tuning(metric="softmax_settling_surrogate", initial=hist[0], final=hist[-1], history=hist,
-                 final_step=2, worst_hitting_time_initial=140.0, worst_hitting_time_final=120.0,
-                 peak_control_initial=2.0, peak_control_final=2.0, held_out={}, peak_control_bound=None,
-                 config={})
+    hist = [
+        dict(k_u=3.0 + i, k_v=4.0, M=1.5, T=6.0 - 0.1 * i, loss=1.0, metric=1.0, peak=2.0) for i in range(3)
+    ]
+    res = Tuning(
+        metric="softmax_settling_surrogate",
+        initial=hist[0],
+        final=hist[-1],
+        history=hist,
+        final_step=2,
+        worst_hitting_time_initial=140.0,
+        worst_hitting_time_final=120.0,
+        peak_control_initial=2.0,
+        peak_control_final=2.0,
+        held_out={},
+        peak_control_bound=None,
+        config={},
+    )
     axes = res.plot()
     for ax in axes:
         _labelled(ax)

@@ -24,8 +24,12 @@ def paper_by_hand(t, M, T):
     first = tau < T / 2
     pulse = M * np.sin(FOUR_PI * t / T)
     integral = (1.0 - np.cos(FOUR_PI * t / T)) * M * T / FOUR_PI
-    return (np.where(first, pulse, 0.0), np.where(first, 0.0, pulse),
-            np.where(first, integral, 0.0), np.where(first, 0.0, integral))
+    return (
+        np.where(first, pulse, 0.0),
+        np.where(first, 0.0, pulse),
+        np.where(first, integral, 0.0),
+        np.where(first, 0.0, integral),
+    )
 
 
 @pytest.mark.parametrize("ref", [rsjax.PAPER, rsjax.SMOOTH], ids=lambda r: r.name)
@@ -104,6 +108,7 @@ def test_paper_controls_are_in_S_M():
 
 # --- custom_reference -----------------------------------------------------------------------------
 
+
 def paper_u(s):
     return jnp.where(s < 0.5, jnp.sin(FOUR_PI * s), 0.0)
 
@@ -127,7 +132,9 @@ def test_custom_paper_pair_is_accepted_and_integrals_tabulated():
     np.testing.assert_allclose(np.asarray(got[3]), np.where(s_np < 0.5, 0.0, a), atol=1e-9)
     # and scaled by M, T through reference_values
     t = jnp.asarray([0.3, 1.7, 4.2, 5.9, 8.8])
-    for g, w in zip(rsjax.reference_values(ref, t, 1.5, 6.0), rsjax.reference_values(rsjax.PAPER, t, 1.5, 6.0)):
+    for g, w in zip(
+        rsjax.reference_values(ref, t, 1.5, 6.0), rsjax.reference_values(rsjax.PAPER, t, 1.5, 6.0)
+    ):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w), atol=1e-8)
 
 
@@ -144,6 +151,7 @@ def test_refuses_nonzero_mean():
     # u = 1 - 2 sin^4(pi s): continuous, 1-periodic, reaches +1 (s = 0) and -1 (s = 1/2), mean 1/4
     def u(s):
         return 1.0 - 2.0 * jnp.sin(math.pi * s) ** 4
+
     _refused(u, paper_v, "u_r", "zero mean")
 
 
@@ -154,12 +162,14 @@ def test_refuses_amplitude_that_never_reaches_minus_one():
         pos = jnp.sin(6 * math.pi * s)
         neg = -0.5 * jnp.sin(3 * math.pi * (s - 1.0 / 6.0))
         return jnp.where(s < 1.0 / 6.0, pos, jnp.where(s < 0.5, neg, 0.0))
+
     _refused(u, paper_v, "u_r", "+M and -M")
 
 
 def test_refuses_square_wave():
     def u(s):  # sign(sin 4 pi s) on [0, 1/2), 0 after: zero mean, +-1, periodic, but jumps
         return jnp.where(s < 0.5, jnp.sign(jnp.sin(FOUR_PI * s)), 0.0)
+
     _refused(u, paper_v, "u_r", "not continuous")
 
 
@@ -169,6 +179,7 @@ def test_refuses_pair_violating_condition_4():
 
     def v(s):
         return jnp.sin(2 * math.pi * s)
+
     _refused(u, v, "condition (4)")
 
 
@@ -177,6 +188,7 @@ def test_refuses_non_periodic():
     # 1, but u(0) = 1 != u(1-) = -1
     def u(s):
         return jnp.cos(3 * math.pi * s)
+
     _refused(u, paper_v, "u_r", "not periodic")
 
 
@@ -191,12 +203,14 @@ def test_refuses_non_callable(which):
 def test_refuses_wrong_given_integral():
     def wrong_x(s):  # twice the true integral
         return 2.0 * jnp.where(s < 0.5, (1.0 - jnp.cos(FOUR_PI * s)) / FOUR_PI, 0.0)
+
     with pytest.raises(ValueError, match=r"x_r is not the integral"):
         rsjax.custom_reference(paper_u, paper_v, wrong_x, None)
 
 
 def test_check_false_skips_check():
-    ref = rsjax.custom_reference(lambda s: jnp.sin(2 * math.pi * s), lambda s: jnp.sin(2 * math.pi * s),
-                                 check=False)
+    ref = rsjax.custom_reference(
+        lambda s: jnp.sin(2 * math.pi * s), lambda s: jnp.sin(2 * math.pi * s), check=False
+    )
     with pytest.raises(ValueError, match="condition"):
         rsjax.check_reference(ref)

@@ -12,10 +12,10 @@ import os
 import numpy as np
 import pytest
 import xarray as xr
+from helpers import run_cli_here
 
 import rsjax
 import rsjax.cli
-from helpers import run_cli_here
 
 TF = 200.0
 
@@ -51,8 +51,12 @@ def test_solution_repr_summary_and_cli_text(product_run, tmp_path):
     assert isinstance(s, dict) and s["count"] == 4 and s["converged"] == int(sol.converged.sum())
     # every per-trajectory line names its point: the initial condition and the k_u it ran
     lines = [ln for ln in str(s).splitlines() if ln.startswith("  [")]
-    assert [ln.split("]")[0] for ln in lines] == ["  [ic=0 k_u=2", "  [ic=0 k_u=3", "  [ic=1 k_u=2",
-                                                  "  [ic=1 k_u=3"], lines
+    assert [ln.split("]")[0] for ln in lines] == [
+        "  [ic=0 k_u=2",
+        "  [ic=0 k_u=3",
+        "  [ic=1 k_u=2",
+        "  [ic=1 k_u=3",
+    ], lines
     assert "[ic=0 k_u=3] converged: 137.916" in text
     # the CLI prints the same text for the same run, and the counts once, not twice
     np.save(tmp_path / "x0.npy", np.asarray(sol.initial_state[:, 0, 0, 0, 0]))
@@ -63,7 +67,7 @@ def test_solution_repr_summary_and_cli_text(product_run, tmp_path):
 
 
 def test_floquet_summary_is_the_cli_text_and_eps_is_the_default():
-    f = rsjax.floquet()            # params default to the paper's, as in gradient, tune, settle
+    f = rsjax.floquet()  # params default to the paper's, as in gradient, tune, settle
     _short(f, "rho=0.954797")
     assert str(f.summary()) == _cli_text(["floquet"])
     d = json.loads(run_cli_here(["floquet", "--json", "-q"]).stdout)
@@ -76,11 +80,13 @@ def test_settle_and_surface_summaries_are_the_cli_text():
     _short(s, "eps=0.05 r=1", "16 draws", "T(eps=0.05, r=1) >=")
     assert str(s.summary()) == _cli_text(["settle", "--count", "16", "--seed", "1", "--tf", TF])
     assert s.summary()["T_estimate"] == s.T_estimate
-    surf = rsjax.settle_surface([0.05], [0.5, 1.0], count=8, tf=TF, progress=True,
-                                options=rsjax.Options(records=False))
+    surf = rsjax.settle_surface(
+        [0.05], [0.5, 1.0], count=8, tf=TF, progress=True, options=rsjax.Options(records=False)
+    )
     _short(surf, "1 eps x 2 r", "rho 0.954797")
-    assert str(surf.summary()) == _cli_text(["settle", "--surface-eps", "0.05", "--surface-r", "0.5", "1",
-                                             "--count", "8", "--tf", TF])
+    assert str(surf.summary()) == _cli_text(
+        ["settle", "--surface-eps", "0.05", "--surface-r", "0.5", "1", "--count", "8", "--tf", TF]
+    )
 
 
 def test_gradient_summary_is_the_cli_text():
@@ -92,11 +98,11 @@ def test_gradient_summary_is_the_cli_text():
 def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
     x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
     kw = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, held_out=None)
-    res = rsjax.tune(x0, progress=True, **kw)     # crashed: TypeError, 'bool' object is not callable
-    assert "tune" in capsys.readouterr().err      # the tqdm bar, on stderr
+    res = rsjax.tune(x0, progress=True, **kw)  # crashed: TypeError, 'bool' object is not callable
+    assert "tune" in capsys.readouterr().err  # the tqdm bar, on stderr
     _short(res, "softmax_settling_surrogate", "2 steps", "initial:", "final:")
     seen = []
-    rsjax.tune(x0, progress=lambda i, h: seen.append(i), **kw)   # a callable still works
+    rsjax.tune(x0, progress=lambda i, h: seen.append(i), **kw)  # a callable still works
     assert seen == [0, 1, 2]
     with pytest.raises(ValueError, match="progress"):
         rsjax.tune(x0, progress="yes", **kw)
@@ -107,9 +113,23 @@ def test_tune_cli_text_is_the_summary(tmp_path):
     x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
     np.save(tmp_path / "x0.npy", x0)
     res = rsjax.tune(x0, steps=1, horizon=30.0, dt=0.02, verify_tf=TF)
-    assert str(res.summary()) == _cli_text(["tune", "--ics", tmp_path / "x0.npy", "--steps", "1",
-                                            "--horizon", "30", "--dt", "0.02", "--tf", TF,
-                                            "--held-out", "0"])
+    assert str(res.summary()) == _cli_text(
+        [
+            "tune",
+            "--ics",
+            tmp_path / "x0.npy",
+            "--steps",
+            "1",
+            "--horizon",
+            "30",
+            "--dt",
+            "0.02",
+            "--tf",
+            TF,
+            "--held-out",
+            "0",
+        ]
+    )
 
 
 # ---- a landscape in one call ------------------------------------------------------------------
@@ -137,9 +157,17 @@ def test_landscape_equals_the_sweep_toml_and_leaves_the_cwd_alone(tmp_path, monk
     work = tmp_path / "cwd"
     work.mkdir()
     monkeypatch.chdir(work)
-    land = rsjax.landscape(k_u=dict(start=1.0, stop=9.0, num=4, log=True), k_v=[1.0, 2.0, 4.0, 8.0],
-                           M=1.5, T=6.0, count=64, radius=1.0, eps=0.05, tf=600.0)
-    assert sorted(os.listdir(work)) == [], os.listdir(work)   # nothing written: in memory
+    land = rsjax.landscape(
+        k_u=dict(start=1.0, stop=9.0, num=4, log=True),
+        k_v=[1.0, 2.0, 4.0, 8.0],
+        M=1.5,
+        T=6.0,
+        count=64,
+        radius=1.0,
+        eps=0.05,
+        tf=600.0,
+    )
+    assert sorted(os.listdir(work)) == [], os.listdir(work)  # nothing written: in memory
     ds = land.dataset
     assert dict(ds.sizes)["ic"] == 64 and (ds.sizes["k_u"], ds.sizes["k_v"]) == (4, 4)
     _short(land, "4 x 4 x 1 x 1", "64 ICs", "best worst-case hitting time")
@@ -152,22 +180,45 @@ def test_landscape_equals_the_sweep_toml_and_leaves_the_cwd_alone(tmp_path, monk
     r = run_cli_here(["sweep", "grid.toml", "-q"])
     assert r.returncode == 0, r.stderr
     with xr.open_dataset(cli / "land.nc") as ref:
-        for name in ("hitting_time", "status", "hitting_time_max", "peak_control_max",
-                     "near_miss_count", "hitting_time_q90", "initial_state"):
+        for name in (
+            "hitting_time",
+            "status",
+            "hitting_time_max",
+            "peak_control_max",
+            "near_miss_count",
+            "hitting_time_q90",
+            "initial_state",
+        ):
             np.testing.assert_array_equal(ds[name].values, ref[name].values, err_msg=name)
         for k in ("k_u", "k_v", "M", "T"):
             np.testing.assert_array_equal(ds[k].values, ref[k].values)
         assert rsjax.best_point(ref) == land.best and land.best["found"]
         # the CLI's text is the written landscape's summary (its own elapsed time aside, the same)
         assert r.stdout.splitlines() == ["wrote land.nc"] + rsjax.Landscape.from_dataset(ref).summary().lines
-    strip = (lambda lines: [ln.split(" s); ")[-1] for ln in lines])   # noqa: E731
+    strip = lambda lines: [ln.split(" s); ")[-1] for ln in lines]  # noqa: E731
     assert strip(r.stdout.splitlines()[1:]) == strip(land.summary().lines)
 
 
 def test_sweep_count_and_set_shrink_a_shipped_sweep(tmp_path):
     shipped = os.path.join(os.path.dirname(__file__), "..", "sweeps", "kukv_plane.toml")
-    r = run_cli_here(["sweep", shipped, "--count", "4", "--set", "grid.k_u.num=2", "--set",
-                      "grid.k_v.num=2", "--set", "run.tf=100", "--out", tmp_path / "small.nc", "--json", "-q"])
+    r = run_cli_here(
+        [
+            "sweep",
+            shipped,
+            "--count",
+            "4",
+            "--set",
+            "grid.k_u.num=2",
+            "--set",
+            "grid.k_v.num=2",
+            "--set",
+            "run.tf=100",
+            "--out",
+            tmp_path / "small.nc",
+            "--json",
+            "-q",
+        ]
+    )
     assert r.returncode == 0, r.stderr
     with xr.open_dataset(tmp_path / "small.nc") as ds:
         assert (ds.sizes["k_u"], ds.sizes["k_v"], ds.sizes["ic"]) == (2, 2, 4)
@@ -180,12 +231,13 @@ def test_sweep_count_and_set_shrink_a_shipped_sweep(tmp_path):
 
 # ---- the CLI's small things -------------------------------------------------------------------
 
+
 def test_unknown_flag_gets_did_you_mean_from_its_subcommand():
     r = run_cli_here(["settle", "--epss", "0.05"])
     assert r.returncode == 2
     assert r.stderr.startswith("rsjax settle: error: unrecognized arguments: --epss"), r.stderr
     assert "did you mean --eps?" in r.stderr and "(see rsjax settle --help)" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1     # one line, as for every bad input
+    assert len(r.stderr.strip().splitlines()) == 1  # one line, as for every bad input
 
 
 def test_every_subcommand_help_has_a_description():
@@ -200,8 +252,8 @@ def test_every_subcommand_help_has_a_description():
 def test_landscape_writes_only_what_it_is_asked_to(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     land = rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, output="land.nc")
-    assert sorted(os.listdir(tmp_path)) == ["land.nc"]        # no chunk store beside it
+    assert sorted(os.listdir(tmp_path)) == ["land.nc"]  # no chunk store beside it
     with xr.open_dataset(tmp_path / "land.nc") as ds:
         np.testing.assert_array_equal(ds["hitting_time"].values, land.dataset["hitting_time"].values)
-    rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, store="resume.zarr")   # named: kept, to resume
+    rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, store="resume.zarr")  # named: kept, to resume
     assert sorted(os.listdir(tmp_path)) == ["land.nc", "resume.zarr"]

@@ -23,7 +23,7 @@ def test_order_conditions():
         al[i, :i] = W._ALPHA[i]
         G[i, :i] = W._GAMMA[i]
     b = np.asarray(W._B)
-    beta = (al + G).sum(axis=1) - W.GAMMA        # beta_i = sum_j (alpha_ij + gamma_ij), j < i
+    beta = (al + G).sum(axis=1) - W.GAMMA  # beta_i = sum_j (alpha_ij + gamma_ij), j < i
     assert b.sum() == pytest.approx(1.0, abs=1e-14)
     assert b @ (beta + W.GAMMA) == pytest.approx(0.5, abs=1e-14)
     assert b @ al.sum(axis=1) ** 2 == pytest.approx(1 / 3, abs=1e-14)
@@ -45,13 +45,14 @@ def _run(x0, p, tf, n, method):
         refs = [reference_values(PAPER, t + c * h, p.M, p.T) for c in tab.c]
         return rk_step(tab, s, refs, p.k_u, p.k_v, h)[0]
 
-    return np.array(jax.jit(lambda s0: jax.lax.fori_loop(0, n, body, s0))(
-        State(*jnp.asarray(x0, dtype=jnp.float64))))
+    return np.array(
+        jax.jit(lambda s0: jax.lax.fori_loop(0, n, body, s0))(State(*jnp.asarray(x0, dtype=jnp.float64)))
+    )
 
 
 @pytest.mark.parametrize("case", ["paper", "corner"])
 def test_convergence_order_is_three(case, oracle):
-    x0, kw, tf = oracles.ROSENBROCK_CASES[case]     # the paper's point over 3 s; the corner over 5 s
+    x0, kw, tf = oracles.ROSENBROCK_CASES[case]  # the paper's point over 3 s; the corner over 5 s
     p = rsjax.params(**kw)
     ref = np.asarray(oracle("rosenbrock_radau", case))  # Radau at rtol 1e-12, by half periods
     ns = np.array([300, 600, 1200])

@@ -23,8 +23,10 @@ def _hook_or_fail():
     if multi_output_fusion():
         return
     if TESTED:
-        pytest.fail(f"the fusion hook did not install on JAX {jax.__version__}, which TESTED_JAX lists "
-                    "(jax._src.compiler changed, or RSJAX_FUSION=off is set)")
+        pytest.fail(
+            f"the fusion hook did not install on JAX {jax.__version__}, which TESTED_JAX lists "
+            "(jax._src.compiler changed, or RSJAX_FUSION=off is set)"
+        )
     pytest.skip(f"JAX {jax.__version__} is not in TESTED_JAX: the hook stays off by design")
 
 
@@ -77,16 +79,24 @@ def test_an_unusable_compilation_cache_is_a_warning_not_a_crash(tmp_path):
 def test_rsjax_fusion_off_leaves_jax_alone():
     """RSJAX_FUSION=off: the hook is not installed (JAX's get_compile_options stays its own) and the
     engine compiles without it ("barriers"); unset, the same process installs it."""
-    code = ("from jax._src import compiler; before = compiler.get_compile_options; "
-            "from rsjax._engine import fusion_mode; mode = fusion_mode(); "
-            "print(mode, compiler.get_compile_options is before)")
+    code = (
+        "from jax._src import compiler; before = compiler.get_compile_options; "
+        "from rsjax._engine import fusion_mode; mode = fusion_mode(); "
+        "print(mode, compiler.get_compile_options is before)"
+    )
     env = {k: v for k, v in os.environ.items() if k != FUSION_ENV}
-    off = subprocess.run([sys.executable, "-c", code], env={**env, FUSION_ENV: "off"},
-                         capture_output=True, text=True, timeout=120)
+    off = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**env, FUSION_ENV: "off"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert off.returncode == 0, off.stderr
     assert off.stdout.split() == ["barriers", "True"], off.stdout
     if TESTED:
-        on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                            timeout=120)
+        on = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+        )
         assert on.returncode == 0, on.stderr
         assert on.stdout.split() == ["multi-output", "False"], on.stdout

@@ -19,7 +19,7 @@ def test_samples_in_ball_and_on_sphere():
     n = np.linalg.norm(x, axis=1)
     assert np.allclose(n[:100], 2.0)
     assert np.all(n[100:] <= 2.0 + 1e-12) and n[100:].min() < 1.9
-    assert np.array_equal(x, sample_ics(200, 2.0, 3, "mixed"))           # seeded
+    assert np.array_equal(x, sample_ics(200, 2.0, 3, "mixed"))  # seeded
 
 
 def test_tiny_budget_against_plain_simulation():
@@ -54,11 +54,18 @@ def test_tiny_budget_against_plain_simulation():
     # the worst case, re-solved by LSODA
     assert d["worst_verified"] is True
     assert abs(d["worst_hitting_time_reference"] - res.T_estimate) < 0.02
-    assert set(d) >= {"T_estimate", "worst_x0", "quantiles", "not_converged_fraction", "samples",
-                      "near_miss", "worst_near_miss"}
+    assert set(d) >= {
+        "T_estimate",
+        "worst_x0",
+        "quantiles",
+        "not_converged_fraction",
+        "samples",
+        "near_miss",
+        "worst_near_miss",
+    }
     assert d["near_miss"] == int(sol.near_miss.sum())
     assert d["worst_near_miss"] == bool(sol.near_miss[np.nanargmax(ht)])
-    assert d["tol"] is None and d["dt"] == 0.01         # no tol: the old fixed step
+    assert d["tol"] is None and d["dt"] == 0.01  # no tol: the old fixed step
 
 
 def test_near_miss_count_against_plain_simulation():
@@ -80,8 +87,9 @@ def test_near_miss_count_against_plain_simulation():
 
 def test_tol_against_plain_simulation():
     res = settle(0.05, 1.0, count=8, seed=4, tf=300.0, tol=0.05, verify=False)
-    sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=300.0, tol=0.05,
-                         options=rsjax.Options(records=False))
+    sol = rsjax.simulate(
+        res.initial_states, rsjax.params(), tf=300.0, tol=0.05, options=rsjax.Options(records=False)
+    )
     assert sol.converged.any() and res.T_estimate == float(np.nanmax(sol.hitting_time))
     assert res.near_miss == int(sol.near_miss.sum())
     assert res.worst_near_miss is bool(sol.near_miss[np.nanargmax(sol.hitting_time)])
@@ -97,7 +105,7 @@ def test_short_horizon_is_flagged_not_averaged():
     d = res.to_dict()
     assert res.not_converged_fraction > 0.5
     assert "warning" in d
-    assert d["quantiles"]["1.0"]["value"] is None          # the worst case lies beyond tf
+    assert d["quantiles"]["1.0"]["value"] is None  # the worst case lies beyond tf
     # censored at tf: the survival curve ends there above zero, the exceedance counts the misses
     assert d["survival"]["censored"] == int(round(16 * res.not_converged_fraction)) > 0
     assert d["survival"]["S"][-1] == pytest.approx(res.not_converged_fraction + res.failed_fraction)
@@ -144,7 +152,7 @@ def test_adversarial_reaches_uniform_maximum():
 def test_bad_input():
     with pytest.raises(ValueError, match="eps"):
         settle(-1.0, 1.0, count=4)
-    for kw in ({"count": 0}, {"samples": 0}):     # samples=, the former spelling, is the same check
+    for kw in ({"count": 0}, {"samples": 0}):  # samples=, the former spelling, is the same check
         with pytest.raises(ValueError, match="^count:"):
             settle(0.05, 1.0, **kw)
     with pytest.raises(ValueError, match="^radius:"):
@@ -160,5 +168,5 @@ def test_bad_input():
         settle(0.05, 1.0, count=4, measure="cube")
     with pytest.raises(ValueError, match="^confidence:"):
         settle(0.05, 1.0, count=4, confidence=1.0)
-    with pytest.raises(ValueError, match="^tol:"):        # before the Floquet rate is computed
+    with pytest.raises(ValueError, match="^tol:"):  # before the Floquet rate is computed
         rsjax.settle_surface([0.05], [1.0], count=4, tol=0.0)

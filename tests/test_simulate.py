@@ -10,31 +10,43 @@ import math
 
 import jax
 import numpy as np
-import pytest
-from hypothesis import given, settings, strategies as st
-
 import oracles
-import rsjax
+import pytest
 from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import rsjax
 from rsjax import _engine
 from rsjax import _oracles as R
 
-SOLUTION_ARRAYS = ("status", "hitting_time", "final_state", "max_norm", "peak_u", "peak_v", "effort",
-                   "period_norms", "horizon", "initial_state")
+SOLUTION_ARRAYS = (
+    "status",
+    "hitting_time",
+    "final_state",
+    "max_norm",
+    "peak_u",
+    "peak_v",
+    "effort",
+    "period_norms",
+    "horizon",
+    "initial_state",
+)
 
 
 # ---- the paper's point ----------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def paper_ref(oracle):
-    t, y = oracle("paper_tsit5")       # diffrax Tsit5 at rtol 1e-10
+    t, y = oracle("paper_tsit5")  # diffrax Tsit5 at rtol 1e-10
     assert t is not None
     return t, np.asarray(y)
 
 
 @pytest.fixture(scope="module")
 def paper_sol(paper_solution):
-    return paper_solution       # rsjax.simulate(rsjax.PAPER_X0), shared by the session (conftest)
+    return paper_solution  # rsjax.simulate(rsjax.PAPER_X0), shared by the session (conftest)
 
 
 def test_paper_point(paper_sol, paper_ref):
@@ -47,13 +59,14 @@ def test_paper_point(paper_sol, paper_ref):
 
 # ---- random initial conditions and settings -------------------------------------------------------
 
+
 def test_random_settings_match_tsit5(oracle):
     X, ku, kv, M, T = oracles.random_settings()
     n, tf = len(X), 600.0
     sol = rsjax.simulate(X, rsjax.params(k_u=ku, k_v=kv, M=M, T=T), tf=tf)
     assert sol.shape == (n,)
     compared = 0
-    for i, t_ref in enumerate(oracle("random_settings_tsit5")):    # Tsit5 to tf, rtol 1e-10
+    for i, t_ref in enumerate(oracle("random_settings_tsit5")):  # Tsit5 to tf, rtol 1e-10
         if t_ref is None:
             assert sol.status_names[i] == "not_converged", (i, sol.hitting_time[i])
             continue
@@ -77,7 +90,7 @@ def stiff_sol():
 
 @pytest.mark.parametrize("i", range(6))
 def test_stiff_cases_match_lsoda(stiff_sol, oracle, i):
-    t_ref = oracle("stiff_lsoda")[i]        # LSODA at rtol 1e-10, atol 1e-12, to 600 s
+    t_ref = oracle("stiff_lsoda")[i]  # LSODA at rtol 1e-10, atol 1e-12, to 600 s
     status = stiff_sol.status_names[i]
     assert status != "failed"
     assert t_ref is not None, "the reference should converge for these cases"
@@ -89,8 +102,9 @@ def test_stiff_cases_match_lsoda(stiff_sol, oracle, i):
 def test_stiff_case_matches_kvaerno5(stiff_sol):
     X, kv, M, T = _stiff_cases()
     i = 5
-    t_ref, _ = R.diffrax_hitting_time(X[i], rsjax.params(k_v=kv[i], M=M[i], T=T[i]), tf=600.0,
-                                      solver="kvaerno5")
+    t_ref, _ = R.diffrax_hitting_time(
+        X[i], rsjax.params(k_v=kv[i], M=M[i], T=T[i]), tf=600.0, solver="kvaerno5"
+    )
     assert abs(stiff_sol.hitting_time[i] - t_ref) < 0.02, (stiff_sol.hitting_time[i], t_ref)
 
 
@@ -102,7 +116,7 @@ def test_stiff_case_matches_kvaerno5(stiff_sol):
 # which is by design but is no longer the method's order. The test checks that every run below is
 # the plain fixed-step method (same result as rsjax.step in a loop) before fitting the slope.
 ORDER_NS = (600, 1200, 2400, 4800)
-ORDER_TF = oracles.ORDER_TF       # 30 s
+ORDER_TF = oracles.ORDER_TF  # 30 s
 
 
 @pytest.fixture(scope="module")
@@ -128,8 +142,9 @@ def _order_slope(method, ref):
     p = rsjax.params(eps=1e-12)
     errs = []
     for n in ORDER_NS:
-        sol = rsjax.simulate(rsjax.PAPER_X0, p, tf=ORDER_TF,
-                             options=rsjax.Options(method=method, steps_per_period=n))
+        sol = rsjax.simulate(
+            rsjax.PAPER_X0, p, tf=ORDER_TF, options=rsjax.Options(method=method, steps_per_period=n)
+        )
         assert sol.status_names[()] == "not_converged", (method, n, sol.status_names[()])
         assert float(sol.horizon) == pytest.approx(ORDER_TF, abs=1e-9)
         np.testing.assert_allclose(sol.final_state, _plain_steps(method, n, p), rtol=0, atol=1e-12)
@@ -138,10 +153,14 @@ def _order_slope(method, ref):
     return np.polyfit(np.log(h), np.log(errs), 1)[0], errs
 
 
-@pytest.mark.parametrize("method, order", [
-    ("rk4", 4), ("heun", 2),
-    ("euler", 1),
-])
+@pytest.mark.parametrize(
+    "method, order",
+    [
+        ("rk4", 4),
+        ("heun", 2),
+        ("euler", 1),
+    ],
+)
 def test_convergence_order(method, order, order_ref):
     slope, errs = _order_slope(method, order_ref)
     assert abs(slope - order) < 0.3, (slope, errs)
@@ -167,14 +186,15 @@ def test_euler_divergence_check_uses_end_of_step_reference():
     _, Vmax = jax.jit(lambda s: jax.lax.fori_loop(0, int(round(30.0 / h)), body, (s, V0)))(s0)
     Vmax = float(Vmax)
     assert Vmax <= V0 * (1 + 1e-6) and 1e-6 < _engine.EngineConfig.v_rtol
-    sol = rsjax.simulate(rsjax.PAPER_X0, p, tf=30.0,
-                         options=rsjax.Options(method="euler", steps_per_period=n))
+    sol = rsjax.simulate(
+        rsjax.PAPER_X0, p, tf=30.0, options=rsjax.Options(method="euler", steps_per_period=n)
+    )
     assert sol.status_names[()] == "not_converged"
 
 
 # ---- V is non-increasing ----------------------------------------------------------------------------
 
-V_TF = oracles.SWITCH_TF          # 20 s
+V_TF = oracles.SWITCH_TF  # 20 s
 
 
 @jax.jit
@@ -186,22 +206,25 @@ def _lyapunov_along(t, s):
 
 
 @settings(max_examples=20, deadline=None, derandomize=True)
-@given(direction=st.lists(st.floats(-1.0, 1.0), min_size=5, max_size=5),
-       radius=st.floats(0.1, 3.0), k_u=st.floats(0.5, 10.0), k_v=st.floats(0.5, 10.0))
+@given(
+    direction=st.lists(st.floats(-1.0, 1.0), min_size=5, max_size=5),
+    radius=st.floats(0.1, 3.0),
+    k_u=st.floats(0.5, 10.0),
+    k_v=st.floats(0.5, 10.0),
+)
 def test_lyapunov_non_increasing(direction, radius, k_u, k_v):
     d = np.asarray(direction)
     nd = np.linalg.norm(d)
     if nd < 1e-3:
         d, nd = np.ones(5), math.sqrt(5.0)
     x0 = radius * d / nd
-    sol = rsjax.simulate(x0, rsjax.params(k_u=k_u, k_v=k_v), tf=V_TF,
-                         options=rsjax.Options(store_every=1))
+    sol = rsjax.simulate(x0, rsjax.params(k_u=k_u, k_v=k_v), tf=V_TF, options=rsjax.Options(store_every=1))
     assert sol.status_names[()] != "failed"
     t, s = sol.times, sol.states
     keep = np.isfinite(s).all(axis=-1)
     if sol.converged:
         keep &= t < sol.hitting_time
-    V = np.asarray(_lyapunov_along(t, s))[keep]     # every example has the same shapes
+    V = np.asarray(_lyapunov_along(t, s))[keep]  # every example has the same shapes
     t = t[keep]
     dV = np.diff(V)
     tol = 1e-9 * np.maximum(V[:-1], 1e-300)
@@ -211,11 +234,12 @@ def test_lyapunov_non_increasing(direction, radius, k_u, k_v):
 
 # ---- the switch freezes the state --------------------------------------------------------------------
 
+
 def test_switch_freezes_state(oracle):
-    x0 = oracles.switch_x0()            # |x0| = 0.06, hits at about 5.9 s
+    x0 = oracles.switch_x0()  # |x0| = 0.06, hits at about 5.9 s
     sol = rsjax.simulate(x0, tf=V_TF, options=rsjax.Options(store_every=1))
     assert sol.status_names[()] == "converged"
-    t_ref = oracle("switch_dop853")       # DOP853 at rtol 1e-10, to oracles.SWITCH_TF = V_TF
+    t_ref = oracle("switch_dop853")  # DOP853 at rtol 1e-10, to oracles.SWITCH_TF = V_TF
     assert abs(float(sol.hitting_time) - t_ref) < 1e-3
     assert np.linalg.norm(sol.final_state) == pytest.approx(EPS, rel=1e-6)
     after = sol.times >= sol.hitting_time
@@ -230,11 +254,12 @@ def test_switch_freezes_state(oracle):
 
 # ---- batching -------------------------------------------------------------------------------------
 
+
 def _check_shapes(sol, B):
     assert sol.shape == B
     for name in SOLUTION_ARRAYS:
         a = getattr(sol, name)
-        assert a.shape[:len(B)] == B, (name, a.shape, B)
+        assert a.shape[: len(B)] == B, (name, a.shape, B)
     assert sol.final_state.shape == B + (5,)
     assert sol.initial_state.shape == B + (5,)
     assert sol.period_norms.shape == B + (sol.config["record_periods"],)
@@ -253,8 +278,11 @@ def test_batch_shapes_broadcast():
         (X6, rsjax.params(), (6,)),
         (X6, rsjax.params(k_u=np.linspace(1, 5, 6)), (6,)),
         (X6.reshape(2, 3, 5), rsjax.params(k_v=np.array([2.0, 3.0, 4.0])), (2, 3)),
-        (X6.reshape(2, 3, 5), rsjax.params(k_u=np.array([[1.0], [2.0]]), M=np.array([1.0, 1.5, 2.0])),
-         (2, 3)),
+        (
+            X6.reshape(2, 3, 5),
+            rsjax.params(k_u=np.array([[1.0], [2.0]]), M=np.array([1.0, 1.5, 2.0])),
+            (2, 3),
+        ),
         (X6[0], rsjax.params(T=np.linspace(4, 8, 6).reshape(3, 2)), (3, 2)),
     ]
     for x0, p, B in cases:
@@ -283,15 +311,16 @@ def test_batch_matches_single_trajectories():
 
 def test_product_shapes():
     rng = np.random.default_rng(5)
-    X = unit(rng, 1, 0.3)                                # B_x = (1,)
+    X = unit(rng, 1, 0.3)  # B_x = (1,)
     p = rsjax.params(k_u=np.array([1.0, 2.0, 3.0]), M=np.array([[1.0], [2.0]]))  # (2, 3)
     sol = rsjax.simulate(X, p, tf=BATCH_TF, product=True)
     _check_shapes(sol, (1, 2, 3))
     np.testing.assert_array_equal(sol.params["M"][0], [[1.0] * 3, [2.0] * 3])
     np.testing.assert_array_equal(sol.params["k_u"][0], [[1.0, 2.0, 3.0]] * 2)
     # x0 batch (2, 3) and params batch (2,): product gives (2, 3, 2)... flattened 12
-    sol = rsjax.simulate(unit(rng, 6).reshape(2, 3, 5), rsjax.params(k_v=np.array([2.0, 5.0])),
-                         tf=BATCH_TF, product=True)
+    sol = rsjax.simulate(
+        unit(rng, 6).reshape(2, 3, 5), rsjax.params(k_v=np.array([2.0, 5.0])), tf=BATCH_TF, product=True
+    )
     _check_shapes(sol, (2, 3, 2))
     with pytest.raises(ValueError, match="initial_state"):
         rsjax.simulate(unit(rng, 4), rsjax.params(k_u=np.ones(3)), tf=BATCH_TF)
@@ -306,6 +335,7 @@ def test_stored_trajectory_shapes():
 
 # ---- float32 ----------------------------------------------------------------------------------------
 
+
 def test_float32(paper_sol):
     sol = rsjax.simulate(rsjax.PAPER_X0, options=rsjax.Options(dtype="float32"))
     assert sol.status_names[()] == "converged"
@@ -314,16 +344,20 @@ def test_float32(paper_sol):
 
 # ---- no recompilation on new parameter values ----------------------------------------------------
 
+
 def test_no_recompile_on_new_values(paper_sol):
     # warm: the same shapes, and lanes that need the same kernels (a kernel is built the first time
     # some lane needs it: b's lane is stiff enough for the careful kernel)
     rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.0), tf=50.0)
-    rsjax.simulate((0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0, eps=0.05), tf=60.0)
+    rsjax.simulate(
+        (0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0, eps=0.05), tf=60.0
+    )
     before = _engine.compiles()
     with CompileCounter() as cc:
         a = rsjax.simulate(rsjax.PAPER_X0, rsjax.params(k_u=3.7), tf=50.0)
-        b = rsjax.simulate((0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0,
-                                                                   eps=0.04), tf=80.0)
+        b = rsjax.simulate(
+            (0.1, 0.2, 0.0, -0.5, 0.4), rsjax.params(k_u=5.0, k_v=2.0, M=2.0, T=7.0, eps=0.04), tf=80.0
+        )
     assert _engine.compiles() == before
     assert cc.n == 0, f"{cc.n} XLA compilations on a parameter value change"
     assert a.status.shape == b.status.shape == ()
@@ -331,23 +365,27 @@ def test_no_recompile_on_new_values(paper_sol):
 
 # ---- validation ---------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kwargs, name", [
-    (dict(params=rsjax.params(k_u=0.0)), "k_u"),
-    (dict(params=rsjax.params(k_u=-1.0)), "k_u"),
-    (dict(params=rsjax.params(k_v=np.array([1.0, -2.0]))), "k_v"),
-    (dict(params=rsjax.params(eps=math.nan)), "eps"),
-    (dict(initial_state=(0.0, math.nan, 0.0, -1.0, 1.0)), "initial_state"),
-    (dict(initial_state=(0.0, 0.0, 0.0, -1.0)), "initial_state"),
-    (dict(initial_state=np.zeros((3, 4))), "initial_state"),
-    (dict(initial_state=np.zeros((3, 5)), params=rsjax.params(k_u=np.ones(4))), "initial_state"),
-    (dict(params=rsjax.params(k_u=np.ones(2), k_v=np.ones(3))), "params"),
-    (dict(dt=1.0), "dt"),
-    (dict(dt=T_PAPER / 10), "dt"),
-    (dict(dt=0.0), "dt"),
-    (dict(tf=0.0), "tf"),
-    (dict(tf=-5.0), "tf"),
-    (dict(tf=math.inf), "tf"),
-])
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(params=rsjax.params(k_u=0.0)), "k_u"),
+        (dict(params=rsjax.params(k_u=-1.0)), "k_u"),
+        (dict(params=rsjax.params(k_v=np.array([1.0, -2.0]))), "k_v"),
+        (dict(params=rsjax.params(eps=math.nan)), "eps"),
+        (dict(initial_state=(0.0, math.nan, 0.0, -1.0, 1.0)), "initial_state"),
+        (dict(initial_state=(0.0, 0.0, 0.0, -1.0)), "initial_state"),
+        (dict(initial_state=np.zeros((3, 4))), "initial_state"),
+        (dict(initial_state=np.zeros((3, 5)), params=rsjax.params(k_u=np.ones(4))), "initial_state"),
+        (dict(params=rsjax.params(k_u=np.ones(2), k_v=np.ones(3))), "params"),
+        (dict(dt=1.0), "dt"),
+        (dict(dt=T_PAPER / 10), "dt"),
+        (dict(dt=0.0), "dt"),
+        (dict(tf=0.0), "tf"),
+        (dict(tf=-5.0), "tf"),
+        (dict(tf=math.inf), "tf"),
+    ],
+)
 def test_bad_input_raises_before_compilation(kwargs, name, monkeypatch):
     def no_engine(*a, **k):
         raise AssertionError("the engine was reached before validation")
@@ -372,9 +410,10 @@ def test_bad_options():
 
 # ---- NaN is never a hitting time ----------------------------------------------------------------------
 
+
 def _check_no_nan_hitting_time(sol):
     d = sol.to_dict()
-    json.dumps(d, allow_nan=False)          # to_dict is JSON-ready: no NaN anywhere
+    json.dumps(d, allow_nan=False)  # to_dict is JSON-ready: no NaN anywhere
     names = sol.status_names.reshape(-1)
     ht = sol.hitting_time.reshape(-1)
     for i, nm in enumerate(names):
@@ -420,12 +459,13 @@ def test_k_u_20_and_MT_40_from_radius_10_match_lsoda(oracle):
     """The corner of the stated range the other stiff cases leave out: k_u = 20, M T = 40, |x0| = 10."""
     X, kw = oracles.corner_cases()
     sol = rsjax.simulate(X, rsjax.params(**kw), tf=600.0)
-    for i, t_ref in enumerate(oracle("corner_lsoda")):     # LSODA at rtol 1e-10, to 600 s
+    for i, t_ref in enumerate(oracle("corner_lsoda")):  # LSODA at rtol 1e-10, to 600 s
         assert t_ref is not None and sol.status_names[i] == "converged"
         assert abs(sol.hitting_time[i] - t_ref) < 0.02, (i, sol.hitting_time[i], t_ref)
 
 
 # ---- export ------------------------------------------------------------------------------------------
+
 
 def test_to_xarray_writes_netcdf(tmp_path, paper_sol):
     import xarray as xr

@@ -35,11 +35,11 @@ def test_order_statistic_intervals_cover_the_true_quantile(q):
 
 
 def test_censored_draws_give_no_number_beyond_tf():
-    tau = np.r_[np.arange(1.0, 91.0), np.full(10, np.inf)]   # 10 of 100 censored at tf
+    tau = np.r_[np.arange(1.0, 91.0), np.full(10, np.inf)]  # 10 of 100 censored at tf
     d = quantile_interval(tau, 0.9)
     assert d["value"] == 90.0 and d["ci_high"] is None and d["ci_low"] is not None
     assert quantile_interval(tau, 0.99)["value"] is None
-    assert order_statistic_ranks(5, 0.99)[1] is None        # 5 draws cannot bound q0.99 above
+    assert order_statistic_ranks(5, 0.99)[1] is None  # 5 draws cannot bound q0.99 above
 
 
 def test_exceedance_bound_is_one_minus_alpha_to_the_one_over_n_and_holds():
@@ -47,7 +47,8 @@ def test_exceedance_bound_is_one_minus_alpha_to_the_one_over_n_and_holds():
         assert exceedance_bound(0, n, 0.95) == 1 - 0.05 ** (1 / n)
     # with draws above the threshold: the one-sided Clopper-Pearson bound
     assert exceedance_bound(3, 100, 0.9) == pytest.approx(
-        binomtest(3, 100, alternative="less").proportion_ci(0.9).high, rel=1e-12)
+        binomtest(3, 100, alternative="less").proportion_ci(0.9).high, rel=1e-12
+    )
     # the share of the exponential above a sample maximum m is exp(-m); it exceeds p in alpha of
     # the repetitions
     m = np.random.default_rng(5).exponential(size=(REPS, N)).max(axis=1)

@@ -19,18 +19,17 @@ import subprocess
 import sys
 import time
 
+import kill_hook
 import numpy as np
 import pytest
 import xarray as xr
+from helpers import run_cli_here
 
 import rsjax
-from rsjax._sweep._executors import local_cluster
 from rsjax._ics import sample_ics
-from rsjax._sweep._store import ChunkStore, default_store_path
 from rsjax._sweep import load_config, run_sweep
-
-import kill_hook
-from helpers import run_cli_here
+from rsjax._sweep._executors import local_cluster
+from rsjax._sweep._store import ChunkStore, default_store_path
 
 CFG = """
 [grid]
@@ -60,11 +59,17 @@ def env():
 
 
 def write_config(d, tf=150.0, tol=None):
-    ics = np.concatenate([sample_ics(5, 1.0, 0, "sphere"), sample_ics(1, 0.3, 1, "sphere"),
-                          [[0.01, 0.0, 0.0, 0.0, 0.0]], sample_ics(1, 1e100, 2, "sphere")])
+    ics = np.concatenate(
+        [
+            sample_ics(5, 1.0, 0, "sphere"),
+            sample_ics(1, 0.3, 1, "sphere"),
+            [[0.01, 0.0, 0.0, 0.0, 0.0]],
+            sample_ics(1, 1e100, 2, "sphere"),
+        ]
+    )
     np.save(d / "ics.npy", ics)
     text = CFG.format(tf=tf)
-    if tol is not None:      # the step chosen per trajectory from tol instead of dt
+    if tol is not None:  # the step chosen per trajectory from tol instead of dt
         text = text.replace("dt = 0.05", f"tol = {tol}")
     (d / "cfg.toml").write_text(text)
     return d / "cfg.toml"
@@ -125,6 +130,7 @@ def assert_same_bits(a, b):
 
 # --------------------------------------------------------------------------- determinism
 
+
 def test_sweep_every_status_and_failed_is_nan(reference):
     status, ht = reference["status"].values, reference["hitting_time"].values
     assert set(np.unique(status)) == {1, 2, 3}
@@ -149,8 +155,11 @@ def test_sweep_config_hash_ignores_what_changes_no_number(config_path, tol_confi
     cfg = load_config(str(config_path))
     x0 = initial_conditions(cfg["initial_conditions"])
     h = config_hash(cfg, x0, steps_per_period(6.0, 0.05))
-    other = dict(cfg, output={"path": "elsewhere.nc"},
-                 run=dict(cfg["run"], chunk_size=7, peak_control_bound=2.0, floquet=True))
+    other = dict(
+        cfg,
+        output={"path": "elsewhere.nc"},
+        run=dict(cfg["run"], chunk_size=7, peak_control_bound=2.0, floquet=True),
+    )
     assert config_hash(other, x0, steps_per_period(6.0, 0.05)) == h
     assert config_hash(dict(cfg, run=dict(cfg["run"], tf=151.0)), x0, 120) != h
     assert config_hash(cfg, x0 * (1 + 1e-16 + 1e-15), 120) != h
@@ -164,14 +173,20 @@ def test_sweep_config_hash_ignores_what_changes_no_number(config_path, tol_confi
 
 # --------------------------------------------------------------------------- resume
 
+
 def test_sweep_near_miss_and_margins_stored(reference, config_path):
     # the chunk store carries near_miss and both margins, and the output has them per trajectory,
     # as simulate gives them for the same lanes (the sweep's Options: share_params=False)
     for name, kind in (("near_miss", "b"), ("entry_margin", "f"), ("prior_margin", "f")):
         assert reference[name].dims == ("k_u", "k_v", "M", "T", "ic") and reference[name].dtype.kind == kind
     x0 = np.load(config_path.parent / "ics.npy")
-    sol = rsjax.simulate(x0, rsjax.params(k_u=9.0, T=4.0), tf=150.0, dt=0.05,
-                         options=rsjax.Options(steps_per_period=120, share_params=False))
+    sol = rsjax.simulate(
+        x0,
+        rsjax.params(k_u=9.0, T=4.0),
+        tf=150.0,
+        dt=0.05,
+        options=rsjax.Options(steps_per_period=120, share_params=False),
+    )
     pt = reference.sel(k_u=9.0, k_v=4.0, M=1.5, T=4.0)
     np.testing.assert_array_equal(pt["near_miss"].values, sol.near_miss)
     np.testing.assert_array_equal(pt["entry_margin"].values, sol.entry_margin)
@@ -217,8 +232,13 @@ def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, 
     out = tmp_path / "out.zarr"
     store = default_store_path(str(out))
     args = [config_path, "--out", out, "--chunk-size", 2]
-    proc = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", *map(str, args), "--quiet"],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rsjax", "sweep", *map(str, args), "--quiet"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     marker = os.path.join(store, "done", "c")
     deadline = time.monotonic() + 120
     while not (os.path.isdir(marker) and os.listdir(marker)):
@@ -227,7 +247,7 @@ def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, 
         time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert proc.stderr.read() == ""        # --quiet
+    assert proc.stderr.read() == ""  # --quiet
     proc.stderr.close()
     n_chunks = N_TRAJECTORIES // 2
     n_done = int(ChunkStore.attach(store).done().sum())
@@ -280,13 +300,20 @@ def test_sweep_disk_full_keeps_completed_chunks(reference, config_path, tmp_path
 
 def test_sweep_store_never_records_a_failed_hitting_time(tmp_path):
     with ChunkStore.open(str(tmp_path / "s.zarr"), config_hash="h", n_total=3, chunk_size=3, attrs={}) as s:
-        marker = s.write_chunk(0, {"hitting_time": np.array([1.0, 2.0, 3.0]), "status": np.array([1, 2, 3]),
-                                   "peak_control": np.ones(3), "effort": np.ones(3),
-                                   "near_miss": np.array([True, False, True]),
-                                   "entry_margin": np.array([0.01, np.nan, np.nan]),
-                                   "prior_margin": np.array([np.inf, 2e-5, np.inf])})
+        marker = s.write_chunk(
+            0,
+            {
+                "hitting_time": np.array([1.0, 2.0, 3.0]),
+                "status": np.array([1, 2, 3]),
+                "peak_control": np.ones(3),
+                "effort": np.ones(3),
+                "near_miss": np.array([True, False, True]),
+                "entry_margin": np.array([0.01, np.nan, np.nan]),
+                "prior_margin": np.array([np.inf, 2e-5, np.inf]),
+            },
+        )
         assert not s.done().any()
-        with pytest.raises(OSError, match="not marked done"):      # nothing unmarked is read
+        with pytest.raises(OSError, match="not marked done"):  # nothing unmarked is read
             s.read()
         s.mark_done(0, marker)
         assert s.done().all()
@@ -318,15 +345,21 @@ def test_sweep_store_of_an_older_layout_is_refused(tmp_path):
 
 # --------------------------------------------------------------------------- Dask
 
+
 def test_sweep_dask_worker_killed_mid_chunk_is_redone(reference, config_path, cluster, kill_flag, tmp_path):
     # The first task to claim the flag writes half a chunk of garbage and SIGKILLs its worker; Dask
     # reschedules the task, and the result is still the reference's, bit for bit.
     kill_flag.touch()
-    ds = run_sweep(load_config(str(config_path)), store=str(tmp_path / "s.chunks.zarr"),
-                   chunk_size=4, executor="dask", scheduler=cluster.scheduler_address)
+    ds = run_sweep(
+        load_config(str(config_path)),
+        store=str(tmp_path / "s.chunks.zarr"),
+        chunk_size=4,
+        executor="dask",
+        scheduler=cluster.scheduler_address,
+    )
     assert not kill_flag.exists(), "no task claimed the kill"
     pid = int((kill_flag.parent / (kill_flag.name + ".killed")).read_text())
-    try:                         # that worker process is gone (or a zombie not yet reaped)
+    try:  # that worker process is gone (or a zombie not yet reaped)
         with open(f"/proc/{pid}/stat") as f:
             assert f.read().rsplit(")", 1)[1].split()[0] == "Z"
     except FileNotFoundError:
@@ -336,17 +369,22 @@ def test_sweep_dask_worker_killed_mid_chunk_is_redone(reference, config_path, cl
 
 # --------------------------------------------------------------------------- bad input
 
+
 def test_sweep_bad_input_fails_at_the_start(config_path, tmp_path):
     cfg = load_config(str(config_path))
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     t0 = time.perf_counter()
-    for kw, match in [({"chunk_size": 0}, "^chunk_size:"), ({"chunk_size": 2.5}, "^chunk_size:"),
-                      ({"executor": "spark"}, "^executor:"), ({"workers": 2}, "^workers:"),
-                      ({"executor": "dask"}, "^store:"),
-                      ({"output": str(blocker / "out.nc")}, "^output: .*a-file/out.nc"),
-                      ({"store": str(blocker / "s.zarr")}, "^store: .*a-file/s.zarr"),
-                      ({"store": str(tmp_path)}, "^store: .*is not an rsjax sweep store")]:
+    for kw, match in [
+        ({"chunk_size": 0}, "^chunk_size:"),
+        ({"chunk_size": 2.5}, "^chunk_size:"),
+        ({"executor": "spark"}, "^executor:"),
+        ({"workers": 2}, "^workers:"),
+        ({"executor": "dask"}, "^store:"),
+        ({"output": str(blocker / "out.nc")}, "^output: .*a-file/out.nc"),
+        ({"store": str(blocker / "s.zarr")}, "^store: .*a-file/s.zarr"),
+        ({"store": str(tmp_path)}, "^store: .*is not an rsjax sweep store"),
+    ]:
         with pytest.raises(ValueError, match=match):
             run_sweep(cfg, **kw)
     assert time.perf_counter() - t0 < 5, "validation must come before any simulation"
@@ -364,7 +402,7 @@ def test_sweep_cli_bad_input_exits_2(config_path, tmp_path, monkeypatch):
         ([config_path, "--executor", "spark"], "--executor"),
         ([config_path, "--out", blocker / "out.nc"], f"--out (out): '{blocker}/out.nc' is not writable"),
     ]
-    monkeypatch.chdir(tmp_path)          # where a relative output path would be made
+    monkeypatch.chdir(tmp_path)  # where a relative output path would be made
     for args, name in cases:
         r = run_cli_here(["sweep", *args, "--quiet"])
         assert r.returncode == 2, (args, r.stderr)

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 
+import kill_hook
 import numpy as np
 import pytest
 
@@ -29,8 +30,6 @@ from rsjax._sweep import _dataset, _plan, load_config, plan_sweep, run_sweep
 from rsjax._sweep import _store as store_mod
 from rsjax._sweep._executors import ChunkFailed, local_cluster
 from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
-
-import kill_hook
 
 CFG = """
 [grid]
@@ -132,7 +131,11 @@ def healed_chunks(lines):
 
 
 def chunk_file(store, name, i):
-    return os.path.join(store, name, "c", str(i)) if name != "done" else os.path.join(store, "done", "c", str(i), "0")
+    return (
+        os.path.join(store, name, "c", str(i))
+        if name != "done"
+        else os.path.join(store, "done", "c", str(i), "0")
+    )
 
 
 def flip(path):
@@ -143,7 +146,7 @@ def flip(path):
 
 def truncate(path):
     b = open(path, "rb").read()
-    open(path, "wb").write(b[:len(b) // 2])
+    open(path, "wb").write(b[: len(b) // 2])
 
 
 def swap(a, b):
@@ -226,9 +229,12 @@ def test_damaged_chunk_on_a_full_disk_stops_naming_it_and_resumes(cfg, reference
     with pytest.raises(OSError) as e:
         run_sweep(cfg, store=copy)
     assert e.value.errno == errno.ENOSPC and "\n" not in e.value.strerror
-    assert "disk full while writing chunk 1" in e.value.strerror and "2 of 3 chunks are complete" in e.value.strerror
+    assert (
+        "disk full while writing chunk 1" in e.value.strerror
+        and "2 of 3 chunks are complete" in e.value.strerror
+    )
     store = ChunkStore.attach(copy)
-    assert store.done().tolist() == [True, False, True]      # the damaged chunk is pending again
+    assert store.done().tolist() == [True, False, True]  # the damaged chunk is pending again
     assert store.check([0, 2]) == {}
     monkeypatch.setattr(ChunkStore, "write_chunk", real)
     assert_same(run_sweep(cfg, store=copy), reference)
@@ -241,8 +247,14 @@ def test_damaged_array_metadata_stops_with_one_line(cfg, config_path, copy, tmp_
         f.write('{"zarr_format": 3, "node_type": "array", "shape": [')
     with pytest.raises(StoreDamaged, match=r"array 'status'.*--overwrite"):
         run_sweep(cfg, store=copy)
-    r = subprocess.run([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--store", copy, "--quiet"],
-                       env=env, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "rsjax", "sweep", str(config_path), "--store", copy, "--quiet"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 1, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "array 'status'" in r.stderr, r.stderr
     assert not os.path.exists(copy + ".lock")
@@ -263,8 +275,13 @@ def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, 
     # before: --overwrite deleted the store under a running sweep, which then wrote an output
     # missing chunks (issue 16 item 1)
     key = ChunkStore.attach(copy).config_hash
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, copy, key], env=env, stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, copy, key],
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         for overwrite in (True, False):
@@ -316,8 +333,16 @@ def test_two_sweeps_creating_one_store_at_once_never_break_it(cfg, reference, tm
     path = str(tmp_path / "new.chunks.zarr")
     key = config_hash(cfg, initial_conditions(cfg["initial_conditions"]), steps_per_period(6.0, 0.05))
     go = str(tmp_path.parent / f"{tmp_path.name}.go")
-    procs = [subprocess.Popen([sys.executable, "-c", CREATE, path, key, go, str(k)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", CREATE, path, key, go, str(k)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for k in range(2)
+    ]
     deadline = time.monotonic() + 60
     while not all(os.path.exists(f"{go}.ready-{k}") for k in range(2)):
         assert all(p.poll() is None for p in procs) and time.monotonic() < deadline
@@ -345,11 +370,17 @@ def test_temporaries_of_dead_processes_are_cleaned(cfg, copy, tmp_path):
     out = tmp_path / "o" / "sweep.nc"
     out.parent.mkdir()
     dead, alive = dead_pid(), os.getppid()
-    stale = [f"{copy}.creating-{HOST}-{dead}-0badc0de", f"{copy}.discarded-{HOST}-{dead}-0badc0de",
-             str(out.parent / f".sweep.nc.writing-{dead}"), str(out.parent / f".sweep.nc.writing-{HOST}-{dead}"),
-             str(out.parent / f".sweep.nc.writing-{HOST}-{dead}.old")]
-    kept = [str(out.parent / f".sweep.nc.writing-{HOST}-{alive}"),
-            str(out.parent / f".sweep.nc.writing-elsewhere-{dead}")]   # another host's: cannot tell
+    stale = [
+        f"{copy}.creating-{HOST}-{dead}-0badc0de",
+        f"{copy}.discarded-{HOST}-{dead}-0badc0de",
+        str(out.parent / f".sweep.nc.writing-{dead}"),
+        str(out.parent / f".sweep.nc.writing-{HOST}-{dead}"),
+        str(out.parent / f".sweep.nc.writing-{HOST}-{dead}.old"),
+    ]
+    kept = [
+        str(out.parent / f".sweep.nc.writing-{HOST}-{alive}"),
+        str(out.parent / f".sweep.nc.writing-elsewhere-{dead}"),
+    ]  # another host's: cannot tell
     for d in stale + kept:
         os.makedirs(os.path.join(d, "x"))
     run_sweep(cfg, store=copy, output=str(out))
@@ -382,10 +413,10 @@ def test_lock_without_flock_is_an_exclusive_file(tmp_path, monkeypatch):
         ChunkStore.open(path, **kw, overwrite=True)
     s.close()
     assert not os.path.exists(path + ".lock")
-    with open(path + ".lock", "w") as f:        # left by a holder that died
+    with open(path + ".lock", "w") as f:  # left by a holder that died
         json.dump({"pid": dead_pid(), "host": HOST, "since": "then"}, f)
     ChunkStore.open(path, **kw).close()
-    with open(path + ".lock", "w") as f:        # a holder on another host: it cannot be told dead
+    with open(path + ".lock", "w") as f:  # a holder on another host: it cannot be told dead
         json.dump({"pid": 1, "host": "elsewhere", "since": "then"}, f)
     with pytest.raises(StoreBusy, match="PID 1 on elsewhere"):
         ChunkStore.open(path, **kw)
@@ -404,13 +435,14 @@ def test_a_worker_never_writes_into_a_store_made_again(tmp_path):
 
 # --------------------------------------------------------------------------- Dask
 
+
 def test_dask_losing_its_only_worker_is_healed(cfg, reference, tmp_path, env, monkeypatch):
     # before: the scattered plan died with the worker, and the run aborted with
     # "FutureCancelledError ... already forgotten"
     flag = tmp_path / "kill-one-worker"
     flag.touch()
     monkeypatch.setenv("RSJAX_CACHE_DIR", env["RSJAX_CACHE_DIR"])
-    with kill_hook.armed(flag):     # the cluster run_sweep makes carries the hook
+    with kill_hook.armed(flag):  # the cluster run_sweep makes carries the hook
         ds = run_sweep(cfg, store=str(tmp_path / "s.chunks.zarr"), executor="dask", workers=1)
     assert not flag.exists() and (tmp_path / "kill-one-worker.killed").exists(), "no worker was killed"
     assert_same(ds, reference)
@@ -455,11 +487,14 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
 
 # --------------------------------------------------------------------------- plan
 
+
 @pytest.fixture
 def ram(monkeypatch):
     """This machine's memory, as the plan sees it."""
+
     def set_ram(nbytes):
         monkeypatch.setattr(_checks, "physical_memory", lambda: nbytes)
+
     return set_ram
 
 
@@ -472,14 +507,20 @@ def test_plan_refuses_too_many_initial_conditions_before_any_work(cfg, tmp_path,
     ram(16 * GiB)
     huge = big(cfg, initial_conditions={"count": 10**8})
     t0 = time.perf_counter()
-    with pytest.raises(ValueError, match=r"^initial_conditions\.count: .* GiB, more than half of this machine's 16 GiB"):
+    with pytest.raises(
+        ValueError, match=r"^initial_conditions\.count: .* GiB, more than half of this machine's 16 GiB"
+    ):
         run_sweep(huge, store=str(tmp_path / "s.zarr"))
     assert time.perf_counter() - t0 < 2 and os.listdir(tmp_path) == []
 
 
 def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path, ram, monkeypatch):
-    grid = {"k_u": {"start": 1.0, "stop": 9.0, "num": 100}, "k_v": {"start": 1.0, "stop": 12.0, "num": 100},
-            "M": {"start": 1.5, "stop": 3.0, "num": 100}, "T": {"start": 4.0, "stop": 8.0, "num": 10}}
+    grid = {
+        "k_u": {"start": 1.0, "stop": 9.0, "num": 100},
+        "k_v": {"start": 1.0, "stop": 12.0, "num": 100},
+        "M": {"start": 1.5, "stop": 3.0, "num": 100},
+        "T": {"start": 4.0, "stop": 8.0, "num": 10},
+    }
     large = big(cfg, grid=grid, initial_conditions={"count": 64}, run={"floquet": True, "chunk_size": 4096})
     ram(16 * GiB)
     plan = plan_sweep(large)
@@ -492,7 +533,7 @@ def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path
     with pytest.raises(ValueError, match=r"^grid: .*10000000 grid points x 64 initial conditions"):
         run_sweep(large, store=str(tmp_path / "s.zarr"))
     ram(16 * GiB)
-    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):    # an engine batch too large
+    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):  # an engine batch too large
         run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=10**8)
     monkeypatch.setattr(_plan, "_free_files", lambda path: 10**8)
     with pytest.raises(ValueError, match=r"^chunk_size: .* 640000000 files, more than the 100000000"):
@@ -500,9 +541,14 @@ def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path
     assert os.listdir(tmp_path) == []
 
 
-@pytest.mark.parametrize("run, key", [({"dt": 1e-9, "tf": 1.0}, "run.dt"),
-                                      ({"dt": 1e-4, "tf": 1e6}, "run.tf"),
-                                      ({"tol": 1e-12, "tf": 1e6}, "run.tol")])
+@pytest.mark.parametrize(
+    "run, key",
+    [
+        ({"dt": 1e-9, "tf": 1.0}, "run.dt"),
+        ({"dt": 1e-4, "tf": 1e6}, "run.tf"),
+        ({"tol": 1e-12, "tf": 1e6}, "run.tol"),
+    ],
+)
 def test_plan_refuses_more_steps_than_the_int32_counters_hold(cfg, tmp_path, run, key):
     raw = cfg.to_dict()
     raw["run"].pop("dt")
@@ -545,8 +591,12 @@ def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_p
     finally:
         logger.removeHandler(handler)
         logger.setLevel(level)
-    assert any(r.getMessage().startswith("plan: 4 grid points x 6 initial conditions = 24 trajectories "
-                                         "in 3 chunks of 8") for r in records)
+    assert any(
+        r.getMessage().startswith(
+            "plan: 4 grid points x 6 initial conditions = 24 trajectories in 3 chunks of 8"
+        )
+        for r in records
+    )
     assert isinstance(ds["hitting_time"].data, da.Array)
     assert_same(ds, reference)
     assert reads and max(reads) <= 12, "the store is read in blocks of whole points, never whole"
@@ -556,12 +606,18 @@ def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_p
 
 # --------------------------------------------------------------------------- a store's identity (issue 24)
 
+
 @pytest.fixture
 def holder(copy, env):
     """Another live process holding the store ``copy`` (as a running sweep does)."""
     key = ChunkStore.attach(copy).config_hash
-    p = subprocess.Popen([sys.executable, "-c", HOLD, copy, key], env=env, stdin=subprocess.PIPE,
-                         stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", HOLD, copy, key],
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert p.stdout.readline().strip() == "locked"
         yield p
@@ -615,7 +671,10 @@ def test_a_holder_whose_lock_file_vanishes_stops_before_its_next_commit(cfg, ref
         run_sweep(cfg, store=copy)
     msg = e.value.strerror
     assert e.value.errno == errno.ENOLCK and "\n" not in msg, msg
-    assert msg.startswith(f"store: the lock file {copy}.lock was removed") and "stopped while writing chunk 2" in msg
+    assert (
+        msg.startswith(f"store: the lock file {copy}.lock was removed")
+        and "stopped while writing chunk 2" in msg
+    )
     assert "2 of 3 chunks are complete" in msg and "rerun" in msg, msg
     monkeypatch.setattr(ChunkStore, "write_chunk", real)
     assert_same(run_sweep(cfg, store=copy), reference)
@@ -628,7 +687,7 @@ def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy,
     theirs = ChunkStore.attach(other).read(8, 16)
     ours = ChunkStore.attach(copy).read(8, 16)
     assert not np.array_equal(theirs["hitting_time"], ours["hitting_time"], equal_nan=True)
-    for name in list(store_mod.VARIABLES) + ["done"]:     # an all-fill chunk has no file
+    for name in list(store_mod.VARIABLES) + ["done"]:  # an all-fill chunk has no file
         if os.path.exists(chunk_file(other, name, 1)):
             shutil.copyfile(chunk_file(other, name, 1), chunk_file(copy, name, 1))
         elif os.path.exists(chunk_file(copy, name, 1)):
@@ -641,14 +700,21 @@ def test_a_foreign_chunk_with_a_valid_marker_is_recomputed(cfg, reference, copy,
 
 
 @pytest.mark.parametrize("after", [0.3, 1.0, 2.5, "store"])
-def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, reference, config_path, tmp_path,
-                                                                         env, after):
+def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(
+    cfg, reference, config_path, tmp_path, env, after
+):
     # before: a Ctrl-C in the first seconds was swallowed ("Exception ignored in: _xla_gc_callback")
     # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``;
     # "store": as soon as the store exists (the run is compiling or computing its chunks)
     store = tmp_path / "out" / "sweep.chunks.zarr"
-    p = subprocess.Popen([sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"], env=env,
-                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"],
+        env=env,
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     if after == "store":
         deadline = time.monotonic() + 60
         while not store.exists() and p.poll() is None and time.monotonic() < deadline:
@@ -659,14 +725,19 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(cfg, ref
     p.send_signal(signal.SIGINT)
     _out, err = p.communicate(timeout=60)
     assert p.returncode == 130, (p.returncode, err)
-    assert err.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
-                                 "rerun of the same command resumes from them")], err
+    assert err.splitlines() == [
+        (
+            "rsjax sweep: interrupted; the finished chunks are kept in the store, and a "
+            "rerun of the same command resumes from them"
+        )
+    ], err
     assert not (tmp_path / "out" / "sweep.nc").exists()
     if store.exists():
         assert_same(run_sweep(cfg, store=str(store)), reference)
 
 
-# --------------------------------------------------------------------------- plans that count every byte (issue 24)
+# ---- plans that count every byte (issue 24) -------------------------------------------------
+
 
 def fake_disk(monkeypatch, free, total=None):
     """shutil.disk_usage as a file system with ``free`` bytes free (of ``total``, default twice
@@ -681,13 +752,16 @@ def test_plan_over_the_free_bytes_is_refused_before_any_work(cfg, tmp_path, monk
     fake_disk(monkeypatch, free=1024)
     out, store = str(tmp_path / "o" / "sweep.nc"), str(tmp_path / "s.chunks.zarr")
     # the larger of the two is named (here the store, its markers outweigh the summaries)
-    with pytest.raises(ValueError, match=r"^store: the output .* and the chunk store .* need about "
-                                         r".* on the file system of .*, which has 1 KiB free") as e:
+    with pytest.raises(
+        ValueError,
+        match=r"^store: the output .* and the chunk store .* need about "
+        r".* on the file system of .*, which has 1 KiB free",
+    ) as e:
         run_sweep(cfg, output=out, store=store)
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match=r"^store: the chunk store \(uncompressed\) .* 1 KiB free"):
         run_sweep(cfg, store=store)
-    assert list(tmp_path.rglob("*")) == [tmp_path / "o"]       # made by the writability check only
+    assert list(tmp_path.rglob("*")) == [tmp_path / "o"]  # made by the writability check only
     fake_disk(monkeypatch, free=10**11)
     plan = plan_sweep(cfg, store=store, output=out)
     assert plan["output_bytes"] > 0 and plan["store_bytes"] > 0
@@ -697,9 +771,16 @@ def test_a_sweep_of_a_billion_trajectories_is_refused_on_bytes(cfg, tmp_path, ra
     # the issue's 1000 x 1000 points x 1000 ICs: 39 GiB of output and 39 GiB of store on 76 GB
     ram(64 * GiB)
     fake_disk(monkeypatch, free=76 * 10**9, total=252 * 10**9)
-    huge = big(cfg, grid={"k_u": {"start": 1.0, "stop": 9.0, "num": 1000},
-                          "k_v": {"start": 1.0, "stop": 9.0, "num": 1000}, "T": 6.0},
-               initial_conditions={"count": 1000}, run={"chunk_size": 4096})
+    huge = big(
+        cfg,
+        grid={
+            "k_u": {"start": 1.0, "stop": 9.0, "num": 1000},
+            "k_v": {"start": 1.0, "stop": 9.0, "num": 1000},
+            "T": 6.0,
+        },
+        initial_conditions={"count": 1000},
+        run={"chunk_size": 4096},
+    )
     t0 = time.perf_counter()
     with pytest.raises(ValueError, match=r"^output\.path: .*39\.2 GiB.*39\.2 GiB.* need about 78\.4 GiB"):
         run_sweep(huge, output=str(tmp_path / "o.nc"))
@@ -718,11 +799,13 @@ def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monke
     with pytest.raises(OSError) as e:
         run_sweep(cfg, store=copy, output=str(tmp_path / "o.nc"))
     msg = e.value.strerror
-    assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, msg
+    assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, (
+        msg
+    )
     assert "all 3 chunks are complete" in msg
 
 
-SIMULATE_REFUSALS = [   # (kwargs, the name first in the message): each refused at once, no allocation
+SIMULATE_REFUSALS = [  # (kwargs, the name first in the message): each refused at once, no allocation
     ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
     ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
 ]
@@ -762,13 +845,19 @@ def test_pad_to_allocates_nothing(ram):
     assert huge.memory_bytes == small.memory_bytes
 
 
-BAD_INPUTS = [   # (call, the message's start): one line naming what was typed, before any work
+BAD_INPUTS = [  # (call, the message's start): one line naming what was typed, before any work
     (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
     (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
-    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3), r"T: the period T=1e\+300 s"),
+    (
+        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3),
+        r"T: the period T=1e\+300 s",
+    ),
     (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
     (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
-    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1), r"dt: the period T=6 s at a step of dt=1e-09"),
+    (
+        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1),
+        r"dt: the period T=6 s at a step of dt=1e-09",
+    ),
     (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-300, tf=1), r"dt: "),
     (lambda: rsjax.floquet(rsjax.params(), rtol=float("nan")), r"rtol: must be a number in \(0, 1\)"),
     (lambda: rsjax.settle_surface([0.05], [-1.0]), r"r_values: must be positive"),
@@ -820,7 +909,9 @@ def test_a_sweep_refusal_is_one_line_without_the_plan_line(cfg, config_path, cop
     for store in (other, other + "/"):
         r = run_cli_here(["sweep", config_path, "--store", store])
         assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
-        assert r.stderr.startswith("rsjax sweep: error: config: differs from the one that made the store"), r.stderr
+        assert r.stderr.startswith("rsjax sweep: error: config: differs from the one that made the store"), (
+            r.stderr
+        )
     fake_disk(monkeypatch, free=0)
     r = run_cli_here(["sweep", config_path, "--store", str(tmp_path / "new.chunks.zarr")])
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
@@ -845,7 +936,7 @@ def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, mon
     real = os.write
 
     def full(fd, data):
-        if b'"token"' in data:       # the holder's name, written into the lock file
+        if b'"token"' in data:  # the holder's name, written into the lock file
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(fd, data)
 
@@ -883,8 +974,13 @@ print("ran on")
 @pytest.mark.parametrize("how", ["unraisable", "swallowed"])
 def test_a_ctrl_c_that_is_swallowed_still_ends_the_run(env, how):
     # before: "Exception ignored in: _xla_gc_callback ... KeyboardInterrupt", and the sweep ran on
-    r = subprocess.run([sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60,
-                       check=False)
+    r = subprocess.run(
+        [sys.executable, "-c", SWALLOW, how], env=env, capture_output=True, text=True, timeout=60, check=False
+    )
     assert r.returncode == 130 and "ran on" not in r.stdout, (r.returncode, r.stdout, r.stderr)
-    assert r.stderr.splitlines() == [("rsjax sweep: interrupted; the finished chunks are kept in the store, "
-                                      "and a rerun of the same command resumes from them")], r.stderr
+    assert r.stderr.splitlines() == [
+        (
+            "rsjax sweep: interrupted; the finished chunks are kept in the store, "
+            "and a rerun of the same command resumes from them"
+        )
+    ], r.stderr

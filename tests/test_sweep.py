@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from helpers import run_cli_here
 
 import rsjax
-from helpers import run_cli_here
 from rsjax._sweep import best_point, load_config, normalise, run_sweep, write
 
 CFG = """
@@ -45,14 +45,24 @@ def test_dims_coords_attrs(ds):
     assert list(ds["k_v"].values) == [1.0, 4.0]
     cfg = json.loads(ds.attrs["config"])
     assert cfg["initial_conditions"]["seed"] == 3 and ds.attrs["rsjax_version"] == rsjax.__version__
-    for v in ("hitting_time_max", "hitting_time_mean", "converged_fraction", "spectral_radius", "peak_control"):
+    for v in (
+        "hitting_time_max",
+        "hitting_time_mean",
+        "converged_fraction",
+        "spectral_radius",
+        "peak_control",
+    ):
         assert v in ds
 
 
 def test_summaries_match_direct_simulation(ds):
     x0 = ds["initial_state"].values
-    sol = rsjax.simulate(x0, rsjax.params(k_u=3.0, k_v=1.0, M=1.5, T=6.0), tf=300.0,
-                         options=rsjax.Options(near_miss_margin=0.005))
+    sol = rsjax.simulate(
+        x0,
+        rsjax.params(k_u=3.0, k_v=1.0, M=1.5, T=6.0),
+        tf=300.0,
+        options=rsjax.Options(near_miss_margin=0.005),
+    )
     pt = {"k_u": 3.0, "k_v": 1.0, "M": 1.5, "T": 6.0}
     np.testing.assert_allclose(ds["hitting_time"].sel(pt).values, sol.hitting_time, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(ds["near_miss"].sel(pt).values, sol.near_miss)
@@ -75,7 +85,7 @@ def test_near_miss_summaries(ds):
     assert ds.attrs["near_miss_margin"] == 0.005
     count = ds["near_miss_count"].values
     np.testing.assert_array_equal(count, nm.values.sum(axis=-1))
-    assert 0 < count.sum() < nm.size            # the margin flags some, not all
+    assert 0 < count.sum() < nm.size  # the margin flags some, not all
     # near_miss is the margins' verdict (no tol here)
     em = np.nan_to_num(ds["entry_margin"].values, nan=np.inf)
     np.testing.assert_array_equal(nm.values, (em < 0.005) | (ds["prior_margin"].values < 0.005))
@@ -146,13 +156,17 @@ def test_best_point_says_whether_its_interval_overlaps_the_runner_up(runner_low,
     def var(v):
         return (dims, np.asarray(v, float).reshape(shape))
 
-    ds = xr.Dataset({"hitting_time_max": var([100.0, 110.0, np.inf]),
-                     "peak_control_max": var([1.0, 1.0, 1.0]),
-                     "hitting_time_max_exceedance": var([0.1, 0.1, np.nan]),
-                     "hitting_time_q90": var([85.0, 100.0, np.inf]),
-                     "hitting_time_q90_low": var([70.0, runner_low, np.inf]),
-                     "hitting_time_q90_high": var([90.0, np.inf, np.inf])},
-                    coords={"k_u": [1.0, 2.0, 3.0], "k_v": [4.0], "M": [1.5], "T": [6.0]})
+    ds = xr.Dataset(
+        {
+            "hitting_time_max": var([100.0, 110.0, np.inf]),
+            "peak_control_max": var([1.0, 1.0, 1.0]),
+            "hitting_time_max_exceedance": var([0.1, 0.1, np.nan]),
+            "hitting_time_q90": var([85.0, 100.0, np.inf]),
+            "hitting_time_q90_low": var([70.0, runner_low, np.inf]),
+            "hitting_time_q90_high": var([90.0, np.inf, np.inf]),
+        },
+        coords={"k_u": [1.0, 2.0, 3.0], "k_v": [4.0], "M": [1.5], "T": [6.0]},
+    )
     b = best_point(ds)
     assert b["params"]["k_u"] == 1.0 and b["q90_interval"] == [70.0, 90.0]
     assert b["runner_up"]["params"]["k_u"] == 2.0 and b["runner_up"]["q90_interval"] == [runner_low, None]
@@ -175,8 +189,13 @@ def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypat
     def spy(fig, path, *a, **k):
         title = fig._suptitle.get_text() if fig._suptitle else fig.axes[0].get_title()
         panels = [ax for ax in fig.axes if ax.get_label() != "<colorbar>" and ax.collections]
-        seen.append((title, [[ln.get_label() for ln in ax.lines] for ax in panels],
-                     sum(c.get_array().size for ax in panels for c in ax.collections)))
+        seen.append(
+            (
+                title,
+                [[ln.get_label() for ln in ax.lines] for ax in panels],
+                sum(c.get_array().size for ax in panels for c in ax.collections),
+            )
+        )
         return save(fig, path, *a, **k)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
@@ -185,40 +204,43 @@ def test_heatmap_marks_the_best_point_and_titles_the_run(ds, tmp_path, monkeypat
     varying = [k for k in ("k_u", "k_v", "M", "T") if ds.sizes[k] > 1]
     assert len(varying) == 3
     paths = plot_landscape(ds, str(tmp_path / "plots"))
-    assert len(paths) == len(seen) == 3          # (k_u, k_v), (k_u, T), (k_v, T)
+    assert len(paths) == len(seen) == 3  # (k_u, k_v), (k_u, T), (k_v, T)
     n_points = int(np.prod([ds.sizes[k] for k in varying]))
     b = best_point(ds)
     for title, labels, cells in seen:
         assert "eps=0.05" in title and "tf=300 s" in title and f"{ds.sizes['ic']} ICs" in title
-        assert cells == n_points                 # every grid point, in some panel
+        assert cells == n_points  # every grid point, in some panel
         marked = [any(lab.startswith("best") for lab in labs) for labs in labels]
-        assert sum(marked) == 1                  # in the one panel that holds it
+        assert sum(marked) == 1  # in the one panel that holds it
     assert b["found"]
 
 
-@pytest.mark.parametrize("raw, key", [
-    ({"grid": {"k_x": 1.0}}, "grid.k_x"),
-    ({"gird": {}}, "gird"),
-    ({"grid": {"k_u": []}}, "grid.k_u"),
-    ({"grid": {"k_u": [1.0, -2.0]}}, "grid.k_u"),
-    ({"grid": {"M": {"start": 1.0, "stop": 2.0}}}, "grid.M.num"),
-    ({"run": {"dt": 0.0}}, "run.dt"),
-    ({"run": {"tf": -1.0}}, "run.tf"),
-    ({"initial_conditions": {"kind": "cube"}}, "initial_conditions.kind"),
-    ({"initial_conditions": {"kind": "file"}}, "initial_conditions.path"),
-    ({"output": {"path": "x.csv"}}, "output.path"),
-    ({"run": {"chunk_size": 0}}, "run.chunk_size"),
-    ({"run": {"chunk_size": 1.5}}, "run.chunk_size"),
-    ({"run": {"tol": 0.0}}, "run.tol"),
-    ({"run": {"tol": -1e-3}}, "run.tol"),
-    ({"run": {"tol": float("nan")}}, "run.tol"),
-    ({"run": {"tol": "1e-3"}}, "run.tol"),
-    ({"run": {"tol": True}}, "run.tol"),
-    ({"run": {"tol": [1e-3, 1e-2]}}, "run.tol"),
-    ({"run": {"tol": 1e-3, "dt": 0.01}}, "run.tol"),
-    ({"run": {"near_miss_margin": 1.0}}, "run.near_miss_margin"),
-    ({"run": {"near_miss_margin": -1e-4}}, "run.near_miss_margin"),
-])
+@pytest.mark.parametrize(
+    "raw, key",
+    [
+        ({"grid": {"k_x": 1.0}}, "grid.k_x"),
+        ({"gird": {}}, "gird"),
+        ({"grid": {"k_u": []}}, "grid.k_u"),
+        ({"grid": {"k_u": [1.0, -2.0]}}, "grid.k_u"),
+        ({"grid": {"M": {"start": 1.0, "stop": 2.0}}}, "grid.M.num"),
+        ({"run": {"dt": 0.0}}, "run.dt"),
+        ({"run": {"tf": -1.0}}, "run.tf"),
+        ({"initial_conditions": {"kind": "cube"}}, "initial_conditions.kind"),
+        ({"initial_conditions": {"kind": "file"}}, "initial_conditions.path"),
+        ({"output": {"path": "x.csv"}}, "output.path"),
+        ({"run": {"chunk_size": 0}}, "run.chunk_size"),
+        ({"run": {"chunk_size": 1.5}}, "run.chunk_size"),
+        ({"run": {"tol": 0.0}}, "run.tol"),
+        ({"run": {"tol": -1e-3}}, "run.tol"),
+        ({"run": {"tol": float("nan")}}, "run.tol"),
+        ({"run": {"tol": "1e-3"}}, "run.tol"),
+        ({"run": {"tol": True}}, "run.tol"),
+        ({"run": {"tol": [1e-3, 1e-2]}}, "run.tol"),
+        ({"run": {"tol": 1e-3, "dt": 0.01}}, "run.tol"),
+        ({"run": {"near_miss_margin": 1.0}}, "run.near_miss_margin"),
+        ({"run": {"near_miss_margin": -1e-4}}, "run.near_miss_margin"),
+    ],
+)
 def test_config_validation(raw, key):
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         normalise(raw)
@@ -232,8 +254,11 @@ def test_config_tol():
 
 
 def test_cli_bad_tol_exits_2(tmp_path):
-    for run, key in (("tol = 0.0", "run.tol"), ("tol = 1e-3\ndt = 0.01", "run.tol"),
-                     ("near_miss_margin = 2.0", "run.near_miss_margin")):
+    for run, key in (
+        ("tol = 0.0", "run.tol"),
+        ("tol = 1e-3\ndt = 0.01", "run.tol"),
+        ("near_miss_margin = 2.0", "run.near_miss_margin"),
+    ):
         p = tmp_path / "c.toml"
         p.write_text(f"[run]\n{run}\n")
         r = run_cli_here(["sweep", str(p), "--quiet"])

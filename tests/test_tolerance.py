@@ -13,14 +13,15 @@ OPT = rsjax.Options(records=False)
 
 
 @settings(max_examples=3, deadline=None, derandomize=True)
-@given(seed=st.integers(0, 10_000), radius=st.floats(0.3, 1.5), k_u=st.floats(2.0, 6.0),
-       k_v=st.floats(1.0, 6.0))
+@given(
+    seed=st.integers(0, 10_000), radius=st.floats(0.3, 1.5), k_u=st.floats(2.0, 6.0), k_v=st.floats(1.0, 6.0)
+)
 def test_tol_honoured_on_random_batches(seed, radius, k_u, k_v):
     x0 = rsjax.sample_ics(16, radius, seed, "sphere")
     p = rsjax.params(k_u=k_u, k_v=k_v)
     tol = 1e-3
     sol = rsjax.simulate(x0, p, tf=400.0, tol=tol, options=OPT)
-    ref = rsjax.simulate(x0, p, tf=400.0, dt=0.001, options=OPT)   # 25x finer than tol's step
+    ref = rsjax.simulate(x0, p, tf=400.0, dt=0.001, options=OPT)  # 25x finer than tol's step
     assert sol.config["tol"] == tol and sol.config["dt"] > 0.01
     ok = ~sol.near_miss
     assert np.array_equal(sol.status[ok], ref.status[ok])
@@ -28,12 +29,12 @@ def test_tol_honoured_on_random_batches(seed, radius, k_u, k_v):
     assert both.sum() >= 8, "too few converged, unflagged trajectories to compare"
     err = np.abs(sol.hitting_time[both] - ref.hitting_time[both])
     assert np.all(err <= tol), (err.max(), np.flatnonzero(both)[np.argmax(err)])
-    assert sol.near_miss.sum() <= 2     # flags stay rare (about 0.4% of lanes on the unit sphere)
+    assert sol.near_miss.sum() <= 2  # flags stay rare (about 0.4% of lanes on the unit sphere)
 
 
 def test_tol_against_lsoda_at_the_paper_point(oracle):
     sol = rsjax.simulate(rsjax.PAPER_X0, tol=1e-4)
-    t_ref, _ = oracle("paper_lsoda")        # LSODA at rtol 1e-10, to 600 s
+    t_ref, _ = oracle("paper_lsoda")  # LSODA at rtol 1e-10, to 600 s
     assert not sol.near_miss
     assert abs(sol.hitting_time - t_ref) <= 1e-4
     assert sol.config["dt"] > 0.01
@@ -42,11 +43,12 @@ def test_tol_against_lsoda_at_the_paper_point(oracle):
 def test_steps_do_not_depend_on_the_split():
     x0 = rsjax.sample_ics(16, 1.0, 3, "sphere")
     whole = rsjax.simulate(x0, tf=400.0, tol=1e-3, options=OPT)
-    halves = [rsjax.simulate(x0[i:i + 8], tf=400.0, tol=1e-3, options=OPT) for i in (0, 8)]
+    halves = [rsjax.simulate(x0[i : i + 8], tf=400.0, tol=1e-3, options=OPT) for i in (0, 8)]
     assert whole.converged.sum() >= 12
     for name in ("hitting_time", "near_miss", "status"):
-        np.testing.assert_array_equal(getattr(whole, name),
-                                      np.concatenate([getattr(h, name) for h in halves]))
+        np.testing.assert_array_equal(
+            getattr(whole, name), np.concatenate([getattr(h, name) for h in halves])
+        )
 
 
 def test_tol_and_dt_are_exclusive_and_checked():

@@ -3,12 +3,11 @@ conditions it did not train on, without exceeding the peak-control bound."""
 
 import numpy as np
 import pytest
+from helpers import CompileCounter
 
 import rsjax
-from helpers import CompileCounter
 from rsjax._ics import sample_ics
 from rsjax._tune import tune
-
 
 HELD = sample_ics(8, 1.0, 99, "sphere")
 
@@ -16,15 +15,30 @@ HELD = sample_ics(8, 1.0, 99, "sphere")
 @pytest.fixture(scope="module")
 def short_run():
     train = sample_ics(8, 1.0, 0, "sphere")
-    return tune(train, rsjax.params(), steps=6, learning_rate=0.1, horizon=60.0, dt=0.01,
-                held_out=HELD, peak_control_bound="initial", verify_tf=600.0)
+    return tune(
+        train,
+        rsjax.params(),
+        steps=6,
+        learning_rate=0.1,
+        horizon=60.0,
+        dt=0.01,
+        held_out=HELD,
+        peak_control_bound="initial",
+        verify_tf=600.0,
+    )
 
 
 def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics(short_run):
     held = HELD
     d = short_run.to_dict()
-    assert set(d) >= {"initial", "final", "worst_hitting_time_initial", "worst_hitting_time_final",
-                      "peak_control_initial", "peak_control_final"}
+    assert set(d) >= {
+        "initial",
+        "final",
+        "worst_hitting_time_initial",
+        "worst_hitting_time_final",
+        "peak_control_initial",
+        "peak_control_final",
+    }
     assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
     assert d["final"] != d["initial"]
     # the verdict is rsjax.simulate's, recomputed here independently
@@ -45,13 +59,15 @@ def test_path_is_drawn_on_a_landscape(short_run):
     import xarray as xr
 
     M, T = np.linspace(1.0, 4.0, 4), np.linspace(3.0, 8.0, 5)
-    ds = xr.Dataset({"hitting_time_max": (("k_u", "k_v", "M", "T"), np.arange(20.0).reshape(1, 1, 4, 5))},
-                    coords={"k_u": [3.0], "k_v": [4.0], "M": M, "T": T})
+    ds = xr.Dataset(
+        {"hitting_time_max": (("k_u", "k_v", "M", "T"), np.arange(20.0).reshape(1, 1, 4, 5))},
+        coords={"k_u": [3.0], "k_v": [4.0], "M": M, "T": T},
+    )
     fig, ax = plt.subplots(1, 2)
     short_run.plot(ds, ax=ax)
     # the (M, T) axes carry the landscape beneath the path; the (k_u, k_v) axes only the path
     assert len(ax[0].collections) == 1 and len(ax[1].collections) == 0
-    assert ax[0].get_xlabel() == "M [rad s-1]" and ax[1].get_ylabel() == "k_v [s-1]"   # UDUNITS
+    assert ax[0].get_xlabel() == "M [rad s-1]" and ax[1].get_ylabel() == "k_v [s-1]"  # UDUNITS
     path = ax[0].lines[0]
     assert np.allclose(path.get_xdata(), [h["M"] for h in short_run.history])
     plt.close(fig)
@@ -64,23 +80,32 @@ def test_a_start_without_a_finite_metric_is_refused():
 
     # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient
     with pytest.raises(NonFiniteMetric, match="not finite at the starting point") as e:
-        tune(sample_ics(2, 1.0, 0, "sphere"), metric="softmax_hitting_time", horizon=60.0, steps=1,
-             dt=0.02, verify_tf=600.0)
+        tune(
+            sample_ics(2, 1.0, 0, "sphere"),
+            metric="softmax_hitting_time",
+            horizon=60.0,
+            steps=1,
+            dt=0.02,
+            verify_tf=600.0,
+        )
     assert "did not reach the eps-ball" in str(e.value) and "--horizon" in str(e.value)
     assert e.value.suggestion["horizon"] > 60.0
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"metric": "median_cost"}, "metric"),
-    ({"steps": -1}, "steps"),
-    ({"learning_rate": 0.0}, "learning_rate"),
-    ({"peak_control_bound": "paper"}, "peak_control_bound"),
-    ({"bounds": {"k_w": (1, 2)}}, "bounds"),
-    ({"bounds": {"M": (2.0, 1.0)}}, "bounds.M"),
-    ({"bounds": {"M": (2.0, 3.0)}}, "M"),          # the start M = 1.5 lies outside
-    ({"horizon": -5.0}, "horizon"),
-    ({"dt": 0.9}, "dt"),                            # not small against the smallest T bound, 1
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"metric": "median_cost"}, "metric"),
+        ({"steps": -1}, "steps"),
+        ({"learning_rate": 0.0}, "learning_rate"),
+        ({"peak_control_bound": "paper"}, "peak_control_bound"),
+        ({"bounds": {"k_w": (1, 2)}}, "bounds"),
+        ({"bounds": {"M": (2.0, 1.0)}}, "bounds.M"),
+        ({"bounds": {"M": (2.0, 3.0)}}, "M"),  # the start M = 1.5 lies outside
+        ({"horizon": -5.0}, "horizon"),
+        ({"dt": 0.9}, "dt"),  # not small against the smallest T bound, 1
+    ],
+)
 def test_bad_tuning_input_is_refused_before_compiling(kwargs, match):
     x0 = sample_ics(2, 1.0, 0, "sphere")
     with CompileCounter() as cc, pytest.raises(ValueError, match=match):

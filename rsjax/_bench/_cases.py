@@ -6,7 +6,7 @@ import platform
 
 from .._runtime import usable_cores
 
-PAPER_CASE = dict(k_u=3.0, k_v=4.0, M=1.5, T=6.0, eps=0.05)   # the paper's parameters (18)
+PAPER_CASE = dict(k_u=3.0, k_v=4.0, M=1.5, T=6.0, eps=0.05)  # the paper's parameters (18)
 
 
 def standard_case(quick: bool = False) -> dict:
@@ -14,8 +14,7 @@ def standard_case(quick: bool = False) -> dict:
 
 
 def machine() -> dict:
-    info = {"platform": platform.platform(), "python": platform.python_version(),
-            "cores": usable_cores()}
+    info = {"platform": platform.platform(), "python": platform.python_version(), "cores": usable_cores()}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -24,7 +23,9 @@ def machine() -> dict:
                 if line.startswith("flags") and "vector_extensions" not in info:
                     flags = line.split(":", 1)[1].split()
                     # the SIMD width XLA can use decides the ratios: name it beside every ratio
-                    info["vector_extensions"] = sorted(f for f in flags if f.startswith(("avx", "sse4", "fma")))
+                    info["vector_extensions"] = sorted(
+                        f for f in flags if f.startswith(("avx", "sse4", "fma"))
+                    )
     except OSError:
         pass
     try:
@@ -33,12 +34,10 @@ def machine() -> dict:
         info["jax"] = jax.__version__
         from .._engine import fusion_mode
 
-        info["xla_fusion"] = fusion_mode()   # "multi-output", or "barriers" where the option is missing
+        info["xla_fusion"] = fusion_mode()  # "multi-output", or "barriers" where the option is missing
         from .._engine._fusion import prefer_vector_width
 
-        info["prefer_vector_width"] = prefer_vector_width()   # what the engine asks XLA for
+        info["prefer_vector_width"] = prefer_vector_width()  # what the engine asks XLA for
     except ImportError:
         pass
     return info
-
-

@@ -23,8 +23,9 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     n_p = steps_per_period(case["T"], case["dt"])
     # records=False: hitting times (and status, final state) only, what the standard case and the
     # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
-    cfg = _engine.EngineConfig(reference=REF, dtype=dtype, records=records, stiff_check=stiff_check,
-                               dip_check=dip_check)
+    cfg = _engine.EngineConfig(
+        reference=REF, dtype=dtype, records=records, stiff_check=stiff_check, dip_check=dip_check
+    )
     # cold compile = the first call minus the second (the same work, every kernel it needs built)
     times = []
     for _ in range(3):
@@ -37,9 +38,15 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     rsjax.simulate(x0[:8], rsjax.params(k_u=2.5), tf=6.0, dt=case["dt"])
     before = _engine.compiles()
     rsjax.simulate(x0[:8], rsjax.params(k_u=3.5, T=5.0), tf=9.0, dt=case["dt"])
-    return dict(seconds=min(times[1:]), compile_s=compile_s, kernels=_engine.compiles(), hits=hit, devices=n_dev,
-                xla_fusion=_engine.fusion_mode(),
-                recompiled_on_new_values=_engine.compiles() > before)
+    return dict(
+        seconds=min(times[1:]),
+        compile_s=compile_s,
+        kernels=_engine.compiles(),
+        hits=hit,
+        devices=n_dev,
+        xla_fusion=_engine.fusion_mode(),
+        recompiled_on_new_values=_engine.compiles() > before,
+    )
 
 
 def _tol(case, tol):
@@ -59,11 +66,18 @@ def _tol(case, tol):
     seconds = time.perf_counter() - t0
     fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
     ok = ~sol.near_miss & sol.converged & fine.converged
-    return dict(seconds=seconds, compile_s=first - seconds, hits=sol.hitting_time,
-                dt=sol.dt, dt_min=sol.config["dt_min"], tol=tol,
-                near_miss=int(sol.near_miss.sum()), tol_halvings=sol.config["tol_halvings"],
-                max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
-                status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()))
+    return dict(
+        seconds=seconds,
+        compile_s=first - seconds,
+        hits=sol.hitting_time,
+        dt=sol.dt,
+        dt_min=sol.config["dt_min"],
+        tol=tol,
+        near_miss=int(sol.near_miss.sum()),
+        tol_halvings=sol.config["tol_halvings"],
+        max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
+        status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()),
+    )
 
 
 def _stiff_cost(case):
@@ -78,19 +92,30 @@ def _stiff_cost(case):
     g = np.geomspace(0.5, 20.0, 8)
     KU, KV = np.meshgrid(g, g, indexing="ij")
     opts = rsjax.Options(records=False, share_params=False)
-    runs = {"paper": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.full(64 * n_ic, 3.0))),
-            "grid": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.repeat(KU.ravel(), n_ic),
-                                                        k_v=np.repeat(KV.ravel(), n_ic)))}
+    runs = {
+        "paper": (np.tile(x0, (64, 1)), rsjax.params(k_u=np.full(64 * n_ic, 3.0))),
+        "grid": (
+            np.tile(x0, (64, 1)),
+            rsjax.params(k_u=np.repeat(KU.ravel(), n_ic), k_v=np.repeat(KV.ravel(), n_ic)),
+        ),
+    }
     secs = {}
     for name, (x, p) in runs.items():
-        rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)           # compile
+        rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)  # compile
         t0 = time.perf_counter()
         sol = rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)
         secs[name] = time.perf_counter() - t0
-    return dict(seconds=secs["grid"], compile_s=0.0, hits=sol.hitting_time * np.nan,
-                seconds_paper_gains=secs["paper"], seconds_gain_grid=secs["grid"],
-                cost_ratio=secs["grid"] / secs["paper"], trajectories=64 * n_ic, own_ics=True,
-                tf=600.0)
+    return dict(
+        seconds=secs["grid"],
+        compile_s=0.0,
+        hits=sol.hitting_time * np.nan,
+        seconds_paper_gains=secs["paper"],
+        seconds_gain_grid=secs["grid"],
+        cost_ratio=secs["grid"] / secs["paper"],
+        trajectories=64 * n_ic,
+        own_ics=True,
+        tf=600.0,
+    )
 
 
 def _early_exit(case, block=None):
@@ -112,13 +137,16 @@ def _early_exit(case, block=None):
     timings = {}
     opts = rsjax.Options(**({"block": int(block)} if block else {}))
     for name, prm in (("mixed", p), ("all_to_400s", p._replace(eps=1e-12))):
-        rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)          # compile
+        rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)  # compile
         t0 = time.perf_counter()
         sol = rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)
         timings[name] = time.perf_counter() - t0
-    return dict(seconds=timings["mixed"], compile_s=0.0, hits=sol.hitting_time * np.nan,
-                cost_ratio=timings["mixed"] / timings["all_to_400s"],
-                max_hit_fast=float(ht[fast[: case["n"] - n_slow]].max()),
-                min_hit_slow=float(ht[slow[:n_slow]].min()), own_ics=True)
-
-
+    return dict(
+        seconds=timings["mixed"],
+        compile_s=0.0,
+        hits=sol.hitting_time * np.nan,
+        cost_ratio=timings["mixed"] / timings["all_to_400s"],
+        max_hit_fast=float(ht[fast[: case["n"] - n_slow]].max()),
+        min_hit_slow=float(ht[slow[:n_slow]].min()),
+        own_ics=True,
+    )

@@ -35,8 +35,9 @@ def _diffrax(case, adaptive: bool):
 
     nsteps = int(round(case["tf"] / case["dt"]))
     if adaptive:
-        ctrl = diffrax.PIDController(rtol=1e-8, atol=1e-10,
-                                     jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2))
+        ctrl = diffrax.PIDController(
+            rtol=1e-8, atol=1e-10, jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2)
+        )
         max_steps = 20 * nsteps
     else:
         ctrl = diffrax.ConstantStepSize()
@@ -44,10 +45,18 @@ def _diffrax(case, adaptive: bool):
 
     def one(y0):
         sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(rhs), diffrax.Tsit5(), 0.0, case["tf"], case["dt"], y0,
-            stepsize_controller=ctrl, saveat=diffrax.SaveAt(t1=True), max_steps=max_steps,
+            diffrax.ODETerm(rhs),
+            diffrax.Tsit5(),
+            0.0,
+            case["tf"],
+            case["dt"],
+            y0,
+            stepsize_controller=ctrl,
+            saveat=diffrax.SaveAt(t1=True),
+            max_steps=max_steps,
             event=diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
-            throw=False)
+            throw=False,
+        )
         return sol.ts[-1], sol.event_mask
 
     fn = jax.jit(jax.vmap(one))
@@ -63,6 +72,7 @@ def _diffrax(case, adaptive: bool):
 
 def _scipy(case):
     import rsjax
+
     from .._oracles import scipy_hitting_time
 
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
@@ -107,12 +117,15 @@ def _numba(case):
                     break
                 a0, a1, a2, a3, a4 = rhs(t, s0, s1, s2, s3, s4)
                 h2 = 0.5 * dt
-                b0, b1, b2, b3, b4 = rhs(t + h2, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2,
-                                         s3 + h2 * a3, s4 + h2 * a4)
-                c0, c1, c2, c3, c4 = rhs(t + h2, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2,
-                                         s3 + h2 * b3, s4 + h2 * b4)
-                d0, d1, d2, d3, d4 = rhs(t + dt, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2,
-                                         s3 + dt * c3, s4 + dt * c4)
+                b0, b1, b2, b3, b4 = rhs(
+                    t + h2, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2, s3 + h2 * a3, s4 + h2 * a4
+                )
+                c0, c1, c2, c3, c4 = rhs(
+                    t + h2, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2, s3 + h2 * b3, s4 + h2 * b4
+                )
+                d0, d1, d2, d3, d4 = rhs(
+                    t + dt, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2, s3 + dt * c3, s4 + dt * c4
+                )
                 w6 = dt / 6
                 s0 += w6 * (a0 + 2 * b0 + 2 * c0 + d0)
                 s1 += w6 * (a1 + 2 * b1 + 2 * c1 + d1)
@@ -132,17 +145,31 @@ def _numba(case):
 
 def _yardstick(case, source):
     exe = os.path.join(tempfile.mkdtemp(prefix="rsjax-yardstick-"), "yardstick")
-    subprocess.run(["gcc", "-O3", "-march=native", "-ffast-math", "-fno-finite-math-only", "-fopenmp",
-                    source, "-o", exe, "-lm"], check=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-O3",
+            "-march=native",
+            "-ffast-math",
+            "-fno-finite-math-only",
+            "-fopenmp",
+            source,
+            "-o",
+            exe,
+            "-lm",
+        ],
+        check=True,
+    )
     hitfile = exe + ".hits"
-    out = subprocess.run([exe, str(case["n"]), str(case["dt"]), str(case["tf"]), "1", "1", hitfile],
-                         check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [exe, str(case["n"]), str(case["dt"]), str(case["tf"]), "1", "1", hitfile],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     res = json.loads(out)
     hits = np.fromfile(hitfile, dtype=np.float64)
-    return dict(seconds=res["seconds"], compile_s=0.0, hits=np.where(hits < 0, np.nan, hits),
-                own_ics=True)
-
-
+    return dict(seconds=res["seconds"], compile_s=0.0, hits=np.where(hits < 0, np.nan, hits), own_ics=True)
 
 
 def _plain_rk4(case):
@@ -152,11 +179,12 @@ def _plain_rk4(case):
     core. The same work as the C yardstick: every trajectory takes every step, frozen once inside."""
     import jax
     import jax.numpy as jnp
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
 
     import rsjax
-    from rsjax._reference import PAPER
     from rsjax._params import steps_per_period
+    from rsjax._reference import PAPER
 
     n_dev = rsjax.use_all_cores()
     n, dt, T, M = case["n"], case["dt"], case["T"], case["M"]
@@ -166,8 +194,15 @@ def _plain_rk4(case):
     nsteps = int(round(case["tf"] / h))
     j = np.arange(n_p)
     # (n_p, 3, 4): u_r, v_r, x_r, y_r at each step's start, middle and end
-    table = jnp.asarray(np.stack([np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1)
-                                  for c in (0.0, 0.5, 1.0)], 1))
+    table = jnp.asarray(
+        np.stack(
+            [
+                np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1)
+                for c in (0.0, 0.5, 1.0)
+            ],
+            1,
+        )
+    )
 
     def f(s, r):
         x, y, z1, z2, z3 = s
@@ -189,12 +224,14 @@ def _plain_rk4(case):
             hit = jnp.where((hit < 0) & inside, k * h, hit)
             m = jnp.where(hit < 0, h / 6, 0.0)
             return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
+
         _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
         return hit
 
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
-    x0 = jax.device_put(jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere")),
-                        NamedSharding(mesh, P("lanes", None)))
+    x0 = jax.device_put(
+        jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere")), NamedSharding(mesh, P("lanes", None))
+    )
     fn = jax.jit(jax.vmap(one))
     t0 = time.perf_counter()
     compiled = fn.lower(x0).compile()

@@ -15,7 +15,6 @@ from ._cases import machine, standard_case
 from ._own import _early_exit, _rsjax, _stiff_cost, _tol
 from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _yardstick
 
-
 WORKERS = {
     "early-exit-90-10": lambda c, a: _early_exit(c, a),
     "rsjax-float64": lambda c, a: _rsjax(c, "float64"),
@@ -36,18 +35,30 @@ WORKERS = {
 
 NOTES = {
     "rsjax-float64-all-records": "also tracks max |x^|, peak |u|, |v| and the control effort on every step",
-    "rsjax-float64-no-stiffness-check": ("without the per-step stiffness bound: its ratio to rsjax-float64 "
-                                         "is what the stiffness-safe integration costs"),
-    "early-exit-90-10": ("cost of the 90%/10% batch relative to running the same batch to 400 s; "
-                         "traj_steps_per_s counts N * 400 s / dt as work"),
-    "rsjax-float64-no-dip-check": ("without the test for entries between grid points: its ratio to "
-                                   "rsjax-float64 is what finding them costs"),
-    "rsjax-tol-1e-3": ("simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
-                       "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"),
-    "jax-plain-rk4": ("the simplest jit(vmap(fori_loop)) RK4 with the reference tabulated and no checks: "
-                      "what XLA:CPU itself reaches here; hit times quantised to the step"),
-    "stiff-cost-8x8-gains": ("cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
-                             "against the paper's gains, 600 s at dt 0.01"),
+    "rsjax-float64-no-stiffness-check": (
+        "without the per-step stiffness bound: its ratio to rsjax-float64 "
+        "is what the stiffness-safe integration costs"
+    ),
+    "early-exit-90-10": (
+        "cost of the 90%/10% batch relative to running the same batch to 400 s; "
+        "traj_steps_per_s counts N * 400 s / dt as work"
+    ),
+    "rsjax-float64-no-dip-check": (
+        "without the test for entries between grid points: its ratio to "
+        "rsjax-float64 is what finding them costs"
+    ),
+    "rsjax-tol-1e-3": (
+        "simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
+        "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"
+    ),
+    "jax-plain-rk4": (
+        "the simplest jit(vmap(fori_loop)) RK4 with the reference tabulated and no checks: "
+        "what XLA:CPU itself reaches here; hit times quantised to the step"
+    ),
+    "stiff-cost-8x8-gains": (
+        "cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
+        "against the paper's gains, 600 s at dt 0.01"
+    ),
 }
 
 
@@ -64,7 +75,7 @@ def _spawn(name, case, extra=None, timeout=3600):
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     for line in p.stdout.splitlines():
         if line.startswith("RSJAX-BENCH "):
-            return json.loads(line[len("RSJAX-BENCH "):])
+            return json.loads(line[len("RSJAX-BENCH ") :])
     tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["no output"]
     return {"error": tail[0][:300]}
 
@@ -72,15 +83,24 @@ def _spawn(name, case, extra=None, timeout=3600):
 def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None, progress=None) -> dict:
     """Run the benchmark; returns {"case", "machine", "results"}."""
     case = standard_case(quick)
-    plan = [("rsjax-float64", case), ("rsjax-float32", case), ("rsjax-float64-all-records", case),
-            ("rsjax-float64-no-stiffness-check", case), ("rsjax-float64-no-dip-check", case),
-            ("rsjax-tol-1e-3", case), ("jax-plain-rk4", case)]
+    plan = [
+        ("rsjax-float64", case),
+        ("rsjax-float32", case),
+        ("rsjax-float64-all-records", case),
+        ("rsjax-float64-no-stiffness-check", case),
+        ("rsjax-float64-no-dip-check", case),
+        ("rsjax-tol-1e-3", case),
+        ("jax-plain-rk4", case),
+    ]
     if yardstick:
         plan.append(("c-yardstick", case))
     if peers:
         small = dict(case, n=min(case["n"], 256 if quick else 1024))
-        plan += [("diffrax-tsit5-fixed", small), ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
-                 ("scipy-rk45", dict(case, n=4 if quick else 16))]
+        plan += [
+            ("diffrax-tsit5-fixed", small),
+            ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
+            ("scipy-rk45", dict(case, n=4 if quick else 16)),
+        ]
         try:
             import numba  # noqa: F401  # pyright: ignore[reportMissingImports]  (the worker needs it)
 
@@ -100,12 +120,30 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             results.append(row)
             continue
         work = r.get("trajectories", c["n"]) * round(c["tf"] / c["dt"])
-        row.update(traj_steps_per_s=work / r["seconds"], seconds=r["seconds"], compile_s=r["compile_s"],
-                   peak_rss_mb=r["peak_rss_mb"])
-        for key in ("devices", "xla_fusion", "recompiled_on_new_values", "cost_ratio", "max_hit_fast",
-                    "min_hit_slow", "dt", "dt_min", "tol", "near_miss", "tol_halvings",
-                    "max_abs_hit_diff_vs_dt_0001_s", "status_mismatches_vs_dt_0001",
-                    "seconds_paper_gains", "seconds_gain_grid", "trajectories"):
+        row.update(
+            traj_steps_per_s=work / r["seconds"],
+            seconds=r["seconds"],
+            compile_s=r["compile_s"],
+            peak_rss_mb=r["peak_rss_mb"],
+        )
+        for key in (
+            "devices",
+            "xla_fusion",
+            "recompiled_on_new_values",
+            "cost_ratio",
+            "max_hit_fast",
+            "min_hit_slow",
+            "dt",
+            "dt_min",
+            "tol",
+            "near_miss",
+            "tol_halvings",
+            "max_abs_hit_diff_vs_dt_0001_s",
+            "status_mismatches_vs_dt_0001",
+            "seconds_paper_gains",
+            "seconds_gain_grid",
+            "trajectories",
+        ):
             if key in r:
                 row[key] = r[key]
         hits = np.array([np.nan if h is None else h for h in r["hits"]])
@@ -118,13 +156,19 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             row["max_abs_hit_diff_s"] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else None
             row["status_mismatches"] = int((np.isfinite(a) != np.isfinite(b)).sum())
         elif name == "c-yardstick":
-            row["note"] = ("its own initial conditions (same distribution), the first one the paper's: "
-                           f"hit time {hits[0]:.4f} s, quantised to the step")
+            row["note"] = (
+                "its own initial conditions (same distribution), the first one the paper's: "
+                f"hit time {hits[0]:.4f} s, quantised to the step"
+            )
         if name in NOTES:
             row["note"] = NOTES[name]
         results.append(row)
-    base = next((r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None)
-    c_rate = next((r["traj_steps_per_s"] for r in results if r["name"] == "c-yardstick" and "error" not in r), None)
+    base = next(
+        (r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None
+    )
+    c_rate = next(
+        (r["traj_steps_per_s"] for r in results if r["name"] == "c-yardstick" and "error" not in r), None
+    )
     for r in results:
         if base and "traj_steps_per_s" in r:
             r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
@@ -141,10 +185,16 @@ def format_table(report: dict) -> str:
             rows.append((r["name"], str(r["n"]), "error: " + r["error"][:40], "", "", "", ""))
             continue
         d = r.get("max_abs_hit_diff_s")
-        rows.append((r["name"], str(r["n"]), f"{r['traj_steps_per_s']:.3g}",
-                     f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g}", f"{r['compile_s']:.2f}",
-                     f"{r['peak_rss_mb']:.0f}", "-" if d is None else f"{d:.2e}"))
+        rows.append(
+            (
+                r["name"],
+                str(r["n"]),
+                f"{r['traj_steps_per_s']:.3g}",
+                f"{r.get('ratio_to_rsjax_float64', float('nan')):.3g}",
+                f"{r['compile_s']:.2f}",
+                f"{r['peak_rss_mb']:.0f}",
+                "-" if d is None else f"{d:.2e}",
+            )
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in rows)
-
-

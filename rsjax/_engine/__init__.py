@@ -16,11 +16,24 @@ with the number of steps. The program is compiled with XLA:CPU's multi-output fu
 can ask for it, so each step's outputs are computed once; it therefore holds no scatter.
 """
 
+from .._margins import WINDOW
 from ._compile import built, compiles, fusion_mode, kernel, size_of
 from ._config import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, EngineConfig
-from .._margins import WINDOW
 from ._kernels import store_slots
 from ._layout import run
 
-__all__ = ["EngineConfig", "run", "kernel", "built", "compiles", "size_of", "store_slots", "fusion_mode",
-           "WINDOW", "RUNNING", "CONVERGED", "FAILED", "NOT_CONVERGED"]
+__all__ = [
+    "EngineConfig",
+    "run",
+    "kernel",
+    "built",
+    "compiles",
+    "size_of",
+    "store_slots",
+    "fusion_mode",
+    "WINDOW",
+    "RUNNING",
+    "CONVERGED",
+    "FAILED",
+    "NOT_CONVERGED",
+]

@@ -10,11 +10,12 @@ import jax.numpy as jnp
 from .._laws import tracking_law
 from .._model import State, norm2, stiffness, vector_field
 from .._reference import Reference
-from .._rosenbrock import C_STAGE as W_STAGES, explicit_rate, w_step
+from .._rosenbrock import C_STAGE as W_STAGES
+from .._rosenbrock import explicit_rate, w_step
 from .._steppers import effort_increment, rk_stages
-from ._config import CONVERGED, RUNNING, Const, Lane, active as _active
+from ._config import CONVERGED, RUNNING, Const, Lane
+from ._config import active as _active
 from ._fast import _bookkeep, _dip, _ref_at
-
 
 # The W step takes over where explicit substeps would be many (the stiffness bound times the
 # remaining step above W_FROM times the limit): below that, explicit substeps of the method's own
@@ -76,31 +77,59 @@ def _substeps(tab, cfg, ref: Reference, s: State, c: Const, j, n_p, active, with
         s_, rem, effort, pu, pv, sa, ha, tau_a, wa, wany, low, ent, nsub, done = st
         ph0 = phase(rem)
 
-        def ref_frac(frac):   # the reference a fraction of the way into this substep
+        def ref_frac(frac):  # the reference a fraction of the way into this substep
             return ref_at(ph0 + frac / (c.h * n_p))
 
         new, f0, hs, d_effort, used_w, (u0, v0), r_end = _careful_substep(
-            tab, cfg, c, s_, ref_at(ph0), rem, ref_frac, with_w)
+            tab, cfg, c, s_, ref_at(ph0), rem, ref_frac, with_w
+        )
         rem_new = jnp.where(hs >= rem, jnp.zeros_like(rem), rem - hs)
         dip, _d1 = _dip(s_, f0, new, r_end, c, hs)
         inside = (norm2(new) < c.eps2) | (dip < c.eps2)
         now_done = inside | ~jnp.isfinite(norm2(new))
         keep_effort = ~inside
-        return (new, rem_new, effort + jnp.where(keep_effort, d_effort, 0.0),
-                jnp.maximum(pu, jnp.abs(u0)), jnp.maximum(pv, jnp.abs(v0)),
-                s_, hs, c.h - rem, used_w, wany | used_w, jnp.where(inside, low, jnp.minimum(low, dip)),
-                inside, nsub + 1, done | now_done)
+        return (
+            new,
+            rem_new,
+            effort + jnp.where(keep_effort, d_effort, 0.0),
+            jnp.maximum(pu, jnp.abs(u0)),
+            jnp.maximum(pv, jnp.abs(v0)),
+            s_,
+            hs,
+            c.h - rem,
+            used_w,
+            wany | used_w,
+            jnp.where(inside, low, jnp.minimum(low, dip)),
+            inside,
+            nsub + 1,
+            done | now_done,
+        )
 
     zero = jnp.zeros_like(c.h)
-    init = (s, jnp.where(active, c.h, zero), zero, zero, zero, s, zero, zero, jnp.zeros_like(active),
-            jnp.zeros_like(active), zero + jnp.inf, jnp.zeros_like(active), jnp.zeros((), jnp.int32), ~active)
+    init = (
+        s,
+        jnp.where(active, c.h, zero),
+        zero,
+        zero,
+        zero,
+        s,
+        zero,
+        zero,
+        jnp.zeros_like(active),
+        jnp.zeros_like(active),
+        zero + jnp.inf,
+        jnp.zeros_like(active),
+        jnp.zeros((), jnp.int32),
+        ~active,
+    )
     return jax.lax.while_loop(cond, body, init)
 
 
 def _careful_lane(tab, cfg, ref, with_w, lane: Lane, c: Const, j, n_p, k):
     active = _active(lane, c, k)
     new, rem, d_effort, pu, pv, sa, ha, tau_a, wa, wany, low, ent, _n, _done = _substeps(
-        tab, cfg, ref, lane.s, c, j, n_p, active, with_w)
+        tab, cfg, ref, lane.s, c, j, n_p, active, with_w
+    )
     inside = active & ent
     exhausted = active & (rem > 0) & jnp.isfinite(norm2(new)) & ~inside
     # V is compared where the step stopped: its end, or the end of the substep that entered the ball
@@ -109,15 +138,20 @@ def _careful_lane(tab, cfg, ref, with_w, lane: Lane, c: Const, j, n_p, k):
     # an entering substep is passed to it as a dip (-inf), the others' minima as approaches
     low = jnp.where(inside, -jnp.inf, low)
     out = _bookkeep(cfg, lane, c, active, new, [(pu, pv)], d_effort, ref_end, k, low, exhausted)
-    out = out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev),
-                       w_used=lane.w_used | (active & wany))
+    out = out._replace(
+        g_prev=jnp.full_like(lane.g_prev, jnp.inf),
+        d_prev=jnp.zeros_like(lane.d_prev),
+        w_used=lane.w_used | (active & wany),
+    )
     # a lane that entered the ball in this step keeps the start of the substep that did it, for
     # _locate_lane to redo that one substep
     entered = (out.status == CONVERGED) & (lane.status == RUNNING)
-    out = out._replace(s=State(*(jnp.where(entered, a, b) for a, b in zip(sa, out.s))),
-                       hit_t0=jnp.where(entered, tau_a, lane.hit_t0),
-                       hit_h=jnp.where(entered, ha, lane.hit_h),
-                       hit_w=jnp.where(entered, wa, lane.hit_w))
-    if cfg.records:   # the effort of the substeps before it
+    out = out._replace(
+        s=State(*(jnp.where(entered, a, b) for a, b in zip(sa, out.s))),
+        hit_t0=jnp.where(entered, tau_a, lane.hit_t0),
+        hit_h=jnp.where(entered, ha, lane.hit_h),
+        hit_w=jnp.where(entered, wa, lane.hit_w),
+    )
+    if cfg.records:  # the effort of the substeps before it
         out = out._replace(effort=jnp.where(entered, out.effort + d_effort, out.effort))
     return out

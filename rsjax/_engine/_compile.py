@@ -12,7 +12,8 @@ import threading
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
@@ -40,9 +41,26 @@ def size_of(kind: str, cfg: EngineConfig) -> int:
 def lane_dtypes(dtype) -> Lane:
     f, b = jnp.dtype(dtype), jnp.dtype(bool)
     from .._model import State
-    return Lane(s=State(f, f, f, f, f), status=jnp.dtype(jnp.int8), hit_k=jnp.dtype(jnp.int32), n2max=f,
-                peak_u=f, peak_v=f, effort=f, careful=b, hit_t0=f, hit_h=f, hit_w=b, w_used=b, prior=f,
-                g_prev=f, d_prev=f, s_prev=State(f, f, f, f, f), effort_prev=f)
+
+    return Lane(
+        s=State(f, f, f, f, f),
+        status=jnp.dtype(jnp.int8),
+        hit_k=jnp.dtype(jnp.int32),
+        n2max=f,
+        peak_u=f,
+        peak_v=f,
+        effort=f,
+        careful=b,
+        hit_t0=f,
+        hit_h=f,
+        hit_w=b,
+        w_used=b,
+        prior=f,
+        g_prev=f,
+        d_prev=f,
+        s_prev=State(f, f, f, f, f),
+        effort_prev=f,
+    )
 
 
 def const_dtypes(dtype) -> Const:
@@ -59,8 +77,10 @@ class Layout:
     def __init__(self, dtypes, per_lane):
         leaves, self.treedef = jax.tree_util.tree_flatten(dtypes)
         lanes = jax.tree_util.tree_leaves(per_lane)
-        self.kinds = [(("f" if jnp.issubdtype(dt, jnp.floating) else "i") + ("" if pl else "s"), dt)
-                      for dt, pl in zip(leaves, lanes)]
+        self.kinds = [
+            (("f" if jnp.issubdtype(dt, jnp.floating) else "i") + ("" if pl else "s"), dt)
+            for dt, pl in zip(leaves, lanes)
+        ]
         self.n_f = sum(k == "f" for k, _ in self.kinds)
         self.n_i = sum(k == "i" for k, _ in self.kinds)
 
@@ -72,13 +92,14 @@ class Layout:
             got = [np.asarray(a) for a, (k, _) in zip(leaves, self.kinds) if k == kind]
             shape = (len(got),) + (got[0].shape if got else ())
             return np.stack(got).astype(dtype) if got else np.zeros(shape, dtype)
+
         return rows("f", fdtype), rows("i", np.int32), rows("fs", fdtype), rows("is", np.int32)
 
-    def unpack(self, F, I, SF, SI, cast: bool = True):
+    def unpack(self, F, N, SF, SI, cast: bool = True):
         """The tree from its four arrays, each leaf a row (a view where ``cast`` is False: the
         host's lanes, written in place; True, inside a kernel: each leaf in its own dtype)."""
         at = {"f": 0, "i": 0, "fs": 0, "is": 0}
-        src = {"f": F, "i": I, "fs": SF, "is": SI}
+        src = {"f": F, "i": N, "fs": SF, "is": SI}
         leaves = []
         for kind, dt in self.kinds:
             v = src[kind][at[kind]]
@@ -107,25 +128,29 @@ def layout(cfg: EngineConfig) -> tuple:
 
 
 class Kernel:
-    """A compiled kernel. ``__call__(F, I, SF, SI, fscalars, iscalars)``: the host's four arrays of
+    """A compiled kernel. ``__call__(F, N, SF, SI, fscalars, iscalars)``: the host's four arrays of
     (lane, const) in the kernel's layout (``size`` lanes per device) and the call's own scalars;
-    returns the lanes' (F, I) and the kernel's other outputs for a stepping kernel, a Located for
+    returns the lanes' (F, N) and the kernel's other outputs for a stepping kernel, a Located for
     locate, as numpy arrays."""
 
     def __init__(self, compiled, located: bool, shardings):
         self.compiled, self.located = compiled, located
         self.rows, self.scalar = shardings
 
-    def __call__(self, F, I, SF, SI, fscalars=(), iscalars=()):
+    def __call__(self, F, N, SF, SI, fscalars=(), iscalars=()):
         fdtype = F.dtype
         SF = np.concatenate([SF, np.asarray(fscalars, fdtype)])
         SI = np.concatenate([SI, np.asarray(iscalars, np.int32)])
-        out = self.compiled(jax.device_put(F, self.rows), jax.device_put(I, self.rows),
-                            jax.device_put(SF, self.scalar), jax.device_put(SI, self.scalar))
+        out = self.compiled(
+            jax.device_put(F, self.rows),
+            jax.device_put(N, self.rows),
+            jax.device_put(SF, self.scalar),
+            jax.device_put(SI, self.scalar),
+        )
         if self.located:
             return jax.tree_util.tree_map(np.asarray, out)
-        (Fo, Io), rest = out[0], out[1:]
-        return (np.asarray(Fo), np.asarray(Io)) + tuple(np.asarray(r) for r in rest)
+        (Fo, No), rest = out[0], out[1:]
+        return (np.asarray(Fo), np.asarray(No)) + tuple(np.asarray(r) for r in rest)
 
 
 _BUILT: list = []
@@ -176,8 +201,8 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
     else:
         body = functools.partial(_kernels.locate, cfg, kind == "locate_w")
 
-    def packed(F, I, SF, SI):
-        lane, c = in_layout.unpack(F, I, SF[:n_fs], SI[:n_is])
+    def packed(F, N, SF, SI):
+        lane, c = in_layout.unpack(F, N, SF[:n_fs], SI[:n_is])
         iscal = [SI[n_is + j] for j in range(i_sc)]
         fscal = [SF[n_fs + j] for j in range(f_sc)]
         out = body(lane, c, *iscal, *fscal)
@@ -187,23 +212,27 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
 
     rows, lanes, one = P(None, "lanes"), P("lanes"), P()
     store = P(None, None, "lanes")
-    out_specs = (_kernels.Located(rows, lanes, lanes, lanes) if kind.startswith("locate") else
-                 ((rows, rows), store) + ((lanes,) if kind in ("careful", "stiff") else ()))
-    fn = jax.shard_map(packed, mesh=mesh, in_specs=(rows, rows, one, one), out_specs=out_specs,
-                       check_vma=False)
+    out_specs = (
+        _kernels.Located(rows, lanes, lanes, lanes)
+        if kind.startswith("locate")
+        else ((rows, rows), store) + ((lanes,) if kind in ("careful", "stiff") else ())
+    )
+    fn = jax.shard_map(
+        packed, mesh=mesh, in_specs=(rows, rows, one, one), out_specs=out_specs, check_vma=False
+    )
     options = {MOF_KEY: True} if mof else {}
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
     sh = NamedSharding(mesh, rows), NamedSharding(mesh, one)
     n = n_dev * size
-    avals = [jax.ShapeDtypeStruct((in_layout.n_f, n), fdtype, sharding=sh[0]),
-             jax.ShapeDtypeStruct((in_layout.n_i, n), jnp.int32, sharding=sh[0]),
-             jax.ShapeDtypeStruct((n_fs + f_sc,), fdtype, sharding=sh[1]),
-             jax.ShapeDtypeStruct((n_is + i_sc,), jnp.int32, sharding=sh[1])]
+    avals = [
+        jax.ShapeDtypeStruct((in_layout.n_f, n), fdtype, sharding=sh[0]),
+        jax.ShapeDtypeStruct((in_layout.n_i, n), jnp.int32, sharding=sh[0]),
+        jax.ShapeDtypeStruct((n_fs + f_sc,), fdtype, sharding=sh[1]),
+        jax.ShapeDtypeStruct((n_is + i_sc,), jnp.int32, sharding=sh[1]),
+    ]
     compiled = jax.jit(fn, compiler_options=options or None).trace(*avals).lower().compile()
     return Kernel(compiled, kind.startswith("locate"), sh)
-
-
 
 
 def fusion_mode() -> str:

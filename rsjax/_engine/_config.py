@@ -18,50 +18,50 @@ class EngineConfig:
 
     method: str = "rk4"
     reference: Reference | None = None
-    record_periods: int = 32     # |x^(kT)| recorded for k = 1..record_periods
-    store_every: int = 0         # keep every m-th state for plots (0: none)
+    record_periods: int = 32  # |x^(kT)| recorded for k = 1..record_periods
+    store_every: int = 0  # keep every m-th state for plots (0: none)
     n_store: int = 0
-    segment: int = 1024          # most steps per kernel call: the scheduler's unit of work, after
-                                 # which lanes are compacted and routed (segments also end on
-                                 # period boundaries)
-    block: int = 256             # lanes the fast kernel steps together through a segment (their
-                                 # state stays in cache); the unit of work skipped when inactive
-    careful_block: int = 256     # lanes the careful kernels step together (a step costs about the
-                                 # same for 32 lanes as for 256: the cost is per operation)
+    segment: int = 1024  # most steps per kernel call: the scheduler's unit of work, after
+    # which lanes are compacted and routed (segments also end on
+    # period boundaries)
+    block: int = 256  # lanes the fast kernel steps together through a segment (their
+    # state stays in cache); the unit of work skipped when inactive
+    careful_block: int = 256  # lanes the careful kernels step together (a step costs about the
+    # same for 32 lanes as for 256: the cost is per operation)
     dtype: str = "float64"
-    stiff_limit: float = 1.0     # bound on (stiffness bound) x step; RK4 is stable to 2.78
+    stiff_limit: float = 1.0  # bound on (stiffness bound) x step; RK4 is stable to 2.78
     max_substeps: int = 200_000  # per step, before a lane is declared failed
-    v_rtol: float = 1e-3         # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up
-                                 # detector: truncation error alone stays far below this)
-    records: bool = True         # track max |x^|, peak |u|, |v| and the effort (False: only what
-                                 # the hitting times need; those come back NaN)
-    shared: bool = True          # where every lane has the same k_u, k_v, M, T, eps, pass them as
-                                 # scalars (prepare decides; False: always per-lane arrays)
-    stiff_check: bool = True     # bound the stiffness on every step (False only to measure what
-                                 # the check costs: rsjax bench)
-    dip_check: bool = True       # look for entries between the grid points (False only to
-                                 # measure what the check costs: rsjax bench)
-    barriers: bool = True        # materialise stage values through conditionals (set by compiled:
-                                 # off where XLA's multi-output fusion does that job)
+    v_rtol: float = 1e-3  # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up
+    # detector: truncation error alone stays far below this)
+    records: bool = True  # track max |x^|, peak |u|, |v| and the effort (False: only what
+    # the hitting times need; those come back NaN)
+    shared: bool = True  # where every lane has the same k_u, k_v, M, T, eps, pass them as
+    # scalars (prepare decides; False: always per-lane arrays)
+    stiff_check: bool = True  # bound the stiffness on every step (False only to measure what
+    # the check costs: rsjax bench)
+    dip_check: bool = True  # look for entries between the grid points (False only to
+    # measure what the check costs: rsjax bench)
+    barriers: bool = True  # materialise stage values through conditionals (set by compiled:
+    # off where XLA's multi-output fusion does that job)
 
 
 class Lane(NamedTuple):
     s: State
-    status: object   # int8: RUNNING, CONVERGED, FAILED
-    hit_k: object    # int32: the step in which |x^| fell below eps (or the lane failed), -1 if none
+    status: object  # int8: RUNNING, CONVERGED, FAILED
+    hit_k: object  # int32: the step in which |x^| fell below eps (or the lane failed), -1 if none
     n2max: object
     peak_u: object
     peak_v: object
     effort: object
     careful: object  # bool: this chunk saw a stiff step, or a step within reach of the ball
-    hit_t0: object   # where in step hit_k the substep that entered the ball starts (0: the whole step)
-    hit_h: object    # that substep's size (0: the whole step, h)
-    hit_w: object    # bool: that substep was a W step (rsjax._rosenbrock)
-    w_used: object   # bool: the lane took a W step somewhere (its error is then of order 3)
-    prior: object    # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
-    g_prev: object   # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
+    hit_t0: object  # where in step hit_k the substep that entered the ball starts (0: the whole step)
+    hit_h: object  # that substep's size (0: the whole step, h)
+    hit_w: object  # bool: that substep was a W step (rsjax._rosenbrock)
+    w_used: object  # bool: the lane took a W step somewhere (its error is then of order 3)
+    prior: object  # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
+    g_prev: object  # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
     d_prev: object
-    s_prev: State    # the state at the start of the step before, and the effort there: a lane whose
+    s_prev: State  # the state at the start of the step before, and the effort there: a lane whose
     effort_prev: object  # step before dipped into the ball goes back to them (the fast kernel)
 
 
@@ -76,11 +76,10 @@ class Const(NamedTuple):
     T: object
     eps2: object
     h: object
-    nsteps: object   # int32: steps to the horizon for this lane
-    vmax: object     # largest V accepted before the lane is declared diverging
+    nsteps: object  # int32: steps to the horizon for this lane
+    vmax: object  # largest V accepted before the lane is declared diverging
 
 
 def active(lane: Lane, c: Const, k):
     """Lanes still running and short of their horizon at step k."""
     return (lane.status == RUNNING) & (k < c.nsteps)
-

@@ -15,13 +15,14 @@ from .._margins import WINDOW
 from .._model import State, lyapunov, norm2, stiffness, vector_field
 from .._reference import Reference, scale
 from .._steppers import effort_increment, hermite, rk_stages
-from ._config import CONVERGED, FAILED, RUNNING, Const, Lane, active as _active
+from ._config import CONVERGED, FAILED, RUNNING, Const, Lane
+from ._config import active as _active
 
 
 def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one, g0, d0):
     """One plain step k. (g0, d0): |x^|^2 and its slope at the step's start (_prev_reach), kept for
     the test of this step by the next one."""
-    refs = [scale(sh, c.M, c.T) for sh in shapes]   # one per stage, then the step end
+    refs = [scale(sh, c.M, c.T) for sh in shapes]  # one per stage, then the step end
     mark = functools.partial(_barrier, one) if cfg.barriers else _identity
     new, ctrls, ks = rk_stages(tab, lane.s, refs, c.k_u, c.k_v, c.h, mark=mark)
     new = mark(new)
@@ -40,8 +41,13 @@ def _fast_lane(tab, cfg, lane: Lane, c: Const, shapes, k, one, g0, d0):
         careful = careful | (active & over_limit(lam, _f32(c.h), cfg.stiff_limit))
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
     # where a lane's next step finds that this one dipped into the ball, it comes back here
-    lane = lane._replace(careful=careful, g_prev=g0, d_prev=d0, s_prev=lane.s,
-                         effort_prev=lane.effort if cfg.records else lane.effort_prev)
+    lane = lane._replace(
+        careful=careful,
+        g_prev=g0,
+        d_prev=d0,
+        s_prev=lane.s,
+        effort_prev=lane.effort if cfg.records else lane.effort_prev,
+    )
     return _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, jnp.inf, mark=mark)
 
 
@@ -74,7 +80,8 @@ def _prev_step_dip(cfg, lane: Lane, c: Const, g1, d1, reach, k):
         s=State(*(jnp.where(entered, a, b) for a, b in zip(lane.s_prev, lane.s))),
         status=jnp.where(entered, CONVERGED, lane.status).astype(jnp.int8),
         hit_k=jnp.where(entered, k - 1, lane.hit_k),
-        prior=jnp.where(seen & ~entered, jnp.minimum(lane.prior, low), lane.prior))
+        prior=jnp.where(seen & ~entered, jnp.minimum(lane.prior, low), lane.prior),
+    )
     if cfg.records:
         out = out._replace(effort=jnp.where(entered, lane.effort_prev, lane.effort))
     return out
@@ -91,8 +98,6 @@ def _light_lane(tab, cfg, lane: Lane, c: Const, shapes, k):
     d_effort = effort_increment(tab, ctrls, c.h) if cfg.records else None
     out = _bookkeep(cfg, lane, c, active, new, ctrls, d_effort, refs[-1], k, low)
     return out._replace(g_prev=jnp.full_like(lane.g_prev, jnp.inf), d_prev=jnp.zeros_like(lane.d_prev))
-
-
 
 
 def _within_reach(g0, d0, g1, d1, h, eps2):
@@ -134,8 +139,20 @@ def _barrier(one, tree):
     return jax.lax.cond(one > 0, lambda t: t, lambda t: jax.tree_util.tree_map(jnp.zeros_like, t), tree)
 
 
-def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, ref_end, k,
-              low, exhausted=False, mark=_identity):
+def _bookkeep(
+    cfg,
+    lane: Lane,
+    c: Const,
+    active,
+    new: State,
+    ctrls,
+    d_effort,
+    ref_end,
+    k,
+    low,
+    exhausted=False,
+    mark=_identity,
+):
     """Commit a step. ``low``: the lowest interior local minimum of |x^|^2 the step saw (+inf if
     none): below eps^2 it is an entry between the grid points, above it an earlier approach."""
     n2 = norm2(new)
@@ -153,7 +170,8 @@ def _bookkeep(cfg, lane: Lane, c: Const, active, new: State, ctrls, d_effort, re
         s=s,
         status=jnp.where(failed, FAILED, jnp.where(crossed, CONVERGED, lane.status)).astype(jnp.int8),
         hit_k=jnp.where(crossed | failed, k, lane.hit_k),
-        prior=jnp.where(commit, jnp.minimum(lane.prior, low), lane.prior))
+        prior=jnp.where(commit, jnp.minimum(lane.prior, low), lane.prior),
+    )
     if not cfg.records:
         return out
     u1, v1 = ctrls[0]

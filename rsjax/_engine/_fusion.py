@@ -40,8 +40,8 @@ def prefer_vector_width() -> int | None:
 # compilation) leaves JAX untouched in the same way: the process's compile path is then JAX's own.
 
 MOF_KEY = "rsjax_multi_output_fusion"
-FUSION_ENV = "RSJAX_FUSION"   # "off": never install the hook
-TESTED_JAX = {(0, 10)}   # (major, minor) releases the hook below was checked on; see pyproject's bound
+FUSION_ENV = "RSJAX_FUSION"  # "off": never install the hook
+TESTED_JAX = {(0, 10)}  # (major, minor) releases the hook below was checked on; see pyproject's bound
 
 
 def _proto_field(num: int, payload: bytes) -> bytes:
@@ -52,13 +52,18 @@ def _proto_field(num: int, payload: bytes) -> bytes:
             out.append(b | (0x80 if n else 0))
             if not n:
                 return bytes(out)
+
     return varint(num << 3 | 2) + varint(len(payload)) + payload
 
 
 # CompileOptionsProto.executable_build_options (3) . debug_options (3) . xla_backend_extra_options
 # (500, map<string, string>) {key (1), value (2)}; appending a message field merges it.
-_MOF_BYTES = _proto_field(3, _proto_field(3, _proto_field(
-    500, _proto_field(1, b"xla_cpu_use_multi_output_fusion") + _proto_field(2, b""))))
+_MOF_BYTES = _proto_field(
+    3,
+    _proto_field(
+        3, _proto_field(500, _proto_field(1, b"xla_cpu_use_multi_output_fusion") + _proto_field(2, b""))
+    ),
+)
 
 
 @functools.cache
@@ -76,9 +81,12 @@ def multi_output_fusion() -> bool:
         return False
     if tuple(int(x) for x in jax.__version__.split(".")[:2]) not in TESTED_JAX:
         tested = ", ".join(".".join(map(str, v)) for v in TESTED_JAX)
-        warnings.warn(f"rsjax's XLA fusion hook is tested on JAX {tested}, "
-                      f"not {jax.__version__}: it stays off, and the engine runs without XLA's "
-                      "multi-output fusion (the same numbers, more slowly)", stacklevel=2)
+        warnings.warn(
+            f"rsjax's XLA fusion hook is tested on JAX {tested}, "
+            f"not {jax.__version__}: it stays off, and the engine runs without XLA's "
+            "multi-output fusion (the same numbers, more slowly)",
+            stacklevel=2,
+        )
         return False
     ok = False
     try:

@@ -31,20 +31,20 @@ from .._model import stiffness
 from .._reference import scale
 from .._steppers import TABLEAUX
 from ._careful import W_FROM, _careful_lane
-from ._config import RUNNING, Const, EngineConfig, Lane, active as _active
+from ._config import RUNNING, Const, EngineConfig, Lane
+from ._config import active as _active
 from ._fast import _fast_lane, _light_lane, _prev_reach, _prev_step_dip, over_limit
 from ._locate import _locate_lane
 
-
-HELD = -1   # a status no lane ends with: the no-W careful kernel's lanes that wait for the stiff one
+HELD = -1  # a status no lane ends with: the no-W careful kernel's lanes that wait for the stiff one
 
 
 class Located(NamedTuple):
     """The locate kernel's output, per lane."""
 
-    state: object     # (5, lanes): the state at the hit (the kept state where there was none)
-    tau_hit: object   # the hit's time within step hit_k
-    effort: object    # the effort within that step, up to the hit
+    state: object  # (5, lanes): the state at the hit (the kept state where there was none)
+    tau_hit: object  # the hit's time within step hit_k
+    effort: object  # the effort within that step, up to the hit
     entry_n2: object  # the lowest |x^|^2 of the entering dip
 
 
@@ -59,12 +59,14 @@ def _take(tree, idx):
 
 def _block(tree, b0, size):
     return jax.tree_util.tree_map(
-        lambda a: a if a.ndim == 0 else jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree)
+        lambda a: a if a.ndim == 0 else jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree
+    )
 
 
 def _put_block(tree, blk, b0):
     return jax.tree_util.tree_map(
-        lambda a, v: jax.lax.dynamic_update_slice_in_dim(a, v, b0, axis=a.ndim - 1), tree, blk)
+        lambda a, v: jax.lax.dynamic_update_slice_in_dim(a, v, b0, axis=a.ndim - 1), tree, blk
+    )
 
 
 def stiffness_h(lane: Lane, c: Const, shape0, k):
@@ -87,8 +89,11 @@ def shape_table(cfg: EngineConfig, k0, n_p):
     dtype = jnp.dtype(cfg.dtype)
     jf = jnp.mod(k0 + jnp.arange(cfg.segment, dtype=jnp.int32), n_p).astype(dtype)
     n_pf = n_p.astype(dtype)
-    cols = [jnp.broadcast_to(v, jf.shape)
-            for cq in stage_phases(cfg) for v in cfg.reference.shape(jnp.mod((jf + cq) / n_pf, 1.0))]
+    cols = [
+        jnp.broadcast_to(v, jf.shape)
+        for cq in stage_phases(cfg)
+        for v in cfg.reference.shape(jnp.mod((jf + cq) / n_pf, 1.0))
+    ]
     return jnp.stack(cols, axis=1)
 
 
@@ -110,9 +115,12 @@ def _store_state(cfg, k0, k, lane, store):
     m = cfg.store_every
     first = (k0 + m) // m - 1
     k1 = k + 1
-    return jax.lax.cond(jnp.mod(k1, m) == 0,
-                        lambda st: st.at[k1 // m - 1 - first].set(jnp.stack(list(lane.s))),
-                        lambda st: st, store)
+    return jax.lax.cond(
+        jnp.mod(k1, m) == 0,
+        lambda st: st.at[k1 // m - 1 - first].set(jnp.stack(list(lane.s))),
+        lambda st: st,
+        store,
+    )
 
 
 def _empty_store(cfg, lane):
@@ -171,8 +179,13 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
     c_axes = lane_axes(c)
     n_pf = n_p.astype(dtype)
     light = jax.vmap(functools.partial(_light_lane, tab, cfg), in_axes=(0, c_axes, None, None))
-    sub_e, sub_w = (jax.vmap(functools.partial(_careful_lane, tab, cfg, cfg.reference, w),
-                             in_axes=(0, c_axes, None, None, None)) for w in (False, True))
+    sub_e, sub_w = (
+        jax.vmap(
+            functools.partial(_careful_lane, tab, cfg, cfg.reference, w),
+            in_axes=(0, c_axes, None, None, None),
+        )
+        for w in (False, True)
+    )
     lam_h_of = jax.vmap(stiffness_h, in_axes=(0, c_axes, None, None))
     n_go = jnp.sum(_active(lane, c, k0).astype(jnp.int32))
 
@@ -184,7 +197,7 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
             lb, sb, wb = st
             k = k0 + i
             shapes = _row_shapes(cfg, table, i)
-            if not with_w:   # a lane frozen for a W step is not stepped (held off as "not running")
+            if not with_w:  # a lane frozen for a W step is not stepped (held off as "not running")
                 lb = lb._replace(status=jnp.where(wb, jnp.int8(HELD), lb.status))
             lam_h = lam_h_of(lb, cb, shapes[0], k)
             need_w = over_limit(lam_h, 1.0, W_FROM * cfg.stiff_limit)
@@ -195,6 +208,7 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
             def merge(out, mask, path):
                 def run(o):
                     return jax.tree_util.tree_map(lambda a, v: jnp.where(mask, v, a), o, path(lb, *args))
+
                 return jax.lax.cond(jnp.any(mask), run, lambda o: o, out)
 
             out = merge(out, need_sub, sub_e)
@@ -218,6 +232,7 @@ def locate(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, n_p) -> Locate
     entered in a W step)."""
     tab = TABLEAUX[cfg.method]
     n_pf = n_p.astype(jnp.dtype(cfg.dtype))
-    s_hit, tau, effort, entry = jax.vmap(functools.partial(_locate_lane, tab, cfg, cfg.reference, with_w),
-                                         in_axes=(0, lane_axes(c), None))(lane, c, n_pf)
+    s_hit, tau, effort, entry = jax.vmap(
+        functools.partial(_locate_lane, tab, cfg, cfg.reference, with_w), in_axes=(0, lane_axes(c), None)
+    )(lane, c, n_pf)
     return Located(jnp.stack(list(s_hit)), tau, effort, entry)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+
 import jax
 import numpy as np
 
@@ -21,30 +22,54 @@ def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float)
     cfg = dataclasses.replace(cfg, shared=bool(shared))
     h = prm["T"] / n_p
     nsteps = np.ceil(tf / h - 1e-9).astype(np.int64)
-    with np.errstate(over="ignore"):   # a state too large to square fails at its first step
-        n2_0 = (x0 ** 2).sum(axis=1)
+    with np.errstate(over="ignore"):  # a state too large to square fails at its first step
+        n2_0 = (x0**2).sum(axis=1)
     inside0 = n2_0 < prm["eps"] ** 2
     status0 = np.where(inside0, CONVERGED, RUNNING).astype(np.int8)
     zeros = np.zeros(n, dtype)
     lane = Lane(
         s=State(*(x0[:, i].astype(dtype) for i in range(5))),
-        status=status0, hit_k=np.where(inside0, -2, -1).astype(np.int32),
-        n2max=n2_0.astype(dtype), peak_u=zeros.copy(), peak_v=zeros.copy(), effort=zeros.copy(),
-        careful=np.zeros(n, bool), hit_t0=zeros.copy(), hit_h=zeros.copy(), hit_w=np.zeros(n, bool),
-        w_used=np.zeros(n, bool), prior=np.full(n, np.inf, dtype), g_prev=np.full(n, np.inf, dtype),
-        d_prev=zeros.copy(), s_prev=State(*(x0[:, i].astype(dtype) for i in range(5))), effort_prev=zeros.copy(),
+        status=status0,
+        hit_k=np.where(inside0, -2, -1).astype(np.int32),
+        n2max=n2_0.astype(dtype),
+        peak_u=zeros.copy(),
+        peak_v=zeros.copy(),
+        effort=zeros.copy(),
+        careful=np.zeros(n, bool),
+        hit_t0=zeros.copy(),
+        hit_h=zeros.copy(),
+        hit_w=np.zeros(n, bool),
+        w_used=np.zeros(n, bool),
+        prior=np.full(n, np.inf, dtype),
+        g_prev=np.full(n, np.inf, dtype),
+        d_prev=zeros.copy(),
+        s_prev=State(*(x0[:, i].astype(dtype) for i in range(5))),
+        effort_prev=zeros.copy(),
     )
-    const = Const(k_u=prm["k_u"].astype(dtype), k_v=prm["k_v"].astype(dtype), M=prm["M"].astype(dtype),
-                  T=prm["T"].astype(dtype), eps2=(prm["eps"] ** 2).astype(dtype), h=h.astype(dtype),
-                  nsteps=nsteps.astype(np.int32),
-                  vmax=(0.5 * n2_0 * (1 + cfg.v_rtol) + 1e-300).astype(dtype))
+    const = Const(
+        k_u=prm["k_u"].astype(dtype),
+        k_v=prm["k_v"].astype(dtype),
+        M=prm["M"].astype(dtype),
+        T=prm["T"].astype(dtype),
+        eps2=(prm["eps"] ** 2).astype(dtype),
+        h=h.astype(dtype),
+        nsteps=nsteps.astype(np.int32),
+        vmax=(0.5 * n2_0 * (1 + cfg.v_rtol) + 1e-300).astype(dtype),
+    )
     if shared:
         const = const._replace(**{f: np.asarray(getattr(const, f)[0]) for f in SHARED})
     return cfg, lane, const, h, nsteps
 
 
-def run(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float, n_dev: int | None = None,
-        lanes: int | None = None) -> dict:
+def run(
+    cfg: EngineConfig,
+    x0: np.ndarray,
+    prm: dict,
+    n_p: int,
+    tf: float,
+    n_dev: int | None = None,
+    lanes: int | None = None,
+) -> dict:
     """Run the engine on flat lanes; returns a dict of host arrays in input order. ``lanes`` (a
     batch size to share kernels with) is accepted for the callers that pass one: every batch
     shares the kernels' fixed sizes anyway."""

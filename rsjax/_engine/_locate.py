@@ -9,13 +9,13 @@ import jax.numpy as jnp
 from .._events import cubic_min, slope2
 from .._laws import tracking_law
 from .._model import State, norm2, stiffness, vector_field
-from .._rosenbrock import C_STAGE as W_STAGES, w_step
+from .._rosenbrock import C_STAGE as W_STAGES
+from .._rosenbrock import w_step
 from .._steppers import hermite, rk_stages, rk_step
 from ._config import CONVERGED, Const, Lane
 from ._fast import _dip, _ref_at
 
-
-N_SAMPLES = 32   # points of the entering step's Hermite searched for the first entry
+N_SAMPLES = 32  # points of the entering step's Hermite searched for the first entry
 
 
 def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
@@ -40,11 +40,11 @@ def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
     sa, tau_a = lane.s, lane.hit_t0
     hs = jnp.where(lane.hit_h > 0, lane.hit_h, c.h)
     ph0 = (j + tau_a / c.h) / n_p
-    sb, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c],
-                    c.k_u, c.k_v, hs)
-    if with_w:   # (the scheduler sends the lanes that entered in a W step here, and only those)
-        sb_w, _ = w_step(sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in W_STAGES],
-                         c.k_u, c.k_v, hs)
+    sb, _ = rk_step(tab, sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in tab.c], c.k_u, c.k_v, hs)
+    if with_w:  # (the scheduler sends the lanes that entered in a W step here, and only those)
+        sb_w, _ = w_step(
+            sa, [_ref_at(ref, ph0 + cq * hs / (c.h * n_p), c) for cq in W_STAGES], c.k_u, c.k_v, hs
+        )
         sb = State(*(jnp.where(lane.hit_w, a, b) for a, b in zip(sb_w, sb)))
 
     def f(s_, tau):
@@ -66,7 +66,7 @@ def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
     th_s = ths[jnp.argmax(neg)]
     use_m = (gm < 0) & (~any_s | (thm < th_s))
     hi0 = jnp.where(use_m | ~any_s, thm, th_s)
-    lo0 = jnp.floor(hi0 * N_SAMPLES - 1e-9) / N_SAMPLES   # a sample (or 0) still outside the ball
+    lo0 = jnp.floor(hi0 * N_SAMPLES - 1e-9) / N_SAMPLES  # a sample (or 0) still outside the ball
     found = any_s | (gm < 0)
 
     def bisect(_, lohi):

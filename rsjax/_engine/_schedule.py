@@ -41,42 +41,44 @@ class Schedule:
         self.cfg, self.n_p, self.n_dev = cfg, int(n_p), n_dev
         self.n = lane.status.shape[0]
         self.layout, out = layout(cfg)
-        self.F, self.I, self.SF, self.SI = self.layout.pack((lane, c), np.dtype(cfg.dtype))
+        self.F, self.N, self.SF, self.SI = self.layout.pack((lane, c), np.dtype(cfg.dtype))
         self.n_lane_f, self.n_lane_i = out.n_f, out.n_i
         # views of the rows: the schedule reads and writes its lanes through them
-        self.lane, self.c = self.layout.unpack(self.F, self.I, self.SF, self.SI, cast=False)
+        self.lane, self.c = self.layout.unpack(self.F, self.N, self.SF, self.SI, cast=False)
         # padding lanes: already converged (so never stepped), with harmless constants
         pad_lane = jax.tree_util.tree_map(lambda v: np.zeros_like(v[:1]), lane)
         pad_lane = pad_lane._replace(status=np.full(1, CONVERGED, np.int8), hit_k=np.full(1, -2, np.int32))
         pad_c = jax.tree_util.tree_map(lambda v: np.ones_like(v[:1]) if np.ndim(v) else v, c)
-        pad_c = pad_c._replace(nsteps=np.zeros_like(pad_c.nsteps) if np.ndim(c.nsteps) else c.nsteps,
-                               vmax=np.full_like(pad_c.vmax, np.inf))
-        self.pad_F, self.pad_I, _, _ = self.layout.pack((pad_lane, pad_c), np.dtype(cfg.dtype))
+        pad_c = pad_c._replace(
+            nsteps=np.zeros_like(pad_c.nsteps) if np.ndim(c.nsteps) else c.nsteps,
+            vmax=np.full_like(pad_c.vmax, np.inf),
+        )
+        self.pad_F, self.pad_N, _, _ = self.layout.pack((pad_lane, pad_c), np.dtype(cfg.dtype))
         self.nsteps = np.broadcast_to(self.c.nsteps, (self.n,))
         dtype = np.dtype(cfg.dtype)
         self.periods = np.full((cfg.record_periods, self.n), np.nan, dtype)
         self.store = np.full((cfg.n_store, 5, self.n), np.nan, dtype)
 
     def _calls(self, kind: str, idx: np.ndarray):
-        """(kernel, dealt, F, I) for each turn of ``kind`` over the lanes ``idx``."""
+        """(kernel, dealt, F, N) for each turn of ``kind`` over the lanes ``idx``."""
         if not len(idx):
             return
         size = size_of(kind, self.cfg)
         fn = kernel(kind, self.cfg, self.n_dev, size)
         total = size * self.n_dev
         for lo in range(0, len(idx), total):
-            dealt = _deal(idx[lo:lo + total], size, self.n_dev)
+            dealt = _deal(idx[lo : lo + total], size, self.n_dev)
             F = np.repeat(self.pad_F, total, axis=1)
-            I = np.repeat(self.pad_I, total, axis=1)
+            N = np.repeat(self.pad_N, total, axis=1)
             F[:, dealt.pos] = self.F[:, dealt.idx]
-            I[:, dealt.pos] = self.I[:, dealt.idx]
-            yield fn, dealt, F, I
+            N[:, dealt.pos] = self.N[:, dealt.idx]
+            yield fn, dealt, F, N
 
-    def _put(self, Fo, Io, dealt: Dealt, where=None):
+    def _put(self, Fo, No, dealt: Dealt, where=None):
         """Write a call's lanes back to the lanes they came from (only where ``where`` holds)."""
         idx, pos = (dealt.idx, dealt.pos) if where is None else (dealt.idx[where], dealt.pos[where])
-        self.F[:self.n_lane_f, idx] = Fo[:, pos]
-        self.I[:self.n_lane_i, idx] = Io[:, pos]
+        self.F[: self.n_lane_f, idx] = Fo[:, pos]
+        self.N[: self.n_lane_i, idx] = No[:, pos]
 
     def _keep_store(self, seg_store, dealt: Dealt, k0: int, length: int, where=None):
         if not self.cfg.store_every:
@@ -87,11 +89,11 @@ class Schedule:
         if count <= 0:
             return
         idx, pos = (dealt.idx, dealt.pos) if where is None else (dealt.idx[where], dealt.pos[where])
-        self.store[first:first + count, :, idx] = seg_store[:count][:, :, pos]
+        self.store[first : first + count, :, idx] = seg_store[:count][:, :, pos]
 
-    def _careful_flag(self, Fo, Io, dealt):
+    def _careful_flag(self, Fo, No, dealt):
         """The careful flags of a fast call's lanes (the output lane's field, as the layout has it)."""
-        out = layout(self.cfg)[1].unpack(Fo, Io, None, None, cast=False)
+        out = layout(self.cfg)[1].unpack(Fo, No, None, None, cast=False)
         return out.careful[dealt.pos] != 0
 
     def segment(self, k0: int, length: int) -> None:
@@ -104,24 +106,24 @@ class Schedule:
         lane.d_prev[go] = 0.0
         steps = (k0, length, self.n_p)
         redo = []
-        for fn, dealt, F, I in self._calls("fast", go):
-            Fo, Io, seg_store = fn(F, I, SF, SI, (1.0,), steps)
-            keep = ~self._careful_flag(Fo, Io, dealt)
-            self._put(Fo, Io, dealt, keep)
+        for fn, dealt, F, N in self._calls("fast", go):
+            Fo, No, seg_store = fn(F, N, SF, SI, (1.0,), steps)
+            keep = ~self._careful_flag(Fo, No, dealt)
+            self._put(Fo, No, dealt, keep)
             self._keep_store(seg_store, dealt, k0, length, keep)
             redo.append(dealt.idx[~keep])
         redo = np.concatenate(redo) if redo else np.zeros(0, np.int64)
         if redo.size:
             stiff = []
-            for fn, dealt, F, I in self._calls("careful", redo):
-                Fo, Io, seg_store, need_w = fn(F, I, SF, SI, (), steps)
+            for fn, dealt, F, N in self._calls("careful", redo):
+                Fo, No, seg_store, need_w = fn(F, N, SF, SI, (), steps)
                 w = need_w[dealt.pos]
-                self._put(Fo, Io, dealt, ~w)
+                self._put(Fo, No, dealt, ~w)
                 self._keep_store(seg_store, dealt, k0, length, ~w)
                 stiff.append(dealt.idx[w])
-            for fn, dealt, F, I in self._calls("stiff", np.concatenate(stiff)):
-                Fo, Io, seg_store, _ = fn(F, I, SF, SI, (), steps)
-                self._put(Fo, Io, dealt)
+            for fn, dealt, F, N in self._calls("stiff", np.concatenate(stiff)):
+                Fo, No, seg_store, _ = fn(F, N, SF, SI, (), steps)
+                self._put(Fo, No, dealt)
                 self._keep_store(seg_store, dealt, k0, length)
         assert not np.any(lane.status == HELD)
         # a lane that entered the ball will be located at the end: build its kernel meanwhile
@@ -136,7 +138,7 @@ class Schedule:
         if k_end % self.n_p == 0 and 0 <= i < self.cfg.record_periods:
             rec = (lane.status == RUNNING) & (k_end <= self.nsteps)
             s = np.stack(list(lane.s))[:, rec]
-            self.periods[i, rec] = np.sqrt((s ** 2).sum(axis=0))
+            self.periods[i, rec] = np.sqrt((s**2).sum(axis=0))
 
     def run(self, max_steps: int) -> dict:
         k0 = 0
@@ -156,12 +158,23 @@ class Schedule:
         done = lane.status == CONVERGED
         w = lane.hit_w != 0
         for kind, which in (("locate", done & ~w), ("locate_w", done & w)):
-            for fn, dealt, F, I in self._calls(kind, np.flatnonzero(which)):
-                out = fn(F, I, self.SF, self.SI, (), (self.n_p,))
+            for fn, dealt, F, N in self._calls(kind, np.flatnonzero(which)):
+                out = fn(F, N, self.SF, self.SI, (), (self.n_p,))
                 state[:, dealt.idx] = out.state[:, dealt.pos]
                 for dst, src in ((tau, out.tau_hit), (part, out.effort), (entry, out.entry_n2)):
                     dst[dealt.idx] = src[dealt.pos]
-        return dict(state=state, status=lane.status.astype(np.int8), hit_k=lane.hit_k.copy(), tau_hit=tau,
-                    entry_n2=entry, prior_n2=lane.prior.copy(), w_used=lane.w_used != 0,
-                    effort=lane.effort + part, n2max=lane.n2max.copy(), peak_u=lane.peak_u.copy(),
-                    peak_v=lane.peak_v.copy(), periods=self.periods, store=self.store)
+        return dict(
+            state=state,
+            status=lane.status.astype(np.int8),
+            hit_k=lane.hit_k.copy(),
+            tau_hit=tau,
+            entry_n2=entry,
+            prior_n2=lane.prior.copy(),
+            w_used=lane.w_used != 0,
+            effort=lane.effort + part,
+            n2max=lane.n2max.copy(),
+            peak_u=lane.peak_u.copy(),
+            peak_v=lane.peak_v.copy(),
+            periods=self.periods,
+            store=self.store,
+        )

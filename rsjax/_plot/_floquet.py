@@ -22,8 +22,10 @@ def plot_multipliers(f, ax=None):
     ax.set_xlabel("Re mu [1]")
     ax.set_ylabel("Im mu [1]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(f"Floquet multipliers ({f.spectral_radius.size} setting"
-                 f"{'s' if f.spectral_radius.size != 1 else ''})", fontsize=9)
+    ax.set_title(
+        f"Floquet multipliers ({f.spectral_radius.size} setting{'s' if f.spectral_radius.size != 1 else ''})",
+        fontsize=9,
+    )
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     return ax

@@ -12,9 +12,8 @@ def plot_surface(surf, ax=None):
     if ax is None:
         ax = plt.subplots(figsize=(7, 4))[1]
     for i, e in enumerate(surf.eps):
-        line, = ax.plot(surf.r, surf.T_estimate[i], "o-", label=f"eps={e:g}, sampled")
-        ax.plot(surf.r, surf.floquet_prediction[i], "--", color=line.get_color(),
-                label=f"eps={e:g}, Floquet")
+        (line,) = ax.plot(surf.r, surf.T_estimate[i], "o-", label=f"eps={e:g}, sampled")
+        ax.plot(surf.r, surf.floquet_prediction[i], "--", color=line.get_color(), label=f"eps={e:g}, Floquet")
     ax.set_xlabel("r = |x^(0)| bound [1]")
     ax.set_ylabel("T(eps, r) [s]")
     ax.set_title(f"Settling time; Floquet rho = {surf.spectral_radius:.5f}")
@@ -31,10 +30,16 @@ def plot_survival(res, ax=None):
     if ax is None:
         ax = plt.subplots(figsize=(7, 4))[1]
     c = res.survival_curve
-    floor = 0.5 / max(res.samples, 1)    # a log axis has no 0: the band's zeros are drawn here
+    floor = 0.5 / max(res.samples, 1)  # a log axis has no 0: the band's zeros are drawn here
     ax.step(c["t"], np.maximum(c["S"], floor), where="post", label="P(tau > t), Kaplan-Meier")
-    ax.fill_between(c["t"], np.maximum(c["lo"], floor), np.maximum(c["hi"], floor), step="post", alpha=0.25,
-                    label=f"{res.confidence:.0%} pointwise band")
+    ax.fill_between(
+        c["t"],
+        np.maximum(c["lo"], floor),
+        np.maximum(c["hi"], floor),
+        step="post",
+        alpha=0.25,
+        label=f"{res.confidence:.0%} pointwise band",
+    )
     for q, v in res.quantiles.items():
         if float(q) < 1 and v["value"] is not None:
             lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
@@ -43,12 +48,15 @@ def plot_survival(res, ax=None):
             ax.plot(v["value"], 1 - float(q), "|", color="k", ms=10)
             ax.text(v["value"], (1 - float(q)) * 1.15, f"q{float(q):g}", fontsize=7, ha="center")
     if res.T_estimate is not None:
-        ax.axvline(res.T_estimate, color="k", lw=1,
-                   label=f"max found {res.T_estimate:.1f} s (lower bound of T)")
+        ax.axvline(
+            res.T_estimate, color="k", lw=1, label=f"max found {res.T_estimate:.1f} s (lower bound of T)"
+        )
     ax.set_xlabel("t [s]")
     ax.set_ylabel("P(tau > t) [1]")
-    ax.set_title(f"Survival of the hitting time, eps={res.eps:g}, r={res.r:g}, "
-                 f"{res.samples} draws ({res.measure})", fontsize=9)
+    ax.set_title(
+        f"Survival of the hitting time, eps={res.eps:g}, r={res.r:g}, {res.samples} draws ({res.measure})",
+        fontsize=9,
+    )
     # the tail is what T(eps, r) is about: on a log scale it stays visible down to 1 / samples
     ax.set_yscale("log")
     ax.set_ylim(floor * 0.8, 1.5)

@@ -21,7 +21,7 @@ KINDS = ("state", "controls", "path", "norm")
 def plot_solution(sol, kind: str, index=0, ax=None):
     if kind not in KINDS:
         raise ValueError(f"kind: must be one of {', '.join(KINDS)}, got {kind!r}")
-    sol = sol.with_trajectory(index)     # stored, or that one trajectory rerun with storing
+    sol = sol.with_trajectory(index)  # stored, or that one trajectory rerun with storing
     idx = ()
     t = sol.times[idx]
     st = sol.states[idx]
@@ -33,7 +33,7 @@ def plot_solution(sol, kind: str, index=0, ax=None):
         ax.set_ylabel("state x^ [1] (x, y in sphere radii)")
         ax.set_title("Time history of the state vector (Fig. 1)")
     elif kind == "controls":
-        u, v = sol.controls()       # what the closed loop applied: zero from the hitting time on
+        u, v = sol.controls()  # what the closed loop applied: zero from the hitting time on
         ax.plot(t, u[idx], label="u (16), applied")
         ax.plot(t, v[idx], label="v (17), applied")
         ax.set_xlabel("t [s]")
@@ -49,7 +49,7 @@ def plot_solution(sol, kind: str, index=0, ax=None):
         ax.set_ylabel("y [1] (sphere radii)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title("Displacement of the rolling sphere (Fig. 3)")
-    else:   # norm
+    else:  # norm
         eps = float(np.asarray(sol.params["eps"])[idx])
         ax.semilogy(t, np.linalg.norm(st, axis=-1), label="|x^(t)|")
         ax.axhline(eps, color="r", lw=1, ls="--", label=f"eps = {eps:g}")

@@ -6,7 +6,6 @@ import numpy as np
 
 from .._params import GAINS as THETA
 
-
 PLANES = (("M", "T", "M [rad s-1]", "T [s]"), ("k_u", "k_v", "k_u [s-1]", "k_v [s-1]"))
 
 
@@ -34,8 +33,9 @@ def plot_tuning_path(res, landscape=None, ax=None):
         under = landscape_plane(landscape)
         xk, yk = planes[under][:2]
         worst = landscape["hitting_time_max"].squeeze(drop=True).transpose(yk, xk)
-        mesh = ax[under].pcolormesh(landscape[xk].values, landscape[yk].values, worst.values,
-                                    shading="nearest", cmap="viridis")
+        mesh = ax[under].pcolormesh(
+            landscape[xk].values, landscape[yk].values, worst.values, shading="nearest", cmap="viridis"
+        )
         plt.colorbar(mesh, ax=ax[under], label="worst hitting time on the sweep's ICs [s]")
     for i, (a, (xk, yk, xl, yl)) in enumerate(zip(ax, planes)):
         a.plot(h[xk], h[yk], "w.-" if i == under else "k.-", lw=1)

@@ -19,17 +19,40 @@ every chunk is done and checks out. plan_sweep (_plan.py) says what a sweep will
 starts, and run_sweep refuses from it what cannot fit.
 """
 
-
-from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash, initial_conditions,
-                      load_config, normalise)
+from ._config import (
+    DEFAULT_CHUNK_SIZE,
+    GRID_KEYS,
+    SweepConfig,
+    config_hash,
+    initial_conditions,
+    load_config,
+    normalise,
+)
 from ._dataset import best_point, build_dataset
-from ._io import open_dataset, write
 from ._executors import ChunkFailed, SweepIncomplete
+from ._io import open_dataset, write
 from ._plan import describe as describe_plan
 from ._plan import plan_sweep
 from ._run import run_sweep
 from ._store import StoreBusy, StoreDamaged
 
-__all__ = ["load_config", "normalise", "run_sweep", "plan_sweep", "describe_plan", "best_point",
-           "build_dataset", "open_dataset", "write", "SweepConfig", "initial_conditions", "config_hash",
-           "GRID_KEYS", "DEFAULT_CHUNK_SIZE", "StoreBusy", "StoreDamaged", "ChunkFailed", "SweepIncomplete"]
+__all__ = [
+    "load_config",
+    "normalise",
+    "run_sweep",
+    "plan_sweep",
+    "describe_plan",
+    "best_point",
+    "build_dataset",
+    "open_dataset",
+    "write",
+    "SweepConfig",
+    "initial_conditions",
+    "config_hash",
+    "GRID_KEYS",
+    "DEFAULT_CHUNK_SIZE",
+    "StoreBusy",
+    "StoreDamaged",
+    "ChunkFailed",
+    "SweepIncomplete",
+]

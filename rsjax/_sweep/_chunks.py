@@ -12,16 +12,21 @@ from .._status import Status
 
 CONVERGED = int(Status.CONVERGED)
 # per-trajectory arrays: dtype and the fill of a chunk never written (status 0: not computed)
-VARIABLES = {"hitting_time": ("float64", np.nan), "status": ("int8", int(Status.RUNNING)),
-             "peak_control": ("float64", np.nan), "effort": ("float64", np.nan),
-             "near_miss": ("bool", False), "entry_margin": ("float64", np.nan),
-             "prior_margin": ("float64", np.nan)}
-DIGEST = 32                              # bytes of one SHA-256
-MARKER = DIGEST * len(VARIABLES)         # a done-marker: one digest per array, in VARIABLES order
+VARIABLES = {
+    "hitting_time": ("float64", np.nan),
+    "status": ("int8", int(Status.RUNNING)),
+    "peak_control": ("float64", np.nan),
+    "effort": ("float64", np.nan),
+    "near_miss": ("bool", False),
+    "entry_margin": ("float64", np.nan),
+    "prior_margin": ("float64", np.nan),
+}
+DIGEST = 32  # bytes of one SHA-256
+MARKER = DIGEST * len(VARIABLES)  # a done-marker: one digest per array, in VARIABLES order
 # chunks read at once when checking or assembling: large reads are fast, and this many trajectories
 # (42 bytes each) is a small part of any machine's memory
 READ_TRAJECTORIES = 1 << 20
-MARKER_RUN = 1 << 16      # done-markers read at once (224 bytes each)
+MARKER_RUN = 1 << 16  # done-markers read at once (224 bytes each)
 
 
 def chunk_bounds(i: int, chunk_size: int, n_total: int) -> tuple[int, int]:
@@ -43,7 +48,7 @@ def _fsync(path: str) -> None:
     try:
         os.fsync(fd)
     except OSError:
-        pass   # some file systems refuse fsync on directories; the data are written regardless
+        pass  # some file systems refuse fsync on directories; the data are written regardless
     finally:
         os.close(fd)
 
@@ -54,6 +59,7 @@ def _first_line(e: BaseException) -> str:
 
 
 # ------------------------------------------------------------------------------------ the store
+
 
 def digest(name: str, i: int, lo: int, hi: int, values, binding: str) -> bytes:
     """The checksum of array ``name``'s values in chunk ``i`` (trajectories lo..hi) of the store
@@ -71,8 +77,9 @@ def _canonical(values: dict, n: int) -> dict:
     status = np.asarray(values["status"]).astype(np.int8)
     if status.shape != (n,):
         raise ValueError(f"expected {n} trajectories, got {status.shape}")
-    out = dict(values, status=status,
-               hitting_time=np.where(status == CONVERGED, values["hitting_time"], np.nan))
+    out = dict(
+        values, status=status, hitting_time=np.where(status == CONVERGED, values["hitting_time"], np.nan)
+    )
     for name, (dtype, _fill) in VARIABLES.items():
         v = np.asarray(out[name], dtype=dtype)
         if v.shape != (n,):

@@ -22,8 +22,17 @@ GRID_KEYS = GAINS
 SCHEMA = {
     "grid": {"k_u", "k_v", "M", "T"},
     "initial_conditions": {"kind", "radius", "count", "seed", "path"},
-    "run": {"eps", "tf", "dt", "tol", "dtype", "floquet", "peak_control_bound", "chunk_size",
-            "near_miss_margin"},
+    "run": {
+        "eps",
+        "tf",
+        "dt",
+        "tol",
+        "dtype",
+        "floquet",
+        "peak_control_bound",
+        "chunk_size",
+        "near_miss_margin",
+    },
     "output": {"path"},
 }
 DEFAULT_CHUNK_SIZE = 4096
@@ -63,9 +72,11 @@ def read_toml(path) -> dict:
         raise ValueError(f"config: cannot read {path!r}: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"config: {path!r} is not valid TOML: {e}") from None
-    except UnicodeDecodeError as e:     # binary, UTF-16, Latin-1: TOML is UTF-8
-        raise ValueError(f"config: {path!r} is not a UTF-8 text file, as TOML must be (byte "
-                         f"{e.start} is {e.object[e.start:e.start + 1]!r})") from None
+    except UnicodeDecodeError as e:  # binary, UTF-16, Latin-1: TOML is UTF-8
+        raise ValueError(
+            f"config: {path!r} is not a UTF-8 text file, as TOML must be (byte "
+            f"{e.start} is {e.object[e.start : e.start + 1]!r})"
+        ) from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,30 +156,37 @@ def _normalise(raw, base: str) -> dict:
     grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
     given_ic = dict(raw.get("initial_conditions", {}))
     kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", "sphere"), KINDS)
-    ic = {"kind": kind, "seed": _checks.integer("initial_conditions.seed", given_ic.get("seed", 0),
-                                                 minimum=0)}
+    ic = {
+        "kind": kind,
+        "seed": _checks.integer("initial_conditions.seed", given_ic.get("seed", 0), minimum=0),
+    }
     if kind == "file":
         for k in ("radius", "count"):
             if k in given_ic:
-                raise ValueError(f"initial_conditions.{k}: not used with kind = \"file\" (the file "
-                                 "holds the initial conditions)")
+                raise ValueError(
+                    f'initial_conditions.{k}: not used with kind = "file" (the file '
+                    "holds the initial conditions)"
+                )
         if "path" not in given_ic:
-            raise ValueError("initial_conditions.path: required when kind = \"file\"")
+            raise ValueError('initial_conditions.path: required when kind = "file"')
         if not isinstance(given_ic["path"], str):
             raise ValueError(f"initial_conditions.path: must be a string, got {given_ic['path']!r}")
         ic["path"] = os.path.join(base, given_ic["path"])
     else:
         if "path" in given_ic:
-            raise ValueError(f"initial_conditions.path: only with kind = \"file\" (kind is {kind!r})")
+            raise ValueError(f'initial_conditions.path: only with kind = "file" (kind is {kind!r})')
         ic["radius"] = _checks.positive_scalar("initial_conditions.radius", given_ic.get("radius", 1.0))
-        ic["count"] = _checks.integer("initial_conditions.count", given_ic.get("count", 64),
-                                      maximum=MAX_SAMPLES)
+        ic["count"] = _checks.integer(
+            "initial_conditions.count", given_ic.get("count", 64), maximum=MAX_SAMPLES
+        )
     ic = {k: ic[k] for k in ("kind", "radius", "count", "seed", "path") if k in ic}
     given = dict(raw.get("run", {}))
     if "tol" in given and "dt" in given:
         raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
-    run = {"eps": _checks.positive_scalar("run.eps", given.get("eps", PAPER_VALUES["eps"])),
-           "tf": _checks.positive_scalar("run.tf", given.get("tf", 600.0))}
+    run = {
+        "eps": _checks.positive_scalar("run.eps", given.get("eps", PAPER_VALUES["eps"])),
+        "tf": _checks.positive_scalar("run.tf", given.get("tf", 600.0)),
+    }
     if "tol" in given:
         run["dt"] = None
     else:
@@ -177,12 +195,15 @@ def _normalise(raw, base: str) -> dict:
     run["floquet"] = _checks.boolean("run.floquet", given.get("floquet", True))
     from .._margins import WINDOW
 
-    run["near_miss_margin"] = _checks.number_in("run.near_miss_margin",
-                                                given.get("near_miss_margin", Options.near_miss_margin), 0.0, WINDOW)
+    run["near_miss_margin"] = _checks.number_in(
+        "run.near_miss_margin", given.get("near_miss_margin", Options.near_miss_margin), 0.0, WINDOW
+    )
     if "tol" in given:
         run["tol"] = _checks.positive_scalar("run.tol", given["tol"])
     if "peak_control_bound" in given:
-        run["peak_control_bound"] = _checks.positive_scalar("run.peak_control_bound", given["peak_control_bound"])
+        run["peak_control_bound"] = _checks.positive_scalar(
+            "run.peak_control_bound", given["peak_control_bound"]
+        )
     if "chunk_size" in given:
         run["chunk_size"] = _checks.integer("run.chunk_size", given["chunk_size"])
     out = raw.get("output", {}).get("path", "out/sweep.nc")
@@ -215,8 +236,14 @@ def config_hash(cfg: dict, x0: np.ndarray, n_p: int | None) -> str:
     r = cfg["run"]
     run = {k: r[k] for k in ("eps", "tf", "dt", "dtype")}
     run.update(tol=r.get("tol"), near_miss_margin=r["near_miss_margin"])
-    doc = json.dumps({"grid": cfg["grid"], "run": run,
-                      "steps_per_period": None if n_p is None else int(n_p), "method": "rk4",
-                      "x0_sha256": hashlib.sha256(np.ascontiguousarray(x0, "<f8").tobytes()).hexdigest()},
-                     sort_keys=True)
+    doc = json.dumps(
+        {
+            "grid": cfg["grid"],
+            "run": run,
+            "steps_per_period": None if n_p is None else int(n_p),
+            "method": "rk4",
+            "x0_sha256": hashlib.sha256(np.ascontiguousarray(x0, "<f8").tobytes()).hexdigest(),
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(doc.encode()).hexdigest()

@@ -3,7 +3,6 @@ grid, per-point summaries with their uncertainty, the best point, and an atomic 
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from .._margins import WINDOW
@@ -12,8 +11,15 @@ from .._status import Status
 from ._config import GRID_KEYS
 from ._store import READ_TRAJECTORIES, VARIABLES
 
-PER_TRAJECTORY = ("hitting_time", "status", "peak_control", "effort", "near_miss", "entry_margin",
-                  "prior_margin")
+PER_TRAJECTORY = (
+    "hitting_time",
+    "status",
+    "peak_control",
+    "effort",
+    "near_miss",
+    "entry_margin",
+    "prior_margin",
+)
 
 
 def _summaries(ht, status, peak, near) -> dict:
@@ -64,7 +70,8 @@ class _StoreVariable:
         # contiguous in C order: single steps, then one partial axis, then whole axes
         k = next((ax for ax in range(len(sub)) if sub[ax] > 1), len(sub) - 1)
         if any(sub[ax] != self.shape[ax] for ax in range(k + 1, len(sub))) or any(
-                k_.step not in (None, 1) for k_ in key):
+            k_.step not in (None, 1) for k_ in key
+        ):
             raise ValueError(f"{self.name}: a block of the store must be a contiguous run of trajectories")
         lo = int(np.ravel_multi_index(starts, self.shape))
         return self.cstore.read(lo, lo + n, names=(self.name,))[self.name].reshape(sub)
@@ -152,17 +159,24 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
             summ[k][p0:p1] = v
         if held is not None:
             for k in PER_TRAJECTORY:
-                held[k][p0 * n_ic:p1 * n_ic] = flat[k]
+                held[k][p0 * n_ic : p1 * n_ic] = flat[k]
     dims = GRID_KEYS + ("ic",)
     if lazy:
         import dask.array as da
 
         chunks = _block_chunks(shape, per_block * n_ic)
-        trajectory = {name: da.from_array(_StoreVariable(cstore, name, shape), chunks=chunks,
-                                          lock=False, asarray=True, fancy=False,
-                                          meta=np.empty((0,) * len(shape), VARIABLES[name][0]),
-                                          name=f"rsjax-store-{name}-{cstore.store_id}")
-                      for name in PER_TRAJECTORY}
+        trajectory = {
+            name: da.from_array(
+                _StoreVariable(cstore, name, shape),
+                chunks=chunks,
+                lock=False,
+                asarray=True,
+                fancy=False,
+                meta=np.empty((0,) * len(shape), VARIABLES[name][0]),
+                name=f"rsjax-store-{name}-{cstore.store_id}",
+            )
+            for name in PER_TRAJECTORY
+        }
     else:
         trajectory = {name: held[name].reshape(shape) for name in PER_TRAJECTORY}
     ds = xr.Dataset(
@@ -171,54 +185,75 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
             **{k: (GRID_KEYS, v.reshape(grid_shape)) for k, v in summ.items()},
             "initial_state": (("ic", "state"), x0),
         },
-        coords={**{k: axes[i] for i, k in enumerate(GRID_KEYS)}, "ic": np.arange(len(x0)),
-                "state": ["x", "y", "z1", "z2", "z3"]},
+        coords={
+            **{k: axes[i] for i, k in enumerate(GRID_KEYS)},
+            "ic": np.arange(len(x0)),
+            "state": ["x", "y", "z1", "z2", "z3"],
+        },
     )
     if cfg["run"].get("floquet", True):
         rho, efold = _floquet_rates(axes, grid_shape)
         ds["spectral_radius"] = (GRID_KEYS, rho)
         ds["efold_time"] = (GRID_KEYS, efold)
     delta = cfg["run"]["near_miss_margin"]
-    ds["hitting_time_max"].attrs["note"] = ("inf where some initial condition did not converge within tf; "
-                                            "hitting_time_max_near_miss says whether it is fragile")
+    ds["hitting_time_max"].attrs["note"] = (
+        "inf where some initial condition did not converge within tf; "
+        "hitting_time_max_near_miss says whether it is fragile"
+    )
     ds["hitting_time_max_near_miss"].attrs["note"] = (
         "whether an initial condition that sets hitting_time_max is a near miss (near_miss): one "
-        "attaining the maximum where all converged, else one that did not converge")
+        "attaining the maximum where all converged, else one that did not converge"
+    )
     n_ic = len(x0)
-    measure = ("the initial conditions of the file, taken as iid draws from some measure"
-               if cfg["initial_conditions"]["kind"] == "file" else
-               f"uniform {'on the sphere' if cfg['initial_conditions']['kind'] == 'sphere' else 'in the ball'}"
-               f" of radius {cfg['initial_conditions']['radius']:g}")
+    measure = (
+        "the initial conditions of the file, taken as iid draws from some measure"
+        if cfg["initial_conditions"]["kind"] == "file"
+        else f"uniform {'on the sphere' if cfg['initial_conditions']['kind'] == 'sphere' else 'in the ball'}"
+        f" of radius {cfg['initial_conditions']['radius']:g}"
+    )
     ds["hitting_time_max_converged"].attrs["note"] = (
-        "the largest hitting time over the converged initial conditions only; NaN where none converged")
+        "the largest hitting time over the converged initial conditions only; NaN where none converged"
+    )
     ds["hitting_time_max_exceedance"].attrs["note"] = (
         f"with confidence {CONFIDENCE:g}, the share of the initial-condition measure ({measure}) whose "
         f"hitting time exceeds hitting_time_max_converged is below this: 1 - {1 - CONFIDENCE:g}^(1/{n_ic}) "
         "where every initial condition converged, else the one-sided Clopper-Pearson bound with the "
         "not-converged ones above it (scipy.stats.binomtest); the maximum itself is a lower bound "
-        "of the worst case and has no interval")
+        "of the worst case and has no interval"
+    )
     for k in ("q90", "q90_low", "q90_high"):
         ds[f"hitting_time_{k}"].attrs["note"] = (
             f"the {QUANTILE:g}-quantile of the hitting time over the initial conditions and its "
             f"{CONFIDENCE:.0%} order-statistic (binomial, distribution-free) interval; inf where it "
             "falls on an initial condition that did not converge within tf, low 0 and high inf where "
-            f"{n_ic} initial conditions cannot bound it")
+            f"{n_ic} initial conditions cannot bound it"
+        )
     ds.attrs.update(measure=measure, quantile=QUANTILE, confidence=CONFIDENCE)
     ds["near_miss_count"].attrs["note"] = "initial conditions flagged near_miss, per grid point"
     ds["near_miss"].attrs["note"] = (
         f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
         "(run.near_miss_margin); a relative change of that size in eps, the state or the step can "
-        "move the hitting time by about T/2" + ("; with tol also where step doubling could not "
-                                                 "vouch for it" if cfg["run"].get("tol") else ""))
+        "move the hitting time by about T/2"
+        + ("; with tol also where step doubling could not vouch for it" if cfg["run"].get("tol") else "")
+    )
     ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
-    ds["prior_margin"].attrs["note"] = ("min |x^|/eps - 1 over the earlier approaches measured (every "
-                                        f"one within {WINDOW:.1%} of eps is); inf where none was")
-    annotate(ds, title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",
-             config=cfg.to_dict())
-    ds.attrs.update(rsjax_version=__version__,
-                    seed=int(cfg["initial_conditions"]["seed"]), near_miss_margin=float(delta),
-                    config_hash=cstore.config_hash, chunk_size=cstore.chunk_size,
-                    n_chunks=cstore.n_chunks)
+    ds["prior_margin"].attrs["note"] = (
+        "min |x^|/eps - 1 over the earlier approaches measured (every "
+        f"one within {WINDOW:.1%} of eps is); inf where none was"
+    )
+    annotate(
+        ds,
+        title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",
+        config=cfg.to_dict(),
+    )
+    ds.attrs.update(
+        rsjax_version=__version__,
+        seed=int(cfg["initial_conditions"]["seed"]),
+        near_miss_margin=float(delta),
+        config_hash=cstore.config_hash,
+        chunk_size=cstore.chunk_size,
+        n_chunks=cstore.n_chunks,
+    )
     if n_p is None:
         ds.attrs["tol"] = float(cfg["run"]["tol"])
     else:
@@ -226,7 +261,7 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
     return ds
 
 
-QUANTILE = 0.9        # the high quantile that carries each grid point's uncertainty
+QUANTILE = 0.9  # the high quantile that carries each grid point's uncertainty
 CONFIDENCE = 0.95
 
 
@@ -259,13 +294,18 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
         return {"found": False, "peak_control_bound": peak_control_bound}
     idx = np.unravel_index(np.argmin(worst), worst.shape)
     point = {k: float(ds[k].values[i]) for k, i in zip(GRID_KEYS, idx)}
-    out = {"found": True, "params": point, "hitting_time_max": float(worst[idx]),
-           "peak_control_max": float(ds["peak_control_max"].values[idx]),
-           "peak_control_bound": peak_control_bound}
-    if "hitting_time_max_near_miss" in ds:   # sweeps written before rsjax had near misses lack it
+    out = {
+        "found": True,
+        "params": point,
+        "hitting_time_max": float(worst[idx]),
+        "peak_control_max": float(ds["peak_control_max"].values[idx]),
+        "peak_control_bound": peak_control_bound,
+    }
+    if "hitting_time_max_near_miss" in ds:  # sweeps written before rsjax had near misses lack it
         out["near_miss"] = bool(ds["hitting_time_max_near_miss"].values[idx])
-    if "hitting_time_q90" in ds:             # nor the uncertainty, before issue 13
-        def interval(i):   # [low, high]; None for an end no order statistic gives (JSON has no inf)
+    if "hitting_time_q90" in ds:  # nor the uncertainty, before issue 13
+
+        def interval(i):  # [low, high]; None for an end no order statistic gives (JSON has no inf)
             v = [float(ds[f"hitting_time_q90_{e}"].values[i]) for e in ("low", "high")]
             return [x if np.isfinite(x) else None for x in v]
 
@@ -279,9 +319,12 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
             out["overlaps_runner_up"] = None
         else:
             a, b = out["q90_interval"], interval(ru)
-            out["runner_up"] = {"params": {k: float(ds[k].values[i]) for k, i in zip(GRID_KEYS, ru)},
-                                "hitting_time_max": float(worst[ru]), "q90": float(ds["hitting_time_q90"].values[ru]),
-                                "q90_interval": b}
+            out["runner_up"] = {
+                "params": {k: float(ds[k].values[i]) for k, i in zip(GRID_KEYS, ru)},
+                "hitting_time_max": float(worst[ru]),
+                "q90": float(ds["hitting_time_q90"].values[ru]),
+                "q90_interval": b,
+            }
             # overlapping intervals: the sample cannot tell the best point from the runner-up
             hi_a, hi_b = (np.inf if x[1] is None else x[1] for x in (a, b))
             out["overlaps_runner_up"] = bool(a[0] <= hi_b and b[0] <= hi_a)

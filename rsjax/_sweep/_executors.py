@@ -35,18 +35,18 @@ EXECUTORS = ("local", "dask")
 class ChunkPlan:
     """Everything a worker needs to compute any chunk: small, picklable, the same for every chunk."""
 
-    x0: np.ndarray            # (n_ic, 5)
-    axes: tuple               # the grid values of k_u, k_v, M, T
+    x0: np.ndarray  # (n_ic, 5)
+    axes: tuple  # the grid values of k_u, k_v, M, T
     eps: float
     tf: float
-    dt: float | None          # None with tol
+    dt: float | None  # None with tol
     dtype: str
-    steps_per_period: int | None   # from the largest T of the whole grid; None with tol
+    steps_per_period: int | None  # from the largest T of the whole grid; None with tol
     chunk_size: int
     n_total: int
-    near_miss_margin: float   # Options.near_miss_margin (the sweep's run.near_miss_margin)
+    near_miss_margin: float  # Options.near_miss_margin (the sweep's run.near_miss_margin)
     tol: float | None = None  # simulate(tol=): each trajectory's step from tol and its own T
-    store_id: str | None = None   # the store this plan writes into (ChunkStore.attach checks it)
+    store_id: str | None = None  # the store this plan writes into (ChunkStore.attach checks it)
 
     def bounds(self, i: int) -> tuple[int, int]:
         return chunk_bounds(i, self.chunk_size, self.n_total)
@@ -63,18 +63,25 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     idx = np.unravel_index(point, tuple(len(a) for a in plan.axes))
     prm = [np.asarray(a, dtype=np.float64)[j] for a, j in zip(plan.axes, idx)]
     x = plan.x0[ic]
-    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin,
-                pad_to=plan.chunk_size)
+    opts = dict(
+        dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin, pad_to=plan.chunk_size
+    )
     p = Params(*prm, eps=plan.eps)
     if plan.tol is None:
-        sol = simulate(x, p, tf=plan.tf, dt=plan.dt,
-                       options=Options(steps_per_period=plan.steps_per_period, **opts))
+        sol = simulate(
+            x, p, tf=plan.tf, dt=plan.dt, options=Options(steps_per_period=plan.steps_per_period, **opts)
+        )
     else:
         sol = simulate(x, p, tf=plan.tf, tol=plan.tol, options=Options(**opts))
-    return {"hitting_time": sol.hitting_time, "status": sol.status.astype(np.int8),
-            "peak_control": sol.peak_control, "effort": sol.effort,
-            "near_miss": sol.near_miss, "entry_margin": sol.entry_margin,
-            "prior_margin": sol.prior_margin}
+    return {
+        "hitting_time": sol.hitting_time,
+        "status": sol.status.astype(np.int8),
+        "peak_control": sol.peak_control,
+        "effort": sol.effort,
+        "near_miss": sol.near_miss,
+        "entry_margin": sol.entry_margin,
+        "prior_margin": sol.prior_margin,
+    }
 
 
 class SweepIncomplete(OSError):
@@ -89,11 +96,15 @@ class ChunkFailed(RuntimeError):
 def _kept(store: ChunkStore) -> str:
     try:
         n_done = int(store.done().sum())
-    except Exception:       # the store itself is gone: say so rather than hide the first error
-        return (f"the chunks marked done are kept in {store.path}, and a rerun of the same command "
-                "resumes from them")
-    return (f"{n_done} of {store.n_chunks} chunks are complete and kept in "
-            f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them")
+    except Exception:  # the store itself is gone: say so rather than hide the first error
+        return (
+            f"the chunks marked done are kept in {store.path}, and a rerun of the same command "
+            "resumes from them"
+        )
+    return (
+        f"{n_done} of {store.n_chunks} chunks are complete and kept in "
+        f"{store.path or 'the in-memory store'}, and a rerun of the same command resumes from them"
+    )
 
 
 def _write_failure(e: OSError, store: ChunkStore, i: int) -> SweepIncomplete:
@@ -115,13 +126,15 @@ def run_local(plan: ChunkPlan, store: ChunkStore, pending, on_done) -> None:
 
 # ---------------------------------------------------------------------------------------- Dask
 
+
 def _import_distributed():
     try:
         import dask
         import distributed
     except ImportError:
-        raise ValueError("executor: 'dask' needs Dask distributed: pip install \"rsjax[distributed]\"") \
-            from None
+        raise ValueError(
+            "executor: 'dask' needs Dask distributed: pip install \"rsjax[distributed]\""
+        ) from None
     return dask, distributed
 
 
@@ -130,8 +143,9 @@ def local_cluster(n_workers: int):
     fork-safe: a forked child inherits its parent's runtime threads in an unknown state)."""
     dask, distributed = _import_distributed()
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
-        return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+        return distributed.LocalCluster(
+            n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
 
 
 _WORKER_READY = False
@@ -182,8 +196,16 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler: str | None = None,
-             workers: int | None = None, retries: int = 3) -> None:
+def run_dask(
+    plan: ChunkPlan,
+    store: ChunkStore,
+    pending,
+    on_done,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    retries: int = 3,
+) -> None:
     """Farm the pending chunks out to Dask workers: connect to ``scheduler``, or start a LocalCluster
     of ``workers`` processes. A task that raises is retried ``retries`` times; a task whose worker
     dies is rescheduled by Dask itself (up to ``distributed.scheduler.allowed-failures`` times).
@@ -217,8 +239,7 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
     try:
         plan_f = client.submit(_the_plan, plan, pure=False)
         path = os.path.abspath(store.path)
-        futures = {client.submit(dask_task, plan_f, path, i, retries=retries, pure=False): i
-                   for i in pending}
+        futures = {client.submit(dask_task, plan_f, path, i, retries=retries, pure=False): i for i in pending}
         remaining = set(futures)
         no_workers_since = None
         try:
@@ -232,12 +253,13 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
                     i = futures[fut]
                     if fut.status == "error":
                         exc = fut.exception()
-                        if isinstance(exc, OSError):      # a worker's write failed, retries spent
+                        if isinstance(exc, OSError):  # a worker's write failed, retries spent
                             raise _write_failure(exc, store, i) from exc
                         # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
-                        raise ChunkFailed(f"chunk {i} failed on the Dask workers ({_one_line(exc)}); "
-                                          f"{_kept(store)}") from exc
-                    if fut.status != "finished":          # cancelled: the scheduler dropped it
+                        raise ChunkFailed(
+                            f"chunk {i} failed on the Dask workers ({_one_line(exc)}); {_kept(store)}"
+                        ) from exc
+                    if fut.status != "finished":  # cancelled: the scheduler dropped it
                         raise gone(f"chunk {i}'s task was {fut.status}")
                     j, marker = fut.result()
                     try:
@@ -260,11 +282,14 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
                         raise gone(f"no worker for {LOCAL_NO_WORKERS_S:g} s")
         except (ChunkFailed, SweepIncomplete):
             raise
-        except Exception as e:      # the scheduler's connection closed, a cancelled future, a timeout
+        except Exception as e:  # the scheduler's connection closed, a cancelled future, a timeout
             import concurrent.futures
 
-            why = ("it cancelled the run's tasks" if isinstance(e, concurrent.futures.CancelledError)
-                   else _one_line(e))
+            why = (
+                "it cancelled the run's tasks"
+                if isinstance(e, concurrent.futures.CancelledError)
+                else _one_line(e)
+            )
             raise gone(why) from e
         finally:
             try:
@@ -281,4 +306,3 @@ def run_dask(plan: ChunkPlan, store: ChunkStore, pending, on_done, *, scheduler:
                 cluster.close()
             except Exception:
                 pass
-

@@ -21,8 +21,8 @@ def _clean_stale_writes(parent: str, base: str) -> None:
     for name in names:
         if not name.startswith(prefix):
             continue
-        tag = name[len(prefix):]
-        tag = tag[:-len(".old")] if tag.endswith(".old") else tag
+        tag = name[len(prefix) :]
+        tag = tag[: -len(".old")] if tag.endswith(".old") else tag
         host, _, pid = tag.rpartition("-")
         if not pid.isdigit() or (host and host != HOST) or pid_alive(int(pid)):
             continue

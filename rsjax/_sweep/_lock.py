@@ -45,7 +45,7 @@ def pid_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True      # someone else's process
+        return True  # someone else's process
     except (OverflowError, ValueError):
         return False
     return True
@@ -55,7 +55,7 @@ HOST = socket.gethostname()
 # where flock is not there (Lustre mounted without -o flock, some FUSE file systems) the lock is an
 # O_EXCL file, stale when its holder is a dead process on this host
 _NO_FLOCK = {errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL}
-STALE_EMPTY_LOCK_S = 30.0   # a holder writes its name at once; an empty lock file this old has none
+STALE_EMPTY_LOCK_S = 30.0  # a holder writes its name at once; an empty lock file this old has none
 
 
 class StoreLock:
@@ -68,8 +68,8 @@ class StoreLock:
         self.store = store_identity(store_path)
         self.path = self.store + ".lock"
         self._fd = None
-        self._dir_fd = None       # the flock on the store directory itself (hold_dir)
-        self._exclusive = False   # the O_EXCL fallback (no flock on this file system)
+        self._dir_fd = None  # the flock on the store directory itself (hold_dir)
+        self._exclusive = False  # the O_EXCL fallback (no flock on this file system)
         self._token = None
 
     @property
@@ -86,9 +86,14 @@ class StoreLock:
 
     def _info(self) -> bytes:
         self._token = uuid.uuid4().hex
-        return json.dumps({"pid": os.getpid(), "host": HOST,
-                           "since": time.strftime("%Y-%m-%d %H:%M:%S"),
-                           "token": self._token}).encode()
+        return json.dumps(
+            {
+                "pid": os.getpid(),
+                "host": HOST,
+                "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "token": self._token,
+            }
+        ).encode()
 
     def verify(self) -> None:
         """LockLost unless the lock file at its path is still the one this run holds: a lock file
@@ -105,8 +110,10 @@ class StoreLock:
             same = False
         if not same:
             # no "store: " in front: the executor names the chunk and what is kept around it
-            raise LockLost(f"the lock file {self.path} was removed or replaced under this sweep "
-                           "(another sweep could take the store now): stopped")
+            raise LockLost(
+                f"the lock file {self.path} was removed or replaced under this sweep "
+                "(another sweep could take the store now): stopped"
+            )
 
     def hold_dir(self, directory: str | None = None, overwrite: bool = False) -> None:
         """An flock on the store directory (``directory``, default the store), on a descriptor of
@@ -119,16 +126,21 @@ class StoreLock:
         try:
             fd = os.open(directory or self.store, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
         except OSError:
-            return      # not a directory: whoever opens it says what it is
+            return  # not a directory: whoever opens it says what it is
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
-                   else "two sweeps cannot share a store")
-            raise StoreBusy(f"store: {self.store!r} is in use by another live process (it holds a lock "
-                            f"on the store directory itself, whatever its lock file {self.path} says); "
-                            f"{why}: wait for it to finish, or choose another --store") from None
+            why = (
+                "--overwrite cannot discard a store that another sweep is writing"
+                if overwrite
+                else "two sweeps cannot share a store"
+            )
+            raise StoreBusy(
+                f"store: {self.store!r} is in use by another live process (it holds a lock "
+                f"on the store directory itself, whatever its lock file {self.path} says); "
+                f"{why}: wait for it to finish, or choose another --store"
+            ) from None
         except OSError as e:
             os.close(fd)
             # NFS emulates flock with fcntl locks, which refuse an exclusive lock on a read-only
@@ -145,12 +157,20 @@ class StoreLock:
 
     def busy(self, overwrite: bool) -> StoreBusy:
         info = self.holder()
-        who = (f"PID {info.get('pid')} on {info.get('host')}, since {info.get('since')}" if info
-               else f"a process that holds {self.path}")
-        why = ("--overwrite cannot discard a store that another sweep is writing" if overwrite
-               else "two sweeps cannot share a store")
-        return StoreBusy(f"store: {self.store!r} is in use by another sweep ({who}); {why}: wait "
-                         "for it to finish, or choose another --store")
+        who = (
+            f"PID {info.get('pid')} on {info.get('host')}, since {info.get('since')}"
+            if info
+            else f"a process that holds {self.path}"
+        )
+        why = (
+            "--overwrite cannot discard a store that another sweep is writing"
+            if overwrite
+            else "two sweeps cannot share a store"
+        )
+        return StoreBusy(
+            f"store: {self.store!r} is in use by another sweep ({who}); {why}: wait "
+            "for it to finish, or choose another --store"
+        )
 
     def acquire(self, overwrite: bool = False) -> StoreLock:
         """Take the lock (StoreBusy where a live process holds it); an OSError here (a full disk
@@ -174,7 +194,7 @@ class StoreLock:
             except FileExistsError:
                 try:
                     fd, created = os.open(self.path, os.O_RDWR), False
-                except FileNotFoundError:     # its holder released it just now
+                except FileNotFoundError:  # its holder released it just now
                     continue
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -185,7 +205,7 @@ class StoreLock:
                 if e.errno not in _NO_FLOCK:
                     os.close(fd)
                     raise
-                if created:     # made with O_EXCL: it is ours, as the fallback would make it
+                if created:  # made with O_EXCL: it is ours, as the fallback would make it
                     os.write(fd, self._info())
                     self._fd, self._exclusive = fd, True
                     return self
@@ -200,7 +220,7 @@ class StoreLock:
             if not same:
                 os.close(fd)
                 continue
-            self._fd = fd     # held: from here release() removes the file, also if this fails
+            self._fd = fd  # held: from here release() removes the file, also if this fails
             os.ftruncate(fd, 0)
             os.write(fd, self._info())
             return self
@@ -212,7 +232,7 @@ class StoreLock:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
             except FileExistsError:
                 info = self.holder()
-                if info is None:     # not yet written, or its writer died before writing it
+                if info is None:  # not yet written, or its writer died before writing it
                     try:
                         stale = time.time() - os.path.getmtime(self.path) > STALE_EMPTY_LOCK_S
                     except FileNotFoundError:
@@ -242,8 +262,8 @@ class StoreLock:
                 if info is None or info.get("pid") == os.getpid():
                     os.remove(self.path)
             elif os.path.samestat(os.fstat(fd), os.stat(self.path)):
-                os.remove(self.path)   # while still holding it: see acquire (never another's)
+                os.remove(self.path)  # while still holding it: see acquire (never another's)
         except FileNotFoundError:
             pass
         finally:
-            os.close(fd)    # closing drops the flock
+            os.close(fd)  # closing drops the flock

@@ -51,7 +51,7 @@ def _ic_count(ic: dict) -> int:
     if ic["kind"] == "file":
         from ._config import initial_conditions
 
-        return len(initial_conditions(ic))     # a file's count is its length; it is read once here
+        return len(initial_conditions(ic))  # a file's count is its length; it is read once here
     return int(ic["count"])
 
 
@@ -77,9 +77,16 @@ def _free_files(path: str) -> int | None:
     return int(st.f_favail) if st.f_files else None
 
 
-def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
-               scheduler: str | None = None, workers: int | None = None,
-               store: str | None = None, output: str | None = None) -> dict:
+def plan_sweep(
+    cfg,
+    chunk_size: int | None = None,
+    *,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    store: str | None = None,
+    output: str | None = None,
+) -> dict:
     """The plan of a sweep, from its config alone (nothing is sampled, compiled or written).
 
     Returns a dict: ``grid_points``, ``initial_conditions``, ``trajectories``, ``chunk_size``,
@@ -110,21 +117,23 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
     if run.get("tol") is None:
         from .._params import steps_per_period
 
-        _checks.times(tf, run["dt"], axes[3], names=("run.tf", "run.dt", "grid.T"))   # the TOML keys
+        _checks.times(tf, run["dt"], axes[3], names=("run.tf", "run.dt", "grid.T"))  # the TOML keys
         n_p = steps_per_period(t_max, run["dt"])
         if n_p > _checks.MAX_STEPS:
-            raise ValueError(f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
-                             "than 2^31 steps (the engine counts them in int32)")
+            raise ValueError(
+                f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
+                "than 2^31 steps (the engine counts them in int32)"
+            )
         # the shortest T steps at T / n_p, below dt where the periods differ
         h_min = t_min / n_p
         _checks.step_count(tf, h_min, name="run.tf")
     else:
-        from .._simulate import Options
         from .._params import MAX_HALVINGS, steps_for_tol
+        from .._simulate import Options
 
         n_p = None
         _checks.tolerance("run.tol", run["tol"], T=axes[3], method=Options().method, T_name="grid.T")
-        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2 ** MAX_HALVINGS
+        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2**MAX_HALVINGS
         h_min = t_min / most
         _checks.step_count(tf, h_min, name="run.tol")
     steps = int(math.ceil(tf / h_min - 1e-9))
@@ -140,9 +149,9 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         summaries += FLOQUET_BYTES_PER_CALL_POINT * min(n_points, FLOQUET_BLOCK)
     assembly = BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total) + summaries
     if not streamed:
-        assembly += per_trajectory + 8 * n_total   # held whole, and one variable encoded as written
+        assembly += per_trajectory + 8 * n_total  # held whole, and one variable encoded as written
     local_chunks = chunk_bytes if executor == "local" else 0
-    if executor == "dask" and scheduler is None:     # a LocalCluster's workers share this machine
+    if executor == "dask" and scheduler is None:  # a LocalCluster's workers share this machine
         from .._runtime import usable_cores
 
         local_chunks = chunk_bytes * min(workers or usable_cores(), n_chunks)
@@ -150,12 +159,26 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
     # its task on the scheduler
     bookkeeping = n_chunks * (BOOKKEEPING_DASK if executor == "dask" else BOOKKEEPING_LOCAL)
     total = ic_bytes + local_chunks + assembly + bookkeeping
-    ic_name = "initial_conditions.path" if cfg["initial_conditions"]["kind"] == "file" else "initial_conditions.count"
+    ic_name = (
+        "initial_conditions.path"
+        if cfg["initial_conditions"]["kind"] == "file"
+        else "initial_conditions.count"
+    )
     plan = {
-        "grid_points": n_points, "initial_conditions": n_ic, "trajectories": n_total,
-        "chunk_size": cs, "chunks": n_chunks, "steps_per_period": n_p, "steps_per_trajectory": steps,
-        "memory": {"initial_conditions": ic_bytes, "chunk": chunk_bytes, "assembly": assembly,
-                   "chunks": bookkeeping, "total": total},
+        "grid_points": n_points,
+        "initial_conditions": n_ic,
+        "trajectories": n_total,
+        "chunk_size": cs,
+        "chunks": n_chunks,
+        "steps_per_period": n_p,
+        "steps_per_trajectory": steps,
+        "memory": {
+            "initial_conditions": ic_bytes,
+            "chunk": chunk_bytes,
+            "assembly": assembly,
+            "chunks": bookkeeping,
+            "total": total,
+        },
         "assembly": "streamed" if streamed else "in memory",
         "output_bytes": per_trajectory + n_points * 8 * (14 if run["floquet"] else 12) + 40 * n_ic,
         "store_bytes": per_trajectory + MARKER * n_chunks,
@@ -174,24 +197,39 @@ def plan_sweep(cfg, chunk_size: int | None = None, *, executor: str = "local",
         held = per_trajectory + 8 * n_total
         parts["grid" if n_points >= n_ic else ic_name] += held
     name = max(parts, key=parts.get)
-    hint = ("" if streamed or per_trajectory <= EAGER_BYTES else
-            "; with Dask installed (pip install \"rsjax[distributed]\") the output is assembled block "
-            "by block instead of whole")
-    _checks.memory(name, total,
-                   f"{n_points} grid points x {n_ic} initial conditions ({n_total} trajectories) in "
-                   f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
-                   f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
-                   f"chunks, {_gib(assembly)} to assemble the output){hint}")
-    _checks.disk_space([
-        ("output.path", output, plan["output_bytes"] if output is not None else 0, "the output"),
-        ("store", store, plan["store_bytes"] if store is not None and not os.path.exists(store) else 0,
-         "the chunk store (uncompressed)")])
+    hint = (
+        ""
+        if streamed or per_trajectory <= EAGER_BYTES
+        else '; with Dask installed (pip install "rsjax[distributed]") the output is assembled block '
+        "by block instead of whole"
+    )
+    _checks.memory(
+        name,
+        total,
+        f"{n_points} grid points x {n_ic} initial conditions ({n_total} trajectories) in "
+        f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
+        f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
+        f"chunks, {_gib(assembly)} to assemble the output){hint}",
+    )
+    _checks.disk_space(
+        [
+            ("output.path", output, plan["output_bytes"] if output is not None else 0, "the output"),
+            (
+                "store",
+                store,
+                plan["store_bytes"] if store is not None and not os.path.exists(store) else 0,
+                "the chunk store (uncompressed)",
+            ),
+        ]
+    )
     if store is not None:
         free = _free_files(store)
         if free is not None and plan["store_files"] > free:
-            raise ValueError(f"chunk_size: {n_chunks} chunks of {cs} make a chunk store of "
-                             f"{plan['store_files']} files, more than the {free} its file system has "
-                             "room for; choose a larger chunk size")
+            raise ValueError(
+                f"chunk_size: {n_chunks} chunks of {cs} make a chunk store of "
+                f"{plan['store_files']} files, more than the {free} its file system has "
+                "room for; choose a larger chunk size"
+            )
     return plan
 
 
@@ -205,13 +243,18 @@ def _gib(n: float) -> str:
 def describe(plan: dict) -> str:
     """The plan in a few lines, for --dry-run and the debug log."""
     m = plan["memory"]
-    steps = (f"{plan['steps_per_period']} steps per period" if plan["steps_per_period"] is not None
-             else "steps chosen per trajectory from tol")
-    return (f"plan: {plan['grid_points']} grid points x {plan['initial_conditions']} initial conditions = "
-            f"{plan['trajectories']} trajectories in {plan['chunks']} chunks of {plan['chunk_size']}; "
-            f"{steps}, at most {plan['steps_per_trajectory']} steps per trajectory\n"
-            f"plan: memory {_gib(m['total'])} ({_gib(m['initial_conditions'])} initial conditions, "
-            f"{_gib(m['chunk'])} per chunk in the engine, {_gib(m['assembly'])} for the output "
-            f"assembly, {plan['assembly']})\n"
-            f"plan: output about {_gib(plan['output_bytes'])}, chunk store about "
-            f"{_gib(plan['store_bytes'])} in {plan['store_files']} files (uncompressed)")
+    steps = (
+        f"{plan['steps_per_period']} steps per period"
+        if plan["steps_per_period"] is not None
+        else "steps chosen per trajectory from tol"
+    )
+    return (
+        f"plan: {plan['grid_points']} grid points x {plan['initial_conditions']} initial conditions = "
+        f"{plan['trajectories']} trajectories in {plan['chunks']} chunks of {plan['chunk_size']}; "
+        f"{steps}, at most {plan['steps_per_trajectory']} steps per trajectory\n"
+        f"plan: memory {_gib(m['total'])} ({_gib(m['initial_conditions'])} initial conditions, "
+        f"{_gib(m['chunk'])} per chunk in the engine, {_gib(m['assembly'])} for the output "
+        f"assembly, {plan['assembly']})\n"
+        f"plan: output about {_gib(plan['output_bytes'])}, chunk store about "
+        f"{_gib(plan['store_bytes'])} in {plan['store_files']} files (uncompressed)"
+    )

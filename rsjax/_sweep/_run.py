@@ -13,8 +13,15 @@ import numpy as np
 
 from .. import _checks
 from .._params import steps_per_period
-from ._config import (DEFAULT_CHUNK_SIZE, GRID_KEYS, SweepConfig, config_hash,
-                      initial_conditions, output_path, sweep_shape)
+from ._config import (
+    DEFAULT_CHUNK_SIZE,
+    GRID_KEYS,
+    SweepConfig,
+    config_hash,
+    initial_conditions,
+    output_path,
+    sweep_shape,
+)
 from ._dataset import build_dataset
 from ._io import write
 
@@ -26,19 +33,32 @@ def _check_apart(store: str, output: str) -> None:
     if s == o:
         raise ValueError(f"store: {store!r} is the output path; the store must be elsewhere")
     if s.startswith(o + os.sep):
-        raise ValueError(f"store: {store!r} is inside the output {output!r}, which is replaced when "
-                         "it is written; the store must be elsewhere")
+        raise ValueError(
+            f"store: {store!r} is inside the output {output!r}, which is replaced when "
+            "it is written; the store must be elsewhere"
+        )
     if o.startswith(s + os.sep):
         raise ValueError(f"store: {store!r} holds the output {output!r}; the store must be elsewhere")
 
 
-MAX_LISTED = 10     # damaged chunks named one line each; more are counted in one line
+MAX_LISTED = 10  # damaged chunks named one line each; more are counted in one line
 
 
-def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
-              chunk_size: int | None = None, executor: str = "local", scheduler: str | None = None,
-              workers: int | None = None, overwrite: bool = False, progress: bool = False,
-              retries: int = 3, log=None, on_start=None):
+def run_sweep(
+    cfg: dict,
+    *,
+    output: str | None = None,
+    store: str | None = None,
+    chunk_size: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    overwrite: bool = False,
+    progress: bool = False,
+    retries: int = 3,
+    log=None,
+    on_start=None,
+):
     """Evaluate the grid in chunks of ``chunk_size`` trajectories; returns the xarray Dataset.
 
     output: write the Dataset there at the end (.nc or .zarr); checked for writability first.
@@ -95,8 +115,9 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     elif executor == "dask":
         raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
     # before anything is sampled, compiled or written: refuses what cannot fit
-    planned = plan_sweep(cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store,
-                         output=output)
+    planned = plan_sweep(
+        cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store, output=output
+    )
     logging.getLogger("rsjax").debug(describe(planned))
 
     t0 = time.perf_counter()
@@ -111,9 +132,18 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
     n_p = steps_per_period(float(axes[3].max()), run["dt"]) if tol is None else None
     key = config_hash(cfg, x0, n_p)
     cs = min(requested, n_total)
-    cstore = ChunkStore.open(store, config_hash=key, n_total=n_total, chunk_size=cs, overwrite=overwrite,
-                             attrs={"config": json.dumps(cfg.to_dict()), "shape": list(shape),
-                                    "steps_per_period": None if n_p is None else int(n_p)})
+    cstore = ChunkStore.open(
+        store,
+        config_hash=key,
+        n_total=n_total,
+        chunk_size=cs,
+        overwrite=overwrite,
+        attrs={
+            "config": json.dumps(cfg.to_dict()),
+            "shape": list(shape),
+            "steps_per_period": None if n_p is None else int(n_p),
+        },
+    )
     try:
         if on_start is not None:
             on_start()
@@ -121,20 +151,32 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
             import jax
 
             if len(jax.devices()) == 1:
-                log("note: one JAX device: the engine compiles differently on one device, so the last "
-                    "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)")
+                log(
+                    "note: one JAX device: the engine compiles differently on one device, so the last "
+                    "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)"
+                )
         if cstore.chunk_size != cs:
             log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
-        plan = ChunkPlan(x0=x0, axes=axes, eps=run["eps"], tf=run["tf"], dt=run["dt"], dtype=run["dtype"],
-                         steps_per_period=n_p, chunk_size=cstore.chunk_size, n_total=n_total, tol=tol,
-                         near_miss_margin=run["near_miss_margin"],
-                         store_id=cstore.store_id)
+        plan = ChunkPlan(
+            x0=x0,
+            axes=axes,
+            eps=run["eps"],
+            tf=run["tf"],
+            dt=run["dt"],
+            dtype=run["dtype"],
+            steps_per_period=n_p,
+            chunk_size=cstore.chunk_size,
+            n_total=n_total,
+            tol=tol,
+            near_miss_margin=run["near_miss_margin"],
+            store_id=cstore.store_id,
+        )
         done = cstore.done()
         # the chunks marked done, each against its checksums: what does not check out is redone
         damaged = {**cstore.bad_markers, **cstore.check(np.flatnonzero(done))}
         _heal(cstore, damaged, log)
         done[list(damaged)] = False
-        pending = np.flatnonzero(~done)     # an array, not a list: a sweep may have many chunks
+        pending = np.flatnonzero(~done)  # an array, not a list: a sweep may have many chunks
         if done.all():
             log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
         elif done.any():
@@ -172,7 +214,8 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
                     raise StoreDamaged(
                         f"store: {cstore.damage_message(i, still[i])}, again after recomputing it: "
                         "what is written there does not read back (a failing disk, or another "
-                        "process writing into the store)")
+                        "process writing into the store)"
+                    )
         finally:
             bar.close()
         ds = build_dataset(cfg, cstore, x0, shape, axes, n_p)
@@ -182,9 +225,12 @@ def run_sweep(cfg: dict, *, output: str | None = None, store: str | None = None,
                 write(ds, output)
             except OSError as e:
                 why = _write_error(e, output)
-                raise OSError(e.errno, f"output.path: writing {output!r} failed ({why}); all "
-                                       f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
-                                       f"writes the output from them") from e
+                raise OSError(
+                    e.errno,
+                    f"output.path: writing {output!r} failed ({why}); all "
+                    f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
+                    f"writes the output from them",
+                ) from e
     finally:
         cstore.close()
     return ds
@@ -223,10 +269,16 @@ def _progress_bar(total, initial, n_chunks, chunks_done, enabled):
 
     # the bar counts trajectories, so its rate is trajectories per second and its ETA follows the
     # work left, whatever the chunk size; the chunks done are its postfix
-    bar = tqdm(total=total, initial=initial, unit="traj", unit_scale=total >= 100_000, desc="sweep",
-               disable=not enabled, dynamic_ncols=True, smoothing=0.1)
+    bar = tqdm(
+        total=total,
+        initial=initial,
+        unit="traj",
+        unit_scale=total >= 100_000,
+        desc="sweep",
+        disable=not enabled,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
     bar.chunks_done = chunks_done
     bar.set_postfix_str(f"{chunks_done}/{n_chunks} chunks", refresh=False)
     return bar
-
-

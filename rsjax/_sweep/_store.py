@@ -11,10 +11,10 @@ Why this layout:
   the config key and the store's own id (a random id written when the store is made), one file
   written at once, so "done" and "what done means" cannot disagree, and a chunk and its marker
   copied from another store, or another config's, or moved to another chunk, do not check out and
-  are recomputed, naming the chunk. A chunk is only ever read through these checksums (``check``, ``read``): a deleted, truncated, swapped or bit-flipped
-  file reads as damage naming the chunk, never as numbers. The checksums are of the decoded values,
-  so they hold whatever the codec, and a chunk Zarr left unwritten because it is all fill value
-  checks out as the fill value it is.
+  are recomputed, naming the chunk. A chunk is only ever read through these checksums (``check``,
+  ``read``): a deleted, truncated, swapped or bit-flipped file reads as damage naming the chunk,
+  never as numbers. The checksums are of the decoded values, so they hold whatever the codec, and a
+  chunk Zarr left unwritten because it is all fill value checks out as the fill value it is.
 - A running sweep holds a lock beside the store (``PATH.lock``: an flock, with the holder's PID and
   host written in it for the message that refuses a second run), PATH the store's resolved real
   path (so every alias of the store takes the one lock), and an flock on the store directory itself
@@ -39,15 +39,25 @@ import uuid
 
 import numpy as np
 
-from ._chunks import (DIGEST, MARKER, MARKER_RUN, READ_TRAJECTORIES, VARIABLES, _canonical,
-                      _first_line, _fsync, chunk_bounds, digest)
-from ._chunks import default_store_path  # noqa: F401  (re-exported: the store's API)
+from ._chunks import (
+    DIGEST,
+    MARKER,
+    MARKER_RUN,
+    READ_TRAJECTORIES,
+    VARIABLES,
+    _canonical,
+    _first_line,
+    _fsync,
+    chunk_bounds,
+    default_store_path,  # noqa: F401  (re-exported: the store's API)
+    digest,
+)
 from ._lock import HOST, LockLost, StoreBusy, StoreLock, pid_alive, store_identity  # noqa: F401  (re-exported)
-
 
 # bump when the arrays or attrs below change meaning (3: checksums in the done-markers; 4: the
 # checksums bind the store's id and the config key)
 LAYOUT = 4
+
 
 class StoreDamaged(OSError):
     """The store holds data that cannot be trusted and cannot be recomputed here; errno EIO, the
@@ -63,7 +73,7 @@ class ChunkStore:
 
     def __init__(self, group, path: str | None, lock: StoreLock | None = None):
         self.group = group
-        self.path = path          # None for an in-memory store (no fsync, no sharing)
+        self.path = path  # None for an in-memory store (no fsync, no sharing)
         self.lock = lock
         a = group.attrs
         self.n_total = int(a["n_total"])
@@ -87,22 +97,36 @@ class ChunkStore:
 
     # ---- opening ---------------------------------------------------------------------------
     @classmethod
-    def open(cls, path: str | None, *, config_hash: str, n_total: int, chunk_size: int, attrs: dict,
-             overwrite: bool = False) -> ChunkStore:
+    def open(
+        cls,
+        path: str | None,
+        *,
+        config_hash: str,
+        n_total: int,
+        chunk_size: int,
+        attrs: dict,
+        overwrite: bool = False,
+    ) -> ChunkStore:
         """The store at ``path`` if it holds this config (whatever its chunk size), else a new one,
         locked until :meth:`close`. A store of another config is refused unless ``overwrite``; a
         store another live sweep holds is refused (StoreBusy, naming it) even with ``overwrite``;
         ``path=None`` is in memory."""
         import zarr
 
-        meta = dict(attrs, rsjax_sweep_store=LAYOUT, config_hash=config_hash, n_total=int(n_total),
-                    chunk_size=int(chunk_size), n_chunks=-(-int(n_total) // int(chunk_size)),
-                    store_id=uuid.uuid4().hex)
+        meta = dict(
+            attrs,
+            rsjax_sweep_store=LAYOUT,
+            config_hash=config_hash,
+            n_total=int(n_total),
+            chunk_size=int(chunk_size),
+            n_chunks=-(-int(n_total) // int(chunk_size)),
+            store_id=uuid.uuid4().hex,
+        )
         if path is None:
             group = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
             cls._create_arrays(group, meta)
             return cls(group, None)
-        path = store_identity(path)     # the store, not the name it was given by
+        path = store_identity(path)  # the store, not the name it was given by
         lock = StoreLock(path).acquire(overwrite)
         try:
             cls._clean_stale(path)
@@ -112,14 +136,20 @@ class ChunkStore:
                 old = cls._read_attrs(path)
                 if old is None:
                     if not cls._looks_like_store(path):
-                        raise ValueError(f"store: {path!r} exists and is not an rsjax sweep store; "
-                                         f"move it away or choose another --store")
+                        raise ValueError(
+                            f"store: {path!r} exists and is not an rsjax sweep store; "
+                            f"move it away or choose another --store"
+                        )
                     if not overwrite:
                         raise StoreDamaged(
                             f"store: {path!r} is damaged: its metadata (zarr.json) cannot be read, so "
-                            f"no chunk in it can be trusted; pass --overwrite to discard it and start again")
-                elif old.get("config_hash") == config_hash and old.get("rsjax_sweep_store") == LAYOUT \
-                        and not overwrite:
+                            f"no chunk in it can be trusted; pass --overwrite to discard it and start again"
+                        )
+                elif (
+                    old.get("config_hash") == config_hash
+                    and old.get("rsjax_sweep_store") == LAYOUT
+                    and not overwrite
+                ):
                     store = cls(zarr.open_group(path, mode="r+"), path, lock)
                     store._validate()
                     return store
@@ -128,12 +158,14 @@ class ChunkStore:
                         f"store: {path!r} was made by another version of rsjax (store layout "
                         f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks lack the checksums "
                         f"that bind them to their store and config, or arrays this one writes); pass "
-                        f"--overwrite to discard it, or choose another --out")
+                        f"--overwrite to discard it, or choose another --out"
+                    )
                 elif not overwrite:
                     raise ValueError(
                         f"config: differs from the one that made the store {path!r} (config hash "
                         f"{str(old.get('config_hash'))[:12]}, now {config_hash[:12]}); pass --overwrite "
-                        f"to discard it, or choose another --out")
+                        f"to discard it, or choose another --out"
+                    )
                 # renamed away first, so that a kill mid-delete leaves no half store at the path
                 gone = f"{path}.discarded-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
                 os.rename(path, gone)
@@ -143,13 +175,13 @@ class ChunkStore:
             try:
                 group = zarr.open_group(tmp, mode="w")
                 cls._create_arrays(group, meta)
-                for root, _dirs, files in os.walk(tmp):     # the metadata on disk before the name exists
+                for root, _dirs, files in os.walk(tmp):  # the metadata on disk before the name exists
                     for f in files:
                         _fsync(os.path.join(root, f))
                     _fsync(root)
-                lock.hold_dir(tmp)      # the directory's lock goes with it through the rename
+                lock.hold_dir(tmp)  # the directory's lock goes with it through the rename
                 os.rename(tmp, path)
-            except OSError as e:        # a full disk at the start: the path and the real cause
+            except OSError as e:  # a full disk at the start: the path and the real cause
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise OSError(e.errno, f"store: creating {path!r} failed ({e.strerror or e})") from e
             _fsync(os.path.dirname(os.path.abspath(path)))
@@ -170,8 +202,10 @@ class ChunkStore:
         except (OSError, KeyError, ValueError) as e:
             raise OSError(errno.ENOENT, f"store: cannot open {path!r} ({_first_line(e)})") from e
         if store_id is not None and store.store_id != store_id:
-            raise OSError(errno.ESTALE, f"store: {path!r} is no longer the store this sweep opened "
-                                        "(it was discarded and made again)")
+            raise OSError(
+                errno.ESTALE,
+                f"store: {path!r} is no longer the store this sweep opened (it was discarded and made again)",
+            )
         return store
 
     def close(self) -> None:
@@ -194,7 +228,7 @@ class ChunkStore:
             for stale in glob.glob(glob.escape(path) + pattern):
                 # NAME.creating-HOST-PID-TAG: never one of a live process here, whatever the lock
                 # file says (it may have been deleted under its holder)
-                host, _, rest = stale[len(path) + len(pattern) - 1:].rpartition("-")[0].rpartition("-")
+                host, _, rest = stale[len(path) + len(pattern) - 1 :].rpartition("-")[0].rpartition("-")
                 if host == HOST and rest.isdigit() and pid_alive(int(rest)):
                     continue
                 shutil.rmtree(stale, ignore_errors=True)
@@ -223,21 +257,31 @@ class ChunkStore:
                 a = self.group[name]
                 ok = (a.shape, a.chunks, a.dtype) == (shape, chunks, np.dtype(dtype))
                 why = "" if ok else f"shape {a.shape}, chunks {a.chunks}, dtype {a.dtype}"
-            except Exception as e:   # zarr raises many kinds for a missing or garbled zarr.json
+            except Exception as e:  # zarr raises many kinds for a missing or garbled zarr.json
                 ok, why = False, _first_line(e)
             if not ok:
-                raise StoreDamaged(f"store: {self.path!r} is damaged: its array {name!r} cannot be "
-                                   f"used ({why}); pass --overwrite to discard it and start again")
+                raise StoreDamaged(
+                    f"store: {self.path!r} is damaged: its array {name!r} cannot be "
+                    f"used ({why}); pass --overwrite to discard it and start again"
+                )
 
     @staticmethod
     def _create_arrays(group, meta: dict) -> None:
         n, cs = meta["n_total"], meta["chunk_size"]
         for name, (dtype, fill) in VARIABLES.items():
-            group.create_array(name, shape=(n,), chunks=(cs,), dtype=dtype, fill_value=fill,
-                               dimension_names=("trajectory",))
+            group.create_array(
+                name, shape=(n,), chunks=(cs,), dtype=dtype, fill_value=fill, dimension_names=("trajectory",)
+            )
         # uncompressed: a marker is its checksums, 224 bytes, nothing to gain
-        group.create_array("done", shape=(meta["n_chunks"], MARKER), chunks=(1, MARKER), dtype="uint8",
-                           fill_value=0, compressors=None, dimension_names=("chunk", "digest"))
+        group.create_array(
+            "done",
+            shape=(meta["n_chunks"], MARKER),
+            chunks=(1, MARKER),
+            dtype="uint8",
+            fill_value=0,
+            compressors=None,
+            dimension_names=("chunk", "digest"),
+        )
         group.attrs.update(meta)
 
     # ---- chunks ----------------------------------------------------------------------------
@@ -251,7 +295,7 @@ class ChunkStore:
         arr = self.group["done"]
         try:
             return np.asarray(arr[c0:c1])
-        except Exception:     # one damaged marker file: read them one by one
+        except Exception:  # one damaged marker file: read them one by one
             out = np.zeros((c1 - c0, MARKER), np.uint8)
             for k in range(c0, c1):
                 try:
@@ -265,7 +309,7 @@ class ChunkStore:
         unreadable marker counts as not done (and is in ``bad_markers``)."""
         self.bad_markers = {}
         out = np.zeros(self.n_chunks, bool)
-        per = MARKER_RUN     # in runs: the markers themselves are 224 bytes a chunk
+        per = MARKER_RUN  # in runs: the markers themselves are 224 bytes a chunk
         for c0 in range(0, self.n_chunks, per):
             c1 = min(self.n_chunks, c0 + per)
             out[c0:c1] = self._markers(c0, c1).any(axis=1)
@@ -275,7 +319,7 @@ class ChunkStore:
         """Write chunk ``i``'s region of every array (or of ``names``) and make it durable; returns
         its marker (the checksums of what was written), for :meth:`mark_done`."""
         if self.lock is not None:
-            self.lock.verify()     # a store deleted or taken over under this run: one line, now
+            self.lock.verify()  # a store deleted or taken over under this run: one line, now
         lo, hi = self.bounds(i)
         try:
             values = _canonical(data, hi - lo)
@@ -292,7 +336,7 @@ class ChunkStore:
         if not isinstance(marker, (bytes, bytearray)) or len(marker) != MARKER:
             raise ValueError(f"chunk {i}: a done-marker is {MARKER} bytes of checksums")
         if self.lock is not None:
-            self.lock.verify()     # a commit only while the lock file is still ours
+            self.lock.verify()  # a commit only while the lock file is still ours
         self.group["done"][i] = np.frombuffer(bytes(marker), np.uint8)
         self._sync("done", (i, 0))
 
@@ -307,7 +351,7 @@ class ChunkStore:
         key = self.group[name].metadata.encode_chunk_key(coords)
         f = os.path.join(self.path, name, *key.split("/"))
         _fsync(f)
-        _fsync(os.path.dirname(f))   # the rename that put the file there
+        _fsync(os.path.dirname(f))  # the rename that put the file there
 
     def _runs(self, chunks):
         """Consecutive chunk indices in runs read at once (at most READ_TRAJECTORIES each)."""
@@ -341,17 +385,19 @@ class ChunkStore:
                 for i in run:
                     a, b = self.bounds(i)
                     try:
-                        block[a - lo:b - lo] = arr[a:b]
+                        block[a - lo : b - lo] = arr[a:b]
                     except Exception as e:
                         damaged.setdefault(i, f"{name} unreadable ({_first_line(e)})")
             for i in run:
                 if i in damaged:
                     continue
                 a, b = self.bounds(i)
-                want = markers[i - run[0]][k * DIGEST:(k + 1) * DIGEST].tobytes()
-                if digest(name, i, a, b, block[a - lo:b - lo], self.binding) != want:
-                    damaged[i] = (f"{name} does not match the checksum in its done-marker (damaged, "
-                                  "or copied from another store or config)")
+                want = markers[i - run[0]][k * DIGEST : (k + 1) * DIGEST].tobytes()
+                if digest(name, i, a, b, block[a - lo : b - lo], self.binding) != want:
+                    damaged[i] = (
+                        f"{name} does not match the checksum in its done-marker (damaged, "
+                        "or copied from another store or config)"
+                    )
             values[name] = block
         return values, damaged
 
@@ -382,10 +428,11 @@ class ChunkStore:
             values, damaged = self._read_run(run, names, markers)
             if damaged:
                 i = min(damaged)
-                raise StoreDamaged(f"store: {self.damage_message(i, damaged[i])}; a rerun of the "
-                                   "same command recomputes it")
+                raise StoreDamaged(
+                    f"store: {self.damage_message(i, damaged[i])}; a rerun of the same command recomputes it"
+                )
             a, b = self.bounds(run[0])[0], self.bounds(run[-1])[1]
             s, e = max(a, lo), min(b, hi)
             for name in names:
-                out[name][s - lo:e - lo] = values[name][s - a:e - a]
+                out[name][s - lo : e - lo] = values[name][s - a : e - a]
         return out

@@ -46,7 +46,7 @@ def _logging(a) -> None:
 
 
 def _flag_message(msg: str, argv) -> str:
-    """"k_u: must be ..." -> "--k-u (k_u): must be ...", naming the flag as the user wrote it
+    """ "k_u: must be ..." -> "--k-u (k_u): must be ...", naming the flag as the user wrote it
     (an old spelling such as --ku where that was given); other names (TOML keys) unchanged."""
     name = msg.split(":", 1)[0]
     if name in FLAG_OF and ":" in msg:
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command is None:     # a bare ``rsjax``: the usage, and exit 2 as for any bad input
+    if args.command is None:  # a bare ``rsjax``: the usage, and exit 2 as for any bad input
         parser.print_help(sys.stderr)
         return 2
     _logging(args)
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     _interrupt.arm(args.command)
     try:
         return _run(args, argv)
-    except KeyboardInterrupt:    # raised before _run's own handler was reached, or within it
+    except KeyboardInterrupt:  # raised before _run's own handler was reached, or within it
         _interrupt.say(args.command)
         return 130
     finally:
@@ -88,31 +88,35 @@ def _run(args, argv) -> int:
     try:
         check_destinations(args)
         use_all_cores()
-        if args.command != "bench":   # bench measures cold compiles in fresh processes
+        if args.command != "bench":  # bench measures cold compiles in fresh processes
             enable_compilation_cache()
         args.fn(args)
-    except NonFiniteMetric as e:   # computed, but no number came out: status 1, one line why
+    except NonFiniteMetric as e:  # computed, but no number came out: status 1, one line why
         sys.stderr.write(f"rsjax {args.command}: error: {str(e).splitlines()[0]}\n")
         return 1
     except ValueError as e:
         msg = str(e).splitlines()[0] if str(e) else "invalid input"
-        sys.stderr.write(f"rsjax {args.command}: error: {_flag_message(msg, sys.argv[1:] if argv is None else argv)}\n")
+        sys.stderr.write(
+            f"rsjax {args.command}: error: {_flag_message(msg, sys.argv[1:] if argv is None else argv)}\n"
+        )
         return 2
-    except KeyboardInterrupt:    # one line, whoever writes it (see rsjax._interrupt)
+    except KeyboardInterrupt:  # one line, whoever writes it (see rsjax._interrupt)
         sys.stderr.flush()
         _interrupt.say(args.command)
         return 130
-    except (OSError, ChunkFailed) as e:   # a full disk, a lost store, a chunk that kills workers
-        msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)   # it says what is kept
+    except (OSError, ChunkFailed) as e:  # a full disk, a lost store, a chunk that kills workers
+        msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)  # it says what is kept
         name = getattr(e, "filename", None)
-        if name is not None and str(name) not in msg:     # "No space left on device": where
+        if name is not None and str(name) not in msg:  # "No space left on device": where
             msg = f"{msg}: {name}"
         sys.stderr.write(f"rsjax {args.command}: error: {msg}\n")
         return 1
-    except Exception as e:   # a bug, or a failure no check foresaw: one line; -v shows where
+    except Exception as e:  # a bug, or a failure no check foresaw: one line; -v shows where
         if args.verbose:
             raise
-        sys.stderr.write(f"rsjax {args.command}: error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
-                         "(rerun with -v for the traceback)\n")
+        sys.stderr.write(
+            f"rsjax {args.command}: error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
+            "(rerun with -v for the traceback)\n"
+        )
         return 1
     return 0

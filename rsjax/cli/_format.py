@@ -6,13 +6,13 @@ printed to 0.1 ms, rates to 6 digits: what the integration resolves."""
 from __future__ import annotations
 
 
-
-
 def paper(res) -> list:
-    out = [f"hitting time: {res['hitting_time']:.6f} s ({res['status']})",
-           "final state:  (" + ", ".join(f"{v:.6f}" for v in res["final_state"]) + ")",
-           f"|final state| = {res['final_norm']:.6f}, peak |u| = {res['peak_u']:.4f}, "
-           f"peak |v| = {res['peak_v']:.4f}"]
+    out = [
+        f"hitting time: {res['hitting_time']:.6f} s ({res['status']})",
+        "final state:  (" + ", ".join(f"{v:.6f}" for v in res["final_state"]) + ")",
+        f"|final state| = {res['final_norm']:.6f}, peak |u| = {res['peak_u']:.4f}, "
+        f"peak |v| = {res['peak_v']:.4f}",
+    ]
     return out + [f"figure: {p}" for p in res["figures"]]
 
 
@@ -47,8 +47,10 @@ def tune(res) -> list:
 
 def plan(p) -> list:
     step = f"dt {p.dt:g} s, {p.steps_per_period} steps per period" if p.tol is None else f"tol {p.tol:g} s"
-    return [f"plan: {p.trajectories} trajectories (batch {tuple(p.batch_shape)}) to tf = {p.tf:g} s; {step}",
-            f"  at most {p.steps_max} steps per trajectory; {p.device_calls or 'tol-chosen'} device call(s) "
-            f"on {p.devices} device(s)",
-            f"  memory about {p.memory_bytes / 2**20:.1f} MiB ({p.recorded_periods} recorded periods, "
-            f"{p.stored_states} stored states per trajectory); nothing was run (--dry-run)"]
+    return [
+        f"plan: {p.trajectories} trajectories (batch {tuple(p.batch_shape)}) to tf = {p.tf:g} s; {step}",
+        f"  at most {p.steps_max} steps per trajectory; {p.device_calls or 'tol-chosen'} device call(s) "
+        f"on {p.devices} device(s)",
+        f"  memory about {p.memory_bytes / 2**20:.1f} MiB ({p.recorded_periods} recorded periods, "
+        f"{p.stored_states} stored states per trajectory); nothing was run (--dry-run)",
+    ]

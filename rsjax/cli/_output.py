@@ -57,7 +57,7 @@ def write_result(path, obj) -> None:
 def save_figures(out_dir, name, draw, formats=("png",), figsize=(7, 4), ncols=1) -> list:
     """Draw into a fresh Agg figure with ``draw(ax)`` and save it as out_dir/name.EXT for each
     format; returns the paths."""
-    import matplotlib.pyplot as plt   # rsjax.cli.main has set MPLBACKEND=Agg unless the user chose one
+    import matplotlib.pyplot as plt  # rsjax.cli.main has set MPLBACKEND=Agg unless the user chose one
 
     os.makedirs(out_dir, exist_ok=True)
     fig, ax = plt.subplots(1, ncols, figsize=figsize)

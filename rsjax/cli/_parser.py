@@ -32,14 +32,14 @@ class Parser(argparse.ArgumentParser):
 
 
 def _subcommands(parser) -> dict:
-    for action in parser._actions:   # argparse keeps subparsers as one action; no public accessor
+    for action in parser._actions:  # argparse keeps subparsers as one action; no public accessor
         if isinstance(action, argparse._SubParsersAction):
             return dict(action.choices)
     return {}
 
 
 def unrecognized(parser, extras) -> str:
-    """"unrecognized arguments: --epss 0.05 (did you mean --eps?)": the closest flag of ``parser``
+    """ "unrecognized arguments: --epss 0.05 (did you mean --eps?)": the closest flag of ``parser``
     to each unknown one (by difflib's ratio, as Python 3.14's argparse suggests choices)."""
     import difflib
 
@@ -48,7 +48,7 @@ def unrecognized(parser, extras) -> str:
     for x in extras:
         if x.startswith("-"):
             flag = x.split("=", 1)[0]
-            dashed = "--" + flag.lstrip("-").replace("_", "-")    # --k_u: the API's name, as a flag
+            dashed = "--" + flag.lstrip("-").replace("_", "-")  # --k_u: the API's name, as a flag
             near = [dashed] if dashed in flags else difflib.get_close_matches(flag, flags, n=1, cutoff=0.8)
             if near:
                 hints.append(f"{flag}: did you mean {near[0]}?")
@@ -58,27 +58,27 @@ def unrecognized(parser, extras) -> str:
 # what each subcommand's --help says first (its one-line help is the list's entry in ``rsjax --help``)
 DESCRIPTIONS = {
     "paper": "Reproduce Section IV of Lee and Lin: the closed loop (1) + (16)-(17) from (0, 0, 0, -1, 1) "
-             "with the values (18), its hitting time, final state and peak controls, and Figures 1-3 "
-             "(the controls as applied: zero once |x^| < eps).",
+    "with the values (18), its hitting time, final state and peak controls, and Figures 1-3 "
+    "(the controls as applied: zero once |x^| < eps).",
     "simulate": "Simulate the closed loop from initial conditions (--x0, --ics FILE or --count N) at one "
-                "parameter setting, or at the product of several values (--k-u 2 3): per trajectory the "
-                "hitting time of the eps-ball, each text line naming its point.",
+    "parameter setting, or at the product of several values (--k-u 2 3): per trajectory the "
+    "hitting time of the eps-ball, each text line naming its point.",
     "floquet": "Floquet multipliers, spectral radius rho and e-folding time of the tracking error's "
-               "linearisation about the virtual trajectory (Theorem 1's local rate), over the product "
-               "of the given values. eps is not used.",
+    "linearisation about the virtual trajectory (Theorem 1's local rate), over the product "
+    "of the given values. eps is not used.",
     "settle": "Estimate T(eps, r) of Theorem 2 from below: the largest hitting time found over draws "
-              "from a measure on |x^(0)| <= r (optionally with an adversarial search), with quantile "
-              "intervals, the exceedance bound and a LSODA check of the worst case; or a surface over "
-              "--surface-eps x --surface-r.",
+    "from a measure on |x^(0)| <= r (optionally with an adversarial search), with quantile "
+    "intervals, the exceedance bound and a LSODA check of the worst case; or a surface over "
+    "--surface-eps x --surface-r.",
     "sweep": "Run a landscape over grids of (k_u, k_v, M, T) from a TOML config (schema: the docs' "
-             "sweep configuration page), resumable from its chunk store; --count and --set shrink or "
-             "change a shipped config without editing it.",
+    "sweep configuration page), resumable from its chunk store; --count and --set shrink or "
+    "change a shipped config without editing it.",
     "grad": "A differentiable convergence metric and its gradient over (k_u, k_v, M, T) by JAX "
-            "autodiff, optionally checked against the other mode and central differences.",
+    "autodiff, optionally checked against the other mode and central differences.",
     "tune": "Tune (k_u, k_v, M, T) with Adam on a differentiable surrogate, under an optional bound on "
-            "the peak control, and judge the result by plain simulation on training and held-out ICs.",
+    "the peak control, and judge the result by plain simulation on training and held-out ICs.",
     "bench": "Throughput of the standard case (trajectories per second) beside diffrax, SciPy, Numba "
-             "and a C yardstick where available.",
+    "and a C yardstick where available.",
 }
 
 
@@ -91,44 +91,81 @@ def _common(p):
 
 
 def _plots(p, what, default=None):
-    p.add_argument("--plots", metavar="DIR", default=default,
-                   help=f"directory for {what}" + (f" (default {default})" if default else ""))
-    p.add_argument("--format", nargs="+", default=["png"], choices=FORMATS,
-                   metavar="EXT", help="figure file types: png, pdf, svg (default png)")
+    p.add_argument(
+        "--plots",
+        metavar="DIR",
+        default=default,
+        help=f"directory for {what}" + (f" (default {default})" if default else ""),
+    )
+    p.add_argument(
+        "--format",
+        nargs="+",
+        default=["png"],
+        choices=FORMATS,
+        metavar="EXT",
+        help="figure file types: png, pdf, svg (default png)",
+    )
 
 
 def _out(p, kinds=(".nc", ".zarr", ".json")):
-    p.add_argument("--out", metavar="FILE",
-                   help=f"write the result to FILE ({', '.join(kinds)}, by its suffix)")
+    p.add_argument(
+        "--out", metavar="FILE", help=f"write the result to FILE ({', '.join(kinds)}, by its suffix)"
+    )
     p.set_defaults(out_kinds=kinds)
 
 
 def _params(p, many=False, with_eps=True):
     """--k-u --k-v --M --T (--eps): one value each, or several with ``many`` (their product)."""
     kw = dict(type=float, nargs="+") if many else dict(type=float)
-    for flags, name in ((("--k-u", "--ku"), "k_u"), (("--k-v", "--kv"), "k_v"), (("--M",), "M"),
-                        (("--T",), "T")):
+    for flags, name in (
+        (("--k-u", "--ku"), "k_u"),
+        (("--k-v", "--kv"), "k_v"),
+        (("--M",), "M"),
+        (("--T",), "T"),
+    ):
         default = [PAPER_VALUES[name]] if many else PAPER_VALUES[name]
-        what = {"k_u": "gain k_u", "k_v": "gain k_v", "M": "reference amplitude M",
-                "T": "reference period T [s]"}[name]
-        p.add_argument(*flags, dest=name, default=default, **kw,
-                       help=f"{what} (default {PAPER_VALUES[name]:g})" + (
-                           "; several values run their product" if many else ""))
+        what = {
+            "k_u": "gain k_u",
+            "k_v": "gain k_v",
+            "M": "reference amplitude M",
+            "T": "reference period T [s]",
+        }[name]
+        p.add_argument(
+            *flags,
+            dest=name,
+            default=default,
+            **kw,
+            help=f"{what} (default {PAPER_VALUES[name]:g})"
+            + ("; several values run their product" if many else ""),
+        )
     if with_eps:
-        p.add_argument("--eps", type=float, default=PAPER_VALUES["eps"],
-                       help=f"radius of the ball to reach (default {PAPER_VALUES['eps']:g})")
+        p.add_argument(
+            "--eps",
+            type=float,
+            default=PAPER_VALUES["eps"],
+            help=f"radius of the ball to reach (default {PAPER_VALUES['eps']:g})",
+        )
 
 
 def _step(p):
     """--dt or --tol (argparse refuses both, exit 2), and --near-miss-margin."""
     g = p.add_mutually_exclusive_group()
     g.add_argument("--dt", type=float, default=None, help="step in seconds (default 0.01)")
-    g.add_argument("--tol", type=float, metavar="SECONDS",
-                   help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
-                        "within SECONDS, checked by step doubling (else it is flagged near miss)")
-    p.add_argument("--near-miss-margin", type=float, default=Options.near_miss_margin, metavar="DELTA",
-                   help="flag a hitting time whose entry or earlier approach is within DELTA * eps of "
-                        f"eps (default {Options.near_miss_margin:g})")
+    g.add_argument(
+        "--tol",
+        type=float,
+        metavar="SECONDS",
+        help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
+        "within SECONDS, checked by step doubling (else it is flagged near miss)",
+    )
+    p.add_argument(
+        "--near-miss-margin",
+        type=float,
+        default=Options.near_miss_margin,
+        metavar="DELTA",
+        help="flag a hitting time whose entry or earlier approach is within DELTA * eps of "
+        f"eps (default {Options.near_miss_margin:g})",
+    )
 
 
 def _tf(p, default=600.0, what="horizon in seconds"):
@@ -137,20 +174,30 @@ def _tf(p, default=600.0, what="horizon in seconds"):
 
 def _ic_source(p, default="the paper's 0 0 0 -1 1"):
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--x0", type=float, nargs=5, metavar=("X", "Y", "Z1", "Z2", "Z3"),
-                   help=f"one initial condition (default: {default})")
+    g.add_argument(
+        "--x0",
+        type=float,
+        nargs=5,
+        metavar=("X", "Y", "Z1", "Z2", "Z3"),
+        help=f"one initial condition (default: {default})",
+    )
     g.add_argument("--ics", metavar="FILE", help="initial conditions, a .npy or .csv file of shape N x 5")
-    g.add_argument("--count", type=int,
-                   help="this many initial conditions drawn uniform on |x^| = radius")
-    p.add_argument("--radius", "--r", dest="radius", type=float, default=1.0,
-                   help="radius of the sampled sphere (default 1)")
+    g.add_argument("--count", type=int, help="this many initial conditions drawn uniform on |x^| = radius")
+    p.add_argument(
+        "--radius",
+        "--r",
+        dest="radius",
+        type=float,
+        default=1.0,
+        help="radius of the sampled sphere (default 1)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import _commands as c
     from .._metrics import METRICS
     from .._tune import TUNE_METRICS
+    from . import _commands as c
 
     p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
     p.add_argument("--version", action="version", version=f"rsjax {__version__}")
@@ -168,10 +215,17 @@ def build_parser() -> argparse.ArgumentParser:
     _tf(sp)
     _step(sp)
     sp.add_argument("--dtype", choices=DTYPES, default=Options.dtype)
-    sp.add_argument("--reference", choices=["paper", "smooth"], default="paper",
-                    help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)")
-    sp.add_argument("--dry-run", action="store_true",
-                    help="check the input and print the plan (steps, memory, device calls); run nothing")
+    sp.add_argument(
+        "--reference",
+        choices=["paper", "smooth"],
+        default="paper",
+        help="virtual trajectory: the paper's (5)-(8), or sin^3 pulses (C^2)",
+    )
+    sp.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="check the input and print the plan (steps, memory, device calls); run nothing",
+    )
     _out(sp)
     _plots(sp, "the trajectory figures (batches of at most 16 trajectories)")
     _common(sp)
@@ -184,23 +238,50 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.floquet)
 
-    sp = sub.add_parser("settle", help="T(eps, r) of Theorem 2 from below, by sampling and adversarial search")
-    sp.add_argument("--radius", "--r", dest="radius", type=float, default=1.0,
-                    help="radius r of the initial-condition set (default 1)")
-    sp.add_argument("--count", "--samples", dest="count", type=int, default=4096,
-                    help="initial conditions drawn (default 4096)")
+    sp = sub.add_parser(
+        "settle", help="T(eps, r) of Theorem 2 from below, by sampling and adversarial search"
+    )
+    sp.add_argument(
+        "--radius",
+        "--r",
+        dest="radius",
+        type=float,
+        default=1.0,
+        help="radius r of the initial-condition set (default 1)",
+    )
+    sp.add_argument(
+        "--count",
+        "--samples",
+        dest="count",
+        type=int,
+        default=4096,
+        help="initial conditions drawn (default 4096)",
+    )
     sp.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
     sp.add_argument("--adversarial", action="store_true", help="also search for the worst initial condition")
-    sp.add_argument("--measure", choices=["sphere", "ball", "mixed"], default="mixed",
-                    help="what the draws are from: uniform on |x| = r, uniform in |x| <= r, or "
-                         "half of each (default mixed); the statistics are about this measure")
-    sp.add_argument("--confidence", type=float, default=0.95,
-                    help="confidence level of the intervals, the band and the exceedance bound (default 0.95)")
+    sp.add_argument(
+        "--measure",
+        choices=["sphere", "ball", "mixed"],
+        default="mixed",
+        help="what the draws are from: uniform on |x| = r, uniform in |x| <= r, or "
+        "half of each (default mixed); the statistics are about this measure",
+    )
+    sp.add_argument(
+        "--confidence",
+        type=float,
+        default=0.95,
+        help="confidence level of the intervals, the band and the exceedance bound (default 0.95)",
+    )
     _params(sp)
     _tf(sp)
     _step(sp)
-    sp.add_argument("--surface-eps", type=float, nargs="+", metavar="EPS",
-                    help="with --surface-r: a T(eps, r) surface over these eps, Floquet prediction beside it")
+    sp.add_argument(
+        "--surface-eps",
+        type=float,
+        nargs="+",
+        metavar="EPS",
+        help="with --surface-r: a T(eps, r) surface over these eps, Floquet prediction beside it",
+    )
     sp.add_argument("--surface-r", type=float, nargs="+", metavar="R", help="radii of the surface")
     _out(sp)
     _plots(sp, "the survival (or surface) figure")
@@ -212,42 +293,77 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", metavar="FILE", help="the landscape, .nc or .zarr (overrides [output] path)")
     sp.set_defaults(out_kinds=(".nc", ".zarr"))
     _plots(sp, "the landscape figures (default: beside the output, NAME_plots)")
-    sp.add_argument("--count", type=int, metavar="N",
-                    help="initial conditions (overrides [initial_conditions] count): a smaller run of a "
-                         "shipped sweep")
-    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override one config key, VALUE as TOML: grid.k_u.num=4, grid.M=[1.5, 3], "
-                         "run.tf=300 (repeatable)")
-    sp.add_argument("--chunk-size", type=int, metavar="N",
-                    help="trajectories per chunk, the unit written and resumed (default: [run] "
-                         "chunk_size, else 4096)")
-    sp.add_argument("--store", help="the resumable chunk store (default: beside the output, "
-                                    "NAME.chunks.zarr)")
-    sp.add_argument("--overwrite", action="store_true",
-                    help="discard an existing chunk store (needed when the config changed)")
-    sp.add_argument("--dry-run", action="store_true",
-                    help="print the plan (trajectories, chunks, steps, memory, output and store size) "
-                         "and exit; what a run would refuse exits 2 the same way")
-    sp.add_argument("--executor", choices=["local", "dask"], default="local",
-                    help="local: this process; dask: Dask distributed workers")
-    sp.add_argument("--scheduler", metavar="ADDRESS",
-                    help="with --executor dask: a running Dask scheduler, e.g. tcp://host:8786")
-    sp.add_argument("--workers", type=int, metavar="N",
-                    help="with --executor dask and no --scheduler: local worker processes (default: cores)")
+    sp.add_argument(
+        "--count",
+        type=int,
+        metavar="N",
+        help="initial conditions (overrides [initial_conditions] count): a smaller run of a shipped sweep",
+    )
+    sp.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config key, VALUE as TOML: grid.k_u.num=4, grid.M=[1.5, 3], "
+        "run.tf=300 (repeatable)",
+    )
+    sp.add_argument(
+        "--chunk-size",
+        type=int,
+        metavar="N",
+        help="trajectories per chunk, the unit written and resumed (default: [run] chunk_size, else 4096)",
+    )
+    sp.add_argument(
+        "--store", help="the resumable chunk store (default: beside the output, NAME.chunks.zarr)"
+    )
+    sp.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="discard an existing chunk store (needed when the config changed)",
+    )
+    sp.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the plan (trajectories, chunks, steps, memory, output and store size) "
+        "and exit; what a run would refuse exits 2 the same way",
+    )
+    sp.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="local: this process; dask: Dask distributed workers",
+    )
+    sp.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="with --executor dask: a running Dask scheduler, e.g. tcp://host:8786",
+    )
+    sp.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="with --executor dask and no --scheduler: local worker processes (default: cores)",
+    )
     _common(sp)
     sp.set_defaults(fn=c.sweep)
 
     sp = sub.add_parser("grad", help="a convergence metric and its gradient over k_u, k_v, M, T")
-    sp.add_argument("--metric", required=True,
-                    help=f"one of {', '.join(METRICS)}, or a batch form mean_NAME, max_NAME, softmax_NAME")
+    sp.add_argument(
+        "--metric",
+        required=True,
+        help=f"one of {', '.join(METRICS)}, or a batch form mean_NAME, max_NAME, softmax_NAME",
+    )
     _ic_source(sp)
     _params(sp)
     _tf(sp)
     sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
     sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
     sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
-    sp.add_argument("--check", action="store_true",
-                    help="also compute the other mode and central differences, and compare")
+    sp.add_argument(
+        "--check",
+        action="store_true",
+        help="also compute the other mode and central differences, and compare",
+    )
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.grad)
@@ -256,19 +372,35 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--metric", default="softmax_settling_surrogate", choices=TUNE_METRICS)
     _ic_source(sp, default="none: give --count (with --radius, --seed) or --ics")
     _params(sp)
-    sp.add_argument("--peak-control-bound", metavar="U",
-                    help="bound on max(|u|, |v|): a number, or 'initial' for the starting point's own")
+    sp.add_argument(
+        "--peak-control-bound",
+        metavar="U",
+        help="bound on max(|u|, |v|): a number, or 'initial' for the starting point's own",
+    )
     sp.add_argument("--steps", type=int, default=60, help="optimiser steps (default 60)")
-    sp.add_argument("--learning-rate", "--lr", dest="learning_rate", type=float, default=0.1,
-                    help="Adam learning rate, in log-parameters (default 0.1)")
-    sp.add_argument("--horizon", type=float, default=150.0,
-                    help="the optimiser's rollout horizon, s (the surrogate is continued past it)")
+    sp.add_argument(
+        "--learning-rate",
+        "--lr",
+        dest="learning_rate",
+        type=float,
+        default=0.1,
+        help="Adam learning rate, in log-parameters (default 0.1)",
+    )
+    sp.add_argument(
+        "--horizon",
+        type=float,
+        default=150.0,
+        help="the optimiser's rollout horizon, s (the surrogate is continued past it)",
+    )
     sp.add_argument("--dt", type=float, default=0.02, help="the optimiser's step (default 0.02)")
     _tf(sp, what="the verdict's simulation horizon")
     sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
     sp.add_argument("--held-out-seed", type=int, default=12345)
-    sp.add_argument("--landscape", metavar="SWEEP",
-                    help="a (M, T) or (k_u, k_v) sweep output (.nc/.zarr) to draw the path on")
+    sp.add_argument(
+        "--landscape",
+        metavar="SWEEP",
+        help="a (M, T) or (k_u, k_v) sweep output (.nc/.zarr) to draw the path on",
+    )
     _out(sp, (".json",))
     _plots(sp, "the tuning-path figure")
     _common(sp)
@@ -277,8 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
     sp.add_argument("--quick", action="store_true", help="a smaller case (N=1024, 60 s)")
     sp.add_argument("--no-peers", action="store_true", help="rsjax only")
-    sp.add_argument("--yardstick", metavar="C_FILE",
-                    help="also build and run a C yardstick source (e.g. ../shared/yardstick/rk4_yardstick.c)")
+    sp.add_argument(
+        "--yardstick",
+        metavar="C_FILE",
+        help="also build and run a C yardstick source (e.g. ../shared/yardstick/rk4_yardstick.c)",
+    )
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.bench)
@@ -288,17 +423,50 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # the older spellings each flag still answers to
-ALIASES = {"--k-u": ("--ku",), "--k-v": ("--kv",), "--radius": ("--r",), "--count": ("--samples",),
-           "--learning-rate": ("--lr",)}
+ALIASES = {
+    "--k-u": ("--ku",),
+    "--k-v": ("--kv",),
+    "--radius": ("--r",),
+    "--count": ("--samples",),
+    "--learning-rate": ("--lr",),
+}
 
 # API parameter names as the CLI spells them, for error messages
-FLAG_OF = {"k_u": "--k-u", "k_v": "--k-v", "M": "--M", "T": "--T", "eps": "--eps", "tf": "--tf",
-           "dt": "--dt", "tol": "--tol", "near_miss_margin": "--near-miss-margin",
-           "initial_state": "--x0", "r": "--radius", "radius": "--radius", "samples": "--count",
-           "count": "--count", "seed": "--seed", "metric": "--metric", "steps": "--steps",
-           "learning_rate": "--learning-rate", "peak_control_bound": "--peak-control-bound",
-           "temperature": "--temperature", "mode": "--mode", "horizon": "--horizon",
-           "landscape": "--landscape", "measure": "--measure", "confidence": "--confidence",
-           "held_out": "--held-out", "chunk_size": "--chunk-size", "workers": "--workers",
-           "scheduler": "--scheduler", "output": "--out", "out": "--out", "plots": "--plots",
-           "store": "--store", "ics": "--ics", "dtype": "--dtype", "set": "--set"}
+FLAG_OF = {
+    "k_u": "--k-u",
+    "k_v": "--k-v",
+    "M": "--M",
+    "T": "--T",
+    "eps": "--eps",
+    "tf": "--tf",
+    "dt": "--dt",
+    "tol": "--tol",
+    "near_miss_margin": "--near-miss-margin",
+    "initial_state": "--x0",
+    "r": "--radius",
+    "radius": "--radius",
+    "samples": "--count",
+    "count": "--count",
+    "seed": "--seed",
+    "metric": "--metric",
+    "steps": "--steps",
+    "learning_rate": "--learning-rate",
+    "peak_control_bound": "--peak-control-bound",
+    "temperature": "--temperature",
+    "mode": "--mode",
+    "horizon": "--horizon",
+    "landscape": "--landscape",
+    "measure": "--measure",
+    "confidence": "--confidence",
+    "held_out": "--held-out",
+    "chunk_size": "--chunk-size",
+    "workers": "--workers",
+    "scheduler": "--scheduler",
+    "output": "--out",
+    "out": "--out",
+    "plots": "--plots",
+    "store": "--store",
+    "ics": "--ics",
+    "dtype": "--dtype",
+    "set": "--set",
+}

@@ -14,7 +14,7 @@ references.
    engine only chooses which lanes; nothing of it is stored as a reference.
 2. The reference of each kept lane, independent of the engine: SciPy's solve_ivp(LSODA, rtol 1e-11,
    atol 1e-13) of the tracking closed loop (1) + (13)-(14) with the paper's reference (5)-(8)
-   (rsjax._bench._oracles.paper_rhs, a numpy transcription of the paper's equations), one half
+   (rsjax._oracles.paper_rhs, a numpy transcription of the paper's equations), one half
    period [kT/2, (k+1)T/2] at a time (the reference (5)-(8) has kinks there), to 600 s or to the
    end of the entering dip. max_step = FAR_STEP (0.01 s) everywhere and NEAR_STEP (0.001 s) on every
    half period that comes within NEAR (2%) of eps: |x^| has one minimum per ~T/2 and the dips are
@@ -26,7 +26,7 @@ references.
    1 - min|x^| / eps over it) and the closest earlier approach (prior_margin = min over the earlier
    local minima of |x^| / eps - 1, inf where there was none; stored as null).
 
-rsjax._bench._oracles.scipy_hitting_time is not used: it has no max_step and looks for the event
+rsjax._oracles.scipy_hitting_time is not used: it has no max_step and looks for the event
 only at LSODA's step ends, so a dip between two of its steps is missed.
 """
 
@@ -45,9 +45,9 @@ OUT = pathlib.Path(__file__).resolve().parent / "near_miss_lanes.json"
 N_ICS, RADIUS, SEED = 512, 1.0, 7
 TF = 600.0
 FINE_DT = 0.001
-CAP = 300.0            # the hard lanes: fine hitting time before this
-SHALLOW = 5e-3         # entry_margin / prior_margin below this: a hard lane
-N_KIND = 16            # hard lanes of each kind
+CAP = 300.0  # the hard lanes: fine hitting time before this
+SHALLOW = 5e-3  # entry_margin / prior_margin below this: a hard lane
+N_KIND = 16  # hard lanes of each kind
 N_RANDOM = 8
 RANDOM_SEED = 2027
 
@@ -58,19 +58,36 @@ NEAR = 0.02
 
 
 def settings() -> dict:
-    return dict(n_ics=N_ICS, radius=RADIUS, seed=SEED, kind="sphere", tf=TF, fine_dt=FINE_DT, cap=CAP,
-                shallow=SHALLOW, n_kind=N_KIND, n_random=N_RANDOM, random_seed=RANDOM_SEED,
-                method="LSODA", rtol=RTOL, atol=ATOL, far_step=FAR_STEP, near_step=NEAR_STEP, near=NEAR,
-                rhs="rsjax._bench._oracles.paper_rhs, half period by half period")
+    return dict(
+        n_ics=N_ICS,
+        radius=RADIUS,
+        seed=SEED,
+        kind="sphere",
+        tf=TF,
+        fine_dt=FINE_DT,
+        cap=CAP,
+        shallow=SHALLOW,
+        n_kind=N_KIND,
+        n_random=N_RANDOM,
+        random_seed=RANDOM_SEED,
+        method="LSODA",
+        rtol=RTOL,
+        atol=ATOL,
+        far_step=FAR_STEP,
+        near_step=NEAR_STEP,
+        near=NEAR,
+        rhs="rsjax._oracles.paper_rhs, half period by half period",
+    )
 
 
 # ---- the reference -------------------------------------------------------------------------------
+
 
 def _half_period(y0, t0, t1, p, first, max_step):
     from scipy.integrate import solve_ivp
     from scipy.optimize import minimize_scalar
 
-    from rsjax._bench._oracles import paper_rhs
+    from rsjax._oracles import paper_rhs
 
     eps2 = p["eps"] ** 2
 
@@ -81,8 +98,17 @@ def _half_period(y0, t0, t1, p, first, max_step):
         return float(y @ y) - eps2
 
     event.direction = -1
-    s = solve_ivp(rhs, (t0, t1), y0, method="LSODA", rtol=RTOL, atol=ATOL, max_step=max_step,
-                  dense_output=True, events=event)
+    s = solve_ivp(
+        rhs,
+        (t0, t1),
+        y0,
+        method="LSODA",
+        rtol=RTOL,
+        atol=ATOL,
+        max_step=max_step,
+        dense_output=True,
+        events=event,
+    )
     if s.status != 0:
         raise RuntimeError(f"LSODA failed at t={s.t[-1]:.6g}: {s.message}")
     ts, ys = s.t, s.y.T
@@ -93,7 +119,7 @@ def _half_period(y0, t0, t1, p, first, max_step):
         y = s.sol(t)
         return float(y @ y)
 
-    mins = []          # (t, |x^|, index of the step end before it)
+    mins = []  # (t, |x^|, index of the step end before it)
     for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
         r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
         mins.append((float(r.x), math.sqrt(r.fun), int(i)))
@@ -114,7 +140,7 @@ def reference(x0, p: dict | None = None, tf: float = TF) -> dict:
     y = np.asarray(x0, dtype=np.float64)
     half = 0.5 * p["T"]
     t_hit = dip = t_exit = None
-    prior = []          # (t, |x^|) of the local minima before the entry
+    prior = []  # (t, |x^|) of the local minima before the entry
     steps = 0
     k = 0
     while k * half < tf - 1e-12:
@@ -154,7 +180,7 @@ def reference(x0, p: dict | None = None, tf: float = TF) -> dict:
                 dip = after[0]
         if dip is not None and t_exit is None:
             up = [j for j in np.flatnonzero(ts > dip[0]) if g[j] > 0]
-            if up:      # (the dip's minimum may lie in the previous half period)
+            if up:  # (the dip's minimum may lie in the previous half period)
                 t_exit = float(brentq(gf, max(dip[0], t0), ts[up[0]], xtol=1e-14))
         y = s.y[:, -1]
         k += 1
@@ -162,16 +188,21 @@ def reference(x0, p: dict | None = None, tf: float = TF) -> dict:
             break
     closest = min(prior, key=lambda tm: tm[1]) if prior else None
     return dict(
-        t_hit=t_hit, converged=t_hit is not None,
+        t_hit=t_hit,
+        converged=t_hit is not None,
         dip=None if dip is None else [float(dip[0]), float(dip[1])],
         t_exit=t_exit,
         entry_margin=None if dip is None else float(1.0 - dip[1] / eps),
         prior_margin=math.inf if closest is None else float(closest[1] / eps - 1.0),
         prior_t=None if closest is None else float(closest[0]),
-        n_minima=len(prior), lsoda_steps=steps, t_end=float(min(k * half, tf)))
+        n_minima=len(prior),
+        lsoda_steps=steps,
+        t_end=float(min(k * half, tf)),
+    )
 
 
 # ---- the lanes -----------------------------------------------------------------------------------
+
 
 def spread(lanes, key, n):
     """n of the lanes, evenly spread over their sorted key (the smallest included)."""
@@ -192,8 +223,11 @@ def select(fine) -> dict:
     rest = np.array([i for i in range(N_ICS) if i not in kinds])
     for i in np.random.default_rng(RANDOM_SEED).choice(rest, N_RANDOM, replace=False):
         kinds[int(i)] = "random"
-    print(f"hard candidates: {len(entry)} entry, {len(prior)} prior (of {int(ok.sum())} lanes "
-          f"converging before {CAP} s)", flush=True)
+    print(
+        f"hard candidates: {len(entry)} entry, {len(prior)} prior (of {int(ok.sum())} lanes "
+        f"converging before {CAP} s)",
+        flush=True,
+    )
     return dict(sorted(kinds.items()))
 
 
@@ -215,7 +249,7 @@ def plain(v):
 
 
 def main():
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))   # tests/
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))  # tests/
     import rsjax
 
     rsjax.use_all_cores(2)
@@ -230,13 +264,26 @@ def main():
     for i, kind in kinds.items():
         t = time.time()
         r = reference(x0[i], pd, TF)
-        lanes.append(dict(ic_index=i, kind=kind, x0=[float(v) for v in x0[i]], ref=r,
-                          fine=dict(t_hit=_f(fine.hitting_time[i]), status=str(fine.status_names[i]),
-                                    entry_margin=_f(fine.entry_margin[i]),
-                                    prior_margin=_f(fine.prior_margin[i]))))
-        print(f"lane {i:3d} {kind:6s}: ref t={r['t_hit']} fine t={fine.hitting_time[i]:.6f} "
-              f"entry {r['entry_margin']} (fine {fine.entry_margin[i]:.3e}) prior {r['prior_margin']:.3e} "
-              f"(fine {fine.prior_margin[i]:.3e})  {time.time() - t:.1f} s", flush=True)
+        lanes.append(
+            dict(
+                ic_index=i,
+                kind=kind,
+                x0=[float(v) for v in x0[i]],
+                ref=r,
+                fine=dict(
+                    t_hit=_f(fine.hitting_time[i]),
+                    status=str(fine.status_names[i]),
+                    entry_margin=_f(fine.entry_margin[i]),
+                    prior_margin=_f(fine.prior_margin[i]),
+                ),
+            )
+        )
+        print(
+            f"lane {i:3d} {kind:6s}: ref t={r['t_hit']} fine t={fine.hitting_time[i]:.6f} "
+            f"entry {r['entry_margin']} (fine {fine.entry_margin[i]:.3e}) prior {r['prior_margin']:.3e} "
+            f"(fine {fine.prior_margin[i]:.3e})  {time.time() - t:.1f} s",
+            flush=True,
+        )
     data = dict(settings=settings(), params=pd, lanes=lanes)
     OUT.write_text(json.dumps(plain(data), indent=1, allow_nan=False) + "\n")
     print(f"wrote {len(lanes)} lanes to {OUT}")

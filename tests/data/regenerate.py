@@ -13,11 +13,11 @@ asks for that is not stored is computed during the test, with a warning to rerun
 import pathlib
 import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))   # tests/
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))  # tests/
 
 import rsjax  # noqa: E402
 
-rsjax.use_all_cores(2)   # as the tests run the engine (the lanes' selection)
+rsjax.use_all_cores(2)  # as the tests run the engine (the lanes' selection)
 
 import oracles  # noqa: E402
 
