@@ -57,7 +57,7 @@ class Options:
     store_every: int = 0
     stiff_limit: float | None = None
     chunk: int = 1024
-    block: int = 256
+    block: int = 512
     steps_per_period: int | None = None
     devices: int | None = None
     records: bool = True
