@@ -24,7 +24,7 @@ class EngineConfig:
     segment: int = 1024  # most steps per kernel call: the scheduler's unit of work, after
     # which lanes are compacted and routed (segments also end on
     # period boundaries)
-    block: int = 256  # lanes the fast kernel steps together through a segment (their
+    block: int = 512  # lanes the fast kernel steps together through a segment (their
     # state stays in cache); the unit of work skipped when inactive
     careful_block: int = 256  # lanes the careful kernels step together (a step costs about the
     # same for 32 lanes as for 256: the cost is per operation)
