@@ -11,6 +11,9 @@ from ._params import MIN_STEPS_PER_PERIOD
 from ._steppers import METHODS
 
 DTYPES = ("float64", "float32")
+# Options.stiff_limit's default with dt and with tol (tol's step doubling vouches for the step, so
+# it may take RK4 closer to its stability edge)
+STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import _checks, _engine, _tolerance
-from ._options import Options
+from ._options import STIFF_LIMIT, Options
 from ._params import MAX_HALVINGS, Params, steps_for_tol, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
@@ -45,10 +45,6 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
             f"initial_state: batch shape {x0.shape[:-1]} does not broadcast with the "
             f"parameter shape {pshape} (use product=True for a cartesian product)"
         ) from None
-
-
-# tol's step doubling vouches for the step, so it may take RK4 closer to its stability edge
-STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
 
 
 def _stiff_limit(options: Options, tol) -> float:

@@ -6,43 +6,56 @@ import dataclasses
 from typing import NamedTuple
 
 from .._model import State
+from .._options import STIFF_LIMIT, Options
 from .._reference import Reference
 from .._status import Status
 
-RUNNING, CONVERGED, FAILED, NOT_CONVERGED = (int(s) for s in Status)
+# the statuses as the engine writes them into its int8 lanes (the members themselves: an IntEnum)
+RUNNING, CONVERGED, FAILED, NOT_CONVERGED = Status  # the four members, in their order
 
 
 @dataclasses.dataclass(frozen=True)
 class EngineConfig:
-    """Everything static about a run: changing any of these compiles anew; nothing else does."""
+    """Everything static about a run: changing any of these compiles anew; nothing else does. The
+    defaults of the fields that Options has are Options' own (rsjax._options, their one home)."""
 
-    method: str = "rk4"
+    method: str = Options.method
     reference: Reference | None = None
-    record_periods: int = 32  # |x^(kT)| recorded for k = 1..record_periods
-    store_every: int = 0  # keep every m-th state for plots (0: none)
+    # |x^(kT)| recorded for k = 1..record_periods
+    record_periods: int = Options.record_periods
+    # keep every m-th state for plots (0: none), and how many states that is
+    store_every: int = Options.store_every
     n_store: int = 0
-    segment: int = 1024  # most steps per kernel call: the scheduler's unit of work, after
-    # which lanes are compacted and routed (segments also end on
-    # period boundaries)
-    block: int = 512  # lanes the fast kernel steps together through a segment (their
-    # state stays in cache); the unit of work skipped when inactive
-    careful_block: int = 256  # lanes the careful kernels step together (a step costs about the
-    # same for 32 lanes as for 256: the cost is per operation)
-    dtype: str = "float64"
-    stiff_limit: float = 1.0  # bound on (stiffness bound) x step; RK4 is stable to 2.78
-    max_substeps: int = 200_000  # per step, before a lane is declared failed
-    v_rtol: float = 1e-3  # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up
-    # detector: truncation error alone stays far below this)
-    records: bool = True  # track max |x^|, peak |u|, |v| and the effort (False: only what
-    # the hitting times need; those come back NaN)
-    shared: bool = True  # where every lane has the same k_u, k_v, M, T, eps, pass them as
-    # scalars (prepare decides; False: always per-lane arrays)
-    stiff_check: bool = True  # bound the stiffness on every step (False only to measure what
-    # the check costs: rsjax bench)
-    dip_check: bool = True  # look for entries between the grid points (False only to
-    # measure what the check costs: rsjax bench)
-    barriers: bool = True  # materialise stage values through conditionals (set by compiled:
-    # off where XLA's multi-output fusion does that job)
+    # most steps per kernel call (Options.chunk): the scheduler's unit of work, after which lanes are
+    # compacted and routed (segments also end on period boundaries)
+    segment: int = Options.chunk
+    # lanes the fast kernel steps together through a segment (their state stays in cache); the unit
+    # of work skipped when it holds no lane to step
+    block: int = Options.block
+    # lanes the careful kernels step together (a step costs about the same for 32 lanes as for 256:
+    # the cost is per operation)
+    careful_block: int = 256
+    dtype: str = Options.dtype
+    # bound on (stiffness bound) x step; RK4 is stable to 2.78
+    stiff_limit: float = STIFF_LIMIT["dt"]
+    # substeps per step before a lane is declared failed
+    max_substeps: int = 200_000
+    # V above V(0) (1 + v_rtol) flags a diverging lane (a blow-up detector: truncation error alone
+    # stays far below this)
+    v_rtol: float = 1e-3
+    # track max |x^|, peak |u|, |v| and the effort (False: only what the hitting times need; those
+    # come back NaN)
+    records: bool = Options.records
+    # where every lane has the same k_u, k_v, M, T, eps, pass them as scalars (lanes_for decides;
+    # False: always per-lane arrays)
+    shared: bool = Options.share_params
+    # bound the stiffness on every step, look for entries between the grid points (False only to
+    # measure what each check costs: rsjax bench)
+    stiff_check: bool = True
+    dip_check: bool = True
+    # materialise stage values through conditionals (set by the build: off where XLA's multi-output
+    # fusion does that job)
+    barriers: bool = True
 
 
 class Lane(NamedTuple):
