@@ -53,10 +53,6 @@ def lane_axes(tree):
     return jax.tree_util.tree_map(lambda a: None if a.ndim == 0 else 0, tree)
 
 
-def _take(tree, idx):
-    return jax.tree_util.tree_map(lambda a: a if a.ndim == 0 else jnp.take(a, idx, axis=-1), tree)
-
-
 def _block(tree, b0, size):
     return jax.tree_util.tree_map(
         lambda a: a if a.ndim == 0 else jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree
