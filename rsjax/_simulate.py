@@ -53,21 +53,21 @@ def _stiff_limit(options: Options, tol) -> float:
     return STIFF_LIMIT["dt" if tol is None else "tol"]
 
 
-PIECE = 1 << 15  # lanes per device call: enough to fill the cores, small enough to show progress
+PIECE = 1 << 15  # lanes per engine run: many kernel calls' worth, few enough to show progress
 
 
 def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
-    """The engine over the batch in device calls of at most PIECE lanes, each padded to the same
-    size (one compile). Lanes are independent, so this changes no result, provided every piece
-    takes the same path: parameters are passed as scalars only where the whole batch shares them."""
+    """The engine over the batch in runs of at most PIECE lanes (the host's lanes of one run, and a
+    progress bar over them). Lanes are independent, so this changes no result, provided every
+    piece takes the same path: parameters are passed as scalars only where the whole batch shares
+    them."""
     n = len(flat_x)
     if n <= PIECE:
-        return _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices, options.pad_to)
+        return _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
     from tqdm import tqdm
 
     shared = cfg.shared and all(np.all(v == v[0]) for v in flat_p.values())
     cfg = dataclasses.replace(cfg, shared=bool(shared))
-    lanes = max(PIECE, options.pad_to or 0)
     parts = []
     with tqdm(
         total=n, unit="traj", unit_scale=True, desc="simulate", disable=not progress, dynamic_ncols=True
@@ -75,9 +75,7 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
         for lo in range(0, n, PIECE):
             sl = slice(lo, min(lo + PIECE, n))
             parts.append(
-                _engine.run(
-                    cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf, options.devices, lanes
-                )
+                _engine.run(cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf, options.devices)
             )
             bar.update(sl.stop - sl.start)
     return {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}

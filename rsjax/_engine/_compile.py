@@ -15,6 +15,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from .._model import State
 from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
 from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
@@ -28,8 +29,6 @@ STORING_SIZE = 256
 CAREFUL_SIZE = 256
 LOCATE_SIZE = 256
 
-KINDS = ("fast", "careful", "stiff", "locate", "locate_w")
-
 
 def size_of(kind: str, cfg: EngineConfig) -> int:
     """A kernel's lanes per device."""
@@ -40,8 +39,6 @@ def size_of(kind: str, cfg: EngineConfig) -> int:
 
 def lane_dtypes(dtype) -> Lane:
     f, b = jnp.dtype(dtype), jnp.dtype(bool)
-    from .._model import State
-
     return Lane(
         s=State(f, f, f, f, f),
         status=jnp.dtype(jnp.int8),

@@ -140,9 +140,9 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
 
     def test_prev(lb, cb, shape0, k):
         """The test of step k - 1 at the start of step k: (lane, |x^|^2 and slope there)."""
+        if not cfg.dip_check:  # nothing to test, and no slope to keep for the next step's test
+            return lb, lb.g_prev, lb.d_prev
         g1, d1, reach = reach_of(lb, cb, shape0, k)
-        if not cfg.dip_check:
-            return lb, g1, d1
         lb = jax.lax.cond(jnp.any(reach), lambda lb: dip(lb, cb, g1, d1, reach, k), lambda lb: lb, lb)
         return lb, g1, d1
 

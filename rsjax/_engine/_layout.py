@@ -68,11 +68,9 @@ def run(
     n_p: int,
     tf: float,
     n_dev: int | None = None,
-    lanes: int | None = None,
 ) -> dict:
-    """Run the engine on flat lanes; returns a dict of host arrays in input order. ``lanes`` (a
-    batch size to share kernels with) is accepted for the callers that pass one: every batch
-    shares the kernels' fixed sizes anyway."""
+    """Run the engine on flat lanes; returns a dict of host arrays in input order. Every batch
+    shares the kernels' fixed sizes, whatever its own."""
     n_dev = n_dev or len(jax.devices())
     n = x0.shape[0]
     cfg, lane, const, h, nsteps = lanes_for(cfg, np.asarray(x0, np.float64), prm, n_p, tf)
