@@ -1,19 +1,18 @@
-"""The batched layer: the one place where single-trajectory functions are vmapped, chunked,
-early-exited and sharded over devices.
+"""The batched layer: the one place where single-trajectory functions are vmapped and sharded over
+devices, as a few small kernels fed by a host schedule (rsjax._engine._schedule).
 
 Every trajectory ("lane") has its own step h = T / n_p, where n_p, the number of steps per period,
-is shared by the whole batch. The reference shape is then evaluated once per step for all lanes (as
-one table per chunk of steps) and scaled per lane by M and T. Each device (shard_map) runs its own
-loop over its lanes, kept sorted with the active ones first and stepped in blocks, so finished
-trajectories cost nothing. Steps run in chunks. A chunk first runs the plain fixed step (the fast
-path) while bounding every active lane's stiffness and how close |x^| can come to eps between grid
-points; a lane whose bound times h passed the stability limit, or that came within WINDOW of eps,
-has its chunk discarded and rerun (with the other such lanes of its block) on the careful path: each
-step split into explicit substeps bounded by the local gain, or Rosenbrock-W steps where the gain is
-large (rsjax._rosenbrock), with entries into the ball looked for inside every substep (the fast
-path sees them at grid points only). Results are accumulated on the fly, so memory does not grow
-with the number of steps. The program is compiled with XLA:CPU's multi-output fusion where _fusion
-can ask for it, so each step's outputs are computed once; it therefore holds no scatter.
+is shared by the whole batch; the reference shape is evaluated once per segment of steps for all
+lanes (one table) and scaled per lane by M and T. Each segment, the fast kernel (_kernels.fast)
+takes the plain fixed step for the lanes still running, tests the step before each step for a dip
+into the ball between its grid points, and flags the lanes whose stiffness bound times h passed the
+limit; only those rerun the segment on the careful kernel (explicit substeps bounded by the local
+gain) or the stiff one (Rosenbrock-W steps, rsjax._rosenbrock). At the end the locate kernel finds
+where in its entering step each converged lane entered. Each kernel has one fixed size and is built
+the first time a lane needs it (_compile), so new batch sizes or values never compile. Results are
+accumulated on the fly, so memory does not grow with the number of steps. The kernels are compiled
+with XLA:CPU's multi-output fusion where _fusion can ask for it, so each step's outputs are
+computed once; they therefore hold no scatter.
 """
 
 from .._margins import WINDOW
