@@ -27,6 +27,9 @@ rsjax.enable_compilation_cache(CACHE_DIR)
 
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run the slow checks")
+    # the real-browser test of the explorer (tests/browser, marked "browser"): outside the suite,
+    # run by scripts/browser_check.sh (Voila and headless Chromium; skipped without --browser)
+    parser.addoption("--browser", action="store_true", default=False, help="run the browser test")
 
 
 def runslow(config) -> bool:
@@ -69,6 +72,11 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.module.__name__ not in SPREAD:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    if not config.getoption("--browser"):  # the browser test only on request (see pytest_addoption)
+        off = pytest.mark.skip(reason="browser: run with --browser (scripts/browser_check.sh)")
+        for item in items:
+            if item.get_closest_marker("browser"):
+                item.add_marker(off)
     if runslow(config):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
