@@ -19,6 +19,7 @@ Public API (everything else is private):
     gradient, Gradient                -- a metric's gradient over (k_u, k_v, M, T), self-checked
     NonFiniteMetric                   -- raised where a metric has no value, so no gradient (tune)
     tune, Tuning                      -- optax tuning, judged by plain simulation
+    explore, Explorer                 -- an interactive study in Jupyter (pip install 'rsjax[explore]')
 
 Process-wide settings: importing rsjax turns on JAX's float64 (jax_enable_x64) for the whole
 process, which other JAX code in it then shares. The engine's compilations get XLA:CPU's
@@ -37,6 +38,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from ._coordinates import from_nilpotent, nilpotent_vector_field, to_nilpotent  # noqa: E402
+from ._explore import Explorer, explore  # noqa: E402
 from ._floquet import Floquet, floquet  # noqa: E402
 from ._gradient import Gradient, NonFiniteMetric, gradient  # noqa: E402
 from ._ics import sample_ics  # noqa: E402
@@ -125,4 +127,6 @@ __all__ = [
     "NonFiniteMetric",
     "tune",
     "Tuning",
+    "explore",
+    "Explorer",
 ]

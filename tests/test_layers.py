@@ -6,8 +6,9 @@ The layers, lowest first: the kernels (single-trajectory equations, parameters, 
 the reference solvers, process set-up) < the batched engine < the figures (they draw what they
 are given, so the results' plot methods can call down into them, as python-control's timeresp
 imports timeplot) < simulate and its results < the analyses built on simulate (settle, Floquet,
-metrics, gradients, tuning, sweeps) < the package's public API (rsjax/__init__) < the benchmark
-harness (it measures the public API as a user calls it) < the command line < ``python -m rsjax``.
+metrics, gradients, tuning, sweeps) < the applications over them (the explorer) < the package's
+public API (rsjax/__init__) < the benchmark harness (it measures the public API as a user calls
+it) < the command line < ``python -m rsjax``.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ LAYERS = [
         "analyses",
         ["_floquet", "_metrics", "_gradient", "_tune", "_settle", "_surface", "_sweep", "_landscape"],
     ),
+    # applications over the analyses (the interactive explorer)
+    ("apps", ["_explore"]),
     ("api", [""]),  # rsjax/__init__.py
     ("bench", ["_bench"]),
     ("cli", ["cli"]),

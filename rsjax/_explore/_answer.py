@@ -1,0 +1,103 @@
+"""What the explorer shows for one Settings, computed with the public analyses and nothing else:
+rsjax.settle for the statistics, the slowest trajectory rerun alone with its states stored (the
+same step and parameter path as in the batch, so the same trajectory), and rsjax.floquet for the
+local rate (kept per (k_u, k_v, M, T): moving eps, the radius or the count does not recompute it)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .._floquet import Floquet, floquet
+from .._options import Options
+from .._params import params as make_params
+from .._settle import Settle, settle
+from .._simulate import simulate
+from .._solution import Solution
+from ._settings import Settings
+
+# stored states of the slowest trajectory: enough for the panels to show every half-period swing
+POINTS = 2400
+
+
+@dataclasses.dataclass(frozen=True)
+class Answer:
+    """settings; settle: its rsjax.Settle; slowest: the trajectory of T_estimate as a one-trajectory
+    Solution with stored states (None where no trajectory converged); floquet: the rsjax.Floquet at
+    (k_u, k_v, M, T); seconds: the wall time of each stage."""
+
+    settings: Settings
+    settle: Settle
+    slowest: Solution | None
+    floquet: Floquet
+    seconds: dict
+
+    def numbers(self) -> dict:
+        """The displayed numbers, NaN where there is none (never a made-up value)."""
+        q = self.settle.quantiles
+
+        def value(key):
+            v = q[key]["value"]
+            return float("nan") if v is None else float(v)
+
+        worst = self.settle.T_estimate
+        return {
+            "median": value("0.5"),
+            "q90": value("0.9"),
+            "worst": float("nan") if worst is None else float(worst),
+            "worst_near_miss": bool(self.settle.worst_near_miss),
+            "rho": float(np.asarray(self.floquet.spectral_radius)),
+            "efold": float(np.asarray(self.floquet.efold_time)),
+            "not_converged": float(self.settle.not_converged_fraction + self.settle.failed_fraction),
+            "near_misses": int(self.settle.near_miss),
+        }
+
+
+class Computer:
+    """Answers for Settings, keeping the Floquet results already computed."""
+
+    def __init__(self, options: Options | None = None):
+        self.options = Options(records=False) if options is None else options
+        self._floquet: dict = {}
+
+    def floquet(self, s: Settings) -> Floquet:
+        if s.gains not in self._floquet:
+            self._floquet[s.gains] = floquet(make_params(*s.gains))
+        return self._floquet[s.gains]
+
+    def __call__(self, s: Settings, superseded=lambda: False) -> Answer | None:
+        """The Answer for ``s``; None as soon as ``superseded()`` says a newer move came in (checked
+        between stages: a stage that started runs to its end)."""
+        p = make_params(*s.gains)
+        t0 = time.perf_counter()
+        st = settle(
+            s.eps,
+            s.radius,
+            count=s.count,
+            seed=s.seed,
+            measure=s.measure,
+            params=p,
+            tf=s.tf,
+            dt=s.dt,
+            verify=False,
+            options=self.options,
+        )
+        t1 = time.perf_counter()
+        if superseded():
+            return None
+        slowest = None
+        if st.worst_x0 is not None:
+            # alone; storing changes no result, so it is the batch's trajectory (as in
+            # rsjax.Solution.with_trajectory). The stored count follows from tf and dt alone: it is
+            # static in the engine, and a count from the hitting time would compile on every move.
+            every = max(1, int(np.ceil(s.tf / s.dt / POINTS)))
+            opts = dataclasses.replace(self.options, store_every=every)
+            slowest = simulate(np.asarray(st.worst_x0), p._replace(eps=s.eps), tf=s.tf, dt=s.dt, options=opts)
+        t2 = time.perf_counter()
+        if superseded():
+            return None
+        f = self.floquet(s)
+        t3 = time.perf_counter()
+        return Answer(s, st, slowest, f, {"settle": t1 - t0, "slowest": t2 - t1, "floquet": t3 - t2})
