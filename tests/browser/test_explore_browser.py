@@ -37,7 +37,12 @@ import pytest
 import rsjax
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-NOTEBOOK = pathlib.Path(__file__).resolve().parent / "standin_explore.py"
+# the explorer's notebook (jupytext percent format); RSJAX_BROWSER_NOTEBOOK names another one
+NOTEBOOK = pathlib.Path(os.environ.get("RSJAX_BROWSER_NOTEBOOK") or ROOT / "notebooks" / "05_explore.py")
+# the screenshot for the docs shows the notebook as a user sees it: its full mode (256 initial
+# conditions and the heatmap), not the quick one the check runs by default
+SCREENSHOT = os.environ.get("RSJAX_BROWSER_SCREENSHOT")
+FULL = bool(SCREENSHOT)
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 # the first page load executes the notebook (import rsjax, compile and run the first settle); a
@@ -78,7 +83,9 @@ def voila_url(tools, tmp_path_factory):
     ipynb = work / (NOTEBOOK.stem + ".ipynb")
     jupytext.write(jupytext.read(NOTEBOOK), ipynb)
     port = _free_port()
-    env = dict(os.environ, RSJAX_NOTEBOOK_QUICK="1", PYDEVD_DISABLE_FILE_VALIDATION="1")
+    env = dict(os.environ, PYDEVD_DISABLE_FILE_VALIDATION="1")
+    if not FULL:  # the notebook's quick mode (64 initial conditions, no heatmap)
+        env["RSJAX_NOTEBOOK_QUICK"] = "1"
     env.pop("MPLBACKEND", None)  # the kernel's own (inline) backend, as in a user's notebook
     log = open(work / "voila.log", "w")  # closed below
     cmd = [sys.executable, "-m", "voila", str(ipynb), f"--port={port}", "--no-browser"]
@@ -228,6 +235,7 @@ def _set_slider(driver, name: str, value: float) -> None:
 
 def _api_median(st: dict) -> float:
     p = rsjax.params(k_u=st["k_u"], k_v=st["k_v"], M=st["M"], T=st["T"])
+    measure = {"measure": st["measure"]} if "measure" in st else {}  # the explorer's: "sphere"
     s = rsjax.settle(
         st["eps"],
         st["radius"],
@@ -237,6 +245,7 @@ def _api_median(st: dict) -> float:
         tf=st["tf"],
         dt=st["dt"],
         verify=False,
+        **measure,
     )
     v = s.quantiles["0.5"]["value"]  # keyed by str(q)
     return math.nan if v is None else v
@@ -258,11 +267,14 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     gen1 = _ready_after(driver, gen0, REDRAW_TIMEOUT, f"the redraw after k_u -> {new_k_u}", moved)
     after, median1 = _settings(driver), _value(driver, "median")
 
+    print(f"generation {gen0} -> {gen1}: k_u {before['k_u']!r} -> {after['k_u']!r}")
+    print(f"median {median0!r} -> {median1!r}")
+    driver.execute_script("document.activeElement && document.activeElement.blur()")  # no caret
     shot = tmp_path / "explore.png"
-    driver.save_screenshot(str(shot))
+    driver.find_element("css selector", ".rsjax-explorer").screenshot(str(shot))  # the app alone
     print(f"screenshot: {shot}")
-    if os.environ.get("RSJAX_BROWSER_SCREENSHOT"):
-        dest = ROOT / os.environ["RSJAX_BROWSER_SCREENSHOT"]
+    if SCREENSHOT:
+        dest = ROOT / SCREENSHOT
         dest.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shot, dest)
         print(f"screenshot copied to {dest}")
