@@ -33,12 +33,14 @@ nav:
       - Landscapes: landscapes.md
       - Sweep configuration: sweep-config.md
   - Gradients and tuning: gradients.md
+  - Interactive explorer: explore.md
   - Notebook studies:
       - Overview: notebooks.md
       - "1. The paper": notebooks/01_paper.md
       - "2. Convergence time": notebooks/02_convergence_time.md
       - "3. Landscapes": notebooks/03_landscape.md
       - "4. Gradients and tuning": notebooks/04_gradients.md
+      - "5. Exploring the gains": notebooks/05_explore.md
   - Command line: cli.md
   - Performance: performance.md
   - Reliability: reliability.md

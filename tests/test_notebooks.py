@@ -126,6 +126,7 @@ ILLUSTRATES = {
     "02_convergence_time": "settling-time",
     "03_landscape": "landscapes",
     "04_gradients": "gradients",
+    "05_explore": "explore",
 }
 
 

@@ -150,3 +150,47 @@ def _early_exit(case, block=None):
         min_hit_slow=float(ht[slow[:n_slow]].min()),
         own_ics=True,
     )
+
+
+# the moves of the explorer row: each slider in turn, as a user sweeping the point would (the gain
+# moves recompute the Floquet rate, the others reuse it)
+EXPLORE_MOVES = (
+    ("k_u", 2.5), ("k_v", 3.2), ("eps", 0.06), ("M", 1.3), ("radius", 0.8), ("T", 5.5),
+    ("k_u", 3.4), ("k_v", 4.6), ("eps", 0.045), ("M", 1.6), ("radius", 1.0), ("T", 6.0),
+)  # fmt: skip
+
+
+def _explore_move(case, count: int):
+    """Latency of an explorer move (rsjax.explore, answered in the calling thread): from setting a
+    slider to the numbers and figures redrawn, over the same moves twice, timing the second round
+    (the first builds what any setting needs); compiles during the timed round are counted."""
+    import rsjax
+    from rsjax import _engine
+
+    n_dev = rsjax.use_all_cores()
+    t0 = time.perf_counter()
+    ex = rsjax.explore(count=count, landscape=None, background=False, tf=case["tf"], dt=case["dt"])
+    first = time.perf_counter() - t0
+    for name, value in EXPLORE_MOVES:
+        ex.set(**{name: value})
+    before = _engine.compiles()
+    times, stages = [], []
+    for name, value in EXPLORE_MOVES:
+        t0 = time.perf_counter()
+        ex.set(**{name: value})
+        times.append(time.perf_counter() - t0)
+        stages.append(ex.seconds)
+    med = lambda k: float(np.median([s[k] for s in stages]))
+    return dict(
+        seconds=float(np.median(times)),
+        compile_s=first,
+        hits=ex.answer.settle.hitting_times,
+        trajectories=count,
+        own_ics=True,
+        devices=n_dev,
+        recompiled_on_new_values=_engine.compiles() > before,
+        move_s_median=float(np.median(times)),
+        move_s_max=float(np.max(times)),
+        moves=len(times),
+        stage_s_median={k: med(k) for k in ("settle", "slowest", "floquet", "drawing")},
+    )

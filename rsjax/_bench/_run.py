@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from ._cases import machine, standard_case
-from ._own import _early_exit, _rsjax, _stiff_cost, _tol
+from ._own import _early_exit, _explore_move, _rsjax, _stiff_cost, _tol
 from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _yardstick
 
 WORKERS = {
@@ -30,6 +30,8 @@ WORKERS = {
     "numba-rk4": lambda c, a: _numba(c),
     "c-yardstick": lambda c, a: _yardstick(c, a),
     "jax-plain-rk4": lambda c, a: _plain_rk4(c),
+    "explore-move-256": lambda c, a: _explore_move(c, 256),
+    "explore-move-1024": lambda c, a: _explore_move(c, 1024),
 }
 
 
@@ -55,6 +57,12 @@ NOTES = {
         "the simplest jit(vmap(fori_loop)) RK4 with the reference tabulated and no checks: "
         "what XLA:CPU itself reaches here; hit times quantised to the step"
     ),
+    "explore-move-256": (
+        "rsjax.explore with 256 initial conditions: seconds is the median latency of a slider move "
+        "(settle, the slowest trajectory, Floquet where the gains moved, redrawing), compile_s the "
+        "first answer's"
+    ),
+    "explore-move-1024": "as explore-move-256, with 1024 initial conditions",
     "stiff-cost-8x8-gains": (
         "cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
         "against the paper's gains, 600 s at dt 0.01"
@@ -108,6 +116,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         except ImportError:
             pass
     plan.append(("early-exit-90-10", dict(case, tf=400.0)))
+    plan += [("explore-move-256", dict(case, n=256)), ("explore-move-1024", dict(case, n=1024))]
     plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
     results, ref_hits = [], None
     for name, c in plan:
@@ -143,6 +152,10 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             "seconds_paper_gains",
             "seconds_gain_grid",
             "trajectories",
+            "move_s_median",
+            "move_s_max",
+            "moves",
+            "stage_s_median",
         ):
             if key in r:
                 row[key] = r[key]

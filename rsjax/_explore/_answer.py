@@ -5,6 +5,7 @@ local rate (kept per (k_u, k_v, M, T): moving eps, the radius or the count does 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import time
 
@@ -26,7 +27,8 @@ POINTS = 2400
 class Answer:
     """settings; settle: its rsjax.Settle; slowest: the trajectory of T_estimate as a one-trajectory
     Solution with stored states (None where no trajectory converged); floquet: the rsjax.Floquet at
-    (k_u, k_v, M, T); seconds: the wall time of each stage."""
+    (k_u, k_v, M, T); seconds: the wall time of each stage (floquet: what was left to wait for
+    once the trajectories were done)."""
 
     settings: Settings
     settle: Settle
@@ -56,15 +58,20 @@ class Answer:
 
 
 class Computer:
-    """Answers for Settings, keeping the Floquet results already computed."""
+    """Answers for Settings, keeping the Floquet results already computed (a future each: the rate
+    of new gains is computed on a thread of its own while the batch runs, which leaves the cores
+    idle between its kernel calls)."""
 
     def __init__(self, options: Options | None = None):
         self.options = Options(records=False) if options is None else options
         self._floquet: dict = {}
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rsjax-floquet")
 
-    def floquet(self, s: Settings) -> Floquet:
+    def floquet(self, s: Settings) -> concurrent.futures.Future:
         if s.gains not in self._floquet:
-            self._floquet[s.gains] = floquet(make_params(*s.gains))
+            # strict=False: where rho does not settle it is NaN, shown as no number, and the
+            # hitting times are still answered
+            self._floquet[s.gains] = self._pool.submit(floquet, make_params(*s.gains), strict=False)
         return self._floquet[s.gains]
 
     def __call__(self, s: Settings, superseded=lambda: False) -> Answer | None:
@@ -72,6 +79,7 @@ class Computer:
         between stages: a stage that started runs to its end)."""
         p = make_params(*s.gains)
         t0 = time.perf_counter()
+        rate = self.floquet(s)
         st = settle(
             s.eps,
             s.radius,
@@ -98,6 +106,6 @@ class Computer:
         t2 = time.perf_counter()
         if superseded():
             return None
-        f = self.floquet(s)
+        f = rate.result()  # a failure is raised here, as if computed in line
         t3 = time.perf_counter()
         return Answer(s, st, slowest, f, {"settle": t1 - t0, "slowest": t2 - t1, "floquet": t3 - t2})

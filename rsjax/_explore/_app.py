@@ -168,10 +168,11 @@ class Explorer:
         self._show_code(s)
         self._show_state("busy", "starting: the first answer compiles the engine's kernels")
 
-    def _ipython_display_(self):
-        from IPython.display import display
-
-        display(self.widget)
+    def _repr_mimebundle_(self, **kwargs):
+        """The widget, with a one-line text form where widgets do not run (a static page)."""
+        bundle = self.widget._repr_mimebundle_(**kwargs)
+        bundle["text/plain"] = repr(self)
+        return bundle
 
     def _read(self) -> Settings:
         v = {k: sl.value for k, sl in self.sliders.items()}
@@ -381,7 +382,11 @@ class Explorer:
         return self._wanted.toml()
 
     def __repr__(self) -> str:
-        return f"<rsjax.Explorer {self._wanted}, {self.generation} answers drawn>"
+        s = self._wanted
+        return (
+            f"<rsjax.Explorer at k_u={s.k_u:g}, k_v={s.k_v:g}, M={s.M:g}, T={s.T:g}, eps={s.eps:g}, "
+            f"r={s.radius:g}, {s.count} ICs; {self.generation} answers drawn (interactive in Jupyter)>"
+        )
 
 
 def explore(
