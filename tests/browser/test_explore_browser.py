@@ -252,13 +252,14 @@ def _api_median(st: dict) -> float:
 
 
 def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
-    driver = browser
+    driver, t0 = browser, time.monotonic()
     driver.get(voila_url)
     root = lambda d: d.find_element("css selector", ".rsjax-explorer")
     _wait(driver, LOAD_TIMEOUT, "the explorer to render", root)
     _ready_after(driver, 0, LOAD_TIMEOUT, "the first result (status ready)")
     gen0 = _quiet(driver, REDRAW_TIMEOUT, "the page to be quiet (status ready, unchanged)")
     before, median0 = _settings(driver), _value(driver, "median")
+    t_load = time.monotonic() - t0
 
     new_k_u = 5.0 if abs(before["k_u"] - 5.0) > 0.5 else 2.0
     _set_slider(driver, "k_u", new_k_u)
@@ -266,9 +267,12 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     moved = lambda st: st["k_u"] == pytest.approx(new_k_u, rel=0.05)
     gen1 = _ready_after(driver, gen0, REDRAW_TIMEOUT, f"the redraw after k_u -> {new_k_u}", moved)
     after, median1 = _settings(driver), _value(driver, "median")
+    t_move = time.monotonic() - t0 - t_load
 
     print(f"generation {gen0} -> {gen1}: k_u {before['k_u']!r} -> {after['k_u']!r}")
-    print(f"median {median0!r} -> {median1!r}")
+    print(
+        f"median {median0!r} -> {median1!r}; page loaded and quiet in {t_load:.1f} s, moved in {t_move:.1f} s"
+    )
     driver.execute_script("document.activeElement && document.activeElement.blur()")  # no caret
     shot = tmp_path / "explore.png"
     driver.find_element("css selector", ".rsjax-explorer").screenshot(str(shot))  # the app alone
