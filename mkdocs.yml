@@ -56,6 +56,7 @@ nav:
       - Floquet rates: api/floquet.md
       - Landscapes and sweeps: api/sweeps.md
       - Metrics, gradients, tuning: api/metrics.md
+      - Interactive explorer: api/explore.md
       - Runtime: api/runtime.md
 
 markdown_extensions:

@@ -175,6 +175,7 @@ ARCH_MARKER = "<!-- rsjax-architecture-figure -->"
 # top to bottom: (layer, what is in it); each layer calls only the layers below it
 LAYERS = [
     ("rsjax.cli", "parser -> one command per subcommand -> the result's summary(); --out / --plots"),
+    ("apps", "_explore/: rsjax.explore, ipywidgets over settle, the slowest trajectory and floquet"),
     ("API", "simulate  settle  settle_surface  floquet  landscape  run_sweep  gradient  tune  bench"),
     ("inputs", "_checks.py: every check, before anything compiles (ValueError naming the input)"),
     (
@@ -185,7 +186,7 @@ LAYERS = [
     (
         "_engine/",
         "the one batched layer: vmap, blocks, early exit, shard_map over the cores\n"
-        "_config _layout _compile _fusion _loop _fast _careful _locate",
+        "_config _layout _schedule _compile _kernels _fusion _fast _careful _locate",
     ),
     ("kernels", "_model _laws _reference _steppers _events _rosenbrock  (ONE trajectory each)"),
 ]

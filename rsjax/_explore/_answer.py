@@ -67,6 +67,9 @@ class Computer:
         self._floquet: dict = {}
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rsjax-floquet")
 
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
     def floquet(self, s: Settings) -> concurrent.futures.Future:
         if s.gains not in self._floquet:
             # strict=False: where rho does not settle it is NaN, shown as no number, and the

@@ -291,8 +291,10 @@ class Explorer:
         return self
 
     def close(self) -> None:
+        """Stop the worker thread and close the widgets."""
         self._closed = True
         self._wake.set()
+        self._computer.close()
         self.widget.close()
 
     # ---- drawing
