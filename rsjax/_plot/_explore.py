@@ -158,7 +158,7 @@ class HeatmapView:
         import matplotlib
 
         self.fig, self.heat = fig, heat
-        fig.subplots_adjust(left=0.15, right=0.97, bottom=0.12, top=0.84)
+        fig.subplots_adjust(left=0.15, right=0.97, bottom=0.12, top=0.8)
         self.ax = ax = fig.subplots()
         # grey: some initial condition had not converged by tf (the worst case is then beyond tf)
         cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.75")
@@ -168,13 +168,12 @@ class HeatmapView:
         ax.set_yscale("log")
         fig.colorbar(mesh, ax=ax, label="worst hitting time [s]", pad=0.02)
         if heat.best is not None:
-            ax.plot(*heat.best, "o", ms=8, mfc="none", mec="w", mew=2, label="best of the grid")
-        (self.mark,) = ax.plot([], [], "*", ms=16, mfc="r", mec="k", label="current")
+            ax.plot(*heat.best, "o", ms=8, mfc="none", mec="w", mew=2)
+        (self.mark,) = ax.plot([], [], "*", ms=16, mfc="r", mec="k")
         ax.set_xlim(_edges(heat.k_u)[[0, -1]])
         ax.set_ylim(_edges(heat.k_v)[[0, -1]])
         ax.set_xlabel("k_u [s-1]")
         ax.set_ylabel("k_v [s-1]")
-        ax.legend(fontsize=7, loc="lower left")
         self.title = ax.set_title("", fontsize=8)
 
     def update(self, current: tuple, moved: bool) -> None:
@@ -182,4 +181,7 @@ class HeatmapView:
         heatmap's, which the title then says."""
         self.mark.set_data([current[0]], [current[1]])
         note = "\nthe current M, T, eps or r differ from it" if moved else ""
-        self.title.set_text(f"{self.heat.title}{note}\nclick to move there; grey: not all converged by tf")
+        self.title.set_text(
+            f"{self.heat.title}{note}\nstar: current, circle: best of the grid; grey: not all "
+            "converged by tf\nclick to move there"
+        )
