@@ -42,8 +42,8 @@ from IPython.display import Image, Markdown, display
 
 import rsjax
 
-rsjax.use_all_cores()
 rsjax.enable_compilation_cache()
+devices = rsjax.use_all_cores()
 
 # %% [markdown]
 # The explorer at the paper's point, 256 initial conditions on the unit sphere (64 in the quick

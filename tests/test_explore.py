@@ -170,8 +170,11 @@ def test_a_heatmap_click_moves_the_gains_there():
         g = ex.generation
         ex.click_heatmap({"type": "click", "dataX": x, "dataY": height - y})
         assert ex.generation == g + 1
-        assert ex.settings.k_u == pytest.approx(target[0], rel=0.01)
-        assert ex.settings.k_v == pytest.approx(target[1], rel=0.01)
+        # to the slider's grid value nearest the point clicked (its values are 5% apart)
+        from rsjax._explore._settings import SLIDERS
+
+        assert ex.settings.k_u == SLIDERS["k_u"].nearest(target[0]) == pytest.approx(target[0], rel=0.03)
+        assert ex.settings.k_v == SLIDERS["k_v"].nearest(target[1]) == pytest.approx(target[1], rel=0.03)
         assert_matches_api(ex)
         # a click on the colour bar or the margins moves nothing
         ex.click_heatmap({"type": "click", "dataX": 1.0, "dataY": 1.0})

@@ -15,11 +15,9 @@ import math
 import threading
 import time
 
-import numpy as np
-
 from ._answer import Answer, Computer
 from ._heatmap import Heatmap, compute, from_landscape
-from ._settings import COUNTS, SLIDERS, Settings
+from ._settings import COUNTS, SLIDERS, Settings, label
 
 # the figures' size in pixels is inches x DPI; a click on the heatmap maps back through it
 DPI = 80
@@ -41,6 +39,11 @@ def _widgets():
     except ImportError:  # pragma: no cover - the message is the point
         raise ImportError("rsjax.explore needs ipywidgets: pip install 'rsjax[explore]'") from None
     return ipywidgets
+
+
+def _offered(slider) -> tuple:
+    """The values a SelectionSlider offers (its options are (label, value) pairs)."""
+    return tuple(o[1] for o in slider.options)
 
 
 def _fmt(name: str, v: float) -> str:
@@ -109,36 +112,8 @@ class Explorer:
 
         self.sliders = {}
         for name, sl in SLIDERS.items():
-            common = dict(
-                value=getattr(s, name),
-                description=sl.label,
-                continuous_update=False,
-                readout=True,
-                style={"description_width": "70px"},
-                layout=w.Layout(width="360px"),
-            )
-            if sl.log:
-                self.sliders[name] = w.FloatLogSlider(
-                    min=math.log10(sl.lo),
-                    max=math.log10(sl.hi),
-                    step=sl.step,
-                    base=10,
-                    readout_format=".3g",
-                    **common,
-                )
-            else:
-                self.sliders[name] = w.FloatSlider(
-                    min=sl.lo, max=sl.hi, step=sl.step, readout_format=".3g", **common
-                )
-        counts = tuple(sorted(set(COUNTS) | {s.count}))
-        self.sliders["count"] = w.SelectionSlider(
-            options=counts,
-            value=s.count,
-            description="count",
-            continuous_update=False,
-            style={"description_width": "70px"},
-            layout=w.Layout(width="360px"),
-        )
+            self.sliders[name] = self._slider(w, sl.label, sl.values([getattr(s, name)]), getattr(s, name))
+        self.sliders["count"] = self._slider(w, "count", tuple(sorted(set(COUNTS) | {s.count})), s.count)
         for name, sl in self.sliders.items():
             sl.add_class(f"rsjax-{name}")
             sl.observe(self._moved, names="value")
@@ -147,6 +122,7 @@ class Explorer:
         self.panels = w.Image(format="png", layout=w.Layout(width=f"{PANELS_INCHES[0] * DPI:.0f}px"))
         self.heat_image = w.Image(format="png", layout=w.Layout(width=f"{HEATMAP_INCHES[0] * DPI:.0f}px"))
         self.heat_image.add_class("rsjax-heatmap")
+        self.heat_image.layout.display = "none"  # until there is a heatmap to show
         self.code = w.Textarea(layout=w.Layout(width="100%", height="230px"))
         self.copy = w.HTML().add_class("rsjax-copy")
         from .._plot._explore import Panels
@@ -167,6 +143,18 @@ class Explorer:
         )
         self._show_code(s)
         self._show_state("busy", "starting: the first answer compiles the engine's kernels")
+
+    @staticmethod
+    def _slider(w, description: str, values: tuple, value):
+        # a SelectionSlider: the browser sends back the index of an option, so the value is exact
+        return w.SelectionSlider(
+            options=[(label(v), v) for v in values],
+            value=value,
+            description=description,
+            continuous_update=False,  # a move is answered on release, not on every pixel of a drag
+            style={"description_width": "70px"},
+            layout=w.Layout(width="360px"),
+        )
 
     def _repr_mimebundle_(self, **kwargs):
         """The widget, with a one-line text form where widgets do not run (a static page)."""
@@ -193,10 +181,10 @@ class Explorer:
                 f"{sorted(unknown)[0]}: not a slider of the explorer ({', '.join(self.sliders)})"
             )
         for k, v in values.items():
-            sl = self.sliders[k]
             if k == "count":
-                if v not in sl.options:
-                    raise ValueError(f"count: must be one of {', '.join(map(str, sl.options))}, got {v!r}")
+                counts = _offered(self.sliders[k])
+                if v not in counts:
+                    raise ValueError(f"count: must be one of {', '.join(map(str, counts))}, got {v!r}")
             else:
                 lo, hi = SLIDERS[k].lo, SLIDERS[k].hi
                 if not (isinstance(v, (int, float)) and lo <= v <= hi):
@@ -204,7 +192,11 @@ class Explorer:
         self._muted = True
         try:
             for k, v in values.items():
-                self.sliders[k].value = v
+                sl = self.sliders[k]
+                if k != "count" and v not in _offered(sl):
+                    # a value off the grid joins the slider's options, so it is used exactly
+                    sl.options = [(label(x), x) for x in SLIDERS[k].values(_offered(sl) + (float(v),))]
+                sl.value = float(v) if k != "count" else v
         finally:
             self._muted = False
         self._request()
@@ -220,8 +212,8 @@ class Explorer:
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
         if not (x0 <= x <= x1 and y0 <= y <= y1):
             return  # outside the plot: the colour bar, the labels
-        clip = lambda k, v: float(np.clip(v, SLIDERS[k].lo, SLIDERS[k].hi))
-        self.set(k_u=clip("k_u", x), k_v=clip("k_v", y))
+        # to the sliders' grid: a click is only as precise as the heatmap's pixels
+        self.set(k_u=SLIDERS["k_u"].nearest(x), k_v=SLIDERS["k_v"].nearest(y))
 
     def _request(self) -> None:
         try:
@@ -332,6 +324,7 @@ class Explorer:
             self._heat_axes = self._heat_view.ax
         self._heat_view.update((s.k_u, s.k_v), self.heatmap.differs(s))
         self.heat_image.value = self._png(self._heat_view.fig)
+        self.heat_image.layout.display = None
 
     def _show_state(self, state: str, text: str) -> None:
         self.status.value = (
@@ -342,13 +335,13 @@ class Explorer:
     def _show_numbers(self, ans: Answer) -> None:
         nums = ans.numbers()
         rows = []
-        for name, label, unit in NUMBERS:
+        for name, what, unit in NUMBERS:
             v = nums[name]
             shown = _fmt(name, v) + (f" {unit}" if unit and math.isfinite(v) else "")
             if name == "worst" and math.isfinite(v):
                 shown += " (a near miss: ill-conditioned)" if nums["worst_near_miss"] else ""
             rows.append(
-                f'<tr><td>{html.escape(label)}</td><td class="rsjax-value" data-name="{name}" '
+                f'<tr><td>{html.escape(what)}</td><td class="rsjax-value" data-name="{name}" '
                 f'data-value="{v!r}">{html.escape(shown)}</td></tr>'
             )
         s = ans.settings

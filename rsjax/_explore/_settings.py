@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
+
 from .. import _checks
 from .._params import PAPER_VALUES
 
@@ -19,8 +21,10 @@ MEASURES = ("sphere", "ball")
 
 @dataclasses.dataclass(frozen=True)
 class Slider:
-    """One slider: its range, step and whether it moves on a log scale (then lo, hi are the values
-    at its ends and ``step`` is in decades)."""
+    """One slider: its range, step and whether it moves on a log scale (then ``step`` is in
+    decades). The slider offers a fixed list of exact values (values()), not a continuous range: a
+    browser's slider snaps its value to its own float grid, so the paper's k_u = 3 would come back
+    as 3.0199 from a log slider, and 1.5 from a float one as whatever its steps add up to."""
 
     lo: float
     hi: float
@@ -28,14 +32,39 @@ class Slider:
     log: bool = False
     label: str = ""
 
+    def values(self, extra=()) -> tuple:
+        """The values offered, ascending: the grid (log-spaced values rounded to three digits, or
+        lo + k step), with ``extra`` (values in range) among them exactly."""
+        if self.log:
+            n = int(round(np.log10(self.hi / self.lo) / self.step)) + 1
+            grid = [float(f"{v:.3g}") for v in np.geomspace(self.lo, self.hi, n)]
+        else:
+            digits = max(0, -int(np.floor(np.log10(self.step))) + 1)
+            n = int(round((self.hi - self.lo) / self.step)) + 1
+            grid = [round(self.lo + k * self.step, digits) for k in range(n)]
+        out = {label(v): v for v in grid}
+        out.update({label(float(v)): float(v) for v in extra if self.lo <= v <= self.hi})
+        return tuple(sorted(out.values()))
+
+    def nearest(self, v: float) -> float:
+        """The grid value nearest to ``v`` (in log distance on a log slider)."""
+        vals = np.asarray(self.values())
+        d = np.abs(np.log(vals / v)) if self.log else np.abs(vals - v)
+        return float(vals[int(np.argmin(d))])
+
+
+def label(v: float) -> str:
+    """How a slider shows a value: four significant digits, so no two of its values look alike."""
+    return f"{v:.4g}"
+
 
 # The gains span 1.3 decades around the paper's (k_u, k_v) = (3, 4), wider than where the
 # regulator converges by 600 s. Large gains make the closed loop stiff, and stiff lanes take the
 # engine's careful path, which costs several times more per trajectory: the upper end stays where
 # a move still answers in seconds.
 SLIDERS = {
-    "k_u": Slider(0.5, 10.0, 0.01, log=True, label="k_u"),
-    "k_v": Slider(0.5, 10.0, 0.01, log=True, label="k_v"),
+    "k_u": Slider(0.5, 10.0, 0.02, log=True, label="k_u"),
+    "k_v": Slider(0.5, 10.0, 0.02, log=True, label="k_v"),
     "M": Slider(0.25, 3.0, 0.05, label="M"),
     "T": Slider(2.0, 12.0, 0.1, label="T [s]"),
     "eps": Slider(0.01, 0.2, 0.005, label="eps"),
