@@ -20,20 +20,26 @@ from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
 from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
 
-# Lanes per device of each kernel, one size each, whatever the batch: a batch of a few trajectories
-# costs the fast kernel no more than one block (padding lanes are never stepped), and larger sets of
-# lanes are fed to a kernel in turns. A fast kernel that keeps stored states holds them for every
-# lane of a segment, so it has a smaller size (it is a program of its own anyway).
-FAST_SIZE = 4096
+# Lanes per device of each kernel, a few sizes for the fast kernel and one for each other, whatever
+# the batch: larger sets of lanes are fed to a kernel in turns, and each segment the fast kernel of
+# the smallest size that holds the lanes still running is called (built the first time a segment
+# needs it), so a small batch, or the last lanes of a large one, move and step no more than they
+# fill: a block steps all its lanes every step, so the fast kernel's blocks are no larger than its
+# size. A fast kernel that keeps stored states holds them for every lane of a segment, so it has one
+# small size (it is a program of its own anyway).
+FAST_SIZES = (128, 512, 4096)
 STORING_SIZE = 256
 CAREFUL_SIZE = 256
 LOCATE_SIZE = 256
 
 
-def size_of(kind: str, cfg: EngineConfig) -> int:
-    """A kernel's lanes per device."""
+def size_of(kind: str, cfg: EngineConfig, lanes: int | None = None) -> int:
+    """A kernel's lanes per device: for the fast kernel, the smallest of its sizes that holds
+    ``lanes`` lanes per device (the largest where ``lanes`` is None or more)."""
     if kind == "fast":
-        return STORING_SIZE if cfg.store_every else FAST_SIZE
+        if cfg.store_every:
+            return STORING_SIZE
+        return next((s for s in FAST_SIZES if lanes is not None and lanes <= s), FAST_SIZES[-1])
     return CAREFUL_SIZE if kind in ("careful", "stiff") else LOCATE_SIZE
 
 

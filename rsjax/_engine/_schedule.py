@@ -63,7 +63,7 @@ class Schedule:
         """(kernel, dealt, F, N) for each turn of ``kind`` over the lanes ``idx``."""
         if not len(idx):
             return
-        size = size_of(kind, self.cfg)
+        size = size_of(kind, self.cfg, -(-len(idx) // self.n_dev))
         fn = kernel(kind, self.cfg, self.n_dev, size)
         total = size * self.n_dev
         for lo in range(0, len(idx), total):
