@@ -8,9 +8,10 @@ takes the plain fixed step for the lanes still running, tests the step before ea
 into the ball between its grid points, and flags the lanes whose stiffness bound times h passed the
 limit; only those rerun the segment on the careful kernel (explicit substeps bounded by the local
 gain) or the stiff one (Rosenbrock-W steps, rsjax._rosenbrock). At the end the locate kernel finds
-where in its entering step each converged lane entered. Each kernel has one fixed size and is built
-the first time a lane needs it (_compile), so new batch sizes or values never compile. Results are
-accumulated on the fly, so memory does not grow with the number of steps. The kernels are compiled
+where in its entering step each converged lane entered. Each kernel has a few fixed sizes (the fast
+one three, the others one), each built the first time a lane needs it (_compile), so new batch
+sizes or values never compile. Results are accumulated on the fly, so memory does not grow with the
+number of steps. The kernels are compiled
 with XLA:CPU's multi-output fusion where _fusion can ask for it, so each step's outputs are
 computed once; they therefore hold no scatter.
 """

@@ -14,8 +14,9 @@ host scheduler (rsjax._engine._schedule) filled with the lanes that need it:
 - ``locate``: where inside its entering step (or substep) each converged lane entered the ball.
 
 Lanes arrive compacted (the ones to step first), so a kernel steps only the blocks that hold one:
-its cost follows the work, not its capacity. Every kernel takes a fixed capacity of lanes, so each
-compiles once per configuration, whatever the batch.
+its cost follows the work, not its capacity. Every kernel takes one of a few fixed capacities of
+lanes (rsjax._engine._compile), so each compiles once per configuration and capacity, whatever the
+batch.
 """
 
 from __future__ import annotations
@@ -157,7 +158,13 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
             lb = step(lb, cb, shapes, k0 + i, one, g1, d1)
             return lb, _store_state(cfg, k0, k0 + i, lb, sb)
 
-        lb, sb = jax.lax.fori_loop(0, length, body, (lb, sb))
+        # two steps per loop iteration: the loop's own cost, and the copies of the state it carries
+        # (each step keeps the state before it), are paid once per pair of steps
+        def pair(j, st):
+            return body(2 * j + 1, body(2 * j, st))
+
+        st = jax.lax.fori_loop(0, length // 2, pair, (lb, sb))
+        lb, sb = jax.lax.cond(length % 2 == 1, lambda st: body(length - 1, st), lambda st: st, st)
         lb, _g, _d = test_prev(lb, cb, _row_shapes(cfg, table, length - 1)[-1], k0 + length)
         return _put_block((lane, store), (lb, sb), b * B)
 
