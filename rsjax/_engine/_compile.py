@@ -1,6 +1,7 @@
 """Compilation: each kernel (rsjax._engine._kernels) sharded over a mesh of local devices, at a fixed
-capacity of lanes per device, compiled ahead of time once per configuration with the fusion hook's
-options (rsjax._engine._fusion). A kernel is built the first time some lane needs it."""
+capacity of lanes per device (one of a few for the fast kernel), compiled ahead of time once per
+configuration and capacity with the fusion hook's options (rsjax._engine._fusion). A kernel is built
+the first time some lane needs it."""
 
 from __future__ import annotations
 
@@ -136,20 +137,16 @@ class Kernel:
     returns the lanes' (F, N) and the kernel's other outputs for a stepping kernel, a Located for
     locate, as numpy arrays."""
 
-    def __init__(self, compiled, located: bool, shardings):
+    def __init__(self, compiled, located: bool):
         self.compiled, self.located = compiled, located
-        self.rows, self.scalar = shardings
 
     def __call__(self, F, N, SF, SI, fscalars=(), iscalars=()):
         fdtype = F.dtype
         SF = np.concatenate([SF, np.asarray(fscalars, fdtype)])
         SI = np.concatenate([SI, np.asarray(iscalars, np.int32)])
-        out = self.compiled(
-            jax.device_put(F, self.rows),
-            jax.device_put(N, self.rows),
-            jax.device_put(SF, self.scalar),
-            jax.device_put(SI, self.scalar),
-        )
+        # the program places the host arrays by its own input shardings: one call into JAX's C++
+        # path instead of four device_puts, a cost that a small batch pays every segment
+        out = self.compiled(F, N, SF, SI)
         if self.located:
             return jax.tree_util.tree_map(np.asarray, out)
         (Fo, No), rest = out[0], out[1:]
@@ -235,7 +232,7 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
         jax.ShapeDtypeStruct((n_is + i_sc,), jnp.int32, sharding=sh[1]),
     ]
     compiled = jax.jit(fn, compiler_options=options or None).trace(*avals).lower().compile()
-    return Kernel(compiled, kind.startswith("locate"), sh)
+    return Kernel(compiled, kind.startswith("locate"))
 
 
 def fusion_mode() -> str:
