@@ -1,6 +1,7 @@
 """Compilation: each kernel (rsjax._engine._kernels) sharded over a mesh of local devices, at a fixed
-capacity of lanes per device, compiled ahead of time once per configuration with the fusion hook's
-options (rsjax._engine._fusion). A kernel is built the first time some lane needs it."""
+capacity of lanes per device (one of a few for the fast kernel), compiled ahead of time once per
+configuration and capacity with the fusion hook's options (rsjax._engine._fusion). A kernel is built
+the first time some lane needs it."""
 
 from __future__ import annotations
 
@@ -20,20 +21,26 @@ from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
 from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
 
-# Lanes per device of each kernel, one size each, whatever the batch: a batch of a few trajectories
-# costs the fast kernel no more than one block (padding lanes are never stepped), and larger sets of
-# lanes are fed to a kernel in turns. A fast kernel that keeps stored states holds them for every
-# lane of a segment, so it has a smaller size (it is a program of its own anyway).
-FAST_SIZE = 4096
+# Lanes per device of each kernel, a few sizes for the fast kernel and one for each other, whatever
+# the batch: larger sets of lanes are fed to a kernel in turns, and each segment the fast kernel of
+# the smallest size that holds the lanes still running is called (built the first time a segment
+# needs it), so a small batch, or the last lanes of a large one, move and step no more than they
+# fill: a block steps all its lanes every step, so the fast kernel's blocks are no larger than its
+# size. A fast kernel that keeps stored states holds them for every lane of a segment, so it has one
+# small size (it is a program of its own anyway).
+FAST_SIZES = (128, 512, 4096)
 STORING_SIZE = 256
 CAREFUL_SIZE = 256
 LOCATE_SIZE = 256
 
 
-def size_of(kind: str, cfg: EngineConfig) -> int:
-    """A kernel's lanes per device."""
+def size_of(kind: str, cfg: EngineConfig, lanes: int | None = None) -> int:
+    """A kernel's lanes per device: for the fast kernel, the smallest of its sizes that holds
+    ``lanes`` lanes per device (the largest where ``lanes`` is None or more)."""
     if kind == "fast":
-        return STORING_SIZE if cfg.store_every else FAST_SIZE
+        if cfg.store_every:
+            return STORING_SIZE
+        return next((s for s in FAST_SIZES if lanes is not None and lanes <= s), FAST_SIZES[-1])
     return CAREFUL_SIZE if kind in ("careful", "stiff") else LOCATE_SIZE
 
 
@@ -130,20 +137,16 @@ class Kernel:
     returns the lanes' (F, N) and the kernel's other outputs for a stepping kernel, a Located for
     locate, as numpy arrays."""
 
-    def __init__(self, compiled, located: bool, shardings):
+    def __init__(self, compiled, located: bool):
         self.compiled, self.located = compiled, located
-        self.rows, self.scalar = shardings
 
     def __call__(self, F, N, SF, SI, fscalars=(), iscalars=()):
         fdtype = F.dtype
         SF = np.concatenate([SF, np.asarray(fscalars, fdtype)])
         SI = np.concatenate([SI, np.asarray(iscalars, np.int32)])
-        out = self.compiled(
-            jax.device_put(F, self.rows),
-            jax.device_put(N, self.rows),
-            jax.device_put(SF, self.scalar),
-            jax.device_put(SI, self.scalar),
-        )
+        # the program places the host arrays by its own input shardings: one call into JAX's C++
+        # path instead of four device_puts, a cost that a small batch pays every segment
+        out = self.compiled(F, N, SF, SI)
         if self.located:
             return jax.tree_util.tree_map(np.asarray, out)
         (Fo, No), rest = out[0], out[1:]
@@ -229,7 +232,7 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
         jax.ShapeDtypeStruct((n_is + i_sc,), jnp.int32, sharding=sh[1]),
     ]
     compiled = jax.jit(fn, compiler_options=options or None).trace(*avals).lower().compile()
-    return Kernel(compiled, kind.startswith("locate"), sh)
+    return Kernel(compiled, kind.startswith("locate"))
 
 
 def fusion_mode() -> str:
