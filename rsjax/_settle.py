@@ -82,6 +82,9 @@ class Settle:
     exceedance: dict | None = None  # {probability, confidence, samples, measure, ...}
     worst_hitting_time_reference: float | None = None  # LSODA's, from worst_x0
     worst_verified: bool | None = None  # engine and LSODA agree within VERIFY_TOLERANCE
+    # the sampled batch's rsjax.Solution: every draw's result, and its stored states where settle
+    # was given Options(store_every=m) (solution.with_trajectory(i) then reruns nothing)
+    solution: object = dataclasses.field(default=None, repr=False)
 
     def survival(self, t):
         """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not
@@ -424,6 +427,7 @@ def settle(
         exceedance=exceedance,
         worst_hitting_time_reference=t_ref,
         worst_verified=verified,
+        solution=sol,
     )
 
 

@@ -170,3 +170,21 @@ def test_bad_input():
         settle(0.05, 1.0, count=4, confidence=1.0)
     with pytest.raises(ValueError, match="^tol:"):  # before the Floquet rate is computed
         rsjax.settle_surface([0.05], [1.0], count=4, tol=0.0)
+
+
+def test_settle_keeps_its_batch_and_storing_changes_no_result():
+    """Settle.solution is the sampled batch; with store_every it holds the states, so the slowest
+    trajectory is read off it (the explorer does), and storing changes none of settle's numbers."""
+    p = rsjax.params(k_u=2.5)
+    plain = rsjax.settle(0.05, 1.0, count=16, measure="sphere", params=p, verify=False)
+    kept = rsjax.settle(
+        0.05, 1.0, count=16, measure="sphere", params=p, verify=False,
+        options=rsjax.Options(records=False, store_every=50),
+    )  # fmt: skip
+    np.testing.assert_array_equal(plain.hitting_times, kept.hitting_times)
+    assert plain.quantiles == kept.quantiles and plain.T_estimate == kept.T_estimate
+    assert plain.solution.states is None and kept.solution.states is not None
+    worst = int(np.nanargmax(kept.hitting_times))
+    one = kept.solution.with_trajectory(worst)
+    assert one.initial_state.tolist() == kept.worst_x0
+    assert float(one.hitting_time) == kept.T_estimate

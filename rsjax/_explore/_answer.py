@@ -1,7 +1,8 @@
 """What the explorer shows for one Settings, computed with the public analyses and nothing else:
-rsjax.settle for the statistics, the slowest trajectory rerun alone with its states stored (the
-same step and parameter path as in the batch, so the same trajectory), and rsjax.floquet for the
-local rate (kept per (k_u, k_v, M, T): moving eps, the radius or the count does not recompute it)."""
+rsjax.settle for the statistics, the slowest trajectory's stored states (kept by the batch, or
+for large counts rerun alone with the batch's step and parameter path: the same trajectory), and
+rsjax.floquet for the local rate (kept per (k_u, k_v, M, T): moving eps, the radius or the count
+does not recompute it)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,9 @@ from ._settings import Settings
 
 # stored states of the slowest trajectory: enough for the panels to show every half-period swing
 POINTS = 2400
+# the most draws whose states the batch keeps (POINTS x 5 floats each, 25 MB at 256); above, the
+# slowest is rerun alone
+STORE_ALL = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +87,14 @@ class Computer:
         p = make_params(*s.gains)
         t0 = time.perf_counter()
         rate = self.floquet(s)
+        # states kept every `every` steps: a count that follows from tf and dt alone, since it is
+        # static in the engine (one from the hitting time would compile on every move)
+        every = max(1, int(np.ceil(s.tf / s.dt / POINTS)))
+        stored = dataclasses.replace(self.options, store_every=every)
+        # up to STORE_ALL draws the batch keeps every trajectory's states, and the slowest is read
+        # off it: the storing kernel costs less than the plain one and a rerun, which pays the
+        # per-step cost of the whole horizon again for one lane. Storing changes no result.
+        keep = s.count <= STORE_ALL
         st = settle(
             s.eps,
             s.radius,
@@ -93,19 +105,19 @@ class Computer:
             tf=s.tf,
             dt=s.dt,
             verify=False,
-            options=self.options,
+            options=stored if keep else self.options,
         )
         t1 = time.perf_counter()
         if superseded():
             return None
         slowest = None
         if st.worst_x0 is not None:
-            # alone; storing changes no result, so it is the batch's trajectory (as in
-            # rsjax.Solution.with_trajectory). The stored count follows from tf and dt alone: it is
-            # static in the engine, and a count from the hitting time would compile on every move.
-            every = max(1, int(np.ceil(s.tf / s.dt / POINTS)))
-            opts = dataclasses.replace(self.options, store_every=every)
-            slowest = simulate(np.asarray(st.worst_x0), p._replace(eps=s.eps), tf=s.tf, dt=s.dt, options=opts)
+            if keep:
+                worst = int(np.nanargmax(np.where(st.solution.converged, st.hitting_times, -np.inf)))
+                slowest = st.solution.with_trajectory(worst)
+            else:  # alone, with the batch's step and parameter path: the batch's trajectory
+                x0 = np.asarray(st.worst_x0)
+                slowest = simulate(x0, p._replace(eps=s.eps), tf=s.tf, dt=s.dt, options=stored)
         t2 = time.perf_counter()
         if superseded():
             return None

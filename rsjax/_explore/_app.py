@@ -348,8 +348,12 @@ class Explorer:
         rows.append(
             f"<tr><td>near misses among the samples</td><td>{nums['near_misses']} of {s.count}</td></tr>"
         )
+        point = (
+            f"k_u={s.k_u:g}, k_v={s.k_v:g}, M={s.M:g}, T={s.T:g} s, eps={s.eps:g}, r={s.radius:g}; "
+            f"{s.count} initial conditions ({s.measure}, seed {s.seed}), dt={s.dt:g} s, tf={s.tf:g} s"
+        )
         self.numbers.value = (
-            f"<table>{''.join(rows)}</table>"
+            f"<div>{html.escape(point)}</div><table>{''.join(rows)}</table>"
             f"<div class=\"rsjax-settings\" data-json='{html.escape(s.to_json(), quote=True)}'></div>"
         )
 

@@ -13,6 +13,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def _log_axis(axis) -> None:
+    """A log axis labelled in plain numbers (0.1, 1, 10): the default labels are mathtext
+    (10^{-1}), whose parsing and layout cost more than everything else in a redraw."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def _edges(v) -> np.ndarray:
     """Cell edges around log-spaced centres (geometric midpoints, the ends mirrored)."""
     v = np.asarray(v, float)
@@ -27,7 +36,7 @@ class Panels:
 
     def __init__(self, fig):
         self.fig = fig
-        fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.9, wspace=0.22, hspace=0.42)
+        fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.95, wspace=0.22, hspace=0.38)
         (self.surv, self.norm), (self.ctrl, self.path) = fig.subplots(2, 2)
         ax = self.surv
         (self.s_line,) = ax.plot([], [], drawstyle="steps-post", label="P(tau > t), Kaplan-Meier")
@@ -37,10 +46,12 @@ class Panels:
         ax.set_xlabel("t [s]")
         ax.set_ylabel("P(tau > t) [1]")
         ax.set_yscale("log")
+        _log_axis(ax.yaxis)
         ax = self.norm
         (self.n_line,) = ax.plot([], [], label="|x^(t)|")
         self.n_eps = ax.axhline(np.nan, color="r", lw=1, ls="--", label="eps")
         ax.set_yscale("log")
+        _log_axis(ax.yaxis)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("|x^(t)| [1]")
         ax = self.ctrl
@@ -64,7 +75,6 @@ class Panels:
         for a in (self.surv, self.norm, self.ctrl, self.path):
             a.grid(True, alpha=0.3)
             a.legend(fontsize=7, loc="upper right")
-        self.title = fig.suptitle("", fontsize=10)
 
     @property
     def _traj(self):
@@ -80,11 +90,6 @@ class Panels:
         else:
             for line in (self.n_line, self.u_line, self.v_line, self.p_line, self.p_start, self.p_end):
                 line.set_data([], [])
-        s = answer.settings
-        self.title.set_text(
-            f"k_u={s.k_u:.3g}, k_v={s.k_v:.3g}, M={s.M:g}, T={s.T:g} s, eps={s.eps:g}, r={s.radius:g}: "
-            f"{s.count} initial conditions ({s.measure}), dt={s.dt:g} s, tf={s.tf:g} s"
-        )
 
     def _survival(self, res) -> None:
         ax, c = self.surv, res.survival_curve
@@ -166,6 +171,8 @@ class HeatmapView:
         mesh = ax.pcolormesh(_edges(heat.k_u), _edges(heat.k_v), z.T, cmap=cmap, shading="flat")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _log_axis(ax.xaxis)
+        _log_axis(ax.yaxis)
         fig.colorbar(mesh, ax=ax, label="worst hitting time [s]", pad=0.02)
         if heat.best is not None:
             ax.plot(*heat.best, "o", ms=8, mfc="none", mec="w", mew=2)
