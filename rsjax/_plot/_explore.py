@@ -72,9 +72,17 @@ class Panels:
         self.empty = [
             a.text(0.5, 0.5, "", ha="center", va="center", transform=a.transAxes) for a in self._traj
         ]
+        # five ticks an axis and one legend: each label is laid out anew on every redraw, and
+        # legends and ticks were half of a redraw's time; the other panels say in their titles
+        # what each line is
+        from matplotlib.ticker import MaxNLocator
+
         for a in (self.surv, self.norm, self.ctrl, self.path):
             a.grid(True, alpha=0.3)
-            a.legend(fontsize=7, loc="upper right")
+            a.xaxis.set_major_locator(MaxNLocator(5))
+        for a in (self.ctrl, self.path):
+            a.yaxis.set_major_locator(MaxNLocator(5))
+        self.surv.legend(fontsize=7, loc="upper right")
 
     @property
     def _traj(self):
@@ -145,14 +153,18 @@ class Panels:
         self.ctrl.set_ylim(-1.08 * top, 1.08 * top)
         for line in self.hits:
             line.set_xdata([hit, hit])
-        self.norm.set_title(f"|x^(t)| of the slowest trajectory; hit at {hit:.3f} s", fontsize=9)
-        self.ctrl.set_title("Its velocities (Fig. 2); zero once |x^| < eps", fontsize=9)
+        self.norm.set_title(
+            f"|x^(t)| of the slowest trajectory, eps dashed red; hit at {hit:.3f} s (dotted)", fontsize=9
+        )
+        self.ctrl.set_title(
+            "Its velocities (Fig. 2): u (16) blue, v (17) orange, zero once |x^| < eps", fontsize=9
+        )
         self.p_line.set_data(st[:, 0], st[:, 1])
         self.p_start.set_data(st[:1, 0], st[:1, 1])
         self.p_end.set_data(st[-1:, 0], st[-1:, 1])
         self.path.relim()
         self.path.autoscale_view()
-        self.path.set_title("Its contact point's path (Fig. 3)", fontsize=9)
+        self.path.set_title("Its contact point's path (Fig. 3): start o, end x", fontsize=9)
 
 
 class HeatmapView:

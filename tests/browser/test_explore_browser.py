@@ -187,8 +187,8 @@ def _ready_after(driver, generation: int, timeout: float, what: str, settled=lam
 
 def _quiet(driver, timeout: float, what: str, still: float = 3.0) -> int:
     """Wait until the status is ready and has not changed for ``still`` seconds; return the
-    generation. (A slider whose initial value is off its step grid snaps to it when drawn, and
-    each snap is a redraw of its own: the page is quiet once those are done.)"""
+    generation. (The notebook's own cells move k_u and back after the first answer: the page is
+    quiet once those redraws are done.)"""
     seen = {"state": None, "since": time.monotonic()}
 
     def quiet(d):
@@ -210,27 +210,27 @@ def _settings(driver) -> dict:
     return json.loads(driver.find_element("css selector", ".rsjax-settings").get_attribute("data-json"))
 
 
-def _set_slider(driver, name: str, value: float) -> None:
-    """Type ``value`` into the slider's readout (editable in ipywidgets 8: Enter sets the value)
-    and wait until the page's settings hold it (the slider may snap it to its step); typed again
-    if the page shows no change within a few seconds."""
+def _step_slider(driver, name: str, steps: int, before: dict) -> None:
+    """Move the slider ``steps`` options to the right with the keyboard, as a user would: focus its
+    handle (noUiSlider, in ipywidgets 8's SelectionSlider) and press the right arrow; each press
+    is one move, and the explorer answers the last (a newer move supersedes a running one). Waits
+    until the page's settings show a new value; pressed again if nothing changes for a while."""
     keys = importlib.import_module("selenium.webdriver.common.keys").Keys
     exceptions = importlib.import_module("selenium.common.exceptions")
     wait = importlib.import_module("selenium.webdriver.support.wait")
     ignored = (exceptions.NoSuchElementException, exceptions.StaleElementReferenceException)
-    started = lambda d: _state(d)[0] == "busy" or _settings(d)[name] == pytest.approx(value, rel=0.05)
+    started = lambda d: _state(d)[0] == "busy" or _settings(d)[name] != before[name]
     for _ in range(3):
-        readout = driver.find_element("css selector", f".rsjax-{name} .widget-readout")
-        readout.click()
-        readout.send_keys(keys.CONTROL + "a")  # the readout's text, to be replaced
-        readout.send_keys(str(value))
-        readout.send_keys(keys.ENTER)
+        handle = driver.find_element("css selector", f".rsjax-{name} .noUi-handle")
+        handle.click()
+        for _ in range(steps):
+            handle.send_keys(keys.ARROW_RIGHT)
         try:
             wait.WebDriverWait(driver, 10, poll_frequency=0.1, ignored_exceptions=ignored).until(started)
             return
         except exceptions.TimeoutException:
             continue
-    pytest.fail(f"typing {value} into the {name} slider's readout changed nothing")
+    pytest.fail(f"pressing the right arrow on the {name} slider's handle changed nothing")
 
 
 def _api_median(st: dict) -> float:
@@ -261,11 +261,11 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     before, median0 = _settings(driver), _value(driver, "median")
     t_load = time.monotonic() - t0
 
-    new_k_u = 5.0 if abs(before["k_u"] - 5.0) > 0.5 else 2.0
-    _set_slider(driver, "k_u", new_k_u)
-    # the redraw of the new k_u (not one of a slider snapping its initial value to its step)
-    moved = lambda st: st["k_u"] == pytest.approx(new_k_u, rel=0.05)
-    gen1 = _ready_after(driver, gen0, REDRAW_TIMEOUT, f"the redraw after k_u -> {new_k_u}", moved)
+    # ten options to the right: the gain slider's values are about 4.7% apart, so k_u grows by
+    # about a half
+    _step_slider(driver, "k_u", 10, before)
+    moved = lambda st: st["k_u"] > before["k_u"] * 1.3
+    gen1 = _ready_after(driver, gen0, REDRAW_TIMEOUT, "the redraw after the k_u move", moved)
     after, median1 = _settings(driver), _value(driver, "median")
     t_move = time.monotonic() - t0 - t_load
 
@@ -284,7 +284,7 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
         print(f"screenshot copied to {dest}")
 
     assert gen1 > gen0
-    assert after["k_u"] == pytest.approx(new_k_u, rel=0.05), (before, after)  # the slider may snap
+    assert after["k_u"] > before["k_u"] * 1.3, (before, after)
     assert {k: v for k, v in after.items() if k != "k_u"} == {k: v for k, v in before.items() if k != "k_u"}
     assert median1 != median0, (median0, median1)
     assert median1 == pytest.approx(_api_median(after), rel=1e-9, nan_ok=True), after
