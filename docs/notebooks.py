@@ -167,7 +167,9 @@ def to_markdown(nb, source: str, quick: bool) -> str:
     out = []
     for i, cell in enumerate(nb.cells):
         if cell.cell_type == "markdown":
-            out.append(cell.source)
+            # a notebook links the docs' files from notebooks/ (../docs/images/...); its page is
+            # docs/notebooks/NAME.md, one folder below them
+            out.append(cell.source.replace("](../docs/", "](../"))
             if i == 0:
                 out.append(
                     f'!!! note "Executed from `{source}`"\n    {mode}. Open the source in '

@@ -31,7 +31,10 @@
 # call and as a sweep TOML.
 #
 # In Jupyter (or Voilà: `voila notebooks/05_explore.ipynb`), move the sliders. On this page, the
-# widgets are static: a snapshot of the first answer follows them.
+# widgets are static: a snapshot of the first answer follows them. In a browser it looks like
+# this (CI's browser check, after moving k_u with the keyboard):
+#
+# ![The explorer in headless Chromium under Voilà after a k_u move](../docs/images/explore.png)
 
 # %%
 import os

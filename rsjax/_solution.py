@@ -119,14 +119,22 @@ class Solution:
         times = states = None
         if options.store_every:
             m = options.store_every
-            st = np.moveaxis(raw["store"], 2, 0)  # (n, n_store, 5)
-            ts = (np.arange(1, st.shape[1] + 1)[None, :] * m) * h[:, None]
-            st = np.concatenate([flat_x[:, None, :], st], axis=1)
-            ts = np.concatenate([np.zeros((n, 1)), ts], axis=1)
+            n_store = raw["store"].shape[0]
+            # (n, 1 + n_store, 5), the initial state first: filled once and masked in place (a
+            # batch that keeps every state holds tens of MB here, and each copy of it costs)
+            st = np.empty((n, n_store + 1, 5), np.result_type(raw["store"], flat_x))
+            st[:, 0] = flat_x
+            # the engine's (n_store, 5, n), transposed a few slots at a time: a block that fits in
+            # cache transposes ten times faster than the whole array in one strided pass
+            for j in range(0, n_store, 64):
+                st[:, 1 + j : 65 + j] = np.moveaxis(raw["store"][j : j + 64], 2, 0)
+            ts = np.concatenate(
+                [np.zeros((n, 1)), (np.arange(1, n_store + 1)[None, :] * m) * h[:, None]], axis=1
+            )
             frozen = converged[:, None] & (ts >= hitting[:, None])
-            st = np.where(frozen[..., None], final[:, None, :], st)
+            np.copyto(st, final[:, None, :], where=frozen[..., None])
             dead = (failed[:, None] & (ts >= t_event[:, None])) | (ts > horizon[:, None] + 1e-9)
-            st = np.where(dead[..., None], np.nan, st)
+            np.copyto(st, np.nan, where=dead[..., None])
             times = ts.reshape(shape + ts.shape[1:])
             states = st.reshape(shape + st.shape[1:])
 

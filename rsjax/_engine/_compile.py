@@ -29,7 +29,7 @@ from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
 # size. A fast kernel that keeps stored states holds them for every lane of a segment, so it has one
 # small size (it is a program of its own anyway).
 FAST_SIZES = (128, 512, 4096)
-STORING_SIZE = 256
+STORING_SIZE = 128
 CAREFUL_SIZE = 256
 LOCATE_SIZE = 256
 

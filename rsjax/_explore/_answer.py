@@ -20,9 +20,10 @@ from .._simulate import simulate
 from .._solution import Solution
 from ._settings import Settings
 
-# stored states of the slowest trajectory: enough for the panels to show every half-period swing
-POINTS = 2400
-# the most draws whose states the batch keeps (POINTS x 5 floats each, 25 MB at 256); above, the
+# stored states of the slowest trajectory: two to three a pixel of its panels, and eighteen a period
+# at the paper's T over a 600 s horizon
+POINTS = 1200
+# the most draws whose states the batch keeps (POINTS x 5 floats each, 12 MB at 256); above, the
 # slowest is rerun alone
 STORE_ALL = 256
 
