@@ -132,6 +132,10 @@ def test_slider_values_outside_range_or_unknown_are_refused(ex):
         rsjax.explore(measure="mixed", **SMALL)
     with pytest.raises(ValueError, match="^dt:"):
         rsjax.explore(dt=1.0, **SMALL)
+    with pytest.raises(ValueError, match="^heatmap_num: must be an integer >= 2"):
+        rsjax.explore(heatmap_num=1, **SMALL)
+    with pytest.raises(ValueError, match="^landscape: must be a .nc or .zarr"):
+        rsjax.explore(count=64, landscape="out.csv", background=False)
 
 
 def test_copied_python_call_reproduces_the_numbers(ex):

@@ -15,6 +15,7 @@ import math
 import threading
 import time
 
+from .. import _checks
 from ._answer import Answer, Computer
 from ._heatmap import Heatmap, compute, from_landscape
 from ._settings import COUNTS, SLIDERS, Settings, label
@@ -263,14 +264,16 @@ class Explorer:
         if self._heat_todo is not None and self.answer is not None:
             todo, self._heat_todo = self._heat_todo, None
             self._show_state("busy", "computing the landscape heatmap (once)")
+            note = ""
             try:
                 self.heatmap = todo(self.answer.settings)
                 self._draw_heatmap(self.answer.settings)
-            except Exception as e:
+            except Exception as e:  # the answers go on without it; the status line says why
                 self.error = f"heatmap: {type(e).__name__}: {e}"
+                note = f"; no heatmap: {html.escape(self.error)}"
             if self._requested != self._served:
                 return self._serve()
-            self._show_state("ready", self._last)
+            self._show_state("ready", self._last + note)
         with self._lock:
             if self._requested == self._served:
                 self._idle.set()
@@ -433,6 +436,9 @@ def explore(
         if isinstance(v, (int, float)) and not isinstance(v, bool) and not lo <= v <= hi:
             raise ValueError(f"{k}: must be in the slider's range [{lo:g}, {hi:g}], got {v!r}")
     s = Settings(**vals, radius=radius, count=count, seed=seed, measure=measure, tf=tf, dt=dt).checked()
+    _checks.boolean("background", background)
+    _checks.integer("heatmap_num", heatmap_num, minimum=2)
+    _checks.integer("heatmap_count", heatmap_count)
     return Explorer(
         s,
         landscape,
