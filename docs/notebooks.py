@@ -23,6 +23,7 @@ import contextlib
 import hashlib
 import os
 import pathlib
+import re
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -167,9 +168,9 @@ def to_markdown(nb, source: str, quick: bool) -> str:
     out = []
     for i, cell in enumerate(nb.cells):
         if cell.cell_type == "markdown":
-            # a notebook links the docs' files from notebooks/ (../docs/images/...); its page is
-            # docs/notebooks/NAME.md, one folder below them
-            out.append(cell.source.replace("](../docs/", "](../"))
+            # a picture of the docs' own (a screenshot) goes on the page only: in the notebook it is
+            # an HTML comment, since Voila refuses a page whose image lies outside its folder
+            out.append(re.sub(r"<!-- docs-image: (\S+) \| (.+?) -->", r"![\2](../\1)", cell.source))
             if i == 0:
                 out.append(
                     f'!!! note "Executed from `{source}`"\n    {mode}. Open the source in '

@@ -31,10 +31,10 @@
 # call and as a sweep TOML.
 #
 # In Jupyter (or Voilà: `voila notebooks/05_explore.ipynb`), move the sliders. On this page, the
-# widgets are static: a snapshot of the first answer follows them. In a browser it looks like
-# this (CI's browser check, after moving k_u with the keyboard):
+# widgets are static: a snapshot of the first answer follows them, after a screenshot of the
+# explorer in a browser (CI's browser check, after moving k_u with the keyboard).
 #
-# ![The explorer in headless Chromium under Voilà after a k_u move](../docs/images/explore.png)
+# <!-- docs-image: images/explore.png | The explorer in headless Chromium under Voilà after a k_u move -->
 
 # %%
 import os

@@ -169,6 +169,8 @@ def test_mkdocs_build_strict_with_the_studies_rendered(tmp_path, kernel_env):
         assert f'href="{path.stem}/"' in _article(site / "notebooks" / "index.html"), path.name
         page = ILLUSTRATES[path.stem]
         assert f'href="../notebooks/{path.stem}/"' in _article(site / page / "index.html"), (path.name, page)
+    # study 5's page shows the browser check's screenshot (a docs-image comment in the notebook)
+    assert 'src="../../images/explore.png"' in (site / "notebooks" / "05_explore" / "index.html").read_text()
     perf = (site / "performance" / "index.html").read_text()
     report = json.loads((ROOT / "benchmarks" / "standard.json").read_text())
     fast = next(r for r in report["results"] if r["name"] == "rsjax-float64")
