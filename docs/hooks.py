@@ -112,8 +112,6 @@ def bench_table(report: dict) -> str:
 def bench_figure(report: dict) -> str:
     """The throughput of each row as a dot on a log axis (a bar's length means nothing on a log
     scale), its value beside it, as inline SVG: drawn from the JSON at every build."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -143,6 +141,15 @@ def bench_figure(report: dict) -> str:
     )
     ax.grid(True, axis="x", alpha=0.3)
     ax.tick_params(axis="y", labelsize=8)
+    return _svg(fig)
+
+
+def _svg(fig) -> str:
+    """The figure laid out and written as inline SVG (closed afterwards)."""
+    import io
+
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     buf = io.StringIO()
     fig.savefig(buf, format="svg")
@@ -194,7 +201,6 @@ LAYERS = [
 
 def architecture_figure() -> str:
     """The layers as boxes, top (the CLI) to bottom (the one-trajectory kernels), inline SVG."""
-    import io
 
     import matplotlib
 
@@ -228,12 +234,7 @@ def architecture_figure() -> str:
                 xytext=(5.0, y + 0.11),
                 arrowprops={"arrowstyle": "-|>", "lw": 1.2, "color": "0.2"},
             )
-    fig.tight_layout()
-    buf = io.StringIO()
-    fig.savefig(buf, format="svg")
-    plt.close(fig)
-    svg = buf.getvalue()
-    return svg[svg.index("<svg") :]
+    return _svg(fig)
 
 
 # ---- the notebook studies ----------------------------------------------------------------------

@@ -169,7 +169,7 @@ def test_a_heatmap_click_moves_the_gains_there():
         assert ex.heatmap is not None and ex.heatmap.best is not None
         assert ex.heat_image.value[:4] == b"\x89PNG"
         target = (2.2, 2.8)
-        x, y = ex._heat_axes.transData.transform(target)  # display pixels, origin at the bottom
+        x, y = ex._heat_view.ax.transData.transform(target)  # display pixels, origin at the bottom
         height = ex._heat_view.fig.get_size_inches()[1] * ex._heat_view.fig.dpi
         g = ex.generation
         ex.click_heatmap({"type": "click", "dataX": x, "dataY": height - y})

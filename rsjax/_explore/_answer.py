@@ -16,7 +16,6 @@ from .._floquet import Floquet, floquet
 from .._options import Options
 from .._params import params as make_params
 from .._settle import Settle, settle
-from .._simulate import simulate
 from .._solution import Solution
 from ._settings import Settings
 
@@ -67,8 +66,7 @@ class Computer:
     of new gains is computed on a thread of its own while the batch runs, which leaves the cores
     idle between its kernel calls)."""
 
-    def __init__(self, options: Options | None = None):
-        self.options = Options(records=False) if options is None else options
+    def __init__(self):
         self._floquet: dict = {}
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rsjax-floquet")
 
@@ -91,7 +89,6 @@ class Computer:
         # states kept every `every` steps: a count that follows from tf and dt alone, since it is
         # static in the engine (one from the hitting time would compile on every move)
         every = max(1, int(np.ceil(s.tf / s.dt / POINTS)))
-        stored = dataclasses.replace(self.options, store_every=every)
         # up to STORE_ALL draws the batch keeps every trajectory's states, and the slowest is read
         # off it: the storing kernel costs less than the plain one and a rerun, which pays the
         # per-step cost of the whole horizon again for one lane. Storing changes no result.
@@ -106,19 +103,17 @@ class Computer:
             tf=s.tf,
             dt=s.dt,
             verify=False,
-            options=stored if keep else self.options,
+            options=Options(records=False, store_every=every if keep else 0),
         )
         t1 = time.perf_counter()
         if superseded():
             return None
         slowest = None
         if st.worst_x0 is not None:
-            if keep:
-                worst = int(np.nanargmax(np.where(st.solution.converged, st.hitting_times, -np.inf)))
-                slowest = st.solution.with_trajectory(worst)
-            else:  # alone, with the batch's step and parameter path: the batch's trajectory
-                x0 = np.asarray(st.worst_x0)
-                slowest = simulate(x0, p._replace(eps=s.eps), tf=s.tf, dt=s.dt, options=stored)
+            # read off the batch where it kept the states, else rerun alone with the batch's step
+            # and parameter path (Solution.with_trajectory does either): the batch's trajectory
+            worst = int(np.argmax(np.where(st.solution.converged, st.hitting_times, -np.inf)))
+            slowest = st.solution.with_trajectory(worst, points=POINTS)
         t2 = time.perf_counter()
         if superseded():
             return None

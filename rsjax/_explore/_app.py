@@ -48,8 +48,10 @@ def _offered(slider) -> tuple:
 
 
 def _fmt(name: str, v: float) -> str:
+    if name == "efold" and v == math.inf:
+        return "inf (no local decay)"
     if not math.isfinite(v):
-        return "none" if name != "efold" else ("inf (no local decay)" if v == math.inf else "none")
+        return "none"
     if name == "rho":
         return f"{v:.6f}"
     if name == "not_converged":
@@ -76,7 +78,6 @@ class Explorer:
         heatmap_count: int = 32,
     ):
         w = _widgets()
-        self._w = w
         self.background = bool(background)
         self._computer = Computer()
         self._lock = threading.Lock()
@@ -94,7 +95,6 @@ class Explorer:
         self.heatmap: Heatmap | None = None
         self.seconds: dict = {}
         self._last = ""
-        self._heat_axes = None
         self._heat_todo = None
         if landscape == "compute":
             self._heat_todo = lambda s: compute(s, heatmap_num, heatmap_count)
@@ -205,9 +205,9 @@ class Explorer:
     def click_heatmap(self, event: dict) -> None:
         """The heatmap's click handler (ipyevents' event dict: ``dataX``, ``dataY``, the pixel in
         the image): moves (k_u, k_v) to the point clicked, within the sliders' ranges."""
-        if self._heat_axes is None or "dataX" not in event:
+        if self._heat_view is None or "dataX" not in event:
             return
-        ax = self._heat_axes
+        ax = self._heat_view.ax
         height = HEATMAP_INCHES[1] * DPI
         x, y = ax.transData.inverted().transform((float(event["dataX"]), height - float(event["dataY"])))
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
@@ -324,7 +324,6 @@ class Explorer:
 
         if self._heat_view is None or self._heat_view.heat is not self.heatmap:
             self._heat_view = HeatmapView(Figure(figsize=HEATMAP_INCHES, dpi=DPI), self.heatmap)
-            self._heat_axes = self._heat_view.ax
         self._heat_view.update((s.k_u, s.k_v), self.heatmap.differs(s))
         self.heat_image.value = self._png(self._heat_view.fig)
         self.heat_image.layout.display = None

@@ -52,7 +52,9 @@ def from_landscape(source, s: Settings) -> Heatmap:
     worst = np.asarray(plane["hitting_time_max"].transpose("k_u", "k_v").values, float)
     k_u, k_v = np.asarray(ds["k_u"].values, float), np.asarray(ds["k_v"].values, float)
     M, T = float(plane["M"]), float(plane["T"])
-    eps, radius = _run(ds, "eps", s.eps), _ic(ds, "radius", s.radius)
+    cfg = _config(ds)
+    eps = float(cfg.get("run", {}).get("eps", s.eps))
+    radius = float(cfg.get("initial_conditions", {}).get("radius", s.radius))
     return Heatmap(
         k_u, k_v, worst, _best(k_u, k_v, worst), (M, T, eps, radius), f"landscape at M={M:g}, T={T:g}"
     )
@@ -62,14 +64,6 @@ def _config(ds) -> dict:
     import json
 
     return json.loads(ds.attrs["config"]) if "config" in ds.attrs else {}
-
-
-def _run(ds, key, default):
-    return float(_config(ds).get("run", {}).get(key, default))
-
-
-def _ic(ds, key, default):
-    return float(_config(ds).get("initial_conditions", {}).get(key, default))
 
 
 def _best(k_u, k_v, worst):

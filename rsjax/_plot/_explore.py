@@ -70,7 +70,8 @@ class Panels:
         ax.set_ylabel("y [1] (sphere radii)")
         ax.set_aspect("equal", adjustable="datalim")
         self.empty = [
-            a.text(0.5, 0.5, "", ha="center", va="center", transform=a.transAxes) for a in self._traj
+            a.text(0.5, 0.5, "", ha="center", va="center", transform=a.transAxes)
+            for a in (self.norm, self.ctrl, self.path)
         ]
         # five ticks an axis and one legend: each label is laid out anew on every redraw, and
         # legends and ticks were half of a redraw's time; the other panels say in their titles
@@ -83,10 +84,6 @@ class Panels:
         for a in (self.ctrl, self.path):
             a.yaxis.set_major_locator(MaxNLocator(5))
         self.surv.legend(fontsize=7, loc="upper right")
-
-    @property
-    def _traj(self):
-        return (self.norm, self.ctrl, self.path)
 
     def update(self, answer) -> None:
         self._survival(answer.settle)
