@@ -39,6 +39,9 @@ class Reference:
     name: str
     shape: Callable
     smoothness: str = ""
+    # the phases in [0, 1) where the shape may lose smoothness (the paper's pair switches channel at
+    # 0 and 1/2): the adaptive path (simulate(tol=)) ends a step on each, so a pair keeps its order
+    breaks: tuple = (0.0, 0.5)
 
     def __call__(self, t, M, T) -> RefValues:
         return reference_values(self, t, M, T)

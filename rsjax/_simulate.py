@@ -19,7 +19,7 @@ import numpy as np
 
 from . import _checks, _engine, _tolerance
 from ._options import STIFF_LIMIT, Options
-from ._params import MAX_HALVINGS, Params, steps_for_tol, steps_per_period
+from ._params import Params, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
 
@@ -144,9 +144,8 @@ def plan_simulation(
         if options.steps_per_period is not None:
             raise ValueError("steps_per_period: fixes the step; use dt, not tol")
         tf = _checks.positive_scalar("tf", tf)
-        most = steps_for_tol(tol, np.min(p.T), options.method) * 2**MAX_HALVINGS
-        _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
-        steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
+        # the adaptive path's steps are its own; the most attempts a trajectory may take
+        steps_max = _engine.MAX_ATTEMPTS
     else:
         tf, dt = _checks.times(tf, 0.01 if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)
@@ -203,7 +202,7 @@ def plan_simulation(
             )
             extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
         else:
-            raw, info = _tolerance.run(
+            raw, info = _engine.run_tol(
                 cfg, flat_x, flat_p, tf, tol, options.near_miss_margin, options.devices
             )
             dt_used, n_p_used = info["dt_max"], None

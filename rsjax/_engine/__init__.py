@@ -17,14 +17,18 @@ computed once; they therefore hold no scatter.
 """
 
 from .._margins import WINDOW
+from ._adaptive import MAX_ATTEMPTS
 from ._compile import built, compiles, fusion_mode, kernel, size_of
 from ._config import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, EngineConfig
 from ._kernels import store_slots
 from ._layout import run
+from ._tol import run as run_tol
 
 __all__ = [
     "EngineConfig",
     "run",
+    "run_tol",
+    "MAX_ATTEMPTS",
     "kernel",
     "built",
     "compiles",

@@ -161,20 +161,21 @@ _LOCK = threading.Lock()
 _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="rsjax-compile")
 
 
-def _future(kind: str, cfg: EngineConfig, n_dev: int, size: int):
+def _future(kind: str, cfg, n_dev: int, size: int, builder=None):
     key = (kind, cfg, n_dev, size)
     with _LOCK:
         fut = _FUTURES.get(key)
         if fut is None:
             _BUILT.append(key)
-            fut = _FUTURES[key] = _POOL.submit(build, *key)
+            fut = _FUTURES[key] = _POOL.submit(builder or build, *key)
     return fut
 
 
-def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
+def kernel(kind: str, cfg, n_dev: int, size: int, builder=None) -> Kernel:
     """The compiled ``kind`` kernel for cfg over n_dev devices, ``size`` lanes each: built the first
-    time it is asked for (or prefetched), once."""
-    return _future(kind, cfg, n_dev, size).result()
+    time it is asked for (or prefetched), once. ``builder(kind, cfg, n_dev, size)`` compiles it
+    (default: build, for the fixed-step kernels)."""
+    return _future(kind, cfg, n_dev, size, builder).result()
 
 
 def prefetch(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> None:

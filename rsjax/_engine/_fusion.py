@@ -40,6 +40,12 @@ def prefer_vector_width() -> int | None:
 # compilation) leaves JAX untouched in the same way: the process's compile path is then JAX's own.
 
 MOF_KEY = "rsjax_multi_output_fusion"
+# XLA:CPU compiles a while loop whose carry is under xla_cpu_small_while_loop_byte_threshold bytes
+# (default 1024) into one function ("small call") instead of running each fusion of its body as a
+# thunk of its own; the adaptive kernel's attempt loop carries about 60 rows of a block of lanes,
+# so it asks for a threshold above that (a backend extra option too: set the same way)
+SMALL_LOOP_KEY = "rsjax_small_while_loop"
+SMALL_LOOP_BYTES = 1 << 30
 FUSION_ENV = "RSJAX_FUSION"  # "off": never install the hook
 TESTED_JAX = {(0, 10)}  # (major, minor) releases the hook below was checked on; see pyproject's bound
 
@@ -58,12 +64,12 @@ def _proto_field(num: int, payload: bytes) -> bytes:
 
 # CompileOptionsProto.executable_build_options (3) . debug_options (3) . xla_backend_extra_options
 # (500, map<string, string>) {key (1), value (2)}; appending a message field merges it.
-_MOF_BYTES = _proto_field(
-    3,
-    _proto_field(
-        3, _proto_field(500, _proto_field(1, b"xla_cpu_use_multi_output_fusion") + _proto_field(2, b""))
-    ),
-)
+def _extra_option(key: bytes, value: bytes) -> bytes:
+    return _proto_field(3, _proto_field(3, _proto_field(500, _proto_field(1, key) + _proto_field(2, value))))
+
+
+_MOF_BYTES = _extra_option(b"xla_cpu_use_multi_output_fusion", b"")
+_SMALL_LOOP_BYTES = _extra_option(b"xla_cpu_small_while_loop_byte_threshold", str(SMALL_LOOP_BYTES).encode())
 
 
 @functools.cache
@@ -104,8 +110,10 @@ def multi_output_fusion() -> bool:
                     return original(*args, **kwargs)
                 overrides = dict(overrides)
                 want = overrides.pop(MOF_KEY)
+                small = overrides.pop(SMALL_LOOP_KEY, False)
                 opts = original(*args, **{**kwargs, "env_options_overrides": overrides})
-                return opts.ParseFromString(opts.SerializeAsString() + _MOF_BYTES) if want else opts
+                extra = (_MOF_BYTES if want else b"") + (_SMALL_LOOP_BYTES if small else b"")
+                return opts.ParseFromString(opts.SerializeAsString() + extra) if extra else opts
 
             get_compile_options.__wrapped__ = original
             compiler.get_compile_options = get_compile_options

@@ -1,0 +1,310 @@
+"""The adaptive path for ONE trajectory: one attempted step of an embedded pair (rsjax._engine._pairs)
+with its PI step-size control, the reference's breakpoints, and the events of the eps-ball found by
+stepping onto them. Vmapped in one place (rsjax._engine._adaptive).
+
+Each trajectory ("lane") has its own time and step. A step never crosses a breakpoint of the
+reference (the paper's pair has kinks at multiples of T/2, where a pair loses its order): it is cut
+to end on it. After each accepted step the cubic Hermite of g = |x^|^2 through the step's ends
+(their slopes are the step's first and last stages, so it costs no evaluation) tells whether the
+step holds an entry into the ball or a minimum of |x^| within WINDOW of eps. If it does, the step
+is not taken: the next attempt goes from the same point to the Hermite's estimate of the event, so
+the event's time and |x^| there are those of an integrated step, as accurate as every other step,
+not those of an interpolant. An entry is then taken at the root of the (now short) step's Hermite,
+and the lane goes on under the tracking law in DEPTH mode to measure how far below eps the
+entering dip went (the regulator itself switches off at the entry; the depth says how fragile the
+hitting time is). Every accepted step adds the norm of its error estimate to ``gerr``, a running
+bound on the global error of the state (the closed loop makes V non-increasing, so errors are not
+amplified on the whole; rsjax._engine._tol checks the bound against dense references).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .._events import cubic_min, slope2
+from .._laws import tracking_law
+from .._margins import WINDOW
+from .._model import State, lyapunov, norm2, vector_field
+from .._reference import Reference, scale
+from .._status import Status
+from ._pairs import Pair
+
+# lane modes (bit flags, int32): the attempt goes to the estimated minimum or entry of the step that
+# found it; DEPTH: the lane entered and is measuring the entering dip's lowest point
+AIM_MIN, AIM_HIT, DEPTH = 1, 2, 4
+# period boundaries one kernel call can record per lane (a period holds at least STEPS_MIN steps)
+PERIOD_SLOTS = 6
+# the longest step, as a fraction of T: the reference's shape is resolved, and a call of ATTEMPTS
+# attempts crosses at most ATTEMPTS * H_MAX + 1 period boundaries
+H_MAX = 1.0 / 16.0
+# an event closer than this fraction of the step to its start is taken where it is (no aiming)
+AIM_FLOOR = 1e-3
+# the PI controller of Hairer, Norsett and Wanner (II.4, DOPRI5's): h_new = h * SAFETY_FAC *
+# err^-alpha * err_prev^beta, clipped to [FAC_MIN, FAC_MAX] (FAC_MAX 1 right after a rejection)
+PI_BETA = 0.04
+SAFETY_FAC = 0.9
+FAC_MIN, FAC_MAX = 0.2, 10.0
+# a step below this fraction of T is a failure (no progress)
+H_MIN = 1e-12
+BISECT = 20  # bisections of the Hermite for the first root of g = eps^2
+
+
+class Lane(NamedTuple):
+    """What one lane carries from attempt to attempt."""
+
+    t: object
+    h: object  # the next attempt's step (an aimed one where mode has AIM_*)
+    h_ctrl: object  # the controller's step, resumed after an aimed one
+    s: State
+    u: object  # the controls at (t, s): the pair's first stage (its last, one step before)
+    v: object
+    t_brk: object  # the next breakpoint of the reference
+    err_prev: object
+    gerr: object  # sum of the accepted steps' error estimates (absolute, Euclidean)
+    prior: object  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
+    hit_t: object  # the entry (or failure) time
+    s_hit: State  # the state at the entry
+    gerr_hit: object  # gerr at the entry
+    d_hit: object  # d|x^|^2/dt at the entry
+    depth: object  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
+    h_big: object  # the largest accepted step
+    n2max: object
+    peak_u: object
+    peak_v: object
+    effort: object
+    slots: tuple  # |x^(kT)| of the period boundaries met in this call, in order
+    status: object  # int8 Status (RUNNING through DEPTH mode)
+    mode: object  # int32 bit flags
+    n_acc: object  # int32: accepted steps
+    n_rej: object  # int32: rejected attempts (error, or aimed at an event)
+    n_per: object  # int32: period boundaries met so far
+    n_per0: object  # int32: n_per when this call began (slot j is boundary n_per0 + j)
+
+
+class Const(NamedTuple):
+    """What one lane keeps constant."""
+
+    k_u: object
+    k_v: object
+    M: object
+    T: object
+    eps2: object
+    tf: object
+    atol: object
+    rtol: object
+    vmax: object  # V above this is a divergence
+
+
+def ref_at(ref: Reference, t, c: Const):
+    return scale(ref.shape(jnp.mod(t / c.T, 1.0)), c.M, c.T)
+
+
+def next_break(breaks: tuple, t, T):
+    """The first breakpoint of the reference after t (phases ``breaks`` in [0, 1), 0 included)."""
+    q = t / T
+    base = jnp.floor(q)
+    ph = q - base
+    nxt = base + 1.0 + breaks[0]
+    for b in reversed(breaks):
+        nxt = jnp.where(ph < b - 1e-12, base + b, nxt)
+    return nxt * T
+
+
+def _combine(s: State, h, coeffs, ks) -> State:
+    terms = [(a, k) for a, k in zip(coeffs, ks) if a != 0.0]
+    if not terms:
+        return s
+    return State(*(si + h * sum(a * k[i] for a, k in terms) for i, si in enumerate(s)))
+
+
+def _where(m, a, b):
+    return type(a)(*(jnp.where(m, x, y) for x, y in zip(a, b)))
+
+
+def first_root(g0, d0h, g1, d1h, hi, eps2):
+    """The first root of the cubic Hermite H(theta) = eps^2 (H(0) = g0 > eps^2, slopes d0h, d1h
+    per unit theta) on (0, hi], where H(hi) <= eps^2, by bisection."""
+    dg = g1 - g0
+    a2 = 3.0 * dg - 2.0 * d0h - d1h
+    a3 = d0h + d1h - 2.0 * dg
+
+    def H(th):
+        return g0 + th * (d0h + th * (a2 + th * a3))
+
+    lo = jnp.zeros_like(hi)
+    for _ in range(BISECT):
+        mid = 0.5 * (lo + hi)
+        out = H(mid) > eps2
+        lo, hi = jnp.where(out, mid, lo), jnp.where(out, hi, mid)
+    return hi
+
+
+def hermite(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
+    h00 = (1 + 2 * th) * (1 - th) ** 2
+    h10 = th * (1 - th) ** 2
+    h01 = th * th * (3 - 2 * th)
+    h11 = th * th * (th - 1)
+    return State(*(h00 * a + h10 * h * da + h01 * b + h11 * h * db for a, da, b, db in zip(s0, f0, s1, f1)))
+
+
+def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane, c: Const) -> Lane:
+    """One attempted step of the lane (a lane that is not running comes back unchanged)."""
+    depth_mode = (lane.mode & DEPTH) != 0
+    run = (lane.status == Status.RUNNING) & (depth_mode | (lane.t < c.tf))
+    t, s = lane.t, lane.s
+    to_brk = lane.t_brk - t
+    # DEPTH mode is not bound by the horizon: it measures a dip that began before it
+    room = jnp.where(depth_mode, to_brk, jnp.minimum(to_brk, c.tf - t))
+    h = jnp.minimum(lane.h, room)
+    h = jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T))  # idle lanes step harmlessly
+    u0, v0 = lane.u, lane.v
+    ks = [vector_field(s, u0, v0)]
+    us, vs = [u0], [v0]
+    r_end = None
+    for q in range(1, len(pair.c)):
+        sq = _combine(s, h, pair.a[q], ks)
+        rq = ref_at(ref, t + pair.c[q] * h, c)
+        uq, vq = tracking_law(sq, rq, c.k_u, c.k_v)
+        ks.append(vector_field(sq, uq, vq))
+        us.append(uq)
+        vs.append(vq)
+        r_end = rq
+    s1 = _combine(s, h, pair.b, ks)  # equal to the last stage's state for an FSAL pair
+    e = State(*(h * sum(w * k[i] for w, k in zip(pair.e, ks) if w != 0.0) for i in range(5)))
+    sc = State(*(c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(s, s1)))
+    err = jnp.sqrt(sum((ei / si) ** 2 for ei, si in zip(e, sc)) / 5.0)
+    err_abs = jnp.sqrt(norm2(e))
+    finite = jnp.isfinite(err) & jnp.isfinite(norm2(s1))
+    ok = finite & (err <= 1.0)
+
+    # the controller
+    alpha = 1.0 / (pair.est_order + 1) - 0.75 * PI_BETA
+    err_c = jnp.maximum(jnp.where(finite, err, 1e10), 1e-10)
+    fac = SAFETY_FAC * err_c**-alpha * jnp.maximum(lane.err_prev, 1e-4) ** PI_BETA
+    h_next = h * jnp.clip(fac, FAC_MIN, jnp.where(ok, FAC_MAX, 1.0))
+    h_next = jnp.minimum(h_next, H_MAX * c.T)
+
+    # the events of a step within tolerance
+    f1 = ks[-1]
+    g0, g1 = norm2(s), norm2(s1)
+    d0, d1 = slope2(s, ks[0]), slope2(s1, f1)
+    exists_m, pm, thm = cubic_min(g0, d0, g1, d1, h)
+    dip_in = exists_m & (pm < c.eps2)
+    entry = (g1 < c.eps2) | dip_in
+    th_r = first_root(g0, h * d0, g1, h * d1, jnp.where(dip_in, thm, 1.0), c.eps2)
+    aimed = (lane.mode & (AIM_HIT | AIM_MIN)) != 0
+    aimed_hit = (lane.mode & AIM_HIT) != 0
+    aimed_min = (lane.mode & AIM_MIN) != 0
+    near_m = exists_m & (pm < c.eps2 * (1.0 + WINDOW) ** 2) & ~dip_in
+    good = run & ok
+    # RUN mode: an entry is taken where the step was aimed at it or lies within AIM_FLOOR of its
+    # start, and aimed at otherwise; so is a minimum within the window
+    take_hit = ~depth_mode & entry & (aimed_hit | (th_r < AIM_FLOOR))
+    aim_hit = ~depth_mode & entry & ~take_hit
+    aim_min = ~depth_mode & near_m & ~aimed_min & (thm > AIM_FLOOR) & ~entry
+    # DEPTH mode: the dip's lowest point, aimed at where it lies inside the step
+    aim_dmin = depth_mode & exists_m & ~aimed_min & (thm > AIM_FLOOR)
+    aim = good & (aim_hit | aim_min | aim_dmin)
+    accept = good & ~aim
+    hit_now = accept & take_hit
+
+    # V (Section II) never rises along the exact solution: far above V(0) is a divergence
+    diverged = good & (lyapunov(s1, r_end) > c.vmax)
+    stuck = run & ~ok & (h_next < H_MIN * c.T)
+    fail = diverged | stuck
+    accept = accept & ~diverged
+    hit_now = hit_now & ~diverged
+
+    t1 = jnp.where(h >= to_brk, lane.t_brk, jnp.where(~depth_mode & (h >= c.tf - t), c.tf, t + h))
+    at_brk = accept & (t1 == lane.t_brk)
+    mode = jnp.where(aim, lane.mode | jnp.where(aim_hit, AIM_HIT, AIM_MIN), lane.mode)
+    # an aimed attempt refused for its error drops its aim: the next accepted step finds the event
+    mode = jnp.where(run & ~aim, mode & ~(AIM_HIT | AIM_MIN), mode)
+    mode = jnp.where(hit_now, mode | DEPTH, mode)
+
+    # the entry: at the Hermite root of the entering step (short, so its Hermite is close)
+    t_hit = t + th_r * h
+    s_at = hermite(s, ks[0], s1, f1, h, th_r)
+    d_at = jnp.where(hit_now, slope2(s_at, hermite_slope(s, ks[0], s1, f1, h, th_r)), lane.d_hit)
+    # DEPTH mode ends at the dip's measured lowest point (an aimed step's end) or where it rises
+    d_done = depth_mode & accept & (aimed_min | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
+    low = jnp.minimum(g1, jnp.where(exists_m, pm, jnp.inf))
+    depth = jnp.where(hit_now, jnp.minimum(low, c.eps2), lane.depth)
+    depth = jnp.where(depth_mode & accept, jnp.minimum(depth, low), depth)
+    prior = jnp.where(
+        accept & ~depth_mode & aimed_min & (g1 >= c.eps2), jnp.minimum(lane.prior, g1), lane.prior
+    )
+    # a minimum right at the start of the step (the end of an aimed one) is taken on the Hermite
+    small_m = accept & ~depth_mode & near_m & (thm <= AIM_FLOOR)
+    prior = jnp.where(small_m, jnp.minimum(prior, pm), prior)
+
+    status = jnp.where(fail, jnp.int8(Status.FAILED), lane.status)
+    status = jnp.where(d_done, jnp.int8(Status.CONVERGED), status)
+    gerr = jnp.where(accept, lane.gerr + err_abs, lane.gerr)
+
+    # the period boundaries (breakpoints at phase 0), in RUN mode
+    per = at_brk & ~depth_mode & (jnp.abs(jnp.mod(t1 / c.T + 0.5, 1.0) - 0.5) < 1e-9)
+    j = lane.n_per - lane.n_per0
+    norm1 = jnp.sqrt(g1)
+    slots = tuple(jnp.where(per & (j == i), norm1, v) for i, v in enumerate(lane.slots))
+
+    u1, v1 = us[-1], vs[-1]
+    keep = ~accept
+    if records:
+        rec = accept & ~depth_mode
+        frac = jnp.where(hit_now, th_r, 1.0)
+        big_u = functools.reduce(jnp.maximum, [jnp.abs(x) for x in us])
+        big_v = functools.reduce(jnp.maximum, [jnp.abs(x) for x in vs])
+        d_eff = h * sum(b * (x * x + y * y) for b, x, y in zip(pair.b, us, vs) if b != 0.0)
+        n2max = jnp.where(rec, jnp.maximum(lane.n2max, g1), lane.n2max)
+        peak_u = jnp.where(rec, jnp.maximum(lane.peak_u, big_u), lane.peak_u)
+        peak_v = jnp.where(rec, jnp.maximum(lane.peak_v, big_v), lane.peak_v)
+        effort = jnp.where(rec, lane.effort + frac * d_eff, lane.effort)
+    else:
+        n2max, peak_u, peak_v, effort = lane.n2max, lane.peak_u, lane.peak_v, lane.effort
+    # the next attempt's step: the aimed one; after an aimed step, the controller's step from before
+    # it; otherwise the controller's
+    h_aim = jnp.where(aim_hit, th_r, thm) * h
+    h_new = jnp.where(aim, h_aim, jnp.where(accept & aimed, lane.h_ctrl, h_next))
+    h_ctrl = jnp.where(aim | (accept & ~aimed) | (run & ~ok), h_next, lane.h_ctrl)
+    return Lane(
+        t=jnp.where(accept, t1, t),
+        h=jnp.where(run, h_new, lane.h),
+        h_ctrl=jnp.where(run, h_ctrl, lane.h_ctrl),
+        s=_where(keep, s, s1),
+        u=jnp.where(keep, u0, u1),
+        v=jnp.where(keep, v0, v1),
+        t_brk=jnp.where(at_brk, next_break(breaks, t1, c.T), lane.t_brk),
+        err_prev=jnp.where(accept, jnp.maximum(err, 1e-4), lane.err_prev),
+        gerr=gerr,
+        prior=prior,
+        hit_t=jnp.where(hit_now, t_hit, jnp.where(fail, t, lane.hit_t)),
+        s_hit=_where(hit_now, s_at, lane.s_hit),
+        gerr_hit=jnp.where(hit_now, lane.gerr + err_abs, lane.gerr_hit),
+        d_hit=d_at,
+        depth=depth,
+        h_big=jnp.where(accept, jnp.maximum(lane.h_big, h), lane.h_big),
+        n2max=n2max,
+        peak_u=peak_u,
+        peak_v=peak_v,
+        effort=effort,
+        slots=slots,
+        status=status,
+        mode=mode,
+        n_acc=lane.n_acc + accept.astype(jnp.int32),
+        n_rej=lane.n_rej + (run & ~accept & ~fail).astype(jnp.int32),
+        n_per=lane.n_per + per.astype(jnp.int32),
+        n_per0=lane.n_per0,
+    )
+
+
+def hermite_slope(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
+    """d/dt of the cubic Hermite at the fraction th of the step."""
+    d00 = 6 * th * (th - 1) / h
+    d10 = (1 - th) * (1 - 3 * th)
+    d01 = -d00
+    d11 = th * (3 * th - 2)
+    return State(*(d00 * a + d10 * da + d01 * b + d11 * db for a, da, b, db in zip(s0, f0, s1, f1)))

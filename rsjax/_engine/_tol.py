@@ -1,0 +1,144 @@
+"""simulate(tol=): the adaptive path (rsjax._engine._adaptive) run at two tolerances, the finer one's
+answer reported and the pair of runs used as its certificate.
+
+Every trajectory is integrated with its own adaptive steps at the relative tolerance KAPPA * tol
+(the "fine" run, whose answer is reported) and at RHO times that (the "coarse" run). The two runs
+take different steps, so they do not share a blind spot the way a fixed step and its half do. For
+a pair of order p the global error scales as the tolerance to the power p / (p + 1) (tolerance
+proportionality), so |fine - coarse| / (RHO^(p/(p+1)) - 1) estimates the fine run's error: of the
+hitting time, and of the margins by which each approach of the ball stayed out and the entering
+dip went in. A trajectory is vouched for where the two runs agree on its status and near-miss
+flags, SAFETY times the estimate of its hitting time's error is within tol, and no margin is
+within SAFETY times its estimated error of the near-miss margin delta (there the pass that
+entered is not decided by the integration). The others are refined: the fine run becomes the
+coarse one and the lane is run again at a tolerance RHO times finer, up to MAX_REFINE times; a
+lane still not vouched for then is flagged (``unverified``, which Solution reports as near_miss).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._margins import WINDOW, margins, near_miss
+from .._status import Status
+from . import _adaptive
+from ._pairs import PAIRS
+
+# the fine run's relative tolerance per second of tol (rtol = KAPPA * tol), and its absolute
+# tolerance in units of eps times that (the state is of the size of eps where hitting times are
+# decided); measured on the paper's case (docs/performance.md): the fine run's hitting time error
+# is then about tol / 10, so few lanes need a refinement
+KAPPA = 1e-2
+RHO = 4.0
+SAFETY = 2.0
+MAX_REFINE = 4
+
+
+def _time(raw):
+    t = np.where(raw["hit_k"] >= 0, raw["tau_hit"], 0.0)
+    return np.where(raw["status"] == Status.CONVERGED, t, np.nan)
+
+
+def _margin_gap(fine, coarse, eps):
+    """The largest difference between the runs' margins (entry and prior; in units of eps). An
+    approach measured in one run only (within WINDOW of eps there) differs by at least its
+    distance to WINDOW."""
+    ef, pf = margins(fine, eps)
+    ec, pc = margins(coarse, eps)
+    with np.errstate(invalid="ignore"):
+        d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
+        one = np.isfinite(pf) != np.isfinite(pc)
+        d_prior = np.where(
+            np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc), np.where(one, WINDOW - np.fmin(pf, pc), 0.0)
+        )
+    return np.maximum(d_entry, d_prior)
+
+
+def vouched(fine: dict, coarse: dict, eps, T, tol: float, delta: float, order: int) -> np.ndarray:
+    """Where the fine run's answer is vouched for by the pair of runs (see the module's doc)."""
+    r = RHO ** (order / (order + 1.0)) - 1.0
+    tf_, tc_ = _time(fine), _time(coarse)
+    with np.errstate(invalid="ignore"):
+        dt_err = SAFETY * np.abs(tf_ - tc_) / r
+        time_ok = np.isnan(tf_) | (dt_err <= tol)
+        # entries through different minima of |x^| (T/2 apart) are never vouched for
+        time_ok &= np.isnan(tf_) | (np.abs(tf_ - tc_) < T / 8)
+    same = fine["status"] == coarse["status"]
+    flags_f = near_miss(*margins(fine, eps), delta)
+    flags_c = near_miss(*margins(coarse, eps), delta)
+    ef, pf = margins(fine, eps)
+    low = np.fmin(np.where(np.isnan(ef), np.inf, ef), pf)
+    with np.errstate(invalid="ignore"):
+        unsure = (low >= delta) & (low < delta + SAFETY * _margin_gap(fine, coarse, eps) / r)
+    return same & time_ok & (flags_f == flags_c) & ~unsure
+
+
+def _take(raw, idx):
+    return {k: v[..., idx] for k, v in raw.items() if isinstance(v, np.ndarray)}
+
+
+def _put(dst, src, idx):
+    for k, v in src.items():
+        if isinstance(v, np.ndarray):
+            dst[k][..., idx] = v
+
+
+def config_of(cfg) -> _adaptive.AdaptiveConfig:
+    """The adaptive path's configuration for a simulate call's EngineConfig."""
+    ref = cfg.reference
+    return _adaptive.AdaptiveConfig(
+        reference=ref,
+        breaks=tuple(getattr(ref, "breaks", (0.0, 0.5))),
+        records=cfg.records,
+        dtype=cfg.dtype,
+        record_periods=cfg.record_periods,
+    )
+
+
+def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, devices=None):
+    """Run flat lanes to tolerance: (raw, info). raw as rsjax._engine.run's, in input order, with the
+    fine run's results and an ``unverified`` mask; info with the refinements and the steps."""
+    acfg = config_of(cfg)
+    order = PAIRS[acfg.pair].order
+    n = x0.shape[0]
+    eps, T = prm["eps"], prm["T"]
+    rtol = np.full(n, KAPPA * tol)
+
+    def go(sel, rt):
+        sub = {k: v[sel] for k, v in prm.items()}
+        return _adaptive.run(acfg, x0[sel], sub, tf, rt * eps[sel], rt, devices)
+
+    every = np.arange(n)
+    fine = go(every, rtol)
+    coarse = go(every, RHO * rtol)
+    refined = np.zeros(n, np.int64)
+    steps = fine["n_acc"] + coarse["n_acc"]
+    pending = every
+    ok = np.ones(n, bool)
+    for it in range(MAX_REFINE + 1):
+        f_p, c_p = _take(fine, pending), _take(coarse, pending)
+        good = vouched(f_p, c_p, eps[pending], T[pending], tol, delta, order)
+        ok[pending] = good
+        bad = pending[~good]
+        if bad.size == 0 or it == MAX_REFINE:
+            break
+        _put(coarse, _take(fine, bad), bad)
+        rtol[bad] /= RHO
+        new = go(bad, rtol[bad])
+        steps[bad] += new["n_acc"]
+        _put(fine, new, bad)
+        refined[bad] += 1
+        pending = bad
+    fine["unverified"] = ~ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_end = np.where(np.isnan(_time(fine)), tf, _time(fine))
+        mean_step = np.where(fine["n_acc"] > 0, t_end / np.maximum(fine["n_acc"], 1), np.nan)
+    info = dict(
+        halvings=refined,
+        unverified=int((~ok).sum()),
+        dt_max=float(np.max(fine["h_big"])) if n else 0.0,
+        dt_min=float(np.nanmin(mean_step)) if np.any(np.isfinite(mean_step)) else 0.0,
+        steps=steps,
+        steps_reported=fine["n_acc"],
+    )
+    return fine, info
