@@ -203,26 +203,14 @@ def metric_grid(T, tf, dt) -> None:
     step_count(tf, min(dt, T / MIN_STEPS_PER_PERIOD), name="dt" if dt < TINY_DT else "tf")
 
 
-def tolerance(name: str, tol, T=None, method: str = "rk4", T_name: str = "T") -> float:
-    """tol, in seconds of hitting time: a finite number of at least MIN_TOL; given the periods
-    ``T``, the finest step tol may ask for (the a-priori step of rsjax._tolerance, halved as often
-    as it may be) must leave a period's steps within the int32 counters (a huge T is named)."""
+def tolerance(name: str, tol) -> float:
+    """tol, in seconds of hitting time: a finite number of at least MIN_TOL (the adaptive path's
+    steps are its own, so no period or horizon bounds it)."""
     v = positive_scalar(name, tol)
     if v < MIN_TOL:
         raise ValueError(
             f"{name}: must be at least {MIN_TOL:g} s (float64 cannot resolve a hitting time finer), got {v:g}"
         )
-    if T is not None:
-        from ._params import H_AT_1E3, MAX_HALVINGS
-        from ._steppers import TABLEAUX
-
-        h = H_AT_1E3 * (v / 1e-3) ** (1.0 / TABLEAUX[method].order) / 2**MAX_HALVINGS
-        t_max = float(np.max(positive(T_name, T)))
-        if t_max / h > MAX_STEPS:
-            raise ValueError(
-                f"{T_name}: the period T={t_max:g} s at the finest step tol={v:g} s may ask "
-                f"for ({h:.3g} s) is more than 2^31 steps per period"
-            )
     return v
 
 
@@ -233,7 +221,7 @@ def step(dt, tol, T=None, method: str = "rk4") -> float | None:
         return None
     if dt is not None:
         raise ValueError("dt: give dt or tol, not both")
-    return tolerance("tol", tol, T=T, method=method)
+    return tolerance("tol", tol)
 
 
 def writable(path, name: str, directory: bool = False) -> str:

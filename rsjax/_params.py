@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numpy as np
-
 # The paper's Section IV values, eq. (18), and its initial condition.
 PAPER_VALUES = {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0, "eps": 0.05}
 """The paper's parameter values (18): gains k_u = 3, k_v = 4, amplitude M = 1.5, period T = 6 s,
@@ -46,22 +44,3 @@ def steps_per_period(T_max: float, dt: float) -> int:
     """The shared number of steps per period: even (so T/2 lands on the grid, where the paper's
     reference has its kinks) and fine enough that T_max / n <= dt."""
     return 2 * max(MIN_STEPS_PER_PERIOD // 2, math.ceil(T_max / (2.0 * dt) - 1e-9))
-
-
-# simulate(tol=): the a-priori step and how often rsjax._tolerance may halve it
-MAX_HALVINGS = 3
-# The a-priori step for tol = 1e-3 s with RK4 (hitting-time error about C h^4): the step at which
-# the paper's point and the unit sphere need few refinements; the check, not this rule, is what
-# vouches for the result.
-H_AT_1E3 = 0.025
-MIN_STEPS = 32  # the coarse run keeps at least MIN_STEPS / 2 steps per period
-
-
-def steps_for_tol(tol: float, T: np.ndarray, method: str) -> np.ndarray:
-    """The a-priori steps per period for tol, per trajectory: a multiple of 4 (the coarse run's
-    count stays even, so T/2, where the paper's reference has kinks, is on both grids)."""
-    from ._steppers import TABLEAUX
-
-    order = TABLEAUX[method].order
-    h = H_AT_1E3 * (tol / 1e-3) ** (1.0 / order)
-    return np.maximum(MIN_STEPS, 4 * np.ceil(T / (4.0 * h) - 1e-9)).astype(np.int64)

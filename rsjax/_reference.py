@@ -42,6 +42,11 @@ class Reference:
     # the phases in [0, 1) where the shape may lose smoothness (the paper's pair switches channel at
     # 0 and 1/2): the adaptive path (simulate(tol=)) ends a step on each, so a pair keeps its order
     breaks: tuple = (0.0, 0.5)
+    # the same shape written in (sin th, cos th, first) with th = 4 pi s, first = s < 1/2, for a
+    # shape made of sines of th switched between the half periods: the adaptive path then carries
+    # sin th and cos th as two more components of the state (a harmonic oscillator the pair
+    # integrates, reset exactly at each half period) instead of evaluating sines at every stage
+    harmonic: Callable | None = None
 
     def __call__(self, t, M, T) -> RefValues:
         return reference_values(self, t, M, T)
@@ -62,9 +67,11 @@ def reference_values(ref: Reference, t, M, T) -> RefValues:
 def _paper_shape(s):
     # (5)-(8) with M = T = 1: one full sine of u_r on the first half period, then one of v_r.
     th = 4.0 * math.pi * s
-    sn = jnp.sin(th)
-    a = (1.0 - jnp.cos(th)) / (4.0 * math.pi)
-    first = s < 0.5
+    return _paper_harmonic(jnp.sin(th), jnp.cos(th), s < 0.5)
+
+
+def _paper_harmonic(sn, cs, first):
+    a = (1.0 - cs) / (4.0 * math.pi)
     zero = jnp.zeros_like(sn)
     return (
         jnp.where(first, sn, zero),
@@ -79,11 +86,12 @@ def _smooth_shape(s):
     # zero first and second derivatives at the switching instants, making the reference C^2.
     # The integral of sin^3(th) dth is cos^3(th)/3 - cos(th), hence xbar below.
     th = 4.0 * math.pi * s
-    sn = jnp.sin(th)
-    c = jnp.cos(th)
+    return _smooth_harmonic(jnp.sin(th), jnp.cos(th), s < 0.5)
+
+
+def _smooth_harmonic(sn, c, first):
     pulse = sn * sn * sn
     a = (2.0 / 3.0 - c + c * c * c / 3.0) / (4.0 * math.pi)
-    first = s < 0.5
     zero = jnp.zeros_like(sn)
     return (
         jnp.where(first, pulse, zero),
@@ -93,10 +101,12 @@ def _smooth_shape(s):
     )
 
 
-PAPER = Reference("paper", _paper_shape, "C0: (5)-(8), kinks at multiples of T/2")
+PAPER = Reference("paper", _paper_shape, "C0: (5)-(8), kinks at multiples of T/2", harmonic=_paper_harmonic)
 """The paper's virtual trajectory (5)-(8): u_r = M sin(4 pi t / T) on the first half of each period
 and v_r on the second; continuous, with kinks at multiples of T/2."""
-SMOOTH = Reference("smooth", _smooth_shape, "C2: sin^3 pulses on the same half periods")
+SMOOTH = Reference(
+    "smooth", _smooth_shape, "C2: sin^3 pulses on the same half periods", harmonic=_smooth_harmonic
+)
 """A C^2 virtual trajectory in S_M: sin^3 pulses on the same half periods as PAPER."""
 REFERENCES = {"paper": PAPER, "smooth": SMOOTH}
 

@@ -211,6 +211,10 @@ def plan_simulation(
                 dt_min=info["dt_min"],
                 tol_halvings=int((info["halvings"] > 0).sum()),
                 tol_unverified=info["unverified"],
+                # accepted steps per trajectory: of the reported run, and of every run the
+                # certificate took (the coarser run and the refinements)
+                tol_steps=float(np.mean(info["steps_reported"])) if n else 0.0,
+                tol_steps_all=float(np.mean(info["steps"])) if n else 0.0,
             )
         config = dict(
             dataclasses.asdict(options),
@@ -279,10 +283,11 @@ def simulate(
     ValueError naming the parameter. ``options``: an Options, or a dict of its fields.
 
     The step: ``dt`` (default 0.01 s; each trajectory steps at T / n_p <= dt, n_p shared by the
-    batch), or ``tol`` (seconds): each trajectory's step is chosen from tol and its own T, and
-    checked by step doubling, so that its hitting time is within tol of the exact solution's or it
-    is flagged ``near_miss``. ``config["dt"]`` then holds the largest step used,
-    ``config["tol_halvings"]`` how many trajectories needed a finer one.
+    batch), or ``tol`` (seconds): each trajectory takes its own adaptive steps (Dormand-Prince 5(4)
+    with PI control, rsjax._engine._adaptive), certified by a second run at a coarser tolerance, so
+    that its hitting time is within tol of the exact solution's or it is flagged ``near_miss``.
+    ``config["dt"]`` then holds the largest step taken, ``config["tol_halvings"]`` how many
+    trajectories were refined at a finer tolerance.
 
     A batch of more than PIECE trajectories runs as several device calls of PIECE lanes each (one
     compiled engine; the results are the same as in one call); ``progress`` shows a tqdm bar over

@@ -1,17 +1,8 @@
-"""simulate(..., tol=): the fixed step chosen per trajectory so that its hitting time is within tol
-seconds of the exact solution's, checked by step doubling, or else flagged near_miss.
-
-Each trajectory starts at the step the a-priori rule gives for tol and its own period T (so the
-choice depends on nothing but the trajectory: a batch split any way gives the same steps), and is
-run at that step and at twice it. Richardson's estimate of the finer run's error in the hitting
-time, |t_h - t_2h| / (2^p - 1) for a method of order p (3 for a trajectory that took Rosenbrock-W
-steps anywhere), must be within tol, and both runs must agree on the status and on the near-miss
-flag. A trajectory that fails is rerun at half its step (the old
-run becoming the coarse one), up to MAX_HALVINGS times; one still failing then is flagged near_miss.
-Where both runs enter through different minima of |x^| (hitting times T/2 apart: a difference above
-T/8 is taken as that) the trajectory is refined, never accepted, whatever tol. Substeps the careful
-path splits off for stiffness are about the same in both runs, so their error is not what the
-doubling sees; it is small because they are (bound x substep <= stiff_limit).
+"""The fixed step's near-miss check (simulate(dt=)): the lanes whose smallest margin is within
+reach of the step's error are refined at half the step, and flagged where the two runs cannot
+vouch for the pass that entered. Richardson's estimate |fine - coarse| / (2^p - 1) of the finer
+run's error in a margin, for a method of order p (3 for a trajectory that took Rosenbrock-W steps
+anywhere), decides. simulate(tol=) has its own certificate (rsjax._engine._tol).
 """
 
 from __future__ import annotations
@@ -20,7 +11,6 @@ import numpy as np
 
 from . import _engine
 from ._margins import WINDOW, margins, near_miss
-from ._params import MAX_HALVINGS, steps_for_tol
 from ._rosenbrock import ORDER as W_ORDER
 from ._steppers import TABLEAUX
 
@@ -110,90 +100,5 @@ def recheck(cfg, x0: np.ndarray, prm: dict, raw: dict, n_p: int, tf: float, delt
     return int(sel.size)
 
 
-def _run(cfg, x0, prm, sel, n_p, tf, devices):
-    """The engine on the lanes ``sel`` (its kernels have fixed sizes: a refinement of a few lanes
-    reuses the programs of the first run)."""
-    return _engine.run(cfg, x0[sel], {k: v[sel] for k, v in prm.items()}, n_p, tf, devices)
-
-
 def _take(raw, idx):
     return {k: v[..., idx] for k, v in raw.items()}
-
-
-def _put(dst, src, idx):
-    for k, v in src.items():
-        dst[k][..., idx] = v
-
-
-def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, devices=None):
-    """Run flat lanes to tolerance. Returns (raw, info): raw as rsjax._engine.run's, in input
-    order, with the finer run's results and an ``unverified`` mask; info with the steps used."""
-    n = x0.shape[0]
-    order = TABLEAUX[cfg.method].order
-    n_p = steps_for_tol(tol, prm["T"], cfg.method)
-    raw = None
-    halvings = np.zeros(n, np.int64)
-    pending = np.arange(n)
-    coarse = None
-    for it in range(MAX_HALVINGS + 1):
-        fine = {}
-        coarse_new = {}
-        # lanes with the same steps per period share one engine run (the reference table)
-        for m in np.unique(n_p[pending]):
-            sel = pending[n_p[pending] == m]
-            fine[m] = (sel, _run(cfg, x0, prm, sel, int(m), tf, devices))
-            if coarse is None:
-                coarse_new[m] = (sel, _run(cfg, x0, prm, sel, int(m) // 2, tf, devices))
-        f_all = _gather(fine, pending)
-        c_all = _gather(coarse_new, pending) if coarse is None else _take(coarse, pending)
-        if raw is None:
-            raw = {k: np.empty(v.shape[:-1] + (n,), v.dtype) for k, v in f_all.items()}
-        _put(raw, f_all, pending)
-        tf_, tc_ = _time(f_all), _time(c_all)
-        eps = prm["eps"][pending]
-        # a trajectory that took W steps (order 3) somewhere in either run gets that order's factor
-        p_lane = np.where(f_all["w_used"] | c_all["w_used"], min(order, W_ORDER), order)
-        with np.errstate(invalid="ignore"):
-            diff = np.abs(tf_ - tc_)
-            est = diff / (2.0**p_lane - 1.0)
-        same_status = f_all["status"] == c_all["status"]
-        # entries through different minima of |x^| (T/2 apart) are never accepted, whatever tol
-        same_pass = np.isnan(tf_) | (diff < prm["T"][pending] / 8)
-        ok = same_status & (np.isnan(tf_) | ((est <= tol) & same_pass))
-        ok &= _near(f_all, eps, delta) == _near(c_all, eps, delta)
-        # and no margin within the runs' own estimate of its error: there the pass that entered
-        # (or the approach that stayed outside) is not decided by the step
-        ok &= ~unsure(f_all, c_all, eps, delta, 2.0**p_lane - 1.0)
-        fails = pending[~ok]
-        if fails.size == 0 or it == MAX_HALVINGS:
-            break
-        # the finer run becomes the coarse one of the next round
-        coarse = {k: np.empty(v.shape[:-1] + (n,), v.dtype) for k, v in f_all.items()}
-        _put(coarse, f_all, pending)
-        n_p = n_p.copy()
-        n_p[fails] *= 2
-        halvings[fails] += 1
-        pending = fails
-    unverified = np.zeros(n, bool)
-    unverified[fails] = True
-    raw["unverified"] = unverified
-    info = dict(
-        halvings=halvings,
-        unverified=int(unverified.sum()),
-        dt_max=float(np.max(raw["h"])),
-        dt_min=float(np.min(raw["h"])),
-    )
-    return raw, info
-
-
-def _gather(groups, pending):
-    """Results of the groups' runs, laid out in the order of ``pending``."""
-    pos = {int(i): j for j, i in enumerate(pending)}
-    out = None
-    for sel, r in groups.values():
-        if out is None:
-            out = {k: np.empty(v.shape[:-1] + (len(pending),), v.dtype) for k, v in r.items()}
-        where = np.fromiter((pos[int(i)] for i in sel), np.int64, len(sel))
-        for k, v in r.items():
-            out[k][..., where] = v
-    return out

@@ -75,6 +75,8 @@ def _tol(case, tol):
         tol=tol,
         near_miss=int(sol.near_miss.sum()),
         tol_halvings=sol.config["tol_halvings"],
+        steps_per_trajectory=sol.config["tol_steps"],
+        steps_per_trajectory_all_runs=sol.config["tol_steps_all"],
         max_abs_hit_diff_vs_dt_0001_s=float(np.max(np.abs(sol.hitting_time[ok] - fine.hitting_time[ok]))),
         status_mismatches_vs_dt_0001=int((sol.status[~sol.near_miss] != fine.status[~sol.near_miss]).sum()),
     )

@@ -242,3 +242,41 @@ def _plain_rk4(case):
         hit = np.asarray(jax.block_until_ready(compiled(x0)))
         times.append(time.perf_counter() - t0)
     return dict(seconds=min(times), compile_s=compile_s, hits=np.where(hit >= 0, hit, np.nan), devices=n_dev)
+
+
+def _scipy_dop853_steps(case):
+    """SciPy's DOP853 on the paper's initial condition, restarted at each half period (the
+    reference's kinks), at a few tolerances: steps, evaluations of the vector field and the hitting
+    time's error against LSODA at rtol 1e-12. A peer for the adaptive path's step counts, not for
+    its speed (SciPy steps one trajectory in Python)."""
+    from scipy.integrate import solve_ivp
+
+    from .._oracles import paper_rhs, scipy_hitting_time
+    from .._params import PAPER_X0, params
+
+    p = params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    t_ref, _ = scipy_hitting_time(PAPER_X0, p, method="LSODA", rtol=1e-12, atol=1e-14)
+    eps2 = p.eps * p.eps
+
+    def event(t, y, *a):
+        return float(y @ y) - eps2
+
+    event.terminal, event.direction = True, -1
+    rows, t0 = [], time.perf_counter()
+    for rtol in (1e-6, 1e-8, 1e-10):
+        y, t, steps, nfev, hit, k = np.array(PAPER_X0, float), 0.0, 0, 0, None, 0
+        while hit is None and t < case["tf"]:
+            t1 = min((k + 1) * 0.5 * p.T, case["tf"])
+            first = k % 2 == 0
+            sol = solve_ivp(
+                lambda t_, y_, f=first: paper_rhs(t_, y_, p.k_u, p.k_v, p.M, p.T, f),
+                (t, t1), y, method="DOP853", rtol=rtol, atol=rtol * p.eps, events=event,
+            )  # fmt: skip
+            steps += len(sol.t) - 1
+            nfev += sol.nfev
+            if sol.status == 1 and len(sol.t_events[0]):
+                hit = float(sol.t_events[0][0])
+            y, t, k = sol.y[:, -1], t1, k + 1
+        err = abs(hit - t_ref) if hit is not None and t_ref is not None else None
+        rows.append(dict(rtol=rtol, steps=steps, nfev=nfev, hit_error_s=err))
+    return dict(seconds=time.perf_counter() - t0, compile_s=0.0, hits=[t_ref], dop853=rows, own_ics=True)

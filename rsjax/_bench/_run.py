@@ -13,7 +13,7 @@ import numpy as np
 
 from ._cases import machine, standard_case
 from ._own import _early_exit, _explore_move, _rsjax, _stiff_cost, _tol
-from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _yardstick
+from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _scipy_dop853_steps, _yardstick
 
 WORKERS = {
     "early-exit-90-10": lambda c, a: _early_exit(c, a),
@@ -23,6 +23,8 @@ WORKERS = {
     "rsjax-float64-no-stiffness-check": lambda c, a: _rsjax(c, "float64", stiff_check=False),
     "rsjax-float64-no-dip-check": lambda c, a: _rsjax(c, "float64", dip_check=False),
     "rsjax-tol-1e-3": lambda c, a: _tol(c, 1e-3),
+    "rsjax-tol-1e-6": lambda c, a: _tol(c, 1e-6),
+    "scipy-dop853-steps": lambda c, a: _scipy_dop853_steps(c),
     "stiff-cost-8x8-gains": lambda c, a: _stiff_cost(c),
     "diffrax-tsit5-fixed": lambda c, a: _diffrax(c, adaptive=False),
     "diffrax-tsit5-adaptive": lambda c, a: _diffrax(c, adaptive=True),
@@ -50,8 +52,14 @@ NOTES = {
         "rsjax-float64 is what finding them costs"
     ),
     "rsjax-tol-1e-3": (
-        "simulate(tol=1e-3): steps chosen per trajectory and checked by step doubling; "
-        "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"
+        "simulate(tol=1e-3): per-trajectory adaptive Dormand-Prince 5(4) steps, certified by a second "
+        "run at a 10x coarser tolerance (steps_per_trajectory_all_runs counts both and the "
+        "refinements); traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"
+    ),
+    "rsjax-tol-1e-6": "as rsjax-tol-1e-3, at tol=1e-6",
+    "scipy-dop853-steps": (
+        "a peer for the step counts: SciPy's DOP853 on the paper's initial condition, restarted at "
+        "each half period; per rtol its steps, evaluations and hitting-time error against LSODA"
     ),
     "jax-plain-rk4": (
         "the simplest jit(vmap(fori_loop)) RK4 with the reference tabulated and no checks: "
@@ -98,6 +106,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
         ("rsjax-float64-no-stiffness-check", case),
         ("rsjax-float64-no-dip-check", case),
         ("rsjax-tol-1e-3", case),
+        ("rsjax-tol-1e-6", case),
         ("jax-plain-rk4", case),
     ]
     if yardstick:
@@ -108,6 +117,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             ("diffrax-tsit5-fixed", small),
             ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
             ("scipy-rk45", dict(case, n=4 if quick else 16)),
+            ("scipy-dop853-steps", dict(case, n=1)),
         ]
         try:
             import numba  # noqa: F401  # pyright: ignore[reportMissingImports]  (the worker needs it)
@@ -147,6 +157,9 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             "tol",
             "near_miss",
             "tol_halvings",
+            "steps_per_trajectory",
+            "steps_per_trajectory_all_runs",
+            "dop853",
             "max_abs_hit_diff_vs_dt_0001_s",
             "status_mismatches_vs_dt_0001",
             "seconds_paper_gains",

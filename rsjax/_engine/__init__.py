@@ -18,6 +18,7 @@ computed once; they therefore hold no scatter.
 
 from .._margins import WINDOW
 from ._adaptive import MAX_ATTEMPTS
+from ._adaptive_lane import H_MAX
 from ._compile import built, compiles, fusion_mode, kernel, size_of
 from ._config import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, EngineConfig
 from ._kernels import store_slots
@@ -29,6 +30,7 @@ __all__ = [
     "run",
     "run_tol",
     "MAX_ATTEMPTS",
+    "H_MAX",
     "kernel",
     "built",
     "compiles",

@@ -29,7 +29,7 @@ from ._pairs import PAIRS
 ATTEMPTS = 64
 # lanes per device of the kernel's capacities; blocks of BLOCK lanes take their attempts together
 SIZES = (128, 1024)
-BLOCK = 128
+BLOCK = 32
 # attempts a lane may take before it is declared failed (it makes no progress)
 MAX_ATTEMPTS = 2_000_000
 
@@ -52,10 +52,37 @@ def _dtypes(dtype):
     f, i8, i32 = jnp.dtype(dtype), jnp.dtype(jnp.int8), jnp.dtype(jnp.int32)
     st = State(f, f, f, f, f)
     lane = al.Lane(
-        t=f, h=f, h_ctrl=f, s=st, u=f, v=f, t_brk=f, err_prev=f, gerr=f, prior=f, hit_t=f, s_hit=st,
-        gerr_hit=f, d_hit=f, depth=f, h_big=f, n2max=f, peak_u=f, peak_v=f, effort=f,
-        slots=(f,) * al.PERIOD_SLOTS, status=i8, mode=i32, n_acc=i32, n_rej=i32, n_per=i32, n_per0=i32,
-    )  # fmt: skip
+        t=f,
+        h=f,
+        h_ctrl=f,
+        s=st,
+        u=f,
+        v=f,
+        t_brk=f,
+        sn=f,
+        cs=f,
+        first=i32,
+        err_prev=f,
+        gerr=f,
+        prior=f,
+        hit_t=f,
+        s_hit=st,
+        gerr_hit=f,
+        d_hit=f,
+        depth=f,
+        h_big=f,
+        n2max=f,
+        peak_u=f,
+        peak_v=f,
+        effort=f,
+        slots=(f,) * al.PERIOD_SLOTS,
+        status=i8,
+        mode=i32,
+        n_acc=i32,
+        n_rej=i32,
+        n_per=i32,
+        n_per0=i32,
+    )
     return lane, al.Const(*(f,) * len(al.Const._fields))
 
 
@@ -85,15 +112,37 @@ def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rto
     z = np.zeros(n, f)
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     lane = al.Lane(
-        t=z.copy(), h=h0.astype(f), h_ctrl=h0.astype(f), s=s, u=u0.astype(f), v=v0.astype(f),
-        t_brk=brk.astype(f), err_prev=np.full(n, 1e-4, f), gerr=z.copy(), prior=np.full(n, np.inf, f),
-        hit_t=z.copy(), s_hit=State(*(a.copy() for a in s)), gerr_hit=z.copy(), d_hit=z.copy(),
-        depth=np.where(inside, n2, np.nan).astype(f), h_big=z.copy(), n2max=n2.astype(f), peak_u=z.copy(),
-        peak_v=z.copy(), effort=z.copy(), slots=(z.copy(),) * al.PERIOD_SLOTS,
+        t=z.copy(),
+        h=h0.astype(f),
+        h_ctrl=h0.astype(f),
+        s=s,
+        u=u0.astype(f),
+        v=v0.astype(f),
+        t_brk=brk.astype(f),
+        sn=z.copy(),
+        cs=np.ones(n, f),
+        first=np.ones(n, np.int32),
+        err_prev=np.full(n, 1e-4, f),
+        gerr=z.copy(),
+        prior=np.full(n, np.inf, f),
+        hit_t=z.copy(),
+        s_hit=State(*(a.copy() for a in s)),
+        gerr_hit=z.copy(),
+        d_hit=z.copy(),
+        depth=np.where(inside, n2, np.nan).astype(f),
+        h_big=z.copy(),
+        n2max=n2.astype(f),
+        peak_u=z.copy(),
+        peak_v=z.copy(),
+        effort=z.copy(),
+        slots=(z.copy(),) * al.PERIOD_SLOTS,
         status=np.where(inside, Status.CONVERGED, Status.RUNNING).astype(np.int8),
-        mode=np.zeros(n, np.int32), n_acc=np.zeros(n, np.int32), n_rej=np.zeros(n, np.int32),
-        n_per=np.zeros(n, np.int32), n_per0=np.zeros(n, np.int32),
-    )  # fmt: skip
+        mode=np.zeros(n, np.int32),
+        n_acc=np.zeros(n, np.int32),
+        n_rej=np.zeros(n, np.int32),
+        n_per=np.zeros(n, np.int32),
+        n_per0=np.zeros(n, np.int32),
+    )
     const = al.Const(
         k_u=prm["k_u"].astype(f),
         k_v=prm["k_v"].astype(f),

@@ -40,7 +40,8 @@ PERIOD_SLOTS = 6
 # the longest step, as a fraction of T: the reference's shape is resolved, and a call of ATTEMPTS
 # attempts crosses at most ATTEMPTS * H_MAX + 1 period boundaries
 H_MAX = 1.0 / 16.0
-# an event closer than this fraction of the step to its start is taken where it is (no aiming)
+# an event closer than this fraction of the step to one of its ends is taken on the step's Hermite
+# (no aiming)
 AIM_FLOOR = 1e-3
 # the PI controller of Hairer, Norsett and Wanner (II.4, DOPRI5's): h_new = h * SAFETY_FAC *
 # err^-alpha * err_prev^beta, clipped to [FAC_MIN, FAC_MAX] (FAC_MAX 1 right after a rejection)
@@ -49,7 +50,8 @@ SAFETY_FAC = 0.9
 FAC_MIN, FAC_MAX = 0.2, 10.0
 # a step below this fraction of T is a failure (no progress)
 H_MIN = 1e-12
-BISECT = 20  # bisections of the Hermite for the first root of g = eps^2
+# the first root of g = eps^2 on a step's Hermite: bisections to a bracket, then Newton steps
+BISECT, NEWTON = 8, 3
 
 
 class Lane(NamedTuple):
@@ -62,6 +64,9 @@ class Lane(NamedTuple):
     u: object  # the controls at (t, s): the pair's first stage (its last, one step before)
     v: object
     t_brk: object  # the next breakpoint of the reference
+    sn: object  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
+    cs: object
+    first: object  # int32: 1 in the first half of a period (a harmonic reference's channel)
     err_prev: object
     gerr: object  # sum of the accepted steps' error estimates (absolute, Euclidean)
     prior: object  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
@@ -126,7 +131,8 @@ def _where(m, a, b):
 
 def first_root(g0, d0h, g1, d1h, hi, eps2):
     """The first root of the cubic Hermite H(theta) = eps^2 (H(0) = g0 > eps^2, slopes d0h, d1h
-    per unit theta) on (0, hi], where H(hi) <= eps^2, by bisection."""
+    per unit theta) on (0, hi], where H(hi) <= eps^2: BISECT bisections, then NEWTON Newton steps
+    kept inside the bracket (H is monotone there: see the bracket's choice in attempt)."""
     dg = g1 - g0
     a2 = 3.0 * dg - 2.0 * d0h - d1h
     a3 = d0h + d1h - 2.0 * dg
@@ -139,7 +145,12 @@ def first_root(g0, d0h, g1, d1h, hi, eps2):
         mid = 0.5 * (lo + hi)
         out = H(mid) > eps2
         lo, hi = jnp.where(out, mid, lo), jnp.where(out, hi, mid)
-    return hi
+    th = hi
+    for _ in range(NEWTON):
+        dH = d0h + th * (2.0 * a2 + 3.0 * a3 * th)
+        step = (H(th) - eps2) / jnp.where(dH != 0.0, dH, 1.0)
+        th = jnp.clip(th - step, lo, hi)
+    return th
 
 
 def hermite(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
@@ -161,21 +172,45 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     h = jnp.minimum(lane.h, room)
     h = jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T))  # idle lanes step harmlessly
     u0, v0 = lane.u, lane.v
+    harm = ref.harmonic is not None
+    w = 4.0 * jnp.pi / c.T
+    first = lane.first != 0
     ks = [vector_field(s, u0, v0)]
+    ko = [(w * lane.cs, -w * lane.sn)]  # the oscillator's slopes
     us, vs = [u0], [v0]
     r_end = None
     for q in range(1, len(pair.c)):
         sq = _combine(s, h, pair.a[q], ks)
-        rq = ref_at(ref, t + pair.c[q] * h, c)
+        if harm:
+            snq, csq = (
+                lane.sn + h * sum(a * k[0] for a, k in zip(pair.a[q], ko) if a != 0.0),
+                lane.cs + h * sum(a * k[1] for a, k in zip(pair.a[q], ko) if a != 0.0),
+            )
+            ko.append((w * csq, -w * snq))
+            rq = scale(ref.harmonic(snq, csq, first), c.M, c.T)
+        else:
+            rq = ref_at(ref, t + pair.c[q] * h, c)
         uq, vq = tracking_law(sq, rq, c.k_u, c.k_v)
         ks.append(vector_field(sq, uq, vq))
         us.append(uq)
         vs.append(vq)
         r_end = rq
     s1 = _combine(s, h, pair.b, ks)  # equal to the last stage's state for an FSAL pair
-    e = State(*(h * sum(w * k[i] for w, k in zip(pair.e, ks) if w != 0.0) for i in range(5)))
+    e = State(*(h * sum(w_ * k[i] for w_, k in zip(pair.e, ks) if w_ != 0.0) for i in range(5)))
     sc = State(*(c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(s, s1)))
-    err = jnp.sqrt(sum((ei / si) ** 2 for ei, si in zip(e, sc)) / 5.0)
+    sq_err = sum((ei / si) ** 2 for ei, si in zip(e, sc))
+    n_err = 5
+    if harm:
+        sn1 = lane.sn + h * sum(b * k[0] for b, k in zip(pair.b, ko) if b != 0.0)
+        cs1 = lane.cs + h * sum(b * k[1] for b, k in zip(pair.b, ko) if b != 0.0)
+        # the oscillator's error counts like the state's (its size is 1)
+        for i in range(2):
+            eo = h * sum(w_ * k[i] for w_, k in zip(pair.e, ko) if w_ != 0.0)
+            sq_err = sq_err + (eo / (c.atol + c.rtol)) ** 2
+        n_err = 7
+    else:
+        sn1, cs1 = lane.sn, lane.cs
+    err = jnp.sqrt(sq_err / n_err)
     err_abs = jnp.sqrt(norm2(e))
     finite = jnp.isfinite(err) & jnp.isfinite(norm2(s1))
     ok = finite & (err <= 1.0)
@@ -196,17 +231,18 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     entry = (g1 < c.eps2) | dip_in
     th_r = first_root(g0, h * d0, g1, h * d1, jnp.where(dip_in, thm, 1.0), c.eps2)
     aimed = (lane.mode & (AIM_HIT | AIM_MIN)) != 0
-    aimed_hit = (lane.mode & AIM_HIT) != 0
-    aimed_min = (lane.mode & AIM_MIN) != 0
     near_m = exists_m & (pm < c.eps2 * (1.0 + WINDOW) ** 2) & ~dip_in
     good = run & ok
-    # RUN mode: an entry is taken where the step was aimed at it or lies within AIM_FLOOR of its
-    # start, and aimed at otherwise; so is a minimum within the window
-    take_hit = ~depth_mode & entry & (aimed_hit | (th_r < AIM_FLOOR))
-    aim_hit = ~depth_mode & entry & ~take_hit
-    aim_min = ~depth_mode & near_m & ~aimed_min & (thm > AIM_FLOOR) & ~entry
-    # DEPTH mode: the dip's lowest point, aimed at where it lies inside the step
-    aim_dmin = depth_mode & exists_m & ~aimed_min & (thm > AIM_FLOOR)
+    # an event within AIM_FLOOR of the step's start or AIM_FLOOR of its end is taken on the step's
+    # Hermite (exact at the ends, so close there); one in between is aimed at: the next attempt ends
+    # on it, and the aim is repeated on that shorter step until the event is at its end
+    at_end_r = (th_r < AIM_FLOOR) | (th_r > 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * H_MAX * c.T)
+    at_end_m = (thm <= AIM_FLOOR) | (thm >= 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * H_MAX * c.T)
+    take_hit = ~depth_mode & entry & at_end_r
+    aim_hit = ~depth_mode & entry & ~at_end_r
+    aim_min = ~depth_mode & near_m & ~at_end_m
+    # DEPTH mode: the entering dip's lowest point, aimed at in the same way
+    aim_dmin = depth_mode & exists_m & ~at_end_m
     aim = good & (aim_hit | aim_min | aim_dmin)
     accept = good & ~aim
     hit_now = accept & take_hit
@@ -221,7 +257,8 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     t1 = jnp.where(h >= to_brk, lane.t_brk, jnp.where(~depth_mode & (h >= c.tf - t), c.tf, t + h))
     at_brk = accept & (t1 == lane.t_brk)
     mode = jnp.where(aim, lane.mode | jnp.where(aim_hit, AIM_HIT, AIM_MIN), lane.mode)
-    # an aimed attempt refused for its error drops its aim: the next accepted step finds the event
+    # an accepted step, or an aimed attempt refused for its error, drops the aim (the next accepted
+    # step finds the event again)
     mode = jnp.where(run & ~aim, mode & ~(AIM_HIT | AIM_MIN), mode)
     mode = jnp.where(hit_now, mode | DEPTH, mode)
 
@@ -229,17 +266,14 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     t_hit = t + th_r * h
     s_at = hermite(s, ks[0], s1, f1, h, th_r)
     d_at = jnp.where(hit_now, slope2(s_at, hermite_slope(s, ks[0], s1, f1, h, th_r)), lane.d_hit)
-    # DEPTH mode ends at the dip's measured lowest point (an aimed step's end) or where it rises
-    d_done = depth_mode & accept & (aimed_min | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
+    # DEPTH mode ends at the dip's measured lowest point, where it rises, or after T/2
+    d_done = depth_mode & accept & (exists_m | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
     low = jnp.minimum(g1, jnp.where(exists_m, pm, jnp.inf))
     depth = jnp.where(hit_now, jnp.minimum(low, c.eps2), lane.depth)
     depth = jnp.where(depth_mode & accept, jnp.minimum(depth, low), depth)
-    prior = jnp.where(
-        accept & ~depth_mode & aimed_min & (g1 >= c.eps2), jnp.minimum(lane.prior, g1), lane.prior
-    )
-    # a minimum right at the start of the step (the end of an aimed one) is taken on the Hermite
-    small_m = accept & ~depth_mode & near_m & (thm <= AIM_FLOOR)
-    prior = jnp.where(small_m, jnp.minimum(prior, pm), prior)
+    # an approach's lowest point, measured at an end of an accepted step
+    seen = accept & ~depth_mode & near_m
+    prior = jnp.where(seen, jnp.minimum(lane.prior, pm), lane.prior)
 
     status = jnp.where(fail, jnp.int8(Status.FAILED), lane.status)
     status = jnp.where(d_done, jnp.int8(Status.CONVERGED), status)
@@ -278,6 +312,10 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         u=jnp.where(keep, u0, u1),
         v=jnp.where(keep, v0, v1),
         t_brk=jnp.where(at_brk, next_break(breaks, t1, c.T), lane.t_brk),
+        # at a break the oscillator is reset exactly and the channel switches
+        sn=jnp.where(at_brk, 0.0, jnp.where(accept, sn1, lane.sn)),
+        cs=jnp.where(at_brk, 1.0, jnp.where(accept, cs1, lane.cs)),
+        first=jnp.where(at_brk, 1 - lane.first, lane.first),
         err_prev=jnp.where(accept, jnp.maximum(err, 1e-4), lane.err_prev),
         gerr=gerr,
         prior=prior,

@@ -28,8 +28,8 @@ from ._pairs import PAIRS
 # tolerance in units of eps times that (the state is of the size of eps where hitting times are
 # decided); measured on the paper's case (docs/performance.md): the fine run's hitting time error
 # is then about tol / 10, so few lanes need a refinement
-KAPPA = 1e-2
-RHO = 4.0
+KAPPA = 3e-3
+RHO = 10.0
 SAFETY = 2.0
 MAX_REFINE = 4
 
@@ -81,6 +81,7 @@ def _put(dst, src, idx):
     for k, v in src.items():
         if isinstance(v, np.ndarray):
             dst[k][..., idx] = v
+    return dst
 
 
 def config_of(cfg) -> _adaptive.AdaptiveConfig:
@@ -109,8 +110,9 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
         return _adaptive.run(acfg, x0[sel], sub, tf, rt * eps[sel], rt, devices)
 
     every = np.arange(n)
-    fine = go(every, rtol)
-    coarse = go(every, RHO * rtol)
+    # both runs in one batch: the kernel's blocks fill, and the tail of slow lanes is shared
+    both = go(np.concatenate([every, every]), np.concatenate([rtol, RHO * rtol]))
+    fine, coarse = _take(both, every), _take(both, every + n)
     refined = np.zeros(n, np.int64)
     steps = fine["n_acc"] + coarse["n_acc"]
     pending = every

@@ -128,14 +128,12 @@ def plan_sweep(
         h_min = t_min / n_p
         _checks.step_count(tf, h_min, name="run.tf")
     else:
-        from .._params import MAX_HALVINGS, steps_for_tol
-        from .._simulate import Options
+        from .._engine import H_MAX
 
         n_p = None
-        _checks.tolerance("run.tol", run["tol"], T=axes[3], method=Options().method, T_name="grid.T")
-        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2**MAX_HALVINGS
-        h_min = t_min / most
-        _checks.step_count(tf, h_min, name="run.tol")
+        _checks.tolerance("run.tol", run["tol"])
+        # the adaptive path chooses its own steps: the plan counts them at its longest step
+        h_min = t_min * H_MAX
     steps = int(math.ceil(tf / h_min - 1e-9))
 
     ic_bytes = IC_COPIES * 5 * 8 * n_ic
