@@ -27,9 +27,11 @@ from ._pairs import PAIRS
 
 # attempts per lane in one kernel call: the host compacts the lanes still running between calls
 ATTEMPTS = 64
-# lanes per device of the kernel's capacities; blocks of BLOCK lanes take their attempts together
-SIZES = (128, 1024)
-BLOCK = 32
+# lanes per device of the kernel's one capacity (a call steps only the blocks that hold a running
+# lane, so a small batch or a tail of slow lanes costs what it fills: one size, one compilation);
+# blocks of BLOCK lanes take their attempts together
+SIZES = (1024,)
+BLOCK = 64
 # attempts a lane may take before it is declared failed (it makes no progress)
 MAX_ATTEMPTS = 2_000_000
 
@@ -102,13 +104,15 @@ def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rto
         n2 = (x0**2).sum(axis=1)
         inside = n2 < prm["eps"] ** 2
     s = State(*(x0[:, i].astype(f) for i in range(5)))
-    r0 = cfg.reference.shape(np.zeros(n))
+    # the reference at t = 0, the same for every lane (a 0-d evaluation: one small program per
+    # process, whatever the batch), and the first breakpoint after it
+    r0 = [float(np.asarray(a)) for a in cfg.reference.shape(np.zeros(()))]
     M = prm["M"]
-    ref0 = RefValues(*(np.asarray(a) * sc for a, sc in zip(r0, (M, M, M * T, M * T))))
+    ref0 = RefValues(*(a * sc for a, sc in zip(r0, (M, M, M * T, M * T))))
     with np.errstate(over="ignore", invalid="ignore"):
         u0, v0 = tracking_law(State(*(x0[:, i] for i in range(5))), ref0, prm["k_u"], prm["k_v"])
     u0, v0 = np.asarray(u0), np.asarray(v0)
-    brk = np.asarray(al.next_break(cfg.breaks, np.zeros(n), T))
+    brk = T * min((b for b in cfg.breaks if b > 1e-12), default=1.0 + cfg.breaks[0])
     z = np.zeros(n, f)
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     lane = al.Lane(

@@ -19,7 +19,7 @@ from jax.sharding import PartitionSpec as P
 from .._model import State
 from . import _kernels
 from ._config import SHARED, Const, EngineConfig, Lane
-from ._fusion import MOF_KEY, multi_output_fusion, prefer_vector_width
+from ._fusion import MOF_KEY, SMALL_LOOP_KEY, multi_output_fusion, prefer_vector_width
 
 # Lanes per device of each kernel, a few sizes for the fast kernel and one for each other, whatever
 # the batch: larger sets of lanes are fed to a kernel in turns, and each segment the fast kernel of
@@ -221,7 +221,7 @@ def build(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
     fn = jax.shard_map(
         packed, mesh=mesh, in_specs=(rows, rows, one, one), out_specs=out_specs, check_vma=False
     )
-    options = {MOF_KEY: True} if mof else {}
+    options = {MOF_KEY: True, SMALL_LOOP_KEY: True} if mof else {}
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
     sh = NamedSharding(mesh, rows), NamedSharding(mesh, one)
