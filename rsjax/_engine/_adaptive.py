@@ -51,41 +51,18 @@ class AdaptiveConfig:
 
 
 def _dtypes(dtype):
-    f, i8, i32 = jnp.dtype(dtype), jnp.dtype(jnp.int8), jnp.dtype(jnp.int32)
-    st = State(f, f, f, f, f)
-    lane = al.Lane(
-        t=f,
-        h=f,
-        h_ctrl=f,
-        s=st,
-        u=f,
-        v=f,
-        t_brk=f,
-        sn=f,
-        cs=f,
-        first=i32,
-        err_prev=f,
-        gerr=f,
-        prior=f,
-        hit_t=f,
-        s_hit=st,
-        gerr_hit=f,
-        d_hit=f,
-        depth=f,
-        h_big=f,
-        n2max=f,
-        peak_u=f,
-        peak_v=f,
-        effort=f,
-        slots=(f,) * al.PERIOD_SLOTS,
-        status=i8,
-        mode=i32,
-        n_acc=i32,
-        n_rej=i32,
-        n_per=i32,
-        n_per0=i32,
-    )
-    return lane, al.Const(*(f,) * len(al.Const._fields))
+    """The dtypes of a lane's leaves and of its constants, from Lane's fields (al.INT_FIELDS names
+    the integer ones)."""
+    f = jnp.dtype(dtype)
+
+    def of(name):
+        if name in ("s", "s_hit"):
+            return State(*(f,) * 5)
+        if name == "slots":
+            return (f,) * al.PERIOD_SLOTS
+        return jnp.dtype(al.INT_FIELDS[name]) if name in al.INT_FIELDS else f
+
+    return al.Lane(*(of(n) for n in al.Lane._fields)), al.Const(*(f,) * len(al.Const._fields))
 
 
 @functools.lru_cache(maxsize=16)
@@ -126,13 +103,10 @@ def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rto
         sn=z.copy(),
         cs=np.ones(n, f),
         first=np.ones(n, np.int32),
-        err_prev=np.full(n, 1e-4, f),
-        gerr=z.copy(),
+        lerr_prev=np.full(n, al.LOG_ERR_FLOOR, f),
         prior=np.full(n, np.inf, f),
         hit_t=z.copy(),
         s_hit=State(*(a.copy() for a in s)),
-        gerr_hit=z.copy(),
-        d_hit=z.copy(),
         depth=np.where(inside, n2, np.nan).astype(f),
         h_big=z.copy(),
         n2max=n2.astype(f),
@@ -225,7 +199,7 @@ def size_of(lanes_per_device: int) -> int:
 
 def run(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, n_dev: int | None = None):
     """The adaptive path over flat lanes; returns a dict of host arrays in input order (the keys of
-    rsjax._engine.run's, for Solution, and the adaptive path's own: gerr, d_hit, n_acc, n_rej)."""
+    rsjax._engine.run's, for Solution, and the adaptive path's own: n_acc, n_rej, h_big)."""
     n_dev = n_dev or len(jax.devices())
     x0 = np.asarray(x0, np.float64)
     n = x0.shape[0]
@@ -310,8 +284,6 @@ def _result(cfg, lane: al.Lane, c: al.Const, x0, prm, periods, tf, calls) -> dic
         store=np.zeros((0, 5, n)),
         h=np.full(n, float(tf)),
         nsteps=np.ones(n, np.int64),
-        gerr=np.where(hit, lane.gerr_hit, lane.gerr).astype(np.float64),
-        d_hit=lane.d_hit.astype(np.float64).copy(),
         n_acc=lane.n_acc.astype(np.int64).copy(),
         n_rej=lane.n_rej.astype(np.int64).copy(),
         h_big=lane.h_big.astype(np.float64).copy(),

@@ -12,9 +12,8 @@ the event's time and |x^| there are those of an integrated step, as accurate as 
 not those of an interpolant. An entry is then taken at the root of the (now short) step's Hermite,
 and the lane goes on under the tracking law in DEPTH mode to measure how far below eps the
 entering dip went (the regulator itself switches off at the entry; the depth says how fragile the
-hitting time is). Every accepted step adds the norm of its error estimate to ``gerr``, a running
-bound on the global error of the state (the closed loop makes V non-increasing, so errors are not
-amplified on the whole; rsjax._engine._tol checks the bound against dense references).
+hitting time is). What the steps' own error estimates cannot tell, the global error, is the
+certificate's business (rsjax._engine._tol).
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from jax import Array
 
 from .._events import cubic_min, slope2
 from .._laws import tracking_law
@@ -46,6 +46,7 @@ AIM_FLOOR = 1e-3
 # the PI controller of Hairer, Norsett and Wanner (II.4, DOPRI5's): h_new = h * SAFETY_FAC *
 # err^-alpha * err_prev^beta, clipped to [FAC_MIN, FAC_MAX] (FAC_MAX 1 right after a rejection)
 PI_BETA = 0.04
+LOG_ERR_FLOOR = -9.210340371976182  # log(1e-4): the memory of a tiny error is held at 1e-4
 SAFETY_FAC = 0.9
 FAC_MIN, FAC_MAX = 0.2, 10.0
 # a step below this fraction of T is a failure (no progress)
@@ -57,50 +58,52 @@ BISECT, NEWTON = 8, 3
 class Lane(NamedTuple):
     """What one lane carries from attempt to attempt."""
 
-    t: object
-    h: object  # the next attempt's step (an aimed one where mode has AIM_*)
-    h_ctrl: object  # the controller's step, resumed after an aimed one
+    t: Array
+    h: Array  # the next attempt's step (an aimed one where mode has AIM_*)
+    h_ctrl: Array  # the controller's step, resumed after an aimed one
     s: State
-    u: object  # the controls at (t, s): the pair's first stage (its last, one step before)
-    v: object
-    t_brk: object  # the next breakpoint of the reference
-    sn: object  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
-    cs: object
-    first: object  # int32: 1 in the first half of a period (a harmonic reference's channel)
-    err_prev: object
-    gerr: object  # sum of the accepted steps' error estimates (absolute, Euclidean)
-    prior: object  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
-    hit_t: object  # the entry (or failure) time
+    u: Array  # the controls at (t, s): the pair's first stage (its last, one step before)
+    v: Array
+    t_brk: Array  # the next breakpoint of the reference
+    sn: Array  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
+    cs: Array
+    first: Array  # int32: 1 in the first half of a period (a harmonic reference's channel)
+    lerr_prev: Array  # log of the last accepted step's error norm (the PI controller's memory)
+    prior: Array  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
+    hit_t: Array  # the entry (or failure) time
     s_hit: State  # the state at the entry
-    gerr_hit: object  # gerr at the entry
-    d_hit: object  # d|x^|^2/dt at the entry
-    depth: object  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
-    h_big: object  # the largest accepted step
-    n2max: object
-    peak_u: object
-    peak_v: object
-    effort: object
-    slots: tuple  # |x^(kT)| of the period boundaries met in this call, in order
-    status: object  # int8 Status (RUNNING through DEPTH mode)
-    mode: object  # int32 bit flags
-    n_acc: object  # int32: accepted steps
-    n_rej: object  # int32: rejected attempts (error, or aimed at an event)
-    n_per: object  # int32: period boundaries met so far
-    n_per0: object  # int32: n_per when this call began (slot j is boundary n_per0 + j)
+    depth: Array  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
+    h_big: Array  # the largest accepted step
+    n2max: Array
+    peak_u: Array
+    peak_v: Array
+    effort: Array
+    slots: tuple[Array, ...]  # |x^(kT)| of the period boundaries met in this call, in order
+    status: Array  # int8 Status (RUNNING through DEPTH mode)
+    mode: Array  # int32 bit flags
+    n_acc: Array  # int32: accepted steps
+    n_rej: Array  # int32: rejected attempts (error, or aimed at an event)
+    n_per: Array  # int32: period boundaries met so far
+    n_per0: Array  # int32: n_per when this call began (slot j is boundary n_per0 + j)
+
+
+# the Lane fields held as integers (their dtypes); every other leaf is a float of the run's dtype
+INT_FIELDS = {"status": "int8", "first": "int32", "mode": "int32", "n_acc": "int32", "n_rej": "int32",
+              "n_per": "int32", "n_per0": "int32"}  # fmt: skip
 
 
 class Const(NamedTuple):
     """What one lane keeps constant."""
 
-    k_u: object
-    k_v: object
-    M: object
-    T: object
-    eps2: object
-    tf: object
-    atol: object
-    rtol: object
-    vmax: object  # V above this is a divergence
+    k_u: Array
+    k_v: Array
+    M: Array
+    T: Array
+    eps2: Array
+    tf: Array
+    atol: Array
+    rtol: Array
+    vmax: Array  # V above this is a divergence
 
 
 def ref_at(ref: Reference, t, c: Const):
@@ -210,15 +213,14 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         n_err = 7
     else:
         sn1, cs1 = lane.sn, lane.cs
-    err = jnp.sqrt(sq_err / n_err)
-    err_abs = jnp.sqrt(norm2(e))
-    finite = jnp.isfinite(err) & jnp.isfinite(norm2(s1))
-    ok = finite & (err <= 1.0)
+    err2 = sq_err / n_err  # the squared error norm: one log below, no root
+    finite = jnp.isfinite(err2) & jnp.isfinite(norm2(s1))
+    ok = finite & (err2 <= 1.0)
 
     # the controller
     alpha = 1.0 / (pair.est_order + 1) - 0.75 * PI_BETA
-    err_c = jnp.maximum(jnp.where(finite, err, 1e10), 1e-10)
-    fac = SAFETY_FAC * err_c**-alpha * jnp.maximum(lane.err_prev, 1e-4) ** PI_BETA
+    lerr = 0.5 * jnp.log(jnp.clip(jnp.where(finite, err2, 1e20), 1e-20, 1e20))
+    fac = SAFETY_FAC * jnp.exp(-alpha * lerr + PI_BETA * lane.lerr_prev)
     h_next = h * jnp.clip(fac, FAC_MIN, jnp.where(ok, FAC_MAX, 1.0))
     h_next = jnp.minimum(h_next, H_MAX * c.T)
 
@@ -265,7 +267,6 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     # the entry: at the Hermite root of the entering step (short, so its Hermite is close)
     t_hit = t + th_r * h
     s_at = hermite(s, ks[0], s1, f1, h, th_r)
-    d_at = jnp.where(hit_now, slope2(s_at, hermite_slope(s, ks[0], s1, f1, h, th_r)), lane.d_hit)
     # DEPTH mode ends at the dip's measured lowest point, where it rises, or after T/2
     d_done = depth_mode & accept & (exists_m | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
     low = jnp.minimum(g1, jnp.where(exists_m, pm, jnp.inf))
@@ -277,7 +278,6 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
 
     status = jnp.where(fail, jnp.int8(Status.FAILED), lane.status)
     status = jnp.where(d_done, jnp.int8(Status.CONVERGED), status)
-    gerr = jnp.where(accept, lane.gerr + err_abs, lane.gerr)
 
     # the period boundaries (breakpoints at phase 0), in RUN mode
     per = at_brk & ~depth_mode & (jnp.abs(jnp.mod(t1 / c.T + 0.5, 1.0) - 0.5) < 1e-9)
@@ -316,13 +316,10 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         sn=jnp.where(at_brk, 0.0, jnp.where(accept, sn1, lane.sn)),
         cs=jnp.where(at_brk, 1.0, jnp.where(accept, cs1, lane.cs)),
         first=jnp.where(at_brk, 1 - lane.first, lane.first),
-        err_prev=jnp.where(accept, jnp.maximum(err, 1e-4), lane.err_prev),
-        gerr=gerr,
+        lerr_prev=jnp.where(accept, jnp.maximum(lerr, LOG_ERR_FLOOR), lane.lerr_prev),
         prior=prior,
         hit_t=jnp.where(hit_now, t_hit, jnp.where(fail, t, lane.hit_t)),
         s_hit=_where(hit_now, s_at, lane.s_hit),
-        gerr_hit=jnp.where(hit_now, lane.gerr + err_abs, lane.gerr_hit),
-        d_hit=d_at,
         depth=depth,
         h_big=jnp.where(accept, jnp.maximum(lane.h_big, h), lane.h_big),
         n2max=n2max,
@@ -337,12 +334,3 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         n_per=lane.n_per + per.astype(jnp.int32),
         n_per0=lane.n_per0,
     )
-
-
-def hermite_slope(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
-    """d/dt of the cubic Hermite at the fraction th of the step."""
-    d00 = 6 * th * (th - 1) / h
-    d10 = (1 - th) * (1 - 3 * th)
-    d01 = -d00
-    d11 = th * (3 * th - 2)
-    return State(*(d00 * a + d10 * da + d01 * b + d11 * db for a, da, b, db in zip(s0, f0, s1, f1)))
