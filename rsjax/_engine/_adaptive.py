@@ -72,7 +72,7 @@ def layouts(cfg: AdaptiveConfig) -> tuple[Layout, Layout]:
     return Layout((lane_dt, c_dt), every), Layout(lane_dt, every[0])
 
 
-def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol) -> tuple:
+def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, hcap=None) -> tuple:
     """Host lanes (numpy) for flat x0 (N, 5) and parameter arrays prm (k_u, k_v, M, T, eps)."""
     n = x0.shape[0]
     f = np.dtype(cfg.dtype)
@@ -131,6 +131,7 @@ def initial(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rto
         atol=np.broadcast_to(atol, (n,)).astype(f),
         rtol=np.broadcast_to(rtol, (n,)).astype(f),
         vmax=(0.5 * n2 * (1 + 1e-3) + 1e-300).astype(f),
+        hcap=np.broadcast_to(al.H_MAX if hcap is None else hcap, (n,)).astype(f),
     )
     return lane, const
 
@@ -197,13 +198,15 @@ def size_of(lanes_per_device: int) -> int:
     return next((s for s in SIZES if lanes_per_device <= s), SIZES[-1])
 
 
-def run(cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, n_dev: int | None = None):
+def run(
+    cfg: AdaptiveConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, n_dev: int | None = None, hcap=None
+):
     """The adaptive path over flat lanes; returns a dict of host arrays in input order (the keys of
     rsjax._engine.run's, for Solution, and the adaptive path's own: n_acc, n_rej, h_big)."""
     n_dev = n_dev or len(jax.devices())
     x0 = np.asarray(x0, np.float64)
     n = x0.shape[0]
-    lane, const = initial(cfg, x0, prm, tf, atol, rtol)
+    lane, const = initial(cfg, x0, prm, tf, atol, rtol, hcap)
     in_layout, out_layout = layouts(cfg)
     fdt = np.dtype(cfg.dtype)
     F, N, _, _ = in_layout.pack((lane, const), fdt)

@@ -40,6 +40,8 @@ PERIOD_SLOTS = 6
 # the longest step, as a fraction of T: the reference's shape is resolved, and a call of ATTEMPTS
 # attempts crosses at most ATTEMPTS * H_MAX + 1 period boundaries
 H_MAX = 1.0 / 16.0
+# within NEAR eps of the origin the longest step is H_NEAR T: the events' Hermite stays close
+NEAR, H_NEAR = 2.0, 1.0 / 64.0
 # an event closer than this fraction of the step to one of its ends is taken on the step's Hermite
 # (no aiming)
 AIM_FLOOR = 1e-3
@@ -104,6 +106,7 @@ class Const(NamedTuple):
     atol: Array
     rtol: Array
     vmax: Array  # V above this is a divergence
+    hcap: Array  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._tol)
 
 
 def ref_at(ref: Reference, t, c: Const):
@@ -156,6 +159,15 @@ def first_root(g0, d0h, g1, d1h, hi, eps2):
     return th
 
 
+def _hermite1(a, da, b, db, h, th):
+    return (
+        (1 + 2 * th) * (1 - th) ** 2 * a
+        + th * (1 - th) ** 2 * h * da
+        + th * th * (3 - 2 * th) * b
+        + (th * th * (th - 1) * h * db)
+    )
+
+
 def hermite(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
     h00 = (1 + 2 * th) * (1 - th) ** 2
     h10 = th * (1 - th) ** 2
@@ -172,7 +184,11 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     to_brk = lane.t_brk - t
     # DEPTH mode is not bound by the horizon: it measures a dip that began before it
     room = jnp.where(depth_mode, to_brk, jnp.minimum(to_brk, c.tf - t))
-    h = jnp.minimum(lane.h, room)
+    # near the ball the step is bounded further: the cubic Hermite that finds the events must be
+    # close on the steps it searches
+    near = norm2(s) < (NEAR * NEAR) * c.eps2
+    cap = c.hcap * c.T
+    h = jnp.minimum(jnp.minimum(lane.h, room), jnp.where(near, (H_NEAR / H_MAX) * cap, jnp.inf))
     h = jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T))  # idle lanes step harmlessly
     u0, v0 = lane.u, lane.v
     harm = ref.harmonic is not None
@@ -199,20 +215,27 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         vs.append(vq)
         r_end = rq
     s1 = _combine(s, h, pair.b, ks)  # equal to the last stage's state for an FSAL pair
-    e = State(*(h * sum(w_ * k[i] for w_, k in zip(pair.e, ks) if w_ != 0.0) for i in range(5)))
-    sc = State(*(c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(s, s1)))
-    sq_err = sum((ei / si) ** 2 for ei, si in zip(e, sc))
-    n_err = 5
+    sc = [c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(s, s1)]
+    slopes = [[k[i] for k in ks] for i in range(5)]
     if harm:
         sn1 = lane.sn + h * sum(b * k[0] for b, k in zip(pair.b, ko) if b != 0.0)
         cs1 = lane.cs + h * sum(b * k[1] for b, k in zip(pair.b, ko) if b != 0.0)
         # the oscillator's error counts like the state's (its size is 1)
-        for i in range(2):
-            eo = h * sum(w_ * k[i] for w_, k in zip(pair.e, ko) if w_ != 0.0)
-            sq_err = sq_err + (eo / (c.atol + c.rtol)) ** 2
-        n_err = 7
+        slopes += [[k[0] for k in ko], [k[1] for k in ko]]
+        sc += [c.atol + c.rtol] * 2
     else:
         sn1, cs1 = lane.sn, lane.cs
+
+    def sq_norm(weights):
+        return sum(
+            (h * sum(w_ * k for w_, k in zip(weights, ki) if w_ != 0.0) / si) ** 2
+            for ki, si in zip(slopes, sc)
+        )
+
+    sq_err = sq_norm(pair.e)
+    if pair.e3 is not None:  # Hairer's combined estimate (DOP853)
+        sq_err = sq_err * sq_err / jnp.maximum(sq_err + 0.01 * sq_norm(pair.e3), 1e-300)
+    n_err = len(slopes)
     err2 = sq_err / n_err  # the squared error norm: one log below, no root
     finite = jnp.isfinite(err2) & jnp.isfinite(norm2(s1))
     ok = finite & (err2 <= 1.0)
@@ -222,7 +245,7 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     lerr = 0.5 * jnp.log(jnp.clip(jnp.where(finite, err2, 1e20), 1e-20, 1e20))
     fac = SAFETY_FAC * jnp.exp(-alpha * lerr + PI_BETA * lane.lerr_prev)
     h_next = h * jnp.clip(fac, FAC_MIN, jnp.where(ok, FAC_MAX, 1.0))
-    h_next = jnp.minimum(h_next, H_MAX * c.T)
+    h_next = jnp.minimum(h_next, cap)
 
     # the events of a step within tolerance
     f1 = ks[-1]
@@ -238,8 +261,8 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     # an event within AIM_FLOOR of the step's start or AIM_FLOOR of its end is taken on the step's
     # Hermite (exact at the ends, so close there); one in between is aimed at: the next attempt ends
     # on it, and the aim is repeated on that shorter step until the event is at its end
-    at_end_r = (th_r < AIM_FLOOR) | (th_r > 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * H_MAX * c.T)
-    at_end_m = (thm <= AIM_FLOOR) | (thm >= 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * H_MAX * c.T)
+    at_end_r = (th_r < AIM_FLOOR) | (th_r > 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * cap)
+    at_end_m = (thm <= AIM_FLOOR) | (thm >= 1.0 - AIM_FLOOR) | (h < AIM_FLOOR * cap)
     take_hit = ~depth_mode & entry & at_end_r
     aim_hit = ~depth_mode & entry & ~at_end_r
     aim_min = ~depth_mode & near_m & ~at_end_m
@@ -257,7 +280,7 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     hit_now = hit_now & ~diverged
 
     t1 = jnp.where(h >= to_brk, lane.t_brk, jnp.where(~depth_mode & (h >= c.tf - t), c.tf, t + h))
-    at_brk = accept & (t1 == lane.t_brk)
+    at_brk = accept & ~take_hit & (t1 == lane.t_brk)
     mode = jnp.where(aim, lane.mode | jnp.where(aim_hit, AIM_HIT, AIM_MIN), lane.mode)
     # an accepted step, or an aimed attempt refused for its error, drops the aim (the next accepted
     # step finds the event again)
@@ -267,10 +290,21 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     # the entry: at the Hermite root of the entering step (short, so its Hermite is close)
     t_hit = t + th_r * h
     s_at = hermite(s, ks[0], s1, f1, h, th_r)
+    # the lane goes on from the entry, in DEPTH mode, so the dip is measured from where it entered
+    # (the oscillator too is taken at the entry, on its own Hermite)
+    sn_at, cs_at = (
+        _hermite1(lane.sn, ko[0][0], sn1, ko[-1][0], h, th_r),
+        _hermite1(lane.cs, ko[0][1], cs1, ko[-1][1], h, th_r),
+    )
+    if harm:
+        r_at = scale(ref.harmonic(sn_at, cs_at, first), c.M, c.T)
+    else:
+        r_at = ref_at(ref, t_hit, c)
+    u_at, v_at = tracking_law(s_at, r_at, c.k_u, c.k_v)
     # DEPTH mode ends at the dip's measured lowest point, where it rises, or after T/2
     d_done = depth_mode & accept & (exists_m | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
     low = jnp.minimum(g1, jnp.where(exists_m, pm, jnp.inf))
-    depth = jnp.where(hit_now, jnp.minimum(low, c.eps2), lane.depth)
+    depth = jnp.where(hit_now, c.eps2, lane.depth)  # measured from the entry on, in DEPTH mode
     depth = jnp.where(depth_mode & accept, jnp.minimum(depth, low), depth)
     # an approach's lowest point, measured at an end of an accepted step
     seen = accept & ~depth_mode & near_m
@@ -305,16 +339,16 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     h_new = jnp.where(aim, h_aim, jnp.where(accept & aimed, lane.h_ctrl, h_next))
     h_ctrl = jnp.where(aim | (accept & ~aimed) | (run & ~ok), h_next, lane.h_ctrl)
     return Lane(
-        t=jnp.where(accept, t1, t),
+        t=jnp.where(hit_now, t_hit, jnp.where(accept, t1, t)),
         h=jnp.where(run, h_new, lane.h),
         h_ctrl=jnp.where(run, h_ctrl, lane.h_ctrl),
-        s=_where(keep, s, s1),
-        u=jnp.where(keep, u0, u1),
-        v=jnp.where(keep, v0, v1),
+        s=_where(hit_now, s_at, _where(keep, s, s1)),
+        u=jnp.where(hit_now, u_at, jnp.where(keep, u0, u1)),
+        v=jnp.where(hit_now, v_at, jnp.where(keep, v0, v1)),
         t_brk=jnp.where(at_brk, next_break(breaks, t1, c.T), lane.t_brk),
         # at a break the oscillator is reset exactly and the channel switches
-        sn=jnp.where(at_brk, 0.0, jnp.where(accept, sn1, lane.sn)),
-        cs=jnp.where(at_brk, 1.0, jnp.where(accept, cs1, lane.cs)),
+        sn=jnp.where(at_brk, 0.0, jnp.where(hit_now, sn_at, jnp.where(accept, sn1, lane.sn))),
+        cs=jnp.where(at_brk, 1.0, jnp.where(hit_now, cs_at, jnp.where(accept, cs1, lane.cs))),
         first=jnp.where(at_brk, 1 - lane.first, lane.first),
         lerr_prev=jnp.where(accept, jnp.maximum(lerr, LOG_ERR_FLOOR), lane.lerr_prev),
         prior=prior,

@@ -22,6 +22,7 @@ import numpy as np
 from .._margins import WINDOW, margins, near_miss
 from .._status import Status
 from . import _adaptive
+from ._adaptive_lane import H_MAX
 from ._pairs import PAIRS
 
 # the fine run's relative tolerance per second of tol (rtol = KAPPA * tol), and its absolute
@@ -30,7 +31,15 @@ from ._pairs import PAIRS
 # is then about tol / 10, so few lanes need a refinement
 KAPPA = 3e-3
 RHO = 10.0
+# the pair: Dormand and Prince's 8(5,3) takes 3 to 5 times less work than their 5(4) for the
+# same certified answer at tol 1e-3 and 1e-6 (rsjax bench: rsjax-tol-1e-3 and -1e-6 both ways)
+PAIR = "dop853"
 SAFETY = 2.0
+# the power of the tolerance that the global error is assumed to follow at least. Tolerance
+# proportionality promises p / (p + 1), but on the lanes whose error is decided near eps (a
+# shallow entry) the runs here fell short of it (DOP853 at tol 1e-6: an unflagged hitting time
+# 3.8 tol off with p / (p + 1)); 1/2 takes a tenfold tighter tolerance to cut the error 3.2 times
+P_EFF = 0.5
 MAX_REFINE = 4
 
 
@@ -56,7 +65,7 @@ def _margin_gap(fine, coarse, eps):
 
 def vouched(fine: dict, coarse: dict, eps, T, tol: float, delta: float, order: int) -> np.ndarray:
     """Where the fine run's answer is vouched for by the pair of runs (see the module's doc)."""
-    r = RHO ** (order / (order + 1.0)) - 1.0
+    r = RHO ** min(P_EFF, order / (order + 1.0)) - 1.0
     tf_, tc_ = _time(fine), _time(coarse)
     with np.errstate(invalid="ignore"):
         dt_err = SAFETY * np.abs(tf_ - tc_) / r
@@ -88,6 +97,7 @@ def config_of(cfg) -> _adaptive.AdaptiveConfig:
     """The adaptive path's configuration for a simulate call's EngineConfig."""
     ref = cfg.reference
     return _adaptive.AdaptiveConfig(
+        pair=PAIR,
         reference=ref,
         breaks=tuple(getattr(ref, "breaks", (0.0, 0.5))),
         records=cfg.records,
@@ -105,13 +115,23 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
     eps, T = prm["eps"], prm["T"]
     rtol = np.full(n, KAPPA * tol)
 
-    def go(sel, rt):
+    # the longest step follows the tolerance as the pair's own steps do (h ~ tol^(1 / (p + 1))):
+    # with one cap for every run, the runs would take the same capped steps where the cap binds,
+    # and share those steps' errors, which their difference cannot see
+    shrink = RHO ** (-1.0 / (order + 1.0))
+    hcap = np.full(n, H_MAX * shrink)
+
+    def go(sel, rt, cap):
         sub = {k: v[sel] for k, v in prm.items()}
-        return _adaptive.run(acfg, x0[sel], sub, tf, rt * eps[sel], rt, devices)
+        return _adaptive.run(acfg, x0[sel], sub, tf, rt * eps[sel], rt, devices, hcap=cap)
 
     every = np.arange(n)
     # both runs in one batch: the kernel's blocks fill, and the tail of slow lanes is shared
-    both = go(np.concatenate([every, every]), np.concatenate([rtol, RHO * rtol]))
+    both = go(
+        np.concatenate([every, every]),
+        np.concatenate([rtol, RHO * rtol]),
+        np.concatenate([hcap, hcap / shrink]),
+    )
     fine, coarse = _take(both, every), _take(both, every + n)
     refined = np.zeros(n, np.int64)
     steps = fine["n_acc"] + coarse["n_acc"]
@@ -126,7 +146,8 @@ def run(cfg, x0: np.ndarray, prm: dict, tf: float, tol: float, delta: float, dev
             break
         _put(coarse, _take(fine, bad), bad)
         rtol[bad] /= RHO
-        new = go(bad, rtol[bad])
+        hcap[bad] *= shrink
+        new = go(bad, rtol[bad], hcap[bad])
         steps[bad] += new["n_acc"]
         _put(fine, new, bad)
         refined[bad] += 1
