@@ -240,6 +240,19 @@ def override(raw: dict, assignments=(), count: int | None = None) -> dict:
                 f"{parts[1]}=[...]) instead"
             )
         section[parts[1]] = {**axis, parts[2]: v}
+    return _one_step_choice(out, {k.strip() for k, _ in pairs})
+
+
+def _one_step_choice(out: dict, keys: set) -> dict:
+    """``--set run.tol=X`` on a config that fixes run.dt (as every shipped sweep does) replaces the
+    step choice, and ``--set run.dt=X`` a config's run.tol: the key set wins over the file's. Both
+    set at once is still refused, naming them (SweepConfig)."""
+    run = out.get("run")
+    if not isinstance(run, collections.abc.Mapping):
+        return out
+    for given, other in (("run.tol", "dt"), ("run.dt", "tol")):
+        if given in keys and f"run.{other}" not in keys and other in run:
+            out["run"] = {k: v for k, v in run.items() if k != other}
     return out
 
 

@@ -180,7 +180,9 @@ def _normalise(raw, base: str) -> dict:
             "initial_conditions.count", given_ic.get("count", 64), maximum=MAX_SAMPLES
         )
     ic = {k: ic[k] for k in ("kind", "radius", "count", "seed", "path") if k in ic}
-    given = dict(raw.get("run", {}))
+    # a None is a key left unset: a validated config (its JSON in a Dataset's attributes too) holds
+    # run.dt = None when tol chooses the step, and reads back as it was written
+    given = {k: v for k, v in dict(raw.get("run", {})).items() if v is not None}
     if "tol" in given and "dt" in given:
         raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
     run = {
