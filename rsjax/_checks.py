@@ -273,19 +273,46 @@ def physical_memory() -> int | None:
         return None
 
 
+def available_memory() -> int | None:
+    """Bytes of RAM the kernel says it can hand out now without swapping (Linux's MemAvailable;
+    None where the OS does not say)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def memory(name: str, nbytes: float, what: str) -> None:
-    """Refuse, before anything is allocated, a run whose arrays would take more than half the RAM:
-    it would fail with an out-of-memory error or swap for hours instead."""
+    """Refuse, before anything is allocated, a run whose arrays would take more than half the RAM,
+    or more than is available now (on a machine others share, half the RAM may not be free): it
+    would fail with an out-of-memory error or swap for hours instead."""
     ram = physical_memory()
     if ram is not None and nbytes > ram / 2:
         raise ValueError(
             f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than half "
             f"of this machine's {ram / 2**30:.3g} GiB"
         )
+    free = available_memory()
+    if free is not None and nbytes > free:
+        raise ValueError(
+            f"{name}: {what} would need about {nbytes / 2**30:.3g} GiB, more than the "
+            f"{free / 2**30:.3g} GiB this machine has available now"
+        )
 
 
 def simulation_memory(
-    n: int, *, n_store: int, record_periods: int, call_lanes: int, call_store_slots: int
+    n: int,
+    *,
+    n_store: int,
+    record_periods: int,
+    call_lanes: int,
+    call_store_slots: int,
+    store_every: int = 0,
+    tf: float | None = None,
 ) -> float:
     """Refuse (ValueError naming the option or argument that dominates, with the estimate) a
     simulate call of ``n`` trajectories that cannot fit half this machine's memory; returns the
@@ -299,11 +326,11 @@ def simulation_memory(
     call = {"initial_state": 64 * int(call_lanes), "store_every": 5 * int(call_lanes) * int(call_store_slots)}
     parts = {k: 3 * v * int(n) + call.get(k, 0) for k, v in per_lane.items()}
     nbytes = 8.0 * sum(parts.values())
-    memory(
-        max(parts, key=parts.get),
-        nbytes,
-        f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each",
-    )
+    name = max(parts, key=parts.get)
+    what = f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each"
+    if name == "store_every" and tf is not None:  # what was typed: the option and the horizon
+        what = f"{store_every} over tf={tf:g} s ({n_store} stored states of each of {n} trajectories)"
+    memory(name, nbytes, what)
     return nbytes
 
 

@@ -192,6 +192,8 @@ def plan_simulation(
         record_periods=options.record_periods,
         call_lanes=call_lanes,
         call_store_slots=_engine.store_slots(cfg),
+        store_every=store_every,
+        tf=tf,
     )
 
     def run(progress):

@@ -492,8 +492,9 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
 def ram(monkeypatch):
     """This machine's memory, as the plan sees it."""
 
-    def set_ram(nbytes):
+    def set_ram(nbytes, available=None):
         monkeypatch.setattr(_checks, "physical_memory", lambda: nbytes)
+        monkeypatch.setattr(_checks, "available_memory", lambda: nbytes if available is None else available)
 
     return set_ram
 
@@ -822,6 +823,21 @@ def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
     with pytest.raises(ValueError, match=rf"^{name}: .* GiB, more than half of this machine's 16 GiB") as e:
         rsjax.plan_simulation(x0, **kw)
     assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
+
+
+def test_stored_states_beyond_the_available_memory_are_refused_naming_store_every_and_tf(ram):
+    # before: with half the RAM (12 GiB) above the estimate (11.2 GiB) but less of it free, the run
+    # started and ended in a MemoryError for 763 MiB
+    ram(24 * GiB, available=4 * GiB)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError) as e:
+        rsjax.plan_simulation(rsjax.PAPER_X0, tf=1e6, options=rsjax.Options(store_every=1))
+    msg = str(e.value)
+    assert msg.startswith("store_every: 1 over tf=1e+06 s (100000000 stored states"), msg
+    assert msg.endswith("more than the 4 GiB this machine has available now"), msg
+    assert time.perf_counter() - t0 < 5 and "\n" not in msg
+    ram(24 * GiB, available=20 * GiB)  # the same request where that much is free: planned
+    assert rsjax.plan_simulation(rsjax.PAPER_X0, tf=1e6, options=rsjax.Options(store_every=1)).stored_states
 
 
 def test_simulate_estimate_counts_the_stored_states_of_a_kernel_call(ram):
