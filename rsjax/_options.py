@@ -4,6 +4,7 @@ checked when the Options are made."""
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 from . import _checks
 from ._margins import WINDOW
@@ -46,9 +47,9 @@ class Options:
         half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
         It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
         the step against it).
-    pad_to: accepted for the sweeps and scripts that pass it, and changes nothing: the engine's
-        kernels have one fixed size each, which every batch shares, so batches of any size reuse
-        the same compiled programs and nothing is padded on the host.
+    pad_to: deprecated (a DeprecationWarning), and changes nothing: the engine's kernels have
+        fixed sizes, which every batch shares, so batches of any size reuse the same compiled
+        programs and nothing is padded on the host. It will be removed.
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -93,6 +94,13 @@ class Options:
             _checks.boolean(name, getattr(self, name))
         if self.pad_to is not None:
             _checks.integer("pad_to", self.pad_to)
+            # __init__ calls this: stacklevel 3 is the caller that wrote Options(pad_to=...)
+            warnings.warn(
+                "pad_to: deprecated and does nothing (every batch shares the engine's fixed kernel "
+                "sizes); leave it out",
+                DeprecationWarning,
+                stacklevel=3,
+            )
 
     @classmethod
     def from_dict(cls, d) -> Options:

@@ -33,15 +33,14 @@ def test_any_sub_batch_gives_the_same_bits(batch, sel):
     _same(sub, whole, sel)
 
 
-def test_pad_to_reuses_one_compiled_engine_and_changes_no_bits(batch):
+def test_batches_of_any_size_reuse_one_compiled_engine_and_change_no_bits(batch):
     from rsjax import _engine
 
     x0, p, opts, whole = batch
-    padded = rsjax.Options(share_params=False, pad_to=32)
     before = _engine.compiles()
-    a = rsjax.simulate(x0[:5], rsjax.params(M=np.asarray(p.M)[:5]), tf=150.0, options=padded)
+    a = rsjax.simulate(x0[:5], rsjax.params(M=np.asarray(p.M)[:5]), tf=150.0, options=opts)
     mid = _engine.compiles()
-    b = rsjax.simulate(x0[5:18], rsjax.params(M=np.asarray(p.M)[5:18]), tf=150.0, options=padded)
+    b = rsjax.simulate(x0[5:18], rsjax.params(M=np.asarray(p.M)[5:18]), tf=150.0, options=opts)
     assert _engine.compiles() == mid <= before + 1  # the second size reused the first's program
     _same(a, whole, slice(0, 5))
     _same(b, whole, slice(5, 18))

@@ -11,7 +11,7 @@ from rsjax._settle import settle
 
 # one compiled engine for every settle and plain simulation here: the same options and, padded,
 # the same number of lanes (settle's own default is records=False too)
-OPTS = rsjax.Options(records=False, pad_to=64)
+OPTS = rsjax.Options(records=False)
 
 
 def test_samples_in_ball_and_on_sphere():

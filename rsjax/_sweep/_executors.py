@@ -12,8 +12,8 @@ Two things would still break it, and are fixed here:
 - a batch on one device compiles to a different program (shard_map over one device is inlined)
   whose last bits differ, so Dask workers ask for at least two CPU devices (the engine itself uses
   every device, also for a batch smaller than the device count).
-Every chunk is padded to the chunk size by the engine (Options.pad_to), so that the last, shorter
-chunk reuses the one compiled engine.
+The last, shorter chunk reuses the compiled kernels of the others: they have fixed sizes, which every
+batch shares.
 """
 
 from __future__ import annotations
@@ -63,9 +63,7 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     idx = np.unravel_index(point, tuple(len(a) for a in plan.axes))
     prm = [np.asarray(a, dtype=np.float64)[j] for a, j in zip(plan.axes, idx)]
     x = plan.x0[ic]
-    opts = dict(
-        dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin, pad_to=plan.chunk_size
-    )
+    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin)
     p = Params(*prm, eps=plan.eps)
     if plan.tol is None:
         sol = simulate(
