@@ -199,6 +199,11 @@ def floquet(
     _checks.boolean("strict", strict)
     if not isinstance(steps, int) or steps < 16 or steps % 2:
         raise ValueError(f"steps: must be an even integer >= 16, got {steps!r}")
+    if max_steps < 2 * steps:  # settling compares rho at steps with rho at 2 * steps at least
+        raise ValueError(
+            f"max_steps: must be at least twice steps ({2 * steps}), the first level rho is "
+            f"compared at; got {max_steps}"
+        )
     shape = np.broadcast_shapes(*(a.shape for a in p))
     flat = Params(*(np.broadcast_to(a, shape).reshape(-1) for a in p))
     n = flat.T.size
@@ -228,6 +233,12 @@ def floquet(
         mono[todo] = finer
         used[todo] = steps
         todo = todo[np.abs(r1 - r0) > rtol * np.maximum(r1, 1e-300)]
+    if unsettled.any():
+        log.info(
+            "floquet: %d of %d not settled within %d steps per period (NaN)", unsettled.sum(), n, max_steps
+        )
+    else:
+        log.info("floquet: all %d settled to rtol %g, at most %d steps per period", n, rtol, used.max())
     ev = np.linalg.eigvals(mono)
     ev = np.take_along_axis(ev, np.argsort(-np.abs(ev), axis=-1), axis=-1)
     rho = np.where(unsettled, np.nan, np.abs(ev[..., 0]))

@@ -51,3 +51,27 @@ def test_bad_input():
         floquet(rsjax.params(k_v=-1.0))
     with pytest.raises(ValueError, match="steps"):
         floquet(rsjax.params(), steps=7)
+
+
+def test_max_steps_below_the_first_doubling_is_refused_before_computing(monkeypatch):
+    from rsjax import _floquet
+
+    def never(*a, **k):
+        raise AssertionError("computed before refusing")
+
+    monkeypatch.setattr(_floquet, "_batched", never)
+    with pytest.raises(ValueError, match=r"^max_steps: must be at least twice steps \(4096\).*got 16$"):
+        floquet(rsjax.params(), max_steps=16)
+    with pytest.raises(ValueError, match=r"^max_steps: .*\(64\).*got 32$"):
+        floquet(rsjax.params(), steps=32, max_steps=32, strict=False)
+
+
+def test_the_log_says_at_the_end_whether_every_rate_settled(caplog):
+    with caplog.at_level("INFO", logger="rsjax"):
+        floquet(rsjax.params(k_u=np.array([2.0, 3.0])))
+    assert caplog.messages[-1].startswith("floquet: all 2 settled to rtol 1e-06, at most ")
+    caplog.clear()
+    with caplog.at_level("INFO", logger="rsjax"):
+        f = floquet(rsjax.params(k_u=np.array([2.0, 3.0])), steps=16, max_steps=32, rtol=1e-12, strict=False)
+    assert np.isnan(f.spectral_radius).all()
+    assert caplog.messages[-1] == "floquet: 2 of 2 not settled within 32 steps per period (NaN)"
