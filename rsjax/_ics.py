@@ -24,11 +24,16 @@ def load_ics(path: str, name: str = "--ics") -> np.ndarray:
 
 
 KINDS = ("sphere", "ball", "mixed")
+# The one default measure of every sampled batch (settle, settle_surface, landscape and its sweep
+# TOML, the explorer, the CLI): the sphere |x| = r. T(eps, r) is a supremum over the ball and the
+# hitting time grows with |x^(0)|, so the sphere's draws hold the slow cases; a default that
+# differed between entries gave two medians for one point (245.9 s mixed, 257.9 s sphere).
+MEASURE = "sphere"
 # each sample is 5 float64 (40 bytes) held at once, and every one is simulated: 10^8 is 4 GB
 MAX_SAMPLES = 10**8
 
 
-def sample_ics(count: int, r: float, seed: int, kind: str = "mixed") -> np.ndarray:
+def sample_ics(count: int, r: float, seed: int, kind: str = MEASURE) -> np.ndarray:
     """Initial conditions in R^5: "sphere" (uniform on |x| = r), "ball" (uniform in |x| <= r), or
     "mixed" (half of each; the sphere half first)."""
     count = _checks.integer("count", count, maximum=MAX_SAMPLES)

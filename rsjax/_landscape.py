@@ -16,6 +16,7 @@ import tomllib
 
 import numpy as np
 
+from ._ics import MEASURE
 from ._params import PAPER_VALUES
 
 
@@ -111,7 +112,7 @@ def landscape(
     count: int = 64,
     radius: float = 1.0,
     seed: int = 0,
-    kind: str = "sphere",
+    kind: str = MEASURE,
     ics: str | None = None,
     eps: float = PAPER_VALUES["eps"],
     tf: float = 600.0,

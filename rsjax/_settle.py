@@ -21,7 +21,7 @@ import logging
 import numpy as np
 
 from . import _checks
-from ._ics import sample_ics
+from ._ics import MEASURE, sample_ics
 from ._params import Params
 from ._params import params as make_params
 from ._simulate import Options, simulate
@@ -76,7 +76,7 @@ class Settle:
     near_miss_flags: np.ndarray | None = None  # per sample
     tol: float | None = None  # simulate(tol=), else None (the step was dt)
     dt: float | None = None  # the step used (with tol: the largest)
-    measure: str = "mixed"  # what the samples were drawn from (MEASURES)
+    measure: str = MEASURE  # what the samples were drawn from (MEASURES)
     confidence: float = 0.95
     survival_curve: dict | None = None  # Kaplan-Meier {t, S, lo, hi} of the samples
     exceedance: dict | None = None  # {probability, confidence, samples, measure, ...}
@@ -315,7 +315,7 @@ def settle(
     dt: float | None = None,
     tol: float | None = None,
     adversarial: bool = False,
-    measure: str = "mixed",
+    measure: str = MEASURE,
     confidence: float = 0.95,
     verify: bool = True,
     options: Options | None = None,

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from . import _checks
+from ._ics import MEASURE
 from ._params import Params
 from ._params import params as make_params
 from ._settle import MEASURES, _renamed, settle
@@ -24,7 +25,7 @@ def settle_surface(
     tf: float = 600.0,
     dt: float | None = None,
     tol: float | None = None,
-    measure: str = "mixed",
+    measure: str = MEASURE,
     verify: bool = False,
     options: Options | None = None,
     progress: bool = False,

@@ -48,7 +48,7 @@ def test_tiny_budget_against_plain_simulation():
     # the exceedance statement counts the 24 draws from the measure
     e = d["exceedance"]
     above = int(np.sum(~sol.converged))
-    assert e["samples"] == 24 and e["measure"] == "mixed" and e["draws_above"] == above
+    assert e["samples"] == 24 and e["measure"] == "sphere" and e["draws_above"] == above
     if above == 0:
         assert e["probability"] == 1 - 0.05 ** (1 / 24)
     # the worst case, re-solved by LSODA
@@ -188,3 +188,28 @@ def test_settle_keeps_its_batch_and_storing_changes_no_result():
     one = kept.solution.with_trajectory(worst)
     assert one.initial_state.tolist() == kept.worst_x0
     assert float(one.hitting_time) == kept.T_estimate
+
+
+def test_every_sampling_entry_defaults_to_the_one_measure():
+    """settle, settle_surface, sample_ics, landscape (and its TOML), the explorer and the CLI sample
+    the same measure by default (rsjax._ics.MEASURE), so one point reads the same in each."""
+    import inspect
+
+    from rsjax._ics import MEASURE
+    from rsjax.cli import build_parser
+
+    assert MEASURE == "sphere"
+    for f, name in (
+        (rsjax.settle, "measure"),
+        (rsjax.settle_surface, "measure"),
+        (rsjax.sample_ics, "kind"),
+        (rsjax.landscape, "kind"),
+    ):
+        assert inspect.signature(f).parameters[name].default == MEASURE, f.__name__
+    assert rsjax.SweepConfig.from_dict({})["initial_conditions"]["kind"] == MEASURE
+    assert build_parser().parse_args(["settle"]).measure == MEASURE
+    res = settle(0.05, 1.0, count=8, seed=3, tf=450.0, verify=False, options=OPTS)
+    assert res.measure == MEASURE and "measure: uniform on the sphere" in res.summary().lines[1]
+    assert np.allclose(np.linalg.norm(res.initial_states, axis=1), 1.0)
+    explore = pytest.importorskip("rsjax._explore._app").explore  # last: the extra may be missing
+    assert inspect.signature(explore).parameters["measure"].default == MEASURE

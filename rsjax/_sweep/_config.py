@@ -14,7 +14,7 @@ import tomllib
 import numpy as np
 
 from .. import _checks
-from .._ics import MAX_SAMPLES, load_ics, sample_ics
+from .._ics import MAX_SAMPLES, MEASURE, load_ics, sample_ics
 from .._options import DTYPES, Options
 from .._params import GAINS, PAPER_VALUES
 
@@ -155,7 +155,7 @@ def _normalise(raw, base: str) -> dict:
     g = raw.get("grid", {})
     grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
     given_ic = dict(raw.get("initial_conditions", {}))
-    kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", "sphere"), KINDS)
+    kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", MEASURE), KINDS)
     ic = {
         "kind": kind,
         "seed": _checks.integer("initial_conditions.seed", given_ic.get("seed", 0), minimum=0),

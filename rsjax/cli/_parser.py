@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .._ics import KINDS, MEASURE
 from .._options import DTYPES, Options
 from .._params import PAPER_VALUES
 from .._plot._paper import FORMATS
@@ -261,10 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--adversarial", action="store_true", help="also search for the worst initial condition")
     sp.add_argument(
         "--measure",
-        choices=["sphere", "ball", "mixed"],
-        default="mixed",
+        choices=list(KINDS),
+        default=MEASURE,
         help="what the draws are from: uniform on |x| = r, uniform in |x| <= r, or "
-        "half of each (default mixed); the statistics are about this measure",
+        f"half of each (default {MEASURE}); the statistics are about this measure",
     )
     sp.add_argument(
         "--confidence",
