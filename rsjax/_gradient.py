@@ -100,11 +100,12 @@ def _theta_fn(f, p: Params, x0):
     return g
 
 
-def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
+def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
     """Why a metric came out NaN: a trajectory that never entered the eps-ball, or a stiff grid.
     Returns (reason, suggestion): the suggestion is a horizon (key "tf") long enough for the
     slowest trajectory in rsjax.simulate plus one period, or a step (key "dt") that keeps the
-    stiffness bound times h within stiff_limit; ``flag`` is how the reason names the horizon."""
+    stiffness bound times h within stiff_limit; ``horizon`` is how the reason names the horizon
+    (the caller's parameter: ``tf=450 should do``; the CLI turns these into its flags)."""
     if split_name(name)[0] in PER_SETTING:
         return "the Floquet rate is not below 1 (no local decay)", {}
     n_periods, n_p = grid_for(p.T, tf, dt)
@@ -124,7 +125,7 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
         suggestion["dt"] = new_dt
         parts.append(
             f"{n_stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
-            f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do"
+            f"{worst_stiff:.3g} > {stiff_limit:g}); dt={new_dt:g} should do"
         )
     if missed.any():
         from ._simulate import Options, simulate
@@ -138,7 +139,7 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
             need = 10.0 * np.ceil((float(np.max(sol.hitting_time)) + p.T) / 10.0)
             suggestion["tf"] = need
             msg += (
-                f"; {flag} {need:g} should do (the slowest enters at "
+                f"; {horizon}={need:g} should do (the slowest enters at "
                 f"{float(np.max(sol.hitting_time)):.1f} s in rsjax.simulate)"
             )
         else:

@@ -239,9 +239,9 @@ class Solution:
         return Summary(out, solution_lines(self, out))
 
     def __repr__(self) -> str:
-        from ._summary import short_repr, solution_head
+        from ._summary import short_repr, solution_head, solution_repr_lines
 
-        return short_repr("Solution", solution_head(self), self.summary().lines)
+        return short_repr("Solution", solution_head(self), solution_repr_lines(self))
 
     def _repr_html_(self) -> str:
         from ._summary import html_repr, solution_head

@@ -15,6 +15,8 @@ import numpy as np
 
 REPR_LINES = 12  # a repr shows the summary's first lines, never more than this many
 LISTED = 10  # per-trajectory lines shown by Solution.summary() before "... N more"
+# where the trajectories not listed are, in Python (the CLI names its own flags: rsjax.cli._format)
+MORE_WHERE = "every one in to_dict() and to_xarray()"
 
 
 class Summary(dict):
@@ -72,6 +74,12 @@ def _state(x):
     return "(" + ", ".join(f"{v:.6g}" for v in x) + ")"
 
 
+def _point(params: dict) -> str:
+    """A grid point as a reader takes it in: ``k_u=4.16, k_v=2`` (4 significant digits, as the
+    tuning path prints; the dict behind it keeps every digit)."""
+    return ", ".join(f"{k}={float(v):.4g}" for k, v in params.items())
+
+
 def _fin(v):
     return None if v is None or not np.isfinite(v) else float(v)
 
@@ -113,7 +121,9 @@ def point_labels(sol) -> list:
     return labels
 
 
-def solution_lines(sol, s: dict) -> list:
+def solution_lines(sol, s: dict, listed: int = LISTED) -> list:
+    """The summary's lines: the counts, the step, the worst case, then one line per trajectory for
+    the first ``listed`` and a line counting the rest."""
     c = sol.config
     out = [
         f"{s['count']} trajectories: {s['converged']} converged, {s['not_converged']} not "
@@ -141,12 +151,20 @@ def solution_lines(sol, s: dict) -> list:
         labels = point_labels(sol)
         flat = lambda a: np.asarray(a).reshape(-1)
         for label, t, st, nm in zip(
-            labels[:LISTED], flat(sol.hitting_time), flat(sol.status_names), flat(sol.near_miss)
+            labels[:listed], flat(sol.hitting_time), flat(sol.status_names), flat(sol.near_miss)
         ):
             out.append(f"  [{label}] {st}: {_t(_fin(t), 6)}" + (" (near miss)" if nm else ""))
-        if n > LISTED:
-            out.append(f"  ... {n - LISTED} more (to_dict(), to_xarray(); --json or --out for all)")
+        if n > listed:
+            out.append(f"  ... {n - listed} more trajectories: {MORE_WHERE}")
     return out
+
+
+def solution_repr_lines(sol) -> list:
+    """The summary's lines for a repr: as many trajectories listed as fit REPR_LINES, so that the
+    last line counts the trajectories not shown (not the summary's lines)."""
+    s = sol.summary()
+    head = len(solution_lines(sol, s, listed=0)) - (1 if s["count"] > 0 else 0)
+    return solution_lines(sol, s, listed=max(0, min(LISTED, REPR_LINES - 2 - head)))
 
 
 def solution_head(sol) -> str:
@@ -296,7 +314,7 @@ def gradient_lines(res, d) -> list:
 
 
 def tuning_lines(d) -> list:
-    p = lambda q: ", ".join(f"{k}={v:.4g}" for k, v in q.items())
+    p = _point
     w = lambda v: "inf" if v is None else f"{v:.2f}"
     out = [
         f"initial: {p(d['initial'])}",
@@ -329,7 +347,7 @@ def landscape_lines(ds, best) -> list:
         + (f" ({elapsed:.1f} s)" if elapsed is not None else "")
         + "; best worst-case hitting time: "
         + (
-            f"{best['hitting_time_max']:.2f} s at {best['params']} (peak control "
+            f"{best['hitting_time_max']:.2f} s at {_point(best['params'])} (peak control "
             f"{best['peak_control_max']:.3f}"
             + ("; a near miss: it can move by about T/2" if best.get("near_miss") else "")
             + ")"
@@ -347,7 +365,7 @@ def landscape_lines(ds, best) -> list:
             ru = best["runner_up"]
             out.append(
                 f"  q0.9 {best['q90']:.1f} s, 95% interval {iv(best['q90_interval'])}; runner-up "
-                f"{ru['hitting_time_max']:.2f} s at {ru['params']}, q0.9 interval "
+                f"{ru['hitting_time_max']:.2f} s at {_point(ru['params'])}, q0.9 interval "
                 f"{iv(ru['q90_interval'])}: "
                 + (
                     "the intervals overlap, the sample cannot tell them apart"

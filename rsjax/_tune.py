@@ -159,7 +159,7 @@ def _refuse_start(metric, p, x0, horizon, h, reference, stiff_limit, loss, g):
 
     what = "loss" if not np.isfinite(float(loss)) else "loss's gradient"
     reason, suggestion = _diagnose(
-        metric, p, np.asarray(x0), horizon, h, reference, stiff_limit, flag="--horizon"
+        metric, p, np.asarray(x0), horizon, h, reference, stiff_limit, horizon="horizon"
     )
     if "tf" in suggestion:
         suggestion = {"horizon": suggestion.pop("tf"), **suggestion}

@@ -413,8 +413,8 @@ def test_grad_of_a_nan_metric_exits_1_without_a_gradient():
     assert r.returncode == 1, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no gradient" in lines[0] and "of 3 trajectories" in lines[0]
-    assert "--tf " in lines[0] and "Traceback" not in r.stderr
     d = json.loads(r.stdout)
+    assert f"--tf {d['suggestion']['tf']:g} should do" in lines[0] and "Traceback" not in r.stderr
     assert d["value"] is None and all(v is None for v in d["gradient"].values())
     assert d["suggestion"]["tf"] > 60
 

@@ -34,7 +34,8 @@ def test_batch_forms_and_nan_reasons():
     assert all(v is None for v in d["gradient"].values())
     # the reason says which horizon would do, and it does
     tf = g.suggestion["tf"]
-    assert tf > 60.0 and f"--tf {tf:g}" in g.nan_reason and d["suggestion"] == {"tf": tf}
+    assert tf > 60.0 and f"tf={tf:g} should do" in g.nan_reason and d["suggestion"] == {"tf": tf}
+    assert "--" not in g.nan_reason and "--" not in str(g.summary())  # Python speaks Python, not flags
     ok = gradient("max_hitting_time", rsjax.params(), x, tf=tf, mode="forward")
     assert ok.finite and all(np.isfinite(v) and v != 0 for v in ok.gradient.values())
 

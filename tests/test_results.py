@@ -240,6 +240,51 @@ def test_unknown_flag_gets_did_you_mean_from_its_subcommand():
     assert len(r.stderr.strip().splitlines()) == 1  # one line, as for every bad input
 
 
+def test_a_mistyped_subcommand_or_choice_gets_did_you_mean():
+    r = run_cli_here(["simulat"])
+    assert r.returncode == 2 and "invalid choice: 'simulat'" in r.stderr, r.stderr
+    assert "(did you mean 'simulate'?)" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli_here(["settle", "--measure", "sphre"])
+    assert r.returncode == 2 and "(did you mean 'sphere'?)" in r.stderr, r.stderr
+    r = run_cli_here(["xyzzy"])  # nothing near: no guess
+    assert r.returncode == 2 and "did you mean" not in r.stderr, r.stderr
+
+
+def test_a_large_batch_counts_its_unlisted_trajectories_and_names_no_flag_in_python():
+    x0 = rsjax.sample_ics(3000, 1.0, 0, "sphere")
+    sol = rsjax.simulate(x0, tf=20.0, options=rsjax.Options(records=False))
+    text = _short(sol, "3000 trajectories")
+    shown = [ln for ln in text.splitlines() if ln.startswith("  [")]
+    assert (
+        text.splitlines()[-1]
+        == f"  ... {3000 - len(shown)} more trajectories: every one in to_dict() and to_xarray()"
+    )
+    lines = sol.summary().lines
+    assert lines[-1] == "  ... 2990 more trajectories: every one in to_dict() and to_xarray()"
+    assert not any("--" in ln for ln in lines)  # Python's summary advises no CLI flag
+    from rsjax.cli import _format
+
+    assert _format.simulate(sol)[-1] == "  ... 2990 more trajectories: every one with --json or --out FILE"
+
+
+def test_landscape_summary_rounds_its_gains():
+    ds_best = {
+        "found": True,
+        "hitting_time_max": 300.0,
+        "peak_control_max": 1.0,
+        "params": {"k_u": 4.160167646103808, "k_v": 2.0, "M": 1.5, "T": 6.0},
+    }
+    from rsjax._summary import landscape_lines
+
+    class _Ds:
+        sizes = {"k_u": 2, "k_v": 1, "M": 1, "T": 1, "ic": 4}
+        attrs = {}
+
+    line = landscape_lines(_Ds(), ds_best)[0]
+    assert "at k_u=4.16, k_v=2, M=1.5, T=6 (peak control 1.000)" in line, line
+    assert "4.160167" not in line
+
+
 def test_every_subcommand_help_has_a_description():
     from rsjax.cli._parser import _subcommands
 

@@ -88,8 +88,8 @@ def test_a_start_without_a_finite_metric_is_refused():
             dt=0.02,
             verify_tf=600.0,
         )
-    assert "did not reach the eps-ball" in str(e.value) and "--horizon" in str(e.value)
-    assert e.value.suggestion["horizon"] > 60.0
+    assert "did not reach the eps-ball" in str(e.value) and "--" not in str(e.value)
+    assert f"horizon={e.value.suggestion['horizon']:g} should do" in str(e.value)
 
 
 @pytest.mark.parametrize(

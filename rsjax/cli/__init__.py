@@ -92,7 +92,10 @@ def _run(args, argv) -> int:
             enable_compilation_cache()
         args.fn(args)
     except NonFiniteMetric as e:  # computed, but no number came out: status 1, one line why
-        sys.stderr.write(f"rsjax {args.command}: error: {str(e).splitlines()[0]}\n")
+        msg = str(e).splitlines()[0]
+        for name, value in e.suggestion.items():  # the API's "tf=450 should do" as a flag
+            msg = msg.replace(f"{name}={value:g} should do", f"{FLAG_OF[name]} {value:g} should do")
+        sys.stderr.write(f"rsjax {args.command}: error: {msg}\n")
         return 1
     except ValueError as e:
         msg = str(e).splitlines()[0] if str(e) else "invalid input"

@@ -255,7 +255,9 @@ def grad(a):
             emit(a, d, [])
         raise NonFiniteMetric(
             f"{a.metric} is {'NaN' if np.isnan(res.value) else res.value} at this "
-            f"point, so it has no gradient: {res.nan_reason}"
+            f"point, so it has no gradient: {res.nan_reason}",
+            res.nan_reason or "",
+            res.suggestion,
         )
     emit(a, d, fmt.grad(res))
 

@@ -17,7 +17,11 @@ def paper(res) -> list:
 
 
 def simulate(sol) -> list:
-    return sol.summary().lines
+    """The summary's lines, whose count of the trajectories not listed says where they are in
+    Python (to_dict()): here, the flags that write them all."""
+    from .._summary import MORE_WHERE
+
+    return [ln.replace(MORE_WHERE, "every one with --json or --out FILE") for ln in sol.summary().lines]
 
 
 def floquet(f) -> list:

@@ -18,7 +18,7 @@ from .._version import __version__
 
 class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line and where to find the usage, exit 2
-        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        sys.stderr.write(f"{self.prog}: error: {did_you_mean(message)} (see {self.prog} --help)\n")
         raise SystemExit(2)
 
     def parse_args(self, args=None, namespace=None):
@@ -37,6 +37,20 @@ def _subcommands(parser) -> dict:
         if isinstance(action, argparse._SubParsersAction):
             return dict(action.choices)
     return {}
+
+
+def did_you_mean(message: str) -> str:
+    """argparse's "invalid choice: 'simulat' (choose from 'paper', 'simulate', ...)" with the
+    nearest choice named first: "... (did you mean 'simulate'?)" (a subcommand, --measure, ...)."""
+    import difflib
+    import re
+
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+    if not m:
+        return message
+    choices = [c.strip().strip("'") for c in m.group(2).split(",")]  # quoted before Python 3.12.8
+    near = difflib.get_close_matches(m.group(1), choices, n=1, cutoff=0.6)
+    return f"{message} (did you mean {near[0]!r}?)" if near else message
 
 
 def unrecognized(parser, extras) -> str:
