@@ -11,6 +11,7 @@ import numpy as np
 
 from . import _checks
 from ._metrics import PER_SETTING, grid_for, metric, split_name
+from ._options import DT, METRIC_STIFF_LIMIT, TF
 from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -131,9 +132,7 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
         from ._simulate import Options, simulate
 
         long_tf = max(4.0 * tf, 3600.0)
-        sol = simulate(
-            x0[missed], p, tf=long_tf, dt=0.01, reference=reference, options=Options(records=False)
-        )
+        sol = simulate(x0[missed], p, tf=long_tf, dt=DT, reference=reference, options=Options(records=False))
         msg = f"{int(missed.sum())} of {n} trajectories did not reach the eps-ball within tf={tf:g} s"
         if np.all(sol.converged):
             need = 10.0 * np.ceil((float(np.max(sol.hitting_time)) + p.T) / 10.0)
@@ -156,13 +155,13 @@ def gradient(
     params: Params | None = None,
     initial_state=None,
     *,
-    tf: float = 600.0,
-    dt: float = 0.01,
+    tf: float = TF,
+    dt: float = DT,
     mode: str = "reverse",
     reference: Reference = PAPER,
     temperature: float = 1.0,
     floquet_steps: int = 2048,
-    stiff_limit: float = 1.0,
+    stiff_limit: float = METRIC_STIFF_LIMIT,
     check: bool = False,
     fd_step: float = 1e-5,
 ) -> Gradient:

@@ -17,6 +17,7 @@ import tomllib
 import numpy as np
 
 from ._ics import MEASURE
+from ._options import DT, TF
 from ._params import PAPER_VALUES
 
 
@@ -115,7 +116,7 @@ def landscape(
     kind: str = MEASURE,
     ics: str | None = None,
     eps: float = PAPER_VALUES["eps"],
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     dtype: str = "float64",
@@ -164,7 +165,7 @@ def landscape(
     if tol is not None:
         run["tol"] = tol
     if dt is not None or tol is None:
-        run["dt"] = 0.01 if dt is None else dt
+        run["dt"] = DT if dt is None else dt
     for key, value in (
         ("peak_control_bound", peak_control_bound),
         ("near_miss_margin", near_miss_margin),

@@ -24,6 +24,7 @@ from . import _checks
 from ._floquet import jacobian
 from ._laws import closed_loop
 from ._model import norm2
+from ._options import METRIC_STIFF_LIMIT
 from ._params import steps_per_period
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -125,7 +126,9 @@ def monodromy_rk4(params, *, reference: Reference = PAPER, steps: int = 2048):
     return jax.lax.fori_loop(0, steps, body, (eye, jnp.zeros((), eye.dtype)))
 
 
-def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = 1.0):
+def spectral_radius(
+    params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = METRIC_STIFF_LIMIT
+):
     """rho, the largest Floquet multiplier's modulus, from the RK4 monodromy on a fixed number of
     steps per period (rsjax.floquet adapts the steps; they are fixed here to differentiate). NaN
     where h |A|_inf exceeds stiff_limit: the grid would not resolve the linearisation."""
@@ -134,7 +137,9 @@ def spectral_radius(params, *, reference: Reference = PAPER, steps: int = 2048, 
     return jnp.where(worst <= stiff_limit, rho, jnp.nan)
 
 
-def efold_time(params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = 1.0):
+def efold_time(
+    params, *, reference: Reference = PAPER, steps: int = 2048, stiff_limit: float = METRIC_STIFF_LIMIT
+):
     """T / ln(1/rho); +inf where rho >= 1 (no local decay), as in rsjax.floquet; NaN where rho is
     (the grid does not resolve the linearisation). Neither has a gradient (rsjax.gradient)."""
     rho = spectral_radius(params, reference=reference, steps=steps, stiff_limit=stiff_limit)
@@ -191,7 +196,7 @@ def metric(
     reference: Reference = PAPER,
     method: str = "rk4",
     temperature: float = 1.0,
-    stiff_limit: float = 1.0,
+    stiff_limit: float = METRIC_STIFF_LIMIT,
     floquet_steps: int = 2048,
     extrapolate: bool = False,
 ):

@@ -12,6 +12,16 @@ from ._params import MIN_STEPS_PER_PERIOD
 from ._steppers import METHODS
 
 DTYPES = ("float64", "float32")
+# The one home of each default the entries share (as python-control's config.defaults): every
+# signature names these, none writes the number again (tests/test_options.py holds it).
+TF = 600.0  # s: the horizon of simulate, settle, landscapes, gradients and the verdicts of tune
+DT = 0.01  # s: the fixed step where neither dt nor tol is given
+# a metric's cap on the stiffness bound times h (rsjax.metric, gradient): the fixed-step rule
+METRIC_STIFF_LIMIT = 1.0
+# tune's: its grid is refined (halved) past it, and RK4 is stable to 2.78 times the bound
+TUNE_STIFF_LIMIT = 2.5
+TUNE_HORIZON = 150.0  # s: the optimiser's rollout
+TUNE_DT = 0.02  # s: the optimiser's largest step
 # Options.stiff_limit's default with dt and with tol (tol's step doubling vouches for the step, so
 # it may take RK4 closer to its stability edge)
 STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}

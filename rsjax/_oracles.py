@@ -28,6 +28,7 @@ import numpy as np
 from . import _checks
 from ._laws import closed_loop
 from ._model import State
+from ._options import TF
 from ._params import Params
 from ._reference import PAPER, Reference
 
@@ -87,7 +88,7 @@ def scipy_hitting_time(
     x0,
     params: Params,
     reference: Reference = PAPER,
-    tf: float = 600.0,
+    tf: float = TF,
     method: str = "LSODA",
     rtol: float = 1e-10,
     atol: float = 1e-12,
@@ -213,7 +214,7 @@ def diffrax_hitting_time(
     x0,
     params: Params,
     reference: Reference = PAPER,
-    tf: float = 600.0,
+    tf: float = TF,
     solver: str = "tsit5",
     rtol: float = 1e-10,
     atol: float = 1e-12,

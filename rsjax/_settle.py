@@ -22,6 +22,7 @@ import numpy as np
 
 from . import _checks
 from ._ics import MEASURE, sample_ics
+from ._options import TF
 from ._params import Params
 from ._params import params as make_params
 from ._simulate import Options, simulate
@@ -311,7 +312,7 @@ def settle(
     count: int = 4096,
     seed: int = 0,
     params: Params | None = None,
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     adversarial: bool = False,

@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import _checks, _engine, _tolerance
-from ._options import STIFF_LIMIT, Options
+from ._options import DT, STIFF_LIMIT, TF, Options
 from ._params import MAX_HALVINGS, Params, steps_for_tol, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
@@ -114,7 +114,7 @@ def plan_simulation(
     initial_state,
     params: Params | None = None,
     *,
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     reference: Reference | str = PAPER,
@@ -148,7 +148,7 @@ def plan_simulation(
         _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
         steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
     else:
-        tf, dt = _checks.times(tf, 0.01 if dt is None else dt, p.T)
+        tf, dt = _checks.times(tf, DT if dt is None else dt, p.T)
     shape = batch_shape(x0, p, product)
     n = int(np.prod(shape))
     # the flat arrays below are the first allocation: bound them before making them
@@ -265,7 +265,7 @@ def simulate(
     initial_state,
     params: Params | None = None,
     *,
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     reference: Reference | str = PAPER,

@@ -9,6 +9,7 @@ import numpy as np
 
 from . import _checks
 from ._ics import MEASURE
+from ._options import TF
 from ._params import Params
 from ._params import params as make_params
 from ._settle import MEASURES, _renamed, settle
@@ -22,7 +23,7 @@ def settle_surface(
     count: int = 512,
     seed: int = 0,
     params: Params | None = None,
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     measure: str = MEASURE,

@@ -24,6 +24,7 @@ import numpy as np
 from . import _checks
 from ._gradient import THETA
 from ._metrics import reduce, split_name, value_from
+from ._options import DT, TF, TUNE_DT, TUNE_HORIZON, TUNE_STIFF_LIMIT
 from ._params import Params, steps_per_period
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -235,14 +236,14 @@ def tune(
     steps: int = 60,
     learning_rate: float = 0.1,
     bounds: dict | None = None,
-    horizon: float = 150.0,
-    dt: float = 0.02,
-    verify_dt: float = 0.01,
-    verify_tf: float = 600.0,
+    horizon: float = TUNE_HORIZON,
+    dt: float = TUNE_DT,
+    verify_dt: float = DT,
+    verify_tf: float = TF,
     held_out=None,
     temperature: float = 5.0,
     penalty_weight: float = 1e4,
-    stiff_limit: float = 2.5,
+    stiff_limit: float = TUNE_STIFF_LIMIT,
     reference: Reference = PAPER,
     progress: bool = False,
 ) -> Tuning:

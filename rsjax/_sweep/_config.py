@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import _checks
 from .._ics import MAX_SAMPLES, MEASURE, load_ics, sample_ics
-from .._options import DTYPES, Options
+from .._options import DT, DTYPES, TF, Options
 from .._params import GAINS, PAPER_VALUES
 
 GRID_KEYS = GAINS
@@ -187,12 +187,12 @@ def _normalise(raw, base: str) -> dict:
         raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
     run = {
         "eps": _checks.positive_scalar("run.eps", given.get("eps", PAPER_VALUES["eps"])),
-        "tf": _checks.positive_scalar("run.tf", given.get("tf", 600.0)),
+        "tf": _checks.positive_scalar("run.tf", given.get("tf", TF)),
     }
     if "tol" in given:
         run["dt"] = None
     else:
-        run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", 0.01))
+        run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", DT))
     run["dtype"] = _checks.choice("run.dtype", given.get("dtype", Options.dtype), DTYPES)
     run["floquet"] = _checks.boolean("run.floquet", given.get("floquet", True))
     from .._margins import WINDOW

@@ -8,14 +8,16 @@ import os
 import numpy as np
 
 from .._checks import writable
-from .._options import Options
+from .._options import DT, Options
 from .._params import PAPER_X0, params
 from .._plot._paper import check_formats, save_figures
 from .._simulate import simulate
 
+PAPER_TF = 200.0  # s: Section IV's run enters the ball at 137.9 s; its figures end here
+
 
 def reproduce(
-    out_dir: str = "out/paper", tf: float = 200.0, dt: float = 0.01, store_every: int = 5, formats=("png",)
+    out_dir: str = "out/paper", tf: float = PAPER_TF, dt: float = DT, store_every: int = 5, formats=("png",)
 ) -> dict:
     """Run Section IV and write Figures 1-3 (and |x^(t)| against eps) into ``out_dir``, one file
     per format in ``formats`` (png, pdf, svg). Returns a dict with the hitting time, status, final

@@ -10,7 +10,7 @@ import argparse
 import sys
 
 from .._ics import KINDS, MEASURE
-from .._options import DTYPES, Options
+from .._options import DT, DTYPES, TF, TUNE_DT, TUNE_HORIZON, Options
 from .._params import PAPER_VALUES
 from .._plot._paper import FORMATS
 from .._version import __version__
@@ -165,7 +165,7 @@ def _params(p, many=False, with_eps=True):
 def _step(p):
     """--dt or --tol (argparse refuses both, exit 2), and --near-miss-margin."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--dt", type=float, default=None, help="step in seconds (default 0.01)")
+    g.add_argument("--dt", type=float, default=None, help=f"step in seconds (default {DT:g})")
     g.add_argument(
         "--tol",
         type=float,
@@ -183,7 +183,7 @@ def _step(p):
     )
 
 
-def _tf(p, default=600.0, what="horizon in seconds"):
+def _tf(p, default=TF, what="horizon in seconds"):
     p.add_argument("--tf", type=float, default=default, help=f"{what} (default {default:g})")
 
 
@@ -371,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     _ic_source(sp)
     _params(sp)
     _tf(sp)
-    sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
+    sp.add_argument("--dt", type=float, default=DT, help=f"step in seconds (default {DT:g})")
     sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
     sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
     sp.add_argument(
@@ -404,10 +404,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--horizon",
         type=float,
-        default=150.0,
+        default=TUNE_HORIZON,
         help="the optimiser's rollout horizon, s (the surrogate is continued past it)",
     )
-    sp.add_argument("--dt", type=float, default=0.02, help="the optimiser's step (default 0.02)")
+    sp.add_argument("--dt", type=float, default=TUNE_DT, help=f"the optimiser's step (default {TUNE_DT:g})")
     _tf(sp, what="the verdict's simulation horizon")
     sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
     sp.add_argument("--held-out-seed", type=int, default=12345)
