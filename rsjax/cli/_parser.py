@@ -209,21 +209,15 @@ def _ic_source(p, default="the paper's 0 0 0 -1 1"):
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .._metrics import METRICS
-    from .._tune import TUNE_METRICS
-    from . import _commands as c
-
-    p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
-    p.add_argument("--version", action="version", version=f"rsjax {__version__}")
-    sub = p.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
-
+def _paper(sub, c) -> None:
     sp = sub.add_parser("paper", help="reproduce Section IV: hitting time, final state, Figures 1-3")
     _plots(sp, "Figures 1-3", default="out/paper")
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.paper)
 
+
+def _simulate(sub, c) -> None:
     sp = sub.add_parser("simulate", help="simulate the closed loop from given initial conditions")
     _ic_source(sp)
     _params(sp, many=True)
@@ -246,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.simulate)
 
+
+def _floquet(sub, c) -> None:
     sp = sub.add_parser("floquet", help="Floquet multipliers of the linearised error system over one period")
     _params(sp, many=True, with_eps=False)
     _out(sp)
@@ -253,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.floquet)
 
+
+def _settle(sub, c) -> None:
     sp = sub.add_parser(
         "settle", help="T(eps, r) of Theorem 2 from below, by sampling and adversarial search"
     )
@@ -303,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.settle)
 
+
+def _sweep(sub, c) -> None:
     sp = sub.add_parser("sweep", help="a landscape over grids of k_u, k_v, M, T from a TOML config")
     sp.add_argument("config", help="the TOML config (see sweeps/)")
     sp.add_argument("--out", metavar="FILE", help="the landscape, .nc or .zarr (overrides [output] path)")
@@ -362,6 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.sweep)
 
+
+def _grad(sub, c) -> None:
+    from .._metrics import METRICS
+
     sp = sub.add_parser("grad", help="a convergence metric and its gradient over k_u, k_v, M, T")
     sp.add_argument(
         "--metric",
@@ -382,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.grad)
+
+
+def _tune(sub, c) -> None:
+    from .._tune import TUNE_METRICS
 
     sp = sub.add_parser("tune", help="tune k_u, k_v, M, T with optax; verified by plain simulation")
     sp.add_argument("--metric", default="softmax_settling_surrogate", choices=TUNE_METRICS)
@@ -421,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.tune)
 
+
+def _bench(sub, c) -> None:
     sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
     sp.add_argument("--quick", action="store_true", help="a smaller case (N=1024, 60 s)")
     sp.add_argument("--no-peers", action="store_true", help="rsjax only")
@@ -432,6 +442,18 @@ def build_parser() -> argparse.ArgumentParser:
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser: the top level, then one function per subcommand (in ``rsjax --help``'s order),
+    each adding its own flags and the function rsjax.cli._commands runs for it."""
+    from . import _commands as c
+
+    p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
+    p.add_argument("--version", action="version", version=f"rsjax {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
+    for add in (_paper, _simulate, _floquet, _settle, _sweep, _grad, _tune, _bench):
+        add(sub, c)
     for name, sp in _subcommands(p).items():
         sp.description = DESCRIPTIONS[name]
     return p
