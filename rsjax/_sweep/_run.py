@@ -81,12 +81,57 @@ def run_sweep(
     StoreDamaged (an OSError) naming the chunk. The result is bit-for-bit the same whatever the
     chunk size, the executor, how often the run was interrupted and resumed, or what was healed.
     """
-    from ._executors import EXECUTORS, ChunkPlan, run_dask, run_local
     from ._plan import describe, plan_sweep
-    from ._store import ChunkStore, StoreDamaged, default_store_path
 
     cfg = SweepConfig.from_dict(cfg)
     log = log or (lambda msg: None)
+    requested, store = _check_arguments(
+        cfg, chunk_size, executor, scheduler, workers, overwrite, progress, retries, output, store
+    )
+    # before anything is sampled, compiled or written: refuses what cannot fit
+    planned = plan_sweep(
+        cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store, output=output
+    )
+    logging.getLogger("rsjax").debug(describe(planned))
+
+    t0 = time.perf_counter()
+    plan, cstore, shape = _open(cfg, store, requested, overwrite)
+    try:
+        if on_start is not None:
+            on_start()
+        _note_devices(executor, log)
+        asked = min(requested, plan.n_total)
+        if cstore.chunk_size != asked:
+            log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {asked})")
+
+        def execute(chunks, on_done):
+            if executor == "dask":
+                from ._executors import run_dask
+
+                run_dask(plan, cstore, chunks, on_done, scheduler=scheduler, workers=workers, retries=retries)
+            else:
+                from ._executors import run_local
+
+                run_local(plan, cstore, chunks, on_done)
+
+        _compute(cstore, plan.n_total, execute, store, progress, log)
+        ds = build_dataset(cfg, cstore, plan.x0, shape, plan.axes, plan.steps_per_period)
+        ds.attrs["elapsed_s"] = time.perf_counter() - t0
+        if output is not None:
+            _write_output(ds, output, cstore.n_chunks, store)
+    finally:
+        cstore.close()
+    return ds
+
+
+def _check_arguments(
+    cfg, chunk_size, executor, scheduler, workers, overwrite, progress, retries, output, store
+):
+    """run_sweep's own arguments, checked before the plan: returns the chunk size asked for and the
+    store (default beside the output)."""
+    from ._executors import EXECUTORS
+    from ._store import default_store_path
+
     _checks.choice("executor", executor, EXECUTORS)
     _checks.boolean("overwrite", overwrite)
     _checks.boolean("progress", progress)
@@ -114,13 +159,15 @@ def run_sweep(
             _check_apart(store, output)
     elif executor == "dask":
         raise ValueError("store: the dask executor needs a store path (or an output) every worker can reach")
-    # before anything is sampled, compiled or written: refuses what cannot fit
-    planned = plan_sweep(
-        cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store, output=output
-    )
-    logging.getLogger("rsjax").debug(describe(planned))
+    return requested, store
 
-    t0 = time.perf_counter()
+
+def _open(cfg, store, requested: int, overwrite: bool):
+    """Sample the initial conditions, fix the step grid and open (or resume) the chunk store under
+    the config's hash: returns the ChunkPlan the executors run, the store and the sweep's shape."""
+    from ._executors import ChunkPlan
+    from ._store import ChunkStore
+
     x0 = initial_conditions(cfg["initial_conditions"])
     shape = sweep_shape(cfg, x0)
     n_total = int(np.prod(shape))
@@ -130,13 +177,11 @@ def run_sweep(
     # dt: the steps per period are shared by a batch, so they are fixed from the whole grid (the
     # plan checked them against the int32 step counter); tol: each trajectory's own
     n_p = steps_per_period(float(axes[3].max()), run["dt"]) if tol is None else None
-    key = config_hash(cfg, x0, n_p)
-    cs = min(requested, n_total)
     cstore = ChunkStore.open(
         store,
-        config_hash=key,
+        config_hash=config_hash(cfg, x0, n_p),
         n_total=n_total,
-        chunk_size=cs,
+        chunk_size=min(requested, n_total),
         overwrite=overwrite,
         attrs={
             "config": json.dumps(cfg.to_dict()),
@@ -144,96 +189,93 @@ def run_sweep(
             "steps_per_period": None if n_p is None else int(n_p),
         },
     )
+    plan = ChunkPlan(
+        x0=x0,
+        axes=axes,
+        eps=run["eps"],
+        tf=run["tf"],
+        dt=run["dt"],
+        dtype=run["dtype"],
+        steps_per_period=n_p,
+        chunk_size=cstore.chunk_size,
+        n_total=n_total,
+        tol=tol,
+        near_miss_margin=run["near_miss_margin"],
+        store_id=cstore.store_id,
+    )
+    return plan, cstore, shape
+
+
+def _note_devices(executor: str, log) -> None:
+    if executor == "local":
+        import jax
+
+        if len(jax.devices()) == 1:
+            log(
+                "note: one JAX device: the engine compiles differently on one device, so the last "
+                "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)"
+            )
+
+
+def _compute(cstore, n_total: int, execute, store, progress: bool, log) -> None:
+    """Every chunk not done (or done but not matching its checksums) computed with ``execute``,
+    then read back: one that does not check out is recomputed once, and StoreDamaged if again."""
+    from ._store import StoreDamaged
+
+    done = cstore.done()
+    # the chunks marked done, each against its checksums: what does not check out is redone
+    damaged = {**cstore.bad_markers, **cstore.check(np.flatnonzero(done))}
+    _heal(cstore, damaged, log)
+    done[list(damaged)] = False
+    pending = np.flatnonzero(~done)  # an array, not a list: a sweep may have many chunks
+    if done.all():
+        log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
+    elif done.any():
+        log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
+
+    def size(chunks):
+        lo = np.asarray(chunks, dtype=np.int64) * cstore.chunk_size
+        return int((np.minimum(lo + cstore.chunk_size, n_total) - lo).sum())
+
+    bar = _progress_bar(n_total, n_total - size(pending), cstore.n_chunks, int(done.sum()), progress)
+
+    def on_done(i):
+        bar.chunks_done += 1
+        bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
+        bar.update(size([i]))
+
     try:
-        if on_start is not None:
-            on_start()
-        if executor == "local":
-            import jax
-
-            if len(jax.devices()) == 1:
-                log(
-                    "note: one JAX device: the engine compiles differently on one device, so the last "
-                    "bits differ from runs on two or more (rsjax.use_all_cores(2) before any JAX work)"
+        execute(pending, on_done)
+        # what was just written, read back: a chunk that does not check out is redone once
+        fresh = cstore.check(pending)
+        if fresh:
+            bar.chunks_done -= len(fresh)
+            bar.update(-size(list(fresh)))
+            _heal(cstore, fresh, log)
+            execute(sorted(fresh), on_done)
+            still = cstore.check(sorted(fresh))
+            if still:
+                i = min(still)
+                raise StoreDamaged(
+                    f"store: {cstore.damage_message(i, still[i])}, again after recomputing it: "
+                    "what is written there does not read back (a failing disk, or another "
+                    "process writing into the store)"
                 )
-        if cstore.chunk_size != cs:
-            log(f"store: resuming {store} with its chunk size {cstore.chunk_size} (not {cs})")
-        plan = ChunkPlan(
-            x0=x0,
-            axes=axes,
-            eps=run["eps"],
-            tf=run["tf"],
-            dt=run["dt"],
-            dtype=run["dtype"],
-            steps_per_period=n_p,
-            chunk_size=cstore.chunk_size,
-            n_total=n_total,
-            tol=tol,
-            near_miss_margin=run["near_miss_margin"],
-            store_id=cstore.store_id,
-        )
-        done = cstore.done()
-        # the chunks marked done, each against its checksums: what does not check out is redone
-        damaged = {**cstore.bad_markers, **cstore.check(np.flatnonzero(done))}
-        _heal(cstore, damaged, log)
-        done[list(damaged)] = False
-        pending = np.flatnonzero(~done)  # an array, not a list: a sweep may have many chunks
-        if done.all():
-            log(f"store: all {cstore.n_chunks} chunks already done in {store}; nothing to compute")
-        elif done.any():
-            log(f"store: {int(done.sum())} of {cstore.n_chunks} chunks already done in {store}; resuming")
-
-        def size(chunks):
-            lo = np.asarray(chunks, dtype=np.int64) * cstore.chunk_size
-            return int((np.minimum(lo + cstore.chunk_size, n_total) - lo).sum())
-
-        bar = _progress_bar(n_total, n_total - size(pending), cstore.n_chunks, int(done.sum()), progress)
-
-        def on_done(i):
-            bar.chunks_done += 1
-            bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
-            bar.update(size([i]))
-
-        def execute(chunks):
-            if executor == "dask":
-                run_dask(plan, cstore, chunks, on_done, scheduler=scheduler, workers=workers, retries=retries)
-            else:
-                run_local(plan, cstore, chunks, on_done)
-
-        try:
-            execute(pending)
-            # what was just written, read back: a chunk that does not check out is redone once
-            fresh = cstore.check(pending)
-            if fresh:
-                bar.chunks_done -= len(fresh)
-                bar.update(-size(list(fresh)))
-                _heal(cstore, fresh, log)
-                execute(sorted(fresh))
-                still = cstore.check(sorted(fresh))
-                if still:
-                    i = min(still)
-                    raise StoreDamaged(
-                        f"store: {cstore.damage_message(i, still[i])}, again after recomputing it: "
-                        "what is written there does not read back (a failing disk, or another "
-                        "process writing into the store)"
-                    )
-        finally:
-            bar.close()
-        ds = build_dataset(cfg, cstore, x0, shape, axes, n_p)
-        ds.attrs["elapsed_s"] = time.perf_counter() - t0
-        if output is not None:
-            try:
-                write(ds, output)
-            except OSError as e:
-                why = _write_error(e, output)
-                raise OSError(
-                    e.errno,
-                    f"output.path: writing {output!r} failed ({why}); all "
-                    f"{cstore.n_chunks} chunks are complete in {store}, and a rerun "
-                    f"writes the output from them",
-                ) from e
     finally:
-        cstore.close()
-    return ds
+        bar.close()
+
+
+def _write_output(ds, output: str, n_chunks: int, store) -> None:
+    try:
+        write(ds, output)
+    except OSError as e:
+        why = _write_error(e, output)
+        raise OSError(
+            e.errno,
+            f"output.path: writing {output!r} failed ({why}); all "
+            f"{n_chunks} chunks are complete in {store}, and a rerun "
+            f"writes the output from them",
+        ) from e
 
 
 def _write_error(e: OSError, path: str) -> str:
