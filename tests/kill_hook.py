@@ -21,7 +21,8 @@ KILL_HOOK_ENV = "RSJAX_TEST_KILL_WORKER"
 def armed(flag):
     """Workers of a cluster made inside this block carry the hook, armed by the file ``flag``."""
     import dask
-    import pytest
+    import distributed  # noqa: F401  (its config first: else set() below adds the "distributed"
+    import pytest  # section and its exit deletes the whole section, defaults included)
 
     with (
         pytest.MonkeyPatch.context() as mp,
