@@ -15,6 +15,7 @@ a fresh held-out set, at the starting and the final parameters.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -227,6 +228,87 @@ def _pick_final(history, start, x0, bound, tf, dt, reference, as_params, tries: 
     return (history[0], *start)
 
 
+def _check_peak_bound(bound):
+    """peak_control_bound: None, a positive number, or "initial" (the start's own peak control)."""
+    if isinstance(bound, str):
+        if bound != "initial":
+            raise ValueError(
+                "peak_control_bound: a number, or 'initial' for the starting "
+                f"parameters' own peak control; got {bound!r}"
+            )
+        return bound
+    return None if bound is None else _checks.positive_scalar("peak_control_bound", bound)
+
+
+def _held_out(ho, first: Params, last: Params, verify_tf, verify_dt, reference) -> dict:
+    """The verdict (worst hitting time, peak control) on the held-out set, at the start and the
+    final point."""
+    hw0, hp0 = _verdict(ho, first, verify_tf, verify_dt, reference)
+    hw1, hp1 = _verdict(ho, last, verify_tf, verify_dt, reference)
+    return {
+        "count": int(ho.shape[0]),
+        "worst_hitting_time_initial": hw0,
+        "worst_hitting_time_final": hw1,
+        "peak_control_initial": hp0,
+        "peak_control_final": hp1,
+    }
+
+
+def _descend(vg, th, box, opt, steps, stiff_limit, n_p0, report, *, start_params, refuse) -> list:
+    """Adam in log-parameters from ``th``, clipped to ``box`` (log bounds), for ``steps`` steps;
+    returns the history, one entry per accepted step (the first is the start, exactly
+    ``start_params``). ``vg(n_p)`` is the loss and gradient on n_p steps per period: the grid is
+    refined (halved) while the stiffness bound times h exceeds ``stiff_limit``, coarsened back
+    once it is well inside, never below n_p0. A step with a non-finite loss or gradient is undone
+    and the learning rate halved (given up below 1e-3 of it); at the start, ``refuse(n_p, loss,
+    g)`` raises instead."""
+    lo, hi = box
+    state = opt.init(th)
+    n_p = n_p0
+    scale = 1.0
+    history = []
+    prev = None
+    done = 0
+    while done <= steps:
+        (loss, (m, peak, stiffness_h)), g = vg(n_p)(th)
+        if float(stiffness_h) > stiff_limit and n_p < 1 << 16:
+            n_p *= 2
+            continue
+        if float(stiffness_h) < stiff_limit / 3 and n_p // 2 >= n_p0:
+            # the iterate left the stiff region: the coarser grid is safe again and twice as cheap
+            (l2, aux2), g2 = vg(n_p // 2)(th)
+            if float(aux2[2]) <= stiff_limit:
+                n_p //= 2
+                (loss, (m, peak, stiffness_h)), g = (l2, aux2), g2
+        if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
+            if not history:
+                refuse(n_p, loss, g)
+            th, state = prev
+            scale *= 0.5
+            if scale < 1e-3:
+                break
+            continue
+        # the first entry is the caller's start exactly, not exp(log(start))
+        e = start_params if not history else np.exp(np.asarray(th))
+        history.append(
+            {
+                **dict(zip(THETA, map(float, e))),
+                "loss": float(loss),
+                "metric": float(m),
+                "peak": float(peak),
+                "steps_per_period": n_p,
+            }
+        )
+        report(done, history[-1])
+        if done == steps:
+            break
+        prev = (th, state)
+        upd, state = opt.update(g, state)
+        th = jnp.clip(th + scale * upd, lo, hi)
+        done += 1
+    return history
+
+
 def tune(
     initial_state,
     params: Params | None = None,
@@ -269,14 +351,7 @@ def tune(
     p = _checks.params(params, scalar=True)
     steps = _checks.integer("steps", steps, minimum=0)
     learning_rate = _checks.positive_scalar("learning_rate", learning_rate)
-    if isinstance(peak_control_bound, str):
-        if peak_control_bound != "initial":
-            raise ValueError(
-                "peak_control_bound: a number, or 'initial' for the starting "
-                f"parameters' own peak control; got {peak_control_bound!r}"
-            )
-    elif peak_control_bound is not None:
-        peak_control_bound = _checks.positive_scalar("peak_control_bound", peak_control_bound)
+    peak_control_bound = _check_peak_bound(peak_control_bound)
     box = _check_bounds(bounds)
     horizon = _checks.positive_scalar("horizon", horizon)
     _, dt = _checks.times(horizon, dt, box["T"][0])
@@ -297,65 +372,24 @@ def tune(
     # the period count is fixed for the whole run (one compile per grid); the horizon in seconds
     # follows T, which is why the surrogate is continued past it rather than cut off
     n_periods = max(2, math.ceil(horizon / p.T))
-    n_p = n_p0 = steps_per_period(p.T, dt)
-    xj = jnp.asarray(x0)
-    fns = {}
-
-    def vg(n_p):
-        if n_p not in fns:
-            # aim half a percent inside the bound: the penalty is soft, the bound is not
-            aim = None if peak_control_bound is None else 0.995 * peak_control_bound
-            fns[n_p] = _loss_fn(
-                metric, xj, n_periods, n_p, p.eps, aim, penalty_weight, temperature, reference
-            )
-        return fns[n_p]
-
-    report = _progress(progress, steps)
-    opt = optax.adam(learning_rate)
-    th = jnp.log(jnp.asarray([p.k_u, p.k_v, p.M, p.T]))
-    state = opt.init(th)
-    scale = 1.0
-    history = []
-    prev = None
-    done = 0
-    while done <= steps:
-        (loss, (m, peak, stiffness_h)), g = vg(n_p)(th)
-        if float(stiffness_h) > stiff_limit and n_p < 1 << 16:
-            n_p *= 2
-            continue
-        if float(stiffness_h) < stiff_limit / 3 and n_p // 2 >= n_p0:
-            # the iterate left the stiff region: the coarser grid is safe again and twice as cheap
-            (l2, aux2), g2 = vg(n_p // 2)(th)
-            if float(aux2[2]) <= stiff_limit:
-                n_p //= 2
-                (loss, (m, peak, stiffness_h)), g = (l2, aux2), g2
-        if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
-            if not history:
-                _refuse_start(metric, p, x0, horizon, p.T / n_p, reference, stiff_limit, loss, g)
-            th, state = prev
-            scale *= 0.5
-            if scale < 1e-3:
-                break
-            continue
-        # the first entry is the caller's start exactly, not exp(log(start))
-        e = [getattr(p, k) for k in THETA] if not history else np.exp(np.asarray(th))
-        history.append(
-            {
-                **dict(zip(THETA, map(float, e))),
-                "loss": float(loss),
-                "metric": float(m),
-                "peak": float(peak),
-                "steps_per_period": n_p,
-            }
+    n_p0 = steps_per_period(p.T, dt)
+    # aim half a percent inside the bound: the penalty is soft, the bound is not
+    aim = None if peak_control_bound is None else 0.995 * peak_control_bound
+    loss = functools.cache(
+        lambda n_p: _loss_fn(
+            metric, jnp.asarray(x0), n_periods, n_p, p.eps, aim, penalty_weight, temperature, reference
         )
-        report(done, history[-1])
-        if done == steps:
-            break
-        prev = (th, state)
-        upd, state = opt.update(g, state)
-        th = jnp.clip(th + scale * upd, lo, hi)
-        done += 1
-
+    )
+    refuse = lambda n_p, value, g: _refuse_start(
+        metric, p, x0, horizon, p.T / n_p, reference, stiff_limit, value, g
+    )
+    report = _progress(progress, steps)
+    th = jnp.log(jnp.asarray([p.k_u, p.k_v, p.M, p.T]))
+    opt = optax.adam(learning_rate)
+    start_params = [getattr(p, k) for k in THETA]
+    history = _descend(
+        loss, th, (lo, hi), opt, steps, stiff_limit, n_p0, report, start_params=start_params, refuse=refuse
+    )
     report.close()
 
     def as_params(d):
@@ -366,17 +400,11 @@ def tune(
     last, w1, pk1 = _pick_final(
         history, start, x0, peak_control_bound, verify_tf, verify_dt, reference, as_params
     )
-    held = {}
-    if ho is not None:
-        hw0, hp0 = _verdict(ho, as_params(first), verify_tf, verify_dt, reference)
-        hw1, hp1 = _verdict(ho, as_params(last), verify_tf, verify_dt, reference)
-        held = {
-            "count": int(ho.shape[0]),
-            "worst_hitting_time_initial": hw0,
-            "worst_hitting_time_final": hw1,
-            "peak_control_initial": hp0,
-            "peak_control_final": hp1,
-        }
+    held = (
+        {}
+        if ho is None
+        else _held_out(ho, as_params(first), as_params(last), verify_tf, verify_dt, reference)
+    )
     pick = lambda d: {k: d[k] for k in THETA}
     return Tuning(
         metric=metric,
