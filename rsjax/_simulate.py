@@ -137,32 +137,12 @@ def plan_simulation(
             f"devices: {options.devices} asked, {n_dev} available "
             "(rsjax.use_all_cores(n) before any JAX work makes n)"
         )
-    tol = _checks.step(dt, tol, T=p.T, method=options.method)
-    if tol is not None:
-        if options.store_every:
-            raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
-        if options.steps_per_period is not None:
-            raise ValueError("steps_per_period: fixes the step; use dt, not tol")
-        tf = _checks.positive_scalar("tf", tf)
-        most = steps_for_tol(tol, np.min(p.T), options.method) * 2**MAX_HALVINGS
-        _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
-        steps_max = int(math.ceil(tf * most / float(np.min(p.T))))
-    else:
-        tf, dt = _checks.times(tf, DT if dt is None else dt, p.T)
+    tol, tf, dt, steps_max = _step_choice(options, p, tf, dt, tol)
     shape = batch_shape(x0, p, product)
     n = int(np.prod(shape))
     # the flat arrays below are the first allocation: bound them before making them
     _checks.memory("initial_state", 3.0 * 8 * 64 * n, f"{n} trajectories")
-    if product:
-        nx = len(x0.shape) - 1
-        pb = [np.broadcast_to(a, np.broadcast_shapes(*(q.shape for q in p)))[(None,) * nx] for a in p]
-        xb = x0.reshape(x0.shape[:-1] + (1,) * (len(shape) - nx) + (5,))
-    else:
-        pb, xb = list(p), x0
-    flat_x = np.broadcast_to(xb, shape + (5,)).reshape(-1, 5)
-    flat_p = {
-        name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64) for name, a in zip(Params._fields, pb)
-    }
+    flat_x, flat_p = _flatten(x0, p, shape, product)
     n_p = None
     if tol is None:
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
@@ -196,51 +176,21 @@ def plan_simulation(
         tf=tf,
     )
 
-    def run(progress):
-        extra, dt_used, n_p_used = {}, dt, n_p
-        if tol is None:
-            raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-            checked = _tolerance.recheck(
-                cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin, options.devices
-            )
-            extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
-        else:
-            raw, info = _tolerance.run(
-                cfg, flat_x, flat_p, tf, tol, options.near_miss_margin, options.devices
-            )
-            dt_used, n_p_used = info["dt_max"], None
-            extra = dict(
-                tol=tol,
-                dt_min=info["dt_min"],
-                tol_halvings=int((info["halvings"] > 0).sum()),
-                tol_unverified=info["unverified"],
-            )
-        config = dict(
-            dataclasses.asdict(options),
-            tf=tf,
-            dt=dt_used,
-            steps_per_period=n_p_used,
-            store_every=store_every,
-            stiff_limit=cfg.stiff_limit,
-            reference=ref.name,
-            product=product,
-            ic_ndim=x0.ndim - 1,
-            **extra,
-        )
-        return Solution.from_engine(
-            raw,
-            flat_x,
-            flat_p,
-            shape,
-            config,
-            ref,
-            options=options,
-            tf=tf,
-            dt=dt_used,
-            tol=tol,
-            steps_per_period=n_p_used,
-            rerun=functools.partial(simulate, tf=tf, reference=ref),
-        )
+    run = functools.partial(
+        _execute,
+        cfg=cfg,
+        flat_x=flat_x,
+        flat_p=flat_p,
+        n_p=n_p,
+        tf=tf,
+        dt=dt,
+        tol=tol,
+        options=options,
+        shape=shape,
+        ref=ref,
+        product=product,
+        ic_ndim=x0.ndim - 1,
+    )
 
     plan = SimulationPlan(
         trajectories=n,
@@ -259,6 +209,86 @@ def plan_simulation(
     )
     log.debug("plan: %s", plan.to_dict())
     return plan
+
+
+def _step_choice(options: Options, p: Params, tf, dt, tol):
+    """dt or tol, checked with the horizon: returns (tol, tf, dt, steps_max), steps_max the most
+    steps a trajectory may take with tol (None with dt: it follows from the shared grid)."""
+    tol = _checks.step(dt, tol, T=p.T, method=options.method)
+    if tol is None:
+        tf, dt = _checks.times(tf, DT if dt is None else dt, p.T)
+        return None, tf, dt, None
+    if options.store_every:
+        raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
+    if options.steps_per_period is not None:
+        raise ValueError("steps_per_period: fixes the step; use dt, not tol")
+    tf = _checks.positive_scalar("tf", tf)
+    most = steps_for_tol(tol, np.min(p.T), options.method) * 2**MAX_HALVINGS
+    _checks.step_count(tf, float(np.min(p.T)) / most, name="tol")
+    return tol, tf, dt, int(math.ceil(tf * most / float(np.min(p.T))))
+
+
+def _flatten(x0: np.ndarray, p: Params, shape: tuple, product: bool):
+    """The batch as flat (n, 5) initial states and flat float64 parameter arrays (broadcast views,
+    no copy until the astype); with ``product`` the parameters' axes follow the states'."""
+    if product:
+        nx = len(x0.shape) - 1
+        pb = [np.broadcast_to(a, np.broadcast_shapes(*(q.shape for q in p)))[(None,) * nx] for a in p]
+        xb = x0.reshape(x0.shape[:-1] + (1,) * (len(shape) - nx) + (5,))
+    else:
+        pb, xb = list(p), x0
+    flat_x = np.broadcast_to(xb, shape + (5,)).reshape(-1, 5)
+    flat_p = {
+        name: np.broadcast_to(a, shape).reshape(-1).astype(np.float64) for name, a in zip(Params._fields, pb)
+    }
+    return flat_x, flat_p
+
+
+def _execute(progress, *, cfg, flat_x, flat_p, n_p, tf, dt, tol, options, shape, ref, product, ic_ndim):
+    """A plan's run: the engine over the flat batch (with dt: its pieces, then the near-miss
+    recheck; with tol: rsjax._tolerance's driver), and the Solution in the batch's shape."""
+    extra, dt_used, n_p_used = {}, dt, n_p
+    if tol is None:
+        raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
+        checked = _tolerance.recheck(
+            cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin, options.devices
+        )
+        extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
+    else:
+        raw, info = _tolerance.run(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin, options.devices)
+        dt_used, n_p_used = info["dt_max"], None
+        extra = dict(
+            tol=tol,
+            dt_min=info["dt_min"],
+            tol_halvings=int((info["halvings"] > 0).sum()),
+            tol_unverified=info["unverified"],
+        )
+    config = dict(
+        dataclasses.asdict(options),
+        tf=tf,
+        dt=dt_used,
+        steps_per_period=n_p_used,
+        store_every=options.store_every,
+        stiff_limit=cfg.stiff_limit,
+        reference=ref.name,
+        product=product,
+        ic_ndim=ic_ndim,
+        **extra,
+    )
+    return Solution.from_engine(
+        raw,
+        flat_x,
+        flat_p,
+        shape,
+        config,
+        ref,
+        options=options,
+        tf=tf,
+        dt=dt_used,
+        tol=tol,
+        steps_per_period=n_p_used,
+        rerun=functools.partial(simulate, tf=tf, reference=ref),
+    )
 
 
 def simulate(
