@@ -77,6 +77,36 @@ def _free_files(path: str) -> int | None:
     return int(st.f_favail) if st.f_files else None
 
 
+def _steps(run: dict, T: np.ndarray) -> tuple:
+    """(steps per period (None with tol), the most steps a trajectory takes), each checked against
+    the engine's int32 counters and named by its TOML key."""
+    t_min, t_max = float(T.min()), float(T.max())
+    tf = run["tf"]
+    if run.get("tol") is None:
+        from .._params import steps_per_period
+
+        _checks.times(tf, run["dt"], T, names=("run.tf", "run.dt", "grid.T"))  # the TOML keys
+        n_p = steps_per_period(t_max, run["dt"])
+        if n_p > _checks.MAX_STEPS:
+            raise ValueError(
+                f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
+                "than 2^31 steps (the engine counts them in int32)"
+            )
+        # the shortest T steps at T / n_p, below dt where the periods differ
+        h_min = t_min / n_p
+        _checks.step_count(tf, h_min, name="run.tf")
+    else:
+        from .._params import MAX_HALVINGS, steps_for_tol
+        from .._simulate import Options
+
+        n_p = None
+        _checks.tolerance("run.tol", run["tol"], T=T, method=Options().method, T_name="grid.T")
+        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2**MAX_HALVINGS
+        h_min = t_min / most
+        _checks.step_count(tf, h_min, name="run.tol")
+    return n_p, int(math.ceil(tf / h_min - 1e-9))
+
+
 def plan_sweep(
     cfg,
     chunk_size: int | None = None,
@@ -112,31 +142,7 @@ def plan_sweep(
     requested = chunk_size if chunk_size is not None else run.get("chunk_size", DEFAULT_CHUNK_SIZE)
     cs = min(_checks.integer("chunk_size", requested), n_total)
     n_chunks = -(-n_total // cs)
-    t_min, t_max = float(axes[3].min()), float(axes[3].max())
-    tf = run["tf"]
-    if run.get("tol") is None:
-        from .._params import steps_per_period
-
-        _checks.times(tf, run["dt"], axes[3], names=("run.tf", "run.dt", "grid.T"))  # the TOML keys
-        n_p = steps_per_period(t_max, run["dt"])
-        if n_p > _checks.MAX_STEPS:
-            raise ValueError(
-                f"run.dt: {run['dt']:g} s gives {n_p} steps per period at T = {t_max:g}, more "
-                "than 2^31 steps (the engine counts them in int32)"
-            )
-        # the shortest T steps at T / n_p, below dt where the periods differ
-        h_min = t_min / n_p
-        _checks.step_count(tf, h_min, name="run.tf")
-    else:
-        from .._params import MAX_HALVINGS, steps_for_tol
-        from .._simulate import Options
-
-        n_p = None
-        _checks.tolerance("run.tol", run["tol"], T=axes[3], method=Options().method, T_name="grid.T")
-        most = int(steps_for_tol(run["tol"], np.float64(t_min), Options().method)) * 2**MAX_HALVINGS
-        h_min = t_min / most
-        _checks.step_count(tf, h_min, name="run.tol")
-    steps = int(math.ceil(tf / h_min - 1e-9))
+    n_p, steps = _steps(run, axes[3])
 
     ic_bytes = IC_COPIES * 5 * 8 * n_ic
     chunk_bytes = _engine_bytes(cs)
@@ -194,8 +200,7 @@ def plan_sweep(
     parts = {ic_name: ic_bytes, "chunk_size": local_chunks + bookkeeping, block_name: 0, "grid": summaries}
     parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total)
     if not streamed:
-        held = per_trajectory + 8 * n_total
-        parts["grid" if n_points >= n_ic else ic_name] += held
+        parts["grid" if n_points >= n_ic else ic_name] += per_trajectory + 8 * n_total
     name = max(parts, key=parts.get)
     hint = (
         ""
@@ -211,6 +216,13 @@ def plan_sweep(
         f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
         f"chunks, {_gib(assembly)} to assemble the output){hint}",
     )
+    _check_room(plan, store, output)
+    return plan
+
+
+def _check_room(plan: dict, store, output) -> None:
+    """The output and the store against the free bytes of their file systems, and the store's
+    chunk files against its free inodes (rsjax._checks.disk_space)."""
     _checks.disk_space(
         [
             ("output.path", output, plan["output_bytes"] if output is not None else 0, "the output"),
@@ -226,11 +238,10 @@ def plan_sweep(
         free = _free_files(store)
         if free is not None and plan["store_files"] > free:
             raise ValueError(
-                f"chunk_size: {n_chunks} chunks of {cs} make a chunk store of "
+                f"chunk_size: {plan['chunks']} chunks of {plan['chunk_size']} make a chunk store of "
                 f"{plan['store_files']} files, more than the {free} its file system has "
                 "room for; choose a larger chunk size"
             )
-    return plan
 
 
 def _gib(n: float) -> str:
