@@ -123,27 +123,13 @@ def _floquet_rates(axes, grid_shape):
     return rho.reshape(grid_shape), efold.reshape(grid_shape)
 
 
-def build_dataset(cfg, cstore, x0, shape, axes, n_p):
-    """The landscape from a complete chunk store, every chunk read through its checksums (a damaged
-    one raises StoreDamaged naming it): per-trajectory arrays on (k_u, k_v, M, T, ic), the per-point
-    summaries and (optionally) the Floquet rates.
-
-    The store is read in blocks of whole grid points, each summarised on its own. What is held: the
-    summaries (a dozen numbers per grid point), one block, and the per-trajectory arrays
-    themselves (42 bytes a trajectory) where they are at most _plan.EAGER_BYTES or Dask is not
-    installed; above that they are Dask arrays that read the store (through its checksums) when
-    they are computed or written, so the output streams to disk block by block."""
-    import xarray as xr
-
-    from .._cf import annotate
-    from .._version import __version__
-    from ._plan import EAGER_BYTES, TRAJECTORY_BYTES, _have_dask
-
+def _read(cstore, shape: tuple, lazy: bool):
+    """The complete store read in blocks of whole grid points, each block summarised on its own:
+    returns (the per-point summaries, flat; the per-trajectory arrays in ``shape``: held whole, or
+    with ``lazy`` Dask arrays that read the store when computed)."""
     n_ic = shape[-1]
-    grid_shape = tuple(shape[:-1])
-    n_points = int(np.prod(grid_shape))
+    n_points = int(np.prod(shape[:-1]))
     n_total = n_points * n_ic
-    lazy = TRAJECTORY_BYTES * n_total > EAGER_BYTES and _have_dask()
     per_block = max(1, -(-max(READ_TRAJECTORIES, cstore.chunk_size) // n_ic))
     summ, held = None, None
     if not lazy:
@@ -160,7 +146,6 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         if held is not None:
             for k in PER_TRAJECTORY:
                 held[k][p0 * n_ic : p1 * n_ic] = flat[k]
-    dims = GRID_KEYS + ("ic",)
     if lazy:
         import dask.array as da
 
@@ -179,22 +164,15 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         }
     else:
         trajectory = {name: held[name].reshape(shape) for name in PER_TRAJECTORY}
-    ds = xr.Dataset(
-        {
-            **{name: (dims, trajectory[name]) for name in PER_TRAJECTORY},
-            **{k: (GRID_KEYS, v.reshape(grid_shape)) for k, v in summ.items()},
-            "initial_state": (("ic", "state"), x0),
-        },
-        coords={
-            **{k: axes[i] for i, k in enumerate(GRID_KEYS)},
-            "ic": np.arange(len(x0)),
-            "state": ["x", "y", "z1", "z2", "z3"],
-        },
-    )
-    if cfg["run"].get("floquet", True):
-        rho, efold = _floquet_rates(axes, grid_shape)
-        ds["spectral_radius"] = (GRID_KEYS, rho)
-        ds["efold_time"] = (GRID_KEYS, efold)
+    return summ, trajectory
+
+
+def _describe(ds, cfg, cstore, n_ic: int, n_p) -> None:
+    """The landscape's notes on its variables and its attributes (CF, the config, the store's key,
+    the step), in place."""
+    from .._cf import annotate
+    from .._version import __version__
+
     delta = cfg["run"]["near_miss_margin"]
     ds["hitting_time_max"].attrs["note"] = (
         "inf where some initial condition did not converge within tf; "
@@ -204,7 +182,6 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         "whether an initial condition that sets hitting_time_max is a near miss (near_miss): one "
         "attaining the maximum where all converged, else one that did not converge"
     )
-    n_ic = len(x0)
     measure = (
         "the initial conditions of the file, taken as iid draws from some measure"
         if cfg["initial_conditions"]["kind"] == "file"
@@ -258,6 +235,46 @@ def build_dataset(cfg, cstore, x0, shape, axes, n_p):
         ds.attrs["tol"] = float(cfg["run"]["tol"])
     else:
         ds.attrs["steps_per_period"] = int(n_p)
+
+
+def build_dataset(cfg, cstore, x0, shape, axes, n_p):
+    """The landscape from a complete chunk store, every chunk read through its checksums (a damaged
+    one raises StoreDamaged naming it): per-trajectory arrays on (k_u, k_v, M, T, ic), the per-point
+    summaries and (optionally) the Floquet rates.
+
+    The store is read in blocks of whole grid points, each summarised on its own. What is held: the
+    summaries (a dozen numbers per grid point), one block, and the per-trajectory arrays
+    themselves (42 bytes a trajectory) where they are at most _plan.EAGER_BYTES or Dask is not
+    installed; above that they are Dask arrays that read the store (through its checksums) when
+    they are computed or written, so the output streams to disk block by block."""
+    import xarray as xr
+
+    from ._plan import EAGER_BYTES, TRAJECTORY_BYTES, _have_dask
+
+    n_ic = shape[-1]
+    grid_shape = tuple(shape[:-1])
+    n_points = int(np.prod(grid_shape))
+    n_total = n_points * n_ic
+    lazy = TRAJECTORY_BYTES * n_total > EAGER_BYTES and _have_dask()
+    summ, trajectory = _read(cstore, shape, lazy)
+    dims = GRID_KEYS + ("ic",)
+    ds = xr.Dataset(
+        {
+            **{name: (dims, trajectory[name]) for name in PER_TRAJECTORY},
+            **{k: (GRID_KEYS, v.reshape(grid_shape)) for k, v in summ.items()},
+            "initial_state": (("ic", "state"), x0),
+        },
+        coords={
+            **{k: axes[i] for i, k in enumerate(GRID_KEYS)},
+            "ic": np.arange(len(x0)),
+            "state": ["x", "y", "z1", "z2", "z3"],
+        },
+    )
+    if cfg["run"].get("floquet", True):
+        rho, efold = _floquet_rates(axes, grid_shape)
+        ds["spectral_radius"] = (GRID_KEYS, rho)
+        ds["efold_time"] = (GRID_KEYS, efold)
+    _describe(ds, cfg, cstore, len(x0), n_p)
     return ds
 
 
