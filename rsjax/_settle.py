@@ -305,6 +305,54 @@ def adversarial_search(
     return np.concatenate(xs), np.concatenate(ts)
 
 
+def _adversarial(samples, r, seed, p, tf, dt, tol, options, progress, x0, ht, conv, T_est):
+    """settle's adversarial search beside the sampled draws: returns its report (settle's
+    ``adversarial`` dict) and, where it found a slower case than the draws, (T_estimate, worst_x0,
+    worst_near_miss) of that case (else None)."""
+    xs, ts, nms = adversarial_search(
+        samples, r, seed, p, tf, dt, options, tol=tol, with_near_miss=True, progress=progress
+    )
+    finite = np.isfinite(ts)
+    i = int(np.argmax(np.where(finite, ts, -np.inf)))
+    # the sphere draws of the measure: all of "sphere", half of "mixed", none of "ball"
+    on_sphere = np.isclose(np.linalg.norm(x0, axis=1), r)
+    sphere_max = float(np.max(ht[conv & on_sphere])) if (conv & on_sphere).any() else None
+    adv = {
+        "T_estimate": float(ts[i]) if finite.any() else None,
+        "worst_x0": xs[i].tolist() if finite.any() else None,
+        "not_converged": int(np.isposinf(ts).sum()),
+        "near_miss": int(nms.sum()),
+        "worst_near_miss": bool(nms[i]) if finite.any() else None,
+        "simulations": int(len(ts)),
+        "measure": "none: an evolution-strategy search on the sphere |x^(0)| = r; its candidates "
+        "are not draws from the sampled measure and are not counted in samples",
+        "uniform_max": T_est,
+        "uniform_sphere_max": sphere_max,
+    }
+    if finite.any() and (T_est is None or ts[i] > T_est):
+        return adv, (float(ts[i]), xs[i].tolist(), bool(nms[i]))
+    return adv, None
+
+
+def _exceedance(tau, T_est: float, samples: int, confidence: float, measure: str) -> dict:
+    """The exceedance bound at T_estimate over the ``samples`` draws (censored hitting times
+    ``tau``), with its statement in words."""
+    above = int(np.sum(tau > T_est))
+    return {
+        "probability": exceedance_bound(above, samples, confidence),
+        "confidence": confidence,
+        "alpha": alpha_of(confidence),
+        "samples": samples,
+        "measure": measure,
+        "threshold": T_est,
+        "draws_above": above,
+        "statement": f"with confidence {confidence:g}, the share of initial conditions under the "
+        f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
+        f"below probability"
+        + (" = 1 - (1 - confidence)^(1/samples)" if not above else f" ({above} of the draws exceed it)"),
+    }
+
+
 def settle(
     eps: float = 0.05,
     radius: float = 1.0,
@@ -352,9 +400,7 @@ def settle(
     x0 = sample_ics(int(samples), r, seed, measure)
     log.info("settle: %d draws (%s) of radius %g, eps %g, to tf = %g s", samples, measure, r, eps, tf)
     sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options, progress=progress)
-    ht = sol.hitting_time
-    conv = sol.converged
-    near = np.asarray(sol.near_miss, bool)
+    ht, conv, near = sol.hitting_time, sol.converged, np.asarray(sol.near_miss, bool)
     tau = np.where(conv, ht, np.inf)  # censored at tf (a failed lane too: conservative)
     tf_used = float(sol.tf)
     worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
@@ -363,44 +409,14 @@ def settle(
     worst_nm = bool(near[worst_i]) if worst_i is not None else None
     adv = None
     if adversarial:
-        xs, ts, nms = adversarial_search(
-            int(samples), r, seed, p, tf, dt, options, tol=tol, with_near_miss=True, progress=progress
+        adv, found = _adversarial(
+            int(samples), r, seed, p, tf, dt, tol, options, progress, x0, ht, conv, T_est
         )
-        finite = np.isfinite(ts)
-        i = int(np.argmax(np.where(finite, ts, -np.inf)))
-        # the sphere draws of the measure: all of "sphere", half of "mixed", none of "ball"
-        on_sphere = np.isclose(np.linalg.norm(x0, axis=1), r)
-        sphere_max = float(np.max(ht[conv & on_sphere])) if (conv & on_sphere).any() else None
-        adv = {
-            "T_estimate": float(ts[i]) if finite.any() else None,
-            "worst_x0": xs[i].tolist() if finite.any() else None,
-            "not_converged": int(np.isposinf(ts).sum()),
-            "near_miss": int(nms.sum()),
-            "worst_near_miss": bool(nms[i]) if finite.any() else None,
-            "simulations": int(len(ts)),
-            "measure": "none: an evolution-strategy search on the sphere |x^(0)| = r; its candidates "
-            "are not draws from the sampled measure and are not counted in samples",
-            "uniform_max": T_est,
-            "uniform_sphere_max": sphere_max,
-        }
-        if finite.any() and (T_est is None or ts[i] > T_est):
-            T_est, worst_x0, worst_nm = float(ts[i]), xs[i].tolist(), bool(nms[i])
+        if found is not None:
+            T_est, worst_x0, worst_nm = found
     exceedance, t_ref, verified = None, None, None
     if T_est is not None:
-        above = int(np.sum(tau > T_est))
-        exceedance = {
-            "probability": exceedance_bound(above, int(samples), confidence),
-            "confidence": confidence,
-            "alpha": alpha_of(confidence),
-            "samples": int(samples),
-            "measure": measure,
-            "threshold": T_est,
-            "draws_above": above,
-            "statement": f"with confidence {confidence:g}, the share of initial conditions under the "
-            f"measure ({MEASURES[measure]}) whose hitting time exceeds T_estimate is "
-            f"below probability"
-            + (" = 1 - (1 - confidence)^(1/samples)" if not above else f" ({above} of the draws exceed it)"),
-        }
+        exceedance = _exceedance(tau, T_est, int(samples), confidence, measure)
         if verify:
             log.info("settle: re-solving the worst case (%.4f s) with LSODA", T_est)
             t_ref, verified = verify_hitting_time(worst_x0, p, tf_used, T_est)
