@@ -38,37 +38,27 @@ def runslow(config) -> bool:
 
 # Under pytest-xdist (addopts: --dist loadgroup) each test module runs on one worker, where its
 # module fixtures are made once, except the notebooks, one kernel each, which spread over the
-# workers. The work is handed out in collection order: the long modules first, so that the workers
-# finish at about the same time, and the notebooks last, whose kernels then find most of the
-# engines they compile (the same shapes as the tests') in the shared compilation cache. The rest
-# keep pytest's order, between the two.
+# workers. The work is handed out in collection order: the longest modules first, so that the
+# workers finish at about the same time, and the notebooks last, whose kernels then find most of
+# the engines they compile (the same shapes as the tests') in the shared compilation cache. How
+# long a module takes is what the last run measured (pytest's cache, "rsjax/module_seconds"), or
+# on a fresh clone the size of its file: no order is kept by hand.
 SPREAD = {"test_notebooks"}
-FIRST = [
-    "test_cli",
-    "test_metrics",
-    "test_results",
-    "test_simulate",
-    "test_plots",
-    "test_store_faults",
-    "test_tune",
-    "test_dips",
-    "test_settle",
-    "test_store",
-    "test_cf",
-    "test_engine",
-    "test_batching",
-    "test_failed",
-    "test_floquet",
-    "test_gradient",
-    "test_reference",
-]
-LAST = ["test_sweep", "test_notebooks"]
+SECONDS_KEY = "rsjax/module_seconds"
+
+
+def _module_weights(config, items) -> dict:
+    cache = getattr(config, "cache", None)
+    seconds = (cache.get(SECONDS_KEY, {}) if cache is not None else {}) or {}
+    paths = {item.module.__name__: item.path for item in items}
+    if set(paths) <= set(seconds):
+        return {name: seconds[name] for name in paths}
+    return {name: float(os.path.getsize(path)) for name, path in paths.items()}
 
 
 def pytest_collection_modifyitems(config, items):
-    rank = {m: i for i, m in enumerate(FIRST)}
-    rank.update({m: len(FIRST) + 1 + i for i, m in enumerate(LAST)})
-    items.sort(key=lambda item: rank.get(item.module.__name__, len(FIRST)))  # stable
+    weight = _module_weights(config, items)
+    items.sort(key=lambda item: (item.module.__name__ in SPREAD, -weight[item.module.__name__]))  # stable
     for item in items:
         if item.module.__name__ not in SPREAD:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
@@ -91,6 +81,22 @@ def pytest_xdist_auto_num_workers(config):
     from rsjax._runtime import usable_cores
 
     return max(1, min(usable_cores(), 4))
+
+
+_MODULE_SECONDS: dict = {}
+
+
+def pytest_runtest_logreport(report):
+    """Each module's time (setup, call, teardown), summed on the controlling process, which also
+    receives the workers' reports, for the next run's order."""
+    module = os.path.splitext(os.path.basename(report.location[0]))[0]
+    _MODULE_SECONDS[module] = _MODULE_SECONDS.get(module, 0.0) + float(report.duration)
+
+
+def pytest_sessionfinish(session):
+    cache = getattr(session.config, "cache", None)
+    if cache is not None and not hasattr(session.config, "workerinput") and _MODULE_SECONDS:
+        cache.set(SECONDS_KEY, {**(cache.get(SECONDS_KEY, {}) or {}), **_MODULE_SECONDS})
 
 
 def pytest_unconfigure(config):
@@ -126,3 +132,16 @@ def paper_solution():
     """The canonical run: Section IV's initial condition at the paper's values (18), the default
     step and horizon (600 s), for every test that checks the paper's case against the API."""
     return rsjax.simulate(rsjax.PAPER_X0)
+
+
+@pytest.fixture
+def ram(monkeypatch):
+    """ram(nbytes, available=None): this machine's memory as the checks see it (physical, and
+    available now: the same unless given), for the refusals that depend on it."""
+    from rsjax import _checks
+
+    def set_ram(nbytes, available=None):
+        monkeypatch.setattr(_checks, "physical_memory", lambda: nbytes)
+        monkeypatch.setattr(_checks, "available_memory", lambda: nbytes if available is None else available)
+
+    return set_ram

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import time
 
 import numpy as np
 import pytest
@@ -218,3 +219,95 @@ def test_sweep_config_is_a_read_only_mapping_of_its_sections():
     assert rsjax.SweepConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
     with pytest.raises(ValueError, match="^config: expected a mapping"):
         rsjax.run_sweep([1, 2])
+
+
+# ---- refusals before any work (issue 24, 30) ---------------------------------------------------
+
+GiB = 2**30
+
+
+SIMULATE_REFUSALS = [  # (kwargs, the name first in the message): each refused at once, no allocation
+    ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
+    ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
+]
+
+
+@pytest.mark.parametrize("kw, name", SIMULATE_REFUSALS, ids=[n for _k, n in SIMULATE_REFUSALS])
+def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
+    # before: store_every ran on past 90 s (stored states allocated for every padded lane, the
+    # estimate counting trajectories), pad_to and a broadcast batch ended in MemoryError
+    ram(16 * GiB)
+    kw = dict(kw)
+    x0 = kw.pop("x0", rsjax.PAPER_X0)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"^{name}: .* GiB, more than half of this machine's 16 GiB") as e:
+        rsjax.plan_simulation(x0, **kw)
+    assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
+
+
+def test_stored_states_beyond_the_available_memory_are_refused_naming_store_every_and_tf(ram):
+    # before: with half the RAM (12 GiB) above the estimate (11.2 GiB) but less of it free, the run
+    # started and ended in a MemoryError for 763 MiB
+    ram(24 * GiB, available=4 * GiB)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError) as e:
+        rsjax.plan_simulation(rsjax.PAPER_X0, tf=1e6, options=rsjax.Options(store_every=1))
+    msg = str(e.value)
+    assert msg.startswith("store_every: 1 over tf=1e+06 s (100000000 stored states"), msg
+    assert msg.endswith("more than the 4 GiB this machine has available now"), msg
+    assert time.perf_counter() - t0 < 5 and "\n" not in msg
+    ram(24 * GiB, available=20 * GiB)  # the same request where that much is free: planned
+    assert rsjax.plan_simulation(rsjax.PAPER_X0, tf=1e6, options=rsjax.Options(store_every=1)).stored_states
+
+
+def test_simulate_estimate_counts_the_stored_states_of_a_kernel_call(ram):
+    ram(16 * GiB)
+    one = rsjax.plan_simulation(rsjax.PAPER_X0, tf=2e4, dt=0.01, options=rsjax.Options(store_every=1))
+    # the trajectory's stored states (three copies), and a kernel call's: every lane of it holds a
+    # segment's states (rsjax._engine's fixed sizes)
+    from rsjax import _engine
+
+    call = _engine.size_of("fast", _engine.EngineConfig(store_every=1)) * one.devices
+    slots = _engine.store_slots(_engine.EngineConfig(store_every=1))
+    assert one.memory_bytes >= 8 * 5 * (3 * one.stored_states + call * slots)
+
+
+def test_pad_to_is_deprecated_and_allocates_nothing(ram):
+    """pad_to is deprecated and ignored: no batch is padded on the host (every call has the
+    kernel's size), so a huge one costs nothing; the warning names it at the caller's line."""
+    ram(16 * GiB)
+    small = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0)
+    with pytest.warns(DeprecationWarning, match=r"^pad_to: deprecated and does nothing") as w:
+        opts = rsjax.Options(pad_to=10**9)
+    assert w[0].filename == __file__
+    huge = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0, options=opts)
+    assert huge.memory_bytes == small.memory_bytes
+
+
+BAD_INPUTS = [  # (call, the message's start): one line naming what was typed, before any work
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
+    (
+        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3),
+        r"T: the period T=1e\+300 s",
+    ),
+    (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
+    (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
+    (
+        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1),
+        r"dt: the period T=6 s at a step of dt=1e-09",
+    ),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-300, tf=1), r"dt: "),
+    (lambda: rsjax.floquet(rsjax.params(), rtol=float("nan")), r"rtol: must be a number in \(0, 1\)"),
+    (lambda: rsjax.settle_surface([0.05], [-1.0]), r"r_values: must be positive"),
+]
+
+
+@pytest.mark.parametrize("k", range(len(BAD_INPUTS)))
+def test_bad_inputs_are_named_in_one_line(k):
+    # before: OverflowError from JAX, int32 OverflowError, ZeroDivisionError, "cannot convert float
+    # NaN to integer", rtol=nan accepted, settle_surface's radii checked after the Floquet rates
+    call, start = BAD_INPUTS[k]
+    with pytest.raises(ValueError, match="^" + start) as e:
+        call()
+    assert "\n" not in str(e.value)
