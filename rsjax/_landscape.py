@@ -13,8 +13,14 @@ import collections.abc
 import dataclasses
 import os
 import tomllib
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from ._sweep import SweepConfig
 
 from ._ics import MEASURE
 from ._options import DT, TF
@@ -31,9 +37,9 @@ class Landscape:
     one, and its runner-up); ``config``, the validated SweepConfig. ``land["hitting_time_max"]``
     is ``land.dataset["hitting_time_max"]``."""
 
-    dataset: object
+    dataset: xr.Dataset
     best: dict
-    config: object
+    config: SweepConfig | None
 
     @classmethod
     def from_dataset(cls, ds, peak_control_bound: float | None = None) -> Landscape:

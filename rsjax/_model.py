@@ -7,16 +7,18 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from ._types import Real
+
 
 class State(NamedTuple):
     """(x, y, z1, z2, z3) of system (1). Fields are scalars for one trajectory; vmapping over a State
     of arrays gives the structure-of-arrays layout the engine runs on."""
 
-    x: object
-    y: object
-    z1: object
-    z2: object
-    z3: object
+    x: Real
+    y: Real
+    z1: Real
+    z2: Real
+    z3: Real
 
 
 def as_state(v) -> State:

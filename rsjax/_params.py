@@ -7,6 +7,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._types import Real
+
 # The paper's Section IV values, eq. (18), and its initial condition.
 PAPER_VALUES = {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0, "eps": 0.05}
 """The paper's parameter values (18): gains k_u = 3, k_v = 4, amplitude M = 1.5, period T = 6 s,
@@ -29,11 +31,11 @@ class Params(NamedTuple):
     Fields may be Python floats or arrays of any broadcast-compatible shapes.
     """
 
-    k_u: object = PAPER_VALUES["k_u"]
-    k_v: object = PAPER_VALUES["k_v"]
-    M: object = PAPER_VALUES["M"]
-    T: object = PAPER_VALUES["T"]
-    eps: object = PAPER_VALUES["eps"]
+    k_u: Real = PAPER_VALUES["k_u"]
+    k_v: Real = PAPER_VALUES["k_v"]
+    M: Real = PAPER_VALUES["M"]
+    T: Real = PAPER_VALUES["T"]
+    eps: Real = PAPER_VALUES["eps"]
 
 
 def params(k_u=None, k_v=None, M=None, T=None, eps=None) -> Params:

@@ -17,14 +17,16 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from ._types import Real
+
 
 class RefValues(NamedTuple):
     """(u_r, v_r, x_r, y_r) at one instant; fields are scalars or arrays."""
 
-    u_r: object
-    v_r: object
-    x_r: object
-    y_r: object
+    u_r: Real
+    v_r: Real
+    x_r: Real
+    y_r: Real
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

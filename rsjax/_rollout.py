@@ -27,21 +27,22 @@ import jax.numpy as jnp
 from ._model import State, norm2, stiffness
 from ._reference import PAPER, Reference, reference_values
 from ._steppers import TABLEAUX, rk_step
+from ._types import Real
 
 
 class Rollout(NamedTuple):
     """What one trajectory's rollout collects; see the module docstring."""
 
     final: State  # the state after n_periods periods (tracking law throughout)
-    period_n2: object  # (n_periods + 1,) |x^(kT)|^2, k = 0..n_periods
-    hit: object  # bool: some grid point lies inside the eps-ball
-    hit_k: object  # int: index of the step that enters it (valid if hit)
+    period_n2: Real  # (n_periods + 1,) |x^(kT)|^2, k = 0..n_periods
+    hit: Real  # bool: some grid point lies inside the eps-ball
+    hit_k: Real  # int: index of the step that enters it (valid if hit)
     before: State  # the grid state at the start of that step
     entered: State  # and at its end, the first grid state inside the ball
-    cost: object  # integral of |x^|^2 dt over the whole horizon
-    effort: object  # integral of u^2 + v^2 dt over the whole horizon
-    peak: object  # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
-    stiffness_h: object  # max over steps of the stiffness bound times h
+    cost: Real  # integral of |x^|^2 dt over the whole horizon
+    effort: Real  # integral of u^2 + v^2 dt over the whole horizon
+    peak: Real  # max(|u|, |v|) on the grid points before the hit (the horizon if no hit)
+    stiffness_h: Real  # max over steps of the stiffness bound times h
 
 
 def rollout(

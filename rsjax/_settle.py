@@ -26,6 +26,7 @@ from ._options import TF
 from ._params import Params
 from ._params import params as make_params
 from ._simulate import Options, simulate
+from ._solution import Solution
 from ._stats import alpha_of, exceedance_bound, kaplan_meier, quantile_interval, survival_at
 
 QUANTILES = (0.5, 0.9, 0.99, 1.0)
@@ -85,7 +86,7 @@ class Settle:
     worst_verified: bool | None = None  # engine and LSODA agree within VERIFY_TOLERANCE
     # the sampled batch's rsjax.Solution: every draw's result, and its stored states where settle
     # was given Options(store_every=m) (solution.with_trajectory(i) then reruns nothing)
-    solution: object = dataclasses.field(default=None, repr=False)
+    solution: Solution | None = dataclasses.field(default=None, repr=False)
 
     def survival(self, t):
         """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not

@@ -24,6 +24,7 @@ LAYERS = [
         "kernels",
         [
             "_version",
+            "_types",
             "_status",
             "_margins",
             "_params",
