@@ -11,6 +11,7 @@ import numpy as np
 
 from . import _checks
 from ._metrics import PER_SETTING, grid_for, metric, split_name
+from ._options import DT, METRIC_STIFF_LIMIT, TF
 from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
 from ._rollout import rollout
@@ -100,11 +101,12 @@ def _theta_fn(f, p: Params, x0):
     return g
 
 
-def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
+def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
     """Why a metric came out NaN: a trajectory that never entered the eps-ball, or a stiff grid.
     Returns (reason, suggestion): the suggestion is a horizon (key "tf") long enough for the
     slowest trajectory in rsjax.simulate plus one period, or a step (key "dt") that keeps the
-    stiffness bound times h within stiff_limit; ``flag`` is how the reason names the horizon."""
+    stiffness bound times h within stiff_limit; ``horizon`` is how the reason names the horizon
+    (the caller's parameter: ``tf=450 should do``; the CLI turns these into its flags)."""
     if split_name(name)[0] in PER_SETTING:
         return "the Floquet rate is not below 1 (no local decay)", {}
     n_periods, n_p = grid_for(p.T, tf, dt)
@@ -124,21 +126,19 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, flag="--tf"):
         suggestion["dt"] = new_dt
         parts.append(
             f"{n_stiff} of {n} trajectories need a smaller dt (stiffness bound x h = "
-            f"{worst_stiff:.3g} > {stiff_limit:g}); --dt {new_dt:g} should do"
+            f"{worst_stiff:.3g} > {stiff_limit:g}); dt={new_dt:g} should do"
         )
     if missed.any():
         from ._simulate import Options, simulate
 
         long_tf = max(4.0 * tf, 3600.0)
-        sol = simulate(
-            x0[missed], p, tf=long_tf, dt=0.01, reference=reference, options=Options(records=False)
-        )
+        sol = simulate(x0[missed], p, tf=long_tf, dt=DT, reference=reference, options=Options(records=False))
         msg = f"{int(missed.sum())} of {n} trajectories did not reach the eps-ball within tf={tf:g} s"
         if np.all(sol.converged):
             need = 10.0 * np.ceil((float(np.max(sol.hitting_time)) + p.T) / 10.0)
             suggestion["tf"] = need
             msg += (
-                f"; {flag} {need:g} should do (the slowest enters at "
+                f"; {horizon}={need:g} should do (the slowest enters at "
                 f"{float(np.max(sol.hitting_time)):.1f} s in rsjax.simulate)"
             )
         else:
@@ -155,13 +155,13 @@ def gradient(
     params: Params | None = None,
     initial_state=None,
     *,
-    tf: float = 600.0,
-    dt: float = 0.01,
+    tf: float = TF,
+    dt: float = DT,
     mode: str = "reverse",
     reference: Reference = PAPER,
     temperature: float = 1.0,
     floquet_steps: int = 2048,
-    stiff_limit: float = 1.0,
+    stiff_limit: float = METRIC_STIFF_LIMIT,
     check: bool = False,
     fd_step: float = 1e-5,
 ) -> Gradient:

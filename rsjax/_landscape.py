@@ -13,9 +13,17 @@ import collections.abc
 import dataclasses
 import os
 import tomllib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from ._sweep import SweepConfig
+
+from ._ics import MEASURE
+from ._options import DT, TF
 from ._params import PAPER_VALUES
 
 
@@ -29,9 +37,9 @@ class Landscape:
     one, and its runner-up); ``config``, the validated SweepConfig. ``land["hitting_time_max"]``
     is ``land.dataset["hitting_time_max"]``."""
 
-    dataset: object
+    dataset: xr.Dataset
     best: dict
-    config: object
+    config: SweepConfig | None
 
     @classmethod
     def from_dataset(cls, ds, peak_control_bound: float | None = None) -> Landscape:
@@ -111,10 +119,10 @@ def landscape(
     count: int = 64,
     radius: float = 1.0,
     seed: int = 0,
-    kind: str = "sphere",
+    kind: str = MEASURE,
     ics: str | None = None,
     eps: float = PAPER_VALUES["eps"],
-    tf: float = 600.0,
+    tf: float = TF,
     dt: float | None = None,
     tol: float | None = None,
     dtype: str = "float64",
@@ -163,7 +171,7 @@ def landscape(
     if tol is not None:
         run["tol"] = tol
     if dt is not None or tol is None:
-        run["dt"] = 0.01 if dt is None else dt
+        run["dt"] = DT if dt is None else dt
     for key, value in (
         ("peak_control_bound", peak_control_bound),
         ("near_miss_margin", near_miss_margin),
@@ -240,6 +248,19 @@ def override(raw: dict, assignments=(), count: int | None = None) -> dict:
                 f"{parts[1]}=[...]) instead"
             )
         section[parts[1]] = {**axis, parts[2]: v}
+    return _one_step_choice(out, {k.strip() for k, _ in pairs})
+
+
+def _one_step_choice(out: dict, keys: set) -> dict:
+    """``--set run.tol=X`` on a config that fixes run.dt (as every shipped sweep does) replaces the
+    step choice, and ``--set run.dt=X`` a config's run.tol: the key set wins over the file's. Both
+    set at once is still refused, naming them (SweepConfig)."""
+    run = out.get("run")
+    if not isinstance(run, collections.abc.Mapping):
+        return out
+    for given, other in (("run.tol", "dt"), ("run.dt", "tol")):
+        if given in keys and f"run.{other}" not in keys and other in run:
+            out["run"] = {k: v for k, v in run.items() if k != other}
     return out
 
 

@@ -4,6 +4,7 @@ checked when the Options are made."""
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 from . import _checks
 from ._margins import WINDOW
@@ -11,8 +12,18 @@ from ._params import MIN_STEPS_PER_PERIOD
 from ._steppers import METHODS
 
 DTYPES = ("float64", "float32")
-# Options.stiff_limit's default with dt and with tol (tol's step doubling vouches for the step, so
-# it may take RK4 closer to its stability edge)
+# The one home of each default the entries share (as python-control's config.defaults): every
+# signature names these, none writes the number again (tests/test_options.py holds it).
+TF = 600.0  # s: the horizon of simulate, settle, landscapes, gradients and the verdicts of tune
+DT = 0.01  # s: the fixed step where neither dt nor tol is given
+# a metric's cap on the stiffness bound times h (rsjax.metric, gradient): the fixed-step rule
+METRIC_STIFF_LIMIT = 1.0
+# tune's: its grid is refined (halved) past it, and RK4 is stable to 2.78 times the bound
+TUNE_STIFF_LIMIT = 2.5
+TUNE_HORIZON = 150.0  # s: the optimiser's rollout
+TUNE_DT = 0.02  # s: the optimiser's largest step
+# Options.stiff_limit's default with dt (the fixed-step engine's careful path; simulate(tol=) steps
+# on the adaptive path, whose step-size control keeps the pair stable, and takes no stiff_limit)
 STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
 
 
@@ -28,8 +39,9 @@ class Options:
         O(trajectories)). Storing changes no other result. Solution.plot() needs none: where none
         was kept it reruns the one trajectory it draws with storing (Solution.with_trajectory).
     stiff_limit: a step whose stiffness bound times the step exceeds this goes to the careful path
-        (default None: 1.0 with dt, 2.0 with tol, whose step doubling checks what the step gives;
-        RK4 is stable to 2.78 and the bound is an upper bound of the spectral radius).
+        (default None: 1.0; RK4 is stable to 2.78 and the bound is an upper bound of the spectral
+        radius). Only dt uses it: with tol the adaptive path's step-size control keeps its steps
+        stable.
     chunk: the most steps in one segment, the engine's unit of work: after each, finished lanes
         drop out and the lanes the fast kernel flagged rerun the segment on the careful kernels
         (segments also end on period boundaries).
@@ -46,9 +58,9 @@ class Options:
         half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
         It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
         the step against it).
-    pad_to: accepted for the sweeps and scripts that pass it, and changes nothing: the engine's
-        kernels have one fixed size each, which every batch shares, so batches of any size reuse
-        the same compiled programs and nothing is padded on the host.
+    pad_to: deprecated (a DeprecationWarning), and changes nothing: the engine's kernels have
+        fixed sizes, which every batch shares, so batches of any size reuse the same compiled
+        programs and nothing is padded on the host. It will be removed.
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -93,6 +105,13 @@ class Options:
             _checks.boolean(name, getattr(self, name))
         if self.pad_to is not None:
             _checks.integer("pad_to", self.pad_to)
+            # __init__ calls this: stacklevel 3 is the caller that wrote Options(pad_to=...)
+            warnings.warn(
+                "pad_to: deprecated and does nothing (every batch shares the engine's fixed kernel "
+                "sizes); leave it out",
+                DeprecationWarning,
+                stacklevel=3,
+            )
 
     @classmethod
     def from_dict(cls, d) -> Options:

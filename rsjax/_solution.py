@@ -114,7 +114,7 @@ class Solution:
         pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
         entry_margin, prior_margin = margins(raw, flat_p["eps"])
         flagged = near_miss(entry_margin, prior_margin, options.near_miss_margin)
-        if "unverified" in raw:  # simulate(tol=): the step doubling could not vouch for it
+        if "unverified" in raw:  # simulate(tol=): the certificate could not vouch for it
             flagged = flagged | raw["unverified"]
         times = states = None
         if options.store_every:
@@ -239,9 +239,9 @@ class Solution:
         return Summary(out, solution_lines(self, out))
 
     def __repr__(self) -> str:
-        from ._summary import short_repr, solution_head
+        from ._summary import short_repr, solution_head, solution_repr_lines
 
-        return short_repr("Solution", solution_head(self), self.summary().lines)
+        return short_repr("Solution", solution_head(self), solution_repr_lines(self))
 
     def _repr_html_(self) -> str:
         from ._summary import html_repr, solution_head

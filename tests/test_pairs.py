@@ -1,7 +1,7 @@
 """The embedded pairs are data (rsjax._engine._pairs): each is checked here against what its
 tableau claims, independently of the engine. One step of the tracking closed loop (1) + (13)-(14)
 (rsjax._oracles.paper_rhs, numpy) against SciPy's DOP853 at rtol 1e-13 has a local error of order
-h^(order + 1) for the propagated solution and h^(est_order + 1) for the embedded one; the slope of
+h^(order + 1) for the propagated solution and h^(e_order + 1) for the embedded one; the slope of
 log error against log h shows both. The consistency conditions (rows of a sum to c, the weights
 to 1) are exact."""
 
@@ -34,7 +34,8 @@ def _exact(h):
 
 
 def _slope(pair, weights):
-    hs = np.array([0.2, 0.1, 0.05, 0.025])
+    # steps where the higher order's error stays well above rounding (1e-13 and up)
+    hs = (0.2 if pair.order > 5 else 0.1) / np.array([1.0, 2.0, 4.0])
     err = np.array([np.abs(_step(pair, h, weights) - _exact(h)).max() for h in hs])
     return np.polyfit(np.log(hs), np.log(err), 1)[0]
 
@@ -61,5 +62,5 @@ def test_pair_orders_from_the_local_error(name):
     # these steps h^7 still shows); the estimate is of the lower order, a full order below
     high, low = _slope(pair, pair.b), _slope(pair, embedded)
     assert high >= pair.order + 1 - 0.3
-    assert low == pytest.approx(pair.est_order + 1, abs=0.3)
+    assert low == pytest.approx(pair.e_order + 1, abs=0.3)
     assert high - low >= 0.9

@@ -9,8 +9,8 @@ TOML schema (unknown keys are refused, naming the key):
                            # near_miss_margin (all optional)
     [output]               # path, ending .nc or .zarr
 
-``tol`` (seconds) replaces dt: each trajectory's step is chosen from tol and its own T and checked
-by step doubling (simulate(tol=)); giving both is refused.
+``tol`` (seconds) replaces dt: each trajectory takes its own adaptive steps, certified by a second,
+coarser run (simulate(tol=)); giving both is refused.
 
 The flattened grid x initial conditions runs in chunks (_executors.py); each finished chunk goes to
 a resumable Zarr chunk store beside the output (_store.py), locked by the running sweep, with the

@@ -14,8 +14,8 @@ import tomllib
 import numpy as np
 
 from .. import _checks
-from .._ics import MAX_SAMPLES, load_ics, sample_ics
-from .._options import DTYPES, Options
+from .._ics import MAX_SAMPLES, MEASURE, load_ics, sample_ics
+from .._options import DT, DTYPES, TF, Options
 from .._params import GAINS, PAPER_VALUES
 
 GRID_KEYS = GAINS
@@ -155,7 +155,7 @@ def _normalise(raw, base: str) -> dict:
     g = raw.get("grid", {})
     grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
     given_ic = dict(raw.get("initial_conditions", {}))
-    kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", "sphere"), KINDS)
+    kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", MEASURE), KINDS)
     ic = {
         "kind": kind,
         "seed": _checks.integer("initial_conditions.seed", given_ic.get("seed", 0), minimum=0),
@@ -180,17 +180,19 @@ def _normalise(raw, base: str) -> dict:
             "initial_conditions.count", given_ic.get("count", 64), maximum=MAX_SAMPLES
         )
     ic = {k: ic[k] for k in ("kind", "radius", "count", "seed", "path") if k in ic}
-    given = dict(raw.get("run", {}))
+    # a None is a key left unset: a validated config (its JSON in a Dataset's attributes too) holds
+    # run.dt = None when tol chooses the step, and reads back as it was written
+    given = {k: v for k, v in dict(raw.get("run", {})).items() if v is not None}
     if "tol" in given and "dt" in given:
         raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
     run = {
         "eps": _checks.positive_scalar("run.eps", given.get("eps", PAPER_VALUES["eps"])),
-        "tf": _checks.positive_scalar("run.tf", given.get("tf", 600.0)),
+        "tf": _checks.positive_scalar("run.tf", given.get("tf", TF)),
     }
     if "tol" in given:
         run["dt"] = None
     else:
-        run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", 0.01))
+        run["dt"] = _checks.positive_scalar("run.dt", given.get("dt", DT))
     run["dtype"] = _checks.choice("run.dtype", given.get("dtype", Options.dtype), DTYPES)
     run["floquet"] = _checks.boolean("run.floquet", given.get("floquet", True))
     from .._margins import WINDOW

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .._options import DTYPES, Options
+from .._ics import KINDS, MEASURE
+from .._options import DT, DTYPES, TF, TUNE_DT, TUNE_HORIZON, Options
 from .._params import PAPER_VALUES
 from .._plot._paper import FORMATS
 from .._version import __version__
@@ -17,7 +18,7 @@ from .._version import __version__
 
 class Parser(argparse.ArgumentParser):
     def error(self, message):  # one line and where to find the usage, exit 2
-        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        sys.stderr.write(f"{self.prog}: error: {did_you_mean(message)} (see {self.prog} --help)\n")
         raise SystemExit(2)
 
     def parse_args(self, args=None, namespace=None):
@@ -36,6 +37,20 @@ def _subcommands(parser) -> dict:
         if isinstance(action, argparse._SubParsersAction):
             return dict(action.choices)
     return {}
+
+
+def did_you_mean(message: str) -> str:
+    """argparse's "invalid choice: 'simulat' (choose from 'paper', 'simulate', ...)" with the
+    nearest choice named first: "... (did you mean 'simulate'?)" (a subcommand, --measure, ...)."""
+    import difflib
+    import re
+
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+    if not m:
+        return message
+    choices = [c.strip().strip("'") for c in m.group(2).split(",")]  # quoted before Python 3.12.8
+    near = difflib.get_close_matches(m.group(1), choices, n=1, cutoff=0.6)
+    return f"{message} (did you mean {near[0]!r}?)" if near else message
 
 
 def unrecognized(parser, extras) -> str:
@@ -150,13 +165,13 @@ def _params(p, many=False, with_eps=True):
 def _step(p):
     """--dt or --tol (argparse refuses both, exit 2), and --near-miss-margin."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--dt", type=float, default=None, help="step in seconds (default 0.01)")
+    g.add_argument("--dt", type=float, default=None, help=f"step in seconds (default {DT:g})")
     g.add_argument(
         "--tol",
         type=float,
         metavar="SECONDS",
-        help="instead of --dt: each trajectory's step is chosen so that its hitting time is "
-        "within SECONDS, checked by step doubling (else it is flagged near miss)",
+        help="instead of --dt: each trajectory takes its own adaptive steps so that its hitting "
+        "time is within SECONDS, certified by a second, coarser run (else it is flagged near miss)",
     )
     p.add_argument(
         "--near-miss-margin",
@@ -168,7 +183,7 @@ def _step(p):
     )
 
 
-def _tf(p, default=600.0, what="horizon in seconds"):
+def _tf(p, default=TF, what="horizon in seconds"):
     p.add_argument("--tf", type=float, default=default, help=f"{what} (default {default:g})")
 
 
@@ -194,21 +209,15 @@ def _ic_source(p, default="the paper's 0 0 0 -1 1"):
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled set (default 0)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .._metrics import METRICS
-    from .._tune import TUNE_METRICS
-    from . import _commands as c
-
-    p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
-    p.add_argument("--version", action="version", version=f"rsjax {__version__}")
-    sub = p.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
-
+def _paper(sub, c) -> None:
     sp = sub.add_parser("paper", help="reproduce Section IV: hitting time, final state, Figures 1-3")
     _plots(sp, "Figures 1-3", default="out/paper")
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.paper)
 
+
+def _simulate(sub, c) -> None:
     sp = sub.add_parser("simulate", help="simulate the closed loop from given initial conditions")
     _ic_source(sp)
     _params(sp, many=True)
@@ -231,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.simulate)
 
+
+def _floquet(sub, c) -> None:
     sp = sub.add_parser("floquet", help="Floquet multipliers of the linearised error system over one period")
     _params(sp, many=True, with_eps=False)
     _out(sp)
@@ -238,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.floquet)
 
+
+def _settle(sub, c) -> None:
     sp = sub.add_parser(
         "settle", help="T(eps, r) of Theorem 2 from below, by sampling and adversarial search"
     )
@@ -261,10 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--adversarial", action="store_true", help="also search for the worst initial condition")
     sp.add_argument(
         "--measure",
-        choices=["sphere", "ball", "mixed"],
-        default="mixed",
+        choices=list(KINDS),
+        default=MEASURE,
         help="what the draws are from: uniform on |x| = r, uniform in |x| <= r, or "
-        "half of each (default mixed); the statistics are about this measure",
+        f"half of each (default {MEASURE}); the statistics are about this measure",
     )
     sp.add_argument(
         "--confidence",
@@ -288,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.settle)
 
+
+def _sweep(sub, c) -> None:
     sp = sub.add_parser("sweep", help="a landscape over grids of k_u, k_v, M, T from a TOML config")
     sp.add_argument("config", help="the TOML config (see sweeps/)")
     sp.add_argument("--out", metavar="FILE", help="the landscape, .nc or .zarr (overrides [output] path)")
@@ -347,6 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.sweep)
 
+
+def _grad(sub, c) -> None:
+    from .._metrics import METRICS
+
     sp = sub.add_parser("grad", help="a convergence metric and its gradient over k_u, k_v, M, T")
     sp.add_argument(
         "--metric",
@@ -356,7 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     _ic_source(sp)
     _params(sp)
     _tf(sp)
-    sp.add_argument("--dt", type=float, default=0.01, help="step in seconds (default 0.01)")
+    sp.add_argument("--dt", type=float, default=DT, help=f"step in seconds (default {DT:g})")
     sp.add_argument("--mode", choices=["reverse", "forward"], default="reverse")
     sp.add_argument("--temperature", type=float, default=1.0, help="soft-max temperature, seconds")
     sp.add_argument(
@@ -367,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.grad)
+
+
+def _tune(sub, c) -> None:
+    from .._tune import TUNE_METRICS
 
     sp = sub.add_parser("tune", help="tune k_u, k_v, M, T with optax; verified by plain simulation")
     sp.add_argument("--metric", default="softmax_settling_surrogate", choices=TUNE_METRICS)
@@ -389,10 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--horizon",
         type=float,
-        default=150.0,
+        default=TUNE_HORIZON,
         help="the optimiser's rollout horizon, s (the surrogate is continued past it)",
     )
-    sp.add_argument("--dt", type=float, default=0.02, help="the optimiser's step (default 0.02)")
+    sp.add_argument("--dt", type=float, default=TUNE_DT, help=f"the optimiser's step (default {TUNE_DT:g})")
     _tf(sp, what="the verdict's simulation horizon")
     sp.add_argument("--held-out", type=int, default=64, help="fresh ICs to verify on (0: none)")
     sp.add_argument("--held-out-seed", type=int, default=12345)
@@ -406,6 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sp)
     sp.set_defaults(fn=c.tune)
 
+
+def _bench(sub, c) -> None:
     sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
     sp.add_argument("--quick", action="store_true", help="a smaller case (N=1024, 60 s)")
     sp.add_argument("--no-peers", action="store_true", help="rsjax only")
@@ -417,6 +442,18 @@ def build_parser() -> argparse.ArgumentParser:
     _out(sp, (".json",))
     _common(sp)
     sp.set_defaults(fn=c.bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser: the top level, then one function per subcommand (in ``rsjax --help``'s order),
+    each adding its own flags and the function rsjax.cli._commands runs for it."""
+    from . import _commands as c
+
+    p = Parser(prog="rsjax", description="Batch analysis of the Lee-Lin rolling-sphere regulator.")
+    p.add_argument("--version", action="version", version=f"rsjax {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
+    for add in (_paper, _simulate, _floquet, _settle, _sweep, _grad, _tune, _bench):
+        add(sub, c)
     for name, sp in _subcommands(p).items():
         sp.description = DESCRIPTIONS[name]
     return p

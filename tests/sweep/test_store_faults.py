@@ -1,16 +1,11 @@
-"""Faults injected into sweeps (issue 16): two writers on one store, damaged chunks, Dask workers and
-clusters lost, temporary files left by dead processes, and runs too large to start.
-
-One tiny sweep throughout: 2 x 2 grid points (k_u, T) x 6 initial conditions = 24 trajectories in
-3 chunks of 8, so chunks split grid points and every chunk holds converged lanes. Every comparison
-is of every variable's values, NaNs included (np.array_equal with equal_nan).
-
-The JAX persistent compilation cache is a temporary folder of this module (RSJAX_CACHE_DIR for the
-subprocesses and Dask workers), filled by this process, so each engine shape compiles once here.
-"""
+"""Faults injected into sweeps (issue 16, 24): damaged chunks, two writers on one store, Dask workers
+and clusters lost, temporary files left by dead processes, a store's identity, and Ctrl-C at any
+moment. The sweep, its store and its cache: tests/sweep/conftest.py. Every comparison is of every
+variable's values, NaNs included (np.array_equal with equal_nan)."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -23,137 +18,12 @@ import time
 import kill_hook
 import numpy as np
 import pytest
+from faults import N_CHUNKS, assert_same, chunk_file, flip, healed_chunks, swap, truncate  # noqa: F401
 
-import rsjax
-from rsjax import _checks
-from rsjax._sweep import _dataset, _plan, load_config, plan_sweep, run_sweep
 from rsjax._sweep import _store as store_mod
+from rsjax._sweep import run_sweep
 from rsjax._sweep._executors import ChunkFailed, local_cluster
 from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
-
-CFG = """
-[grid]
-k_u = [3.0, 9.0]
-k_v = 4.0
-M = 1.5
-T = [4.0, 6.0]
-[initial_conditions]
-kind = "sphere"
-radius = 1.0
-count = 6
-seed = 0
-[run]
-tf = 150.0
-dt = 0.05
-floquet = false
-chunk_size = 8
-[output]
-path = "out/sweep.nc"
-"""
-N_CHUNKS = 3
-GiB = 2**30
-
-
-@pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    e = dict(os.environ)
-    e["RSJAX_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax_cache"))
-    return e
-
-
-@pytest.fixture(scope="module", autouse=True)
-def shared_cache(env):
-    """This process fills the subprocesses' and workers' cache; the setting is restored after."""
-    import jax
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-    cc.reset_cache()
-    rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
-    yield
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", old[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
-
-
-@pytest.fixture(scope="module")
-def config_path(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "cfg.toml"
-    p.write_text(CFG)
-    return p
-
-
-@pytest.fixture(scope="module")
-def cfg(config_path):
-    return load_config(str(config_path))
-
-
-@pytest.fixture(scope="module")
-def reference(cfg):
-    """The undamaged, uninterrupted run, in memory."""
-    return run_sweep(cfg)
-
-
-@pytest.fixture(scope="module")
-def finished(cfg, tmp_path_factory):
-    """A finished store, copied by each test that damages one."""
-    path = str(tmp_path_factory.mktemp("finished") / "s.chunks.zarr")
-    run_sweep(cfg, store=path)
-    return path
-
-
-@pytest.fixture
-def copy(finished, tmp_path):
-    path = str(tmp_path / "s.chunks.zarr")
-    shutil.copytree(finished, path)
-    return path
-
-
-def assert_same(a, b):
-    assert sorted(a.variables) == sorted(b.variables)
-    for name in a.variables:
-        x, y = a[name].values, b[name].values
-        assert x.dtype == y.dtype and x.shape == y.shape, name
-        if x.dtype.kind in "fiub":
-            assert np.array_equal(x, y, equal_nan=True), name
-        else:
-            assert (x == y).all(), name
-
-
-def healed_chunks(lines):
-    """The chunks named by "recomputing it" lines, each line checked to be one line."""
-    out = []
-    for line in lines:
-        assert "\n" not in line
-        if line.endswith("recomputing it"):
-            out.append(int(line.split("chunk ", 1)[1].split()[0]))
-    return sorted(out)
-
-
-def chunk_file(store, name, i):
-    return (
-        os.path.join(store, name, "c", str(i))
-        if name != "done"
-        else os.path.join(store, "done", "c", str(i), "0")
-    )
-
-
-def flip(path):
-    b = bytearray(open(path, "rb").read())
-    b[len(b) // 2] ^= 0x10
-    open(path, "wb").write(bytes(b))
-
-
-def truncate(path):
-    b = open(path, "rb").read()
-    open(path, "wb").write(b[: len(b) // 2])
-
-
-def swap(a, b):
-    x, y = open(a, "rb").read(), open(b, "rb").read()
-    open(a, "wb").write(y)
-    open(b, "wb").write(x)
-
 
 # --------------------------------------------------------------------------- damaged chunks
 
@@ -271,19 +141,31 @@ sys.stdin.read()
 """
 
 
-def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, copy, env):
-    # before: --overwrite deleted the store under a running sweep, which then wrote an output
-    # missing chunks (issue 16 item 1)
-    key = ChunkStore.attach(copy).config_hash
-    holder = subprocess.Popen(
-        [sys.executable, "-c", HOLD, copy, key],
+@contextlib.contextmanager
+def holding(store: str, env: dict):
+    """A process that holds ``store``'s lock (HOLD) while the block runs, then is SIGKILLed."""
+    key = ChunkStore.attach(store).config_hash
+    p = subprocess.Popen(
+        [sys.executable, "-c", HOLD, store, key],
         env=env,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
-        assert holder.stdout.readline().strip() == "locked"
+        assert p.stdout.readline().strip() == "locked"
+        yield p
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        p.stdout.close()
+        p.stdin.close()
+
+
+def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, copy, env):
+    # before: --overwrite deleted the store under a running sweep, which then wrote an output
+    # missing chunks (issue 16 item 1)
+    with holding(copy, env) as holder:
         for overwrite in (True, False):
             with pytest.raises(StoreBusy) as e:
                 run_sweep(cfg, store=copy, overwrite=overwrite)
@@ -292,11 +174,6 @@ def test_overwrite_of_a_busy_store_is_refused_naming_the_holder(cfg, reference, 
             assert f"PID {holder.pid} on {HOST}" in msg
             assert ("--overwrite cannot discard" in msg) == overwrite
         assert ChunkStore.attach(copy).check() == {}, "the refused runs must not touch the store"
-    finally:
-        holder.send_signal(signal.SIGKILL)
-        holder.wait()
-        holder.stdout.close()
-        holder.stdin.close()
     # the kernel dropped the dead holder's lock: its lock file, still there, is no obstacle
     assert json.load(open(copy + ".lock"))["pid"] == holder.pid
     assert_same(run_sweep(cfg, store=copy, overwrite=True), reference)
@@ -485,147 +362,14 @@ def test_dask_cluster_gone_stops_with_one_line_and_a_rerun_resumes(cfg, referenc
     assert "1 of 3 chunks already done" in " ".join(lines)
 
 
-# --------------------------------------------------------------------------- plan
-
-
-@pytest.fixture
-def ram(monkeypatch):
-    """This machine's memory, as the plan sees it."""
-
-    def set_ram(nbytes):
-        monkeypatch.setattr(_checks, "physical_memory", lambda: nbytes)
-
-    return set_ram
-
-
-def big(cfg, **sections):
-    return cfg.replace(**sections)
-
-
-def test_plan_refuses_too_many_initial_conditions_before_any_work(cfg, tmp_path, ram):
-    # before: 10^8 initial conditions were sampled (4 GB) and the sweep started
-    ram(16 * GiB)
-    huge = big(cfg, initial_conditions={"count": 10**8})
-    t0 = time.perf_counter()
-    with pytest.raises(
-        ValueError, match=r"^initial_conditions\.count: .* GiB, more than half of this machine's 16 GiB"
-    ):
-        run_sweep(huge, store=str(tmp_path / "s.zarr"))
-    assert time.perf_counter() - t0 < 2 and os.listdir(tmp_path) == []
-
-
-def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path, ram, monkeypatch):
-    grid = {
-        "k_u": {"start": 1.0, "stop": 9.0, "num": 100},
-        "k_v": {"start": 1.0, "stop": 12.0, "num": 100},
-        "M": {"start": 1.5, "stop": 3.0, "num": 100},
-        "T": {"start": 4.0, "stop": 8.0, "num": 10},
-    }
-    large = big(cfg, grid=grid, initial_conditions={"count": 64}, run={"floquet": True, "chunk_size": 4096})
-    ram(16 * GiB)
-    plan = plan_sweep(large)
-    assert plan["grid_points"] == 10**7 and plan["trajectories"] == 64 * 10**7 and plan["chunks"] == 156250
-    assert plan["assembly"] == "streamed"
-    per_trajectory = plan["trajectories"] * _plan.TRAJECTORY_BYTES
-    # held whole, the per-trajectory arrays alone would need several times what the assembly holds
-    assert plan["output_bytes"] > per_trajectory > 5 * plan["memory"]["assembly"]
-    ram(4 * GiB)
-    with pytest.raises(ValueError, match=r"^grid: .*10000000 grid points x 64 initial conditions"):
-        run_sweep(large, store=str(tmp_path / "s.zarr"))
-    ram(16 * GiB)
-    with pytest.raises(ValueError, match=r"^chunk_size: .* GiB"):  # an engine batch too large
-        run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=10**8)
-    monkeypatch.setattr(_plan, "_free_files", lambda path: 10**8)
-    with pytest.raises(ValueError, match=r"^chunk_size: .* 640000000 files, more than the 100000000"):
-        run_sweep(large, store=str(tmp_path / "s.zarr"), chunk_size=8)
-    assert os.listdir(tmp_path) == []
-
-
-@pytest.mark.parametrize(
-    "run, key",
-    [
-        ({"dt": 1e-9, "tf": 1.0}, "run.dt"),
-        ({"dt": 1e-4, "tf": 1e6}, "run.tf"),
-        ({"tol": 1e-12, "tf": 1e6}, "run.tol"),
-    ],
-)
-def test_plan_refuses_more_steps_than_the_int32_counters_hold(cfg, tmp_path, run, key):
-    raw = cfg.to_dict()
-    raw["run"].pop("dt")
-    raw["run"].update(run)
-    with pytest.raises(ValueError, match=rf"^{key}: .*2\^31 steps"):
-        run_sweep(raw, store=str(tmp_path / "s.zarr"))
-    assert os.listdir(tmp_path) == []
-
-
-def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_path, monkeypatch):
-    # above EAGER_BYTES the per-trajectory arrays are Dask arrays read block by block through the
-    # checksums, and the output is written from them; here every sweep counts as large
-    import logging
-
-    import dask.array as da
-    import xarray as xr
-
-    monkeypatch.setattr(_plan, "EAGER_BYTES", 0)
-    monkeypatch.setattr(store_mod, "READ_TRAJECTORIES", 4)
-    monkeypatch.setattr(_dataset, "READ_TRAJECTORIES", 4)
-    reads = []
-    real = ChunkStore.read
-
-    def counted(self, lo=0, hi=None, names=None):
-        out = real(self, lo, hi, names)
-        reads.append(len(next(iter(out.values()))))
-        return out
-
-    monkeypatch.setattr(ChunkStore, "read", counted)
-    records = []
-    handler = logging.Handler(logging.DEBUG)
-    handler.emit = records.append
-    logger = logging.getLogger("rsjax")
-    level = logger.level
-    logger.setLevel(logging.DEBUG)
-    logger.addHandler(handler)
-    out = tmp_path / "sweep.nc"
-    try:
-        ds = run_sweep(cfg, store=copy, output=str(out))
-    finally:
-        logger.removeHandler(handler)
-        logger.setLevel(level)
-    assert any(
-        r.getMessage().startswith(
-            "plan: 4 grid points x 6 initial conditions = 24 trajectories in 3 chunks of 8"
-        )
-        for r in records
-    )
-    assert isinstance(ds["hitting_time"].data, da.Array)
-    assert_same(ds, reference)
-    assert reads and max(reads) <= 12, "the store is read in blocks of whole points, never whole"
-    with xr.open_dataset(out) as back:
-        assert_same(back.load(), reference)
-
-
 # --------------------------------------------------------------------------- a store's identity (issue 24)
 
 
 @pytest.fixture
 def holder(copy, env):
     """Another live process holding the store ``copy`` (as a running sweep does)."""
-    key = ChunkStore.attach(copy).config_hash
-    p = subprocess.Popen(
-        [sys.executable, "-c", HOLD, copy, key],
-        env=env,
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert p.stdout.readline().strip() == "locked"
+    with holding(copy, env) as p:
         yield p
-    finally:
-        p.send_signal(signal.SIGKILL)
-        p.wait()
-        p.stdout.close()
-        p.stdin.close()
 
 
 def test_every_alias_of_a_held_store_is_the_same_store(cfg, copy, holder, tmp_path, monkeypatch):
@@ -734,218 +478,6 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(
     assert not (tmp_path / "out" / "sweep.nc").exists()
     if store.exists():
         assert_same(run_sweep(cfg, store=str(store)), reference)
-
-
-# ---- plans that count every byte (issue 24) -------------------------------------------------
-
-
-def fake_disk(monkeypatch, free, total=None):
-    """shutil.disk_usage as a file system with ``free`` bytes free (of ``total``, default twice
-    that) would answer."""
-    total = 2 * free if total is None else total
-    usage = shutil._ntuple_diskusage(total, total - free, free)
-    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage)
-
-
-def test_plan_over_the_free_bytes_is_refused_before_any_work(cfg, tmp_path, monkeypatch):
-    # before: bytes were not checked (a 39 GiB output and store planned on a disk with less free)
-    fake_disk(monkeypatch, free=1024)
-    out, store = str(tmp_path / "o" / "sweep.nc"), str(tmp_path / "s.chunks.zarr")
-    # the larger of the two is named (here the store, its markers outweigh the summaries)
-    with pytest.raises(
-        ValueError,
-        match=r"^store: the output .* and the chunk store .* need about "
-        r".* on the file system of .*, which has 1 KiB free",
-    ) as e:
-        run_sweep(cfg, output=out, store=store)
-    assert "\n" not in str(e.value)
-    with pytest.raises(ValueError, match=r"^store: the chunk store \(uncompressed\) .* 1 KiB free"):
-        run_sweep(cfg, store=store)
-    assert list(tmp_path.rglob("*")) == [tmp_path / "o"]  # made by the writability check only
-    fake_disk(monkeypatch, free=10**11)
-    plan = plan_sweep(cfg, store=store, output=out)
-    assert plan["output_bytes"] > 0 and plan["store_bytes"] > 0
-
-
-def test_a_sweep_of_a_billion_trajectories_is_refused_on_bytes(cfg, tmp_path, ram, monkeypatch):
-    # the issue's 1000 x 1000 points x 1000 ICs: 39 GiB of output and 39 GiB of store on 76 GB
-    ram(64 * GiB)
-    fake_disk(monkeypatch, free=76 * 10**9, total=252 * 10**9)
-    huge = big(
-        cfg,
-        grid={
-            "k_u": {"start": 1.0, "stop": 9.0, "num": 1000},
-            "k_v": {"start": 1.0, "stop": 9.0, "num": 1000},
-            "T": 6.0,
-        },
-        initial_conditions={"count": 1000},
-        run={"chunk_size": 4096},
-    )
-    t0 = time.perf_counter()
-    with pytest.raises(ValueError, match=r"^output\.path: .*39\.2 GiB.*39\.2 GiB.* need about 78\.4 GiB"):
-        run_sweep(huge, output=str(tmp_path / "o.nc"))
-    assert time.perf_counter() - t0 < 5 and not (tmp_path / "o.chunks.zarr").exists()
-
-
-def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monkeypatch):
-    # netCDF reported a full disk as "Permission denied"
-    from rsjax._sweep import _run
-
-    def full(ds, path):
-        fake_disk(monkeypatch, free=0)
-        raise PermissionError(errno.EACCES, "Permission denied")
-
-    monkeypatch.setattr(_run, "write", full)
-    with pytest.raises(OSError) as e:
-        run_sweep(cfg, store=copy, output=str(tmp_path / "o.nc"))
-    msg = e.value.strerror
-    assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, (
-        msg
-    )
-    assert "all 3 chunks are complete" in msg
-
-
-SIMULATE_REFUSALS = [  # (kwargs, the name first in the message): each refused at once, no allocation
-    ({"tf": 1e6, "dt": 0.01, "options": rsjax.Options(store_every=1)}, "store_every"),
-    ({"x0": np.broadcast_to(np.asarray(rsjax.PAPER_X0, float), (10**9, 5))}, "initial_state"),
-]
-
-
-@pytest.mark.parametrize("kw, name", SIMULATE_REFUSALS, ids=[n for _k, n in SIMULATE_REFUSALS])
-def test_simulate_counts_every_padded_lane_and_refuses_at_once(ram, kw, name):
-    # before: store_every ran on past 90 s (stored states allocated for every padded lane, the
-    # estimate counting trajectories), pad_to and a broadcast batch ended in MemoryError
-    ram(16 * GiB)
-    kw = dict(kw)
-    x0 = kw.pop("x0", rsjax.PAPER_X0)
-    t0 = time.perf_counter()
-    with pytest.raises(ValueError, match=rf"^{name}: .* GiB, more than half of this machine's 16 GiB") as e:
-        rsjax.plan_simulation(x0, **kw)
-    assert time.perf_counter() - t0 < 5 and "\n" not in str(e.value)
-
-
-def test_simulate_estimate_counts_the_stored_states_of_a_kernel_call(ram):
-    ram(16 * GiB)
-    one = rsjax.plan_simulation(rsjax.PAPER_X0, tf=2e4, dt=0.01, options=rsjax.Options(store_every=1))
-    # the trajectory's stored states (three copies), and a kernel call's: every lane of it holds a
-    # segment's states (rsjax._engine's fixed sizes)
-    from rsjax import _engine
-
-    call = _engine.size_of("fast", _engine.EngineConfig(store_every=1)) * one.devices
-    slots = _engine.store_slots(_engine.EngineConfig(store_every=1))
-    assert one.memory_bytes >= 8 * 5 * (3 * one.stored_states + call * slots)
-
-
-def test_pad_to_allocates_nothing(ram):
-    """pad_to is accepted and ignored: no batch is padded on the host (every call has the kernel's
-    size), so a huge one costs nothing."""
-    ram(16 * GiB)
-    small = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0)
-    huge = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0, options=rsjax.Options(pad_to=10**9))
-    assert huge.memory_bytes == small.memory_bytes
-
-
-BAD_INPUTS = [  # (call, the message's start): one line naming what was typed, before any work
-    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
-    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
-    (
-        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3),
-        r"T: the period T=1e\+300 s",
-    ),
-    (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
-    (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
-    (
-        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-9, tf=1),
-        r"dt: the period T=6 s at a step of dt=1e-09",
-    ),
-    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, dt=1e-300, tf=1), r"dt: "),
-    (lambda: rsjax.floquet(rsjax.params(), rtol=float("nan")), r"rtol: must be a number in \(0, 1\)"),
-    (lambda: rsjax.settle_surface([0.05], [-1.0]), r"r_values: must be positive"),
-]
-
-
-@pytest.mark.parametrize("k", range(len(BAD_INPUTS)))
-def test_bad_inputs_are_named_in_one_line(k):
-    # before: OverflowError from JAX, int32 OverflowError, ZeroDivisionError, "cannot convert float
-    # NaN to integer", rtol=nan accepted, settle_surface's radii checked after the Floquet rates
-    call, start = BAD_INPUTS[k]
-    with pytest.raises(ValueError, match="^" + start) as e:
-        call()
-    assert "\n" not in str(e.value)
-
-
-def test_cli_bad_inputs_name_the_flag_as_typed(config_path, tmp_path, monkeypatch):
-    from helpers import run_cli_here
-
-    utf16 = tmp_path / "utf16.toml"
-    utf16.write_bytes(config_path.read_text(encoding="utf-8").encode("utf-16"))
-    blob = tmp_path / "blob.toml"
-    blob.write_bytes(bytes(range(128, 256)))
-    cases = [
-        (["simulate", "--count", 100_000_000, "--tf", 30], "--count (count): 100000000 initial conditions"),
-        (["simulate", "--dt", 1e-9, "--tf", 1], "--dt (dt): "),
-        (["simulate", "--dt", 1e-300, "--tf", 1], "--dt (dt): "),
-        (["settle", "--surface-r", -1], "--surface-r: must be positive"),
-        (["tune", "--count", 4, "--held-out", -1], "--held-out (held_out): must be an integer >= 0"),
-        (["sweep", utf16], f"config: '{utf16}' is not a UTF-8 text file"),
-        (["sweep", blob], f"config: '{blob}' is not a UTF-8 text file"),
-    ]
-    monkeypatch.chdir(tmp_path)
-    for argv, start in cases:
-        t0 = time.perf_counter()
-        r = run_cli_here(argv)
-        assert r.returncode == 2 and r.stderr.count("\n") == 1, (argv, r.stderr)
-        assert r.stderr.startswith(f"rsjax {argv[0]}: error: {start}"), (argv, r.stderr)
-        assert r.compiles == [] and time.perf_counter() - t0 < 5, (argv, r.compiles)
-
-
-def test_a_sweep_refusal_is_one_line_without_the_plan_line(cfg, config_path, copy, tmp_path, monkeypatch):
-    # before: "sweep: N grid points x ..." was printed, then the error
-    from helpers import run_cli_here
-
-    other = str(tmp_path / "other.chunks.zarr")
-    ChunkStore.open(other, config_hash="0" * 64, n_total=1, chunk_size=1, attrs={}).close()
-    monkeypatch.chdir(tmp_path)
-    for store in (other, other + "/"):
-        r = run_cli_here(["sweep", config_path, "--store", store])
-        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
-        assert r.stderr.startswith("rsjax sweep: error: config: differs from the one that made the store"), (
-            r.stderr
-        )
-    fake_disk(monkeypatch, free=0)
-    r = run_cli_here(["sweep", config_path, "--store", str(tmp_path / "new.chunks.zarr")])
-    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
-    assert r.stderr.startswith("rsjax sweep: error: --store (store): the output 'out/sweep.nc'"), r.stderr
-
-
-def test_a_full_disk_at_the_start_names_the_store(cfg, tmp_path, monkeypatch):
-    # before: "No space left on device", no path
-    def full(group, meta):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(ChunkStore, "_create_arrays", staticmethod(full))
-    path = str(tmp_path / "s.chunks.zarr")
-    with pytest.raises(OSError) as e:
-        run_sweep(cfg, store=path)
-    assert e.value.errno == errno.ENOSPC
-    assert e.value.strerror == f"store: creating {path!r} failed (No space left on device)"
-    assert os.listdir(tmp_path) == [], "no temporary or lock left behind"
-
-
-def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, monkeypatch):
-    real = os.write
-
-    def full(fd, data):
-        if b'"token"' in data:  # the holder's name, written into the lock file
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(fd, data)
-
-    monkeypatch.setattr(os, "write", full)
-    path = str(tmp_path / "s.chunks.zarr")
-    with pytest.raises(OSError) as e:
-        run_sweep(cfg, store=path)
-    assert e.value.strerror == f"store: cannot lock {path}.lock (No space left on device)"
-    assert os.listdir(tmp_path) == []
 
 
 SWALLOW = """
