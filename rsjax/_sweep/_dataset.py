@@ -211,7 +211,11 @@ def _describe(ds, cfg, cstore, n_ic: int, n_p) -> None:
         f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
         "(run.near_miss_margin); a relative change of that size in eps, the state or the step can "
         "move the hitting time by about T/2"
-        + ("; with tol also where the certificate's second run could not vouch for it" if cfg["run"].get("tol") else "")
+        + (
+            "; with tol also where the certificate's second run could not vouch for it"
+            if cfg["run"].get("tol")
+            else ""
+        )
     )
     ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
     ds["prior_margin"].attrs["note"] = (
