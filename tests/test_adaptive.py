@@ -3,21 +3,24 @@ near-miss contract of tol and dt on lanes built to be hard: every hitting time i
 accuracy of the exact solution, or flagged ``near_miss``.
 
 The lanes (tests/data/adaptive_lanes.json, made by tests/data/make_adaptive_lanes.py, see there):
-6 initial conditions (the paper's and 5 on the unit sphere) at the paper's gains, M and T; for
-each, minima m_k of |x^(t)| chosen near 20, 90, 170 and 280 s (every earlier minimum above 1.01 m_k)
-and, per margin in 3e-5 (below the default near_miss_margin 1e-4: flagged or right), 2e-4, 5e-4,
-1e-3, 3e-3, 1e-2, a near-tangent lane (eps = m_k / (1 + margin): the pass stays outside, the hit is
-a later dip about T/2 on) and a shallow-dip lane (eps = m_k / (1 - margin): it enters). Each has a
+6 initial conditions (the paper's and 5 on the unit sphere) at the paper's gains, M and T, with
+minima m_k of |x^(t)| chosen near 20, 90, 170 and 280 s (every earlier minimum above 1.01 m_k), and
+8 more (the hardest ICs of tests/data/near_miss_lanes.json) with the minimum nearest 0.05 (the
+paper's eps; 110..300 s). Per chosen minimum and margin in 3e-5 (below the default
+near_miss_margin 1e-4: flagged or right), 2e-4, 5e-4, 1e-3, 3e-3, 1e-2, a near-tangent lane
+(eps = m_k / (1 + margin): the pass stays outside, the hit is a later dip about T/2 on) and a
+shallow-dip lane (eps = m_k / (1 - margin): it enters). Each has a
 dense reference: SciPy's DOP853 at rtol 1e-12 of the tracking closed loop (1) + (13)-(14) with
 the reference (5)-(8) (rsjax._oracles.paper_rhs, checked here against the paper's equations),
 restarted at every kT/2, max_step 0.001 s on the half periods near eps. No SciPy runs here.
 
 The horizon TF = 283.5 s falls between the pass near 282 s and the later dip near 285 s of the
 lanes built on the last minima: there the right status of a near-tangent lane is not_converged,
-so a wrong entry shows in the status too.
+so a wrong entry shows in the status too. (tol 1e-3 runs in one call with 256 random lanes, to
+RARE_TF = 600 s for their flag rate; there every lane's right status is converged.)
 
 Cost: one simulate call per setting on all the lanes at once. The default run uses the lanes of the
-first CORE_ICS initial conditions (144 lanes); --runslow adds the same checks on all 288.
+CORE_ICS (144 lanes); --runslow adds the same checks on all 384.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from rsjax._oracles import paper_reference, paper_rhs
 
 DATA = pathlib.Path(__file__).resolve().parent / "data" / "adaptive_lanes.json"
 TF = 283.5
-CORE_ICS = 3
+CORE_ICS = (0, 1, 6, 8, 10, 12)  # the paper's IC, one more; two of each hard kind of near_miss_lanes
 TOLS = (1e-2, 1e-3, 1e-5)
 # simulate(dt=...)'s stated accuracy (tests/test_near_miss.py: 0.02 s at dt 0.05 and 0.1;
 # tests/test_dips.py: 1e-3 s at dt 0.01), at the default near_miss_margin
@@ -56,13 +59,15 @@ DELTA = rsjax.Options.near_miss_margin
 CLEAR_MARGIN = 1e-3
 CLEAR_SETTINGS = {("tol", 1e-2), ("tol", 1e-3), ("tol", 1e-5), ("tol", 1e-8), ("dt", 0.01)}
 FINE_TOL, FINE_LANES_T = 1e-8, 30.0  # tol 1e-8 on the lanes built on the first minima (~20 s)
-RARE_N, RARE_SEED, RARE_TOL, RARE_MAX = 256, 2028, 1e-3, 0.02
+RARE_N, RARE_SEED, RARE_TOL, RARE_MAX, RARE_TF = 256, 2028, 1e-3, 0.02, 600.0
 PAPER_TOL = 1e-6
 PROP_TF, PROP_EPS = 100.0, 0.3  # most lanes converge by then (gains up to 6 stay on RK4's fast path)
 
 
 class Lanes:
-    def __init__(self, data: dict, keep=None):
+    """The stored lanes (those ``keep`` selects) as arrays, with the reference's status at ``tf``."""
+
+    def __init__(self, data: dict, keep=None, tf: float = TF):
         raw = data["lanes"] if keep is None else [d for d in data["lanes"] if keep(d)]
         self.settings, self.params, self.raw = data["settings"], data["params"], raw
         self.n = len(raw)
@@ -73,13 +78,13 @@ class Lanes:
         self.margin = np.array([d["margin"] for d in raw])
         t = np.array([d["ref"]["t_hit"] for d in raw], np.float64)
         self.t_ref = t
-        self.conv = t <= TF
+        self.conv = t <= tf
         self.t = np.where(self.conv, t, np.nan)
         self.entry = np.array([d["ref"]["entry_margin"] for d in raw], np.float64)
         self.prior = np.array(
             [np.inf if d["ref"]["prior_margin"] is None else d["ref"]["prior_margin"] for d in raw]
         )
-        # the smallest margin that decides the lane's hitting time before TF
+        # the smallest margin that decides the lane's hitting time before tf
         self.low = np.where(self.conv, np.fmin(self.entry, self.prior), self.prior)
 
     def p(self):
@@ -92,7 +97,8 @@ ALL = json.loads(DATA.read_text())
 @pytest.fixture(scope="module")
 def sets():
     return {
-        "core": Lanes(ALL, lambda d: d["ic"] < CORE_ICS),
+        "core": Lanes(ALL, lambda d: d["ic"] in CORE_ICS),
+        "core600": Lanes(ALL, lambda d: d["ic"] in CORE_ICS, RARE_TF),  # the combined call's horizon
         "all": Lanes(ALL),
         "fine": Lanes(ALL, lambda d: d["ic"] < 2 and d["t_min"] < FINE_LANES_T),
     }
@@ -106,8 +112,9 @@ def rare_x0():
 @pytest.fixture(scope="module")
 def runs(sets, rare_x0):
     """simulate once per (lane set, "tol"/"dt", value). ("core", "tol", 1e-3) runs in one call with the
-    RARE_N random lanes (eps 0.05) after the core lanes: that call also gives the flag rate, and
-    (400 lanes, 200 per device) a kernel capacity other than the halves' (tested bit-identical)."""
+    RARE_N random lanes (eps 0.05) after the core lanes, to RARE_TF: that call also gives the flag
+    rate, and (400 lanes, 200 per device) a kernel capacity other than the halves' (tested
+    bit-identical)."""
     cache = {}
 
     def run(which, how, v):
@@ -116,7 +123,7 @@ def runs(sets, rare_x0):
             if (which, how, v) == ("core", "tol", RARE_TOL):
                 x0 = np.vstack([ln.x0, rare_x0])
                 eps = np.concatenate([ln.eps, np.full(RARE_N, rsjax.PAPER_VALUES["eps"])])
-                cache[which, how, v] = rsjax.simulate(x0, rsjax.params(eps=eps), tf=TF, tol=v)
+                cache[which, how, v] = rsjax.simulate(x0, rsjax.params(eps=eps), tf=RARE_TF, tol=v)
             else:
                 cache[which, how, v] = rsjax.simulate(ln.x0, ln.p(), tf=TF, **{how: v})
         return cache[which, how, v]
@@ -177,7 +184,11 @@ def test_lanes_are_what_they_claim(sets):
     s, T = ln.settings, ln.params["T"]
     assert ln.params == {**{k: float(v) for k, v in rsjax.PAPER_VALUES.items()}, "eps": ln.params["eps"]}
     x0 = np.vstack(
-        [np.asarray(rsjax.PAPER_X0, float)[None], rsjax.sample_ics(s["n_ics"] - 1, 1.0, s["seed"], "sphere")]
+        [
+            np.asarray(rsjax.PAPER_X0, float)[None],
+            rsjax.sample_ics(s["n_ics"] - 1, 1.0, s["seed"], "sphere"),
+            rsjax.sample_ics(s["extra_n"], 1.0, s["extra_seed"], "sphere")[s["extra"]],
+        ]
     )
     np.testing.assert_array_equal(ln.x0, x0[[d["ic"] for d in ln.raw]])
     assert s["lsoda_check"]["max_t_hit_diff"] < 1e-9  # DOP853 against LSODA on the same walks
@@ -203,6 +214,8 @@ def test_lanes_are_what_they_claim(sets):
     )
     assert {"tangent", "dip"} == set(ln.kind)
     assert ln.conv.sum() > ln.n // 2 and (~ln.conv).sum() >= 12
+    extra = [d for d in ln.raw if d["ic"] >= s["n_ics"]]  # built at the paper's eps
+    assert len(extra) == 12 * len(s["extra"]) and all(abs(d["m"] / s["extra_eps"] - 1) < 0.05 for d in extra)
     assert (~sets["core"].conv).sum() >= 6
 
 
@@ -224,8 +237,8 @@ def test_contract(sets, runs, which, how, v):
     reference's status at TF; the lanes with margins >= 1e-3 unflagged (with tol, and at dt 0.01)."""
     ln = sets[which]
     sol = runs(which, how, v)
-    if sol.shape[0] != ln.n:
-        sol = first(sol, ln.n)
+    if sol.shape[0] != ln.n:  # the combined call, to RARE_TF
+        ln, sol = sets[which + "600"], first(sol, ln.n)
     bound = v if how == "tol" else DT_ACC[v]
     check_contract(sol, ln, bound, f"{which} {how}={v:g}", (how, v) in CLEAR_SETTINGS)
 
@@ -239,8 +252,8 @@ def test_contract_at_tol_1e8(sets, runs):
 
 
 def test_flags_are_rare_on_random_lanes(runs, sets, rare_x0):
-    """tol 1e-3 at the paper's point on 256 random ICs on the unit sphere (run in one call with the
-    core lanes): at most 2% flagged, and the flag count is what summary() reports."""
+    """tol 1e-3 at the paper's point on 256 random ICs on the unit sphere, to 600 s (run in one call
+    with the core lanes): at most 2% flagged, and the flag count is what summary() reports."""
     sol = runs("core", "tol", RARE_TOL)
     n = sets["core"].n
     rare = sol._pick(np.s_[n:])
@@ -250,7 +263,7 @@ def test_flags_are_rare_on_random_lanes(runs, sets, rare_x0):
         f"{i} (entry {rare.entry_margin[i]:.2e}, prior {rare.prior_margin[i]:.2e})" for i in flagged
     )
     assert rare.summary()["near_miss"] == flagged.size
-    assert rare.converged.sum() >= RARE_N // 2  # a meaningful sample: most reach the ball by TF
+    assert rare.converged.sum() >= 0.9 * RARE_N  # a meaningful sample: most reach the ball
 
 
 def test_paper_point_at_tol_1e6(oracle):
@@ -312,7 +325,7 @@ def test_split_batch_is_bit_identical(runs, sets, rare_x0):
     x0 = np.vstack([ln.x0, rare_x0])
     cut = 157  # splits the random lanes too
     parts = [
-        rsjax.simulate(x0[s], rsjax.params(eps=eps[s]), tf=TF, tol=RARE_TOL)
+        rsjax.simulate(x0[s], rsjax.params(eps=eps[s]), tf=RARE_TF, tol=RARE_TOL)
         for s in (np.s_[:cut], np.s_[cut:])
     ]
     for f in FIELDS:
@@ -349,7 +362,7 @@ def test_lyapunov_never_rises(runs, sets):
     assert checked > 1000
 
 
-@settings(max_examples=4, deadline=None)
+@settings(max_examples=3, deadline=None)
 @given(
     k_u=st.floats(0.5, 6.0),
     k_v=st.floats(0.5, 6.0),

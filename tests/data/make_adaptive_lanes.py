@@ -12,10 +12,14 @@ dense references, for tests/test_adaptive.py (the near-miss contract of simulate
    of d|x^|^2/dt between step ends, refined by a bounded minimisation), with its half period.
    The tracking law needs no eps: under (16)-(17) the loop equals it until the first entry, so the
    first downcrossing of |x^| = eps along this one walk is the hitting time for every eps.
-2. The lanes. For each walk, minima m_k chosen at KS (the first minimum after T_PICK[j] seconds
-   whose earlier minima all lie above (1 + CLEAR) m_k, so the pass at m_k is the first to come
-   close) and for each margin in MARGINS two lanes: eps = m_k / (1 + margin) ("tangent": the pass
-   stays outside by margin; the hit is a later dip) and eps = m_k / (1 - margin) ("dip": it
+   Also walked: the EXTRA ICs, rsjax.sample_ics(512, 1.0, 7, "sphere")[EXTRA] (the hardest
+   "prior" and "entry" lanes of tests/data/near_miss_lanes.json at eps 0.05: ICs whose |x^| has
+   its minima near 0.05 late, 90..300 s, where the integration error has accumulated).
+2. The lanes. For each walk of the first N_ICS, minima m_k chosen at each T_PICK[j] (the first
+   minimum after T_PICK[j] seconds whose earlier minima all lie above (1 + CLEAR) m_k, so the pass
+   at m_k is the first to come close); for each EXTRA walk, the minimum nearest EXTRA_EPS with the
+   same property. For each margin in MARGINS two lanes: eps = m_k / (1 + margin) ("tangent": the
+   pass stays outside by margin; the hit is a later dip) and eps = m_k / (1 - margin) ("dip": it
    enters by margin).
 3. The reference of each lane: the half periods of the walk holding a minimum within NEAR (2%)
    of the lane's eps, or its entry, are solved again from the walk's state at their start with
@@ -41,6 +45,9 @@ import numpy as np
 OUT = pathlib.Path(__file__).resolve().parent / "adaptive_lanes.json"
 
 N_ICS, SEED = 6, 11
+EXTRA_SEED, EXTRA_N = 7, 512
+EXTRA = (245, 204, 158, 418, 203, 170, 155, 109)
+EXTRA_EPS = 0.05
 WALK_TF = 400.0
 T_PICK = (20.0, 90.0, 170.0, 280.0)  # one chosen minimum after each of these times (s)
 CLEAR = 0.01  # the earlier minima above (1 + CLEAR) m_k (consecutive minima differ by 1..3%)
@@ -57,6 +64,10 @@ def settings() -> dict:
     return dict(
         n_ics=N_ICS,
         seed=SEED,
+        extra_seed=EXTRA_SEED,
+        extra_n=EXTRA_N,
+        extra=list(EXTRA),
+        extra_eps=EXTRA_EPS,
         walk_tf=WALK_TF,
         t_pick=list(T_PICK),
         clear=CLEAR,
@@ -180,13 +191,24 @@ def reference(w: dict, p: dict, eps: float, method="DOP853", rtol=RTOL, atol=ATO
     )
 
 
+def _clear(mins, j) -> bool:
+    return all(mm > mins[j][1] * (1 + CLEAR) for _, mm, _ in mins[:j])
+
+
 def pick(w: dict, t_after: float) -> int:
     """The first minimum after t_after whose earlier minima all lie above (1 + CLEAR) times it."""
     mins = w["minima"]
-    for j, (tm, m, _) in enumerate(mins):
-        if tm > t_after and all(mm > m * (1 + CLEAR) for _, mm, _ in mins[:j]):
+    for j, (tm, _, _) in enumerate(mins):
+        if tm > t_after and _clear(mins, j):
             return j
     raise RuntimeError(f"no clear minimum after {t_after} s")
+
+
+def pick_near(w: dict, level: float) -> int:
+    """The minimum nearest ``level`` whose earlier minima all lie above (1 + CLEAR) times it."""
+    mins = w["minima"]
+    ok = [j for j in range(len(mins)) if _clear(mins, j) and mins[j][0] < WALK_TF - 30.0]
+    return min(ok, key=lambda j: abs(mins[j][1] - level))
 
 
 def _walk_job(args):
@@ -207,15 +229,18 @@ def main():
 
     p = {k: float(v) for k, v in rsjax.params()._asdict().items()}
     x0 = np.vstack(
-        [np.asarray(rsjax.PAPER_X0, np.float64)[None], rsjax.sample_ics(N_ICS - 1, 1.0, SEED, "sphere")]
+        [
+            np.asarray(rsjax.PAPER_X0, np.float64)[None],
+            rsjax.sample_ics(N_ICS - 1, 1.0, SEED, "sphere"),
+            rsjax.sample_ics(EXTRA_N, 1.0, EXTRA_SEED, "sphere")[list(EXTRA)],
+        ]
     )
     t = time.time()
     with multiprocessing.Pool(2) as pool:
         walks = pool.map(_walk_job, [(x, p) for x in x0])
         specs = []
         for i, w in enumerate(walks):
-            for t_after in T_PICK:
-                k = pick(w, t_after)
+            for k in [pick(w, t) for t in T_PICK] if i < N_ICS else [pick_near(w, EXTRA_EPS)]:
                 tm, m, _ = w["minima"][k]
                 for margin in MARGINS:
                     specs.append((i, k, tm, m, "tangent", margin, m / (1 + margin)))
