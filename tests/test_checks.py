@@ -287,10 +287,7 @@ def test_pad_to_is_deprecated_and_allocates_nothing(ram):
 BAD_INPUTS = [  # (call, the message's start): one line naming what was typed, before any work
     (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300)), r"T: the period T=1e\+300 s"),
     (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-300), r"tol: must be at least 1e-15 s"),
-    (
-        lambda: rsjax.plan_simulation(rsjax.PAPER_X0, rsjax.params(T=1e300), tol=1e-3),
-        r"T: the period T=1e\+300 s",
-    ),
+    (lambda: rsjax.plan_simulation(rsjax.PAPER_X0, tol=1e-3, tf=1e10), r"tol: .*2\^31 steps"),
     (lambda: rsjax.metric("hitting_time", T=6.0, tf=60.0, dt=0.0), r"dt: must be positive"),
     (lambda: rsjax.metric("hitting_time", T=float("nan"), tf=60.0, dt=0.01), r"T: must be positive"),
     (

@@ -114,14 +114,15 @@ def ref_at(ref: Reference, t, c: Const):
 
 
 def next_break(breaks: tuple, t, T):
-    """The first breakpoint of the reference after t (phases ``breaks`` in [0, 1), 0 included)."""
-    q = t / T
-    base = jnp.floor(q)
-    ph = q - base
-    nxt = base + 1.0 + breaks[0]
-    for b in reversed(breaks):
-        nxt = jnp.where(ph < b - 1e-12, base + b, nxt)
-    return nxt * T
+    """The first breakpoint of the reference after t (phases ``breaks`` in [0, 1), 0 included),
+    at least 1e-9 T after it: t/T rounds, and a break found again at t would hold the lane there."""
+    base = jnp.floor(t / T)
+    nxt = jnp.full_like(t, jnp.inf)
+    for k in (-1.0, 0.0, 1.0, 2.0):
+        for b in breaks:
+            cand = (base + k + b) * T
+            nxt = jnp.where((cand > t + 1e-9 * T) & (cand < nxt), cand, nxt)
+    return nxt
 
 
 def _combine(s: State, h, coeffs, ks) -> State:

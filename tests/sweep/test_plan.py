@@ -70,7 +70,8 @@ def test_plan_streams_a_large_grid_and_refuses_one_that_cannot_fit(cfg, tmp_path
     [
         ({"dt": 1e-9, "tf": 1.0}, "run.dt"),
         ({"dt": 1e-4, "tf": 1e6}, "run.tf"),
-        ({"tol": 1e-12, "tf": 1e6}, "run.tol"),
+        # tol: the adaptive path has no step grid; even its longest step cannot cover this horizon
+        ({"tol": 1e-3, "tf": 1e10}, "run.tol"),
     ],
 )
 def test_plan_refuses_more_steps_than_the_int32_counters_hold(cfg, tmp_path, run, key):
