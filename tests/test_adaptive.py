@@ -386,3 +386,17 @@ def test_property_tol_against_fixed_step(k_u, k_v, radius, seed):
     assert np.all((a.hitting_time[conv] >= 0) & (a.hitting_time[conv] <= PROP_TF))
     r = np.linalg.norm(a.final_state[conv], axis=1) / PROP_EPS
     np.testing.assert_allclose(r, 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("tol", (1e-2, 1e-5))
+def test_the_certificate_alone_keeps_the_contract(sets, tol):
+    """With a near-miss margin of 1e-12 the fixed rule flags almost nothing: what keeps every
+    unflagged hitting time within tol on the core lanes (margins down to 3e-5 of eps, both kinds)
+    is the second run and the refinements of rsjax._engine._tol alone."""
+    ln = sets["core"]
+    opts = rsjax.Options(near_miss_margin=1e-12)
+    sol = rsjax.simulate(ln.x0, ln.p(), tf=TF, tol=tol, options=opts)
+    contract(sol, ln, tol, f"tol={tol:g}, near_miss_margin=1e-12")
+    # and it is not by flagging: most of the hardest lanes are answered
+    flagged = np.asarray(sol.near_miss, bool)
+    assert (~flagged & (ln.low < 1e-3)).sum() >= ln.n // 4
