@@ -82,10 +82,11 @@ def _tol(case, tol):
     )
 
 
-def _stiff_cost(case):
-    """The same 256 sphere initial conditions over 600 s at dt 0.01: (a) at the paper's gains, tiled
-    64 times, (b) over an 8 x 8 (k_u, k_v) grid log-spaced on [0.5, 20]^2 at the paper's M and T;
-    both 16384 trajectories, both compiled first. The ratio (b)/(a) is the large gains' extra cost."""
+def _stiff_cost(case, tol=None):
+    """The same 256 sphere initial conditions over 600 s at dt 0.01 (or at ``tol``): (a) at the
+    paper's gains, tiled 64 times, (b) over an 8 x 8 (k_u, k_v) grid log-spaced on [0.5, 20]^2 at
+    the paper's M and T; both 16384 trajectories, both compiled first. The ratio (b)/(a) is the
+    large gains' extra cost."""
     import rsjax
 
     rsjax.use_all_cores()
@@ -101,13 +102,16 @@ def _stiff_cost(case):
             rsjax.params(k_u=np.repeat(KU.ravel(), n_ic), k_v=np.repeat(KV.ravel(), n_ic)),
         ),
     }
-    secs = {}
+    secs, step = {}, ({"dt": 0.01} if tol is None else {"tol": tol})
+    failed = 0
     for name, (x, p) in runs.items():
-        rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)  # compile
+        rsjax.simulate(x, p, tf=600.0, **step, options=opts)  # compile
         t0 = time.perf_counter()
-        sol = rsjax.simulate(x, p, tf=600.0, dt=0.01, options=opts)
+        sol = rsjax.simulate(x, p, tf=600.0, **step, options=opts)
         secs[name] = time.perf_counter() - t0
+        failed += int(sol.failed.sum())
     return dict(
+        failed=failed,
         seconds=secs["grid"],
         compile_s=0.0,
         hits=sol.hitting_time * np.nan,
@@ -196,3 +200,32 @@ def _explore_move(case, count: int):
         moves=len(times),
         stage_s_median={k: med(k) for k in ("settle", "slowest", "floquet", "drawing")},
     )
+
+
+def _landscape_tol(case, yardstick=None):
+    """A (k_u, k_v) landscape at tol=1e-3 without Floquet: 32 x 32 gains log-spaced on [0.5, 20]^2,
+    256 sphere initial conditions each, 600 s (262,144 trajectories; quick: 4 x 4 x 16), after a
+    small one has compiled the kernels; beside it, where the C yardstick's source is given, the
+    yardstick on the same number of trajectories over the same 600 s at dt 0.01, in this process's
+    turn (the ratio of the two is the row's aim: at most 1)."""
+    import rsjax
+
+    from ._peers import _yardstick
+
+    rsjax.use_all_cores()
+    side, count = (4, 16) if case.get("quick") else (32, 256)
+    g = np.geomspace(0.5, 20.0, side)
+    rsjax.landscape(k_u=g[:2], k_v=g[:2], count=8, tf=60.0, tol=1e-3, floquet=False)
+    t0 = time.perf_counter()
+    land = rsjax.landscape(k_u=g, k_v=g, count=count, tf=600.0, tol=1e-3, floquet=False)
+    seconds = time.perf_counter() - t0
+    n = side * side * count
+    out = dict(seconds=seconds, compile_s=0.0, hits=[], trajectories=n, own_ics=True)
+    ds = land.dataset
+    if "near_miss" in ds:
+        out["near_miss"] = int(np.asarray(ds["near_miss"]).sum())
+    if yardstick:
+        c = _yardstick(dict(case, n=n, tf=600.0), yardstick)
+        out["seconds_c_yardstick_same_work"] = c["seconds"]
+        out["ratio_to_c_same_work"] = c["seconds"] / seconds
+    return out

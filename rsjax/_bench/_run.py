@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from ._cases import machine, standard_case
-from ._own import _early_exit, _explore_move, _rsjax, _stiff_cost, _tol
+from ._own import _early_exit, _explore_move, _landscape_tol, _rsjax, _stiff_cost, _tol
 from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _scipy_dop853_steps, _yardstick
 
 WORKERS = {
@@ -26,6 +26,8 @@ WORKERS = {
     "rsjax-tol-1e-6": lambda c, a: _tol(c, 1e-6),
     "scipy-dop853-steps": lambda c, a: _scipy_dop853_steps(c),
     "stiff-cost-8x8-gains": lambda c, a: _stiff_cost(c),
+    "stiff-cost-8x8-gains-tol-1e-3": lambda c, a: _stiff_cost(c, tol=1e-3),
+    "landscape-32x32-tol-1e-3": lambda c, a: _landscape_tol(c, a),
     "diffrax-tsit5-fixed": lambda c, a: _diffrax(c, adaptive=False),
     "diffrax-tsit5-adaptive": lambda c, a: _diffrax(c, adaptive=True),
     "scipy-rk45": lambda c, a: _scipy(c),
@@ -71,6 +73,12 @@ NOTES = {
         "first answer's"
     ),
     "explore-move-1024": "as explore-move-256, with 1024 initial conditions",
+    "landscape-32x32-tol-1e-3": (
+        "rsjax.landscape over 32 x 32 (k_u, k_v) on [0.5, 20]^2, 256 ICs each, 600 s, tol=1e-3, no "
+        "Floquet; ratio_to_c_same_work: the C yardstick's seconds on as many trajectories over 600 s "
+        "at dt 0.01, over these"
+    ),
+    "stiff-cost-8x8-gains-tol-1e-3": "as stiff-cost-8x8-gains, at tol=1e-3 instead of dt 0.01",
     "stiff-cost-8x8-gains": (
         "cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
         "against the paper's gains, 600 s at dt 0.01"
@@ -128,11 +136,13 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
     plan.append(("early-exit-90-10", dict(case, tf=400.0)))
     plan += [("explore-move-256", dict(case, n=256)), ("explore-move-1024", dict(case, n=1024))]
     plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
+    plan.append(("stiff-cost-8x8-gains-tol-1e-3", dict(case, tf=600.0, quick=quick)))
+    plan.append(("landscape-32x32-tol-1e-3", dict(case, tf=600.0, quick=quick)))
     results, ref_hits = [], None
     for name, c in plan:
         if progress:
             progress(f"running {name} (N={c['n']}) ...")
-        r = _spawn(name, c, yardstick if name == "c-yardstick" else None)
+        r = _spawn(name, c, yardstick if name in ("c-yardstick", "landscape-32x32-tol-1e-3") else None)
         row = {"name": name, "n": c["n"]}
         if "error" in r:
             row["error"] = r["error"]
@@ -150,6 +160,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             "xla_fusion",
             "recompiled_on_new_values",
             "cost_ratio",
+            "failed",
             "max_hit_fast",
             "min_hit_slow",
             "dt",
@@ -163,6 +174,8 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             "max_abs_hit_diff_vs_dt_0001_s",
             "status_mismatches_vs_dt_0001",
             "seconds_paper_gains",
+            "seconds_c_yardstick_same_work",
+            "ratio_to_c_same_work",
             "seconds_gain_grid",
             "trajectories",
             "move_s_median",
