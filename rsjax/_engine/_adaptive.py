@@ -1,3 +1,4 @@
+# pyright: basic
 """The adaptive path, batched: the one place where rsjax._engine._adaptive_lane.attempt is vmapped, in
 blocks of lanes that each take ATTEMPTS attempts per kernel call, and the host's loop that feeds
 the kernel only the lanes still running (compacted, dealt over the devices, in one of a few fixed
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +20,7 @@ from jax.sharding import PartitionSpec as P
 from .._laws import tracking_law
 from .._model import State
 from .._options import Options
-from .._reference import Reference, RefValues
+from .._reference import PAPER, Reference, RefValues
 from .._status import Status
 from . import _adaptive_lane as al
 from ._compile import Kernel, Layout, kernel
@@ -41,7 +43,7 @@ class AdaptiveConfig:
     """Everything static about an adaptive run (changing one compiles anew; nothing else does)."""
 
     pair: str = "dopri5"
-    reference: Reference | None = None
+    reference: Reference = PAPER
     breaks: tuple = (0.0, 0.5)
     records: bool = Options.records
     dtype: str = Options.dtype
@@ -55,7 +57,7 @@ def _dtypes(dtype):
     the integer ones)."""
     f = jnp.dtype(dtype)
 
-    def of(name):
+    def of(name) -> Any:
         if name in ("s", "s_hit"):
             return State(*(f,) * 5)
         if name == "slots":
@@ -172,7 +174,7 @@ def build(kind: str, cfg: AdaptiveConfig, n_dev: int, size: int) -> Kernel:
     rows = P(None, "lanes")
     fn = jax.shard_map(packed, mesh=mesh, in_specs=(rows, rows), out_specs=((rows, rows),), check_vma=False)
     # the multi-output fusion key also carries the small-loop option through the hook
-    options = {MOF_KEY: mof, SMALL_LOOP_KEY: True} if mof else {}
+    options: dict[str, Any] = {MOF_KEY: mof, SMALL_LOOP_KEY: True} if mof else {}
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
     sh = NamedSharding(mesh, rows)
@@ -237,7 +239,7 @@ def run(
             Nc = np.repeat(pad_N, total, axis=1)
             Fc[:, pos] = F[:, idx]
             Nc[:, pos] = N[:, idx]
-            Fo, No = fn(Fc, Nc)
+            Fo, No = fn(Fc, Nc, None, None)
             F[:n_out_f, idx] = Fo[:, pos]
             N[:n_out_i, idx] = No[:, pos]
         calls += 1

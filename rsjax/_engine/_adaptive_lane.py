@@ -1,3 +1,4 @@
+# pyright: basic
 """The adaptive path for ONE trajectory: one attempted step of an embedded pair (rsjax._engine._pairs)
 with its PI step-size control, the reference's breakpoints, and the events of the eps-ball found by
 stepping onto them. Vmapped in one place (rsjax._engine._adaptive).
@@ -22,7 +23,6 @@ import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
-from jax import Array
 
 from .._events import cubic_min, slope2
 from .._laws import tracking_law
@@ -30,6 +30,7 @@ from .._margins import WINDOW
 from .._model import State, lyapunov, norm2, vector_field
 from .._reference import Reference, scale
 from .._status import Status
+from .._types import Real
 from ._pairs import Pair
 
 # lane modes (bit flags, int32): the attempt goes to the estimated minimum or entry of the step that
@@ -60,33 +61,33 @@ BISECT, NEWTON = 8, 3
 class Lane(NamedTuple):
     """What one lane carries from attempt to attempt."""
 
-    t: Array
-    h: Array  # the next attempt's step (an aimed one where mode has AIM_*)
-    h_ctrl: Array  # the controller's step, resumed after an aimed one
+    t: Real
+    h: Real  # the next attempt's step (an aimed one where mode has AIM_*)
+    h_ctrl: Real  # the controller's step, resumed after an aimed one
     s: State
-    u: Array  # the controls at (t, s): the pair's first stage (its last, one step before)
-    v: Array
-    t_brk: Array  # the next breakpoint of the reference
-    sn: Array  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
-    cs: Array
-    first: Array  # int32: 1 in the first half of a period (a harmonic reference's channel)
-    lerr_prev: Array  # log of the last accepted step's error norm (the PI controller's memory)
-    prior: Array  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
-    hit_t: Array  # the entry (or failure) time
+    u: Real  # the controls at (t, s): the pair's first stage (its last, one step before)
+    v: Real
+    t_brk: Real  # the next breakpoint of the reference
+    sn: Real  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
+    cs: Real
+    first: Real  # int32: 1 in the first half of a period (a harmonic reference's channel)
+    lerr_prev: Real  # log of the last accepted step's error norm (the PI controller's memory)
+    prior: Real  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
+    hit_t: Real  # the entry (or failure) time
     s_hit: State  # the state at the entry
-    depth: Array  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
-    h_big: Array  # the largest accepted step
-    n2max: Array
-    peak_u: Array
-    peak_v: Array
-    effort: Array
-    slots: tuple[Array, ...]  # |x^(kT)| of the period boundaries met in this call, in order
-    status: Array  # int8 Status (RUNNING through DEPTH mode)
-    mode: Array  # int32 bit flags
-    n_acc: Array  # int32: accepted steps
-    n_rej: Array  # int32: rejected attempts (error, or aimed at an event)
-    n_per: Array  # int32: period boundaries met so far
-    n_per0: Array  # int32: n_per when this call began (slot j is boundary n_per0 + j)
+    depth: Real  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
+    h_big: Real  # the largest accepted step
+    n2max: Real
+    peak_u: Real
+    peak_v: Real
+    effort: Real
+    slots: tuple[Real, ...]  # |x^(kT)| of the period boundaries met in this call, in order
+    status: Real  # int8 Status (RUNNING through DEPTH mode)
+    mode: Real  # int32 bit flags
+    n_acc: Real  # int32: accepted steps
+    n_rej: Real  # int32: rejected attempts (error, or aimed at an event)
+    n_per: Real  # int32: period boundaries met so far
+    n_per0: Real  # int32: n_per when this call began (slot j is boundary n_per0 + j)
 
 
 # the Lane fields held as integers (their dtypes); every other leaf is a float of the run's dtype
@@ -97,16 +98,16 @@ INT_FIELDS = {"status": "int8", "first": "int32", "mode": "int32", "n_acc": "int
 class Const(NamedTuple):
     """What one lane keeps constant."""
 
-    k_u: Array
-    k_v: Array
-    M: Array
-    T: Array
-    eps2: Array
-    tf: Array
-    atol: Array
-    rtol: Array
-    vmax: Array  # V above this is a divergence
-    hcap: Array  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._tol)
+    k_u: Real
+    k_v: Real
+    M: Real
+    T: Real
+    eps2: Real
+    tf: Real
+    atol: Real
+    rtol: Real
+    vmax: Real  # V above this is a divergence
+    hcap: Real  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._tol)
 
 
 def ref_at(ref: Reference, t, c: Const):
@@ -192,7 +193,8 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     h = jnp.minimum(jnp.minimum(lane.h, room), jnp.where(near, (H_NEAR / H_MAX) * cap, jnp.inf))
     h = jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T))  # idle lanes step harmlessly
     u0, v0 = lane.u, lane.v
-    harm = ref.harmonic is not None
+    harmonic = ref.harmonic
+    harm = harmonic is not None
     w = 4.0 * jnp.pi / c.T
     first = lane.first != 0
     ks = [vector_field(s, u0, v0)]
@@ -201,13 +203,13 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     r_end = None
     for q in range(1, len(pair.c)):
         sq = _combine(s, h, pair.a[q], ks)
-        if harm:
+        if harmonic is not None:
             snq, csq = (
                 lane.sn + h * sum(a * k[0] for a, k in zip(pair.a[q], ko) if a != 0.0),
                 lane.cs + h * sum(a * k[1] for a, k in zip(pair.a[q], ko) if a != 0.0),
             )
             ko.append((w * csq, -w * snq))
-            rq = scale(ref.harmonic(snq, csq, first), c.M, c.T)
+            rq = scale(harmonic(snq, csq, first), c.M, c.T)
         else:
             rq = ref_at(ref, t + pair.c[q] * h, c)
         uq, vq = tracking_law(sq, rq, c.k_u, c.k_v)
@@ -297,8 +299,8 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
         _hermite1(lane.sn, ko[0][0], sn1, ko[-1][0], h, th_r),
         _hermite1(lane.cs, ko[0][1], cs1, ko[-1][1], h, th_r),
     )
-    if harm:
-        r_at = scale(ref.harmonic(sn_at, cs_at, first), c.M, c.T)
+    if harmonic is not None:
+        r_at = scale(harmonic(sn_at, cs_at, first), c.M, c.T)
     else:
         r_at = ref_at(ref, t_hit, c)
     u_at, v_at = tracking_law(s_at, r_at, c.k_u, c.k_v)

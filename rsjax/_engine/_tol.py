@@ -1,3 +1,4 @@
+# pyright: basic
 """simulate(tol=): the adaptive path (rsjax._engine._adaptive) run at two tolerances, the finer one's
 answer reported and the pair of runs used as its certificate.
 
