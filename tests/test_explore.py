@@ -15,6 +15,7 @@ from helpers import CompileCounter
 
 import rsjax
 from rsjax import _engine
+from rsjax._explore._tour import COUNT_MOVES, TOUR
 
 pytest.importorskip("ipywidgets")
 
@@ -93,21 +94,55 @@ def test_first_answer_is_the_apis(ex):
     assert ex.panels.value[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_moves_answer_as_the_api_does_and_never_compile(ex):
-    # one move of each slider after a first round that may build the kernels a setting needs
-    first = dict(k_u=2.0, k_v=2.5, M=1.2, T=5.0, eps=0.08, radius=0.6, count=128)
-    again = dict(k_u=2.3, k_v=3.1, M=1.7, T=6.5, eps=0.06, radius=0.9, count=64)
-    for name, value in first.items():
-        ex.set(**{name: value})
+def test_the_tour_compiles_nothing_after_the_first_answer(ex):
+    """Every move of the fixed tour (the slider ranges' ends and corners, rsjax._explore._tour) and
+    the count slider end to end, counted from the first answer on: the explorer built every kernel
+    its ranges can need meanwhile."""
+    assert ex.kernels >= 8  # fast, careful, stiff and both locates of each of its two configurations
     before = _engine.compiles()
     with CompileCounter() as cc:
-        for name, value in again.items():
+        for move in TOUR + COUNT_MOVES:
             g = ex.generation
-            ex.set(**{name: value})
-            assert ex.generation == g + 1 and ex.error is None
-            assert getattr(ex.settings, name) == pytest.approx(value)
+            ex.set(**move)
+            assert ex.generation == g + 1 and ex.error is None, (move, ex.error)
+            assert all(getattr(ex.settings, k) == v for k, v in move.items())
+    assert len(TOUR) >= 20
     assert cc.n == 0 and _engine.compiles() == before, f"compiled: {cc.names}"
+    ex.set(k_u=2.3, k_v=3.1, M=1.7, T=6.5, eps=0.06, radius=0.9, count=64)
     assert_matches_api(ex)
+
+
+def test_one_stored_state_count_for_every_T_of_the_slider():
+    """The states kept are static in the engine: one stride keeps the same number of them at every
+    T the slider offers (their batches have 60000 or 60001 steps at the default tf and dt)."""
+    from rsjax._explore._answer import POINTS, Storing, _steps
+    from rsjax._explore._settings import SLIDERS, Settings
+    from rsjax._params import steps_per_period
+
+    st = Storing.for_range(600.0, 0.01, (6.0,))
+    steps = {T: _steps(600.0, 0.01, T) for T in SLIDERS["T"].values()}
+    assert {60000, 60001} <= set(steps.values())
+    assert {-(-n // st.every) for n in steps.values()} == {st.n_store}
+    assert 0.9 * POINTS < st.n_store <= 1.1 * POINTS
+    # Solution.with_trajectory strides by ceil(steps / points): the points asked give this stride
+    for T in (2.0, 2.3, 6.0, 12.0):
+        s = Settings(T=T)
+        n = 600.0 * steps_per_period(T, 0.01) / T
+        assert -(-n // st.points(s)) == st.every
+
+
+def test_status_line_gives_each_stage_as_measured(ex):
+    ex.set(k_u=2.0)  # new gains: their Floquet rate is computed
+    sec = ex.seconds
+    assert sec["settle"] > 0 and sec["floquet"] > 0 and sec["drawing"] > 0
+    assert f"settle {sec['settle']:.2f}" in ex.status.value
+    assert f"Floquet {sec['floquet']:.2f} on its own thread" in ex.status.value
+    ex.set(eps=0.07)  # the same gains: the rate is reused, and the line says so
+    assert ex.seconds["floquet"] == 0.0 and "Floquet rate reused" in ex.status.value
+    ex.set(count=512)  # above STORE_ALL the slowest trajectory is rerun alone: that takes time
+    assert ex.seconds["slowest"] > 0.01
+    assert f"slowest trajectory {ex.seconds['slowest']:.2f}" in ex.status.value
+    ex.set(count=64, k_u=3.0, eps=0.05)
 
 
 def test_controls_of_the_slowest_are_zero_from_its_hitting_time(ex):

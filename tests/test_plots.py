@@ -197,3 +197,25 @@ def test_controls_panel_draws_what_the_closed_loop_applied():
     assert np.max(np.abs(lines["v"].get_ydata())) <= float(sol.peak_v) * (1 + 1e-9)
     assert np.max(np.abs(lines["u"].get_ydata())) <= float(sol.peak_u) * (1 + 1e-9)
     plt.close("all")
+
+
+def test_a_quantile_bounded_only_below_is_not_drawn_as_a_plateau_to_tf():
+    """The explorer's survival panel: a quantile whose upper confidence bound the sample cannot give
+    (q0.99 of 256 draws) has its grey bar end at the estimate, and a dotted arrow says the rest;
+    a bar drawn on to tf read as the survival curve levelling off at 0.01."""
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from rsjax._plot._explore import _quantile_mark
+
+    fig = Figure()
+    ax = fig.subplots()
+    ax.set_xlim(0.0, 600.0)
+    open_top = _quantile_mark(ax, 0.99, {"value": 310.0, "ci_low": 280.0, "ci_high": None})
+    bars = [a for a in open_top if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
+    assert len(bars) == 1 and max(bars[0].get_xdata()) == 310.0  # not on to 600 s
+    assert any("no upper bound" in getattr(a, "get_text", lambda: "")() for a in open_top)
+    closed = _quantile_mark(ax, 0.9, {"value": 250.0, "ci_low": 240.0, "ci_high": 262.0})
+    bars = [a for a in closed if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
+    assert [list(b.get_xdata()) for b in bars] == [[240.0, 262.0]]
+    assert not any("no upper bound" in getattr(a, "get_text", lambda: "")() for a in closed)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -15,9 +16,10 @@ import numpy as np
 from .._floquet import Floquet, floquet
 from .._options import Options
 from .._params import params as make_params
+from .._params import steps_per_period
 from .._settle import Settle, settle
 from .._solution import Solution
-from ._settings import Settings
+from ._settings import SLIDERS, Settings
 
 # stored states of the slowest trajectory: two to three a pixel of its panels, and eighteen a period
 # at the paper's T over a 600 s horizon
@@ -61,14 +63,56 @@ class Answer:
         }
 
 
+def _steps(tf: float, dt: float, T: float) -> int:
+    """The steps of a batch at T (rsjax.simulate's count: the shared steps per period at dt)."""
+    return int(math.ceil(tf * steps_per_period(T, dt) / T))
+
+
+@dataclasses.dataclass(frozen=True)
+class Storing:
+    """How the explorer keeps the slowest trajectory's states: every ``every``-th step, ``n_store``
+    states. Both are static in the engine (a new value compiles), so they are chosen once for the
+    whole T slider: its values give a batch 60000 or 60001 steps at the default tf and dt (the
+    shared steps per period round T / dt up to even), so ``every`` is the first stride at or above
+    tf / dt / POINTS for which all of them keep the same number of states."""
+
+    every: int
+    n_store: int
+
+    @classmethod
+    def for_range(cls, tf: float, dt: float, Ts=()) -> Storing:
+        steps = {_steps(tf, dt, T) for T in SLIDERS["T"].values(Ts)}
+        every = max(1, math.ceil(tf / dt / POINTS))
+        while len({math.ceil(n / every) for n in steps}) > 1:
+            every += 1
+        return cls(every, math.ceil(max(steps) / every))
+
+    def points(self, s: Settings) -> int:
+        """The ``points`` for Solution.with_trajectory that gives back this ``every`` (it strides by
+        ceil(steps / points))."""
+        return math.ceil(s.tf * steps_per_period(s.T, s.dt) / s.T / self.every)
+
+
 class Computer:
     """Answers for Settings, keeping the Floquet results already computed (a future each: the rate
     of new gains is computed on a thread of its own while the batch runs, which leaves the cores
     idle between its kernel calls)."""
 
-    def __init__(self):
+    def __init__(self, first: Settings):
         self._floquet: dict = {}
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="rsjax-floquet")
+        # fixed for the explorer's life: tf and dt are not sliders, T's values are
+        self.storing = Storing.for_range(first.tf, first.dt, (first.T,))
+
+    def warm(self) -> int:
+        """Build every engine kernel a move can need (rsjax._explore._warmup); returns how many."""
+        import jax
+
+        from . import _warmup
+
+        n_dev = len(jax.devices())
+        kernels = _warmup.needed(self.storing.every, self.storing.n_store, n_dev, STORE_ALL)
+        return _warmup.build_all(kernels, n_dev)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -77,7 +121,7 @@ class Computer:
         if s.gains not in self._floquet:
             # strict=False: where rho does not settle it is NaN, shown as no number, and the
             # hitting times are still answered
-            self._floquet[s.gains] = self._pool.submit(floquet, make_params(*s.gains), strict=False)
+            self._floquet[s.gains] = self._pool.submit(_timed, floquet, make_params(*s.gains), strict=False)
         return self._floquet[s.gains]
 
     def __call__(self, s: Settings, superseded=lambda: False) -> Answer | None:
@@ -85,10 +129,11 @@ class Computer:
         between stages: a stage that started runs to its end)."""
         p = make_params(*s.gains)
         t0 = time.perf_counter()
+        new_rate = s.gains not in self._floquet
         rate = self.floquet(s)
-        # states kept every `every` steps: a count that follows from tf and dt alone, since it is
-        # static in the engine (one from the hitting time would compile on every move)
-        every = max(1, int(np.ceil(s.tf / s.dt / POINTS)))
+        # states kept every `every` steps: one stride for every setting, since it is static in the
+        # engine (one from the hitting time would compile on every move)
+        every = self.storing.every
         # up to STORE_ALL draws the batch keeps every trajectory's states, and the slowest is read
         # off it: the storing kernel costs less than the plain one and a rerun, which pays the
         # per-step cost of the whole horizon again for one lane. Storing changes no result.
@@ -113,10 +158,22 @@ class Computer:
             # read off the batch where it kept the states, else rerun alone with the batch's step
             # and parameter path (Solution.with_trajectory does either): the batch's trajectory
             worst = int(np.argmax(np.where(st.solution.converged, st.hitting_times, -np.inf)))
-            slowest = st.solution.with_trajectory(worst, points=POINTS)
+            slowest = st.solution.with_trajectory(worst, points=self.storing.points(s))
         t2 = time.perf_counter()
         if superseded():
             return None
-        f = rate.result()  # a failure is raised here, as if computed in line
+        f, f_s = rate.result()  # a failure is raised here, as if computed in line
         t3 = time.perf_counter()
-        return Answer(s, st, slowest, f, {"settle": t1 - t0, "slowest": t2 - t1, "floquet": t3 - t2})
+        seconds = {
+            "settle": t1 - t0,
+            "slowest": t2 - t1,
+            "floquet": f_s if new_rate else 0.0,
+            "floquet_wait": t3 - t2,
+        }
+        return Answer(s, st, slowest, f, seconds)
+
+
+def _timed(fn, *args, **kwargs):
+    """(fn's value, the seconds it took): the time a stage took on its own thread."""
+    t0 = time.perf_counter()
+    return fn(*args, **kwargs), time.perf_counter() - t0

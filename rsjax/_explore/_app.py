@@ -59,6 +59,18 @@ def _fmt(name: str, v: float) -> str:
     return f"{v:.3f}"
 
 
+def stages(sec: dict, draw_s: float) -> str:
+    """The status line's stage times, each measured (rsjax._explore._answer.Answer.seconds)."""
+    rate = (
+        f"Floquet {sec['floquet']:.2f} on its own thread"
+        + (f", {sec['floquet_wait']:.2f} of it waited for" if sec["floquet_wait"] >= 0.005 else "")
+        if sec["floquet"] > 0
+        else "Floquet rate reused"
+    )
+    slowest = f"slowest trajectory {sec['slowest']:.2f}"
+    return f"settle {sec['settle']:.2f}, {slowest}, {rate}, drawing {draw_s:.2f}"
+
+
 class Explorer:
     """The explorer's state and widgets (``widget``, shown when the Explorer is a cell's value).
 
@@ -79,7 +91,7 @@ class Explorer:
     ):
         w = _widgets()
         self.background = bool(background)
-        self._computer = Computer()
+        self._computer = Computer(settings)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._idle = threading.Event()
@@ -94,8 +106,12 @@ class Explorer:
         self.error: str | None = None
         self.heatmap: Heatmap | None = None
         self.seconds: dict = {}
+        self.kernels = 0  # how many engine kernels the warm-up asked for (built or found built)
         self._last = ""
         self._heat_todo = None
+        # the kernels other settings need, built once after the first answer (set once built)
+        self._warmed = threading.Event()
+        self._warming: threading.Thread | None = None
         if landscape == "compute":
             self._heat_todo = lambda s: compute(s, heatmap_num, heatmap_count)
         elif landscape is not None and landscape is not False:
@@ -261,6 +277,13 @@ class Explorer:
                 self._served = n
             if self.error is None:
                 self._show_state("ready" if self._requested == n else "busy", self._last)
+        if self._warming is None and self.answer is not None:
+            # on a thread of its own, so that moves are answered meanwhile (a move that needs a
+            # kernel still compiling waits for that one only)
+            self._warming = threading.Thread(target=self._warm, name="rsjax-explore-warm", daemon=True)
+            self._warming.start()
+            if not self.background:
+                self._warming.join()
         if self._heat_todo is not None and self.answer is not None:
             todo, self._heat_todo = self._heat_todo, None
             self._show_state("busy", "computing the landscape heatmap (once)")
@@ -278,11 +301,24 @@ class Explorer:
             if self._requested == self._served:
                 self._idle.set()
 
+    def _warm(self) -> None:
+        try:
+            self.kernels = self._computer.warm()
+        except Exception as e:  # the moves go on and build what they need; the status line says why
+            self.error = f"building kernels: {type(e).__name__}: {e}"
+            self._show_state("ready", self._last + f"; {html.escape(self.error)}")
+        finally:
+            self._warmed.set()
+
     def wait(self, timeout: float | None = 120.0) -> Explorer:
-        """Block until every move so far is answered and drawn (raises TimeoutError after
-        ``timeout`` seconds)."""
+        """Block until every move so far is answered and drawn, and the kernels other settings need
+        are built (raises TimeoutError after ``timeout`` seconds)."""
+        t0 = time.monotonic()
         if not self._idle.wait(timeout):
             raise TimeoutError(f"explore: no answer within {timeout} s")
+        left = None if timeout is None else max(0.0, timeout - (time.monotonic() - t0))
+        if self.answer is not None and not self._warmed.wait(left):
+            raise TimeoutError(f"explore: the kernels were not built within {timeout} s")
         return self
 
     def close(self) -> None:
@@ -311,10 +347,7 @@ class Explorer:
         self.answer = ans
         self.generation += 1
         sec = ans.seconds
-        self._last = (
-            f"answered in {compute_s + draw_s:.2f} s (settle {sec['settle']:.2f}, slowest trajectory "
-            f"{sec['slowest']:.2f}, Floquet {sec['floquet']:.2f}, drawing {draw_s:.2f})"
-        )
+        self._last = f"answered in {compute_s + draw_s:.2f} s ({stages(sec, draw_s)})"
         self.seconds = dict(sec, drawing=draw_s, total=compute_s + draw_s)
 
     def _draw_heatmap(self, s: Settings) -> None:

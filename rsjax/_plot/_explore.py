@@ -31,6 +31,33 @@ def _edges(v) -> np.ndarray:
     return np.concatenate([[v[0] ** 2 / mid[0]], mid, [v[-1] ** 2 / mid[-1]]])
 
 
+def _quantile_mark(ax, q: float, v: dict) -> list:
+    """A quantile's estimate (a tick) and its confidence interval (a grey bar) at height 1 - q.
+    Where the sample bounds it only from below (ci_high None: too few draws beyond it), the bar
+    stops at the estimate and a thin dotted arrow says "no upper bound" (a bar drawn on to tf
+    would read as the survival curve levelling off at 1 - q)."""
+    lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
+    y = 1 - q
+    if v["ci_high"] is not None:
+        out = ax.plot([lo, v["ci_high"]], [y, y], "-", color="gray", lw=3, alpha=0.7)
+        name = f"q{q:g}"
+    else:
+        out = ax.plot([lo, v["value"]], [y, y], "-", color="gray", lw=3, alpha=0.7)
+        out += [
+            ax.annotate(
+                "",
+                xy=(1.0, y),
+                xycoords=("axes fraction", "data"),
+                xytext=(v["value"], y),
+                arrowprops={"arrowstyle": "->", "ls": ":", "color": "gray", "lw": 0.8},
+            )
+        ]
+        name = f"q{q:g} (no upper bound)"
+    out += ax.plot(v["value"], y, "|", color="k", ms=10)
+    out.append(ax.text(v["value"], y * 1.15, name, fontsize=7, ha="center"))
+    return out
+
+
 class Panels:
     """The four panels of an explorer answer (rsjax._explore._answer.Answer) on ``fig``."""
 
@@ -115,12 +142,7 @@ class Panels:
         self.s_marks = []
         for q, v in res.quantiles.items():
             if float(q) < 1 and v["value"] is not None:
-                lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
-                hi = v["ci_high"] if v["ci_high"] is not None else res.tf
-                y = 1 - float(q)
-                self.s_marks += ax.plot([lo, hi], [y, y], "-", color="gray", lw=3, alpha=0.7)
-                self.s_marks += ax.plot(v["value"], y, "|", color="k", ms=10)
-                self.s_marks.append(ax.text(v["value"], y * 1.15, f"q{float(q):g}", fontsize=7, ha="center"))
+                self.s_marks += _quantile_mark(ax, float(q), v)
         T = res.T_estimate
         self.s_max.set_xdata([np.nan if T is None else T] * 2)
         ax.set_xlim(0.0, res.tf)
@@ -139,6 +161,8 @@ class Panels:
         n = np.linalg.norm(st, axis=-1)
         u, v = (a[keep] for a in sol.controls())
         t_end = hit if np.isfinite(hit) else float(t[-1])
+        if not t_end > 0:  # started inside the ball (r < eps): show what was stored
+            t_end = float(t[-1]) if t[-1] > 0 else 1.0
         self.n_line.set_data(t, n)
         self.n_eps.set_ydata([eps, eps])
         self.norm.set_xlim(0.0, t_end * 1.03)
