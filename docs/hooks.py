@@ -145,17 +145,26 @@ def bench_figure(report: dict) -> str:
 
 
 def _svg(fig) -> str:
-    """The figure laid out and written as inline SVG (closed afterwards)."""
+    """The figure laid out and written as inline SVG (closed afterwards), as one raw HTML block.
+
+    Python-Markdown knows no <svg> block, so an SVG on its own made a paragraph: every line that
+    ended in two spaces got a <br />, and a <p> came in, which ended the SVG early in the browser (a
+    blank figure, which ``mkdocs build --strict`` does not notice). Inside a <div> it is raw HTML to
+    the closing tag, provided no line of it is blank; lines are trimmed, the metadata (a date) left
+    out."""
     import io
+    import re
 
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
     buf = io.StringIO()
-    fig.savefig(buf, format="svg")
+    fig.savefig(buf, format="svg", metadata={"Date": None})
     plt.close(fig)
     svg = buf.getvalue()
-    return svg[svg.index("<svg") :]
+    svg = re.sub(r"\s*<metadata>.*?</metadata>", "", svg[svg.index("<svg") :], flags=re.S)
+    lines = [ln.strip() for ln in svg.splitlines() if ln.strip()]
+    return '<div class="rsjax-figure">\n' + "\n".join(lines) + "\n</div>"
 
 
 def _fill(markdown: str, report: dict) -> str:

@@ -320,3 +320,53 @@ def test_performance_page_is_filled_from_the_json():
     for r in report["results"]:
         assert f"| {r['name']} | {r['n']} | {r['traj_steps_per_s']:.3g} |" in page, r["name"]
     assert "<svg" in page
+
+
+def _rendered_svg(markdown_text: str) -> list[str]:
+    """The tags inside the first <svg> of the page as Python-Markdown renders it with the site's
+    extensions (mkdocs.yml), in order; an early </svg> ends the list where the browser would."""
+    from html.parser import HTMLParser
+
+    import markdown
+    import yaml
+
+    exts = [
+        e if isinstance(e, str) else next(iter(e))
+        for e in yaml.safe_load((ROOT / "mkdocs.yml").read_text())["markdown_extensions"]
+    ]
+    html = markdown.markdown(markdown_text, extensions=exts)
+
+    class Tags(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.depth, self.tags, self.done = 0, [], False
+
+        def handle_starttag(self, tag, attrs):
+            if self.done:
+                return
+            if tag == "svg":
+                self.depth += 1
+            if self.depth:
+                self.tags.append(tag)
+
+        def handle_endtag(self, tag):
+            if tag == "svg" and self.depth:
+                self.depth -= 1
+                self.done = not self.depth
+
+    p = Tags()
+    p.feed(html)
+    return p.tags
+
+
+def test_inline_figures_survive_markdown_whole():
+    """The Performance and Architecture figures are inline SVG: Markdown once broke them with <p>
+    and <br /> (the browser ended the SVG there: a blank figure). Each renders with every shape
+    of the drawing and no paragraph or line break inside (tests/browser checks them on screen)."""
+    hooks = _load("hooks")
+    report = hooks._bench()
+    for name, svg in (("architecture", hooks.architecture_figure()), ("bench", hooks.bench_figure(report))):
+        tags = _rendered_svg(f"Some text.\n\n{svg}\n\nMore text.\n")
+        assert "p" not in tags and "br" not in tags, name
+        for shape in ("path", "g"):  # matplotlib writes text as paths too
+            assert tags.count(shape) == len(re.findall(rf"<{shape}[\s>/]", svg)) > 0, (name, shape)
