@@ -14,6 +14,7 @@ import numpy as np
 from ._cases import machine, standard_case
 from ._own import _early_exit, _explore_move, _rsjax, _stiff_cost, _tol
 from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _yardstick
+from ._tour import _explore_tour
 
 WORKERS = {
     "early-exit-90-10": lambda c, a: _early_exit(c, a),
@@ -32,6 +33,8 @@ WORKERS = {
     "jax-plain-rk4": lambda c, a: _plain_rk4(c),
     "explore-move-256": lambda c, a: _explore_move(c, 256),
     "explore-move-1024": lambda c, a: _explore_move(c, 1024),
+    "explore-tour-256": lambda c, a: _explore_tour(c, 256),
+    "explore-tour-1024": lambda c, a: _explore_tour(c, 1024),
 }
 
 
@@ -63,6 +66,12 @@ NOTES = {
         "first answer's"
     ),
     "explore-move-1024": "as explore-move-256, with 1024 initial conditions",
+    "explore-tour-256": (
+        "rsjax.explore, 256 initial conditions, tf 600 s: the tour of the slider ranges' ends and corners "
+        "(rsjax._explore._tour); move_s_max and slowest_move the slowest, compile_s the first answer's "
+        "with every kernel built"
+    ),
+    "explore-tour-1024": "as explore-tour-256, with 1024 initial conditions",
     "stiff-cost-8x8-gains": (
         "cost_ratio: wall time per trajectory over the 8 x 8 (k_u, k_v) grid "
         "against the paper's gains, 600 s at dt 0.01"
@@ -117,6 +126,7 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             pass
     plan.append(("early-exit-90-10", dict(case, tf=400.0)))
     plan += [("explore-move-256", dict(case, n=256)), ("explore-move-1024", dict(case, n=1024))]
+    plan += [(f"explore-tour-{n}", dict(case, n=n, tf=600.0)) for n in (256, 1024)]
     plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
     results, ref_hits = [], None
     for name, c in plan:
@@ -156,6 +166,8 @@ def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None,
             "move_s_max",
             "moves",
             "stage_s_median",
+            "slowest_move",
+            "compiles_after_first_answer",
         ):
             if key in r:
                 row[key] = r[key]
