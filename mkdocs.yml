@@ -14,6 +14,9 @@ exclude_docs: |
 
 theme:
   name: material
+  # the system's fonts: no request to Google Fonts, which fails offline (a console error on every
+  # page, which the browser check counts) and tells a third party who reads the docs
+  font: false
   features:
     - navigation.sections
     - navigation.top

@@ -265,12 +265,12 @@ def on_files(files, config):
     nbs = _notebooks()
     quick = nbs.quick_mode()
     for path in nbs.NOTEBOOKS:
-        nb, _ = nbs.executed(path, quick)
-        files.append(
-            File.generated(
-                config, nbs.page_name(path), content=nbs.to_markdown(nb, f"notebooks/{path.name}", quick)
-            )
-        )
+        if nbs.mode() == "skip":
+            content = nbs.skipped_markdown(path)
+        else:
+            nb, _ = nbs.executed(path, quick)
+            content = nbs.to_markdown(nb, f"notebooks/{path.name}", quick)
+        files.append(File.generated(config, nbs.page_name(path), content=content))
     return files
 
 

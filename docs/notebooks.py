@@ -13,8 +13,12 @@ Python block, its output below it (text as a text block, figures as inline PNG i
 is). No nbconvert is needed.
 
 Where: ``$RSJAX_NOTEBOOK_CACHE`` (the test suite points it into its per-run folder), else
-``build/notebooks/`` (ignored by git). Mode: ``$RSJAX_DOCS_NOTEBOOKS`` = ``quick`` (default: small
-samples, a few minutes at most) or ``full`` (the studies' own sizes).
+``build/notebooks/`` (ignored by git). Mode: ``$RSJAX_DOCS_NOTEBOOKS`` = ``full`` (default: the
+studies' own sizes, so the site shows their real answers; executed once per change of the sources,
+then cached), ``quick`` (small samples: the test suite's, whose answers are not the studies') or
+``skip`` (no study executed, each page says so: the browser check's build of the other pages).
+Executed here, a study sees ``RSJAX_NOTEBOOK_STATIC=1``: its page will run no kernel, so what
+only a live page can show (Study 5's widgets) is replaced by what a static one can.
 """
 
 from __future__ import annotations
@@ -31,11 +35,20 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 # the kernel's matplotlib backend: Jupyter's inline one, so that every figure a cell shows is kept
 # in its outputs as a PNG (Agg would draw nothing there)
 BACKEND = "module://matplotlib_inline.backend_inline"
-FORMAT = "2"  # of a cache entry: bump when how a notebook is executed changes
+FORMAT = "3"  # of a cache entry: bump when how a notebook is executed changes
+MODES = ("full", "quick", "skip")
+
+
+def mode() -> str:
+    """$RSJAX_DOCS_NOTEBOOKS: full (default), quick or skip."""
+    m = os.environ.get("RSJAX_DOCS_NOTEBOOKS", "full")
+    if m not in MODES:
+        raise ValueError(f"RSJAX_DOCS_NOTEBOOKS: must be one of {', '.join(MODES)}, got {m!r}")
+    return m
 
 
 def quick_mode() -> bool:
-    return os.environ.get("RSJAX_DOCS_NOTEBOOKS", "quick") != "full"
+    return mode() == "quick"
 
 
 def cache_dir() -> pathlib.Path:
@@ -89,6 +102,7 @@ def execute(
         **(env or {}),
         "MPLBACKEND": BACKEND,
         "RSJAX_NOTEBOOK_QUICK": "1" if quick else "0",
+        "RSJAX_NOTEBOOK_STATIC": "1",
     }
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -181,6 +195,15 @@ def to_markdown(nb, source: str, quick: bool) -> str:
                 out.append("```python\n" + cell.source + "\n```")
             out += [s for s in map(_output, cell.get("outputs", [])) if s]
     return "\n\n".join(out) + "\n"
+
+
+def skipped_markdown(path: pathlib.Path) -> str:
+    """The page of a study this build did not execute (RSJAX_DOCS_NOTEBOOKS=skip)."""
+    title = next((ln[2:] for ln in path.read_text().splitlines() if ln.startswith("# # ")), path.stem)
+    return (
+        f"# {title}\n\nNot executed in this build (`RSJAX_DOCS_NOTEBOOKS=skip`, which builds the other "
+        f"pages quickly); `mkdocs build` executes `notebooks/{path.name}` at full size.\n"
+    )
 
 
 def page_name(path: pathlib.Path) -> str:

@@ -19,27 +19,13 @@
 # (16)-(17): their median, their tail, and the worst case found, a lower bound of T(eps, r) of
 # Theorem 2? And does the Floquet rate of the linearised error system track the worst case as the
 # gains move?
-#
-# `rsjax.explore()` answers one point at a time, as fast as a slider moves. Each answer is what
-# `rsjax.settle` gives for the same settings (the sampled initial conditions, their hitting times
-# and statistics), the slowest trajectory rerun alone with its states kept, and `rsjax.floquet`.
-# The panels: the survival curve P(tau > t) with its pointwise band and the largest hitting time
-# found; |x^(t)| of the slowest trajectory against eps; its controls as applied (zero once
-# |x^| < eps: the switch latches); its contact point's path (the paper's Figure 3). The heatmap
-# beside the sliders is the worst case over a coarse (k_u, k_v) grid at the first (M, T, eps, r);
-# a click on it moves the gains there. "Settings as code" writes the current point as a Python
-# call and as a sweep TOML.
-#
-# In Jupyter (or Voilà: `voila notebooks/05_explore.ipynb`), move the sliders. On this page, the
-# widgets are static: a snapshot of the first answer follows them, after a screenshot of the
-# explorer in a browser (CI's browser check, after moving k_u with the keyboard).
-#
-# <!-- docs-image: images/explore.png | The explorer in headless Chromium under Voilà after a k_u move -->
 
 # %%
 import os
 
 QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
+# executed for the docs site (docs/notebooks.py), whose page runs no kernel: the widgets are static
+STATIC = os.environ.get("RSJAX_NOTEBOOK_STATIC") == "1"
 
 from IPython.display import Image, Markdown, display
 
@@ -47,67 +33,85 @@ import rsjax
 
 rsjax.enable_compilation_cache()
 devices = rsjax.use_all_cores()
-
-# %% [markdown]
-# The explorer at the paper's point, 256 initial conditions on the unit sphere (64 in the quick
-# mode, which also leaves out the heatmap).
-
-# %%
 ex = rsjax.explore(
     count=64 if QUICK else 256,
-    landscape=None if QUICK else "compute",
-    heatmap_num=6,
-    heatmap_count=32,
+    heatmap_num=3 if QUICK else 6,
+    heatmap_count=8 if QUICK else 32,
 )
 ex
 
 # %% [markdown]
-# A snapshot of its first answer, for a page where the widgets do not run.
+# `rsjax.explore()` answers one point at a time, as fast as a slider moves. Each answer is what
+# `rsjax.settle` gives for the same settings (the sampled initial conditions, their hitting times
+# and statistics), the slowest trajectory with its states kept, and `rsjax.floquet`. The panels:
+# the survival curve P(tau > t) with its pointwise band and the largest hitting time found;
+# |x^(t)| of the slowest trajectory against eps; its controls as applied (zero once |x^| < eps:
+# the switch latches); its contact point's path (the paper's Figure 3). The heatmap beside the
+# sliders is the worst case over a coarse (k_u, k_v) grid at the first (M, T, eps, r); a click on
+# it moves the gains there. "Settings as code" writes the current point as a Python call and as a
+# sweep TOML.
+#
+# **Live or static.** Under Jupyter or Voilà (`bash scripts/voila.sh`) the explorer above is live:
+# move its sliders, and nothing else on the page runs. On the docs site no kernel runs, so the
+# widgets cannot appear (the one line above stands for them); there, and only there, a screenshot
+# of the live explorer (CI's browser check, after a k_u move), a snapshot of the first answer and
+# a scripted sweep of k_u follow.
+#
+# <!-- docs-image: images/explore.png | The explorer in headless Chromium under Voilà after a k_u move -->
 
 # %%
-ex.wait(timeout=600)
-n = ex.answer.numbers()
-display(Image(ex.panels.value))
-display(
-    Markdown(
-        f"median {n['median']:.2f} s, q0.9 {n['q90']:.2f} s, worst found {n['worst']:.2f} s"
-        f"{' (a near miss)' if n['worst_near_miss'] else ''}; Floquet rho {n['rho']:.5f}, "
-        f"e-fold time {n['efold']:.1f} s; not converged by tf: {n['not_converged']:.1%}"
-    )
-)
-
-# %% [markdown]
-# The same moves a user makes with the slider, from code: k_u across a decade around the paper's
-# 3, at the paper's k_v, M, T and eps. Each `set` is one move; `wait` returns once it is drawn.
-
-# %% tags=["answer"]
-rows = []
-for k_u in (1.0, 2.0, 3.0, 5.0) if not QUICK else (2.0, 3.0):
-    ex.set(k_u=k_u)
+if STATIC:
     ex.wait(timeout=600)
     n = ex.answer.numbers()
-    rows.append((k_u, n["median"], n["worst"], n["efold"]))
-display(
-    Markdown(
-        "| k_u | median [s] | worst found [s] | Floquet e-fold time [s] |\n|---|---|---|---|\n"
-        + "\n".join(f"| {k:g} | {m:.1f} | {w:.1f} | {e:.1f} |" for k, m, w, e in rows)
+    display(Markdown("The first answer, drawn by the explorer (a static snapshot for this page):"))
+    display(Image(ex.panels.value))
+    display(
+        Markdown(
+            f"median {n['median']:.2f} s, q0.9 {n['q90']:.2f} s, worst found {n['worst']:.2f} s"
+            f"{' (a near miss)' if n['worst_near_miss'] else ''}; Floquet rho {n['rho']:.5f}, "
+            f"e-fold time {n['efold']:.1f} s; not converged by tf: {n['not_converged']:.1%}"
+        )
     )
-)
-best = min(rows, key=lambda r: r[2])
-slowest_rate = max(rows, key=lambda r: r[3])
-print(
-    f"Moving k_u alone from {rows[0][0]:g} to {rows[-1][0]:g} at the paper's k_v, M, T and eps, the "
-    f"worst sampled hitting time ranges from {min(r[2] for r in rows):.1f} s to "
-    f"{max(r[2] for r in rows):.1f} s, smallest at k_u = {best[0]:g}, and the median from "
-    f"{min(r[1] for r in rows):.1f} s to {max(r[1] for r in rows):.1f} s. The Floquet e-fold time "
-    f"is longest at k_u = {slowest_rate[0]:g} ({slowest_rate[3]:.1f} s): "
-    + (
-        "the slowest local rate and the largest worst case fall at the same k_u"
-        if slowest_rate[0] == max(rows, key=lambda r: r[2])[0]
-        else "the slowest local rate and the largest worst case fall at different k_u, so the "
-        "linearisation alone does not rank these points"
+
+# %% [markdown]
+# The answer below is a scripted sweep, made on the docs site only: the moves a user makes with
+# the slider, from code, k_u across a decade around the paper's 3 at the paper's k_v, M, T and
+# eps. Each `set` is one move; `wait` returns once it is drawn.
+
+# %% tags=["answer"]
+if not STATIC:
+    print(
+        "Live page: move the k_u slider above to see how the median, the worst case found and the "
+        "Floquet e-fold time move (the docs site's Study 5 page scripts that sweep instead)."
     )
-    + f". Every number is the explorer's answer, which is rsjax.settle's for the same settings "
-    f"({ex.settings.count} initial conditions)."
-)
-ex.set(k_u=3.0)  # back at the paper's point for whoever moves the sliders next
+else:
+    rows = []
+    for k_u in (1.0, 2.0, 3.0, 5.0) if not QUICK else (2.0, 3.0):
+        ex.set(k_u=k_u)
+        ex.wait(timeout=600)
+        n = ex.answer.numbers()
+        rows.append((k_u, n["median"], n["worst"], n["efold"]))
+    display(
+        Markdown(
+            "| k_u | median [s] | worst found [s] | Floquet e-fold time [s] |\n|---|---|---|---|\n"
+            + "\n".join(f"| {k:g} | {m:.1f} | {w:.1f} | {e:.1f} |" for k, m, w, e in rows)
+        )
+    )
+    best = min(rows, key=lambda r: r[2])
+    slowest_rate = max(rows, key=lambda r: r[3])
+    print(
+        f"Moving k_u alone from {rows[0][0]:g} to {rows[-1][0]:g} at the paper's k_v, M, T and eps, "
+        f"the worst sampled hitting time ranges from {min(r[2] for r in rows):.1f} s to "
+        f"{max(r[2] for r in rows):.1f} s, smallest at k_u = {best[0]:g}, and the median from "
+        f"{min(r[1] for r in rows):.1f} s to {max(r[1] for r in rows):.1f} s. The Floquet e-fold "
+        f"time is longest at k_u = {slowest_rate[0]:g} ({slowest_rate[3]:.1f} s): "
+        + (
+            "the slowest local rate and the largest worst case fall at the same k_u"
+            if slowest_rate[0] == max(rows, key=lambda r: r[2])[0]
+            else "the slowest local rate and the largest worst case fall at different k_u, so "
+            "the linearisation alone does not rank these points"
+        )
+        + f". Every number is the explorer's answer, which is rsjax.settle's for the same settings "
+        f"({ex.settings.count} initial conditions)."
+    )
+    ex.set(k_u=3.0)  # back at the paper's point

@@ -24,6 +24,7 @@ from ._settings import COUNTS, SLIDERS, Settings, label
 DPI = 80
 PANELS_INCHES = (11.0, 7.5)
 HEATMAP_INCHES = (5.2, 4.4)
+CONTROLS_WIDTH = "560px"
 NUMBERS = (
     ("median", "median hitting time", "s"),
     ("q90", "q0.9 hitting time", "s"),
@@ -153,7 +154,12 @@ class Explorer:
         else:
             self._events = Event(source=self.heat_image, watched_events=["click"])
             self._events.on_dom_event(self.click_heatmap)
-        controls = w.VBox([*self.sliders.values(), self.status, self.numbers])
+        # a fixed width: the numbers' and the status line's text change length on every move, and a
+        # column that followed them moved the heatmap beside it (a click landed elsewhere)
+        controls = w.VBox(
+            [*self.sliders.values(), self.status, self.numbers],
+            layout=w.Layout(width=CONTROLS_WIDTH, min_width=CONTROLS_WIDTH),
+        ).add_class("rsjax-controls")
         code = w.Accordion(children=[w.VBox([self.copy, self.code])], titles=("Settings as code",))
         self.widget = w.VBox([w.HBox([controls, self.heat_image]), self.panels, code]).add_class(
             "rsjax-explorer"

@@ -43,6 +43,7 @@ NOTEBOOK = pathlib.Path(os.environ.get("RSJAX_BROWSER_NOTEBOOK") or ROOT / "note
 # conditions and the heatmap), not the quick one the check runs by default
 SCREENSHOT = os.environ.get("RSJAX_BROWSER_SCREENSHOT")
 FULL = bool(SCREENSHOT)
+VOILA = ROOT / "scripts" / "voila.sh"
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 # the first page load executes the notebook (import rsjax, compile and run the first settle); a
@@ -77,21 +78,18 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def voila_url(tools, tmp_path_factory):
     """Voila serving the notebook (converted to .ipynb in a temporary folder) on a free port."""
-    import jupytext
-
     work = tmp_path_factory.mktemp("voila")
-    ipynb = work / (NOTEBOOK.stem + ".ipynb")
-    jupytext.write(jupytext.read(NOTEBOOK), ipynb)
     port = _free_port()
     env = dict(os.environ, PYDEVD_DISABLE_FILE_VALIDATION="1")
-    if not FULL:  # the notebook's quick mode (64 initial conditions, no heatmap)
+    if not FULL:  # the notebook's quick mode (64 initial conditions, a 3 x 3 heatmap)
         env["RSJAX_NOTEBOOK_QUICK"] = "1"
     env.pop("MPLBACKEND", None)  # the kernel's own (inline) backend, as in a user's notebook
+    env.pop("RSJAX_NOTEBOOK_STATIC", None)  # a live page
+    env.update(RSJAX_VOILA_NOTEBOOK=str(NOTEBOOK), RSJAX_VOILA_DIR=str(work))
     log = open(work / "voila.log", "w")  # closed below
-    cmd = [sys.executable, "-m", "voila", str(ipynb), f"--port={port}", "--no-browser"]
-    # jupytext's JupyterLab extension (installed with jupytext) fails to load in Voila's page
-    cmd += ["--Voila.ip=127.0.0.1", "--show_tracebacks=True"]
-    cmd += ["--VoilaConfiguration.extension_denylist=jupyterlab-jupytext"]
+    # the documented command (docs/explore.md), on a free port of this machine
+    cmd = ["bash", str(VOILA), f"--port={port}", "--no-browser", "--Voila.ip=127.0.0.1"]
+    cmd += ["--show_tracebacks=True"]
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}/"
     try:
@@ -150,6 +148,11 @@ def browser(tools):
                     print("console:", entry.get("message"))
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def _severe(driver) -> list[str]:
+    """The SEVERE entries of the browser's console since the last call (reading drains the log)."""
+    return [e.get("message", "") for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
 
 
 def _wait(driver, timeout, what, fn):
@@ -260,6 +263,9 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     gen0 = _quiet(driver, REDRAW_TIMEOUT, "the page to be quiet (status ready, unchanged)")
     before, median0 = _settings(driver), _value(driver, "median")
     t_load = time.monotonic() - t0
+    heat = lambda: driver.find_element("css selector", ".rsjax-heatmap")
+    assert heat().is_displayed() and heat().size["width"] > 100, "no heatmap beside the sliders"
+    heat_at = heat().location
 
     # ten options to the right: the gain slider's values are about 4.7% apart, so k_u grows by
     # about a half
@@ -284,7 +290,98 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
         print(f"screenshot copied to {dest}")
 
     assert gen1 > gen0
+    # the heatmap keeps its place while the numbers beside it change (a click maps through it)
+    assert heat().location == heat_at, (heat_at, heat().location)
+    assert not _severe(driver), "SEVERE entries in the browser console"
     assert after["k_u"] > before["k_u"] * 1.3, (before, after)
     assert {k: v for k, v in after.items() if k != "k_u"} == {k: v for k, v in before.items() if k != "k_u"}
     assert median1 != median0, (median0, median1)
     assert median1 == pytest.approx(_api_median(after), rel=1e-9, nan_ok=True), after
+
+
+# ---- the docs site's inline figures ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def docs_url(tools, tmp_path_factory):
+    """The docs site built (``mkdocs build --strict``, the studies not executed: they have their own
+    test) and served over HTTP on a free port."""
+    pytest.importorskip("mkdocs")
+    site = tmp_path_factory.mktemp("docs") / "site"
+    env = dict(os.environ, RSJAX_DOCS_NOTEBOOKS="skip", NO_MKDOCS_2_WARNING="1")
+    res = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    port = _free_port()
+    cmd = [sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1", "--directory", str(site)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            with contextlib.suppress(OSError):
+                with socket.create_connection(("127.0.0.1", port), timeout=1):
+                    break
+            if time.monotonic() > deadline:
+                pytest.fail(f"http.server did not listen on {port}")
+            time.sleep(0.2)
+        yield f"http://127.0.0.1:{port}/"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+# what the page's figure is drawn from: docs/hooks.py makes each inline SVG at build time
+FIGURES = {"performance": "bench", "architecture": "architecture"}
+
+SHAPES_JS = """
+const svg = document.querySelector('article .rsjax-figure svg');
+if (!svg) return null;
+svg.scrollIntoView({block: 'center'});
+const box = svg.getBoundingClientRect();
+const paths = Array.from(svg.querySelectorAll('path'));
+// what is drawn: paths and glyph uses outside <defs> and <clipPath> (those only define), less the
+// empty ones (a space's glyph has no outline)
+const target = e => e.tagName === 'use' ? svg.querySelector(e.getAttribute('xlink:href')) : e;
+const empty = e => { const t = target(e); return !t || !(t.getAttribute('d') || '').trim(); };
+const shapes = Array.from(svg.querySelectorAll('path, use'))
+  .filter(e => !e.closest('defs, clipPath') && !empty(e));
+const onScreen = shapes.filter(p => {
+  const r = p.getBoundingClientRect();
+  return (r.width > 0 || r.height > 0) && r.right > box.left && r.left < box.right
+    && r.bottom > box.top && r.top < box.bottom;
+});
+return {width: box.width, height: box.height, paths: paths.length, shapes: shapes.length,
+        on_screen: onScreen.length,
+        inside_p: !!svg.closest('p'), breaks: svg.querySelectorAll('br, p').length};
+"""
+
+
+@pytest.mark.parametrize("page", sorted(FIGURES))
+def test_docs_figure_is_drawn_on_screen(docs_url, browser, page):
+    """The Performance and Architecture pages' figures: inline SVG, once blank because Markdown broke
+    them with <p> and <br />. In the browser, the SVG holds every shape the build drew, sized and
+    on screen, and the console has no SEVERE entry."""
+    import importlib.util as iu
+
+    spec = iu.spec_from_file_location("_rsjax_docs_hooks", ROOT / "docs" / "hooks.py")
+    hooks = iu.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    if FIGURES[page] == "architecture":
+        svg = hooks.architecture_figure()
+    else:
+        svg = hooks.bench_figure(hooks._bench())
+    drawn = svg.count("<path")
+    browser.get(docs_url + page + "/")
+    got = _wait(browser, 30, f"the {page} figure", lambda d: d.execute_script(SHAPES_JS))
+    print(f"{page}: {got}")
+    assert got["width"] > 300 and got["height"] > 150, got
+    assert not got["inside_p"] and got["breaks"] == 0, got
+    assert got["paths"] == drawn, (got, drawn)  # the browser did not end the SVG early
+    # every drawn shape (boxes, arrows, dots, lines, each glyph of the labels) has its size, in view
+    assert got["shapes"] >= 50 and got["on_screen"] == got["shapes"], got
+    assert not _severe(browser), "SEVERE entries in the browser console"
