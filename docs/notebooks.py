@@ -199,7 +199,7 @@ def to_markdown(nb, source: str, quick: bool) -> str:
 
 def skipped_markdown(path: pathlib.Path) -> str:
     """The page of a study this build did not execute (RSJAX_DOCS_NOTEBOOKS=skip)."""
-    title = next((ln[2:] for ln in path.read_text().splitlines() if ln.startswith("# # ")), path.stem)
+    title = next((ln[4:] for ln in path.read_text().splitlines() if ln.startswith("# # ")), path.stem)
     return (
         f"# {title}\n\nNot executed in this build (`RSJAX_DOCS_NOTEBOOKS=skip`, which builds the other "
         f"pages quickly); `mkdocs build` executes `notebooks/{path.name}` at full size.\n"

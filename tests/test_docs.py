@@ -20,6 +20,8 @@ import inspect
 import pathlib
 import re
 
+import pytest
+
 import rsjax
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -370,3 +372,44 @@ def test_inline_figures_survive_markdown_whole():
         assert "p" not in tags and "br" not in tags, name
         for shape in ("path", "g"):  # matplotlib writes text as paths too
             assert tags.count(shape) == len(re.findall(rf"<{shape}[\s>/]", svg)) > 0, (name, shape)
+
+
+def test_docs_build_runs_the_studies_at_full_size_unless_told(monkeypatch):
+    """The site shows the studies' real answers: the docs build executes them in full mode unless
+    RSJAX_DOCS_NOTEBOOKS says quick (the suite's) or skip (each page then says it was not run)."""
+    nbs = _load("notebooks")
+    monkeypatch.delenv("RSJAX_DOCS_NOTEBOOKS", raising=False)
+    assert nbs.mode() == "full" and not nbs.quick_mode()
+    monkeypatch.setenv("RSJAX_DOCS_NOTEBOOKS", "quick")
+    assert nbs.quick_mode()
+    monkeypatch.setenv("RSJAX_DOCS_NOTEBOOKS", "fast")
+    with pytest.raises(ValueError, match="^RSJAX_DOCS_NOTEBOOKS: must be one of full, quick, skip"):
+        nbs.mode()
+    page = nbs.skipped_markdown(ROOT / "notebooks" / "05_explore.py")
+    assert page.startswith("# Study 5: exploring the gains by hand\n") and "Not executed" in page
+
+
+def test_getting_started_lists_every_extra_and_no_empty_heading():
+    import tomllib
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    text = (DOCS / "getting-started.md").read_text()
+    missing = [e for e in extras if f"| `{e}` |" not in text]
+    assert not missing, f"getting-started.md's table of extras lacks {missing}"
+    # a heading followed by one of its own level or above, with nothing between: an empty section
+    heads = [(m.start(), m.end(), len(m[1]), m[0]) for m in re.finditer(r"^(#+) .+$", text, re.M)]
+    empty = [h[3] for h, nxt in zip(heads, heads[1:]) if not text[h[1] : nxt[0]].strip() and nxt[2] <= h[2]]
+    assert not empty, f"headings with nothing under them: {empty}"
+
+
+def test_the_documented_voila_command_is_the_browser_checks():
+    """docs/explore.md gives scripts/voila.sh, which is what tests/browser runs."""
+    assert "bash scripts/voila.sh" in (DOCS / "explore.md").read_text()
+    browser = (ROOT / "tests" / "browser" / "test_explore_browser.py").read_text()
+    assert 'VOILA = ROOT / "scripts" / "voila.sh"' in browser and '["bash", str(VOILA)' in browser
+    assert "extension_denylist" not in browser  # the script's, not the test's own
+
+
+def test_concepts_gives_the_near_miss_rate_once():
+    text = (DOCS / "concepts.md").read_text()
+    assert "37 of 4096 (0.9%)" in text and "0.6%" not in text and "two in a thousand" not in text
