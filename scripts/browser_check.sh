@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The explorer in a real browser (tests/browser, outside the suite and its time budget): installs
-# what is missing (Debian's Chromium and its driver with apt, the "browser" extra with pip into
-# .venv), then runs the test. Without apt (or when it fails) it says so in one line and exits 0.
+# The explorer in a real browser, and the docs site's figures (tests/browser, outside the suite and
+# its time budget): installs what is missing (Debian's Chromium and its driver with apt, the
+# "browser" and "docs" extras with pip into .venv), then runs the test. Without apt (or when it fails) it says so in one line and exits 0.
 # Arguments go to pytest. RSJAX_BROWSER_SCREENSHOT=docs/images/explore.png also saves the page.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,9 +29,10 @@ if [[ ! -x .venv/bin/python ]]; then
   python3 -m venv .venv
 fi
 . .venv/bin/activate
-if ! python -c "import voila, selenium, jupytext, ipywidgets" 2>/dev/null; then
+# the explorer's page (voila, selenium) and the docs site whose figures it checks (mkdocs)
+if ! python -c "import voila, selenium, jupytext, ipywidgets, mkdocs, material, mkdocstrings" 2>/dev/null; then
   log=$(mktemp)
-  python -m pip install -q -e ".[browser]" >"$log" 2>&1 || {
+  python -m pip install -q -e ".[browser,docs]" >"$log" 2>&1 || {
     tail -20 "$log"
     exit 1
   }

@@ -237,3 +237,32 @@ def test_a_newer_move_supersedes_a_running_one():
         assert_matches_api(ex)
     finally:
         ex.close()
+
+
+def test_worker_serves_the_newest_move_and_drops_the_superseded():
+    """rsjax._explore._worker alone: moves that come in while one is served supersede it; the one
+    being served sees superseded() turn true, and the once-tasks run when no move waits."""
+    import threading
+
+    from rsjax._explore._worker import Worker
+
+    served, dropped, idle = [], [], []
+    started, gate = threading.Event(), threading.Event()
+
+    def serve(n, payload, superseded):
+        if n == 1:
+            started.set()
+            gate.wait(10)  # the first move is slow: the next ones come in meanwhile
+        (dropped if superseded() else served).append(payload)
+
+    w = Worker(serve, lambda: idle.append(len(served)), background=True)
+    try:
+        w.request("a")
+        assert started.wait(10)
+        for p in ("b", "c", "d"):
+            w.request(p)
+        gate.set()
+        assert w.wait(10)
+        assert dropped == ["a"] and served == ["d"] and idle[-1] == 1
+    finally:
+        w.close()

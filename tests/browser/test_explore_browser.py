@@ -1,10 +1,13 @@
-"""The explorer in a real browser: Voila serves the notebook, headless Chromium renders it, Selenium
-moves a slider and reads the numbers the page shows back.
+"""The explorer in a real browser: Voila serves the notebook (scripts/voila.sh, the documented
+command), headless Chromium renders it, Selenium moves a slider and reads the numbers the page
+shows back; the heatmap must keep its place and the console hold no SEVERE entry. And the docs
+site, built, served and opened: the Performance and Architecture pages' inline SVG figures must
+have every shape drawn on screen.
 
 Outside the suite: marked ``browser`` and skipped unless pytest is given ``--browser``
 (tests/conftest.py); ``scripts/browser_check.sh`` installs what it needs and runs it. It needs
 Debian's Chromium and its driver (/usr/bin/chromium, /usr/bin/chromedriver) and the ``browser``
-extra (voila, selenium); without them it skips with one message.
+and ``docs`` extras (voila, selenium, mkdocs); without them it skips with one message.
 
 The page is read through the explorer's DOM contract: the root has the CSS class
 ``rsjax-explorer``; each slider the class ``rsjax-<name>``; the status ``.rsjax-state`` has
@@ -260,9 +263,21 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     root = lambda d: d.find_element("css selector", ".rsjax-explorer")
     _wait(driver, LOAD_TIMEOUT, "the explorer to render", root)
     _ready_after(driver, 0, LOAD_TIMEOUT, "the first result (status ready)")
+    t_first = time.monotonic() - t0
     gen0 = _quiet(driver, REDRAW_TIMEOUT, "the page to be quiet (status ready, unchanged)")
     before, median0 = _settings(driver), _value(driver, "median")
     t_load = time.monotonic() - t0
+    # the explorer is the page's first output, and a live page holds nothing only a static one needs
+    # (the snapshot's image, the scripted sweep's table): those run where widgets cannot
+    page = driver.execute_script(
+        """const outs = Array.from(document.querySelectorAll('.jp-OutputArea-output'));
+        const first = outs.find(o => o.textContent.trim() || o.querySelector('img, .rsjax-explorer'));
+        const foreign = sel => Array.from(document.querySelectorAll(sel)).filter(
+            e => !e.closest('.rsjax-explorer') && e.closest('.jp-OutputArea-output')).length;
+        return {first_is_explorer: !!(first && first.querySelector('.rsjax-explorer')),
+                images: foreign('img'), tables: foreign('table')};"""
+    )
+    assert page == {"first_is_explorer": True, "images": 0, "tables": 0}, page
     heat = lambda: driver.find_element("css selector", ".rsjax-heatmap")
     assert heat().is_displayed() and heat().size["width"] > 100, "no heatmap beside the sliders"
     heat_at = heat().location
@@ -277,7 +292,8 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
 
     print(f"generation {gen0} -> {gen1}: k_u {before['k_u']!r} -> {after['k_u']!r}")
     print(
-        f"median {median0!r} -> {median1!r}; page loaded and quiet in {t_load:.1f} s, moved in {t_move:.1f} s"
+        f"median {median0!r} -> {median1!r}; first answer in {t_first:.1f} s, page quiet (heatmap "
+        f"drawn) in {t_load:.1f} s, moved in {t_move:.1f} s"
     )
     driver.execute_script("document.activeElement && document.activeElement.blur()")  # no caret
     shot = tmp_path / "explore.png"
