@@ -198,7 +198,9 @@ class Explorer:
         s = self._wanted
         return (
             f"<rsjax.Explorer at k_u={s.k_u:g}, k_v={s.k_v:g}, M={s.M:g}, T={s.T:g}, eps={s.eps:g}, "
-            f"r={s.radius:g}, {s.count} ICs; {self.generation} answers drawn (interactive in Jupyter)>"
+            f"r={s.radius:g}, {s.count} ICs; "
+            + (f"{self.generation} answers drawn" if self.generation else "computing its first answer")
+            + "; its widgets run in Jupyter and Voilà>"
         )
 
 
@@ -231,13 +233,16 @@ def explore(
     The first values default to the paper's (18). Each answer is what ``rsjax.settle(eps, radius,
     count=count, seed=seed, measure=measure, params=rsjax.params(k_u, k_v, M, T), tf=tf, dt=dt,
     verify=False)`` and ``rsjax.floquet`` give (the "Settings as code" part writes those calls, and
-    the same point as a sweep TOML). Moves never recompile; the first answer compiles the engine.
+    the same point as a sweep TOML). The first answer compiles the engine's kernels; then, on a
+    thread of its own, the explorer builds every other kernel its sliders' ranges can need, so no
+    move compiles (``wait()`` also waits for those).
 
     landscape: "compute" (default: a heatmap_num x heatmap_num log grid over the sliders' gain
     ranges, heatmap_count initial conditions each, computed once after the first answer), an
     rsjax.Landscape, a landscape Dataset or the path of a sweep output (.nc, .zarr) to read it
     from, or None for no heatmap. background: compute on a worker thread (default; False answers
-    each move before returning, for scripts and tests)."""
+    each move before returning, and explore() returns once the first answer is drawn and the
+    kernels are built: for scripts and tests)."""
     from .._params import PAPER_VALUES
 
     given = dict(k_u=k_u, k_v=k_v, M=M, T=T, eps=eps)
