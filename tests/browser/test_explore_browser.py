@@ -28,6 +28,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import shutil
 import socket
 import subprocess
@@ -313,6 +314,12 @@ def test_slider_redraws_and_matches_api(voila_url, browser, tmp_path):
     assert {k: v for k, v in after.items() if k != "k_u"} == {k: v for k, v in before.items() if k != "k_u"}
     assert median1 != median0, (median0, median1)
     assert median1 == pytest.approx(_api_median(after), rel=1e-9, nan_ok=True), after
+    # leaving the page: Voila's widget manager sends a shutdown beacon for the kernel on unload,
+    # which this Voila answers 403 (the page sets no _xsrf cookie for it to send): a Voila matter,
+    # named here narrowly so that any other entry still fails (and the next pages start clean)
+    driver.get("about:blank")
+    left = [m for m in _severe(driver) if not re.search(r"/voila/api/shutdown/\S+ .*\(Forbidden\)", m)]
+    assert not left, left
 
 
 # ---- the docs site's inline figures ------------------------------------------------------------
