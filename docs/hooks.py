@@ -202,7 +202,8 @@ LAYERS = [
     (
         "_engine/",
         "the one batched layer: vmap, blocks, early exit, shard_map over the cores\n"
-        "_config _layout _schedule _compile _kernels _fusion _fast _careful _locate",
+        "_config _layout _schedule _compile _kernels _fusion _fast _careful _locate\n"
+        "tol: _pairs _adaptive_lane _adaptive _tol (per-lane adaptive steps, certified)",
     ),
     ("kernels", "_model _laws _reference _steppers _events _rosenbrock  (ONE trajectory each)"),
 ]
