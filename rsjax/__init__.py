@@ -1,3 +1,4 @@
+# pyright: basic
 """rsjax: a JAX batch-analysis engine for the rolling-sphere regulator of Lee and Lin.
 
 Public API (everything else is private):

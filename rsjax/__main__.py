@@ -1,3 +1,4 @@
+# pyright: basic
 from .cli import main
 
 raise SystemExit(main())

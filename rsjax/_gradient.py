@@ -1,3 +1,4 @@
+# pyright: basic
 """gradient(): a metric's value and its derivatives with respect to (k_u, k_v, M, T), validated outside
 jit, in either autodiff mode, optionally checked against the other mode and central differences."""
 

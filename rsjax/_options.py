@@ -1,3 +1,4 @@
+# pyright: basic
 """Options: how simulate integrates. Every field is static (changing one compiles anew) and is
 checked when the Options are made."""
 

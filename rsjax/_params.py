@@ -1,3 +1,4 @@
+# pyright: basic
 """Regulator parameters as a pytree of arrays, the paper's values, and the shared step grid."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# pyright: basic
 """Process-wide JAX set-up: one XLA CPU device per core, and the persistent compilation cache."""
 
 from __future__ import annotations

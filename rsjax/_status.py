@@ -1,3 +1,4 @@
+# pyright: basic
 """How a trajectory ended: one enumeration, used by the engine, results, stores and datasets."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# pyright: basic
 """How every result reads: ``summary()`` (the headline numbers as a dict that prints as the CLI's
 text), a short ``repr`` and an HTML repr for notebooks.
 

@@ -1,3 +1,4 @@
+# pyright: basic
 """settle_surface(): T(eps, r) of Theorem 2 from below over a grid of eps and r, beside the local
 Floquet prediction."""
 

@@ -1,3 +1,4 @@
+# pyright: basic
 """Type aliases the annotations share (this module imports nothing of rsjax)."""
 
 from __future__ import annotations

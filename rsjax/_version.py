@@ -1,3 +1,4 @@
+# pyright: basic
 """The package version, read from its installed metadata: pyproject.toml sets it, in one place."""
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,3 +1,4 @@
+# pyright: basic
 import os
 import shutil
 import tempfile

@@ -1,3 +1,4 @@
+# pyright: basic
 """rsjax._cf and the datasets built with it: CF units, long names, flags, named product dims."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# pyright: basic
 """The ``rsjax`` command line, run as users run it: exit codes, stdout JSON and stderr are what is
 checked.
 

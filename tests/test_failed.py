@@ -1,3 +1,4 @@
+# pyright: basic
 """A state that overflows is FAILED: never converged, never a number where none exists."""
 
 from __future__ import annotations

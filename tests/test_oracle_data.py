@@ -1,3 +1,4 @@
+# pyright: basic
 """The stored oracle values (tests/data/oracles.json, made by tests/data/regenerate.py): complete,
 and, under --runslow, what the independent solvers in tests/oracles.py give today."""
 

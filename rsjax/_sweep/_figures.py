@@ -1,3 +1,4 @@
+# pyright: basic
 """Figures of a landscape: the best point found here, drawn by rsjax._plot (which imports nothing
 from the sweep)."""
 

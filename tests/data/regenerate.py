@@ -1,3 +1,4 @@
+# pyright: basic
 """Recompute the oracle values in tests/data/oracles.json (see tests/oracles.py) and rewrite it.
 
     PYTHONPATH=. python tests/data/regenerate.py            # all of them (a few minutes)

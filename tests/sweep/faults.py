@@ -1,3 +1,4 @@
+# pyright: basic
 """What the sweep fault tests compare and damage: every variable's values (NaNs included), the
 chunks a run names as healed, and a chunk file flipped, truncated or swapped."""
 
