@@ -326,7 +326,7 @@ def simulation_memory(
     call = {"initial_state": 64 * int(call_lanes), "store_every": 5 * int(call_lanes) * int(call_store_slots)}
     parts = {k: 3 * v * int(n) + call.get(k, 0) for k, v in per_lane.items()}
     nbytes = 8.0 * sum(parts.values())
-    name = max(parts, key=parts.get)
+    name = max(parts, key=lambda k: parts[k])
     what = f"{n} trajectories with {record_periods} recorded periods and {n_store} stored states each"
     if name == "store_every" and tf is not None:  # what was typed: the option and the horizon
         what = f"{store_every} over tf={tf:g} s ({n_store} stored states of each of {n} trajectories)"

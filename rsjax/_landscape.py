@@ -160,7 +160,7 @@ def landscape(
     from ._sweep import SweepConfig, run_sweep, write
     from ._sweep._config import output_path
 
-    ic = (
+    ic: dict = (
         {"kind": "file", "path": os.path.abspath(ics)}
         if ics is not None
         else {"kind": kind, "radius": radius, "count": count, "seed": seed}

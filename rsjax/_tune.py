@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -314,7 +315,7 @@ def tune(
     params: Params | None = None,
     *,
     metric: str = "softmax_settling_surrogate",
-    peak_control_bound: float | None = None,
+    peak_control_bound: float | str | None = None,
     steps: int = 60,
     learning_rate: float = 0.1,
     bounds: dict | None = None,
@@ -327,7 +328,7 @@ def tune(
     penalty_weight: float = 1e4,
     stiff_limit: float = TUNE_STIFF_LIMIT,
     reference: Reference = PAPER,
-    progress: bool = False,
+    progress: bool | Callable = False,
 ) -> Tuning:
     """Minimise ``metric`` over (k_u, k_v, M, T) from ``params`` (default: the paper's) with Adam.
 

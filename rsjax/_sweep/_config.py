@@ -185,7 +185,7 @@ def _normalise(raw, base: str) -> dict:
     given = {k: v for k, v in dict(raw.get("run", {})).items() if v is not None}
     if "tol" in given and "dt" in given:
         raise ValueError("run.tol: give run.dt or run.tol, not both (tol chooses the step)")
-    run = {
+    run: dict = {
         "eps": _checks.positive_scalar("run.eps", given.get("eps", PAPER_VALUES["eps"])),
         "tf": _checks.positive_scalar("run.tf", given.get("tf", TF)),
     }

@@ -79,7 +79,7 @@ class _local_scheduler:
 
     def __enter__(self):
         try:
-            import dask
+            import dask.config
         except ImportError:
             self._cm = None
             return self

@@ -201,7 +201,7 @@ def plan_sweep(
     parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total)
     if not streamed:
         parts["grid" if n_points >= n_ic else ic_name] += per_trajectory + 8 * n_total
-    name = max(parts, key=parts.get)
+    name = max(parts, key=lambda k: parts[k])
     hint = (
         ""
         if streamed or per_trajectory <= EAGER_BYTES

@@ -45,7 +45,7 @@ MAX_LISTED = 10  # damaged chunks named one line each; more are counted in one l
 
 
 def run_sweep(
-    cfg: dict,
+    cfg: dict | SweepConfig,
     *,
     output: str | None = None,
     store: str | None = None,
