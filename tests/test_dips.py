@@ -51,7 +51,8 @@ import math
 import numpy as np
 import oracles
 import pytest
-from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF, Ref, coarse_step
+from dense_reference import Ref, coarse_step
+from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF
 
 import rsjax
 from rsjax._oracles import paper_rhs
