@@ -1,3 +1,4 @@
+# pyright: basic
 """Every input check, in one place. Each runs on host values, before anything is compiled, and raises
 ValueError whose message starts with the name of the parameter ("tf: must be ..."): the CLI maps
 that name to its flag, and a TOML key path ("run.tf") is a name too.

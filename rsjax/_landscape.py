@@ -1,3 +1,4 @@
+# pyright: basic
 """landscape(): a landscape in one call, from grids given as arguments; the Landscape result (the
 Dataset and its best point); and the overrides the CLI applies to a shipped sweep TOML (``--count``,
 ``--set grid.k_u.num=4``).

@@ -1,3 +1,4 @@
+# pyright: basic
 """Oracle values: what independent solvers (SciPy's LSODA, DOP853 and Radau, diffrax's Tsit5, at
 rtol 1e-10 or tighter, out to 600 s) say, for the engine to be checked against.
 

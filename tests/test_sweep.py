@@ -1,3 +1,4 @@
+# pyright: basic
 """Sweeps: config validation, output dims/coords/attrs, and summaries against the per-IC values."""
 
 import json

@@ -1,3 +1,4 @@
+# pyright: basic
 """tune(): a short run must lower the worst hitting time that plain simulation measures, on initial
 conditions it did not train on, without exceeding the peak-control bound."""
 

@@ -1,3 +1,4 @@
+# pyright: basic
 """A sweep's configuration: the TOML schema, its validation into a SweepConfig, the initial conditions
 and the key that says what the stored numbers depend on."""
 

@@ -1,3 +1,4 @@
+# pyright: basic
 """Writing a landscape atomically (netCDF or Zarr, under a temporary name renamed into place) and
 opening one back."""
 

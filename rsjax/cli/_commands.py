@@ -1,3 +1,4 @@
+# pyright: basic
 """One function per subcommand: turn the parsed flags into one API call, then hand the result to
 its formatter (rsjax.cli._format) and the shared writers (--out, --plots). No value is checked
 here: the API checks them all, and rsjax.cli.main maps its errors to the flags."""
