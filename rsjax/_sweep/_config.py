@@ -142,20 +142,9 @@ def normalise(raw, base: str = ".") -> SweepConfig:
     return SweepConfig.from_dict(raw, base)
 
 
-def _normalise(raw, base: str) -> dict:
-    for section, table in raw.items():
-        if section not in SCHEMA:
-            raise ValueError(f"{section}: unknown section (expected {', '.join(SCHEMA)})")
-        if not isinstance(table, collections.abc.Mapping):
-            raise ValueError(f"{section}: must be a table")
-        for key, v in table.items():
-            if key not in SCHEMA[section]:
-                raise ValueError(f"{section}.{key}: unknown key")
-            if isinstance(v, (datetime.date, datetime.time)):
-                raise ValueError(f"{section}.{key}: a TOML date or time is not accepted here, got {v}")
-    g = raw.get("grid", {})
-    grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
-    given_ic = dict(raw.get("initial_conditions", {}))
+def _initial_conditions_section(given_ic: dict, base: str) -> dict:
+    """[initial_conditions] validated: kind, seed, and radius and count (sampled) or a path (a
+    file, taken from ``base``), in that order."""
     kind = _checks.choice("initial_conditions.kind", given_ic.get("kind", MEASURE), KINDS)
     ic = {
         "kind": kind,
@@ -180,7 +169,23 @@ def _normalise(raw, base: str) -> dict:
         ic["count"] = _checks.integer(
             "initial_conditions.count", given_ic.get("count", 64), maximum=MAX_SAMPLES
         )
-    ic = {k: ic[k] for k in ("kind", "radius", "count", "seed", "path") if k in ic}
+    return {k: ic[k] for k in ("kind", "radius", "count", "seed", "path") if k in ic}
+
+
+def _normalise(raw, base: str) -> dict:
+    for section, table in raw.items():
+        if section not in SCHEMA:
+            raise ValueError(f"{section}: unknown section (expected {', '.join(SCHEMA)})")
+        if not isinstance(table, collections.abc.Mapping):
+            raise ValueError(f"{section}: must be a table")
+        for key, v in table.items():
+            if key not in SCHEMA[section]:
+                raise ValueError(f"{section}.{key}: unknown key")
+            if isinstance(v, (datetime.date, datetime.time)):
+                raise ValueError(f"{section}.{key}: a TOML date or time is not accepted here, got {v}")
+    g = raw.get("grid", {})
+    grid = {k: _grid_values(k, g.get(k, PAPER_VALUES[k])).tolist() for k in GRID_KEYS}
+    ic = _initial_conditions_section(dict(raw.get("initial_conditions", {})), base)
     # a None is a key left unset: a validated config (its JSON in a Dataset's attributes too) holds
     # run.dt = None when tol chooses the step, and reads back as it was written
     given = {k: v for k, v in dict(raw.get("run", {})).items() if v is not None}

@@ -167,6 +167,22 @@ def _read(cstore, shape: tuple, lazy: bool):
     return summ, trajectory
 
 
+def _near_miss_notes(ds, delta: float, tol: bool) -> None:
+    """The notes on the near-miss flags and the margins behind them, in place."""
+    ds["near_miss_count"].attrs["note"] = "initial conditions flagged near_miss, per grid point"
+    ds["near_miss"].attrs["note"] = (
+        f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
+        "(run.near_miss_margin); a relative change of that size in eps, the state or the step can "
+        "move the hitting time by about T/2"
+        + ("; with tol also where step doubling could not vouch for it" if tol else "")
+    )
+    ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
+    ds["prior_margin"].attrs["note"] = (
+        "min |x^|/eps - 1 over the earlier approaches measured (every "
+        f"one within {WINDOW:.1%} of eps is); inf where none was"
+    )
+
+
 def _describe(ds, cfg, cstore, n_ic: int, n_p) -> None:
     """The landscape's notes on its variables and its attributes (CF, the config, the store's key,
     the step), in place."""
@@ -206,18 +222,7 @@ def _describe(ds, cfg, cstore, n_ic: int, n_p) -> None:
             f"{n_ic} initial conditions cannot bound it"
         )
     ds.attrs.update(measure=measure, quantile=QUANTILE, confidence=CONFIDENCE)
-    ds["near_miss_count"].attrs["note"] = "initial conditions flagged near_miss, per grid point"
-    ds["near_miss"].attrs["note"] = (
-        f"ill-conditioned hitting time: entry_margin or prior_margin below {delta:g} "
-        "(run.near_miss_margin); a relative change of that size in eps, the state or the step can "
-        "move the hitting time by about T/2"
-        + ("; with tol also where step doubling could not vouch for it" if cfg["run"].get("tol") else "")
-    )
-    ds["entry_margin"].attrs["note"] = "1 - min|x^|/eps over the dip that entered; NaN unless converged"
-    ds["prior_margin"].attrs["note"] = (
-        "min |x^|/eps - 1 over the earlier approaches measured (every "
-        f"one within {WINDOW:.1%} of eps is); inf where none was"
-    )
+    _near_miss_notes(ds, delta, bool(cfg["run"].get("tol")))
     annotate(
         ds,
         title="rsjax sweep: a landscape of the regulator's hitting times over (k_u, k_v, M, T)",

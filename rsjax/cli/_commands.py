@@ -167,6 +167,15 @@ def settle(a):
     emit(a, d, fmt.settle(res))
 
 
+def _where(a) -> str:
+    """Where a sweep's chunks run, as its start line names it."""
+    if a.executor == "local":
+        return "this process"
+    if a.scheduler:
+        return a.scheduler
+    return f"{a.workers} local Dask workers" if a.workers else "local Dask workers, one per core"
+
+
 def sweep(a):
     from .._landscape import Landscape, configure
     from .._sweep import describe_plan, plan_sweep, run_sweep
@@ -192,14 +201,7 @@ def sweep(a):
         emit(a, {"plan": plan, "output": path, "store": store}, describe_plan(plan).splitlines())
         return
     n, n_ic = plan["grid_points"], plan["initial_conditions"]
-    where = (
-        "this process"
-        if a.executor == "local"
-        else (
-            a.scheduler
-            or (f"{a.workers} local Dask workers" if a.workers else "local Dask workers, one per core")
-        )
-    )
+    where = _where(a)
     # said once every check has passed and the store is open: a refusal is one line, not two
     ds = run_sweep(
         cfg,
