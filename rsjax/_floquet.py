@@ -173,6 +173,45 @@ def _radius(mono):
     return np.abs(np.linalg.eigvals(mono)).max(axis=-1)
 
 
+def _refine(mono, flat: Params, reference, steps: int, rtol: float, max_steps: int, strict: bool):
+    """Double the steps per period of the settings whose rho still moves by more than rtol, up to
+    max_steps; returns the monodromies, the steps each used and which never settled (strict:
+    ValueError naming the first instead)."""
+    n = flat.T.size
+    used = np.full(n, steps)
+    todo = np.arange(n)
+    unsettled = np.zeros(n, bool)
+    log.info("floquet: %d setting%s, %d steps per period", n, "s" if n != 1 else "", steps)
+    while todo.size:
+        steps *= 2
+        log.info("floquet: %d not settled to rtol %g yet; %d steps per period", todo.size, rtol, steps)
+        if steps > max_steps:
+            if strict:
+                bad = {k: float(v[todo[0]]) for k, v in flat._asdict().items()}
+                raise ValueError(
+                    f"steps: the monodromy did not settle to rtol={rtol:g} within "
+                    f"{max_steps} steps per period at {bad}"
+                )
+            unsettled[todo] = True
+            break
+        # subsets padded to a power of two: a handful of sizes compile, not one per count
+        size = 1 << max(0, (todo.size - 1).bit_length())
+        idx = np.concatenate([todo, np.repeat(todo[:1], size - todo.size)])
+        sub = Params(*(jnp.asarray(a[idx]) for a in flat))
+        finer = np.asarray(_batched(sub, reference, steps))[: todo.size]
+        r0, r1 = _radius(mono[todo]), _radius(finer)
+        mono[todo] = finer
+        used[todo] = steps
+        todo = todo[np.abs(r1 - r0) > rtol * np.maximum(r1, 1e-300)]
+    if unsettled.any():
+        log.info(
+            "floquet: %d of %d not settled within %d steps per period (NaN)", unsettled.sum(), n, max_steps
+        )
+    else:
+        log.info("floquet: all %d settled to rtol %g, at most %d steps per period", n, rtol, used.max())
+    return mono, used, unsettled
+
+
 def floquet(
     params: Params | None = None,
     reference: Reference = PAPER,
@@ -206,39 +245,8 @@ def floquet(
         )
     shape = np.broadcast_shapes(*(a.shape for a in p))
     flat = Params(*(np.broadcast_to(a, shape).reshape(-1) for a in p))
-    n = flat.T.size
     mono = np.array(_batched(Params(*map(jnp.asarray, flat)), reference, steps))
-    used = np.full(n, steps)
-    todo = np.arange(n)
-    unsettled = np.zeros(n, bool)
-    log.info("floquet: %d setting%s, %d steps per period", n, "s" if n != 1 else "", steps)
-    while todo.size:
-        steps *= 2
-        log.info("floquet: %d not settled to rtol %g yet; %d steps per period", todo.size, rtol, steps)
-        if steps > max_steps:
-            if strict:
-                bad = {k: float(v[todo[0]]) for k, v in flat._asdict().items()}
-                raise ValueError(
-                    f"steps: the monodromy did not settle to rtol={rtol:g} within "
-                    f"{max_steps} steps per period at {bad}"
-                )
-            unsettled[todo] = True
-            break
-        # subsets padded to a power of two: a handful of sizes compile, not one per count
-        size = 1 << max(0, (todo.size - 1).bit_length())
-        idx = np.concatenate([todo, np.repeat(todo[:1], size - todo.size)])
-        sub = Params(*(jnp.asarray(a[idx]) for a in flat))
-        finer = np.asarray(_batched(sub, reference, steps))[: todo.size]
-        r0, r1 = _radius(mono[todo]), _radius(finer)
-        mono[todo] = finer
-        used[todo] = steps
-        todo = todo[np.abs(r1 - r0) > rtol * np.maximum(r1, 1e-300)]
-    if unsettled.any():
-        log.info(
-            "floquet: %d of %d not settled within %d steps per period (NaN)", unsettled.sum(), n, max_steps
-        )
-    else:
-        log.info("floquet: all %d settled to rtol %g, at most %d steps per period", n, rtol, used.max())
+    mono, used, unsettled = _refine(mono, flat, reference, steps, rtol, max_steps, strict)
     ev = np.linalg.eigvals(mono)
     ev = np.take_along_axis(ev, np.argsort(-np.abs(ev), axis=-1), axis=-1)
     rho = np.where(unsettled, np.nan, np.abs(ev[..., 0]))

@@ -234,19 +234,24 @@ def gradient(
         reason, suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
         res = dataclasses.replace(res, nan_reason=reason, suggestion=suggestion)
     if check and finite:
-        other = np.asarray(jax.jit(jac[MODES[1 - MODES.index(mode)]](g))(theta))
-        steps = fd_step * np.maximum(np.abs(np.asarray(theta)), 1.0)
-        shifts = np.concatenate([np.diag(steps), -np.diag(steps)])
-        vals = np.asarray(jax.jit(jax.vmap(g))(theta[None] + jnp.asarray(shifts)))
-        fd = (vals[:4] - vals[4:]) / (2 * steps)
-        scale = np.maximum(np.abs(grad), 1e-12)
-        res = dataclasses.replace(
-            res,
-            check={
-                "other_mode": dict(zip(THETA, map(float, other))),
-                "finite_difference": dict(zip(THETA, map(float, fd))),
-                "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
-                "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale)),
-            },
-        )
+        other = jac[MODES[1 - MODES.index(mode)]]
+        res = dataclasses.replace(res, check=_self_check(g, theta, grad, other, fd_step))
     return res
+
+
+def _self_check(g, theta, grad: np.ndarray, other_mode, fd_step: float) -> dict:
+    """The gradient ``grad`` of ``g`` at ``theta`` against the other autodiff mode and central
+    differences (steps fd_step relative, at least fd_step absolute), with the largest relative
+    differences."""
+    other = np.asarray(jax.jit(other_mode(g))(theta))
+    steps = fd_step * np.maximum(np.abs(np.asarray(theta)), 1.0)
+    shifts = np.concatenate([np.diag(steps), -np.diag(steps)])
+    vals = np.asarray(jax.jit(jax.vmap(g))(theta[None] + jnp.asarray(shifts)))
+    fd = (vals[:4] - vals[4:]) / (2 * steps)
+    scale = np.maximum(np.abs(grad), 1e-12)
+    return {
+        "other_mode": dict(zip(THETA, map(float, other))),
+        "finite_difference": dict(zip(THETA, map(float, fd))),
+        "max_rel_diff_other_mode": float(np.max(np.abs(other - grad) / scale)),
+        "max_rel_diff_finite_difference": float(np.max(np.abs(fd - grad) / scale)),
+    }
