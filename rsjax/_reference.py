@@ -160,6 +160,34 @@ def _tabulated_integral(f: Callable) -> Callable:
     return integral
 
 
+def _check_controls(name: str, ub: np.ndarray, vb: np.ndarray, tol: float) -> None:
+    """check_reference's conditions on the controls u_r, v_r (unit shape, on a grid of one
+    period): continuous, zero mean, reaching +1 and -1."""
+    coarse = slice(None, None, 16)
+    for nm, v in zip(("u_r", "v_r"), (ub, vb)):
+        wrap = np.append(v, v[0])
+        jump_fine = np.abs(np.diff(wrap)).max()
+        jump_coarse = np.abs(np.diff(np.append(v[coarse], v[0]))).max()
+        # A continuous function's largest step between neighbours shrinks with the grid; a jump does not.
+        if jump_fine > 1e-3 and jump_fine > 0.5 * jump_coarse:
+            raise ValueError(
+                f"reference {name!r}: {nm} is not continuous "
+                f"(a jump of {jump_fine:.3g} does not shrink as the grid is refined)"
+            )
+    for nm, v in zip(("u_r", "v_r"), (ub, vb)):
+        mean = v.mean()
+        if abs(mean) > tol:
+            raise ValueError(
+                f"reference {name!r}: {nm} does not have zero mean over the period "
+                f"(mean {mean:.3g} M); Definition 1, condition 1"
+            )
+        if abs(v.max() - 1.0) > tol or abs(v.min() + 1.0) > tol:
+            raise ValueError(
+                f"reference {name!r}: {nm} must reach +M and -M (Definition 1, "
+                f"condition 2); its range is [{v.min():.6g}, {v.max():.6g}] M"
+            )
+
+
 def check_reference(ref: Reference, n: int = 1 << 16, tol: float = 1e-6) -> None:
     """Check numerically that ``ref`` is a valid pair of S_M with condition (4).
 
@@ -190,29 +218,7 @@ def check_reference(ref: Reference, n: int = 1 << 16, tol: float = 1e-6) -> None
 
     periodic(0)
     periodic(1)
-    coarse = slice(None, None, 16)
-    for nm, v in zip(names[:2], (ub, vb)):
-        wrap = np.append(v, v[0])
-        jump_fine = np.abs(np.diff(wrap)).max()
-        jump_coarse = np.abs(np.diff(np.append(v[coarse], v[0]))).max()
-        # A continuous function's largest step between neighbours shrinks with the grid; a jump does not.
-        if jump_fine > 1e-3 and jump_fine > 0.5 * jump_coarse:
-            raise ValueError(
-                f"reference {ref.name!r}: {nm} is not continuous "
-                f"(a jump of {jump_fine:.3g} does not shrink as the grid is refined)"
-            )
-    for nm, v in zip(names[:2], (ub, vb)):
-        mean = v.mean()
-        if abs(mean) > tol:
-            raise ValueError(
-                f"reference {ref.name!r}: {nm} does not have zero mean over the period "
-                f"(mean {mean:.3g} M); Definition 1, condition 1"
-            )
-        if abs(v.max() - 1.0) > tol or abs(v.min() + 1.0) > tol:
-            raise ValueError(
-                f"reference {ref.name!r}: {nm} must reach +M and -M (Definition 1, "
-                f"condition 2); its range is [{v.min():.6g}, {v.max():.6g}] M"
-            )
+    _check_controls(ref.name, ub, vb, tol)
     for nm, f, F in (("x_r", ub, xb), ("y_r", vb, yb)):
         # trapezoid integral of the control on the fine grid against the stored integral
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) / n)])
