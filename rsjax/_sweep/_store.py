@@ -67,6 +67,23 @@ class StoreDamaged(OSError):
         super().__init__(errno.EIO, message)
 
 
+def _refuse_another(path: str, old: dict, config_hash: str) -> None:
+    """An existing store that is not this sweep's, without --overwrite: another layout (another
+    rsjax) or another config, said in one line."""
+    if old.get("rsjax_sweep_store") != LAYOUT:
+        raise ValueError(
+            f"store: {path!r} was made by another version of rsjax (store layout "
+            f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks lack the checksums "
+            f"that bind them to their store and config, or arrays this one writes); pass "
+            f"--overwrite to discard it, or choose another --out"
+        )
+    raise ValueError(
+        f"config: differs from the one that made the store {path!r} (config hash "
+        f"{str(old.get('config_hash'))[:12]}, now {config_hash[:12]}); pass --overwrite "
+        f"to discard it, or choose another --out"
+    )
+
+
 class ChunkStore:
     """Open with :meth:`open` (driver: takes the lock) or :meth:`attach` (a worker writing into a
     store that exists, under its driver's lock)."""
@@ -153,42 +170,40 @@ class ChunkStore:
                     store = cls(zarr.open_group(path, mode="r+"), path, lock)
                     store._validate()
                     return store
-                elif not overwrite and old.get("rsjax_sweep_store") != LAYOUT:
-                    raise ValueError(
-                        f"store: {path!r} was made by another version of rsjax (store layout "
-                        f"{old.get('rsjax_sweep_store')}, now {LAYOUT}: its chunks lack the checksums "
-                        f"that bind them to their store and config, or arrays this one writes); pass "
-                        f"--overwrite to discard it, or choose another --out"
-                    )
                 elif not overwrite:
-                    raise ValueError(
-                        f"config: differs from the one that made the store {path!r} (config hash "
-                        f"{str(old.get('config_hash'))[:12]}, now {config_hash[:12]}); pass --overwrite "
-                        f"to discard it, or choose another --out"
-                    )
+                    _refuse_another(path, old, config_hash)
                 # renamed away first, so that a kill mid-delete leaves no half store at the path
                 gone = f"{path}.discarded-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
                 os.rename(path, gone)
                 shutil.rmtree(gone, ignore_errors=True)
                 lock.release_dir()
-            tmp = f"{path}.creating-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-            try:
-                group = zarr.open_group(tmp, mode="w")
-                cls._create_arrays(group, meta)
-                for root, _dirs, files in os.walk(tmp):  # the metadata on disk before the name exists
-                    for f in files:
-                        _fsync(os.path.join(root, f))
-                    _fsync(root)
-                lock.hold_dir(tmp)  # the directory's lock goes with it through the rename
-                os.rename(tmp, path)
-            except OSError as e:  # a full disk at the start: the path and the real cause
-                shutil.rmtree(tmp, ignore_errors=True)
-                raise OSError(e.errno, f"store: creating {path!r} failed ({e.strerror or e})") from e
-            _fsync(os.path.dirname(os.path.abspath(path)))
-            return cls(zarr.open_group(path, mode="r+"), path, lock)
+            return cls._create(path, meta, lock)
         except BaseException:
             lock.release()
             raise
+
+    @classmethod
+    def _create(cls, path: str, meta: dict, lock) -> ChunkStore:
+        """A new store at ``path``, made under a temporary name and renamed into place once its
+        metadata is on disk, so that a kill leaves no half store at the path; ``lock`` goes with
+        it."""
+        import zarr
+
+        tmp = f"{path}.creating-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        try:
+            group = zarr.open_group(tmp, mode="w")
+            cls._create_arrays(group, meta)
+            for root, _dirs, files in os.walk(tmp):  # the metadata on disk before the name exists
+                for f in files:
+                    _fsync(os.path.join(root, f))
+                _fsync(root)
+            lock.hold_dir(tmp)  # the directory's lock goes with it through the rename
+            os.rename(tmp, path)
+        except OSError as e:  # a full disk at the start: the path and the real cause
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise OSError(e.errno, f"store: creating {path!r} failed ({e.strerror or e})") from e
+        _fsync(os.path.dirname(os.path.abspath(path)))
+        return cls(zarr.open_group(path, mode="r+"), path, lock)
 
     @classmethod
     def attach(cls, path: str, store_id: str | None = None) -> ChunkStore:
