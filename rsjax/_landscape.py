@@ -1,3 +1,4 @@
+# pyright: basic
 """landscape(): a landscape in one call, from grids given as arguments; the Landscape result (the
 Dataset and its best point); and the overrides the CLI applies to a shipped sweep TOML (``--count``,
 ``--set grid.k_u.num=4``).
@@ -160,7 +161,7 @@ def landscape(
     from ._sweep import SweepConfig, run_sweep, write
     from ._sweep._config import output_path
 
-    ic = (
+    ic: dict = (
         {"kind": "file", "path": os.path.abspath(ics)}
         if ics is not None
         else {"kind": kind, "radius": radius, "count": count, "seed": seed}

@@ -1,3 +1,4 @@
+# pyright: basic
 """Writing a landscape atomically (netCDF or Zarr, under a temporary name renamed into place) and
 opening one back."""
 
@@ -79,7 +80,7 @@ class _local_scheduler:
 
     def __enter__(self):
         try:
-            import dask
+            import dask.config
         except ImportError:
             self._cm = None
             return self
