@@ -215,6 +215,15 @@ def test_a_quantile_bounded_only_below_is_not_drawn_as_a_plateau_to_tf():
     bars = [a for a in open_top if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
     assert len(bars) == 1 and max(bars[0].get_xdata()) == 310.0  # not on to 600 s
     assert any("no upper bound" in getattr(a, "get_text", lambda: "")() for a in open_top)
+    # the arrow starts at the estimate and stays short (28 points), inside the panel
+    (arrow,) = [a for a in open_top if getattr(a, "arrow_patch", None) is not None]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    start = ax.transData.transform((310.0, 0.01))
+    box = arrow.arrow_patch.get_window_extent(canvas.get_renderer())
+    assert box.x0 >= start[0] - 2 and box.x1 <= start[0] + 28 * fig.dpi / 72 + 2
     closed = _quantile_mark(ax, 0.9, {"value": 250.0, "ci_low": 240.0, "ci_high": 262.0})
     bars = [a for a in closed if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
     assert [list(b.get_xdata()) for b in bars] == [[240.0, 262.0]]

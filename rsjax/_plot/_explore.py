@@ -34,7 +34,7 @@ def _edges(v) -> np.ndarray:
 def _quantile_mark(ax, q: float, v: dict) -> list:
     """A quantile's estimate (a tick) and its confidence interval (a grey bar) at height 1 - q.
     Where the sample bounds it only from below (ci_high None: too few draws beyond it), the bar
-    stops at the estimate and a thin dotted arrow says "no upper bound" (a bar drawn on to tf
+    stops at the estimate and a short dotted arrow says "no upper bound" (a bar drawn on to tf
     would read as the survival curve levelling off at 1 - q)."""
     lo = v["ci_low"] if v["ci_low"] is not None else v["value"]
     y = 1 - q
@@ -43,13 +43,15 @@ def _quantile_mark(ax, q: float, v: dict) -> list:
         name = f"q{q:g}"
     else:
         out = ax.plot([lo, v["value"]], [y, y], "-", color="gray", lw=3, alpha=0.7)
+        # a short arrow to the right of the estimate (28 points), its head away from it
         out += [
             ax.annotate(
                 "",
-                xy=(1.0, y),
-                xycoords=("axes fraction", "data"),
-                xytext=(v["value"], y),
-                arrowprops={"arrowstyle": "->", "ls": ":", "color": "gray", "lw": 0.8},
+                xy=(v["value"], y),
+                xycoords="data",
+                xytext=(28, 0),
+                textcoords="offset points",
+                arrowprops={"arrowstyle": "<-", "ls": ":", "color": "gray", "lw": 0.8},
             )
         ]
         name = f"q{q:g} (no upper bound)"
