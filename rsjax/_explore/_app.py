@@ -10,6 +10,7 @@ import threading
 import time
 
 from .. import _checks
+from .._options import DT, TF
 from . import _page
 from ._answer import Answer, Computer
 from ._heatmap import Heatmap, compute, from_landscape
@@ -215,8 +216,8 @@ def explore(
     *,
     seed: int = 0,
     measure: str = "sphere",
-    tf: float = 600.0,
-    dt: float = 0.01,
+    tf: float = TF,
+    dt: float = DT,
     landscape="compute",
     background: bool = True,
     heatmap_num: int = 6,
