@@ -147,6 +147,24 @@ def arm(command: str) -> None:
     _state["armed"] = _state["installed"]
 
 
+def leave() -> None:
+    """The CLI has written its line for a Ctrl-C: in the CLI's process, end it now with 130.
+
+    A plain return would do, but for a CPython quirk: a KeyboardInterrupt that left code run by
+    exec() of a string (dataclasses builds its methods so, and a Ctrl-C lands there while a lazy
+    import such as zarr's runs) marks the interpreter, which then ends the process by SIGINT (-2)
+    whatever status the CLI returns. Nothing is left to unwind: the store's lock is released and
+    every file of it is complete (see above)."""
+    if not _state["installed"]:
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    os._exit(130)
+
+
 def disarm() -> None:
     """The CLI has left its ``try``: a Ctrl-C now ends the process at once."""
     _state["armed"] = False

@@ -73,6 +73,7 @@ def main(argv=None) -> int:
         return _run(args, argv)
     except KeyboardInterrupt:  # raised before _run's own handler was reached, or within it
         _interrupt.say(args.command)
+        _interrupt.leave()
         return 130
     finally:
         _interrupt.disarm()
@@ -106,6 +107,7 @@ def _run(args, argv) -> int:
     except KeyboardInterrupt:  # one line, whoever writes it (see rsjax._interrupt)
         sys.stderr.flush()
         _interrupt.say(args.command)
+        _interrupt.leave()
         return 130
     except (OSError, ChunkFailed) as e:  # a full disk, a lost store, a chunk that kills workers
         msg = e.strerror if isinstance(e, OSError) and e.strerror else str(e)  # it says what is kept
