@@ -29,3 +29,19 @@ def near_miss(entry_margin, prior_margin, delta):
     """Solution.near_miss from the two margins (a NaN entry margin, no entry, never flags)."""
     with np.errstate(invalid="ignore"):
         return (entry_margin < delta) | (prior_margin < delta)
+
+
+def margin_gap(fine, coarse, eps):
+    """The largest difference between two runs' margins of each lane (entry and prior, in units of
+    eps): what simulate's checks of a step (rsjax._tolerance) and of a tolerance
+    (rsjax._engine._tol) estimate a margin's error from. An approach measured in one run only
+    (within WINDOW of eps there, past it in the other) differs by at least its distance to WINDOW."""
+    ef, pf = margins(fine, eps)
+    ec, pc = margins(coarse, eps)
+    with np.errstate(invalid="ignore"):
+        d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
+        one = np.isfinite(pf) != np.isfinite(pc)
+        d_prior = np.where(
+            np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc), np.where(one, WINDOW - np.fmin(pf, pc), 0.0)
+        )
+    return np.maximum(d_entry, d_prior)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _engine
-from ._margins import WINDOW, margins, near_miss
+from ._margins import WINDOW, margin_gap, margins, near_miss
 from ._rosenbrock import ORDER as W_ORDER
 from ._steppers import TABLEAUX
 
@@ -30,19 +30,9 @@ SAFETY = 2.0
 
 
 def margin_error(fine, coarse, eps, richardson):
-    """Richardson's estimate of the finer run's error in a lane's margins (in units of eps):
-    |fine - coarse| / richardson for the entry margin and for the prior one, the larger of the two.
-    A prior approach measured in one run only (within WINDOW of eps there, past it in the other)
-    differs by at least its distance to WINDOW."""
-    ef, pf = margins(fine, eps)
-    ec, pc = margins(coarse, eps)
-    with np.errstate(invalid="ignore"):
-        d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
-        one = np.isfinite(pf) != np.isfinite(pc)
-        d_prior = np.where(
-            np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc), np.where(one, WINDOW - np.fmin(pf, pc), 0.0)
-        )
-    return np.maximum(d_entry, d_prior) / richardson
+    """Richardson's estimate of the finer run's error in a lane's margins (in units of eps): their
+    largest difference between the runs (rsjax._margins.margin_gap) over ``richardson``."""
+    return margin_gap(fine, coarse, eps) / richardson
 
 
 def unsure(fine, coarse, eps, delta, richardson):

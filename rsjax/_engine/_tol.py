@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._margins import WINDOW, margins, near_miss
+from .._margins import margin_gap, margins, near_miss
 from .._status import Status
 from . import _adaptive
 from ._adaptive_lane import H_MAX
@@ -49,21 +49,6 @@ def _time(raw):
     return np.where(raw["status"] == Status.CONVERGED, t, np.nan)
 
 
-def _margin_gap(fine, coarse, eps):
-    """The largest difference between the runs' margins (entry and prior; in units of eps). An
-    approach measured in one run only (within WINDOW of eps there) differs by at least its
-    distance to WINDOW."""
-    ef, pf = margins(fine, eps)
-    ec, pc = margins(coarse, eps)
-    with np.errstate(invalid="ignore"):
-        d_entry = np.where(np.isfinite(ef) & np.isfinite(ec), np.abs(ef - ec), 0.0)
-        one = np.isfinite(pf) != np.isfinite(pc)
-        d_prior = np.where(
-            np.isfinite(pf) & np.isfinite(pc), np.abs(pf - pc), np.where(one, WINDOW - np.fmin(pf, pc), 0.0)
-        )
-    return np.maximum(d_entry, d_prior)
-
-
 def vouched(fine: dict, coarse: dict, eps, T, tol: float, delta: float, order: int) -> np.ndarray:
     """Where the fine run's answer is vouched for by the pair of runs (see the module's doc)."""
     r = RHO ** min(P_EFF, order / (order + 1.0)) - 1.0
@@ -79,7 +64,7 @@ def vouched(fine: dict, coarse: dict, eps, T, tol: float, delta: float, order: i
     ef, pf = margins(fine, eps)
     low = np.fmin(np.where(np.isnan(ef), np.inf, ef), pf)
     with np.errstate(invalid="ignore"):
-        unsure = (low >= delta) & (low < delta + SAFETY * _margin_gap(fine, coarse, eps) / r)
+        unsure = (low >= delta) & (low < delta + SAFETY * margin_gap(fine, coarse, eps) / r)
     return same & time_ok & (flags_f == flags_c) & ~unsure
 
 
