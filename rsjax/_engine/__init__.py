@@ -14,6 +14,10 @@ sizes or values never compile. Results are accumulated on the fly, so memory doe
 number of steps. The kernels are compiled
 with XLA:CPU's multi-output fusion where _fusion can ask for it, so each step's outputs are
 computed once; they therefore hold no scatter.
+
+simulate(tol=) takes another path (run_tol: _tol, _adaptive, _adaptive_lane, _pairs): every lane
+has its own time and adaptive step from an embedded pair, one kernel of one size steps the lanes
+still running, and a second, coarser run certifies the answer.
 """
 
 from .._margins import WINDOW

@@ -30,6 +30,7 @@ from .._margins import WINDOW
 from .._model import State, lyapunov, norm2, vector_field
 from .._reference import Reference, scale
 from .._status import Status
+from .._steppers import _combine, hermite
 from .._types import Real
 from ._pairs import Pair
 
@@ -126,13 +127,6 @@ def next_break(breaks: tuple, t, T):
     return nxt
 
 
-def _combine(s: State, h, coeffs, ks) -> State:
-    terms = [(a, k) for a, k in zip(coeffs, ks) if a != 0.0]
-    if not terms:
-        return s
-    return State(*(si + h * sum(a * k[i] for a, k in terms) for i, si in enumerate(s)))
-
-
 def _where(m, a, b):
     return type(a)(*(jnp.where(m, x, y) for x, y in zip(a, b)))
 
@@ -168,14 +162,6 @@ def _hermite1(a, da, b, db, h, th):
         + th * th * (3 - 2 * th) * b
         + (th * th * (th - 1) * h * db)
     )
-
-
-def hermite(s0: State, f0: State, s1: State, f1: State, h, th) -> State:
-    h00 = (1 + 2 * th) * (1 - th) ** 2
-    h10 = th * (1 - th) ** 2
-    h01 = th * th * (3 - 2 * th)
-    h11 = th * th * (th - 1)
-    return State(*(h00 * a + h10 * h * da + h01 * b + h11 * h * db for a, da, b, db in zip(s0, f0, s1, f1)))
 
 
 def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane, c: Const) -> Lane:

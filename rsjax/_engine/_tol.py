@@ -4,10 +4,11 @@ answer reported and the pair of runs used as its certificate.
 
 Every trajectory is integrated with its own adaptive steps at the relative tolerance KAPPA * tol
 (the "fine" run, whose answer is reported) and at RHO times that (the "coarse" run). The two runs
-take different steps, so they do not share a blind spot the way a fixed step and its half do. For
-a pair of order p the global error scales as the tolerance to the power p / (p + 1) (tolerance
-proportionality), so |fine - coarse| / (RHO^(p/(p+1)) - 1) estimates the fine run's error: of the
-hitting time, and of the margins by which each approach of the ball stayed out and the entering
+take different steps (their longest step follows the tolerance too), so they do not share a blind
+spot the way a fixed step and its half do. The global error is taken to fall at least as the
+tolerance to the power P_EFF (tolerance proportionality promises p / (p + 1) for a pair of order
+p; P_EFF is the smaller), so |fine - coarse| / (RHO^P_EFF - 1) estimates the fine run's error: of
+the hitting time, and of the margins by which each approach of the ball stayed out and the entering
 dip went in. A trajectory is vouched for where the two runs agree on its status and near-miss
 flags, SAFETY times the estimate of its hitting time's error is within tol, and no margin is
 within SAFETY times its estimated error of the near-miss margin delta (there the pass that
@@ -85,7 +86,7 @@ def config_of(cfg) -> _adaptive.AdaptiveConfig:
     return _adaptive.AdaptiveConfig(
         pair=PAIR,
         reference=ref,
-        breaks=tuple(getattr(ref, "breaks", (0.0, 0.5))),
+        breaks=tuple(ref.breaks),
         records=cfg.records,
         dtype=cfg.dtype,
         record_periods=cfg.record_periods,
