@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _engine
-from ._margins import WINDOW, margin_gap, margins, near_miss
+from ._margins import WINDOW, margin_gap, margins
 from ._rosenbrock import ORDER as W_ORDER
 from ._steppers import TABLEAUX
 
@@ -18,10 +18,6 @@ from ._steppers import TABLEAUX
 def _time(raw):
     hit = np.where(raw["hit_k"] >= 0, raw["hit_k"] * raw["h"] + raw["tau_hit"], 0.0)
     return np.where(raw["status"] == _engine.CONVERGED, hit, np.nan)
-
-
-def _near(raw, eps, delta):
-    return near_miss(*margins(raw, eps), delta)
 
 
 # A flagged margin must exceed the runs' estimate of its error by this factor (Richardson's estimate
