@@ -13,15 +13,15 @@ from ._status import Status
 WINDOW = 0.025
 
 
-def margins(raw, eps):
-    """(entry_margin, prior_margin) of Solution from the engine's per-lane depths: NaN entry margins
+def margins(res, eps):
+    """(entry_margin, prior_margin) of Solution from an EngineResult's per-lane depths: NaN entry margins
     where a lane did not converge, +inf prior margins past the window (the careful path measures
     every minimum it meets, the fast path only those within it: past it, which ones are seen
     depends on the step, so none is reported)."""
-    converged = raw["status"] == Status.CONVERGED
+    converged = res.status == Status.CONVERGED
     with np.errstate(invalid="ignore"):
-        entry = np.where(converged, 1.0 - np.sqrt(raw["entry_n2"]) / eps, np.nan)
-        prior = np.sqrt(raw["prior_n2"]) / eps - 1.0
+        entry = np.where(converged, 1.0 - np.sqrt(res.entry_n2) / eps, np.nan)
+        prior = np.sqrt(res.prior_n2) / eps - 1.0
     return entry, np.where(prior > WINDOW, np.inf, prior)
 
 
@@ -33,9 +33,9 @@ def near_miss(entry_margin, prior_margin, delta):
 
 def margin_gap(fine, coarse, eps):
     """The largest difference between two runs' margins of each lane (entry and prior, in units of
-    eps): what simulate's checks of a step (rsjax._tolerance) and of a tolerance
-    (rsjax._engine._tol) estimate a margin's error from. An approach measured in one run only
-    (within WINDOW of eps there, past it in the other) differs by at least its distance to WINDOW."""
+    eps): what the certificate (rsjax._engine._certify) estimates a margin's error from. An approach
+    measured in one run only (within WINDOW of eps there, past it in the other) differs by at least
+    its distance to WINDOW."""
     ef, pf = margins(fine, eps)
     ec, pc = margins(coarse, eps)
     with np.errstate(invalid="ignore"):

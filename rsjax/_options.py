@@ -1,11 +1,9 @@
-# pyright: basic
 """Options: how simulate integrates. Every field is static (changing one compiles anew) and is
 checked when the Options are made."""
 
 from __future__ import annotations
 
 import dataclasses
-import warnings
 
 from . import _checks
 from ._margins import WINDOW
@@ -23,9 +21,10 @@ METRIC_STIFF_LIMIT = 1.0
 TUNE_STIFF_LIMIT = 2.5
 TUNE_HORIZON = 150.0  # s: the optimiser's rollout
 TUNE_DT = 0.02  # s: the optimiser's largest step
-# Options.stiff_limit's default with dt (the fixed-step engine's careful path; simulate(tol=) steps
-# on the adaptive path, whose step-size control keeps the pair stable, and takes no stiff_limit)
-STIFF_LIMIT = {"dt": 1.0, "tol": 2.0}
+# Options.stiff_limit's default (the fixed-step engine's careful path; simulate(tol=) steps on the
+# adaptive path, whose step-size control keeps the pair stable, and reads no stiff_limit)
+STIFF_LIMIT = 1.0
+PAIRS = ("dop853", "dopri5")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,9 +58,19 @@ class Options:
         half-period at the paper's point, so about 2 delta / 2.3% of trajectories are flagged.
         It must exceed the integration's relative error in |x^| near eps (simulate's tol checks
         the step against it).
-    pad_to: deprecated (a DeprecationWarning), and changes nothing: the engine's kernels have
-        fixed sizes, which every batch shares, so batches of any size reuse the same compiled
-        programs and nothing is padded on the host. It will be removed.
+    pair: the embedded pair of simulate(tol=): "dop853" (Dormand and Prince's 8(5,3), default)
+        or "dopri5" (their 5(4)).
+    v_rtol: a trajectory whose V (Section II) rises above V(0) (1 + v_rtol) has diverged: it is
+        marked failed (V never rises along the exact solution; truncation error stays far below).
+    pad_to: removed; any value but None is refused.
+    tol_kappa, tol_ratio, tol_power, tol_refinements, certificate_safety, screen: the certificate
+        of a hitting time (the defaults are what rsjax is tested with; see the reliability page).
+        With tol, each trajectory is run at the relative tolerance tol_kappa * tol and again
+        tol_ratio times coarser; the error is taken to fall at least as the tolerance to the power
+        tol_power, and a trajectory whose answer the two runs cannot vouch for (by the factor
+        certificate_safety) is run again tol_ratio times finer, up to tol_refinements times, then
+        flagged. With dt, the trajectories whose smallest margin lies below near_miss_margin +
+        screen (h / T)^p are checked against a second opinion from the pair.
     share_params: where every trajectory has the same k_u, k_v, M, T and eps, pass them to the
         engine as scalars (default; fewer loads per step). False keeps one compiled path for every
         batch, so results do not depend on how a batch is split (rsjax sweep uses this).
@@ -79,6 +88,14 @@ class Options:
     records: bool = True
     share_params: bool = True
     near_miss_margin: float = 1e-4
+    pair: str = "dop853"
+    v_rtol: float = 1e-3
+    tol_kappa: float = 3e-3
+    tol_ratio: float = 10.0
+    tol_power: float = 0.5
+    tol_refinements: int = 4
+    certificate_safety: float = 2.0
+    screen: float = 3e6
     pad_to: int | None = None
 
     def __post_init__(self):
@@ -104,14 +121,18 @@ class Options:
         _checks.number_in("near_miss_margin", self.near_miss_margin, 0.0, WINDOW)
         for name in ("records", "share_params"):
             _checks.boolean(name, getattr(self, name))
+        _checks.choice("pair", self.pair, PAIRS)
+        _checks.number_in("v_rtol", self.v_rtol, 0.0, 1.0, lo_open=True, hi_open=False)
+        _checks.number_in("tol_kappa", self.tol_kappa, 0.0, 1.0, lo_open=True, hi_open=False)
+        _checks.number_in("tol_ratio", self.tol_ratio, 1.0, 1e3, lo_open=True, hi_open=False)
+        _checks.number_in("tol_power", self.tol_power, 0.0, 1.0, lo_open=True, hi_open=False)
+        _checks.integer("tol_refinements", self.tol_refinements, minimum=0)
+        _checks.number_in("certificate_safety", self.certificate_safety, 1.0, 100.0, hi_open=False)
+        _checks.number_in("screen", self.screen, 0.0, 1e12, hi_open=False)
         if self.pad_to is not None:
-            _checks.integer("pad_to", self.pad_to)
-            # __init__ calls this: stacklevel 3 is the caller that wrote Options(pad_to=...)
-            warnings.warn(
-                "pad_to: deprecated and does nothing (every batch shares the engine's fixed kernel "
-                "sizes); leave it out",
-                DeprecationWarning,
-                stacklevel=3,
+            raise ValueError(
+                "pad_to: removed (it did nothing: every batch shares the engine's fixed kernel "
+                f"sizes, so nothing is padded on the host); leave it out, got {self.pad_to!r}"
             )
 
     @classmethod

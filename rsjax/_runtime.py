@@ -1,4 +1,3 @@
-# pyright: basic
 """Process-wide JAX set-up: one XLA CPU device per core, and the persistent compilation cache."""
 
 from __future__ import annotations
@@ -29,7 +28,8 @@ def use_all_cores(n: int | None = None) -> int:
 
 def enable_compilation_cache(path: str | None = None) -> str | None:
     """Keep compiled engines on disk (default ~/.cache/rsjax/jax, or $RSJAX_CACHE_DIR), so a second
-    process with the same shapes and options skips XLA compilation. Returns the directory, or None
+    process with the same shapes and options skips XLA compilation (the engine turns it on by
+    itself at its first compilation: see default_compilation_cache). Returns the directory, or None
     where it cannot be created or written (a warning says so; everything still runs, compiling
     anew in each process)."""
     import warnings
@@ -56,4 +56,37 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    _recheck_cache()
     return path
+
+
+def _recheck_cache() -> None:
+    """JAX decides once per process whether its cache is used, at its first compilation: where that
+    came before the directory was set (the user's own jit, say), it is asked again."""
+    try:
+        from jax._src import compilation_cache as cc
+
+        if getattr(cc, "_cache_checked", False) and not getattr(cc, "_cache_used", True):
+            cc.reset_cache()
+    except ImportError:  # another JAX layout: the cache then starts with the next process
+        pass
+
+
+CACHE_ENV = "RSJAX_CACHE_DIR"  # a folder for the cache, or "off": never turn it on by default
+_DEFAULT_TRIED: list[bool] = []
+
+
+def default_compilation_cache() -> str | None:
+    """The engine's first compilation in a process turns the persistent cache on (as the CLI does),
+    unless JAX already has a cache directory (the user's own, or enable_compilation_cache's) or
+    RSJAX_CACHE_DIR is "off". Returns the directory in use, or None."""
+    import jax
+
+    if _DEFAULT_TRIED:
+        return jax.config.jax_compilation_cache_dir or None
+    _DEFAULT_TRIED.append(True)
+    if os.environ.get(CACHE_ENV, "").strip().lower() == "off":
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    return enable_compilation_cache()

@@ -17,8 +17,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import _checks, _engine, _tolerance
-from ._options import DT, STIFF_LIMIT, TF, Options
+from . import _checks, _engine
+from ._options import DT, TF, Options
 from ._params import Params, steps_per_period
 from ._reference import PAPER, REFERENCES, Reference
 from ._solution import Solution
@@ -47,12 +47,6 @@ def batch_shape(x0: np.ndarray, p: Params, product: bool) -> tuple:
         ) from None
 
 
-def _stiff_limit(options: Options, tol) -> float:
-    if options.stiff_limit is not None:
-        return float(options.stiff_limit)
-    return STIFF_LIMIT["dt" if tol is None else "tol"]
-
-
 PIECE = 1 << 15  # lanes per engine run: many kernel calls' worth, few enough to show progress
 
 
@@ -78,7 +72,7 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
                 _engine.run(cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf, options.devices)
             )
             bar.update(sl.stop - sl.start)
-    return {k: np.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
+    return _engine.EngineResult.concat(parts)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -145,25 +139,15 @@ def plan_simulation(
     flat_x, flat_p = _flatten(x0, p, shape, product)
     n_p = None
     if tol is None:
+        assert dt is not None  # _step_choice gives dt where there is no tol
         n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
         # the shortest T steps at T / n_p, which can be well below dt where the periods differ
         _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
         steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
     store_every = options.store_every
+    assert steps_max is not None
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
-    cfg = _engine.EngineConfig(
-        method=options.method,
-        reference=ref,
-        record_periods=options.record_periods,
-        store_every=store_every,
-        n_store=n_store,
-        segment=options.chunk,
-        block=options.block,
-        dtype=options.dtype,
-        stiff_limit=_stiff_limit(options, tol),
-        records=options.records,
-        shared=options.share_params,
-    )
+    cfg = _engine.EngineConfig.of(options, ref, "fixed" if tol is None else "pair", n_store=n_store)
     # the lanes of every trajectory, and one kernel call's buffers, stored states included
     call_lanes = _engine.size_of("fast", cfg) * (options.devices or n_dev)
     nbytes = _checks.simulation_memory(
@@ -226,7 +210,7 @@ def _step_choice(options: Options, p: Params, tf, dt, tol):
     # the adaptive path chooses its own steps; even at its longest the horizon must leave the
     # int32 counters room (the most attempts a trajectory may take is the engine's MAX_ATTEMPTS)
     _checks.step_count(tf, _engine.H_MAX * float(np.min(p.T)), name="tol")
-    return tol, tf, dt, _engine.MAX_ATTEMPTS
+    return tol, tf, dt, _engine.EngineConfig.max_attempts
 
 
 def _flatten(x0: np.ndarray, p: Params, shape: tuple, product: bool):
@@ -247,27 +231,29 @@ def _flatten(x0: np.ndarray, p: Params, shape: tuple, product: bool):
 
 def _execute(progress, *, cfg, flat_x, flat_p, n_p, tf, dt, tol, options, shape, ref, product, ic_ndim):
     """A plan's run: the engine over the flat batch (with dt: its pieces, then the near-miss
-    recheck; with tol: the adaptive path and its certificate, rsjax._engine._tol), and the Solution
+    recheck; with tol: the adaptive path and its certificate), and the Solution
     in the batch's shape."""
-    extra, dt_used, n_p_used = {}, dt, n_p
+    dt_used, n_p_used = dt, n_p
     if tol is None:
-        raw = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-        checked = _tolerance.recheck(
-            cfg, flat_x, flat_p, raw, n_p, tf, options.near_miss_margin, options.devices
-        )
-        extra = dict(refined=checked, refined_unverified=int(raw["unverified"].sum()))
+        first = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
+        run = _engine.certify_fixed(cfg, flat_x, flat_p, first, n_p, tf, options)
+        extra = dict(refined=int(run.refined.sum()), refined_unverified=int(run.result.unverified.sum()))
     else:
-        raw, info = _engine.run_tol(cfg, flat_x, flat_p, tf, tol, options.near_miss_margin, options.devices)
-        dt_used, n_p_used = info["dt_max"], None
+        run = _engine.run_tol(cfg, flat_x, flat_p, tf, tol, options)
+        res, n = run.result, len(flat_x)
+        dt_used, n_p_used = (float(np.max(res.step)) if n else 0.0), None
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_end = np.where(np.isnan(res.hitting_time), tf, res.hitting_time)
+            mean_step = np.where(res.steps > 0, t_end / np.maximum(res.steps, 1), np.nan)
         extra = dict(
             tol=tol,
-            dt_min=info["dt_min"],
-            tol_halvings=int((info["halvings"] > 0).sum()),
-            tol_unverified=info["unverified"],
+            dt_min=float(np.nanmin(mean_step)) if np.any(np.isfinite(mean_step)) else 0.0,
+            tol_halvings=int((run.refined > 0).sum()),
+            tol_unverified=int(res.unverified.sum()),
             # accepted steps per trajectory: of the reported run, and of every run the certificate
             # took (the coarser run and the refinements)
-            tol_steps=float(np.mean(info["steps_reported"])) if len(flat_x) else 0.0,
-            tol_steps_all=float(np.mean(info["steps"])) if len(flat_x) else 0.0,
+            tol_steps=float(np.mean(res.steps)) if n else 0.0,
+            tol_steps_all=float(np.mean(run.steps_all)) if n else 0.0,
         )
     config = dict(
         dataclasses.asdict(options),
@@ -275,14 +261,14 @@ def _execute(progress, *, cfg, flat_x, flat_p, n_p, tf, dt, tol, options, shape,
         dt=dt_used,
         steps_per_period=n_p_used,
         store_every=options.store_every,
-        stiff_limit=cfg.stiff_limit,
+        stiff_limit=cfg.stiff_limit if tol is None else None,
         reference=ref.name,
         product=product,
         ic_ndim=ic_ndim,
         **extra,
     )
     return Solution.from_engine(
-        raw,
+        run.result,
         flat_x,
         flat_p,
         shape,
@@ -319,7 +305,7 @@ def simulate(
 
     The step: ``dt`` (default 0.01 s; each trajectory steps at T / n_p <= dt, n_p shared by the
     batch), or ``tol`` (seconds): each trajectory takes its own adaptive steps (Dormand-Prince
-    8(5,3) with PI control, rsjax._engine._adaptive), certified by a second run at a coarser
+    8(5,3) with PI control, or the pair Options.pair names), certified by a second run at a coarser
     tolerance, so that its hitting time is within tol of the exact solution's or it is flagged
     ``near_miss``. ``config["dt"]`` then holds the largest step taken, ``config["tol_halvings"]``
     how many trajectories were refined at a finer tolerance.

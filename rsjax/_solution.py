@@ -20,6 +20,41 @@ def _none_if_nan(a):
     return [_none_if_nan(b) for b in a]
 
 
+def _period_norms(res, T, final, hitting) -> np.ndarray:
+    """|x^(kT)| (n, K): a converged trajectory is frozen from its hitting time on, at its final
+    state; NaN past the horizon, and from a failure on."""
+    K = res.periods.shape[0]
+    pn = res.periods.T.copy()
+    tk = (np.arange(1, K + 1)[None, :]) * T[:, None]
+    norm_final = np.sqrt((final**2).sum(axis=1))
+    converged = res.status == Status.CONVERGED
+    pn = np.where(converged[:, None] & (tk >= hitting[:, None]), norm_final[:, None], pn)
+    pn = np.where(tk > res.horizon[:, None] + 1e-9 * res.step[:, None], np.nan, pn)
+    failed = res.status == Status.FAILED
+    return np.where(failed[:, None] & (tk >= res.t_event[:, None]), np.nan, pn)
+
+
+def _stored(res, flat_x, final, hitting, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n, 1 + S), states (n, 1 + S, 5)) of the states kept every m steps, the initial state
+    first: filled once and masked in place (a batch that keeps every state holds tens of MB here,
+    and each copy of it costs)."""
+    n, n_store = flat_x.shape[0], res.store.shape[0]
+    st = np.empty((n, n_store + 1, 5), np.result_type(res.store, flat_x))
+    st[:, 0] = flat_x
+    # the engine's (S, 5, n), transposed a few slots at a time: a block that fits in cache
+    # transposes ten times faster than the whole array in one strided pass
+    for j in range(0, n_store, 64):
+        st[:, 1 + j : 65 + j] = np.moveaxis(res.store[j : j + 64], 2, 0)
+    steps = np.arange(1, n_store + 1)[None, :] * m
+    ts = np.concatenate([np.zeros((n, 1)), steps * res.step[:, None]], axis=1)
+    frozen = (res.status == Status.CONVERGED)[:, None] & (ts >= hitting[:, None])
+    np.copyto(st, final[:, None, :], where=frozen[..., None])
+    failed = (res.status == Status.FAILED)[:, None]
+    dead = (failed & (ts >= res.t_event[:, None])) | (ts > res.horizon[:, None] + 1e-9)
+    np.copyto(st, np.nan, where=dead[..., None])
+    return ts, st
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Solution:
     """Per-trajectory results; every array has the batch shape B in front.
@@ -41,12 +76,12 @@ class Solution:
     near_miss: the hitting time is ill-conditioned: entry_margin or prior_margin is below
         ``options.near_miss_margin``. There a change of eps, of the
         state or of the step by that relative amount can move the hitting time by about T/2. Or the
-        step cannot vouch for it: a lane whose margin is within reach of the step's error is
-        flagged at a fine step, and at a coarse one refined at half the step (config["refined"]
-        counts them) and flagged where a margin lies within its estimated error of the near-miss
-        margin, or the two steps disagree on the status or on the pass that entered
-        (config["refined_unverified"] counts the lanes these rules flag); with tol, where step
-        doubling could not vouch for it.
+        certificate could not vouch for it: with dt, a lane whose margin is within reach of the
+        step's error is flagged at a fine step, and at a coarse one checked against the embedded
+        pair (config["refined"] counts the checked lanes) and flagged where a margin lies within
+        its estimated error of the near-miss margin, or the two disagree on the status, the flags
+        or the pass that entered (config["refined_unverified"] counts the lanes these rules flag);
+        with tol, where the runs at two tolerances could not vouch for it.
     times, states: the stored coarse trajectory, when Options.store_every > 0.
     params: the parameters of each trajectory (broadcast to B).
     options, tf, dt, tol, steps_per_period: how it was run, typed (dt: the step, the largest one
@@ -82,61 +117,26 @@ class Solution:
     rerun: Callable[..., Solution] | None = dataclasses.field(default=None, repr=False)
 
     @classmethod
-    def from_engine(cls, raw, flat_x, flat_p, shape, config, reference, **run):
-        """The Solution of the engine's per-lane output ``raw``; ``run``: the typed fields (options,
-        tf, dt, tol, steps_per_period, rerun)."""
+    def from_engine(cls, res, flat_x, flat_p, shape, config, reference, **run):
+        """The Solution of the engine's EngineResult ``res`` (flat lanes) in the batch's ``shape``;
+        ``run``: the typed fields (options, tf, dt, tol, steps_per_period, rerun)."""
         # a failed lane may hold huge values: its norms may overflow to inf, which is what they are
         with np.errstate(over="ignore", invalid="ignore"):
-            return cls._from_engine(raw, flat_x, flat_p, shape, config, reference, run)
+            return cls._from_engine(res, flat_x, flat_p, shape, config, reference, run)
 
     @classmethod
-    def _from_engine(cls, raw, flat_x, flat_p, shape, config, reference, run):
+    def _from_engine(cls, res, flat_x, flat_p, shape, config, reference, run):
         options = run["options"]
-        n = flat_x.shape[0]
-        h = raw["h"]
-        code = raw["status"].astype(np.int64)
+        code = res.status.astype(np.int64)
         code = np.where(code == Status.RUNNING, Status.NOT_CONVERGED, code)
-        hit_k = raw["hit_k"].astype(np.float64)
-        t_event = np.where(hit_k >= 0, hit_k * h + raw["tau_hit"], 0.0)
-        horizon = raw["nsteps"] * h
-        converged = code == Status.CONVERGED
-        hitting = np.where(converged, t_event, np.nan)
-        final = raw["state"].T.copy()
-        n2max = np.maximum(raw["n2max"], (final**2).sum(axis=1))
-        K = raw["periods"].shape[0]
-        pn = raw["periods"].T.copy()
-        tk = (np.arange(1, K + 1)[None, :]) * flat_p["T"][:, None]
-        norm_final = np.sqrt((final**2).sum(axis=1))
-        # a converged trajectory is frozen from its hitting time on, at its final state
-        pn = np.where(converged[:, None] & (tk >= hitting[:, None]), norm_final[:, None], pn)
-        pn = np.where(tk > horizon[:, None] + 1e-9 * h[:, None], np.nan, pn)
-        failed = code == Status.FAILED
-        pn = np.where(failed[:, None] & (tk >= t_event[:, None]), np.nan, pn)
-        entry_margin, prior_margin = margins(raw, flat_p["eps"])
-        flagged = near_miss(entry_margin, prior_margin, options.near_miss_margin)
-        if "unverified" in raw:  # simulate(tol=): the certificate could not vouch for it
-            flagged = flagged | raw["unverified"]
+        hitting = res.hitting_time
+        final = res.state.T.copy()
+        n2max = np.maximum(res.n2max, (final**2).sum(axis=1))
+        entry_margin, prior_margin = margins(res, flat_p["eps"])
+        flagged = near_miss(entry_margin, prior_margin, options.near_miss_margin) | res.unverified
         times = states = None
         if options.store_every:
-            m = options.store_every
-            n_store = raw["store"].shape[0]
-            # (n, 1 + n_store, 5), the initial state first: filled once and masked in place (a
-            # batch that keeps every state holds tens of MB here, and each copy of it costs)
-            st = np.empty((n, n_store + 1, 5), np.result_type(raw["store"], flat_x))
-            st[:, 0] = flat_x
-            # the engine's (n_store, 5, n), transposed a few slots at a time: a block that fits in
-            # cache transposes ten times faster than the whole array in one strided pass
-            for j in range(0, n_store, 64):
-                st[:, 1 + j : 65 + j] = np.moveaxis(raw["store"][j : j + 64], 2, 0)
-            ts = np.concatenate(
-                [np.zeros((n, 1)), (np.arange(1, n_store + 1)[None, :] * m) * h[:, None]], axis=1
-            )
-            frozen = converged[:, None] & (ts >= hitting[:, None])
-            np.copyto(st, final[:, None, :], where=frozen[..., None])
-            dead = (failed[:, None] & (ts >= t_event[:, None])) | (ts > horizon[:, None] + 1e-9)
-            np.copyto(st, np.nan, where=dead[..., None])
-            times = ts.reshape(shape + ts.shape[1:])
-            states = st.reshape(shape + st.shape[1:])
+            times, states = _stored(res, flat_x, final, hitting, options.store_every)
 
         def r(a):
             return a.reshape(shape + a.shape[1:])
@@ -146,19 +146,19 @@ class Solution:
             hitting_time=r(hitting),
             final_state=r(final),
             max_norm=r(np.sqrt(n2max)),
-            peak_u=r(raw["peak_u"]),
-            peak_v=r(raw["peak_v"]),
-            effort=r(raw["effort"]),
-            period_norms=r(pn),
+            peak_u=r(res.peak_u),
+            peak_v=r(res.peak_v),
+            effort=r(res.effort),
+            period_norms=r(_period_norms(res, flat_p["T"], final, hitting)),
             entry_margin=r(entry_margin),
             prior_margin=r(prior_margin),
             near_miss=r(flagged),
-            horizon=r(horizon),
+            horizon=r(res.horizon),
             initial_state=r(flat_x.copy()),
             params={k: r(v) for k, v in flat_p.items()},
             config=config,
-            times=times,
-            states=states,
+            times=None if times is None else r(times),
+            states=None if states is None else r(states),
             reference=reference,
             **run,
         )
@@ -218,7 +218,7 @@ class Solution:
         Solution.near_miss). to_dict() writes inf as null."""
         ht = self.hitting_time[self.converged]
         n = int(self.status.size)
-        out = {
+        out: dict[str, int | float | None] = {
             "count": n,
             "converged": int(self.converged.sum()),
             "failed": int(self.failed.sum()),
@@ -331,7 +331,7 @@ class Solution:
         idx = (
             ()
             if not self.shape
-            else (np.unravel_index(index, self.shape) if np.ndim(index) == 0 else tuple(index))
+            else (np.unravel_index(index, self.shape) if np.ndim(index) == 0 else tuple(np.atleast_1d(index)))
         )
         if self.states is not None:
             return self if not self.shape else self._pick(idx)
@@ -358,7 +358,6 @@ class Solution:
             steps_per_period=self.steps_per_period,
             store_every=max(1, int(np.ceil(steps / points))),
             share_params=shared,
-            pad_to=None,
             devices=None,
         )
         p = Params(**{k: float(np.asarray(v)[idx]) for k, v in self.params.items()})
@@ -392,6 +391,7 @@ class Solution:
         from ._reference import reference_values
 
         P = {k: np.asarray(v)[..., None] for k, v in self.params.items()}
+        assert self.reference is not None, "a Solution made by simulate keeps its reference"
         ref = reference_values(self.reference, jnp.asarray(self.times), P["M"], P["T"])
         s = as_state(jnp.asarray(self.states))
         u, v = regulator(s, ref, P["k_u"], P["k_v"], P["eps"])

@@ -272,16 +272,12 @@ def test_simulate_estimate_counts_the_stored_states_of_a_kernel_call(ram):
     assert one.memory_bytes >= 8 * 5 * (3 * one.stored_states + call * slots)
 
 
-def test_pad_to_is_deprecated_and_allocates_nothing(ram):
-    """pad_to is deprecated and ignored: no batch is padded on the host (every call has the
-    kernel's size), so a huge one costs nothing; the warning names it at the caller's line."""
-    ram(16 * GiB)
-    small = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0)
-    with pytest.warns(DeprecationWarning, match=r"^pad_to: deprecated and does nothing") as w:
-        opts = rsjax.Options(pad_to=10**9)
-    assert w[0].filename == __file__
-    huge = rsjax.plan_simulation(rsjax.PAPER_X0, tf=60.0, options=opts)
-    assert huge.memory_bytes == small.memory_bytes
+def test_pad_to_is_refused_naming_it():
+    """pad_to did nothing (every call has the kernel's fixed size): any value is refused."""
+    for value in (10**9, 0, 4096):
+        with pytest.raises(ValueError, match=r"^pad_to: removed"):
+            rsjax.Options(pad_to=value)
+    assert rsjax.Options(pad_to=None).pad_to is None
 
 
 BAD_INPUTS = [  # (call, the message's start): one line naming what was typed, before any work

@@ -264,10 +264,10 @@ def test_dip_lanes_at_coarse_dt(search, runs, dt):
 def test_near_miss_definition(runs, dt, delta):
     """near_miss = (converged and entry_margin < delta) or prior_margin < delta, or the step could
     not vouch for the lane (its margin within reach of the step's error: flagged at a fine step,
-    refined at half the step at a coarse one and flagged there where still unsure;
-    config["refined_unverified"] counts those); entry_margin is NaN unless converged; summary()
-    counts the flags."""
-    from rsjax._tolerance import SCREEN
+    checked against the embedded pair at a coarse one, every lane where the step's error can pass
+    the watched window, and flagged there where still unsure; config["refined_unverified"] counts
+    those); entry_margin is NaN unless converged; summary() counts the flags."""
+    SCREEN = rsjax.Options().screen
 
     sol = runs(dt, delta)
     conv = sol.converged
@@ -280,11 +280,10 @@ def test_near_miss_definition(runs, dt, delta):
         low = np.fmin(np.where(conv, sol.entry_margin, np.inf), sol.prior_margin)
     assert np.all(near[want])
     extra = near & ~want
-    # the extra flags are refined lanes, each near the ball (a refined lane reports the finer run)
-    screen = min(
-        rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4
-    )
-    assert np.all(low[extra] < 2 * screen)
+    # the extra flags are checked lanes: each near the ball, unless every lane was checked
+    bound = SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4
+    if bound < rsjax._engine.WINDOW:
+        assert np.all(low[extra] < 2 * (delta + bound))
     assert extra.sum() <= sol.config["refined_unverified"]
     assert sol.summary()["near_miss"] == int(near.sum())
 
@@ -412,6 +411,8 @@ def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk(oracle):
     assert np.sqrt((x0**2).sum()) >= 0.08875  # both grid points of the step are outside
     for sol in (short, one):
         assert sol.status_names == "converged"
-        assert sol.hitting_time == pytest.approx(float(long_.hitting_time), abs=1e-12)
+        # (at h = 0.1 the certificate refines every lane on the embedded pair, whose steps end on
+        # the horizon: the horizons' answers differ by rounding, not by a missed dip)
+        assert sol.hitting_time == pytest.approx(float(long_.hitting_time), abs=1e-9)
     t_ref = oracle("dips_last_step_entry")  # DOP853 at rtol 1e-12, max_step 1e-4, to 0.5 s
     assert abs(float(long_.hitting_time) - t_ref) < 2e-3

@@ -45,10 +45,10 @@ def test_barrier_formulation_gives_the_same_numbers(mixed, monkeypatch):
     x0, p, fused = mixed
     # the barrier kernels are compiled into a cache of their own, so the fused kernels this process
     # has compiled stay where they are for the tests after this one
-    from rsjax._engine import _compile, _schedule
+    from rsjax._engine import _compile, _drive
 
     own = functools.lru_cache(maxsize=8)(_compile.build)
-    monkeypatch.setattr(_schedule, "kernel", own)
+    monkeypatch.setattr(_drive, "kernel", own)
     monkeypatch.setattr(_compile, "multi_output_fusion", lambda: False)
     assert _engine.fusion_mode() == "barriers"
     plain = rsjax.simulate(x0, p, tf=TF)

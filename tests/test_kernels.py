@@ -10,7 +10,7 @@ from helpers import CompileCounter
 
 import rsjax
 from rsjax import _engine
-from rsjax._engine._compile import FAST_SIZES
+from rsjax._engine._kernels import FAST_SIZES
 
 LEAN = rsjax.Options(records=False)
 

@@ -33,7 +33,7 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
         raw = _engine.run(cfg, x0, prm, n_p, case["tf"])
         times.append(time.perf_counter() - t0)
     compile_s = times[0] - min(times[1:])
-    hit = np.where(raw["status"] == _engine.CONVERGED, raw["hit_k"] * raw["h"] + raw["tau_hit"], np.nan)
+    hit = raw.hitting_time
     # new parameter values through the same shapes: nothing may recompile
     rsjax.simulate(x0[:8], rsjax.params(k_u=2.5), tf=6.0, dt=case["dt"])
     before = _engine.compiles()

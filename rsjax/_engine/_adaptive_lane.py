@@ -1,4 +1,3 @@
-# pyright: basic
 """The adaptive path for ONE trajectory: one attempted step of an embedded pair (rsjax._engine._pairs)
 with its PI step-size control, the reference's breakpoints, and the events of the eps-ball found by
 stepping onto them. Vmapped in one place (rsjax._engine._adaptive).
@@ -14,7 +13,7 @@ not those of an interpolant. An entry is then taken at the root of the (now shor
 and the lane goes on under the tracking law in DEPTH mode to measure how far below eps the
 entering dip went (the regulator itself switches off at the entry; the depth says how fragile the
 hitting time is). What the steps' own error estimates cannot tell, the global error, is the
-certificate's business (rsjax._engine._tol).
+certificate's business (rsjax._engine._certify).
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from .._events import cubic_min, slope2
 from .._laws import tracking_law
@@ -32,6 +32,7 @@ from .._reference import Reference, scale
 from .._status import Status
 from .._steppers import _combine, hermite
 from .._types import Real
+from ._layout import Field
 from ._pairs import Pair
 
 # lane modes (bit flags, int32): the attempt goes to the estimated minimum or entry of the step that
@@ -91,9 +92,40 @@ class Lane(NamedTuple):
     n_per0: Real  # int32: n_per when this call began (slot j is boundary n_per0 + j)
 
 
-# the Lane fields held as integers (their dtypes); every other leaf is a float of the run's dtype
-INT_FIELDS = {"status": "int8", "first": "int32", "mode": "int32", "n_acc": "int32", "n_rej": "int32",
-              "n_per": "int32", "n_per0": "int32"}  # fmt: skip
+def _status0(st):
+    return np.where(st.inside, Status.CONVERGED, Status.RUNNING)
+
+
+# each Lane field's kind and initial value (the run's start gives h, h_ctrl, u, v and t_brk)
+LANE = dict(
+    t=Field("f"),
+    h=Field("f"),
+    h_ctrl=Field("f"),
+    s=Field("state", lambda st: st.x0),
+    u=Field("f"),
+    v=Field("f"),
+    t_brk=Field("f"),
+    sn=Field("f"),
+    cs=Field("f", 1.0),
+    first=Field("i32", 1),
+    lerr_prev=Field("f", LOG_ERR_FLOOR),
+    prior=Field("f", np.inf),
+    hit_t=Field("f"),
+    s_hit=Field("state", lambda st: st.x0),
+    depth=Field("f", lambda st: np.where(st.inside, st.n2, np.nan)),
+    h_big=Field("f"),
+    n2max=Field("f", lambda st: st.n2),
+    peak_u=Field("f"),
+    peak_v=Field("f"),
+    effort=Field("f"),
+    slots=Field("slots"),
+    status=Field("i8", _status0),
+    mode=Field("i32", 0),
+    n_acc=Field("i32", 0),
+    n_rej=Field("i32", 0),
+    n_per=Field("i32", 0),
+    n_per0=Field("i32", 0),
+)
 
 
 class Const(NamedTuple):
@@ -108,7 +140,10 @@ class Const(NamedTuple):
     atol: Real
     rtol: Real
     vmax: Real  # V above this is a divergence
-    hcap: Real  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._tol)
+    hcap: Real  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._certify)
+
+
+CONST = {name: Field("f") for name in Const._fields}
 
 
 def ref_at(ref: Reference, t, c: Const):
@@ -164,56 +199,59 @@ def _hermite1(a, da, b, db, h, th):
     )
 
 
-def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane, c: Const) -> Lane:
-    """One attempted step of the lane (a lane that is not running comes back unchanged)."""
-    depth_mode = (lane.mode & DEPTH) != 0
-    run = (lane.status == Status.RUNNING) & (depth_mode | (lane.t < c.tf))
-    t, s = lane.t, lane.s
-    to_brk = lane.t_brk - t
-    # DEPTH mode is not bound by the horizon: it measures a dip that began before it
-    room = jnp.where(depth_mode, to_brk, jnp.minimum(to_brk, c.tf - t))
-    # near the ball the step is bounded further: the cubic Hermite that finds the events must be
-    # close on the steps it searches
-    near = norm2(s) < (NEAR * NEAR) * c.eps2
-    cap = c.hcap * c.T
-    h = jnp.minimum(jnp.minimum(lane.h, room), jnp.where(near, (H_NEAR / H_MAX) * cap, jnp.inf))
-    h = jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T))  # idle lanes step harmlessly
-    u0, v0 = lane.u, lane.v
-    harmonic = ref.harmonic
-    harm = harmonic is not None
+class Stages(NamedTuple):
+    """One attempted step's stages: their slopes (ks), the oscillator's (ko), the controls (us, vs),
+    the end state s1 and oscillator (sn1, cs1), and the reference at the end."""
+
+    ks: list
+    ko: list
+    us: list
+    vs: list
+    s1: State
+    sn1: Real
+    cs1: Real
+    r_end: Real
+
+
+def _stages(pair: Pair, ref: Reference, lane: Lane, c: Const, h) -> Stages:
+    s, harmonic = lane.s, ref.harmonic
     w = 4.0 * jnp.pi / c.T
     first = lane.first != 0
-    ks = [vector_field(s, u0, v0)]
+    ks = [vector_field(s, lane.u, lane.v)]
     ko = [(w * lane.cs, -w * lane.sn)]  # the oscillator's slopes
-    us, vs = [u0], [v0]
+    us, vs = [lane.u], [lane.v]
     r_end = None
     for q in range(1, len(pair.c)):
         sq = _combine(s, h, pair.a[q], ks)
         if harmonic is not None:
-            snq, csq = (
-                lane.sn + h * sum(a * k[0] for a, k in zip(pair.a[q], ko) if a != 0.0),
-                lane.cs + h * sum(a * k[1] for a, k in zip(pair.a[q], ko) if a != 0.0),
-            )
+            snq = lane.sn + h * sum(a * k[0] for a, k in zip(pair.a[q], ko) if a != 0.0)
+            csq = lane.cs + h * sum(a * k[1] for a, k in zip(pair.a[q], ko) if a != 0.0)
             ko.append((w * csq, -w * snq))
             rq = scale(harmonic(snq, csq, first), c.M, c.T)
         else:
-            rq = ref_at(ref, t + pair.c[q] * h, c)
+            rq = ref_at(ref, lane.t + pair.c[q] * h, c)
         uq, vq = tracking_law(sq, rq, c.k_u, c.k_v)
         ks.append(vector_field(sq, uq, vq))
         us.append(uq)
         vs.append(vq)
         r_end = rq
     s1 = _combine(s, h, pair.b, ks)  # equal to the last stage's state for an FSAL pair
-    sc = [c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(s, s1)]
-    slopes = [[k[i] for k in ks] for i in range(5)]
-    if harm:
+    if harmonic is not None:
         sn1 = lane.sn + h * sum(b * k[0] for b, k in zip(pair.b, ko) if b != 0.0)
         cs1 = lane.cs + h * sum(b * k[1] for b, k in zip(pair.b, ko) if b != 0.0)
-        # the oscillator's error counts like the state's (its size is 1)
-        slopes += [[k[0] for k in ko], [k[1] for k in ko]]
-        sc += [c.atol + c.rtol] * 2
     else:
         sn1, cs1 = lane.sn, lane.cs
+    return Stages(ks, ko, us, vs, s1, sn1, cs1, r_end)
+
+
+def _error2(pair: Pair, harm: bool, lane: Lane, c: Const, st: Stages, h):
+    """The squared error norm of the step (one log below, no root)."""
+    sc = [c.atol + c.rtol * jnp.maximum(jnp.abs(a), jnp.abs(b)) for a, b in zip(lane.s, st.s1)]
+    slopes = [[k[i] for k in st.ks] for i in range(5)]
+    if harm:
+        # the oscillator's error counts like the state's (its size is 1)
+        slopes += [[k[0] for k in st.ko], [k[1] for k in st.ko]]
+        sc += [c.atol + c.rtol] * 2
 
     def sq_norm(weights):
         return sum(
@@ -224,29 +262,42 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     sq_err = sq_norm(pair.e)
     if pair.e3 is not None:  # Hairer's combined estimate (DOP853)
         sq_err = sq_err * sq_err / jnp.maximum(sq_err + 0.01 * sq_norm(pair.e3), 1e-300)
-    n_err = len(slopes)
-    err2 = sq_err / n_err  # the squared error norm: one log below, no root
-    finite = jnp.isfinite(err2) & jnp.isfinite(norm2(s1))
-    ok = finite & (err2 <= 1.0)
+    return sq_err / len(slopes)
 
-    # the controller
+
+def _controller(pair: Pair, lane: Lane, err2, finite, ok, h, cap):
+    """(log of the error norm, the next step) from the PI controller."""
     alpha = 1.0 / (pair.est_order + 1) - 0.75 * PI_BETA
     lerr = 0.5 * jnp.log(jnp.clip(jnp.where(finite, err2, 1e20), 1e-20, 1e20))
     fac = SAFETY_FAC * jnp.exp(-alpha * lerr + PI_BETA * lane.lerr_prev)
     h_next = h * jnp.clip(fac, FAC_MIN, jnp.where(ok, FAC_MAX, 1.0))
-    h_next = jnp.minimum(h_next, cap)
+    return lerr, jnp.minimum(h_next, cap)
 
-    # the events of a step within tolerance
-    f1 = ks[-1]
-    g0, g1 = norm2(s), norm2(s1)
-    d0, d1 = slope2(s, ks[0]), slope2(s1, f1)
+
+class Events(NamedTuple):
+    """What a step within tolerance holds: its Hermite's interior minimum (exists_m, pm at thm),
+    the first root th_r of an entry, and what the lane does about them."""
+
+    exists_m: Real
+    pm: Real
+    thm: Real
+    th_r: Real
+    d1: Real
+    near_m: Real
+    take_hit: Real
+    aim_hit: Real
+    aim: Real
+    accept: Real
+
+
+def _events(lane: Lane, c: Const, st: Stages, h, cap, good, depth_mode) -> Events:
+    g0, g1 = norm2(lane.s), norm2(st.s1)
+    d0, d1 = slope2(lane.s, st.ks[0]), slope2(st.s1, st.ks[-1])
     exists_m, pm, thm = cubic_min(g0, d0, g1, d1, h)
     dip_in = exists_m & (pm < c.eps2)
     entry = (g1 < c.eps2) | dip_in
     th_r = first_root(g0, h * d0, g1, h * d1, jnp.where(dip_in, thm, 1.0), c.eps2)
-    aimed = (lane.mode & (AIM_HIT | AIM_MIN)) != 0
     near_m = exists_m & (pm < c.eps2 * (1.0 + WINDOW) ** 2) & ~dip_in
-    good = run & ok
     # an event within AIM_FLOOR of the step's start or AIM_FLOOR of its end is taken on the step's
     # Hermite (exact at the ends, so close there); one in between is aimed at: the next attempt ends
     # on it, and the aim is repeated on that shorter step until the event is at its end
@@ -258,90 +309,146 @@ def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane
     # DEPTH mode: the entering dip's lowest point, aimed at in the same way
     aim_dmin = depth_mode & exists_m & ~at_end_m
     aim = good & (aim_hit | aim_min | aim_dmin)
-    accept = good & ~aim
-    hit_now = accept & take_hit
+    return Events(exists_m, pm, thm, th_r, d1, near_m, take_hit, aim_hit, aim, good & ~aim)
 
+
+def _entry(ref: Reference, lane: Lane, c: Const, st: Stages, h, th_r):
+    """The state, oscillator and controls at the entry: the Hermite root of the entering step
+    (short, so its Hermite is close); the oscillator too is taken on its own Hermite."""
+    s_at = hermite(lane.s, st.ks[0], st.s1, st.ks[-1], h, th_r)
+    sn_at = _hermite1(lane.sn, st.ko[0][0], st.sn1, st.ko[-1][0], h, th_r)
+    cs_at = _hermite1(lane.cs, st.ko[0][1], st.cs1, st.ko[-1][1], h, th_r)
+    if ref.harmonic is not None:
+        r_at = scale(ref.harmonic(sn_at, cs_at, lane.first != 0), c.M, c.T)
+    else:
+        r_at = ref_at(ref, lane.t + th_r * h, c)
+    return s_at, sn_at, cs_at, tracking_law(s_at, r_at, c.k_u, c.k_v)
+
+
+def _records(pair: Pair, lane: Lane, st: Stages, h, rec, frac, g1):
+    """(n2max, peak_u, peak_v, effort) after an accepted step (``rec``; ``frac`` of it taken)."""
+    big_u = functools.reduce(jnp.maximum, [jnp.abs(x) for x in st.us])
+    big_v = functools.reduce(jnp.maximum, [jnp.abs(x) for x in st.vs])
+    d_eff = h * sum(b * (x * x + y * y) for b, x, y in zip(pair.b, st.us, st.vs) if b != 0.0)
+    return (
+        jnp.where(rec, jnp.maximum(lane.n2max, g1), lane.n2max),
+        jnp.where(rec, jnp.maximum(lane.peak_u, big_u), lane.peak_u),
+        jnp.where(rec, jnp.maximum(lane.peak_v, big_v), lane.peak_v),
+        jnp.where(rec, lane.effort + frac * d_eff, lane.effort),
+    )
+
+
+def _step_of(lane: Lane, c: Const, run, depth_mode):
+    """The attempt's step: the lane's, cut to the next breakpoint and (out of DEPTH mode, which
+    measures a dip that began before the horizon) to the horizon, and near the ball to H_NEAR."""
+    to_brk = lane.t_brk - lane.t
+    room = jnp.where(depth_mode, to_brk, jnp.minimum(to_brk, c.tf - lane.t))
+    # near the ball the step is bounded further: the cubic Hermite that finds the events must be
+    # close on the steps it searches
+    near = norm2(lane.s) < (NEAR * NEAR) * c.eps2
+    cap = c.hcap * c.T
+    h = jnp.minimum(jnp.minimum(lane.h, room), jnp.where(near, (H_NEAR / H_MAX) * cap, jnp.inf))
+    return jnp.where(run, h, jnp.maximum(h, 1e-3 * c.T)), cap  # idle lanes step harmlessly
+
+
+def attempt(pair: Pair, ref: Reference, breaks: tuple, records: bool, lane: Lane, c: Const) -> Lane:
+    """One attempted step of the lane (a lane that is not running comes back unchanged)."""
+    depth_mode = (lane.mode & DEPTH) != 0
+    run = (lane.status == Status.RUNNING) & (depth_mode | (lane.t < c.tf))
+    h, cap = _step_of(lane, c, run, depth_mode)
+    st = _stages(pair, ref, lane, c, h)
+    err2 = _error2(pair, ref.harmonic is not None, lane, c, st, h)
+    finite = jnp.isfinite(err2) & jnp.isfinite(norm2(st.s1))
+    ok = finite & (err2 <= 1.0)
+    lerr, h_next = _controller(pair, lane, err2, finite, ok, h, cap)
+    ev = _events(lane, c, st, h, cap, run & ok, depth_mode)
     # V (Section II) never rises along the exact solution: far above V(0) is a divergence
-    diverged = good & (lyapunov(s1, r_end) > c.vmax)
-    stuck = run & ~ok & (h_next < H_MIN * c.T)
-    fail = diverged | stuck
-    accept = accept & ~diverged
-    hit_now = hit_now & ~diverged
+    diverged = run & ok & (lyapunov(st.s1, st.r_end) > c.vmax)
+    fail = diverged | (run & ~ok & (h_next < H_MIN * c.T))
+    accept = ev.accept & ~diverged
+    hit_now = accept & ev.take_hit
+    t1 = jnp.where(
+        h >= lane.t_brk - lane.t, lane.t_brk, jnp.where(~depth_mode & (h >= c.tf - lane.t), c.tf, lane.t + h)
+    )
+    at_brk = accept & ~ev.take_hit & (t1 == lane.t_brk)
+    return _commit(
+        pair,
+        breaks,
+        records,
+        lane,
+        c,
+        st,
+        h,
+        ev,
+        (run, ok, fail, accept, hit_now, at_brk, depth_mode),
+        t1,
+        lerr,
+        h_next,
+        ref,
+    )
 
-    t1 = jnp.where(h >= to_brk, lane.t_brk, jnp.where(~depth_mode & (h >= c.tf - t), c.tf, t + h))
-    at_brk = accept & ~take_hit & (t1 == lane.t_brk)
-    mode = jnp.where(aim, lane.mode | jnp.where(aim_hit, AIM_HIT, AIM_MIN), lane.mode)
+
+def _mode(lane: Lane, ev: Events, run, hit_now):
+    mode = jnp.where(ev.aim, lane.mode | jnp.where(ev.aim_hit, AIM_HIT, AIM_MIN), lane.mode)
     # an accepted step, or an aimed attempt refused for its error, drops the aim (the next accepted
     # step finds the event again)
-    mode = jnp.where(run & ~aim, mode & ~(AIM_HIT | AIM_MIN), mode)
-    mode = jnp.where(hit_now, mode | DEPTH, mode)
+    mode = jnp.where(run & ~ev.aim, mode & ~(AIM_HIT | AIM_MIN), mode)
+    return jnp.where(hit_now, mode | DEPTH, mode)
 
-    # the entry: at the Hermite root of the entering step (short, so its Hermite is close)
-    t_hit = t + th_r * h
-    s_at = hermite(s, ks[0], s1, f1, h, th_r)
+
+def _next_step(lane: Lane, ev: Events, h, h_next, refused, accept):
+    """(the next attempt's step, the controller's): the aimed one; after an aimed step, the
+    controller's step from before it; otherwise the controller's."""
+    aimed = (lane.mode & (AIM_HIT | AIM_MIN)) != 0
+    h_aim = jnp.where(ev.aim_hit, ev.th_r, ev.thm) * h
+    h_new = jnp.where(ev.aim, h_aim, jnp.where(accept & aimed, lane.h_ctrl, h_next))
+    return h_new, jnp.where(ev.aim | (accept & ~aimed) | refused, h_next, lane.h_ctrl)
+
+
+def _commit(pair, breaks, records, lane, c, st, h, ev, flags, t1, lerr, h_next, ref) -> Lane:
+    """The lane after the attempt."""
+    run, ok, fail, accept, hit_now, at_brk, depth_mode = flags
+    mode = _mode(lane, ev, run, hit_now)
+    t_hit = lane.t + ev.th_r * h
     # the lane goes on from the entry, in DEPTH mode, so the dip is measured from where it entered
-    # (the oscillator too is taken at the entry, on its own Hermite)
-    sn_at, cs_at = (
-        _hermite1(lane.sn, ko[0][0], sn1, ko[-1][0], h, th_r),
-        _hermite1(lane.cs, ko[0][1], cs1, ko[-1][1], h, th_r),
-    )
-    if harmonic is not None:
-        r_at = scale(harmonic(sn_at, cs_at, first), c.M, c.T)
-    else:
-        r_at = ref_at(ref, t_hit, c)
-    u_at, v_at = tracking_law(s_at, r_at, c.k_u, c.k_v)
+    s_at, sn_at, cs_at, (u_at, v_at) = _entry(ref, lane, c, st, h, ev.th_r)
+    g1 = norm2(st.s1)
     # DEPTH mode ends at the dip's measured lowest point, where it rises, or after T/2
-    d_done = depth_mode & accept & (exists_m | (d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
-    low = jnp.minimum(g1, jnp.where(exists_m, pm, jnp.inf))
+    d_done = depth_mode & accept & (ev.exists_m | (ev.d1 >= 0.0) | (t1 > lane.hit_t + 0.5 * c.T))
+    low = jnp.minimum(g1, jnp.where(ev.exists_m, ev.pm, jnp.inf))
     depth = jnp.where(hit_now, c.eps2, lane.depth)  # measured from the entry on, in DEPTH mode
     depth = jnp.where(depth_mode & accept, jnp.minimum(depth, low), depth)
     # an approach's lowest point, measured at an end of an accepted step
-    seen = accept & ~depth_mode & near_m
-    prior = jnp.where(seen, jnp.minimum(lane.prior, pm), lane.prior)
-
+    prior = jnp.where(accept & ~depth_mode & ev.near_m, jnp.minimum(lane.prior, ev.pm), lane.prior)
     status = jnp.where(fail, jnp.int8(Status.FAILED), lane.status)
     status = jnp.where(d_done, jnp.int8(Status.CONVERGED), status)
-
     # the period boundaries (breakpoints at phase 0), in RUN mode
     per = at_brk & ~depth_mode & (jnp.abs(jnp.mod(t1 / c.T + 0.5, 1.0) - 0.5) < 1e-9)
     j = lane.n_per - lane.n_per0
-    norm1 = jnp.sqrt(g1)
-    slots = tuple(jnp.where(per & (j == i), norm1, v) for i, v in enumerate(lane.slots))
-
-    u1, v1 = us[-1], vs[-1]
+    slots = tuple(jnp.where(per & (j == i), jnp.sqrt(g1), v) for i, v in enumerate(lane.slots))
     keep = ~accept
     if records:
-        rec = accept & ~depth_mode
-        frac = jnp.where(hit_now, th_r, 1.0)
-        big_u = functools.reduce(jnp.maximum, [jnp.abs(x) for x in us])
-        big_v = functools.reduce(jnp.maximum, [jnp.abs(x) for x in vs])
-        d_eff = h * sum(b * (x * x + y * y) for b, x, y in zip(pair.b, us, vs) if b != 0.0)
-        n2max = jnp.where(rec, jnp.maximum(lane.n2max, g1), lane.n2max)
-        peak_u = jnp.where(rec, jnp.maximum(lane.peak_u, big_u), lane.peak_u)
-        peak_v = jnp.where(rec, jnp.maximum(lane.peak_v, big_v), lane.peak_v)
-        effort = jnp.where(rec, lane.effort + frac * d_eff, lane.effort)
+        frac = jnp.where(hit_now, ev.th_r, 1.0)
+        n2max, peak_u, peak_v, effort = _records(pair, lane, st, h, accept & ~depth_mode, frac, g1)
     else:
         n2max, peak_u, peak_v, effort = lane.n2max, lane.peak_u, lane.peak_v, lane.effort
-    # the next attempt's step: the aimed one; after an aimed step, the controller's step from before
-    # it; otherwise the controller's
-    h_aim = jnp.where(aim_hit, th_r, thm) * h
-    h_new = jnp.where(aim, h_aim, jnp.where(accept & aimed, lane.h_ctrl, h_next))
-    h_ctrl = jnp.where(aim | (accept & ~aimed) | (run & ~ok), h_next, lane.h_ctrl)
+    h_new, h_ctrl = _next_step(lane, ev, h, h_next, run & ~ok, accept)
+    u1, v1 = st.us[-1], st.vs[-1]
     return Lane(
-        t=jnp.where(hit_now, t_hit, jnp.where(accept, t1, t)),
+        t=jnp.where(hit_now, t_hit, jnp.where(accept, t1, lane.t)),
         h=jnp.where(run, h_new, lane.h),
         h_ctrl=jnp.where(run, h_ctrl, lane.h_ctrl),
-        s=_where(hit_now, s_at, _where(keep, s, s1)),
-        u=jnp.where(hit_now, u_at, jnp.where(keep, u0, u1)),
-        v=jnp.where(hit_now, v_at, jnp.where(keep, v0, v1)),
+        s=_where(hit_now, s_at, _where(keep, lane.s, st.s1)),
+        u=jnp.where(hit_now, u_at, jnp.where(keep, lane.u, u1)),
+        v=jnp.where(hit_now, v_at, jnp.where(keep, lane.v, v1)),
         t_brk=jnp.where(at_brk, next_break(breaks, t1, c.T), lane.t_brk),
         # at a break the oscillator is reset exactly and the channel switches
-        sn=jnp.where(at_brk, 0.0, jnp.where(hit_now, sn_at, jnp.where(accept, sn1, lane.sn))),
-        cs=jnp.where(at_brk, 1.0, jnp.where(hit_now, cs_at, jnp.where(accept, cs1, lane.cs))),
+        sn=jnp.where(at_brk, 0.0, jnp.where(hit_now, sn_at, jnp.where(accept, st.sn1, lane.sn))),
+        cs=jnp.where(at_brk, 1.0, jnp.where(hit_now, cs_at, jnp.where(accept, st.cs1, lane.cs))),
         first=jnp.where(at_brk, 1 - lane.first, lane.first),
         lerr_prev=jnp.where(accept, jnp.maximum(lerr, LOG_ERR_FLOOR), lane.lerr_prev),
         prior=prior,
-        hit_t=jnp.where(hit_now, t_hit, jnp.where(fail, t, lane.hit_t)),
+        hit_t=jnp.where(hit_now, t_hit, jnp.where(fail, lane.t, lane.hit_t)),
         s_hit=_where(hit_now, s_at, lane.s_hit),
         depth=depth,
         h_big=jnp.where(accept, jnp.maximum(lane.h_big, h), lane.h_big),

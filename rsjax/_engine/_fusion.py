@@ -97,7 +97,7 @@ def multi_output_fusion() -> bool:
     ok = False
     try:
         from jax._src import compiler
-        from jax._src.lib import xla_client as xc
+        from jax._src.lib import xla_client as xc  # pyright: ignore[reportPrivateImportUsage]
 
         probe = xc.CompileOptions()
         merged = probe.ParseFromString(probe.SerializeAsString() + _MOF_BYTES)

@@ -22,6 +22,7 @@ batch.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -31,10 +32,13 @@ from .._laws import tracking_law
 from .._model import stiffness
 from .._reference import scale
 from .._steppers import TABLEAUX
+from .._types import Real
 from ._careful import W_FROM, _careful_lane
-from ._config import RUNNING, Const, EngineConfig, Lane
+from ._compile import KernelSpec, register
+from ._config import CONST, LANE, RUNNING, SHARED, Const, EngineConfig, Lane
 from ._config import active as _active
 from ._fast import _fast_lane, _light_lane, _prev_reach, _prev_step_dip, over_limit
+from ._layout import Layout, blocks, dtypes_of, lane_axes
 from ._locate import _locate_lane
 
 HELD = -1  # a status no lane ends with: the no-W careful kernel's lanes that wait for the stiff one
@@ -43,27 +47,10 @@ HELD = -1  # a status no lane ends with: the no-W careful kernel's lanes that wa
 class Located(NamedTuple):
     """The locate kernel's output, per lane."""
 
-    state: object  # (5, lanes): the state at the hit (the kept state where there was none)
-    tau_hit: object  # the hit's time within step hit_k
-    effort: object  # the effort within that step, up to the hit
-    entry_n2: object  # the lowest |x^|^2 of the entering dip
-
-
-def lane_axes(tree):
-    """vmap axes: 0 for per-lane leaves, None for shared (0-d) ones."""
-    return jax.tree_util.tree_map(lambda a: None if a.ndim == 0 else 0, tree)
-
-
-def _block(tree, b0, size):
-    return jax.tree_util.tree_map(
-        lambda a: a if a.ndim == 0 else jax.lax.dynamic_slice_in_dim(a, b0, size, axis=a.ndim - 1), tree
-    )
-
-
-def _put_block(tree, blk, b0):
-    return jax.tree_util.tree_map(
-        lambda a, v: jax.lax.dynamic_update_slice_in_dim(a, v, b0, axis=a.ndim - 1), tree, blk
-    )
+    state: Real  # (5, lanes): the state at the hit (the kept state where there was none)
+    tau_hit: Real  # the hit's time within step hit_k
+    effort: Real  # the effort within that step, up to the hit
+    entry_n2: Real  # the lowest |x^|^2 of the entering dip
 
 
 def stiffness_h(lane: Lane, c: Const, shape0, k):
@@ -147,9 +134,8 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
         lb = jax.lax.cond(jnp.any(reach), lambda lb: dip(lb, cb, g1, d1, reach, k), lambda lb: lb, lb)
         return lb, g1, d1
 
-    def block(b, carry):
-        lane, store = carry
-        lb, cb, sb = _block((lane, c, store), b * B, B)
+    def segment(carry, cb):
+        lb, sb = carry
 
         def body(i, st):
             lb, sb = st
@@ -159,19 +145,19 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
             return lb, _store_state(cfg, k0, k0 + i, lb, sb)
 
         # two steps per loop iteration: the loop's own cost, and the copies of the state it carries
-        # (each step keeps the state before it), are paid once per pair of steps
+        # (each step keeps the state before it), are paid once per pair of steps; a segment's
+        # length is even (the driver's segments end on period boundaries of an even grid)
         def pair(j, st):
             return body(2 * j + 1, body(2 * j, st))
 
-        st = jax.lax.fori_loop(0, length // 2, pair, (lb, sb))
-        lb, sb = jax.lax.cond(length % 2 == 1, lambda st: body(length - 1, st), lambda st: st, st)
+        lb, sb = jax.lax.fori_loop(0, length // 2, pair, (lb, sb))
         lb, _g, _d = test_prev(lb, cb, _row_shapes(cfg, table, length - 1)[-1], k0 + length)
-        return _put_block((lane, store), (lb, sb), b * B)
+        return lb, sb
 
-    return jax.lax.fori_loop(0, (n_go + B - 1) // B, block, (lane, _empty_store(cfg, lane)))
+    return blocks(segment, (lane, _empty_store(cfg, lane)), c, n_go, B)
 
 
-def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n_p):
+def _careful_kernel(with_w: bool, cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p):
     """The segment on the careful path, in sub-blocks of cfg.careful_block lanes (a sub-block takes
     as many substeps as its stiffest lane needs). Returns (lane, stored states, need_w): need_w marks
     the lanes that the variant without W steps froze because a step of theirs needs one."""
@@ -192,9 +178,8 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
     lam_h_of = jax.vmap(stiffness_h, in_axes=(0, c_axes, None, None))
     n_go = jnp.sum(_active(lane, c, k0).astype(jnp.int32))
 
-    def sub_block(b, carry):
-        lane, store, need_w_all = carry
-        lb, cb, sb, wb = _block((lane, c, store, need_w_all), b * S, S)
+    def sub_block(carry, cb):
+        lb, sb, wb = carry
 
         def body(i, st):
             lb, sb, wb = st
@@ -223,14 +208,13 @@ def careful(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, k0, length, n
                 out = out._replace(status=jnp.where(wb, jnp.int8(RUNNING), out.status))
             return out, _store_state(cfg, k0, k, out, sb), wb
 
-        lb, sb, wb = jax.lax.fori_loop(0, length, body, (lb, sb, wb))
-        return _put_block((lane, store, need_w_all), (lb, sb, wb), b * S)
+        return jax.lax.fori_loop(0, length, body, (lb, sb, wb))
 
     need_w0 = jnp.zeros(lane.status.shape, bool)
-    return jax.lax.fori_loop(0, (n_go + S - 1) // S, sub_block, (lane, _empty_store(cfg, lane), need_w0))
+    return blocks(sub_block, (lane, _empty_store(cfg, lane), need_w0), c, n_go, S)
 
 
-def locate(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, n_p) -> Located:
+def _locate_kernel(with_w: bool, cfg: EngineConfig, lane: Lane, c: Const, n_p) -> Located:
     """_locate_lane for every lane (the scheduler passes the converged ones; with_w: those that
     entered in a W step)."""
     tab = TABLEAUX[cfg.method]
@@ -239,3 +223,68 @@ def locate(cfg: EngineConfig, with_w: bool, lane: Lane, c: Const, n_p) -> Locate
         functools.partial(_locate_lane, tab, cfg, cfg.reference, with_w), in_axes=(0, lane_axes(c), None)
     )(lane, c, n_pf)
     return Located(jnp.stack(list(s_hit)), tau, effort, entry)
+
+
+FAST_SIZES = (128, 512, 4096)
+STORING_SIZE = 128
+CAREFUL_SIZE = 256
+LOCATE_SIZE = 256
+
+
+def _fast_size(cfg: EngineConfig, lanes: int | None) -> int:
+    """The smallest of the fast kernel's sizes that holds ``lanes`` lanes per device: a small batch,
+    or the last lanes of a large one, move and step no more than they fill (a block steps all its
+    lanes every step, so its blocks are no larger than its size). A kernel that keeps stored
+    states holds them for every lane of a segment, so it has one small size."""
+    if cfg.store_every:
+        return STORING_SIZE
+    return next((s for s in FAST_SIZES if lanes is not None and lanes <= s), FAST_SIZES[-1])
+
+
+def layouts(cfg: EngineConfig) -> tuple[Layout, Layout]:
+    """(the kernels' input layout of (lane, const), the output layout of a lane): the rows of a lane
+    come first in both, so a kernel's output rows are the first rows of its input."""
+    return _layouts(cfg.dtype, cfg.shared)
+
+
+@functools.lru_cache(maxsize=8)
+def _layouts(dtype: str, shared: bool) -> tuple[Layout, Layout]:
+    lane_dt, c_dt = dtypes_of(Lane, LANE, dtype), dtypes_of(Const, CONST, dtype)
+    every = jax.tree_util.tree_map(lambda _: True, lane_dt)
+    c_per_lane = Const(*(not (shared and f in SHARED) for f in Const._fields))
+    return Layout((lane_dt, c_dt), (every, c_per_lane)), Layout(lane_dt, every)
+
+
+def _located_specs(rows, lanes) -> Located:
+    return Located(rows, lanes, lanes, lanes)
+
+
+def _fixed(size: int) -> Callable[[EngineConfig, int | None], int]:
+    return lambda cfg, lanes: size
+
+
+register("fast", KernelSpec(fast, layouts, _fast_size, f_sc=1, i_sc=3, store=True))
+for _kind, _w in (("careful", False), ("stiff", True)):
+    register(
+        _kind,
+        KernelSpec(
+            functools.partial(_careful_kernel, _w),
+            layouts,
+            _fixed(CAREFUL_SIZE),
+            i_sc=3,
+            store=True,
+            extras=1,
+        ),
+    )
+for _kind, _w in (("locate", False), ("locate_w", True)):
+    register(
+        _kind,
+        KernelSpec(
+            functools.partial(_locate_kernel, _w),
+            layouts,
+            _fixed(LOCATE_SIZE),
+            i_sc=1,
+            located=_located_specs,
+            light=True,
+        ),
+    )

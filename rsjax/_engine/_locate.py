@@ -61,24 +61,7 @@ def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
     gs = jax.vmap(g)(ths)
     has_m, _, thm = cubic_min(norm2(sa), slope2(sa, fa), norm2(sb), slope2(sb, fb), hs)
     gm = g(thm)
-    neg = gs < 0
-    any_s = jnp.any(neg)
-    th_s = ths[jnp.argmax(neg)]
-    use_m = (gm < 0) & (~any_s | (thm < th_s))
-    hi0 = jnp.where(use_m | ~any_s, thm, th_s)
-    lo0 = jnp.floor(hi0 * N_SAMPLES - 1e-9) / N_SAMPLES  # a sample (or 0) still outside the ball
-    found = any_s | (gm < 0)
-
-    def bisect(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        pos = g(mid) >= 0
-        return jnp.where(pos, mid, lo), jnp.where(pos, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, 60, bisect, (zero + lo0, zero + hi0))
-    # nothing inside the ball on the Hermite (the re-step differs from the engine's by rounding):
-    # the closest approach if the step has one, else its end, where the engine saw the entry
-    th = jnp.where(found, hi, jnp.where(has_m, thm, 1.0))
+    th = _first_entry(g, ths, gs, has_m, thm, gm, zero)
     s_hit = hermite(sa, fa, sb, fb, hs, th)
 
     def effort_rate(frac):
@@ -92,9 +75,21 @@ def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
     low = jnp.minimum(jnp.min(jnp.where(ths >= th, gs, jnp.inf)), jnp.where(thm >= th, gm, jnp.inf))
     low = jnp.minimum(low, g(th)) + c.eps2
 
+    init = (sb, tau_a + hs, low, jnp.zeros((), jnp.int32), hit & (slope2(sb, fb) < 0))
+    low = _dip_bottom(tab, cfg, ref, c, j, n_p, tau_a + hs, init)
+    started_inside = (lane.status == CONVERGED) & (lane.hit_k == -2)
+    depth = jnp.where(hit, low, jnp.where(started_inside, norm2(lane.s), jnp.nan))
+    s_out = State(*(jnp.where(hit, a, b) for a, b in zip(s_hit, lane.s)))
+    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, partial, zero), depth
+
+
+def _dip_bottom(tab, cfg, ref, c: Const, j, n_p, t_end, init):
+    """The lowest |x^|^2 of the dip onwards from the entering step's end (the tracking law, in
+    substeps bounded by the stiffness, until |x^| rises again, or T/2 and a step later)."""
+
     def falling(cond):
         s_, t_, low, n, going = cond
-        return going & (n < cfg.max_substeps) & (t_ < tau_a + hs + 0.5 * c.T + c.h)
+        return going & (n < cfg.max_substeps) & (t_ < t_end + 0.5 * c.T + c.h)
 
     def onwards(st):
         s_, t_, low, n, going = st
@@ -110,9 +105,28 @@ def _locate_lane(tab, cfg, ref, with_w: bool, lane: Lane, c: Const, n_p):
         going = (d1 < 0) & jnp.isfinite(n2)
         return new, t_ + h2, low, n + 1, going
 
-    init = (sb, tau_a + hs, low, jnp.zeros((), jnp.int32), hit & (slope2(sb, fb) < 0))
-    _s, _t, low, _n, _g = jax.lax.while_loop(falling, onwards, init)
-    started_inside = (lane.status == CONVERGED) & (lane.hit_k == -2)
-    depth = jnp.where(hit, low, jnp.where(started_inside, norm2(lane.s), jnp.nan))
-    s_out = State(*(jnp.where(hit, a, b) for a, b in zip(s_hit, lane.s)))
-    return s_out, jnp.where(hit, tau_a + th * hs, zero), jnp.where(hit, partial, zero), depth
+    return jax.lax.while_loop(falling, onwards, init)[2]
+
+
+def _first_entry(g, ths, gs, has_m, thm, gm, zero):
+    """The first root of g (|H|^2 - eps^2 on the step's Hermite) from the samples gs at ths and the
+    Hermite's interior minimum gm at thm: bracketed by the first sample inside the ball (or that
+    minimum, where it comes first), then bisected."""
+    neg = gs < 0
+    any_s = jnp.any(neg)
+    th_s = ths[jnp.argmax(neg)]
+    use_m = (gm < 0) & (~any_s | (thm < th_s))
+    hi0 = jnp.where(use_m | ~any_s, thm, th_s)
+    lo0 = jnp.floor(hi0 * N_SAMPLES - 1e-9) / N_SAMPLES  # a sample (or 0) still outside the ball
+    found = any_s | (gm < 0)
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        pos = g(mid) >= 0
+        return jnp.where(pos, mid, lo), jnp.where(pos, hi, mid)
+
+    _lo, hi = jax.lax.fori_loop(0, 60, bisect, (zero + lo0, zero + hi0))
+    # nothing inside the ball on the Hermite (the re-step differs from the engine's by rounding):
+    # the closest approach if the step has one, else its end, where the engine saw the entry
+    return jnp.where(found, hi, jnp.where(has_m, thm, 1.0))

@@ -1,4 +1,3 @@
-# pyright: basic
 """Embedded Runge-Kutta pairs as data: the tableau of the propagated solution, the weights of its
 error estimate and the orders the step-size controller needs. The adaptive path
 (rsjax._engine._adaptive) reads nothing else of a pair."""

@@ -19,7 +19,6 @@ import math
 
 from .._options import Options
 from .._reference import PAPER
-from .._simulate import _stiff_limit
 from ._settings import COUNTS
 
 KINDS = ("careful", "stiff", "locate", "locate_w")
@@ -29,18 +28,7 @@ def engine_configs(store_every: int, n_store: int) -> tuple:
     """(the storing configuration, the plain one) of the explorer's settle calls."""
     from .. import _engine
 
-    opts = Options(records=False)
-    plain = _engine.EngineConfig(
-        method=opts.method,
-        reference=PAPER,
-        record_periods=opts.record_periods,
-        segment=opts.chunk,
-        block=opts.block,
-        dtype=opts.dtype,
-        stiff_limit=_stiff_limit(opts, None),
-        records=opts.records,
-        shared=opts.share_params,
-    )
+    plain = _engine.EngineConfig.of(Options(records=False), PAPER)
     return dataclasses.replace(plain, store_every=store_every, n_store=n_store), plain
 
 
@@ -62,6 +50,9 @@ def needed(store_every: int, n_store: int, n_dev: int, store_all: int, counts=CO
         sizes = sorted({_engine.size_of("fast", cfg, 2**j) for j in range(top.bit_length() + 1)})
         out += [("fast", cfg, s) for s in sizes]
         out += [(kind, cfg, _engine.size_of(kind, cfg)) for kind in KINDS]
+    # the certificate's second opinion (the embedded pair), for lanes that come near the ball
+    pair = _engine.pair_config(plain)
+    out.append(("adaptive", pair, _engine.size_of("adaptive", pair)))
     return out
 
 
@@ -72,4 +63,6 @@ def build_all(kernels: list, n_dev: int) -> int:
 
     with concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="rsjax-warm") as pool:
         list(pool.map(lambda k: _engine.kernel(k[0], k[1], n_dev, k[2]), kernels))
+    for ref in {cfg.reference for kind, cfg, _size in kernels if kind == "adaptive"}:
+        _engine.start_shape(ref)  # the pair's start: its few small programs, built here too
     return len(kernels)
