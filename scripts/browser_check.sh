@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The explorer in a real browser, and the docs site's figures (tests/browser, outside the suite and
+# The explorer in a real browser, and the docs site's figures (tests/explore/test_explore_browser.py, outside the suite and
 # its time budget): installs what is missing (Debian's Chromium and its driver with apt, the
 # "browser" and "docs" extras with pip into .venv), then runs the test. Without apt (or when it fails) it says so in one line and exits 0.
 # Arguments go to pytest. RSJAX_BROWSER_SCREENSHOT=docs/images/explore.png also saves the page.
@@ -38,4 +38,4 @@ if ! python -c "import voila, selenium, jupytext, ipywidgets, mkdocs, material, 
   }
   rm -f "$log"
 fi
-exec python -m pytest -n0 tests/browser --browser -q "$@"
+exec python -m pytest -n0 tests/explore/test_explore_browser.py --browser -q "$@"

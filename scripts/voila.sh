@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The explorer as a page: Study 5 (notebooks/05_explore.py, or the jupytext notebook named by
 # $RSJAX_VOILA_NOTEBOOK) converted to build/voila/NAME.ipynb and served by Voila. The browser check
-# (tests/browser) runs this very command, with its own port. Arguments go to voila (--port=8866 ...).
+# (tests/explore/test_explore_browser.py) runs this very command, with its own port. Arguments go
+# to voila (--port=8866 ...).
 # The page has no console errors: jupytext's JupyterLab extension, installed with jupytext, fails to
 # load in Voila's page, so it is left out; and the template (scripts/jupyter/voila/templates/rsjax)
 # is Voila's lab template without the Font Awesome stylesheets it fetches from a CDN (no widget here

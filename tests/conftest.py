@@ -28,8 +28,9 @@ rsjax.enable_compilation_cache(CACHE_DIR)
 
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run the slow checks")
-    # the real-browser test of the explorer (tests/browser, marked "browser"): outside the suite,
-    # run by scripts/browser_check.sh (Voila and headless Chromium; skipped without --browser)
+    # the real-browser test of the explorer (tests/explore/test_explore_browser.py, marked "browser"):
+    # outside the suite, run by scripts/browser_check.sh (Voila and headless Chromium; skipped without
+    # --browser)
     parser.addoption("--browser", action="store_true", default=False, help="run the browser test")
 
 
@@ -121,9 +122,9 @@ def jax_cache_dir() -> str:
 
 @pytest.fixture(scope="session")
 def oracle(slow_checks):
-    """oracle(name, *args): a stored value of an independent reference solve (tests/oracles.py,
+    """oracle(name, *args): a stored value of an independent reference solve (tests/helpers/oracles.py,
     tests/data/oracles.json); recomputed and compared with the stored one under --runslow."""
-    import oracles
+    from helpers import oracles
 
     return oracles.Store(recompute=slow_checks)
 

@@ -364,7 +364,8 @@ def _rendered_svg(markdown_text: str) -> list[str]:
 def test_inline_figures_survive_markdown_whole():
     """The Performance and Architecture figures are inline SVG: Markdown once broke them with <p>
     and <br /> (the browser ended the SVG there: a blank figure). Each renders with every shape
-    of the drawing and no paragraph or line break inside (tests/browser checks them on screen)."""
+    of the drawing and no paragraph or line break inside (tests/explore/test_explore_browser.py checks
+    them on screen)."""
     hooks = _load("hooks")
     report = hooks._bench()
     for name, svg in (("architecture", hooks.architecture_figure()), ("bench", hooks.bench_figure(report))):
@@ -403,9 +404,9 @@ def test_getting_started_lists_every_extra_and_no_empty_heading():
 
 
 def test_the_documented_voila_command_is_the_browser_checks():
-    """docs/explore.md gives scripts/voila.sh, which is what tests/browser runs."""
+    """docs/explore.md gives scripts/voila.sh, which is what tests/explore/test_explore_browser.py runs."""
     assert "bash scripts/voila.sh" in (DOCS / "explore.md").read_text()
-    browser = (ROOT / "tests" / "browser" / "test_explore_browser.py").read_text()
+    browser = (ROOT / "tests" / "explore" / "test_explore_browser.py").read_text()
     assert 'VOILA = ROOT / "scripts" / "voila.sh"' in browser and '["bash", str(VOILA)' in browser
     assert "extension_denylist" not in browser  # the script's, not the test's own
 

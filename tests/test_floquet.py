@@ -1,11 +1,11 @@
 # pyright: basic
 """Floquet monodromy against independent references: a finite-difference monodromy of the flow on a
 non-stiff point, and an implicit (Radau) solve of the variational equation on a stiff point (both
-stored: tests/oracles.py)."""
+stored: tests/helpers/oracles.py)."""
 
 import numpy as np
-import oracles
 import pytest
+from helpers import oracles
 
 import rsjax
 from rsjax._floquet import floquet

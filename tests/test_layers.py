@@ -169,3 +169,53 @@ def test_the_checker_sees_lazy_relative_and_absolute_imports():
     assert "rsjax._oracles" in GRAPH["rsjax._settle"]
     assert "rsjax._plot" in GRAPH["rsjax._sweep._figures"]  # a package's __init__ runs first
     assert "rsjax" in GRAPH["rsjax._bench._peers"]  # import rsjax
+
+
+# ---- the test tree mirrors the package ---------------------------------------------------------------
+
+TESTS = ROOT / "tests"
+# a folder of tests/ per package of rsjax; helpers (the shared package) and data hold no tests
+FOLDERS = {
+    "engine": "_engine",
+    "sweep": "_sweep",
+    "explore": "_explore",
+    "plot": "_plot",
+    "cli": "cli",
+    "bench": "_bench",
+}
+NOT_TESTS = {"helpers", "data", "__pycache__"}
+# top-level modules that check the project rather than one module: docs/, notebooks/, the layers
+# here, tests/data, and dt-or-tol at every public entry that takes both (issue 31)
+PROJECT = {"test_docs", "test_notebooks", "test_layers", "test_oracle_data", "test_step_choice"}
+
+
+def _test_modules() -> list[pathlib.Path]:
+    return sorted(p for p in TESTS.rglob("test_*.py") if not NOT_TESTS & set(p.relative_to(TESTS).parts))
+
+
+def test_the_test_tree_mirrors_the_package():
+    folders = {p.name for p in TESTS.iterdir() if p.is_dir() and p.name not in NOT_TESTS}
+    assert folders <= set(FOLDERS), f"tests/ folders that mirror no package: {folders - set(FOLDERS)}"
+    assert all((PACKAGE / pkg / "__init__.py").exists() for pkg in FOLDERS.values())
+    modules = _test_modules()
+    top = [p.stem for p in modules if p.parent == TESTS]
+    stray = [m for m in top if m not in PROJECT and not (PACKAGE / f"_{m[len('test_') :]}.py").exists()]
+    assert not stray, f"top-level test modules named after no rsjax/_NAME.py: {stray}"
+    names = [p.stem for p in modules]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    assert not twice, f"test modules with the same file name (pytest imports them by it): {twice}"
+
+
+def test_no_test_module_imports_another():
+    modules = _test_modules()
+    names = {p.stem for p in modules}
+    bad = []
+    for path in modules:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            found = []
+            if isinstance(node, ast.Import):
+                found = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found = [node.module.split(".")[0]]
+            bad += [f"{path.relative_to(TESTS)} imports {n}" for n in found if n in names]
+    assert len(names) > 30 and not bad, "share it through tests/helpers/ instead:\n" + "\n".join(bad)

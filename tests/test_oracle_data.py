@@ -1,11 +1,11 @@
 # pyright: basic
 """The stored oracle values (tests/data/oracles.json, made by tests/data/regenerate.py): complete,
-and, under --runslow, what the independent solvers in tests/oracles.py give today."""
+and, under --runslow, what the independent solvers in tests/helpers/oracles.py give today."""
 
 import math
 
-import oracles
 import pytest
+from helpers import oracles
 
 
 def _arg(text: str):

@@ -6,8 +6,8 @@ stable at a step where RK4 blows up in the large-gain corner."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import oracles
 import pytest
+from helpers import oracles
 
 import rsjax
 from rsjax import _rosenbrock as W

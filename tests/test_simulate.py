@@ -1,5 +1,5 @@
 """Tests of rsjax.simulate against independent adaptive reference solves (rsjax._oracles; their
-values are stored, see tests/oracles.py).
+values are stored, see tests/helpers/oracles.py).
 
 Engine compilations are keyed by (Options, flat batch size); the tests reuse a few batch sizes
 (1, 6, 12) so the file compiles only a handful of times.
@@ -10,9 +10,8 @@ import math
 
 import jax
 import numpy as np
-import oracles
 import pytest
-from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, unit
+from helpers import EPS, M_PAPER, PAPER_HITTING_TIME, T_PAPER, CompileCounter, oracles, unit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

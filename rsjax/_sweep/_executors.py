@@ -3,7 +3,7 @@ that run the pending ones, in this process ("local") or on Dask distributed work
 
 Determinism. A trajectory's result must not depend on which chunk, which batch or which machine
 computed it. The engine guarantees part of it: lanes are independent, and its per-lane arithmetic is
-the same whatever the batch size, on any number of devices >= 2 (checked in tests/test_store.py).
+the same whatever the batch size, on any number of devices >= 2 (checked in tests/sweep/test_store.py).
 Two things would still break it, and are fixed here:
 - the steps per period are shared by a batch and follow its largest T, so they are fixed from the
   whole grid, not from the chunk (with ``[run] tol`` instead of dt, each trajectory's step follows

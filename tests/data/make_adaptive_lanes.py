@@ -1,5 +1,5 @@
 """Make tests/data/adaptive_lanes.json: near-tangent passes and shallow dips built on purpose, with
-dense references, for tests/test_adaptive.py (the near-miss contract of simulate(tol=) and dt).
+dense references, for tests/engine/test_adaptive.py (the near-miss contract of simulate(tol=) and dt).
 
     .venv/bin/python tests/data/make_adaptive_lanes.py      # a few minutes on two cores
 

@@ -1,4 +1,4 @@
-"""Make tests/data/near_miss_lanes.json: the lanes of tests/test_near_miss.py and their dense
+"""Make tests/data/near_miss_lanes.json: the lanes of tests/engine/test_near_miss.py and their dense
 references.
 
     .venv/bin/python tests/data/make_near_miss_lanes.py      # a few minutes on two cores

@@ -1,5 +1,5 @@
 # pyright: basic
-"""Recompute the oracle values in tests/data/oracles.json (see tests/oracles.py) and rewrite it.
+"""Recompute the oracle values in tests/data/oracles.json (see tests/helpers/oracles.py) and rewrite it.
 
     PYTHONPATH=. python tests/data/regenerate.py            # all of them (a few minutes)
     PYTHONPATH=. python tests/data/regenerate.py dips_lane  # only the keys starting with these
@@ -20,7 +20,7 @@ import rsjax  # noqa: E402
 
 rsjax.use_all_cores(2)  # as the tests run the engine (the lanes' selection)
 
-import oracles  # noqa: E402
+from helpers import oracles  # noqa: E402
 
 if __name__ == "__main__":
     oracles.regenerate(sys.argv[1:])

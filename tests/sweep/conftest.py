@@ -1,9 +1,12 @@
-"""The sweep fault tests' shared set-up: one tiny sweep throughout, 2 x 2 grid points (k_u, T) x 6
-initial conditions = 24 trajectories in 3 chunks of 8, so chunks split grid points and every chunk
-holds converged lanes; its finished store, copied by each test that damages one.
+"""The sweep fault tests' shared set-up (test_plan.py, test_store_faults.py): one tiny sweep
+throughout, 2 x 2 grid points (k_u, T) x 6 initial conditions = 24 trajectories in 3 chunks of 8,
+so chunks split grid points and every chunk holds converged lanes; its finished store, copied by each
+test that damages one.
 
 The JAX persistent compilation cache is a temporary folder of each module (RSJAX_CACHE_DIR for the
-subprocesses and Dask workers), filled by this process, so each engine shape compiles once there.
+subprocesses and Dask workers), filled by this process, so each engine shape compiles once there:
+a module that wants it says ``pytestmark = pytest.mark.usefixtures("shared_cache")`` (the other
+modules of this folder keep the run's cache that tests/conftest.py sets).
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import os
 import shutil
 
 import pytest
-from faults import CFG
+from helpers.faults import CFG
 
 import rsjax
 from rsjax._sweep import load_config, run_sweep
@@ -25,7 +28,7 @@ def env(tmp_path_factory):
     return e
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(scope="module")
 def shared_cache(env):
     """This process fills the subprocesses' and workers' cache; the setting is restored after."""
     import jax

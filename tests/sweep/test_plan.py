@@ -10,13 +10,15 @@ import shutil
 import time
 
 import pytest
-from faults import assert_same, chunk_file, flip, healed_chunks, swap, truncate  # noqa: F401
+from helpers.faults import assert_same, chunk_file, flip, healed_chunks, swap, truncate  # noqa: F401
 
 from rsjax._sweep import _dataset, _plan, plan_sweep, run_sweep
 from rsjax._sweep import _store as store_mod
 from rsjax._sweep._store import ChunkStore
 
 GiB = 2**30
+
+pytestmark = pytest.mark.usefixtures("shared_cache")  # tests/sweep/conftest.py
 
 
 # --------------------------------------------------------------------------- plan

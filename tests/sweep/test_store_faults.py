@@ -15,15 +15,17 @@ import subprocess
 import sys
 import time
 
-import kill_hook
 import numpy as np
 import pytest
-from faults import N_CHUNKS, assert_same, chunk_file, flip, healed_chunks, swap, truncate  # noqa: F401
+from helpers import kill_hook
+from helpers.faults import N_CHUNKS, assert_same, chunk_file, flip, healed_chunks, swap, truncate  # noqa: F401
 
 from rsjax._sweep import _store as store_mod
 from rsjax._sweep import run_sweep
 from rsjax._sweep._executors import ChunkFailed, local_cluster
 from rsjax._sweep._store import HOST, ChunkStore, StoreBusy, StoreDamaged
+
+pytestmark = pytest.mark.usefixtures("shared_cache")  # tests/sweep/conftest.py
 
 # --------------------------------------------------------------------------- damaged chunks
 

@@ -1,4 +1,4 @@
-"""Minimal reproducers of defects of simulate(tol=)'s adaptive path found by tests/test_adaptive.py.
+"""Minimal reproducers of defects of simulate(tol=)'s adaptive path found by tests/engine/test_adaptive.py.
 Each test fails until the engine is fixed (no xfail: a fixed defect turns them green).
 
 1. The entry is located past the crossing. At tol = 1e-8 an unflagged hitting time is up to 1.5e-8
@@ -21,14 +21,14 @@ Each test fails until the engine is fixed (no xfail: a fixed defect turns them g
 from __future__ import annotations
 
 import json
-import pathlib
 
+import helpers
 import numpy as np
 from helpers import CompileCounter
 
 import rsjax
 
-DATA = pathlib.Path(__file__).resolve().parent / "data" / "adaptive_lanes.json"
+DATA = helpers.DATA / "adaptive_lanes.json"
 
 
 def _lane(ic, minimum, kind, margin):

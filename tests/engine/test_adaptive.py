@@ -27,29 +27,29 @@ from __future__ import annotations
 
 import json
 import math
-import pathlib
 
+import helpers
 import numpy as np
 import pytest
 from helpers import CompileCounter
+
+# the near-miss contract check and its table of lanes (also test_near_miss's), on the same fields of
+# its Lanes (ic, kind, t, conv, entry, prior, n)
+from helpers.lanes import check_contract as contract
+from helpers.lanes import table
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-# test_near_miss's contract check and its table of lanes, on the same fields of Lanes (ic, kind, t, conv,
-# entry, prior, n)
-from test_near_miss import check_contract as contract
-from test_near_miss import table
 
 import rsjax
 from rsjax import _engine
 from rsjax._oracles import paper_reference, paper_rhs
 
-DATA = pathlib.Path(__file__).resolve().parent / "data" / "adaptive_lanes.json"
+DATA = helpers.DATA / "adaptive_lanes.json"
 TF = 283.5
 CORE_ICS = (0, 1, 6, 8, 10, 12)  # the paper's IC, one more; two of each hard kind of near_miss_lanes
 TOLS = (1e-2, 1e-3, 1e-5)
-# simulate(dt=...)'s stated accuracy (tests/test_near_miss.py: 0.02 s at dt 0.05 and 0.1;
-# tests/test_dips.py: 1e-3 s at dt 0.01), at the default near_miss_margin
+# simulate(dt=...)'s stated accuracy (tests/engine/test_near_miss.py: 0.02 s at dt 0.05 and 0.1;
+# tests/engine/test_dips.py: 1e-3 s at dt 0.01), at the default near_miss_margin
 DT_ACC = {0.01: 1e-3, 0.05: 0.02, 0.1: 0.02}
 DELTA = rsjax.Options.near_miss_margin
 # lanes whose margins are 10x the near-miss margin are decided by the integration at these
@@ -281,7 +281,7 @@ def test_no_recompiles_on_new_ics_gains_sizes_tols(runs):
     """Once both kernel capacities have run (the combined tol 1e-3 call: 200 lanes per device; the
     paper's point: one), new ICs, gains, eps, batch sizes, horizons and tolerances build no engine
     program (rsjax._engine.compiles()); a repeat of the same sizes compiles nothing in XLA at all
-    (tests/test_adaptive_bugs.py: a new size still compiles small host-side programs)."""
+    (tests/engine/test_adaptive_bugs.py: a new size still compiles small host-side programs)."""
     runs("core", "tol", RARE_TOL)
     rsjax.simulate(rsjax.PAPER_X0, tol=1e-3, tf=10.0)
     before = _engine.compiles()

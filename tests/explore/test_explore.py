@@ -1,7 +1,7 @@
 """The interactive explorer (rsjax.explore), driven from Python as a user's clicks would drive it:
 slider values set, the heatmap clicked through its handler. Every answer is checked against the
 public API for the same settings (rsjax.settle, rsjax.simulate, rsjax.floquet), and no move may
-compile anything. The real-browser test is tests/browser/."""
+compile anything. The real-browser test is tests/explore/test_explore_browser.py."""
 
 from __future__ import annotations
 

@@ -19,11 +19,10 @@ import subprocess
 import sys
 import time
 
-import kill_hook
 import numpy as np
 import pytest
 import xarray as xr
-from helpers import run_cli_here
+from helpers import kill_hook, run_cli_here
 
 import rsjax
 from rsjax._ics import sample_ics

@@ -1,4 +1,4 @@
-"""The dense reference of tests/test_dips.py (stored through tests/oracles.py): where the
+"""The dense reference of tests/engine/test_dips.py (stored through tests/helpers/oracles.py): where the
 engine's grid-point test could miss a dip into the ball, an independent walk finds every local
 minimum of |x^| and the first entry, its dip and its exit.
 """
@@ -65,7 +65,7 @@ class Ref:
     def to_json(self, T: float) -> dict:
         """The fields, and |x^| at both grid points of the step holding t_hit for each step in
         DIPS_GRID_DTS (what between_grid_points and the tests read)."""
-        from oracles import plain  # the stored form, as every oracle's (oracles imports this module)
+        from helpers.oracles import plain  # the stored form, as every oracle's (oracles imports this module)
 
         norms = {}
         if self.t_hit is not None:

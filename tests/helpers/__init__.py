@@ -1,12 +1,16 @@
 """What several test files share: hypothesis strategies, seeded initial conditions, a compile
-counter, the in-process CLI runner and the paper's reference numbers. (Oracle values computed by
-independent solvers live in tests/oracles.py and tests/data/.)"""
+counter, the in-process CLI runner, the paper's reference numbers and the stored data's folder.
+The package's modules hold the rest of what tests share, never a test module: the independent
+solvers (oracles, dense_reference; their values in tests/data/), the Dask worker-kill hook
+(kill_hook), the sweep fault tests' damage (faults), the near-miss contract on stored lanes (lanes)
+and test_dips' search (dips)."""
 
 from __future__ import annotations
 
 import contextlib
 import io
 import math
+import pathlib
 
 import jax
 import numpy as np
@@ -14,6 +18,8 @@ from hypothesis import settings
 from hypothesis import strategies as st
 
 import rsjax
+
+DATA = pathlib.Path(__file__).resolve().parent.parent / "data"  # tests/data
 
 # ---- the paper's point -------------------------------------------------------------------------------
 

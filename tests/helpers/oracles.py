@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-DATA = pathlib.Path(__file__).resolve().parent / "data" / "oracles.json"
+DATA = pathlib.Path(__file__).resolve().parent.parent / "data" / "oracles.json"
 RTOL, ATOL = 1e-8, 1e-11  # recomputed against stored: the same solves, up to round-off
 
 _FUNCS: dict = {}
@@ -334,9 +334,9 @@ def rosenbrock_radau(case: str):
     return y
 
 
-# ---- test_dips: the dense reference (tests/dense_reference.py) -------------------------------------
+# ---- test_dips: the dense reference (tests/helpers/dense_reference.py) -------------------------------------
 
-from dense_reference import (  # noqa: E402  (the walk lives in its own module)
+from helpers.dense_reference import (  # noqa: E402  (the walk lives in its own module)
     DIPS_TF,
     NEAR,
     Ref,
@@ -424,8 +424,8 @@ def all_keys():
 def regenerate(names=()):
     """Recompute the stored values (all, or those whose key starts with one of ``names``) and
     rewrite tests/data/oracles.json. test_dips' lanes are the ones its engine search singles out
-    (test_dips.shallow_lanes), and the everywhere-dense walk is for its first dip lane."""
-    import test_dips as D
+    (helpers.dips.shallow_lanes), and the everywhere-dense walk is for its first dip lane."""
+    from helpers import dips as D
 
     data = json.loads(DATA.read_text()) if DATA.exists() else {}
     if not names:

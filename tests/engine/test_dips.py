@@ -24,7 +24,7 @@ What is checked:
   flagged, and the unflagged ones' margins agree with the reference's minima. At dt 0.05
   (near_miss_margin 1e-4) at least half of them must be unflagged, so flagging everything fails.
   At dt 0.1 RK4's own error exceeds the dip lanes' margins, so they are checked at
-  near_miss_margin 2e-3 and may rightly all be flagged (see COARSE).
+  near_miss_margin 2e-3 and may rightly all be flagged (see COARSE, in tests/helpers/dips.py).
 - Over all 512 lanes, at dt 0.01 (near_miss_margin 1e-4) and at dt 0.05 and 0.1 (2e-3, above
   RK4's error there), every hitting time is within tolerance of the fine run's or flagged, and at
   least half of the converged lanes are unflagged and accurate; at dt 0.01 the shallow lanes'
@@ -32,7 +32,7 @@ What is checked:
 - A constructed graze: eps set at the first local minimum of |x^| so that the trajectory enters it
   by 1e-6, or misses it by 1e-6; both flagged, and two generous settings (margins of 1.5%) are not.
 
-The reference (``dense_reference``, in tests/oracles.py: its values are stored in tests/data and
+The reference (``dense_reference``, in tests/helpers/oracles.py: its values are stored in tests/data and
 recomputed under --runslow) is scipy's LSODA at rtol 1e-10, atol 1e-12 on the paper's
 equations (rsjax._oracles.paper_rhs, an independent numpy transcription), one half period
 [kT/2, (k+1)T/2] at a time (the reference (5)-(8) has kinks there). solve_ivp detects events only at
@@ -49,56 +49,31 @@ import dataclasses
 import math
 
 import numpy as np
-import oracles
 import pytest
-from dense_reference import Ref, coarse_step
-from oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF
+from helpers import oracles
+from helpers.dense_reference import Ref, coarse_step
+from helpers.dips import (
+    COARSE,
+    DELTA,
+    EPS,
+    N_ICS,
+    OPTS,
+    RADIUS,
+    SEED,
+    TF,
+    P,
+    Search,
+    dense_everywhere_lane,
+    dip_lanes,
+    search_runs,
+    shallow,
+)
+from helpers.oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF
 
 import rsjax
 from rsjax._oracles import paper_rhs
 
-P = rsjax.params()  # the paper's point (18): eps = 0.05, T = 6
-EPS = float(P.eps)
-N_ICS, SEED, RADIUS = 512, 0, 1.0  # 512 seeded ICs on the unit sphere: fixed, so the lanes are too
-TF = oracles.DIPS_TF  # 300 s
-FINE_DT = 0.0025  # 2400 steps per period: dips of 0.005 s span two grid points
-SHALLOW = 1e-3  # the search looks at entering dips shallower than 0.1% of eps
-DELTA = 1e-4  # near_miss_margin of the contract
-OPTS = rsjax.Options(records=False, near_miss_margin=DELTA)
-
-# Tolerances. What is guarded against is an error of T/2 = 3 s. Below that, the coarse hitting
-# time of a shallow dip is limited by RK4 itself, not by how the dip is found: RK4's error in |x^|
-# near the entry, measured on these ICs against the reference, is up to 8e-4 eps at dt 0.05 and
-# 2e-3 eps at dt 0.1 (it scales like h^4; ~1e-6 eps at dt 0.01). A dip whose depth is of that
-# order has its crossing moved by up to its half-width sqrt(2 e eps / |x^|''): 0.03 s at dt 0.05
-# (lane 39, a natural graze 8e-6 eps deep that RK4 enters 8e-4 eps deeper, comes out 0.032 s
-# early) and ~0.06 s at dt 0.1. Hence 0.05 s and 0.1 s, still 60x and 30x below T/2. The margins
-# carry the same errors in eps units: 2e-3 and 5e-3. How the engine looks between grid points
-# must not be coarser than RK4 itself: a cubic Hermite of |x^|^2 through a step's end values and
-# slopes, even on exact states, is off by up to 3e-3 eps at dt 0.1 on a step that starts at a
-# kink (5e-5 at dt 0.05), enough to enter an approach that stays outside, T/2 early.
-#
-# near_miss_margin. The contract can only hold where delta exceeds the integrator's own error:
-# where RK4's trajectory is off by more than delta, it may enter a dip the exact solution misses
-# (or miss one it enters) by more than delta, unflagged and T/2 off, however well the dip is found.
-# Calibration on this sample with an ideal detector (the RK4 solution itself evaluated between
-# grid points, by one RK4 step of size s from the step start, against the exact first entry):
-# at dt 0.1 it breaks the contract on 4 lanes at delta = 1e-4 (93, 124, 264: RK4 misses the dip,
-# 3 s late; 488: RK4 enters an approach the exact solution misses, 3 s early) and on none at
-# 1e-3 or more; at dt 0.05 on none, but lane 124 holds only by 5% (RK4 misses its 1.8e-4 dip by
-# 0.95e-4, just flagged). Hence:
-# - the dip lanes at dt 0.05 are checked at delta = 1e-4: their RK4 error (1e-5..4e-5 eps, lane 39
-#   aside, which RK4 enters deeper) is far below their margins (2.6e-4..6e-4), and most must come
-#   out unflagged;
-# - at dt 0.1 RK4's error on the same lanes (2e-4..6e-4 eps) is above their margins, so they are
-#   checked at delta = 2e-3, where an ideal engine may rightly flag them all; that it does not flag
-#   everything is checked over the whole batch (test_contract_on_every_lane);
-# - over the whole batch, delta = 2e-3 at dt 0.05 and 0.1 (above the worst RK4 error seen, 2e-3
-#   eps, and clear of lane 124), 1e-4 at dt 0.01.
-COARSE = {
-    0.05: dict(delta=DELTA, tol=0.05, margin_tol=2e-3, most_unflagged=True),
-    0.1: dict(delta=2e-3, tol=0.1, margin_tol=5e-3, most_unflagged=False),
-}
+# the search's point, ICs, steps and tolerances (COARSE): helpers/dips.py
 # (dt, delta, tol): every lane of the batch within tol of the fine run, or flagged
 BROAD = [(0.01, DELTA, 1e-3), (0.05, 2e-3, 0.05), (0.1, 2e-3, 0.1)]
 FINE_CHECK_DT = 0.01  # margins to 2e-5
@@ -109,55 +84,7 @@ FINE_MARGIN_TOL = 2e-5
 PRIOR_WATCHED = 0.02
 
 
-def between_grid_points(ref: Ref, dt: float) -> bool:
-    """Whether the first entry is a dip that a run at dt does not see at any grid point: it starts
-    and ends inside one step, both of whose grid points have |x^| >= eps."""
-    if ref.t_hit is None or ref.t_exit is None:
-        return False
-    a, b = coarse_step(ref.t_hit, dt)
-    return a < ref.t_hit < ref.t_exit < b and ref.norm(a) >= EPS and ref.norm(b) >= EPS
-
-
 # ---- the search ----------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class Search:
-    x0: np.ndarray
-    fine: object  # Solution at FINE_DT
-    refs: dict  # lane -> Ref, for the lanes with a shallow entering dip
-    dips: dict  # coarse dt -> dip lanes (sorted)
-
-
-def search_runs(x0):
-    """The fine run (dt 0.0025) and the same with eps lowered by SHALLOW."""
-    fine = rsjax.simulate(x0, P, tf=TF, dt=FINE_DT, options=OPTS)
-    lowered = rsjax.simulate(x0, P._replace(eps=EPS * (1.0 - SHALLOW)), tf=TF, dt=FINE_DT, options=OPTS)
-    return fine, lowered
-
-
-def shallow(fine, lowered) -> list:
-    """The lanes whose entering dip is shallower than SHALLOW: it is not entered with the lowered
-    eps, so the hit moves to a later approach, ~T/2 on (a deeper dip is entered a little later, by
-    well under 0.1 s)."""
-    t, t_low = fine.hitting_time, lowered.hitting_time
-    return [int(i) for i in np.flatnonzero(np.isfinite(t) & (t < TF - 1.0) & ~(t_low < t + 1.0))]
-
-
-def shallow_lanes(x0) -> list:
-    """(for tests/oracles.py: the lanes whose reference is stored)"""
-    return shallow(*search_runs(x0))
-
-
-def dip_lanes(refs: dict) -> dict:
-    """coarse dt -> the lanes whose first entry is a dip between two of its grid points."""
-    return {dt: sorted(i for i, r in refs.items() if between_grid_points(r, dt)) for dt in COARSE}
-
-
-def dense_everywhere_lane(refs: dict) -> int:
-    """The dip lane that enters first (of any coarse dt): the everywhere-dense check's lane."""
-    lanes = {i for v in dip_lanes(refs).values() for i in v}
-    return min(lanes, key=lambda i: refs[i].t_hit)
 
 
 @pytest.fixture(scope="module")
