@@ -451,11 +451,16 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(
 ):
     # before: a Ctrl-C in the first seconds was swallowed ("Exception ignored in: _xla_gc_callback")
     # and the sweep ran on to exit 0, or ended in a traceback from inside ``import rsjax``;
-    # "store": as soon as the store exists (the run is compiling or computing its chunks)
+    # "store": as soon as the store exists (the run is compiling or computing its chunks).
+    # A cold compilation cache of its own, so that the run is still going at every moment tried:
+    # with the module's cache, warm from this process's runs, the whole sweep can end in under
+    # 1 s on a quiet machine (exit 0 before the signal); cold it compiles for several seconds
+    # after its store exists (whether or not rsjax keeps a cache by default: the folder is named)
     store = tmp_path / "out" / "sweep.chunks.zarr"
+    cold = dict(env, RSJAX_CACHE_DIR=str(tmp_path / "cold_jax_cache"))
     p = subprocess.Popen(
         [sys.executable, "-m", "rsjax", "sweep", str(config_path), "--quiet"],
-        env=env,
+        env=cold,
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -468,6 +473,7 @@ def test_ctrl_c_at_any_moment_is_130_one_line_and_resumes_bit_identical(
         assert store.exists() and p.poll() is None, "the run ended before its store was there"
     else:
         time.sleep(after)
+        assert p.poll() is None, f"the run ended before the Ctrl-C at {after} s (status {p.returncode})"
     p.send_signal(signal.SIGINT)
     _out, err = p.communicate(timeout=60)
     assert p.returncode == 130, (p.returncode, err)
