@@ -8,6 +8,6 @@ trajectory-steps, counted whether or not a trajectory has converged.
 """
 
 from ._cases import machine, standard_case
-from ._run import bench, format_table
+from ._run import bench, format_table, list_rows
 
-__all__ = ["bench", "format_table", "machine", "standard_case"]
+__all__ = ["bench", "format_table", "list_rows", "machine", "standard_case"]

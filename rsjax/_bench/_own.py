@@ -205,12 +205,12 @@ def _explore_move(case, count: int):
 def _landscape_tol(case, yardstick=None):
     """A (k_u, k_v) landscape at tol=1e-3 without Floquet: 32 x 32 gains log-spaced on [0.5, 20]^2,
     256 sphere initial conditions each, 600 s (262,144 trajectories; quick: 4 x 4 x 16), after a
-    small one has compiled the kernels; beside it, where the C yardstick's source is given, the
-    yardstick on the same number of trajectories over the same 600 s at dt 0.01, in this process's
-    turn (the ratio of the two is the row's aim: at most 1)."""
+    small one has compiled the kernels; beside it, where there is a C compiler, the C yardstick
+    (rsjax's own, or the source given) on the same number of trajectories over the same 600 s at
+    dt 0.01, in this process's turn (the ratio of the two is the row's aim: at most 1)."""
     import rsjax
 
-    from ._peers import _yardstick
+    from ._peers import _yardstick, c_compiler
 
     rsjax.use_all_cores()
     side, count = (4, 16) if case.get("quick") else (32, 256)
@@ -224,7 +224,7 @@ def _landscape_tol(case, yardstick=None):
     ds = land.dataset
     if "near_miss" in ds:
         out["near_miss"] = int(np.asarray(ds["near_miss"]).sum())
-    if yardstick:
+    if c_compiler() is not None:
         c = _yardstick(dict(case, n=n, tf=600.0), yardstick)
         out["seconds_c_yardstick_same_work"] = c["seconds"]
         out["ratio_to_c_same_work"] = c["seconds"] / seconds

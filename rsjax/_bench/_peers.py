@@ -1,10 +1,13 @@
 """Benchmark workers for the tools people would use instead: diffrax, SciPy, Numba and the C
-yardstick, on the standard case."""
+yardstick (rsjax's own rk4.c, built with the system compiler, or an external source), on the
+standard case."""
 
 from __future__ import annotations
 
 import json
 import os
+import pathlib
+import shutil
 import subprocess
 import tempfile
 import time
@@ -143,33 +146,85 @@ def _numba(case):
     return dict(seconds=time.perf_counter() - t0, compile_s=compile_s, hits=hit)
 
 
-def _yardstick(case, source):
+OWN_C = pathlib.Path(__file__).with_name("rk4.c")  # rsjax's own C baseline (the c-yardstick row)
+# what an external yardstick source (--yardstick PATH) is built with, as its README says
+EXTERNAL_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fno-finite-math-only", "-fopenmp")
+# rk4.c: the first of these that builds (no OpenMP: one thread, its SIMD loop kept; no -march)
+OWN_FLAGS = (("-O3", "-march=native", "-fopenmp"), ("-O3", "-march=native", "-fopenmp-simd"), ("-O3",))
+
+
+def c_compiler() -> str | None:
+    """The system's C compiler: $CC where set, else the first of cc, gcc, clang on PATH; None
+    where there is none (the C baseline is then skipped)."""
+    cc = os.environ.get("CC", "").split()
+    if cc:
+        return shutil.which(cc[0])
+    return next((found for found in map(shutil.which, ("cc", "gcc", "clang")) if found), None)
+
+
+def build_c(source: str, flag_sets) -> tuple[str, float]:
+    """Compile ``source`` with the system compiler and the first of ``flag_sets`` that builds;
+    returns the executable and the seconds the build took. RuntimeError (one line) where no
+    compiler is found or none of the flag sets builds."""
+    cc = c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (set CC, or install cc, gcc or clang)")
     exe = os.path.join(tempfile.mkdtemp(prefix="rsjax-yardstick-"), "yardstick")
-    subprocess.run(
-        [
-            "gcc",
-            "-O3",
-            "-march=native",
-            "-ffast-math",
-            "-fno-finite-math-only",
-            "-fopenmp",
-            source,
-            "-o",
-            exe,
-            "-lm",
-        ],
-        check=True,
+    t0, last = time.perf_counter(), ""
+    for flags in flag_sets:
+        cmd = [cc, *flags, source, "-o", exe, "-lm"]
+        p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if p.returncode == 0:
+            return exe, time.perf_counter() - t0
+        last = (p.stderr.strip().splitlines() or ["no output"])[-1]
+    raise RuntimeError(f"{os.path.basename(cc)} could not build {source}: {last}")
+
+
+def _threads_env() -> dict:
+    from .._runtime import usable_cores
+
+    return dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", str(usable_cores())))
+
+
+def _yardstick(case, source=None):
+    """The C baseline on the case: rsjax's own rk4.c on the case's initial conditions, or the
+    external yardstick at ``source`` (its own initial conditions and command line)."""
+    if source:
+        return _external_yardstick(case, source)
+    from .._params import steps_per_period
+
+    exe, build_s = build_c(str(OWN_C), OWN_FLAGS)
+    ics, hitfile = exe + ".ics", exe + ".hits"
+    sample_ics(case["n"], 1.0, case["seed"], "sphere").astype(np.float64).tofile(ics)
+    h = case["T"] / steps_per_period(case["T"], case["dt"])  # the grid rsjax and jax-plain-rk4 use
+    args = [ics, hitfile, str(case["n"]), repr(h), str(round(case["tf"] / h))]
+    args += [repr(float(case[k])) for k in ("k_u", "k_v", "M", "T", "eps")]
+    out = subprocess.run([exe, *args], check=True, capture_output=True, text=True, env=_threads_env()).stdout
+    res = json.loads(out)
+    hits = np.fromfile(hitfile, dtype=np.float64)
+    return dict(
+        seconds=res["seconds"],
+        compile_s=build_s,
+        hits=np.where(hits < 0, np.nan, hits),
+        threads=res["threads"],
+        nonfinite=res["nonfinite"],
     )
+
+
+def _external_yardstick(case, source):
+    exe, build_s = build_c(source, (EXTERNAL_FLAGS,))
     hitfile = exe + ".hits"
     out = subprocess.run(
         [exe, str(case["n"]), str(case["dt"]), str(case["tf"]), "1", "1", hitfile],
         check=True,
         capture_output=True,
         text=True,
+        env=_threads_env(),
     ).stdout
     res = json.loads(out)
     hits = np.fromfile(hitfile, dtype=np.float64)
-    return dict(seconds=res["seconds"], compile_s=0.0, hits=np.where(hits < 0, np.nan, hits), own_ics=True)
+    hits = np.where(hits < 0, np.nan, hits)
+    return dict(seconds=res["seconds"], compile_s=build_s, hits=hits, own_ics=True)
 
 
 def _plain_rk4(case):

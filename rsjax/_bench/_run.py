@@ -1,10 +1,13 @@
 """``rsjax bench``: the standard throughput case for rsjax and the tools people would use instead,
 all measured in one run on one machine. Each contender runs in its own subprocess, so its compile
-time and peak resident memory are its own."""
+time and peak resident memory are its own. ``plan_rows`` names the rows (``rsjax bench --list``),
+``select`` picks some (``--only``) with the rows their ratios are to."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -13,7 +16,7 @@ import numpy as np
 
 from ._cases import machine, standard_case
 from ._own import _early_exit, _explore_move, _landscape_tol, _rsjax, _stiff_cost, _tol
-from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _scipy_dop853_steps, _yardstick
+from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _scipy_dop853_steps, _yardstick, c_compiler
 from ._tour import _explore_tour
 
 WORKERS = {
@@ -113,120 +116,187 @@ def _spawn(name, case, extra=None, timeout=3600):
     return {"error": tail[0][:300]}
 
 
-def bench(quick: bool = False, peers: bool = True, yardstick: str | None = None, progress=None) -> dict:
-    """Run the benchmark; returns {"case", "machine", "results"}."""
-    case = standard_case(quick)
-    plan = [
-        ("rsjax-float64", case),
-        ("rsjax-float32", case),
-        ("rsjax-float64-all-records", case),
-        ("rsjax-float64-no-stiffness-check", case),
-        ("rsjax-float64-no-dip-check", case),
-        ("rsjax-tol-1e-3", case),
-        ("rsjax-tol-1e-6", case),
-        ("jax-plain-rk4", case),
-    ]
-    if yardstick:
-        plan.append(("c-yardstick", case))
-    if peers:
-        small = dict(case, n=min(case["n"], 256 if quick else 1024))
-        plan += [
-            ("diffrax-tsit5-fixed", small),
-            ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
-            ("scipy-rk45", dict(case, n=4 if quick else 16)),
-            ("scipy-dop853-steps", dict(case, n=1)),
-        ]
-        try:
-            import numba  # noqa: F401  # pyright: ignore[reportMissingImports]  (the worker needs it)
+# what a row of the report copies from its worker's result, where the worker gives it
+COPIED = (
+    "devices",
+    "xla_fusion",
+    "recompiled_on_new_values",
+    "cost_ratio",
+    "failed",
+    "max_hit_fast",
+    "min_hit_slow",
+    "dt",
+    "dt_min",
+    "tol",
+    "near_miss",
+    "tol_halvings",
+    "steps_per_trajectory",
+    "steps_per_trajectory_all_runs",
+    "dop853",
+    "max_abs_hit_diff_vs_dt_0001_s",
+    "status_mismatches_vs_dt_0001",
+    "seconds_paper_gains",
+    "seconds_c_yardstick_same_work",
+    "ratio_to_c_same_work",
+    "seconds_gain_grid",
+    "trajectories",
+    "move_s_median",
+    "move_s_max",
+    "moves",
+    "stage_s_median",
+    "slowest_move",
+    "compiles_after_first_answer",
+    "threads",
+    "nonfinite",
+)
+BASE, C_ROW = "rsjax-float64", "c-yardstick"  # the rows every other row's ratios are to
+PEERS = ("diffrax-tsit5-fixed", "diffrax-tsit5-adaptive", "scipy-rk45", "scipy-dop853-steps", "numba-rk4")
+USES_C = (C_ROW, "landscape-32x32-tol-1e-3")  # the workers that build and run the C baseline
 
-            plan.append(("numba-rk4", case))
-        except ImportError:
-            pass
-    plan.append(("early-exit-90-10", dict(case, tf=400.0)))
-    plan += [("explore-move-256", dict(case, n=256)), ("explore-move-1024", dict(case, n=1024))]
-    plan += [(f"explore-tour-{n}", dict(case, n=n, tf=600.0)) for n in (256, 1024)]
-    plan.append(("stiff-cost-8x8-gains", dict(case, tf=600.0, quick=quick)))
-    plan.append(("stiff-cost-8x8-gains-tol-1e-3", dict(case, tf=600.0, quick=quick)))
-    plan.append(("landscape-32x32-tol-1e-3", dict(case, tf=600.0, quick=quick)))
-    results, ref_hits = [], None
-    for name, c in plan:
-        if progress:
-            progress(f"running {name} (N={c['n']}) ...")
-        r = _spawn(name, c, yardstick if name in ("c-yardstick", "landscape-32x32-tol-1e-3") else None)
-        row = {"name": name, "n": c["n"]}
-        if "error" in r:
-            row["error"] = r["error"]
-            results.append(row)
-            continue
-        work = r.get("trajectories", c["n"]) * round(c["tf"] / c["dt"])
-        row.update(
-            traj_steps_per_s=work / r["seconds"],
-            seconds=r["seconds"],
-            compile_s=r["compile_s"],
-            peak_rss_mb=r["peak_rss_mb"],
+
+def plan_rows(quick: bool = False) -> list[tuple[str, dict]]:
+    """Every row of the bench, in the order it runs, each with its case (the standard case, or
+    the size the row runs at)."""
+    case = standard_case(quick)
+    small = dict(case, n=min(case["n"], 256 if quick else 1024))
+    rows = [(name, case) for name in (BASE, "rsjax-float32", "rsjax-float64-all-records")]
+    rows += [(f"rsjax-float64-no-{check}-check", case) for check in ("stiffness", "dip")]
+    rows += [("rsjax-tol-1e-3", case), ("rsjax-tol-1e-6", case), ("jax-plain-rk4", case), (C_ROW, case)]
+    rows += [
+        ("diffrax-tsit5-fixed", small),
+        ("diffrax-tsit5-adaptive", dict(small, n=min(64, small["n"]))),
+        ("scipy-rk45", dict(case, n=4 if quick else 16)),
+        ("scipy-dop853-steps", dict(case, n=1)),
+        ("numba-rk4", case),
+        ("early-exit-90-10", dict(case, tf=400.0)),
+        ("explore-move-256", dict(case, n=256)),
+        ("explore-move-1024", dict(case, n=1024)),
+    ]
+    rows += [(f"explore-tour-{n}", dict(case, n=n, tf=600.0)) for n in (256, 1024)]
+    big = dict(case, tf=600.0, quick=quick)
+    rows += [(name, big) for name in ("stiff-cost-8x8-gains", "stiff-cost-8x8-gains-tol-1e-3")]
+    return rows + [("landscape-32x32-tol-1e-3", big)]
+
+
+def unavailable(name: str) -> str | None:
+    """Why the row cannot run on this machine (one line), or None where it can."""
+    if name == "numba-rk4" and importlib.util.find_spec("numba") is None:
+        return 'needs Numba (pip install "rsjax[bench]")'
+    if name == C_ROW and c_compiler() is None:
+        return "no C compiler (set CC, or install cc, gcc or clang)"
+    return None
+
+
+def select(rows: list, only=None, peers: bool = True) -> list:
+    """The rows to run: all (without the peers where ``peers`` is false), or those named in
+    ``only`` and the rows their ratios are to (rsjax-float64 and the C yardstick), in the bench's
+    order. ValueError naming ``only`` for a name that is no row."""
+    if only is None:
+        return [r for r in rows if peers or r[0] not in PEERS]
+    names = [r[0] for r in rows]
+    unknown = [n for n in only if n not in names]
+    if unknown or not only:
+        raise ValueError(f"only: no row {unknown[0] if unknown else ''!r} (rsjax bench --list names them)")
+    wanted = set(only) | {BASE, C_ROW}
+    return [r for r in rows if r[0] in wanted]
+
+
+def _row(name: str, c: dict, r: dict) -> dict:
+    """A report row from a worker's result: the rate over the work the case counts, and what
+    the worker measured beside it."""
+    row = {"name": name, "n": c["n"]}
+    if "error" in r:
+        return dict(row, error=r["error"])
+    work = r.get("trajectories", c["n"]) * round(c["tf"] / c["dt"])
+    row.update(
+        traj_steps_per_s=work / r["seconds"],
+        seconds=r["seconds"],
+        compile_s=r["compile_s"],
+        peak_rss_mb=r["peak_rss_mb"],
+    )
+    row.update({key: r[key] for key in COPIED if key in r})
+    if name == C_ROW and r.get("own_ics"):  # an external yardstick, --yardstick PATH
+        hits = r["hits"]
+        row["note"] = (
+            "its own initial conditions (same distribution), the first one the paper's: "
+            f"hit time {hits[0]:.4f} s, quantised to the step"
         )
-        for key in (
-            "devices",
-            "xla_fusion",
-            "recompiled_on_new_values",
-            "cost_ratio",
-            "failed",
-            "max_hit_fast",
-            "min_hit_slow",
-            "dt",
-            "dt_min",
-            "tol",
-            "near_miss",
-            "tol_halvings",
-            "steps_per_trajectory",
-            "steps_per_trajectory_all_runs",
-            "dop853",
-            "max_abs_hit_diff_vs_dt_0001_s",
-            "status_mismatches_vs_dt_0001",
-            "seconds_paper_gains",
-            "seconds_c_yardstick_same_work",
-            "ratio_to_c_same_work",
-            "seconds_gain_grid",
-            "trajectories",
-            "move_s_median",
-            "move_s_max",
-            "moves",
-            "stage_s_median",
-            "slowest_move",
-            "compiles_after_first_answer",
-        ):
-            if key in r:
-                row[key] = r[key]
-        hits = np.array([np.nan if h is None else h for h in r["hits"]])
-        if name == "rsjax-float64":
-            ref_hits = hits
-        if name != "rsjax-float64" and ref_hits is not None and not r.get("own_ics"):
-            m = min(len(hits), len(ref_hits))
-            a, b = hits[:m], ref_hits[:m]
-            both = np.isfinite(a) & np.isfinite(b)
-            row["max_abs_hit_diff_s"] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else None
-            row["status_mismatches"] = int((np.isfinite(a) != np.isfinite(b)).sum())
-        elif name == "c-yardstick":
-            row["note"] = (
-                "its own initial conditions (same distribution), the first one the paper's: "
-                f"hit time {hits[0]:.4f} s, quantised to the step"
-            )
-        if name in NOTES:
-            row["note"] = NOTES[name]
-        results.append(row)
-    base = next(
-        (r["traj_steps_per_s"] for r in results if r["name"] == "rsjax-float64" and "error" not in r), None
-    )
-    c_rate = next(
-        (r["traj_steps_per_s"] for r in results if r["name"] == "c-yardstick" and "error" not in r), None
-    )
+    elif name == C_ROW:
+        row["note"] = (
+            "rsjax/_bench/rk4.c, built here with the system's C compiler: RK4 on the same initial "
+            "conditions and steps, every trajectory every step (frozen once inside), OpenMP threads "
+            "over SIMD blocks of lanes; hit times quantised to the step"
+        )
+    if name in NOTES:
+        row["note"] = NOTES[name]
+    return row
+
+
+def _hit_diffs(row: dict, hits, ref_hits) -> None:
+    """The largest hitting-time difference from rsjax-float64 over the lanes both converge on,
+    and how many lanes converge in one and not the other."""
+    m = min(len(hits), len(ref_hits))
+    a, b = hits[:m], ref_hits[:m]
+    both = np.isfinite(a) & np.isfinite(b)
+    row["max_abs_hit_diff_s"] = float(np.max(np.abs(a[both] - b[both]))) if both.any() else None
+    row["status_mismatches"] = int((np.isfinite(a) != np.isfinite(b)).sum())
+
+
+def _rate(results: list, name: str):
+    return next((r["traj_steps_per_s"] for r in results if r["name"] == name and "error" not in r), None)
+
+
+def _ratios(results: list) -> None:
+    base, c_rate = _rate(results, BASE), _rate(results, C_ROW)
     for r in results:
         if base and "traj_steps_per_s" in r:
             r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
-        if c_rate and "traj_steps_per_s" in r and r["name"] != "c-yardstick":
+        if c_rate and "traj_steps_per_s" in r and r["name"] != C_ROW:
             # equal work counted, so for the tol row this is the yardstick's wall time over its own
             r["ratio_to_c_yardstick"] = r["traj_steps_per_s"] / c_rate
-    return {"case": case, "machine": machine(), "results": results}
+
+
+def bench(
+    quick: bool = False, peers: bool = True, yardstick: str | None = None, progress=None, only=None
+) -> dict:
+    """Run the benchmark; returns {"case", "machine", "results"} and, where a row cannot run
+    here, "skipped" (name: why). ``only``: the names of the rows to run (with rsjax-float64 and
+    the C yardstick, the rows the ratios are to); ``yardstick``: an external C yardstick's source
+    in place of rsjax's own rk4.c."""
+    if yardstick is not None and not os.path.isfile(yardstick):
+        raise ValueError(f"yardstick: no such file: {yardstick}")
+    plan = select(plan_rows(quick), only, peers)
+    results, skipped, ref_hits = [], {}, None
+    for name, c in plan:
+        why = unavailable(name)
+        if why:
+            skipped[name] = why
+            if progress:
+                progress(f"{name}: skipped, {why}")
+            continue
+        if progress:
+            progress(f"running {name} (N={c['n']}) ...")
+        r = _spawn(name, c, yardstick if name in USES_C else None)
+        row = _row(name, c, r)
+        if "error" not in r:
+            hits = np.array([np.nan if h is None else h for h in r["hits"]])
+            if name == BASE:
+                ref_hits = hits
+            elif ref_hits is not None and not r.get("own_ics"):
+                _hit_diffs(row, hits, ref_hits)
+        results.append(row)
+    _ratios(results)
+    report = {"case": standard_case(quick), "machine": machine(), "results": results}
+    return dict(report, skipped=skipped) if skipped else report
+
+
+def list_rows(quick: bool = False) -> list[str]:
+    """One line per row: its name, its N and, where it cannot run here, why."""
+    out = []
+    for name, c in plan_rows(quick):
+        why = unavailable(name)
+        out.append(f"{name}  N={c['n']}" + (f"  (skipped here: {why})" if why else ""))
+    return out
 
 
 def format_table(report: dict) -> str:

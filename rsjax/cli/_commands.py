@@ -326,8 +326,12 @@ def tune(a):
 
 def bench(a):
     from .._bench import bench as run
-    from .._bench import format_table
+    from .._bench import format_table, list_rows
 
-    report = run(quick=a.quick, peers=not a.no_peers, yardstick=a.yardstick, progress=log.info)
+    if a.list:
+        rows = list_rows(a.quick)
+        emit(a, {"rows": [line.split()[0] for line in rows]}, rows)
+        return
+    report = run(quick=a.quick, peers=not a.no_peers, yardstick=a.yardstick, progress=log.info, only=a.only)
     write_result(a.out, report)
     emit(a, report, [format_table(report)])

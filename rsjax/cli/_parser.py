@@ -94,7 +94,8 @@ DESCRIPTIONS = {
     "tune": "Tune (k_u, k_v, M, T) with Adam on a differentiable surrogate, under an optional bound on "
     "the peak control, and judge the result by plain simulation on training and held-out ICs.",
     "bench": "Throughput of the standard case (trajectories per second) beside diffrax, SciPy, Numba "
-    "and a C yardstick where available.",
+    "and a C yardstick (rsjax's own RK4 loop, built with the system's C compiler where there is "
+    "one); --list names the rows, --only runs some of them.",
 }
 
 
@@ -434,11 +435,24 @@ def _tune(sub, c) -> None:
 def _bench(sub, c) -> None:
     sp = sub.add_parser("bench", help="throughput of the standard case, beside diffrax, SciPy, Numba, C")
     sp.add_argument("--quick", action="store_true", help="a smaller case (N=1024, 60 s)")
-    sp.add_argument("--no-peers", action="store_true", help="rsjax only")
+    sp.add_argument(
+        "--no-peers", action="store_true", help="rsjax and the C yardstick only (no diffrax, SciPy, Numba)"
+    )
+    sp.add_argument(
+        "--list", action="store_true", help="name every row (and why one cannot run here); run nothing"
+    )
+    sp.add_argument(
+        "--only",
+        metavar="ROW[,ROW]",
+        type=lambda text: [name.strip() for name in text.split(",") if name.strip()],
+        help="run these rows (names as --list gives them), with rsjax-float64 and the C yardstick "
+        "that their ratios are to",
+    )
     sp.add_argument(
         "--yardstick",
         metavar="C_FILE",
-        help="also build and run a C yardstick source (e.g. ../shared/yardstick/rk4_yardstick.c)",
+        help="build and run this C yardstick source instead of rsjax's own (rsjax/_bench/rk4.c, built "
+        "with the system compiler; skipped where there is none)",
     )
     _out(sp, (".json",))
     _common(sp)
@@ -507,4 +521,6 @@ FLAG_OF = {
     "ics": "--ics",
     "dtype": "--dtype",
     "set": "--set",
+    "only": "--only",
+    "yardstick": "--yardstick",
 }
