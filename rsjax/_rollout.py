@@ -46,6 +46,41 @@ class Rollout(NamedTuple):
     stiffness_h: Real  # max over steps of the stiffness bound times h
 
 
+def _integrals(tab, s: State, stages: list, ctrls, h):
+    """One step's increments of the cost and effort integrals, by the method's own quadrature:
+    the stage states (s itself for the first stage) give |x^|^2 at the method's nodes, so the cost
+    is integrated exactly as if it were a sixth state of the ODE."""
+    n2_nodes = [norm2(s)] + [norm2(tree[0]) for tree in stages[1:]]
+    d_cost = h * sum(b * n2 for b, n2 in zip(tab.b, n2_nodes))
+    d_effort = h * sum(b * (u * u + v * v) for b, (u, v) in zip(tab.b, ctrls))
+    return d_cost, d_effort
+
+
+def _step(carry: tuple, tab, reference: Reference, params, h, eps2) -> tuple:
+    """One step of the rollout's scan: the state advanced, the integrals and the peak control
+    accumulated, and the step that first enters the eps-ball recorded (see Rollout)."""
+    s, k, hit, hit_k, before, entered, cost, effort, peak, stiffness_h = carry
+    t = k * h
+    refs = [reference_values(reference, t + c * h, params.M, params.T) for c in tab.c]
+    stages = []
+
+    def mark(tree):
+        stages.append(tree)
+        return tree
+
+    new, ctrls = rk_step(tab, s, refs, params.k_u, params.k_v, h, mark)
+    d_cost, d_effort = _integrals(tab, s, stages, ctrls, h)
+    u1, v1 = ctrls[0]
+    peak = jnp.where(hit, peak, jnp.maximum(peak, jnp.maximum(jnp.abs(u1), jnp.abs(v1))))
+    stiffness_h = jnp.maximum(stiffness_h, h * stiffness(s, refs[0], params.k_u, params.k_v, v1))
+    enters = ~hit & (norm2(new) < eps2)
+    before = State(*(jnp.where(enters, a, b) for a, b in zip(s, before)))
+    entered = State(*(jnp.where(enters, a, b) for a, b in zip(new, entered)))
+    hit_k = jnp.where(enters, k, hit_k)
+    hit = hit | enters
+    return (new, k + 1, hit, hit_k, before, entered, cost + d_cost, effort + d_effort, peak, stiffness_h)
+
+
 def rollout(
     params, x0, *, n_periods: int, steps_per_period: int, reference: Reference = PAPER, method: str = "rk4"
 ) -> Rollout:
@@ -59,30 +94,7 @@ def rollout(
     zero = jnp.zeros((), jnp.result_type(x0, params.T))
 
     def one_step(carry, _):
-        s, k, hit, hit_k, before, entered, cost, effort, peak, stiffness_h = carry
-        t = k * h
-        refs = [reference_values(reference, t + c * h, params.M, params.T) for c in tab.c]
-        stages = []
-
-        def mark(tree):
-            stages.append(tree)
-            return tree
-
-        new, ctrls = rk_step(tab, s, refs, params.k_u, params.k_v, h, mark)
-        # the stage states (s itself for the first stage) give |x^|^2 at the method's nodes, so the
-        # cost is integrated exactly as if it were a sixth state of the ODE
-        n2_nodes = [norm2(s)] + [norm2(tree[0]) for tree in stages[1:]]
-        cost = cost + h * sum(b * n2 for b, n2 in zip(tab.b, n2_nodes))
-        effort = effort + h * sum(b * (u * u + v * v) for b, (u, v) in zip(tab.b, ctrls))
-        u1, v1 = ctrls[0]
-        peak = jnp.where(hit, peak, jnp.maximum(peak, jnp.maximum(jnp.abs(u1), jnp.abs(v1))))
-        stiffness_h = jnp.maximum(stiffness_h, h * stiffness(s, refs[0], params.k_u, params.k_v, v1))
-        enters = ~hit & (norm2(new) < eps2)
-        before = State(*(jnp.where(enters, a, b) for a, b in zip(s, before)))
-        entered = State(*(jnp.where(enters, a, b) for a, b in zip(new, entered)))
-        hit_k = jnp.where(enters, k, hit_k)
-        hit = hit | enters
-        return (new, k + 1, hit, hit_k, before, entered, cost, effort, peak, stiffness_h), None
+        return _step(carry, tab, reference, params, h, eps2), None
 
     @jax.checkpoint
     def one_period(carry, _):

@@ -239,53 +239,14 @@ def _plain_rk4(case):
 
     import rsjax
     from rsjax._params import steps_per_period
-    from rsjax._reference import PAPER
 
     n_dev = rsjax.use_all_cores()
-    n, dt, T, M = case["n"], case["dt"], case["T"], case["M"]
-    ku, kv, eps2 = case["k_u"], case["k_v"], case["eps"] ** 2
-    n_p = steps_per_period(T, dt)
-    h = T / n_p
-    nsteps = int(round(case["tf"] / h))
-    j = np.arange(n_p)
-    # (n_p, 3, 4): u_r, v_r, x_r, y_r at each step's start, middle and end
-    table = jnp.asarray(
-        np.stack(
-            [
-                np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1)
-                for c in (0.0, 0.5, 1.0)
-            ],
-            1,
-        )
-    )
-
-    def f(s, r):
-        x, y, z1, z2, z3 = s
-        bracket = z1 + x * z2 + y * z3
-        u = r[0] - r[1] * bracket - ku * (x - r[2])
-        v = r[1] - kv * (y - r[3] + x * bracket)
-        xv = x * v
-        return (u, v, xv, x * xv, y * xv)
-
-    def one(s0):
-        def body(k, carry):
-            s, hit = carry
-            r = table[k % n_p]
-            k1 = f(s, r[0])
-            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k1)), r[1])
-            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k2)), r[1])
-            k4 = f(tuple(a + h * b for a, b in zip(s, k3)), r[2])
-            inside = sum(a * a for a in s) < eps2
-            hit = jnp.where((hit < 0) & inside, k * h, hit)
-            m = jnp.where(hit < 0, h / 6, 0.0)
-            return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
-
-        _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
-        return hit
-
+    n_p = steps_per_period(case["T"], case["dt"])
+    h = case["T"] / n_p
+    one = _plain_rk4_lane(case, _reference_table(n_p, h, case["M"], case["T"]), h, int(round(case["tf"] / h)))
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
     x0 = jax.device_put(
-        jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere")), NamedSharding(mesh, P("lanes", None))
+        jnp.asarray(sample_ics(case["n"], 1.0, case["seed"], "sphere")), NamedSharding(mesh, P("lanes", None))
     )
     fn = jax.jit(jax.vmap(one))
     t0 = time.perf_counter()
@@ -297,6 +258,55 @@ def _plain_rk4(case):
         hit = np.asarray(jax.block_until_ready(compiled(x0)))
         times.append(time.perf_counter() - t0)
     return dict(seconds=min(times), compile_s=compile_s, hits=np.where(hit >= 0, hit, np.nan), devices=n_dev)
+
+
+def _reference_table(n_p: int, h: float, M: float, T: float):
+    """(n_p, 3, 4): u_r, v_r, x_r, y_r of the paper's reference at each step's start, middle and end."""
+    import jax.numpy as jnp
+
+    from rsjax._reference import PAPER
+
+    j = np.arange(n_p)
+    at = [
+        np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1) for c in (0.0, 0.5, 1.0)
+    ]
+    return jnp.asarray(np.stack(at, 1))
+
+
+def _plain_rk4_lane(case, table, h: float, nsteps: int):
+    """One lane of jax-plain-rk4: RK4 over nsteps steps of h from s0, reading the reference from
+    ``table``; returns the first grid time inside the ball (-1: none). Frozen once inside."""
+    import jax
+    import jax.numpy as jnp
+
+    n_p = table.shape[0]
+    ku, kv, eps2 = case["k_u"], case["k_v"], case["eps"] ** 2
+
+    def f(s, r):
+        x, y, z1, z2, z3 = s
+        bracket = z1 + x * z2 + y * z3
+        u = r[0] - r[1] * bracket - ku * (x - r[2])
+        v = r[1] - kv * (y - r[3] + x * bracket)
+        xv = x * v
+        return (u, v, xv, x * xv, y * xv)
+
+    def body(k, carry):
+        s, hit = carry
+        r = table[k % n_p]
+        k1 = f(s, r[0])
+        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k1)), r[1])
+        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k2)), r[1])
+        k4 = f(tuple(a + h * b for a, b in zip(s, k3)), r[2])
+        inside = sum(a * a for a in s) < eps2
+        hit = jnp.where((hit < 0) & inside, k * h, hit)
+        m = jnp.where(hit < 0, h / 6, 0.0)
+        return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
+
+    def one(s0):
+        _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
+        return hit
+
+    return one
 
 
 def _scipy_dop853_steps(case):

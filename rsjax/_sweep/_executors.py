@@ -220,15 +220,7 @@ def run_dask(
     pending = [int(i) for i in pending]
     if not pending:
         return
-    cluster = None
-    if scheduler is None:
-        cluster = local_cluster(min(workers or usable_cores(), len(pending)))
-    try:
-        client = distributed.Client(cluster if cluster is not None else scheduler)
-    except BaseException:
-        if cluster is not None:
-            cluster.close()
-        raise
+    client, cluster = _connect(distributed, scheduler, workers, len(pending))
     where = "the local Dask cluster" if cluster is not None else f"the Dask scheduler at {scheduler}"
 
     def gone(why):
@@ -238,69 +230,104 @@ def run_dask(
         plan_f = client.submit(_the_plan, plan, pure=False)
         path = os.path.abspath(store.path)
         futures = {client.submit(dask_task, plan_f, path, i, retries=retries, pure=False): i for i in pending}
-        remaining = set(futures)
-        no_workers_since = None
         try:
-            while remaining:
-                try:
-                    done, _ = distributed.wait(list(remaining), timeout=POLL_S, return_when="FIRST_COMPLETED")
-                except TimeoutError:
-                    done = set()
-                for fut in done:
-                    remaining.discard(fut)
-                    i = futures[fut]
-                    if fut.status == "error":
-                        exc = fut.exception()
-                        if isinstance(exc, OSError):  # a worker's write failed, retries spent
-                            raise _write_failure(exc, store, i) from exc
-                        # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
-                        raise ChunkFailed(
-                            f"chunk {i} failed on the Dask workers ({_one_line(exc)}); {_kept(store)}"
-                        ) from exc
-                    if fut.status != "finished":  # cancelled: the scheduler dropped it
-                        raise gone(f"chunk {i}'s task was {fut.status}")
-                    j, marker = fut.result()
-                    try:
-                        store.mark_done(j, marker)
-                    except OSError as e:
-                        raise _write_failure(e, store, i) from e
-                    on_done(i)
-                if done or not remaining:
-                    continue
-                if client.status not in ("running", "connecting"):
-                    raise gone(f"the client is {client.status}")
-                if cluster is not None:
-                    n = len(client.scheduler_info().get("workers", {}))
-                    now = time.monotonic()
-                    if n:
-                        no_workers_since = None
-                    elif no_workers_since is None:
-                        no_workers_since = now
-                    elif now - no_workers_since > LOCAL_NO_WORKERS_S:
-                        raise gone(f"no worker for {LOCAL_NO_WORKERS_S:g} s")
-        except (ChunkFailed, SweepIncomplete):
-            raise
-        except Exception as e:  # the scheduler's connection closed, a cancelled future, a timeout
-            import concurrent.futures
-
-            why = (
-                "it cancelled the run's tasks"
-                if isinstance(e, concurrent.futures.CancelledError)
-                else _one_line(e)
-            )
-            raise gone(why) from e
+            _await_chunks(distributed, client, cluster, futures, store, on_done, gone)
         finally:
             try:
                 client.cancel(list(futures) + [plan_f])
             except Exception:
                 pass
     finally:
+        _close(client, cluster)
+
+
+def _connect(distributed, scheduler: str | None, workers: int | None, n_pending: int):
+    """A client of the scheduler at ``scheduler``, or of a LocalCluster of ours (then also
+    returned, to be closed after): at most one worker per pending chunk."""
+    cluster = None
+    if scheduler is None:
+        cluster = local_cluster(min(workers or usable_cores(), n_pending))
+    try:
+        return distributed.Client(cluster if cluster is not None else scheduler), cluster
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
+
+
+def _close(client, cluster) -> None:
+    try:
+        client.close()
+    except Exception:
+        pass
+    if cluster is not None:
         try:
-            client.close()
+            cluster.close()
         except Exception:
             pass
-        if cluster is not None:
+
+
+def _await_chunks(distributed, client, cluster, futures: dict, store: ChunkStore, on_done, gone) -> None:
+    """Wait for every chunk's future (future -> chunk), marking each chunk done as it finishes;
+    between finishes, check that the cluster is still there. Whatever else goes wrong (the
+    scheduler's connection closed, a cancelled future, a timeout) is ``gone(why)``."""
+    remaining = set(futures)
+    idle = {"since": None}  # when a LocalCluster of ours was first seen without a worker
+    try:
+        while remaining:
             try:
-                cluster.close()
-            except Exception:
-                pass
+                done, _ = distributed.wait(list(remaining), timeout=POLL_S, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            for fut in done:
+                remaining.discard(fut)
+                _finish_chunk(fut, futures[fut], store, on_done, gone)
+            if done or not remaining:
+                continue
+            _check_cluster(client, cluster, idle, gone)
+    except (ChunkFailed, SweepIncomplete):
+        raise
+    except Exception as e:
+        import concurrent.futures
+
+        why = (
+            "it cancelled the run's tasks"
+            if isinstance(e, concurrent.futures.CancelledError)
+            else _one_line(e)
+        )
+        raise gone(why) from e
+
+
+def _finish_chunk(fut, i: int, store: ChunkStore, on_done, gone) -> None:
+    """A finished future of chunk ``i``: its done-marker written, or why it failed raised."""
+    if fut.status == "error":
+        exc = fut.exception()
+        if isinstance(exc, OSError):  # a worker's write failed, retries spent
+            raise _write_failure(exc, store, i) from exc
+        # e.g. KilledWorker: the chunk took down worker after worker (out of memory?)
+        raise ChunkFailed(f"chunk {i} failed on the Dask workers ({_one_line(exc)}); {_kept(store)}") from exc
+    if fut.status != "finished":  # cancelled: the scheduler dropped it
+        raise gone(f"chunk {i}'s task was {fut.status}")
+    j, marker = fut.result()
+    try:
+        store.mark_done(j, marker)
+    except OSError as e:
+        raise _write_failure(e, store, i) from e
+    on_done(i)
+
+
+def _check_cluster(client, cluster, idle: dict, gone) -> None:
+    """The client still running, and a LocalCluster of ours not without a worker for longer than
+    LOCAL_NO_WORKERS_S (``idle["since"]``: since when it has had none)."""
+    if client.status not in ("running", "connecting"):
+        raise gone(f"the client is {client.status}")
+    if cluster is None:
+        return
+    n = len(client.scheduler_info().get("workers", {}))
+    now = time.monotonic()
+    if n:
+        idle["since"] = None
+    elif idle["since"] is None:
+        idle["since"] = now
+    elif now - idle["since"] > LOCAL_NO_WORKERS_S:
+        raise gone(f"no worker for {LOCAL_NO_WORKERS_S:g} s")

@@ -143,33 +143,7 @@ def plan_sweep(
     cs = min(_checks.integer("chunk_size", requested), n_total)
     n_chunks = -(-n_total // cs)
     n_p, steps = _steps(run, axes[3])
-
-    ic_bytes = IC_COPIES * 5 * 8 * n_ic
-    chunk_bytes = _engine_bytes(cs)
-    per_trajectory = TRAJECTORY_BYTES * n_total
-    streamed = per_trajectory > EAGER_BYTES and _have_dask()
-    # a block is whole grid points, at least one chunk, at least READ_TRAJECTORIES
-    block = -(-max(READ_TRAJECTORIES, cs, n_ic) // n_ic) * n_ic + 2 * cs
-    summaries = n_points * (SUMMARY_BYTES_PER_POINT + (FLOQUET_BYTES_PER_POINT if run["floquet"] else 0))
-    if run["floquet"]:
-        summaries += FLOQUET_BYTES_PER_CALL_POINT * min(n_points, FLOQUET_BLOCK)
-    assembly = BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total) + summaries
-    if not streamed:
-        assembly += per_trajectory + 8 * n_total  # held whole, and one variable encoded as written
-    local_chunks = chunk_bytes if executor == "local" else 0
-    if executor == "dask" and scheduler is None:  # a LocalCluster's workers share this machine
-        from .._runtime import usable_cores
-
-        local_chunks = chunk_bytes * min(workers or usable_cores(), n_chunks)
-    # the driver keeps a few numbers per chunk (done, pending); with Dask, a future per chunk and
-    # its task on the scheduler
-    bookkeeping = n_chunks * (BOOKKEEPING_DASK if executor == "dask" else BOOKKEEPING_LOCAL)
-    total = ic_bytes + local_chunks + assembly + bookkeeping
-    ic_name = (
-        "initial_conditions.path"
-        if cfg["initial_conditions"]["kind"] == "file"
-        else "initial_conditions.count"
-    )
+    m = _memory(n_points, n_ic, cs, n_chunks, run["floquet"], executor, scheduler, workers)
     plan = {
         "grid_points": n_points,
         "initial_conditions": n_ic,
@@ -178,46 +152,79 @@ def plan_sweep(
         "chunks": n_chunks,
         "steps_per_period": n_p,
         "steps_per_trajectory": steps,
-        "memory": {
-            "initial_conditions": ic_bytes,
-            "chunk": chunk_bytes,
-            "assembly": assembly,
-            "chunks": bookkeeping,
-            "total": total,
-        },
-        "assembly": "streamed" if streamed else "in memory",
-        "output_bytes": per_trajectory + n_points * 8 * (14 if run["floquet"] else 12) + 40 * n_ic,
-        "store_bytes": per_trajectory + MARKER * n_chunks,
+        "memory": {k: m[k] for k in ("initial_conditions", "chunk", "assembly", "chunks", "total")},
+        "assembly": "streamed" if m["streamed"] else "in memory",
+        "output_bytes": m["per_trajectory"] + n_points * 8 * (14 if run["floquet"] else 12) + 40 * n_ic,
+        "store_bytes": m["per_trajectory"] + MARKER * n_chunks,
         "store_files": (len(VARIABLES) + 1) * n_chunks,
     }
-    # the part that dominates names the parameter to change
+    from_file = cfg["initial_conditions"]["kind"] == "file"
+    _check_memory(plan, m, "initial_conditions.path" if from_file else "initial_conditions.count")
+    _check_room(plan, store, output)
+    return plan
+
+
+def _memory(n_points, n_ic, cs, n_chunks, floquet, executor, scheduler, workers) -> dict:
+    """The driver's bytes, by part: ``initial_conditions``, ``chunk`` (the engine on one chunk),
+    ``local_chunks`` (the chunks computed on this machine at once), ``assembly`` (building the
+    output; ``summaries`` its per-point part, ``block`` the trajectories of a summarised block),
+    ``chunks`` (keeping track of them) and their ``total``; ``per_trajectory``, the bytes of the
+    per-trajectory variables, and whether they are ``streamed`` (not held whole)."""
+    n_total = n_points * n_ic
+    m = {"initial_conditions": IC_COPIES * 5 * 8 * n_ic, "chunk": _engine_bytes(cs)}
+    m["per_trajectory"] = TRAJECTORY_BYTES * n_total
+    m["streamed"] = m["per_trajectory"] > EAGER_BYTES and _have_dask()
+    # a block is whole grid points, at least one chunk, at least READ_TRAJECTORIES
+    m["block"] = -(-max(READ_TRAJECTORIES, cs, n_ic) // n_ic) * n_ic + 2 * cs
+    m["summaries"] = n_points * (SUMMARY_BYTES_PER_POINT + (FLOQUET_BYTES_PER_POINT if floquet else 0))
+    if floquet:
+        m["summaries"] += FLOQUET_BYTES_PER_CALL_POINT * min(n_points, FLOQUET_BLOCK)
+    m["assembly"] = BLOCK_BYTES_PER_TRAJECTORY * min(m["block"], n_total) + m["summaries"]
+    if not m["streamed"]:  # held whole, and one variable encoded as written
+        m["assembly"] += m["per_trajectory"] + 8 * n_total
+    m["local_chunks"] = m["chunk"] if executor == "local" else 0
+    if executor == "dask" and scheduler is None:  # a LocalCluster's workers share this machine
+        from .._runtime import usable_cores
+
+        m["local_chunks"] = m["chunk"] * min(workers or usable_cores(), n_chunks)
+    # the driver keeps a few numbers per chunk (done, pending); with Dask, a future per chunk and
+    # its task on the scheduler
+    m["chunks"] = n_chunks * (BOOKKEEPING_DASK if executor == "dask" else BOOKKEEPING_LOCAL)
+    m["total"] = m["initial_conditions"] + m["local_chunks"] + m["assembly"] + m["chunks"]
+    return m
+
+
+def _check_memory(plan: dict, m: dict, ic_name: str) -> None:
+    """The total against this machine's memory (rsjax._checks.memory), naming the parameter of
+    the part that dominates (``ic_name``: the config key of the initial conditions)."""
+    n_points, n_ic, cs = plan["grid_points"], plan["initial_conditions"], plan["chunk_size"]
+    n_total, n_chunks = plan["trajectories"], plan["chunks"]
     if n_ic >= max(READ_TRAJECTORIES, cs):
         block_name = ic_name
     elif cs >= READ_TRAJECTORIES:
         block_name = "chunk_size"
     else:
         block_name = "grid"
-    parts = {ic_name: ic_bytes, "chunk_size": local_chunks + bookkeeping, block_name: 0, "grid": summaries}
-    parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(block, n_total)
-    if not streamed:
-        parts["grid" if n_points >= n_ic else ic_name] += per_trajectory + 8 * n_total
+    parts = {ic_name: m["initial_conditions"], "chunk_size": m["local_chunks"] + m["chunks"], block_name: 0}
+    parts["grid"] = m["summaries"]
+    parts[block_name] += BLOCK_BYTES_PER_TRAJECTORY * min(m["block"], n_total)
+    if not m["streamed"]:
+        parts["grid" if n_points >= n_ic else ic_name] += m["per_trajectory"] + 8 * n_total
     name = max(parts, key=lambda k: parts[k])
     hint = (
         ""
-        if streamed or per_trajectory <= EAGER_BYTES
+        if m["streamed"] or m["per_trajectory"] <= EAGER_BYTES
         else '; with Dask installed (pip install "rsjax[distributed]") the output is assembled block '
         "by block instead of whole"
     )
     _checks.memory(
         name,
-        total,
+        m["total"],
         f"{n_points} grid points x {n_ic} initial conditions ({n_total} trajectories) in "
-        f"{n_chunks} chunks of {cs} ({_gib(ic_bytes)} for the initial conditions, "
-        f"{_gib(local_chunks)} for the engine, {_gib(bookkeeping)} to keep track of the "
-        f"chunks, {_gib(assembly)} to assemble the output){hint}",
+        f"{n_chunks} chunks of {cs} ({_gib(m['initial_conditions'])} for the initial conditions, "
+        f"{_gib(m['local_chunks'])} for the engine, {_gib(m['chunks'])} to keep track of the "
+        f"chunks, {_gib(m['assembly'])} to assemble the output){hint}",
     )
-    _check_room(plan, store, output)
-    return plan
 
 
 def _check_room(plan: dict, store, output) -> None:
