@@ -54,7 +54,7 @@ class Floquet:
         """JSON-ready nested lists (multipliers as [real, imag] pairs; null for NaN, and for the
         infinite e-folding time of rho >= 1) and the parameters."""
         fin = np.vectorize(lambda v: float(v) if np.isfinite(v) else None, otypes=[object])
-        mult = np.stack([self.multipliers.real, self.multipliers.imag], axis=-1)
+        mult = np.stack([np.real(self.multipliers), np.imag(self.multipliers)], axis=-1)
         params = {k: np.asarray(v).tolist() for k, v in self.params.items()}
         eps = np.asarray(self.params.get("eps", np.nan))
         if eps.size and np.all(eps == eps.reshape(-1)[0]):
@@ -80,8 +80,8 @@ class Floquet:
             {
                 "spectral_radius": (d, self.spectral_radius),
                 "efold_time": (d, self.efold_time),
-                "multipliers_real": (d + ("multiplier",), self.multipliers.real),
-                "multipliers_imag": (d + ("multiplier",), self.multipliers.imag),
+                "multipliers_real": (d + ("multiplier",), np.real(self.multipliers)),
+                "multipliers_imag": (d + ("multiplier",), np.imag(self.multipliers)),
                 "monodromy": (d + ("row", "col"), self.monodromy),
                 "steps": (d, np.asarray(self.steps)),
             },

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -111,12 +113,9 @@ def scipy_hitting_time(
 
     implicit = method in ("Radau", "BDF", "LSODA")
     jrhs, jjac = _jitted_rhs_and_jac(reference)
-    if implicit:
 
-        def jac(t, yv):
-            return np.asarray(jjac(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
-    else:
-        jac = None
+    def jac(t, yv):
+        return np.asarray(jjac(t, np.asarray(yv, dtype=np.float64), p), dtype=np.float64)
 
     def event(t, yv, *args):
         return float(yv @ yv) - eps2
@@ -133,15 +132,15 @@ def scipy_hitting_time(
     t0 = 0.0
     for k in range(n_seg):
         t1 = min((k + 1) * half, tf)
+        rhs: Callable[..., np.ndarray] = reference_rhs
         if reference is PAPER:
-            first = k % 2 == 0
 
-            def rhs(t, yv, _first=first):
+            def paper_half(t, yv, _first=k % 2 == 0):
                 return paper_rhs(t, yv, p.k_u, p.k_v, p.M, p.T, _first)
-        else:
-            rhs = reference_rhs
 
-        kw = dict(jac=jac) if implicit else {}
+            rhs = paper_half
+
+        kw: dict[str, Any] = dict(jac=jac) if implicit else {}
         sol = solve_ivp(
             rhs, (t0, t1), y, method=method, rtol=rtol, atol=atol, events=event, dense_output=False, **kw
         )
@@ -188,7 +187,8 @@ def _diffrax_solver(
     event = diffrax.Event(cond_fn, root_finder=optx.Newton(rtol=1e-12, atol=1e-12), direction=False)
 
     def solve(y0, p, tf, jump_ts):
-        ctrl = diffrax.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts, **pid)
+        # diffrax 0.6 takes jump_ts here; 0.7 still does, returning ClipStepSizeController(PIDController)
+        ctrl = diffrax.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts, **pid)  # pyright: ignore[reportCallIssue]
         sol = diffrax.diffeqsolve(
             term,
             slv,
@@ -205,6 +205,7 @@ def _diffrax_solver(
         )
         hit = sol.result == diffrax.RESULTS.event_occurred
         ok = (sol.result == diffrax.RESULTS.successful) | hit
+        assert sol.ts is not None and sol.ys is not None  # SaveAt(t1=True)
         return sol.ts[0], sol.ys[0], hit, ok, sol.stats["num_steps"]
 
     return jax.jit(solve)

@@ -11,6 +11,13 @@ import numpy as np
 from .._ics import sample_ics
 
 
+def _answered(ex):
+    """The explorer's answer, which explore(background=False) has drawn before it returns."""
+    answer = ex.answer
+    assert answer is not None, "explore(background=False) returned before its first answer"
+    return answer
+
+
 def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     import rsjax
     from rsjax import _engine
@@ -102,12 +109,12 @@ def _stiff_cost(case, tol=None):
             rsjax.params(k_u=np.repeat(KU.ravel(), n_ic), k_v=np.repeat(KV.ravel(), n_ic)),
         ),
     }
-    secs, step = {}, ({"dt": 0.01} if tol is None else {"tol": tol})
+    secs, dt = {}, (0.01 if tol is None else None)
     failed = 0
     for name, (x, p) in runs.items():
-        rsjax.simulate(x, p, tf=600.0, **step, options=opts)  # compile
+        rsjax.simulate(x, p, tf=600.0, dt=dt, tol=tol, options=opts)  # compile
         t0 = time.perf_counter()
-        sol = rsjax.simulate(x, p, tf=600.0, **step, options=opts)
+        sol = rsjax.simulate(x, p, tf=600.0, dt=dt, tol=tol, options=opts)
         secs[name] = time.perf_counter() - t0
         failed += int(sol.failed.sum())
     return dict(
@@ -141,7 +148,7 @@ def _early_exit(case, block=None):
         raise RuntimeError("not enough fast/slow initial conditions in the pool")
     x0 = np.concatenate([pool[fast[: case["n"] - n_slow]], pool[slow[:n_slow]]])
     timings = {}
-    opts = rsjax.Options(**({"block": int(block)} if block else {}))
+    opts = rsjax.Options(block=int(block)) if block else rsjax.Options()
     for name, prm in (("mixed", p), ("all_to_400s", p._replace(eps=1e-12))):
         rsjax.simulate(x0, prm, tf=400.0, dt=case["dt"], options=opts)  # compile
         t0 = time.perf_counter()
@@ -175,7 +182,8 @@ def _explore_move(case, count: int):
 
     n_dev = rsjax.use_all_cores()
     t0 = time.perf_counter()
-    ex = rsjax.explore(count=count, landscape=None, background=False, tf=case["tf"], dt=case["dt"])
+    # landscape=None: no heatmap (explore's docstring; its signature leaves the parameter unannotated)
+    ex = rsjax.explore(count=count, landscape=None, background=False, tf=case["tf"], dt=case["dt"])  # pyright: ignore[reportArgumentType]
     first = time.perf_counter() - t0
     for name, value in EXPLORE_MOVES:
         ex.set(**{name: value})
@@ -190,7 +198,7 @@ def _explore_move(case, count: int):
     return dict(
         seconds=float(np.median(times)),
         compile_s=first,
-        hits=ex.answer.settle.hitting_times,
+        hits=_answered(ex).settle.hitting_times,
         trajectories=count,
         own_ics=True,
         devices=n_dev,

@@ -38,8 +38,11 @@ def _diffrax(case, adaptive: bool):
 
     nsteps = int(round(case["tf"] / case["dt"]))
     if adaptive:
+        # diffrax 0.6 takes jump_ts here; 0.7 still does, returning ClipStepSizeController(PIDController)
         ctrl = diffrax.PIDController(
-            rtol=1e-8, atol=1e-10, jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2)
+            rtol=1e-8,
+            atol=1e-10,
+            jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2),  # pyright: ignore[reportCallIssue]
         )
         max_steps = 20 * nsteps
     else:
@@ -60,6 +63,7 @@ def _diffrax(case, adaptive: bool):
             event=diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
             throw=False,
         )
+        assert sol.ts is not None  # SaveAt(t1=True)
         return sol.ts[-1], sol.event_mask
 
     fn = jax.jit(jax.vmap(one))

@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 
+from ._own import _answered
+
 
 def _explore_tour(case, count: int):
     import jax
@@ -18,13 +20,14 @@ def _explore_tour(case, count: int):
     n_dev = rsjax.use_all_cores()
     compiled: list = []
 
-    def seen(event, _duration, **_kw):
+    def seen(event, duration_secs, **kwargs):
         if event == "/jax/core/compile/backend_compile_duration":
             compiled.append(event)
 
     t0 = time.perf_counter()
     # in the calling thread; returns once the first answer is drawn and every kernel is built
-    ex = rsjax.explore(count=count, landscape=None, background=False, tf=case["tf"], dt=case["dt"])
+    # landscape=None: no heatmap (explore's docstring; its signature leaves the parameter unannotated)
+    ex = rsjax.explore(count=count, landscape=None, background=False, tf=case["tf"], dt=case["dt"])  # pyright: ignore[reportArgumentType]
     first = time.perf_counter() - t0
     jax.monitoring.register_event_duration_secs_listener(seen)
     stages = []
@@ -38,7 +41,7 @@ def _explore_tour(case, count: int):
     return dict(
         seconds=float(np.median(times)),
         compile_s=first,
-        hits=ex.answer.settle.hitting_times,
+        hits=_answered(ex).settle.hitting_times,
         trajectories=count,
         own_ics=True,
         devices=n_dev,

@@ -3,6 +3,8 @@ grid, per-point summaries with their uncertainty, the best point, and an atomic 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .._margins import WINDOW
@@ -149,7 +151,7 @@ def _read(cstore, shape: tuple, lazy: bool):
     if lazy:
         import dask.array as da
 
-        chunks = _block_chunks(shape, per_block * n_ic)
+        chunks: Any = _block_chunks(shape, per_block * n_ic)  # (Dask's from_array is not annotated)
         trajectory = {
             name: da.from_array(
                 _StoreVariable(cstore, name, shape),
@@ -163,7 +165,9 @@ def _read(cstore, shape: tuple, lazy: bool):
             for name in PER_TRAJECTORY
         }
     else:
+        assert held is not None
         trajectory = {name: held[name].reshape(shape) for name in PER_TRAJECTORY}
+    assert summ is not None  # a store has at least one grid point
     return summ, trajectory
 
 
@@ -348,6 +352,7 @@ def best_point(ds, peak_control_bound: float | None = None) -> dict:
                 "q90_interval": b,
             }
             # overlapping intervals: the sample cannot tell the best point from the runner-up
+            lo_a, lo_b = (-np.inf if x[0] is None else x[0] for x in (a, b))
             hi_a, hi_b = (np.inf if x[1] is None else x[1] for x in (a, b))
-            out["overlaps_runner_up"] = bool(a[0] <= hi_b and b[0] <= hi_a)
+            out["overlaps_runner_up"] = bool(lo_a <= hi_b and lo_b <= hi_a)
     return out

@@ -63,14 +63,13 @@ def compute_chunk(plan: ChunkPlan, i: int) -> dict:
     idx = np.unravel_index(point, tuple(len(a) for a in plan.axes))
     prm = [np.asarray(a, dtype=np.float64)[j] for a, j in zip(plan.axes, idx)]
     x = plan.x0[ic]
-    opts = dict(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin)
+    options = Options(dtype=plan.dtype, share_params=False, near_miss_margin=plan.near_miss_margin)
     p = Params(*prm, eps=plan.eps)
     if plan.tol is None:
-        sol = simulate(
-            x, p, tf=plan.tf, dt=plan.dt, options=Options(steps_per_period=plan.steps_per_period, **opts)
-        )
+        options = dataclasses.replace(options, steps_per_period=plan.steps_per_period)
+        sol = simulate(x, p, tf=plan.tf, dt=plan.dt, options=options)
     else:
-        sol = simulate(x, p, tf=plan.tf, tol=plan.tol, options=Options(**opts))
+        sol = simulate(x, p, tf=plan.tf, tol=plan.tol, options=options)
     return {
         "hitting_time": sol.hitting_time,
         "status": sol.status.astype(np.int8),

@@ -116,7 +116,9 @@ class StoreHandle:
             store_id=uuid.uuid4().hex,
         )
         if path is None:
-            group = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
+            from zarr.storage import MemoryStore
+
+            group = zarr.open_group(MemoryStore(), mode="w")
             cls._create_arrays(group, meta)
             return cls(group, None)
         path = store_identity(path)  # the store, not the name it was given by
@@ -241,7 +243,9 @@ class StoreHandle:
     def _validate(self) -> None:
         """Every array there with the shape, dtype and chunking this store needs; a damaged array
         metadata file cannot be healed chunk by chunk, so it stops the run here, naming it."""
-        want = {name: ((self.n_total,), (self.chunk_size,), dtype) for name, (dtype, _f) in VARIABLES.items()}
+        want: dict[str, tuple[tuple[int, ...], tuple[int, ...], str]] = {
+            name: ((self.n_total,), (self.chunk_size,), dtype) for name, (dtype, _f) in VARIABLES.items()
+        }
         want["done"] = ((self.n_chunks, MARKER), (1, MARKER), "uint8")
         for name, (shape, chunks, dtype) in want.items():
             try:

@@ -237,11 +237,12 @@ def _compute(cstore, n_total: int, execute, store, progress: bool, log) -> None:
         lo = np.asarray(chunks, dtype=np.int64) * cstore.chunk_size
         return int((np.minimum(lo + cstore.chunk_size, n_total) - lo).sum())
 
-    bar = _progress_bar(n_total, n_total - size(pending), cstore.n_chunks, int(done.sum()), progress)
+    chunks_done = [int(done.sum())]  # the bar's postfix: chunks done of n_chunks
+    bar = _progress_bar(n_total, n_total - size(pending), cstore.n_chunks, chunks_done[0], progress)
 
     def on_done(i):
-        bar.chunks_done += 1
-        bar.set_postfix_str(f"{bar.chunks_done}/{cstore.n_chunks} chunks", refresh=False)
+        chunks_done[0] += 1
+        bar.set_postfix_str(f"{chunks_done[0]}/{cstore.n_chunks} chunks", refresh=False)
         bar.update(size([i]))
 
     try:
@@ -249,7 +250,7 @@ def _compute(cstore, n_total: int, execute, store, progress: bool, log) -> None:
         # what was just written, read back: a chunk that does not check out is redone once
         fresh = cstore.check(pending)
         if fresh:
-            bar.chunks_done -= len(fresh)
+            chunks_done[0] -= len(fresh)
             bar.update(-size(list(fresh)))
             _heal(cstore, fresh, log)
             execute(sorted(fresh), on_done)
@@ -321,6 +322,5 @@ def _progress_bar(total, initial, n_chunks, chunks_done, enabled):
         dynamic_ncols=True,
         smoothing=0.1,
     )
-    bar.chunks_done = chunks_done
     bar.set_postfix_str(f"{chunks_done}/{n_chunks} chunks", refresh=False)
     return bar

@@ -18,6 +18,8 @@ class _Stderr(logging.StreamHandler):
     """A handler writing to whatever sys.stderr is when a record is emitted (not the stream of the
     first call), so that main() called again in one process, with stderr redirected, is heard."""
 
+    _rsjax_cli = True  # the mark main() looks for, so that it adds one such handler per process
+
     @property
     def stream(self):
         return sys.stderr
@@ -35,7 +37,6 @@ def _logging(a) -> None:
     if not any(getattr(h, "_rsjax_cli", False) for h in log.handlers):
         h = _Stderr()
         h.setFormatter(logging.Formatter("%(message)s"))
-        h._rsjax_cli = True
         log.addHandler(h)
         log.propagate = False
     # with --json, stdout carries the JSON alone; notes still go to stderr. Warnings (from the API)
