@@ -1,10 +1,13 @@
 """Benchmark workers for the tools people would use instead: diffrax, SciPy, Numba and the C
-yardstick, on the standard case."""
+yardstick (rsjax's own rk4.c, built with the system compiler, or an external source), on the
+standard case."""
 
 from __future__ import annotations
 
 import json
 import os
+import pathlib
+import shutil
 import subprocess
 import tempfile
 import time
@@ -35,8 +38,11 @@ def _diffrax(case, adaptive: bool):
 
     nsteps = int(round(case["tf"] / case["dt"]))
     if adaptive:
+        # diffrax 0.6 takes jump_ts here; 0.7 still does, returning ClipStepSizeController(PIDController)
         ctrl = diffrax.PIDController(
-            rtol=1e-8, atol=1e-10, jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2)
+            rtol=1e-8,
+            atol=1e-10,
+            jump_ts=jnp.arange(0.0, case["tf"] + 1e-9, case["T"] / 2),  # pyright: ignore[reportCallIssue]
         )
         max_steps = 20 * nsteps
     else:
@@ -57,6 +63,7 @@ def _diffrax(case, adaptive: bool):
             event=diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-10, atol=1e-10)),
             throw=False,
         )
+        assert sol.ts is not None  # SaveAt(t1=True)
         return sol.ts[-1], sol.event_mask
 
     fn = jax.jit(jax.vmap(one))
@@ -143,33 +150,85 @@ def _numba(case):
     return dict(seconds=time.perf_counter() - t0, compile_s=compile_s, hits=hit)
 
 
-def _yardstick(case, source):
+OWN_C = pathlib.Path(__file__).with_name("rk4.c")  # rsjax's own C baseline (the c-yardstick row)
+# what an external yardstick source (--yardstick PATH) is built with, as its README says
+EXTERNAL_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fno-finite-math-only", "-fopenmp")
+# rk4.c: the first of these that builds (no OpenMP: one thread, its SIMD loop kept; no -march)
+OWN_FLAGS = (("-O3", "-march=native", "-fopenmp"), ("-O3", "-march=native", "-fopenmp-simd"), ("-O3",))
+
+
+def c_compiler() -> str | None:
+    """The system's C compiler: $CC where set, else the first of cc, gcc, clang on PATH; None
+    where there is none (the C baseline is then skipped)."""
+    cc = os.environ.get("CC", "").split()
+    if cc:
+        return shutil.which(cc[0])
+    return next((found for found in map(shutil.which, ("cc", "gcc", "clang")) if found), None)
+
+
+def build_c(source: str, flag_sets) -> tuple[str, float]:
+    """Compile ``source`` with the system compiler and the first of ``flag_sets`` that builds;
+    returns the executable and the seconds the build took. RuntimeError (one line) where no
+    compiler is found or none of the flag sets builds."""
+    cc = c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler (set CC, or install cc, gcc or clang)")
     exe = os.path.join(tempfile.mkdtemp(prefix="rsjax-yardstick-"), "yardstick")
-    subprocess.run(
-        [
-            "gcc",
-            "-O3",
-            "-march=native",
-            "-ffast-math",
-            "-fno-finite-math-only",
-            "-fopenmp",
-            source,
-            "-o",
-            exe,
-            "-lm",
-        ],
-        check=True,
+    t0, last = time.perf_counter(), ""
+    for flags in flag_sets:
+        cmd = [cc, *flags, source, "-o", exe, "-lm"]
+        p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if p.returncode == 0:
+            return exe, time.perf_counter() - t0
+        last = (p.stderr.strip().splitlines() or ["no output"])[-1]
+    raise RuntimeError(f"{os.path.basename(cc)} could not build {source}: {last}")
+
+
+def _threads_env() -> dict:
+    from .._runtime import usable_cores
+
+    return dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", str(usable_cores())))
+
+
+def _yardstick(case, source=None):
+    """The C baseline on the case: rsjax's own rk4.c on the case's initial conditions, or the
+    external yardstick at ``source`` (its own initial conditions and command line)."""
+    if source:
+        return _external_yardstick(case, source)
+    from .._params import steps_per_period
+
+    exe, build_s = build_c(str(OWN_C), OWN_FLAGS)
+    ics, hitfile = exe + ".ics", exe + ".hits"
+    sample_ics(case["n"], 1.0, case["seed"], "sphere").astype(np.float64).tofile(ics)
+    h = case["T"] / steps_per_period(case["T"], case["dt"])  # the grid rsjax and jax-plain-rk4 use
+    args = [ics, hitfile, str(case["n"]), repr(h), str(round(case["tf"] / h))]
+    args += [repr(float(case[k])) for k in ("k_u", "k_v", "M", "T", "eps")]
+    out = subprocess.run([exe, *args], check=True, capture_output=True, text=True, env=_threads_env()).stdout
+    res = json.loads(out)
+    hits = np.fromfile(hitfile, dtype=np.float64)
+    return dict(
+        seconds=res["seconds"],
+        compile_s=build_s,
+        hits=np.where(hits < 0, np.nan, hits),
+        threads=res["threads"],
+        nonfinite=res["nonfinite"],
     )
+
+
+def _external_yardstick(case, source):
+    exe, build_s = build_c(source, (EXTERNAL_FLAGS,))
     hitfile = exe + ".hits"
     out = subprocess.run(
         [exe, str(case["n"]), str(case["dt"]), str(case["tf"]), "1", "1", hitfile],
         check=True,
         capture_output=True,
         text=True,
+        env=_threads_env(),
     ).stdout
     res = json.loads(out)
     hits = np.fromfile(hitfile, dtype=np.float64)
-    return dict(seconds=res["seconds"], compile_s=0.0, hits=np.where(hits < 0, np.nan, hits), own_ics=True)
+    hits = np.where(hits < 0, np.nan, hits)
+    return dict(seconds=res["seconds"], compile_s=build_s, hits=hits, own_ics=True)
 
 
 def _plain_rk4(case):
@@ -184,53 +243,14 @@ def _plain_rk4(case):
 
     import rsjax
     from rsjax._params import steps_per_period
-    from rsjax._reference import PAPER
 
     n_dev = rsjax.use_all_cores()
-    n, dt, T, M = case["n"], case["dt"], case["T"], case["M"]
-    ku, kv, eps2 = case["k_u"], case["k_v"], case["eps"] ** 2
-    n_p = steps_per_period(T, dt)
-    h = T / n_p
-    nsteps = int(round(case["tf"] / h))
-    j = np.arange(n_p)
-    # (n_p, 3, 4): u_r, v_r, x_r, y_r at each step's start, middle and end
-    table = jnp.asarray(
-        np.stack(
-            [
-                np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1)
-                for c in (0.0, 0.5, 1.0)
-            ],
-            1,
-        )
-    )
-
-    def f(s, r):
-        x, y, z1, z2, z3 = s
-        bracket = z1 + x * z2 + y * z3
-        u = r[0] - r[1] * bracket - ku * (x - r[2])
-        v = r[1] - kv * (y - r[3] + x * bracket)
-        xv = x * v
-        return (u, v, xv, x * xv, y * xv)
-
-    def one(s0):
-        def body(k, carry):
-            s, hit = carry
-            r = table[k % n_p]
-            k1 = f(s, r[0])
-            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k1)), r[1])
-            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k2)), r[1])
-            k4 = f(tuple(a + h * b for a, b in zip(s, k3)), r[2])
-            inside = sum(a * a for a in s) < eps2
-            hit = jnp.where((hit < 0) & inside, k * h, hit)
-            m = jnp.where(hit < 0, h / 6, 0.0)
-            return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
-
-        _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
-        return hit
-
+    n_p = steps_per_period(case["T"], case["dt"])
+    h = case["T"] / n_p
+    one = _plain_rk4_lane(case, _reference_table(n_p, h, case["M"], case["T"]), h, int(round(case["tf"] / h)))
     mesh = Mesh(np.array(jax.devices()[:n_dev]), ("lanes",))
     x0 = jax.device_put(
-        jnp.asarray(sample_ics(n, 1.0, case["seed"], "sphere")), NamedSharding(mesh, P("lanes", None))
+        jnp.asarray(sample_ics(case["n"], 1.0, case["seed"], "sphere")), NamedSharding(mesh, P("lanes", None))
     )
     fn = jax.jit(jax.vmap(one))
     t0 = time.perf_counter()
@@ -242,6 +262,55 @@ def _plain_rk4(case):
         hit = np.asarray(jax.block_until_ready(compiled(x0)))
         times.append(time.perf_counter() - t0)
     return dict(seconds=min(times), compile_s=compile_s, hits=np.where(hit >= 0, hit, np.nan), devices=n_dev)
+
+
+def _reference_table(n_p: int, h: float, M: float, T: float):
+    """(n_p, 3, 4): u_r, v_r, x_r, y_r of the paper's reference at each step's start, middle and end."""
+    import jax.numpy as jnp
+
+    from rsjax._reference import PAPER
+
+    j = np.arange(n_p)
+    at = [
+        np.stack([np.asarray(a) for a in PAPER(jnp.asarray((j + c) * h), M, T)], -1) for c in (0.0, 0.5, 1.0)
+    ]
+    return jnp.asarray(np.stack(at, 1))
+
+
+def _plain_rk4_lane(case, table, h: float, nsteps: int):
+    """One lane of jax-plain-rk4: RK4 over nsteps steps of h from s0, reading the reference from
+    ``table``; returns the first grid time inside the ball (-1: none). Frozen once inside."""
+    import jax
+    import jax.numpy as jnp
+
+    n_p = table.shape[0]
+    ku, kv, eps2 = case["k_u"], case["k_v"], case["eps"] ** 2
+
+    def f(s, r):
+        x, y, z1, z2, z3 = s
+        bracket = z1 + x * z2 + y * z3
+        u = r[0] - r[1] * bracket - ku * (x - r[2])
+        v = r[1] - kv * (y - r[3] + x * bracket)
+        xv = x * v
+        return (u, v, xv, x * xv, y * xv)
+
+    def body(k, carry):
+        s, hit = carry
+        r = table[k % n_p]
+        k1 = f(s, r[0])
+        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k1)), r[1])
+        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(s, k2)), r[1])
+        k4 = f(tuple(a + h * b for a, b in zip(s, k3)), r[2])
+        inside = sum(a * a for a in s) < eps2
+        hit = jnp.where((hit < 0) & inside, k * h, hit)
+        m = jnp.where(hit < 0, h / 6, 0.0)
+        return tuple(a + m * (b + 2 * c + 2 * d + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4)), hit
+
+    def one(s0):
+        _s, hit = jax.lax.fori_loop(0, nsteps, body, (tuple(s0), jnp.asarray(-1.0)))
+        return hit
+
+    return one
 
 
 def _scipy_dop853_steps(case):
