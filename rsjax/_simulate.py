@@ -236,7 +236,7 @@ def _execute(progress, *, cfg, flat_x, flat_p, n_p, tf, dt, tol, options, shape,
     dt_used, n_p_used = dt, n_p
     if tol is None:
         first = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-        run = _engine.certify_fixed(cfg, flat_x, flat_p, first, n_p, tf, options)
+        run = _engine.certify_fixed(cfg, flat_x, flat_p, first, tf, options)
         extra = dict(refined=int(run.refined.sum()), refined_unverified=int(run.result.unverified.sum()))
     else:
         run = _engine.run_tol(cfg, flat_x, flat_p, tf, tol, options)

@@ -11,15 +11,13 @@ within its error of the near-miss margin delta (there the integration cannot say
 dip entered).
 
 Its two refinements:
-- with dt (recheck): the lanes whose smallest margin lies within delta + screen (h / T)^p are
-  checked against the embedded pair run at a tolerance a hundred times finer than the step (every
-  lane, where that bound passes the watched window: the step's error can then hide an approach
-  the grid never saw, or take another pass); where the bound is below delta (fine steps) the few
-  lanes within it are
-  flagged as they are. A lane within the screen reports the pair's answer (the step's, refined)
-  where the step vouches for it (the pair's error estimated as a half step's would be), and keeps
-  the step's own, flagged, where not; another checked lane keeps the step's answer, flagged where
-  the pair does not vouch for it.
+- with dt (recheck): the lanes whose smallest margin lies within delta + screen (h / T)^p (every
+  lane, where that bound passes the watched window: the step's error can then hide an approach the
+  grid never saw, or take another pass) are refined: certified on the embedded pair as with tol,
+  to a tenth of the step, and report that answer, flagged where it cannot be vouched for (a lane
+  checked only for the window keeps the step's own answer where the two agree on its status and
+  hitting time). Where the bound is below delta (fine steps) the few lanes within it are flagged
+  as they are.
 - with tol (certify_tol): the answer runs at tol_kappa * tol and the second opinion tol_ratio
   times coarser, in one batch; the lanes not vouched for run again tol_ratio times finer (the fine
   run becoming the coarse one), up to tol_refinements times, then are flagged.
@@ -34,11 +32,13 @@ import numpy as np
 
 from .._margins import WINDOW, margin_gap, margins, near_miss
 from .._options import Options
-from .._rosenbrock import ORDER as W_ORDER
 from .._steppers import TABLEAUX
 from ._adaptive_lane import H_MAX
 from ._pairs import PAIRS
 from ._result import EngineResult
+
+# the hitting-time tolerance a lane the fixed step cannot vouch for is certified to, per unit of step
+REFINE_TOL = 0.1
 
 
 class Certified(NamedTuple):
@@ -56,7 +56,15 @@ def _low_margin(res: EngineResult, eps) -> np.ndarray:
 
 
 def vouched(
-    answer: EngineResult, other: EngineResult, eps, T, delta: float, *, ratio, safety: float, time_tol=None
+    answer: EngineResult,
+    other: EngineResult,
+    eps,
+    T,
+    delta: float,
+    *,
+    ratio,
+    safety: float,
+    time_tol=None,
 ) -> np.ndarray:
     """Where ``other`` vouches for ``answer`` (see the module's doc)."""
     ta, to = answer.hitting_time, other.hitting_time
@@ -72,20 +80,15 @@ def vouched(
         unsure = (low >= delta) & (low < delta + safety * margin_gap(answer, other, eps) / ratio)
     flags_a = near_miss(*margins(answer, eps), delta)
     flags_o = near_miss(*margins(other, eps), delta)
-    same = answer.status == other.status
-    return same & same_pass & time_ok & (flags_a == flags_o) & ~unsure
+    same = (answer.status == other.status) & (flags_a == flags_o)
+    return same & same_pass & time_ok & ~unsure
 
 
 def recheck(
-    res: EngineResult,
-    prm: dict,
-    n_p: int,
-    method: str,
-    options: Options,
-    pair_run: Callable[..., EngineResult],
+    res: EngineResult, prm: dict, method: str, options: Options, certified: Callable[..., Certified]
 ) -> Certified:
-    """The fixed step's certificate (see the module's doc). ``pair_run(idx, tol)`` runs the lanes
-    ``idx`` on the embedded pair at the hitting-time tolerance tol."""
+    """The fixed step's certificate (see the module's doc). ``certified(idx, tol)`` runs the lanes
+    ``idx`` on the embedded pair to the hitting-time tolerances tol, with their certificate."""
     order, delta, eps, T = TABLEAUX[method].order, options.near_miss_margin, prm["eps"], prm["T"]
     low = _low_margin(res, eps)
     bound = options.screen * (res.step / T) ** order
@@ -94,50 +97,38 @@ def recheck(
     # lanes within it are flagged as they are: a second run would cost the whole horizon's steps to
     # clear a lane or two.
     fine_step = bound < delta
-    flagged = within & fine_step
-    # refined: the step's answer replaced by the pair's; where the step's error can pass the
-    # watched window, every other lane is checked too (the pass that entered, the status), its
-    # answer kept
-    refine = within & ~fine_step
-    check = refine | ((bound >= WINDOW) & ~within)
+    # refined: the lanes within reach of the step's error, and, where that error can pass the
+    # watched window (an approach the grid never saw, another pass), every lane
+    check = (within & ~fine_step) | ((bound >= WINDOW) & ~within)
     sel = np.flatnonzero(check)
     if sel.size == 0:
-        return Certified(res.flagged(flagged), check.astype(np.int64), res.steps.copy())
-    here, r = res.take(sel), refine[sel]
-    # a hundred times finer than the step: far more accurate than the step, and with an error of
-    # its own (other steps, another method) that shares nothing with the step's
-    other = pair_run(sel, 0.01 * here.step)
-    # the pair's error estimated as if it were the step's at half the step (Richardson's quotient,
-    # 2^p - 1): it is far smaller, so the estimate errs on the safe side; a kept answer's error is
-    # its difference from the pair's
-    p_lane = np.where(here.w_used, min(order, W_ORDER), order)
-    args = (eps[sel], T[sel], delta)
-    safety = options.certificate_safety
-    ok = np.where(
-        r,
-        vouched(other, here, *args, ratio=2.0**p_lane - 1.0, safety=safety),
-        vouched(here, other, *args, ratio=1.0, safety=safety),
-    )
-    flagged[sel] = ~ok
+        return Certified(res.flagged(within & fine_step), check.astype(np.int64), res.steps.copy())
+    # a tenth of the step: what a step of RK4 promises of a hitting time at these steps
+    tol = REFINE_TOL * res.step[sel]
+    better = certified(sel, tol)
+    here, cert = res.take(sel), better.result
+    # a lane checked only because the step's error could pass the window keeps the step's answer
+    # where the certified one agrees with it (its status, its hitting time within tol)
+    with np.errstate(invalid="ignore"):
+        agree = (here.status == cert.status) & ~(np.abs(here.hitting_time - cert.hitting_time) > tol)
+    take = within[sel] | ~agree
     steps = res.steps.copy()
-    steps[sel] += other.steps
-    # a refined lane that the pair vouches for reports the pair's answer; one it does not, the
-    # step's own, flagged
-    take = r & ok
-    out = res.with_lanes(sel[take], other.take(take), keep_store=True).flagged(flagged)
-    return Certified(out, check.astype(np.int64), steps)
+    steps[sel] += better.steps_all
+    out = res.with_lanes(sel[take], cert.take(take), keep_store=True)
+    flagged = within & fine_step
+    flagged[sel] = cert.unverified
+    return Certified(out.flagged(flagged), check.astype(np.int64), steps)
 
 
-def certify_tol(
-    run: Callable[..., EngineResult], prm: dict, tol: float, pair: str, options: Options
-) -> Certified:
+def certify_tol(run: Callable[..., EngineResult], prm: dict, tol, pair: str, options: Options) -> Certified:
     """simulate(tol=)'s certificate (see the module's doc). ``run(idx, rtol, hcap)`` runs the lanes
-    ``idx`` on the pair at relative tolerances rtol (atol: rtol eps) and longest steps hcap."""
+    ``idx`` on the pair at relative tolerances rtol (atol: rtol eps) and longest steps hcap; tol: a
+    number, or one per lane."""
     rho, safety = options.tol_ratio, options.certificate_safety
     order = PAIRS[pair].order
     n, eps, T = len(prm["eps"]), prm["eps"], prm["T"]
     ratio = rho ** min(options.tol_power, order / (order + 1.0)) - 1.0
-    rtol = np.full(n, options.tol_kappa * tol)
+    rtol = np.broadcast_to(options.tol_kappa * np.asarray(tol, np.float64), (n,)).copy()
     # the longest step follows the tolerance as the pair's own steps do (h ~ tol^(1 / (p + 1))):
     # with one cap for every run, the runs would take the same capped steps where the cap binds,
     # and share those steps' errors, which their difference cannot see
@@ -156,7 +147,7 @@ def certify_tol(
     for it in range(options.tol_refinements + 1):
         good = vouched(
             fine.take(pending), coarse.take(pending), eps[pending], T[pending], options.near_miss_margin,
-            ratio=ratio, safety=safety, time_tol=tol,
+            ratio=ratio, safety=safety, time_tol=np.broadcast_to(tol, (n,))[pending],
         )  # fmt: skip
         ok[pending] = good
         bad = pending[~good]

@@ -44,18 +44,19 @@ def _pair_runner(cfg: EngineConfig, x0, prm: dict, tf: float, n_dev):
 
 
 def certify_fixed(
-    cfg: EngineConfig, x0, prm: dict, res: EngineResult, n_p: int, tf: float, options: Options
+    cfg: EngineConfig, x0, prm: dict, res: EngineResult, tf: float, options: Options
 ) -> Certified:
-    """The fixed step's answer ``res`` certified: checked against the pair where it needs it."""
+    """The fixed step's answer ``res`` certified: the lanes it cannot vouch for refined on the pair."""
+    x0 = np.asarray(x0, np.float64)
+
+    def certified(idx, tol):
+        sub = {k: v[idx] for k, v in prm.items()}
+        return run_tol(cfg, x0[idx], sub, tf, tol, options)
+
+    return recheck(res, prm, cfg.method, options, certified)
+
+
+def run_tol(cfg: EngineConfig, x0, prm: dict, tf: float, tol, options: Options) -> Certified:
+    """simulate(tol=)'s run: the pair to tol (a number, or one per lane), with its certificate."""
     pair = _pair_runner(cfg, np.asarray(x0, np.float64), prm, tf, options.devices)
-
-    def second_opinion(idx, tol_s):
-        return pair(idx, options.tol_kappa * tol_s)
-
-    return recheck(res, prm, n_p, cfg.method, options, second_opinion)
-
-
-def run_tol(cfg: EngineConfig, x0, prm: dict, tf: float, tol: float, options: Options) -> Certified:
-    """simulate(tol=)'s run: the pair to tol, with its certificate."""
-    pair = _pair_runner(cfg, np.asarray(x0, np.float64), prm, tf, options.devices)
-    return certify_tol(pair, prm, float(tol), cfg.pair, options)
+    return certify_tol(pair, prm, tol, cfg.pair, options)

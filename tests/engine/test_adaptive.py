@@ -50,13 +50,15 @@ CORE_ICS = (0, 1, 6, 8, 10, 12)  # the paper's IC, one more; two of each hard ki
 TOLS = (1e-2, 1e-3, 1e-5)
 # simulate(dt=...)'s stated accuracy (tests/engine/test_near_miss.py: 0.02 s at dt 0.05 and 0.1;
 # tests/engine/test_dips.py: 1e-3 s at dt 0.01), at the default near_miss_margin
-DT_ACC = {0.01: 1e-3, 0.05: 0.02, 0.1: 0.02}
+DT_ACC = {0.01: 1e-3, 0.05: 0.02, 0.1: 0.02, 0.2: 0.02}
 DELTA = rsjax.Options.near_miss_margin
 # lanes whose margins are 10x the near-miss margin are decided by the integration at these
 # settings (its error in |x^| is far below 1e-3 eps): they must come out unflagged, or flagging
 # everything would pass the contract. Not at dt 0.05 and 0.1: there RK4's own error in |x^| is
 # ~1e-3..2e-3 eps at the lanes' smallest eps (0.016; it enters a pass 1e-3 outside, rightly flagged)
 CLEAR_MARGIN = 1e-3
+# where the fixed step's error can pass the watched window (Options.screen (h / T)^4 >= 2.5%)
+EVERY_LANE_CHECKED = {("dt", 0.2)}
 CLEAR_SETTINGS = {("tol", 1e-2), ("tol", 1e-3), ("tol", 1e-5), ("tol", 1e-8), ("dt", 0.01)}
 FINE_TOL, FINE_LANES_T = 1e-8, 30.0  # tol 1e-8 on the lanes built on the first minima (~20 s)
 RARE_N, RARE_SEED, RARE_TOL, RARE_MAX, RARE_TF = 256, 2028, 1e-3, 0.02, 600.0
@@ -240,6 +242,11 @@ def test_contract(sets, runs, which, how, v):
     if sol.shape[0] != ln.n:  # the combined call, to RARE_TF
         ln, sol = sets[which + "600"], first(sol, ln.n)
     bound = v if how == "tol" else DT_ACC[v]
+    if (how, v) in EVERY_LANE_CHECKED:
+        # every lane is checked against the pair there, its margins' error taken as wide as the
+        # step's: the hard lanes (margins < 1e-3) may all be flagged, but none may be wrong
+        contract(sol, ln, bound, f"{which} {how}={v:g}")
+        return
     check_contract(sol, ln, bound, f"{which} {how}={v:g}", (how, v) in CLEAR_SETTINGS)
 
 

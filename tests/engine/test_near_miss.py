@@ -44,7 +44,7 @@ LANES_FILE = DATA / "near_miss_lanes.json"
 TF = 600.0
 TOLS = (1e-3, 1e-2)  # simulate(tol=...): unflagged lanes within TOL_FACTOR * tol
 TOL_FACTOR = 2.0
-DTS = (0.05, 0.1)  # simulate(dt=...): unflagged lanes within DT_ERR
+DTS = (0.05, 0.1, 0.2)  # simulate(dt=...): unflagged lanes within DT_ERR
 DT_ERR = 0.02
 RARE_N, RARE_SEED = 256, 123  # fresh lanes for the flag rate
 RARE_TOL, RARE_DT = 1e-3, 0.01
@@ -168,9 +168,11 @@ def fresh():
     return rsjax.sample_ics(RARE_N, 1.0, RARE_SEED, "sphere")
 
 
-@pytest.mark.parametrize("how,v", [("tol", RARE_TOL), ("dt", RARE_DT)])
+@pytest.mark.parametrize("how,v", [("tol", RARE_TOL), ("dt", RARE_DT), ("dt", 0.1), ("dt", 0.2)])
 def test_flags_are_rare(fresh, how, v):
-    """At most 1% of 256 fresh random lanes flagged near_miss (at tol 1e-3, and at dt 0.01)."""
+    """At most 1% of 256 fresh random lanes flagged near_miss (at tol 1e-3, and at dt 0.01, 0.1
+    and 0.2: where the step cannot vouch for a lane, the certificate refines it rather than flag
+    it)."""
     sol = rsjax.simulate(fresh, tf=TF, **{how: v})
     flagged = np.flatnonzero(sol.near_miss)
     frac = flagged.size / RARE_N
