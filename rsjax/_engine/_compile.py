@@ -114,9 +114,9 @@ def _options(spec: KernelSpec) -> dict[str, Any]:
     if prefer_vector_width():
         options["xla_cpu_prefer_vector_width"] = prefer_vector_width()
     if spec.light:
-        # a kernel run once per lane: LLVM's cheaper pipeline halves its compile time, and its run
-        # time is a small part of a call's
-        options["xla_backend_optimization_level"] = 1
+        # a kernel run once per lane: without LLVM's optimisations it compiles in half the time,
+        # and its run time stays a small part of a call's (rsjax bench: compile_s and seconds)
+        options["xla_backend_optimization_level"] = 0
     return options
 
 
