@@ -82,7 +82,21 @@ class Landscape:
         from ._sweep import GRID_KEYS
 
         grid = " x ".join(str(self.dataset.sizes[k]) for k in GRID_KEYS)
-        return f"(k_u, k_v, M, T) = {grid}, {self.dataset.sizes['ic']} ICs"
+        return f"(k_u, k_v, M, T) = {grid}, {self.dataset.sizes['ic']} ICs, {self.step}"
+
+    @property
+    def step(self) -> str:
+        """The step the landscape ran at, as its repr names it: ``tol 0.001 s`` (each
+        trajectory's adaptive steps, certified to tol) or ``dt 0.01 s`` (the fixed step)."""
+        import json
+
+        raw = self.dataset.attrs.get("config")
+        run = (json.loads(raw) if raw else {}).get("run", {})
+        if run.get("tol") is not None:
+            return f"tol {float(run['tol']):g} s"
+        if run.get("dt") is not None:
+            return f"dt {float(run['dt']):g} s"
+        return "step not recorded"
 
     def __repr__(self) -> str:
         from ._summary import short_repr
@@ -94,11 +108,62 @@ class Landscape:
 
         return html_repr("Landscape", self._head(), self.summary().lines) + self.dataset._repr_html_()
 
-    def plot(self, out_dir: str, formats=("png",)) -> list:
-        """rsjax.plot_landscape's figures of this landscape into ``out_dir``; returns the paths."""
-        from ._sweep._figures import plot_landscape
+    def plot(self, axes=None, *, out_dir: str | None = None, formats=("png",)):
+        """A matplotlib Figure of this landscape's worst-case hitting time: against the grid axis
+        that varies where one does, else a heatmap over a pair of varying axes (facets over the
+        others), each cell centred on its grid value in the axis's own scale (log-spaced gains on
+        a log axis); the paper's point and the best point marked.
 
-        return plot_landscape(self.dataset, out_dir, self.best.get("peak_control_bound"), formats=formats)
+        axes: which figure, a pair of varying grid axes such as ("k_u", "k_v") (or the one
+            varying axis' name); default the first pair in (k_u, k_v, M, T) order.
+        out_dir: also write every figure of the landscape into this folder (created if need be),
+            once per format in ``formats`` (png, pdf, svg), as rsjax.plot_landscape does.
+            Nothing is written without it.
+
+        A folder given in place of ``axes`` (the former ``plot(out_dir)``) still writes the
+        figures and returns their paths, with a DeprecationWarning."""
+        import warnings
+
+        from ._plot._landscape import draw_landscape, figure_axes, landscape_figures
+        from ._plot._paper import check_formats
+        from ._sweep._dataset import CONFIDENCE, QUANTILE
+
+        wanted = _figure_axes(axes, figure_axes(self.dataset))
+        if wanted is None:  # plot(out_dir): the former call
+            warnings.warn(
+                "Landscape.plot(out_dir) is deprecated: plot(out_dir=...) writes the figures and "
+                "returns the Figure; rsjax.plot_landscape(land.dataset, out_dir) returns the paths",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            return draw_landscape(self.dataset, str(axes), self.best, (QUANTILE, CONFIDENCE), formats)
+        check_formats(formats)
+        if out_dir is not None:
+            draw_landscape(self.dataset, out_dir, self.best, (QUANTILE, CONFIDENCE), formats)
+        ((_, fig),) = landscape_figures(self.dataset, self.best, (QUANTILE, CONFIDENCE), only=wanted)
+        return fig
+
+
+def _figure_axes(axes, offered: list) -> tuple | None:
+    """The figure's grid axes (one of ``offered``, rsjax._plot._landscape.figure_axes) that
+    ``axes`` picks: None for the first, a grid axis name, or a pair of them in either order; None
+    back where ``axes`` is a string that is no grid axis (a folder: the former plot(out_dir)). A
+    ValueError names the figures there are otherwise."""
+    from ._sweep import GRID_KEYS
+
+    if axes is None:
+        return offered[0]
+    if isinstance(axes, (str, os.PathLike)) and str(axes) not in GRID_KEYS:
+        return None
+    pick = (axes,) if isinstance(axes, str) else tuple(axes)
+    for order in (pick, pick[::-1]):
+        if order in offered:
+            return order
+    if len(pick) == 1 and len(offered[0]) == 2:  # one axis of a heatmap: the first figure with it
+        with_it = [a for a in offered if pick[0] in a]
+        if with_it:
+            return with_it[0]
+    raise ValueError(f"axes: this landscape's figures are over {', '.join(map(str, offered))}; got {axes!r}")
 
 
 def _grid_spec(name, value):

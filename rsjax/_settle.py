@@ -230,7 +230,8 @@ class Settle:
 
     def plot(self, ax=None):
         """The Kaplan-Meier survival curve P(tau > t) on a log scale with its pointwise band, the
-        order-statistic intervals of the quantiles q < 1, and T_estimate, a lower bound."""
+        order-statistic intervals of the quantiles q < 1, and T_estimate, a lower bound; on ``ax``
+        where given, else on a new figure. Returns the matplotlib Figure."""
         from ._plot._settle import plot_survival
 
         return plot_survival(self, ax)

@@ -173,7 +173,8 @@ class SettleSurface:
         return html_repr("SettleSurface", self._head(), surface_lines(self))
 
     def plot(self, ax=None):
-        """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed."""
+        """T(eps, r) lower bounds against r, one line per eps, with the Floquet prediction dashed;
+        on ``ax`` where given, else on a new figure. Returns the matplotlib Figure."""
         from ._plot._settle import plot_surface
 
         return plot_surface(self, ax)

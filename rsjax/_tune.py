@@ -105,7 +105,8 @@ class Tuning:
     def plot(self, landscape=None, ax=None):
         """The optimisation path in the (M, T) and (k_u, k_v) planes (two axes). ``landscape``, a
         2-D sweep Dataset from rsjax.run_sweep over (M, T) or over (k_u, k_v), is drawn beneath
-        the path in its plane: the worst hitting time on the sweep's initial conditions."""
+        the path in its plane: the worst hitting time on the sweep's initial conditions. ``ax``: a
+        pair of axes to draw on (default a new figure). Returns the matplotlib Figure."""
         from ._plot._tune import plot_tuning_path
 
         return plot_tuning_path(self, landscape, ax)

@@ -32,7 +32,7 @@ def paper_solution():
 def test_solution_plots_by_default(paper_solution, kind):
     """No trajectory was kept (the default): plot() reruns the one it draws, with storing."""
     assert paper_solution.states is None
-    ax = paper_solution.plot(kind)
+    ax = paper_solution.plot(kind).axes[0]  # a Figure, as every plot() returns
     _labelled(ax)
     assert ax.get_lines()
     if kind == "norm":
@@ -83,12 +83,12 @@ def test_solution_plot_kind_is_checked(paper_solution):
 
 
 def test_floquet_settle_and_surface_plots(tmp_path):
-    _labelled(rsjax.floquet(rsjax.params()).plot())
+    _labelled(rsjax.floquet(rsjax.params()).plot().axes[0])
     s = rsjax.settle(0.05, 0.3, count=16, tf=300.0, verify=False)
-    ax = s.plot()
+    ax = s.plot().axes[0]
     _labelled(ax)
     assert ax.get_yscale() == "log"
-    _labelled(rsjax.settle_surface([0.05], [0.2, 0.3], count=8, tf=300.0).plot())
+    _labelled(rsjax.settle_surface([0.05], [0.2, 0.3], count=8, tf=300.0).plot().axes[0])
     plt.close("all")
 
 
@@ -153,7 +153,7 @@ def test_tuning_path_plot():
         peak_control_bound=None,
         config={},
     )
-    axes = res.plot()
+    axes = res.plot().axes
     for ax in axes:
         _labelled(ax)
     plt.close("all")
@@ -173,7 +173,7 @@ def test_controls_panel_draws_what_the_closed_loop_applied():
     before the hitting time the tracking law (13)-(14) at the stored state, from it on zero (the
     switch latches; the frozen state sits on |x^| = eps, where the law would switch back on)."""
     sol = rsjax.simulate(rsjax.PAPER_X0, tf=200.0, options=rsjax.Options(store_every=5))
-    ax = sol.plot("controls")
+    ax = sol.plot("controls").axes[0]
     lines = {ln.get_label().split()[0]: ln for ln in ax.get_lines() if ln.get_label()[:1] in "uv"}
     assert set(lines) == {"u", "v"}, [ln.get_label() for ln in ax.get_lines()]
     t = np.asarray(lines["u"].get_xdata())

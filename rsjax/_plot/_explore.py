@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._grid import cell_edges
+
 
 def _log_axis(axis) -> None:
     """A log axis labelled in plain numbers (0.1, 1, 10): the default labels are mathtext
@@ -23,12 +25,8 @@ def _log_axis(axis) -> None:
 
 
 def _edges(v) -> np.ndarray:
-    """Cell edges around log-spaced centres (geometric midpoints, the ends mirrored)."""
-    v = np.asarray(v, float)
-    if len(v) == 1:
-        return np.array([v[0] / 1.2, v[0] * 1.2])
-    mid = np.sqrt(v[1:] * v[:-1])
-    return np.concatenate([[v[0] ** 2 / mid[0]], mid, [v[-1] ** 2 / mid[-1]]])
+    """Cell edges around the heatmap's log-spaced centres (geometric midpoints, the ends mirrored)."""
+    return cell_edges(v, log=True)
 
 
 def _quantile_mark(ax, q: float, v: dict) -> list:

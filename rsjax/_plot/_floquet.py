@@ -28,4 +28,4 @@ def plot_multipliers(f, ax=None):
     )
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    return ax
+    return ax.figure

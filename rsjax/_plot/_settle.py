@@ -19,7 +19,7 @@ def plot_surface(surf, ax=None):
     ax.set_title(f"Settling time; Floquet rho = {surf.spectral_radius:.5f}")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    return ax
+    return ax.figure
 
 
 def plot_survival(res, ax=None):
@@ -62,4 +62,4 @@ def plot_survival(res, ax=None):
     ax.set_ylim(floor * 0.8, 1.5)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    return ax
+    return ax.figure

@@ -61,7 +61,7 @@ def plot_solution(sol, kind: str, index=0, ax=None):
         ax.axvline(hit, color="k", lw=0.8, ls=":", label=f"hit {hit:.3f} s")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    return ax
+    return ax.figure
 
 
 def plot_overview(sol, index=0):
