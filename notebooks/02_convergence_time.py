@@ -83,13 +83,15 @@ rows = []
 for e, r in PAIRS:
     s = rsjax.settle(e, r, count=N, seed=SEED, params=p, tf=TF, dt=DT)
     settles[e, r] = s
-    rows.append((e, r, s.T_estimate, s.quantiles["0.5"]["value"], floquet_T(e, r), s.not_converged_fraction))
+    # where some draws had not converged by tf, T(eps, r) > tf: no sampled number is its worst case
+    T_s = s.T_estimate if s.beyond_tf == 0 else None
+    rows.append((e, r, T_s, s.quantiles["0.5"]["value"], floquet_T(e, r), s.not_converged_fraction))
 print(
     f"{'eps':>6} {'r':>5} {'T sampled [s]':>14} {'median [s]':>11} {'Floquet [s]':>12} "
     f"{'ratio':>6} {'not conv.':>9}"
 )
 for e, r, T_s, med, T_f, nc in rows:
-    T_txt = f"{T_s:14.1f}" if T_s is not None else f"{'none':>14}"
+    T_txt = f"{T_s:14.1f}" if T_s is not None else f"{'> tf' if nc > 0 else 'none':>14}"
     ratio = f"{T_s / T_f:6.3f}" if T_s is not None else f"{'-':>6}"
     print(f"{e:6g} {r:5g} {T_txt} {med if med is None else round(med, 1):>11} {T_f:12.1f} {ratio} {nc:9.1%}")
 

@@ -21,6 +21,7 @@
 # gains move?
 
 # %%
+import math
 import os
 
 QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
@@ -67,8 +68,9 @@ if STATIC:
     display(Image(ex.panels.value))
     display(
         Markdown(
-            f"median {n['median']:.2f} s, q0.9 {n['q90']:.2f} s, worst found {n['worst']:.2f} s"
-            f"{' (a near miss)' if n['worst_near_miss'] else ''}; Floquet rho {n['rho']:.5f}, "
+            f"median {n['median']:.2f} s, q0.9 {n['q90']:.2f} s, worst case "
+            + (f"> {n['tf']:g} s" if n["beyond_tf"] > 0 else f"found {n['worst']:.2f} s")
+            + f"{' (a near miss)' if n['worst_near_miss'] else ''}; Floquet rho {n['rho']:.5f}, "
             f"e-fold time {n['efold']:.1f} s; not converged by tf: {n['not_converged']:.1%}"
         )
     )
@@ -94,7 +96,11 @@ else:
     display(
         Markdown(
             "| k_u | median [s] | worst found [s] | Floquet e-fold time [s] |\n|---|---|---|---|\n"
-            + "\n".join(f"| {k:g} | {m:.1f} | {w:.1f} | {e:.1f} |" for k, m, w, e in rows)
+            # a worst case beyond tf (some draws not converged by then) is no number: "> tf"
+            + "\n".join(
+                f"| {k:g} | {m:.1f} | {f'{w:.1f}' if math.isfinite(w) else '> tf'} | {e:.1f} |"
+                for k, m, w, e in rows
+            )
         )
     )
     best = min(rows, key=lambda r: r[2])

@@ -88,6 +88,25 @@ class Settle:
     # was given Options(store_every=m) (solution.with_trajectory(i) then reruns nothing)
     solution: Solution | None = dataclasses.field(default=None, repr=False)
 
+    @property
+    def beyond_tf(self) -> float:
+        """The share of the draws that had not entered the eps-ball by tf (not failed): where it is
+        above 0, T(eps, r) > tf is what the run shows, and T_estimate (the largest hitting time
+        among the draws that converged) is no worst case. An adversarial candidate that did not
+        converge counts too (the share is then at least 1 / samples)."""
+        share = float(self.not_converged_fraction)
+        if share == 0 and self.adversarial and self.adversarial.get("not_converged"):
+            share = 1.0 / max(self.samples, 1)
+        return share
+
+    @property
+    def worst_text(self) -> str:
+        """The worst case as every report writes it: ``> 600 s`` where some draws had not
+        converged by tf, else T_estimate (``137.9164 s``), or ``none converged``."""
+        if self.beyond_tf > 0:
+            return f"> {self.tf:g} s"
+        return "none converged" if self.T_estimate is None else f"{self.T_estimate:.4f} s"
+
     def survival(self, t):
         """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not
         converge within tf is censored there, so it counts as tau > t for every t <= tf)."""
@@ -97,11 +116,16 @@ class Settle:
         """One line each for what a reader of T_estimate must know: censoring, a near-miss or
         unverified worst case."""
         out = []
-        if self.not_converged_fraction > 0 or self.failed_fraction > 0:
+        if self.beyond_tf > 0:
             out.append(
-                f"{self.not_converged_fraction + self.failed_fraction:.3%} of the samples did "
-                f"not converge within tf={self.tf:g} s: T(eps, r) exceeds tf, T_estimate is only "
-                "the largest hitting time seen"
+                f"{self.beyond_tf:.3%} of the samples did not converge within tf={self.tf:g} s: "
+                "T(eps, r) exceeds tf, and T_estimate is only the largest hitting time among those "
+                "that converged"
+            )
+        if self.failed_fraction > 0:
+            out.append(
+                f"{self.failed_fraction:.3%} of the samples failed (the integration broke down): "
+                "their hitting times are unknown, and T_estimate leaves them out"
             )
         if self.worst_near_miss:
             out.append(
@@ -127,7 +151,14 @@ class Settle:
             "r": self.r,
             "T_estimate": self.T_estimate,
             "worst_x0": self.worst_x0,
-            "T_estimate_is": "a lower bound of T(eps, r): the largest hitting time found",
+            "T_estimate_is": (
+                f"the largest hitting time among the draws that converged; not the worst case: "
+                f"{self.beyond_tf:.2%} of the draws had not converged by tf, so T(eps, r) > tf"
+                if self.beyond_tf > 0
+                else "a lower bound of T(eps, r): the largest hitting time found"
+            ),
+            "worst": self.worst_text,
+            "beyond_tf": self.beyond_tf,
             "quantiles": self.quantiles,
             "not_converged_fraction": self.not_converged_fraction,
             "failed_fraction": self.failed_fraction,
@@ -148,7 +179,7 @@ class Settle:
             "lower_bound_only": True,
             "notes": self.notes(),
         }
-        if self.not_converged_fraction > 0:
+        if self.beyond_tf > 0:
             d["warning"] = self.notes()[0]
         if self.adversarial is not None:
             d["adversarial"] = self.adversarial

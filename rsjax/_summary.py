@@ -137,12 +137,22 @@ def solution_lines(sol, s: dict, listed: int = LISTED) -> list:
             f"{c['tol_halvings']} trajectories needed a finer step, {c['tol_unverified']} "
             f"could not be verified (flagged near miss)"
         )
-    if s["hitting_time_max_converged"] is not None:
-        worst = (
-            _t(s["hitting_time_max"])
-            if np.isfinite(s["hitting_time_max"])
-            else f"inf ({s['count'] - s['converged']} did not converge within tf={c['tf']:g} s)"
+    if s["count"] and s["hitting_time_max_converged"] is None:  # none converged
+        out.append(
+            f"worst hitting time: > {c['tf']:g} s (none of the {s['count']} converged by tf)"
+            if s["not_converged"]
+            else f"worst hitting time: unknown (none converged, {s['failed']} failed)"
         )
+    elif s["hitting_time_max_converged"] is not None:
+        if s["not_converged"]:
+            worst = (
+                f"> {c['tf']:g} s ({s['not_converged']} of {s['count']}, "
+                f"{s['not_converged'] / s['count']:.2%}, not converged by tf)"
+            )
+        elif np.isfinite(s["hitting_time_max"]):
+            worst = _t(s["hitting_time_max"])
+        else:
+            worst = f"unknown ({s['failed']} failed)"
         out.append(
             f"worst hitting time: {worst}; over the converged only: max "
             f"{_t(s['hitting_time_max_converged'])}, median {_t(s['hitting_time_median'])}"
@@ -188,12 +198,20 @@ def solution_head(sol) -> str:
 
 def settle_lines(res, d) -> list:
     n_adv = f" and {res.adversarial['simulations']} adversarial candidates" if res.adversarial else ""
-    est = "none converged" if res.T_estimate is None else _t(res.T_estimate)
-    out = [
-        f"T(eps={res.eps:g}, r={res.r:g}) >= {est}: a lower bound, the largest hitting time found "
-        f"in {res.samples} draws{n_adv}; not converged: {res.not_converged_fraction:.2%}",
-        f"measure: {d['measure_description']}",
-    ]
+    where = f"T(eps={res.eps:g}, r={res.r:g})"
+    if res.beyond_tf > 0:  # the run shows T > tf: no finite number is its worst case
+        head = (
+            f"{where} > {res.tf:g} s: {res.beyond_tf:.2%} of the {res.samples} draws{n_adv} had not "
+            f"converged by tf = {res.tf:g} s"
+            + ("" if res.T_estimate is None else f" (the slowest that did: {_t(res.T_estimate)})")
+        )
+    else:
+        est = "none converged" if res.T_estimate is None else _t(res.T_estimate)
+        head = (
+            f"{where} >= {est}: a lower bound, the largest hitting time found in {res.samples} "
+            f"draws{n_adv}; not converged: {res.not_converged_fraction:.2%}"
+        )
+    out = [head, f"measure: {d['measure_description']}"]
     if res.worst_x0 is not None:
         out.append(f"worst initial condition: {_state(res.worst_x0)}")
     if res.worst_verified is not None:
@@ -241,6 +259,8 @@ def settle_lines(res, d) -> list:
 SETTLE_KEYS = (
     "eps",
     "r",
+    "worst",
+    "beyond_tf",
     "T_estimate",
     "T_estimate_is",
     "worst_x0",
@@ -265,10 +285,16 @@ def surface_lines(surf) -> list:
     out = []
     for i, e in enumerate(surf.eps):
         for j, r in enumerate(surf.r):
-            t = surf.T_estimate[i, j]
+            t, share = surf.T_estimate[i, j], surf.beyond_tf[i, j]
             out.append(
-                f"eps={e:g} r={r:g}: T >= "
-                + (f"{t:.1f} s" if np.isfinite(t) else "- (none converged)")
+                f"eps={e:g} r={r:g}: T "
+                + (
+                    f"> {surf.tf:g} s ({share:.2%} not converged by tf)"
+                    if share > 0
+                    else f">= {t:.1f} s"
+                    if np.isfinite(t)
+                    else ">= - (none converged)"
+                )
                 + f" (Floquet {surf.floquet_prediction[i, j]:.1f} s); "
                 f"{surf.near_miss[i, j]} near misses"
             )
@@ -356,6 +382,9 @@ def landscape_lines(ds, best) -> list:
             else "none where every IC converged"
         )
     ]
+    beyond = _beyond_tf(ds)
+    if beyond:
+        out.append(f"  {beyond}")
     if best["found"] and "exceedance" in best:
         out.append(
             f"  a lower bound from {ds.sizes['ic']} ICs: with confidence 0.95 less than "
@@ -375,3 +404,26 @@ def landscape_lines(ds, best) -> list:
                 )
             )
     return out
+
+
+def _beyond_tf(ds) -> str:
+    """The grid points where some initial condition had not converged by tf (their worst case is
+    > tf, not a number), or "" where there are none."""
+    import json
+
+    if "hitting_time_max" not in getattr(ds, "data_vars", {}):
+        return ""
+    worst = np.asarray(ds["hitting_time_max"].values, float)
+    n = int((~np.isfinite(worst)).sum())
+    if not n:
+        return ""
+    tf = json.loads(ds.attrs["config"]).get("run", {}).get("tf") if "config" in ds.attrs else None
+    bound = f"> {float(tf):g} s" if tf is not None else "beyond tf"
+    share = ""
+    if "converged_fraction" in ds:
+        frac = np.asarray(ds["converged_fraction"].values, float)[~np.isfinite(worst)]
+        share = f", {1 - frac.max():.2%} to {1 - frac.min():.2%} of their ICs not converged"
+    return (
+        f"{n} of {worst.size} grid points have a worst case {bound} (not every IC converged by tf"
+        f"{share}): no finite worst case there"
+    )

@@ -55,6 +55,7 @@ def settle_surface(
     est = np.full((eps_values.size, r_values.size), np.nan)
     near = np.zeros((eps_values.size, r_values.size), np.int64)
     exceed = np.full((eps_values.size, r_values.size), np.nan)
+    beyond = np.zeros((eps_values.size, r_values.size))
     verified = np.full((eps_values.size, r_values.size), None, dtype=object)
     from tqdm import tqdm
 
@@ -77,6 +78,7 @@ def settle_surface(
         )
         est[i, j] = np.nan if s.T_estimate is None else s.T_estimate
         near[i, j] = s.near_miss
+        beyond[i, j] = s.beyond_tf
         exceed[i, j] = np.nan if s.exceedance is None else s.exceedance["probability"]
         verified[i, j] = s.worst_verified
     pred = T_period * np.log(r_values[None, :] / eps_values[:, None]) / np.log(1.0 / rho)
@@ -91,6 +93,8 @@ def settle_surface(
         worst_verified=verified,
         samples=int(count),
         measure=measure,
+        beyond_tf=beyond,
+        tf=float(tf),
     )
 
 
@@ -101,7 +105,9 @@ class SettleSurface:
     T_estimate: the largest hitting time found per point (NaN where none converged), a lower
     bound; floquet_prediction: T ln(r / eps) / ln(1 / rho), the local prediction; near_miss: the
     samples flagged near miss; exceedance: T_estimate's exceedance bound; worst_verified: whether
-    LSODA agrees with the worst case (None where not verified)."""
+    LSODA agrees with the worst case (None where not verified); beyond_tf: the share of the draws
+    not converged by tf (where above 0, T(eps, r) > tf, and T_estimate is only the slowest of those
+    that converged: no worst case); tf: the horizon."""
 
     eps: np.ndarray
     r: np.ndarray
@@ -113,6 +119,12 @@ class SettleSurface:
     worst_verified: np.ndarray
     samples: int
     measure: str
+    beyond_tf: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
+    tf: float = TF
+
+    def __post_init__(self):
+        if self.beyond_tf.shape != self.T_estimate.shape:  # made without it: none known beyond tf
+            object.__setattr__(self, "beyond_tf", np.zeros(self.T_estimate.shape))
 
     def to_dict(self) -> dict:
         """JSON-ready: lists, null where there is no number."""
@@ -128,6 +140,8 @@ class SettleSurface:
             "worst_verified": self.worst_verified.tolist(),
             "samples": self.samples,
             "measure": self.measure,
+            "beyond_tf": self.beyond_tf.tolist(),
+            "tf": self.tf,
         }
 
     def to_xarray(self):

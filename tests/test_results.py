@@ -77,7 +77,7 @@ def test_floquet_summary_is_the_cli_text_and_eps_is_the_default():
 def test_settle_and_surface_summaries_are_the_cli_text():
     args = dict(count=16, seed=1, tf=TF)
     s = rsjax.settle(0.05, 1.0, **args, options=rsjax.Options(records=False))
-    _short(s, "eps=0.05 r=1", "16 draws", "T(eps=0.05, r=1) >=")
+    _short(s, "eps=0.05 r=1", "16 draws", "T(eps=0.05, r=1) > 200 s")  # 9 of 16 not converged by tf
     assert str(s.summary()) == _cli_text(["settle", "--count", "16", "--seed", "1", "--tf", TF])
     assert s.summary()["T_estimate"] == s.T_estimate
     surf = rsjax.settle_surface(

@@ -31,16 +31,18 @@ STORE_ALL = 256
 
 @dataclasses.dataclass(frozen=True)
 class Answer:
-    """settings; settle: its rsjax.Settle; slowest: the trajectory of T_estimate as a one-trajectory
-    Solution with stored states (None where no trajectory converged); floquet: the rsjax.Floquet at
-    (k_u, k_v, M, T); seconds: the wall time of each stage (floquet: what was left to wait for
-    once the trajectories were done)."""
+    """settings; settle: its rsjax.Settle; slowest: the slowest trajectory as a one-trajectory
+    Solution with stored states: where some draws had not entered the ball by tf, one of those (the
+    farthest from it at tf; ``slowest_converged`` False), else the trajectory of T_estimate (None
+    where there is neither); floquet: the rsjax.Floquet at (k_u, k_v, M, T); seconds: the wall time
+    of each stage (floquet: what was left to wait for once the trajectories were done)."""
 
     settings: Settings
     settle: Settle
     slowest: Solution | None
     floquet: Floquet
     seconds: dict
+    slowest_converged: bool = True
 
     def numbers(self) -> dict:
         """The displayed numbers, NaN where there is none (never a made-up value)."""
@@ -51,10 +53,14 @@ class Answer:
             return float("nan") if v is None else float(v)
 
         worst = self.settle.T_estimate
+        if self.settle.beyond_tf > 0:  # T(eps, r) > tf: no finite number is the worst case
+            worst = float("inf")
         return {
             "median": value("0.5"),
             "q90": value("0.9"),
             "worst": float("nan") if worst is None else float(worst),
+            "tf": float(self.settle.tf),
+            "beyond_tf": float(self.settle.beyond_tf),
             "worst_near_miss": bool(self.settle.worst_near_miss),
             "rho": float(np.asarray(self.floquet.spectral_radius)),
             "efold": float(np.asarray(self.floquet.efold_time)),
@@ -154,10 +160,10 @@ class Computer:
         if superseded():
             return None
         slowest = None
-        if st.worst_x0 is not None:
+        worst = slowest_lane(st.solution)
+        if worst is not None:
             # read off the batch where it kept the states, else rerun alone with the batch's step
             # and parameter path (Solution.with_trajectory does either): the batch's trajectory
-            worst = int(np.argmax(np.where(st.solution.converged, st.hitting_times, -np.inf)))
             slowest = st.solution.with_trajectory(worst, points=self.storing.points(s))
         t2 = time.perf_counter()
         if superseded():
@@ -170,7 +176,22 @@ class Computer:
             "floquet": f_s if new_rate else 0.0,
             "floquet_wait": t3 - t2,
         }
-        return Answer(s, st, slowest, f, seconds)
+        converged = worst is None or bool(np.asarray(st.solution.converged).reshape(-1)[worst])
+        return Answer(s, st, slowest, f, seconds, slowest_converged=converged)
+
+
+def slowest_lane(sol: Solution) -> int | None:
+    """The batch's slowest trajectory: where some had not entered the ball by tf (and did not
+    fail), the one of those farthest from the origin at tf; else the converged one with the
+    largest hitting time; None where there is neither."""
+    not_conv = np.asarray(~sol.converged & ~sol.failed).reshape(-1)
+    if not_conv.any():
+        dist = np.linalg.norm(np.asarray(sol.final_state).reshape(-1, 5), axis=-1)
+        return int(np.argmax(np.where(not_conv, dist, -np.inf)))
+    conv = np.asarray(sol.converged).reshape(-1)
+    if conv.any():
+        return int(np.argmax(np.where(conv, np.asarray(sol.hitting_time).reshape(-1), -np.inf)))
+    return None
 
 
 def _timed(fn, *args, **kwargs):

@@ -15,7 +15,7 @@ from ._settings import Settings
 NUMBERS = (
     ("median", "median hitting time", "s"),
     ("q90", "q0.9 hitting time", "s"),
-    ("worst", "worst found (a lower bound of T(eps, r))", "s"),
+    ("worst", "worst case (T(eps, r) >= it: a lower bound)", "s"),
     ("rho", "Floquet spectral radius rho", ""),
     ("efold", "e-fold time T / ln(1/rho)", "s"),
     ("not_converged", "share not converged by tf", ""),
@@ -62,6 +62,8 @@ def numbers(ans: Answer) -> str:
     for name, what, unit in NUMBERS:
         v = nums[name]
         shown = fmt(name, v) + (f" {unit}" if unit and math.isfinite(v) else "")
+        if name == "worst" and v == math.inf:  # some draws had not converged by tf
+            shown = f"> {nums['tf']:g} s ({nums['beyond_tf']:.2%} not converged by tf)"
         if name == "worst" and math.isfinite(v):
             shown += " (a near miss: ill-conditioned)" if nums["worst_near_miss"] else ""
         rows.append(

@@ -110,15 +110,15 @@ class Panels:
             a.xaxis.set_major_locator(MaxNLocator(5))
         for a in (self.ctrl, self.path):
             a.yaxis.set_major_locator(MaxNLocator(5))
-        self.surv.legend(fontsize=7, loc="upper right")
+        self.s_legend = self.surv.legend(fontsize=7, loc="upper right")
 
     def update(self, answer) -> None:
         self._survival(answer.settle)
         sol = answer.slowest
         for t in self.empty:
-            t.set_text("" if sol is not None else "no sampled trajectory entered\nthe ball within tf")
+            t.set_text("" if sol is not None else "no sampled trajectory to show")
         if sol is not None:
-            self._trajectory(sol, answer.settings.eps)
+            self._trajectory(sol, answer.settings.eps, answer.slowest_converged)
         else:
             for line in (self.n_line, self.u_line, self.v_line, self.p_line, self.p_start, self.p_end):
                 line.set_data([], [])
@@ -144,16 +144,19 @@ class Panels:
             if float(q) < 1 and v["value"] is not None:
                 self.s_marks += _quantile_mark(ax, float(q), v)
         T = res.T_estimate
-        self.s_max.set_xdata([np.nan if T is None else T] * 2)
         ax.set_xlim(0.0, res.tf)
         ax.set_ylim(floor * 0.8, 1.5)
-        bound = "none converged" if T is None else f"largest found {T:.1f} s"
-        ax.set_title(
-            f"Survival of the hitting time, {res.confidence:.0%} band; {bound}, a lower bound of T(eps, r)",
-            fontsize=9,
-        )
+        if res.beyond_tf > 0:  # no finite worst case: the line marks tf, which T(eps, r) exceeds
+            self.s_max.set_xdata([res.tf] * 2)
+            self.s_legend.get_texts()[1].set_text("tf: T(eps, r) exceeds it")
+            bound = f"T(eps, r) > tf = {res.tf:g} s: {res.beyond_tf:.2%} not converged by tf"
+        else:
+            self.s_max.set_xdata([np.nan if T is None else T] * 2)
+            self.s_legend.get_texts()[1].set_text("largest found (lower bound of T)")
+            bound = "none converged" if T is None else f"largest found {T:.1f} s, a lower bound of T(eps, r)"
+        ax.set_title(f"Survival of the hitting time, {res.confidence:.0%} band; {bound}", fontsize=9)
 
-    def _trajectory(self, sol, eps: float) -> None:
+    def _trajectory(self, sol, eps: float, converged: bool = True) -> None:
         t, st = sol.times, sol.states
         hit = float(sol.hitting_time)
         keep = np.isfinite(st[:, 0])
@@ -174,9 +177,14 @@ class Panels:
         self.ctrl.set_ylim(-1.08 * top, 1.08 * top)
         for line in self.hits:
             line.set_xdata([hit, hit])
-        self.norm.set_title(
-            f"|x^(t)| of the slowest trajectory, eps dashed red; hit at {hit:.3f} s (dotted)", fontsize=9
-        )
+        if converged:
+            what = f"|x^(t)| of the slowest trajectory, eps dashed red; hit at {hit:.3f} s (dotted)"
+        else:
+            what = (
+                f"|x^(t)| of a trajectory NOT converged by tf = {float(sol.tf):g} s (the farthest at tf), "
+                "eps dashed red"
+            )
+        self.norm.set_title(what, fontsize=9)
         self.ctrl.set_title(
             "Its velocities (Fig. 2): u (16) blue, v (17) orange, zero once |x^| < eps", fontsize=9
         )

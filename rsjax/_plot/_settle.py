@@ -11,8 +11,20 @@ def plot_surface(surf, ax=None):
 
     if ax is None:
         ax = plt.subplots(figsize=(7, 4))[1]
+    beyond = surf.beyond_tf > 0
     for i, e in enumerate(surf.eps):
-        (line,) = ax.plot(surf.r, surf.T_estimate[i], "o-", label=f"eps={e:g}, sampled")
+        # a point where some draws had not converged by tf has no finite worst case: it is drawn
+        # as an upward triangle at tf (T > tf), not joined to the line
+        t = np.where(beyond[i], np.nan, surf.T_estimate[i])
+        (line,) = ax.plot(surf.r, t, "o-", label=f"eps={e:g}, sampled")
+        if beyond[i].any():
+            ax.plot(
+                surf.r[beyond[i]],
+                np.full(int(beyond[i].sum()), surf.tf),
+                "^",
+                color=line.get_color(),
+                label=f"eps={e:g}: T > tf = {surf.tf:g} s (not all converged)",
+            )
         ax.plot(surf.r, surf.floquet_prediction[i], "--", color=line.get_color(), label=f"eps={e:g}, Floquet")
     ax.set_xlabel("r = |x^(0)| bound [1]")
     ax.set_ylabel("T(eps, r) [s]")
@@ -47,7 +59,15 @@ def plot_survival(res, ax=None):
             ax.plot([lo, hi], [1 - float(q)] * 2, "-", color="gray", lw=3, alpha=0.7)
             ax.plot(v["value"], 1 - float(q), "|", color="k", ms=10)
             ax.text(v["value"], (1 - float(q)) * 1.15, f"q{float(q):g}", fontsize=7, ha="center")
-    if res.T_estimate is not None:
+    if res.beyond_tf > 0:  # T(eps, r) > tf: the curve has not reached 0 by tf, no worst case is drawn
+        ax.axvline(
+            res.tf,
+            color="k",
+            lw=1,
+            ls="--",
+            label=f"T(eps, r) > tf = {res.tf:g} s: {res.beyond_tf:.1%} not converged by tf",
+        )
+    elif res.T_estimate is not None:
         ax.axvline(
             res.T_estimate, color="k", lw=1, label=f"max found {res.T_estimate:.1f} s (lower bound of T)"
         )
