@@ -5,13 +5,14 @@ jit, in either autodiff mode, optionally checked against the other mode and cent
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import _checks
-from ._metrics import PER_SETTING, grid_for, metric, split_name
+from ._metrics import PER_SETTING, grid_for, on_grid, split_name
 from ._options import DT, METRIC_STIFF_LIMIT, TF
 from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
@@ -92,14 +93,77 @@ class Gradient:
         return html_repr("Gradient", self._head(), self.summary().lines)
 
 
-def _theta_fn(f, p: Params, x0):
+def _theta_fn(f, eps, x0):
     """The metric as a function of the vector (k_u, k_v, M, T), eps held at its value."""
 
     def g(theta):
-        q = Params(theta[0], theta[1], theta[2], theta[3], jnp.asarray(p.eps))
+        q = Params(theta[0], theta[1], theta[2], theta[3], jnp.asarray(eps))
         return f(q, x0)
 
     return g
+
+
+class _Programs:
+    """The compiled programs of one metric on one grid: the value with its gradient in each mode,
+    and the batched values for central differences. Every value the caller may change (k_u, k_v,
+    M, T, eps, the initial conditions) is an argument, not a constant, so a second call with new
+    values and the same shapes compiles nothing; jit compiles once per shape of x0."""
+
+    def __init__(self, f):
+        self._f = f
+        jac = {"reverse": jax.jacrev, "forward": jax.jacfwd}
+
+        def value_and_grad(mode):
+            def run(theta, eps, x0):
+                g = _theta_fn(self._f, eps, x0)
+
+                def g_and_value(t):
+                    v = g(t)
+                    return v, v
+
+                # the value rides along as the derivative's auxiliary output: one pass
+                return jac[mode](g_and_value, has_aux=True)(theta)
+
+            return jax.jit(run)
+
+        self.value_and_grad = {m: value_and_grad(m) for m in MODES}
+        self.values = jax.jit(lambda thetas, eps, x0: jax.vmap(_theta_fn(self._f, eps, x0))(thetas))
+
+
+@functools.lru_cache(maxsize=64)
+def programs(
+    name: str,
+    grid: tuple,
+    reference: Reference,
+    temperature: float,
+    floquet_steps: int,
+    stiff_limit: float,
+) -> _Programs:
+    """The _Programs of metric ``name`` on ``grid`` (rsjax._metrics.grid_for of T, tf and dt),
+    kept per (name, grid, reference, temperature, floquet_steps, stiff_limit) for the process's
+    life: a tuning loop or a scan over parameters pays each compilation once."""
+    return _Programs(
+        on_grid(
+            name,
+            grid,
+            reference=reference,
+            temperature=temperature,
+            floquet_steps=floquet_steps,
+            stiff_limit=stiff_limit,
+        )
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _rollouts(grid: tuple, reference: Reference):
+    """The batched rollout on ``grid`` as one compiled program of (params, x0), kept per grid."""
+    n_periods, n_p = grid
+    return jax.jit(
+        jax.vmap(
+            lambda p, x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p, reference=reference),
+            in_axes=(None, 0),
+        )
+    )
 
 
 def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
@@ -110,12 +174,7 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
     (the caller's parameter: ``tf=450 should do``; the CLI turns these into its flags)."""
     if split_name(name)[0] in PER_SETTING:
         return "the Floquet rate is not below 1 (no local decay)", {}
-    n_periods, n_p = grid_for(p.T, tf, dt)
-    r = jax.jit(
-        jax.vmap(
-            lambda x: rollout(p, x, n_periods=n_periods, steps_per_period=n_p, reference=reference), in_axes=0
-        )
-    )(jnp.asarray(x0))
+    r = _rollouts(grid_for(p.T, tf, dt), reference)(Params(*map(jnp.asarray, p)), jnp.asarray(x0))
     worst_stiff = float(np.max(np.asarray(r.stiffness_h)))
     n_stiff = int(np.sum(np.asarray(r.stiffness_h) > stiff_limit))
     missed = ~np.asarray(r.hit)
@@ -189,27 +248,14 @@ def gradient(
             f"metric: {name!r} is per trajectory; for {x0.shape[0]} initial "
             f"conditions use mean_{name}, max_{name} or softmax_{name}"
         )
-    f = metric(
-        name,
-        T=p.T,
-        tf=tf,
-        dt=dt,
-        reference=reference,
-        temperature=temperature,
-        floquet_steps=floquet_steps,
-        stiff_limit=stiff_limit,
+    _checks.metric_grid(p.T, tf, dt)
+    progs = programs(
+        name, grid_for(p.T, tf, dt), reference, float(temperature), int(floquet_steps), float(stiff_limit)
     )
     xj = jnp.asarray(x0[0] if how is None else x0)
-    g = _theta_fn(f, p, xj)
     theta = jnp.asarray([p.k_u, p.k_v, p.M, p.T])
-    jac = {"reverse": jax.jacrev, "forward": jax.jacfwd}
-
-    def g_and_value(t):
-        v = g(t)
-        return v, v
-
-    # the value rides along as the derivative's auxiliary output: one pass, one compile
-    grad, value = jax.jit(jac[mode](g_and_value, has_aux=True))(theta)
+    eps = jnp.asarray(p.eps)
+    grad, value = progs.value_and_grad[mode](theta, eps, xj)
     grad, value = np.asarray(grad), float(value)
     finite = bool(np.isfinite(value))
     if not finite:
@@ -234,19 +280,19 @@ def gradient(
         reason, suggestion = _diagnose(name, p, x0, tf, dt, reference, stiff_limit)
         res = dataclasses.replace(res, nan_reason=reason, suggestion=suggestion)
     if check and finite:
-        other = jac[MODES[1 - MODES.index(mode)]]
-        res = dataclasses.replace(res, check=_self_check(g, theta, grad, other, fd_step))
+        other = progs.value_and_grad[MODES[1 - MODES.index(mode)]]
+        res = dataclasses.replace(res, check=_self_check(progs, other, theta, eps, xj, grad, fd_step))
     return res
 
 
-def _self_check(g, theta, grad: np.ndarray, other_mode, fd_step: float) -> dict:
-    """The gradient ``grad`` of ``g`` at ``theta`` against the other autodiff mode and central
+def _self_check(progs, other_mode, theta, eps, x0, grad: np.ndarray, fd_step: float) -> dict:
+    """The gradient ``grad`` at ``theta`` against the other autodiff mode and central
     differences (steps fd_step relative, at least fd_step absolute), with the largest relative
     differences."""
-    other = np.asarray(jax.jit(other_mode(g))(theta))
+    other = np.asarray(other_mode(theta, eps, x0)[0])
     steps = fd_step * np.maximum(np.abs(np.asarray(theta)), 1.0)
     shifts = np.concatenate([np.diag(steps), -np.diag(steps)])
-    vals = np.asarray(jax.jit(jax.vmap(g))(theta[None] + jnp.asarray(shifts)))
+    vals = np.asarray(progs.values(theta[None] + jnp.asarray(shifts), eps, x0))
     fd = (vals[:4] - vals[4:]) / (2 * steps)
     scale = np.maximum(np.abs(grad), 1e-12)
     return {

@@ -214,10 +214,35 @@ def metric(
     never a silent wrong number, where the trajectory did not converge within the horizon and
     wherever the stiffness bound times h exceeds ``stiff_limit``.
     """
+    _checks.metric_grid(T, tf, dt)
+    return on_grid(
+        name,
+        grid_for(T, tf, dt),
+        reference=reference,
+        method=method,
+        temperature=temperature,
+        stiff_limit=stiff_limit,
+        floquet_steps=floquet_steps,
+        extrapolate=extrapolate,
+    )
+
+
+def on_grid(
+    name,
+    grid: tuple[int, int],
+    *,
+    reference: Reference = PAPER,
+    method: str = "rk4",
+    temperature: float = 1.0,
+    stiff_limit: float = METRIC_STIFF_LIMIT,
+    floquet_steps: int = 2048,
+    extrapolate: bool = False,
+):
+    """metric() on a given ``grid``, (n_periods, steps_per_period) as grid_for gives it: what a
+    metric depends on of T, tf and dt, so one function serves every (T, tf, dt) of one grid."""
     names = (name,) if isinstance(name, str) else tuple(name)
     parts = [split_name(n) for n in names]
-    _checks.metric_grid(T, tf, dt)
-    n_periods, n_p = grid_for(T, tf, dt)
+    n_periods, n_p = grid
 
     def per_trajectory(params, x0):
         r = rollout(params, x0, n_periods=n_periods, steps_per_period=n_p, reference=reference, method=method)

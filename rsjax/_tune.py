@@ -175,6 +175,32 @@ def _refuse_start(metric, p, x0, horizon, h, reference, stiff_limit, loss, g):
     )
 
 
+@functools.lru_cache(maxsize=32)
+def _loss_program(metric: str, n_periods: int, n_p: int, bounded: bool, reference: Reference):
+    """The tuning loss and its gradient in log-parameters as one compiled program of (th, x0, eps,
+    bound, weight, temperature), kept per (metric, grid, whether there is a bound, reference) for
+    the process's life: every value a run may change is an argument, so a second tune() with new
+    values and the same shapes compiles nothing (jit compiles once per shape of x0)."""
+    base, how = split_name(metric)
+
+    def loss(th, x0, eps, bound, weight, temperature):
+        e = jnp.exp(th)
+        p = Params(e[0], e[1], e[2], e[3], eps)
+
+        def one(a):
+            r = rollout(p, a, n_periods=n_periods, steps_per_period=n_p, reference=reference)
+            v = value_from(base, r, p, steps_per_period=n_p, reference=reference, extrapolate=True)
+            return v, r.peak, r.stiffness_h
+
+        v, peaks, stiffness_h = jax.vmap(one)(x0)
+        m = reduce(v, how, temperature)
+        peak = jnp.max(peaks)
+        pen = weight * jnp.maximum(0.0, peak / bound - 1.0) ** 2 if bounded else 0.0
+        return m + pen, (m, peak, jnp.max(stiffness_h))
+
+    return jax.jit(jax.value_and_grad(loss, has_aux=True))
+
+
 def _loss_fn(
     metric: str,
     x0,
@@ -186,24 +212,10 @@ def _loss_fn(
     temperature: float,
     reference: Reference,
 ):
-    base, how = split_name(metric)
-
-    def loss(th):
-        e = jnp.exp(th)
-        p = Params(e[0], e[1], e[2], e[3], jnp.asarray(eps))
-
-        def one(a):
-            r = rollout(p, a, n_periods=n_periods, steps_per_period=n_p, reference=reference)
-            v = value_from(base, r, p, steps_per_period=n_p, reference=reference, extrapolate=True)
-            return v, r.peak, r.stiffness_h
-
-        v, peaks, stiffness_h = jax.vmap(one)(x0)
-        m = reduce(v, how, temperature)
-        peak = jnp.max(peaks)
-        pen = 0.0 if bound is None else weight * jnp.maximum(0.0, peak / bound - 1.0) ** 2
-        return m + pen, (m, peak, jnp.max(stiffness_h))
-
-    return jax.jit(jax.value_and_grad(loss, has_aux=True))
+    """The loss and gradient of th on ``n_p`` steps per period for this run's values."""
+    prog = _loss_program(metric, n_periods, n_p, bound is not None, reference)
+    args = tuple(jnp.asarray(v) for v in (x0, eps, 1.0 if bound is None else bound, weight, temperature))
+    return lambda th: prog(th, *args)
 
 
 def _verdict(x0, p: Params, tf, dt, reference):
