@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _checks
-from ._metrics import PER_SETTING, grid_for, on_grid, split_name
+from ._metrics import PER_SETTING, grid_for, metric, split_name
 from ._options import DT, METRIC_STIFF_LIMIT, TF
 from ._params import GAINS, PAPER_X0, Params
 from ._reference import PAPER, Reference
@@ -143,9 +143,9 @@ def programs(
     kept per (name, grid, reference, temperature, floquet_steps, stiff_limit) for the process's
     life: a tuning loop or a scan over parameters pays each compilation once."""
     return _Programs(
-        on_grid(
+        metric(
             name,
-            grid,
+            grid=grid,
             reference=reference,
             temperature=temperature,
             floquet_steps=floquet_steps,

@@ -190,15 +190,16 @@ def value_from(
 def metric(
     name,
     *,
-    T: float,
-    tf: float,
-    dt: float,
+    T: float | None = None,
+    tf: float | None = None,
+    dt: float | None = None,
     reference: Reference = PAPER,
     method: str = "rk4",
     temperature: float = 1.0,
     stiff_limit: float = METRIC_STIFF_LIMIT,
     floquet_steps: int = 2048,
     extrapolate: bool = False,
+    grid: tuple[int, int] | None = None,
 ):
     """Build ``f(params, x0) -> value``, a pure JAX function, for the metric ``name``.
 
@@ -212,34 +213,15 @@ def metric(
     from the concrete T, tf and dt given here, and the traced T then scales it (h = T / steps per
     period), so the horizon is that many periods of whatever T is evaluated. A metric is NaN,
     never a silent wrong number, where the trajectory did not converge within the horizon and
-    wherever the stiffness bound times h exceeds ``stiff_limit``.
+    wherever the stiffness bound times h exceeds ``stiff_limit``. ``grid``: (n_periods,
+    steps_per_period) as grid_for(T, tf, dt) gives them, in place of T, tf and dt (what a metric
+    depends on of them: one function serves every (T, tf, dt) of one grid).
     """
-    _checks.metric_grid(T, tf, dt)
-    return on_grid(
-        name,
-        grid_for(T, tf, dt),
-        reference=reference,
-        method=method,
-        temperature=temperature,
-        stiff_limit=stiff_limit,
-        floquet_steps=floquet_steps,
-        extrapolate=extrapolate,
-    )
-
-
-def on_grid(
-    name,
-    grid: tuple[int, int],
-    *,
-    reference: Reference = PAPER,
-    method: str = "rk4",
-    temperature: float = 1.0,
-    stiff_limit: float = METRIC_STIFF_LIMIT,
-    floquet_steps: int = 2048,
-    extrapolate: bool = False,
-):
-    """metric() on a given ``grid``, (n_periods, steps_per_period) as grid_for gives it: what a
-    metric depends on of T, tf and dt, so one function serves every (T, tf, dt) of one grid."""
+    if grid is None:
+        if T is None or tf is None or dt is None:
+            raise TypeError("metric: needs T, tf and dt (or the grid they make, grid=)")
+        _checks.metric_grid(T, tf, dt)
+        grid = grid_for(T, tf, dt)
     names = (name,) if isinstance(name, str) else tuple(name)
     parts = [split_name(n) for n in names]
     n_periods, n_p = grid
