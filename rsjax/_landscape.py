@@ -185,7 +185,7 @@ def landscape(
     count: int = 64,
     radius: float = 1.0,
     seed: int = 0,
-    kind: str = MEASURE,
+    measure: str = MEASURE,
     ics: str | None = None,
     eps: float = PAPER_VALUES["eps"],
     tf: float = TF,
@@ -203,14 +203,17 @@ def landscape(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = False,
+    **renamed,
 ) -> Landscape:
     """The worst-case hitting time (and every per-point statistic) over a grid of (k_u, k_v, M, T),
     each IC set evaluated at every point: rsjax.run_sweep on the config these arguments make.
 
     k_u, k_v, M, T: each a number, a sequence of numbers, or ``dict(start=, stop=, num=, log=False)``
         (the TOML's three forms); default the paper's value (18).
-    count, radius, seed, kind ("sphere" or "ball"): the seeded initial conditions; ``ics``: a .npy
-        or .csv file of them instead (kind "file").
+    count, radius, seed, measure ("sphere", "ball" or "mixed", as in rsjax.settle): the seeded
+        initial conditions (the TOML's [initial_conditions] count, radius, seed and kind); ``ics``:
+        a .npy or .csv file of them instead (kind "file"). ``kind=`` is accepted for ``measure``
+        with a DeprecationWarning.
     eps, tf, dt (default 0.01) or tol, dtype, floquet, peak_control_bound, near_miss_margin,
         chunk_size: the TOML's [run] keys, same defaults.
     store: a chunk store (Zarr directory) to make the run resumable; none by default, and the run
@@ -226,10 +229,11 @@ def landscape(
     from ._sweep import SweepConfig, run_sweep, write
     from ._sweep._config import output_path
 
+    measure = _renamed_measure(renamed, measure)
     ic: dict = (
         {"kind": "file", "path": os.path.abspath(ics)}
         if ics is not None
-        else {"kind": kind, "radius": radius, "count": count, "seed": seed}
+        else {"kind": measure, "radius": radius, "count": count, "seed": seed}
     )
     if ics is not None:
         ic["seed"] = seed
@@ -267,6 +271,22 @@ def landscape(
     if output is not None:
         write(ds, output)
     return Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
+
+
+def _renamed_measure(renamed: dict, measure: str) -> str:
+    """landscape's former keyword ``kind=`` (now ``measure=``, as settle and explore name it)."""
+    import warnings
+
+    if "kind" in renamed:
+        warnings.warn(
+            "landscape(kind=) is deprecated: use measure= (as settle, settle_surface and explore)",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        measure = renamed.pop("kind")
+    if renamed:
+        raise TypeError(f"landscape() got an unexpected keyword argument {next(iter(renamed))!r}")
+    return measure
 
 
 # ---- the CLI's overrides of a sweep TOML ------------------------------------------------------

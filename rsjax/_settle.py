@@ -204,7 +204,9 @@ class Settle:
             },
             coords={
                 "sample": np.arange(self.samples),
-                "state": ["x", "y", "z1", "z2", "z3"],
+                # variable-length strings: a fixed-width unicode coordinate makes zarr warn that
+                # its dtype has no Zarr V3 specification on every to_zarr()
+                "state": np.array(["x", "y", "z1", "z2", "z3"], dtype=object),
                 "time": np.asarray(c["t"]),
             },
         )

@@ -86,7 +86,7 @@ def compute(s: Settings, num: int = 6, count: int = 32) -> Heatmap:
         count=count,
         radius=s.radius,
         seed=s.seed,
-        kind=s.measure,
+        measure=s.measure,
         eps=s.eps,
         tf=s.tf,
         dt=s.dt,

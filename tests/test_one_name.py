@@ -1,0 +1,36 @@
+# pyright: basic
+"""One name per concept across the API, and exports without warnings: the initial conditions'
+distribution is ``measure`` in settle, settle_surface, explore and landscape (landscape's former
+``kind=`` still works, with a DeprecationWarning); a settle export writes to Zarr and netCDF
+without a warning."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import rsjax
+
+
+def test_landscape_takes_measure_and_kind_with_a_deprecation_warning():
+    kw = dict(k_u=3.0, count=2, radius=0.3, tf=50.0, floquet=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        land = rsjax.landscape(measure="ball", **kw)
+    assert land.dataset.attrs["measure"] == "uniform in the ball of radius 0.3"
+    with pytest.warns(DeprecationWarning, match="measure="):
+        old = rsjax.landscape(kind="ball", **kw)
+    assert old.dataset.attrs["measure"] == land.dataset.attrs["measure"]
+    np.testing.assert_array_equal(old["hitting_time"].values, land["hitting_time"].values)
+    with pytest.raises(TypeError, match="'knd'"):
+        rsjax.landscape(knd="ball", **kw)
+
+
+def test_a_settle_export_warns_of_nothing(tmp_path):
+    s = rsjax.settle(0.05, 0.3, count=4, tf=50.0, verify=False)
+    ds = s.to_xarray()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds.to_zarr(tmp_path / "s.zarr", mode="w", consolidated=False)
+        ds.to_netcdf(tmp_path / "s.nc")
+    assert list(ds["state"].values) == ["x", "y", "z1", "z2", "z3"]
