@@ -412,7 +412,7 @@ def settle(
     ("sphere", "ball" or "mixed", see MEASURES), and optionally by adversarial search.
 
     dt (default 0.01 s) or tol: the step, as in simulate (tol: each trajectory's own adaptive
-    steps, certified by a second, coarser run). The statistics (rsjax._stats) are over the draws
+    steps, certified by a second, coarser run). The statistics (from scipy.stats) are over the draws
     from the measure only: the Kaplan-Meier survival curve with its pointwise ``confidence`` band,
     order-statistic intervals of the quantiles q < 1, and the exceedance bound at T_estimate
     (with none of the n draws above it, 1 - (1 - confidence)^(1/n); draws that did not converge
