@@ -116,7 +116,7 @@ def execute(
             resources={"metadata": {"path": str(workdir)}},
         )
         t0 = time.perf_counter()
-        client.execute()
+        _run(client, path)
         return nb, time.perf_counter() - t0
     finally:
         for k, v in saved.items():
@@ -124,6 +124,47 @@ def execute(
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _run(client, path: pathlib.Path) -> None:
+    """client.execute() on a thread of its own, so that a Ctrl-C reaches this one and not
+    nbclient's own SIGINT handler (which cleans the kernel up twice and ends in an AssertionError
+    traceback): the kernel, in a session of its own, is killed, and the build stops with one line
+    and exit status 130; nothing is cached for the study."""
+    import threading
+
+    box: dict = {}
+
+    def target():
+        try:
+            client.execute()
+        except BaseException as e:  # re-raised below, on the caller's thread
+            box["error"] = e
+
+    thread = threading.Thread(target=target, name=f"rsjax-docs-{path.stem}", daemon=True)
+    thread.start()
+    try:
+        while thread.is_alive():
+            thread.join(0.2)
+    except KeyboardInterrupt:
+        _kill_kernel(client)
+        thread.join(10)
+        print(f"docs: interrupted while executing {path.name}; nothing cached for it", file=sys.stderr)
+        raise SystemExit(130) from None
+    if "error" in box:
+        raise box["error"]
+
+
+def _kill_kernel(client) -> None:
+    """Kill the notebook's kernel and the processes of its session (it has its own)."""
+    import signal
+
+    provisioner = getattr(getattr(client, "km", None), "provisioner", None)
+    pid = getattr(provisioner, "pid", None)
+    if pid is None:
+        return
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(os.getpgid(pid), signal.SIGKILL)
 
 
 def executed(path: pathlib.Path, quick: bool | None = None, **kwargs):
