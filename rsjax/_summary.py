@@ -342,7 +342,9 @@ def gradient_lines(res, d) -> list:
 
 def tuning_lines(d) -> list:
     p = _point
-    w = lambda v: "inf" if v is None else f"{v:.2f}"
+    tf = d["config"].get("verify_tf")
+    # a worst case of None: some initial condition had not converged by the verdict's tf
+    w = lambda v: (f"> {tf:g}" if tf is not None else "inf") if v is None else f"{v:.2f}"
     out = [
         f"initial: {p(d['initial'])}",
         f"final:   {p(d['final'])}",

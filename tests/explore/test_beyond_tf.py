@@ -139,3 +139,21 @@ def test_the_explorer_shows_a_trajectory_not_converged(slow_settle):
     assert "T(eps, r) > tf = 600 s" in panels.surv.get_title(), panels.surv.get_title()
     assert panels.s_max.get_xdata()[0] == TF
     assert panels.s_legend.get_texts()[1].get_text().startswith("tf: T(eps, r) exceeds it")
+
+
+def test_a_tuning_verdict_beyond_tf_is_not_inf():
+    from rsjax._summary import tuning_lines
+
+    d = dict(
+        initial={"k_u": 0.5},
+        final={"k_u": 3.0},
+        config={"count": 4, "verify_tf": TF},
+        worst_hitting_time_initial=None,  # some training IC had not converged by the verdict's tf
+        worst_hitting_time_final=62.5,
+        peak_control_initial=3.0,
+        peak_control_final=2.0,
+        peak_control_bound=None,
+        held_out={},
+    )
+    (verdict,) = [ln for ln in tuning_lines(d) if ln.startswith("worst hitting time")]
+    assert "): > 600 s -> 62.50 s;" in verdict, verdict
