@@ -82,7 +82,21 @@ class Landscape:
         from ._sweep import GRID_KEYS
 
         grid = " x ".join(str(self.dataset.sizes[k]) for k in GRID_KEYS)
-        return f"(k_u, k_v, M, T) = {grid}, {self.dataset.sizes['ic']} ICs"
+        return f"(k_u, k_v, M, T) = {grid}, {self.dataset.sizes['ic']} ICs, {self.step}"
+
+    @property
+    def step(self) -> str:
+        """The step the landscape ran at, as its repr names it: ``tol 0.001 s`` (each
+        trajectory's adaptive steps, certified to tol) or ``dt 0.01 s`` (the fixed step)."""
+        import json
+
+        raw = self.dataset.attrs.get("config")
+        run = (json.loads(raw) if raw else {}).get("run", {})
+        if run.get("tol") is not None:
+            return f"tol {float(run['tol']):g} s"
+        if run.get("dt") is not None:
+            return f"dt {float(run['dt']):g} s"
+        return "step not recorded"
 
     def __repr__(self) -> str:
         from ._summary import short_repr
@@ -94,11 +108,62 @@ class Landscape:
 
         return html_repr("Landscape", self._head(), self.summary().lines) + self.dataset._repr_html_()
 
-    def plot(self, out_dir: str, formats=("png",)) -> list:
-        """rsjax.plot_landscape's figures of this landscape into ``out_dir``; returns the paths."""
-        from ._sweep._figures import plot_landscape
+    def plot(self, axes=None, *, out_dir: str | None = None, formats=("png",)):
+        """A matplotlib Figure of this landscape's worst-case hitting time: against the grid axis
+        that varies where one does, else a heatmap over a pair of varying axes (facets over the
+        others), each cell centred on its grid value in the axis's own scale (log-spaced gains on
+        a log axis); the paper's point and the best point marked.
 
-        return plot_landscape(self.dataset, out_dir, self.best.get("peak_control_bound"), formats=formats)
+        axes: which figure, a pair of varying grid axes such as ("k_u", "k_v") (or the one
+            varying axis' name); default the first pair in (k_u, k_v, M, T) order.
+        out_dir: also write every figure of the landscape into this folder (created if need be),
+            once per format in ``formats`` (png, pdf, svg), as rsjax.plot_landscape does.
+            Nothing is written without it.
+
+        A folder given in place of ``axes`` (the former ``plot(out_dir)``) still writes the
+        figures and returns their paths, with a DeprecationWarning."""
+        import warnings
+
+        from ._plot._landscape import draw_landscape, figure_axes, landscape_figures
+        from ._plot._paper import check_formats
+        from ._sweep._dataset import CONFIDENCE, QUANTILE
+
+        wanted = _figure_axes(axes, figure_axes(self.dataset))
+        if wanted is None:  # plot(out_dir): the former call
+            warnings.warn(
+                "Landscape.plot(out_dir) is deprecated: plot(out_dir=...) writes the figures and "
+                "returns the Figure; rsjax.plot_landscape(land.dataset, out_dir) returns the paths",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            return draw_landscape(self.dataset, str(axes), self.best, (QUANTILE, CONFIDENCE), formats)
+        check_formats(formats)
+        if out_dir is not None:
+            draw_landscape(self.dataset, out_dir, self.best, (QUANTILE, CONFIDENCE), formats)
+        ((_, fig),) = landscape_figures(self.dataset, self.best, (QUANTILE, CONFIDENCE), only=wanted)
+        return fig
+
+
+def _figure_axes(axes, offered: list) -> tuple | None:
+    """The figure's grid axes (one of ``offered``, rsjax._plot._landscape.figure_axes) that
+    ``axes`` picks: None for the first, a grid axis name, or a pair of them in either order; None
+    back where ``axes`` is a string that is no grid axis (a folder: the former plot(out_dir)). A
+    ValueError names the figures there are otherwise."""
+    from ._sweep import GRID_KEYS
+
+    if axes is None:
+        return offered[0]
+    if isinstance(axes, (str, os.PathLike)) and str(axes) not in GRID_KEYS:
+        return None
+    pick = (axes,) if isinstance(axes, str) else tuple(axes)
+    for order in (pick, pick[::-1]):
+        if order in offered:
+            return order
+    if len(pick) == 1 and len(offered[0]) == 2:  # one axis of a heatmap: the first figure with it
+        with_it = [a for a in offered if pick[0] in a]
+        if with_it:
+            return with_it[0]
+    raise ValueError(f"axes: this landscape's figures are over {', '.join(map(str, offered))}; got {axes!r}")
 
 
 def _grid_spec(name, value):
@@ -120,7 +185,7 @@ def landscape(
     count: int = 64,
     radius: float = 1.0,
     seed: int = 0,
-    kind: str = MEASURE,
+    measure: str = MEASURE,
     ics: str | None = None,
     eps: float = PAPER_VALUES["eps"],
     tf: float = TF,
@@ -138,14 +203,17 @@ def landscape(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = False,
+    **renamed,
 ) -> Landscape:
     """The worst-case hitting time (and every per-point statistic) over a grid of (k_u, k_v, M, T),
     each IC set evaluated at every point: rsjax.run_sweep on the config these arguments make.
 
     k_u, k_v, M, T: each a number, a sequence of numbers, or ``dict(start=, stop=, num=, log=False)``
         (the TOML's three forms); default the paper's value (18).
-    count, radius, seed, kind ("sphere" or "ball"): the seeded initial conditions; ``ics``: a .npy
-        or .csv file of them instead (kind "file").
+    count, radius, seed, measure ("sphere", "ball" or "mixed", as in rsjax.settle): the seeded
+        initial conditions (the TOML's [initial_conditions] count, radius, seed and kind); ``ics``:
+        a .npy or .csv file of them instead (kind "file"). ``kind=`` is accepted for ``measure``
+        with a DeprecationWarning.
     eps, tf, dt (default 0.01) or tol, dtype, floquet, peak_control_bound, near_miss_margin,
         chunk_size: the TOML's [run] keys, same defaults.
     store: a chunk store (Zarr directory) to make the run resumable; none by default, and the run
@@ -161,10 +229,11 @@ def landscape(
     from ._sweep import SweepConfig, run_sweep, write
     from ._sweep._config import output_path
 
+    measure = _renamed_measure(renamed, measure)
     ic: dict = (
         {"kind": "file", "path": os.path.abspath(ics)}
         if ics is not None
-        else {"kind": kind, "radius": radius, "count": count, "seed": seed}
+        else {"kind": measure, "radius": radius, "count": count, "seed": seed}
     )
     if ics is not None:
         ic["seed"] = seed
@@ -202,6 +271,22 @@ def landscape(
     if output is not None:
         write(ds, output)
     return Landscape.from_dataset(ds, cfg["run"].get("peak_control_bound"))
+
+
+def _renamed_measure(renamed: dict, measure: str) -> str:
+    """landscape's former keyword ``kind=`` (now ``measure=``, as settle and explore name it)."""
+    import warnings
+
+    if "kind" in renamed:
+        warnings.warn(
+            "landscape(kind=) is deprecated: use measure= (as settle, settle_surface and explore)",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        measure = renamed.pop("kind")
+    if renamed:
+        raise TypeError(f"landscape() got an unexpected keyword argument {next(iter(renamed))!r}")
+    return measure
 
 
 # ---- the CLI's overrides of a sweep TOML ------------------------------------------------------
