@@ -83,10 +83,10 @@ def default_compilation_cache() -> str | None:
     import jax
 
     if _DEFAULT_TRIED:
-        return jax.config.jax_compilation_cache_dir or None
+        return getattr(jax.config, "jax_compilation_cache_dir", None) or None
     _DEFAULT_TRIED.append(True)
     if os.environ.get(CACHE_ENV, "").strip().lower() == "off":
         return None
-    if jax.config.jax_compilation_cache_dir:
-        return jax.config.jax_compilation_cache_dir
+    if getattr(jax.config, "jax_compilation_cache_dir", None):
+        return getattr(jax.config, "jax_compilation_cache_dir", None)
     return enable_compilation_cache()

@@ -34,8 +34,8 @@ BLOCK = 64
 
 @functools.lru_cache(maxsize=8)
 def layouts(cfg: EngineConfig) -> tuple[Layout, Layout]:
-    lane_dt = dtypes_of(al.Lane, al.LANE, cfg.dtype, al.PERIOD_SLOTS)
-    c_dt = dtypes_of(al.Const, al.CONST, cfg.dtype)
+    lane_dt = dtypes_of(al.Lane, cfg.dtype, al.PERIOD_SLOTS)
+    c_dt = dtypes_of(al.Const, cfg.dtype)
     every = jax.tree_util.tree_map(lambda _: True, (lane_dt, c_dt))
     return Layout((lane_dt, c_dt), every), Layout(lane_dt, every[0])
 
@@ -48,6 +48,7 @@ def key_of(cfg: EngineConfig) -> EngineConfig:
 
 
 def _running(lane: al.Lane, c: al.Const):
+    """The lanes still running (numpy on the host, traced in the kernel): the one test."""
     return (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
 
 
@@ -89,7 +90,7 @@ def _initial(cfg: EngineConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol
     brk = T * min((b for b in breaks if b > 1e-12), default=1.0 + breaks[0])
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     given = dict(h=h0, h_ctrl=h0, u=np.asarray(u0), v=np.asarray(v0), t_brk=brk)
-    lane = initial_of(al.Lane, al.LANE, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
+    lane = initial_of(al.Lane, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
     values = dict(
         k_u=prm["k_u"],
         k_v=prm["k_v"],
@@ -102,7 +103,7 @@ def _initial(cfg: EngineConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol
         vmax=0.5 * start.n2 * (1 + cfg.v_rtol) + 1e-300,
         hcap=al.H_MAX if hcap is None else hcap,
     )
-    return lane, initial_of(al.Const, al.CONST, start, cfg.dtype, values)
+    return lane, initial_of(al.Const, start, cfg.dtype, values)
 
 
 class PairRun:
@@ -120,10 +121,7 @@ class PairRun:
         return self.host.lane
 
     def running(self) -> np.ndarray:
-        lane, c = self.host.lane, self.host.c
-        return np.flatnonzero(
-            (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
-        )
+        return np.flatnonzero(_running(self.host.lane, self.host.c))
 
     def advance(self, idx: np.ndarray) -> None:
         lane, host = self.lane, self.host
@@ -157,26 +155,20 @@ class PairRun:
         state = np.stack(list(lane.s)).astype(np.float64)
         state[:, hit] = np.stack(list(lane.s_hit))[:, hit]
         t_event = np.where(hit | failed, lane.hit_t, np.where(inside0, 0.0, np.nan)).astype(np.float64)
-        nan = np.full(n, np.nan)
-
-        def rec(a):
-            return np.array(a, np.float64) if self.cfg.records else nan.copy()
-
-        return EngineResult(
+        return EngineResult.of(
+            self.cfg.records,
             state=state,
             status=status,
             t_event=t_event,
             entry_n2=np.where(converged, lane.depth, np.nan).astype(np.float64),
             prior_n2=lane.prior.astype(np.float64),
-            n2max=rec(lane.n2max),
-            peak_u=rec(lane.peak_u),
-            peak_v=rec(lane.peak_v),
-            effort=rec(lane.effort),
+            n2max=lane.n2max,
+            peak_u=lane.peak_u,
+            peak_v=lane.peak_v,
+            effort=lane.effort,
             periods=self.periods,
             store=np.zeros((0, 5, n)),
             horizon=np.full(n, self.tf),
             step=lane.h_big.astype(np.float64),
             steps=lane.n_acc.astype(np.int64),
-            w_used=np.zeros(n, bool),
-            unverified=np.zeros(n, bool),
         )

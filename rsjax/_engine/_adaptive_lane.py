@@ -32,7 +32,7 @@ from .._reference import Reference, scale
 from .._status import Status
 from .._steppers import _combine, hermite
 from .._types import Real
-from ._layout import Field
+from ._layout import field
 from ._pairs import Pair
 
 # lane modes (bit flags, int32): the attempt goes to the estimated minimum or entry of the step that
@@ -60,90 +60,62 @@ H_MIN = 1e-12
 BISECT, NEWTON = 8, 3
 
 
-class Lane(NamedTuple):
-    """What one lane carries from attempt to attempt."""
-
-    t: Real
-    h: Real  # the next attempt's step (an aimed one where mode has AIM_*)
-    h_ctrl: Real  # the controller's step, resumed after an aimed one
-    s: State
-    u: Real  # the controls at (t, s): the pair's first stage (its last, one step before)
-    v: Real
-    t_brk: Real  # the next breakpoint of the reference
-    sn: Real  # sin and cos of th = 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
-    cs: Real
-    first: Real  # int32: 1 in the first half of a period (a harmonic reference's channel)
-    lerr_prev: Real  # log of the last accepted step's error norm (the PI controller's memory)
-    prior: Real  # the lowest minimum of |x^|^2 measured within WINDOW of eps that stayed outside
-    hit_t: Real  # the entry (or failure) time
-    s_hit: State  # the state at the entry
-    depth: Real  # the lowest |x^|^2 of the entering dip (DEPTH mode measures it)
-    h_big: Real  # the largest accepted step
-    n2max: Real
-    peak_u: Real
-    peak_v: Real
-    effort: Real
-    slots: tuple[Real, ...]  # |x^(kT)| of the period boundaries met in this call, in order
-    status: Real  # int8 Status (RUNNING through DEPTH mode)
-    mode: Real  # int32 bit flags
-    n_acc: Real  # int32: accepted steps
-    n_rej: Real  # int32: rejected attempts (error, or aimed at an event)
-    n_per: Real  # int32: period boundaries met so far
-    n_per0: Real  # int32: n_per when this call began (slot j is boundary n_per0 + j)
+def _x0(st):
+    return st.x0
 
 
 def _status0(st):
     return np.where(st.inside, Status.CONVERGED, Status.RUNNING)
 
 
-# each Lane field's kind and initial value (the run's start gives h, h_ctrl, u, v and t_brk)
-LANE = dict(
-    t=Field("f"),
-    h=Field("f"),
-    h_ctrl=Field("f"),
-    s=Field("state", lambda st: st.x0),
-    u=Field("f"),
-    v=Field("f"),
-    t_brk=Field("f"),
-    sn=Field("f"),
-    cs=Field("f", 1.0),
-    first=Field("i32", 1),
-    lerr_prev=Field("f", LOG_ERR_FLOOR),
-    prior=Field("f", np.inf),
-    hit_t=Field("f"),
-    s_hit=Field("state", lambda st: st.x0),
-    depth=Field("f", lambda st: np.where(st.inside, st.n2, np.nan)),
-    h_big=Field("f"),
-    n2max=Field("f", lambda st: st.n2),
-    peak_u=Field("f"),
-    peak_v=Field("f"),
-    effort=Field("f"),
-    slots=Field("slots"),
-    status=Field("i8", _status0),
-    mode=Field("i32", 0),
-    n_acc=Field("i32", 0),
-    n_rej=Field("i32", 0),
-    n_per=Field("i32", 0),
-    n_per0=Field("i32", 0),
-)
+class Lane(NamedTuple):
+    """What one lane carries from attempt to attempt: each field with its kind and initial value
+    (rsjax._engine._layout.Field; the run's start gives h, h_ctrl, u, v and t_brk)."""
+
+    t: Real = field("f")
+    h: Real = field("f")  # the next attempt's step (an aimed one where mode has AIM_*)
+    h_ctrl: Real = field("f")  # the controller's step, resumed after an aimed one
+    s: State = field("state", _x0)
+    u: Real = field("f")  # the controls at (t, s): the pair's first stage (its last, a step before)
+    v: Real = field("f")
+    t_brk: Real = field("f")  # the next breakpoint of the reference
+    sn: Real = field("f")  # sin and cos of 4 pi t / T (a harmonic reference's oscillator; reset at breaks)
+    cs: Real = field("f", 1.0)
+    first: Real = field("i32", 1)  # 1 in the first half of a period (a harmonic reference's channel)
+    lerr_prev: Real = field("f", LOG_ERR_FLOOR)  # log of the last accepted step's error norm (PI memory)
+    prior: Real = field("f", np.inf)  # the lowest minimum of |x^|^2 within WINDOW of eps, outside
+    hit_t: Real = field("f")  # the entry (or failure) time
+    s_hit: State = field("state", _x0)  # the state at the entry
+    depth: Real = field(
+        "f", lambda st: np.where(st.inside, st.n2, np.nan)
+    )  # the entering dip's lowest |x^|^2
+    h_big: Real = field("f")  # the largest accepted step
+    n2max: Real = field("f", lambda st: st.n2)
+    peak_u: Real = field("f")
+    peak_v: Real = field("f")
+    effort: Real = field("f")
+    slots: tuple[Real, ...] = field("slots")  # |x^(kT)| of the period boundaries met in this call
+    status: Real = field("i8", _status0)  # Status (RUNNING through DEPTH mode)
+    mode: Real = field("i32", 0)  # bit flags
+    n_acc: Real = field("i32", 0)  # accepted steps
+    n_rej: Real = field("i32", 0)  # rejected attempts (error, or aimed at an event)
+    n_per: Real = field("i32", 0)  # period boundaries met so far
+    n_per0: Real = field("i32", 0)  # n_per when this call began (slot j is boundary n_per0 + j)
 
 
 class Const(NamedTuple):
-    """What one lane keeps constant."""
+    """What one lane keeps constant (every field a float of the run's dtype, given by the run)."""
 
-    k_u: Real
-    k_v: Real
-    M: Real
-    T: Real
-    eps2: Real
-    tf: Real
-    atol: Real
-    rtol: Real
-    vmax: Real  # V above this is a divergence
-    hcap: Real  # the longest step, as a fraction of T (H_MAX, or less: see rsjax._engine._certify)
-
-
-CONST = {name: Field("f") for name in Const._fields}
+    k_u: Real = field("f")
+    k_v: Real = field("f")
+    M: Real = field("f")
+    T: Real = field("f")
+    eps2: Real = field("f")
+    tf: Real = field("f")
+    atol: Real = field("f")
+    rtol: Real = field("f")
+    vmax: Real = field("f")  # V above this is a divergence
+    hcap: Real = field("f")  # the longest step, as a fraction of T (H_MAX, or less: _certify)
 
 
 def ref_at(ref: Reference, t, c: Const):

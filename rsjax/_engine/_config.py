@@ -13,7 +13,7 @@ from .._options import STIFF_LIMIT, Options
 from .._reference import PAPER, Reference
 from .._status import Status
 from .._types import Real
-from ._layout import Field
+from ._layout import field
 
 # the statuses as the engine writes them into its int8 lanes (the members themselves: an IntEnum)
 RUNNING, CONVERGED, FAILED, NOT_CONVERGED = Status  # the four members, in their order
@@ -89,64 +89,51 @@ class EngineConfig:
         )
 
 
+def _x0(st):
+    return st.x0
+
+
 class Lane(NamedTuple):
-    """What a lane of the fixed-step stepper carries from step to step."""
+    """What a lane of the fixed-step stepper carries from step to step: each field with its kind
+    and initial value (rsjax._engine._layout.Field)."""
 
-    s: State
-    status: Real  # int8: RUNNING, CONVERGED, FAILED
-    hit_k: Real  # int32: the step in which |x^| fell below eps (or the lane failed), -1 if none
-    n2max: Real
-    peak_u: Real
-    peak_v: Real
-    effort: Real
-    careful: Real  # bool: this chunk saw a stiff step, or a step within reach of the ball
-    hit_t0: Real  # where in step hit_k the substep that entered the ball starts (0: the whole step)
-    hit_h: Real  # that substep's size (0: the whole step, h)
-    hit_w: Real  # bool: that substep was a W step (rsjax._rosenbrock)
-    w_used: Real  # bool: the lane took a W step somewhere (its error is then of order 3)
-    prior: Real  # the lowest earlier local minimum of |x^|^2 that stayed outside the ball
-    g_prev: Real  # |x^|^2 and its slope at the start of the step before (+inf, 0 when none)
-    d_prev: Real
-    s_prev: State  # the state at the start of the step before, and the effort there: a lane whose
-    effort_prev: Real  # step before dipped into the ball goes back to them (the fast kernel)
+    s: State = field("state", _x0)
+    status: Real = field("i8", lambda st: np.where(st.inside, CONVERGED, RUNNING))
+    # the step in which |x^| fell below eps (or the lane failed), -1 if none (-2: it started inside)
+    hit_k: Real = field("i32", lambda st: np.where(st.inside, -2, -1))
+    n2max: Real = field("f", lambda st: st.n2)
+    peak_u: Real = field("f")
+    peak_v: Real = field("f")
+    effort: Real = field("f")
+    careful: Real = field("bool", False)  # this chunk saw a stiff step, or one within reach of the ball
+    hit_t0: Real = field("f")  # where in step hit_k the substep that entered starts (0: the whole step)
+    hit_h: Real = field("f")  # that substep's size (0: the whole step, h)
+    hit_w: Real = field("bool", False)  # that substep was a W step (rsjax._rosenbrock)
+    w_used: Real = field("bool", False)  # the lane took a W step somewhere (its error is then of order 3)
+    prior: Real = field("f", np.inf)  # the lowest earlier local minimum of |x^|^2 outside the ball
+    g_prev: Real = field("f", np.inf)  # |x^|^2 and its slope at the start of the step before
+    d_prev: Real = field("f")
+    # the state at the start of the step before, and the effort there: a lane whose step before
+    # dipped into the ball goes back to them (the fast kernel)
+    s_prev: State = field("state", _x0)
+    effort_prev: Real = field("f")
 
-
-LANE = dict(
-    s=Field("state", lambda st: st.x0),
-    status=Field("i8", lambda st: np.where(st.inside, CONVERGED, RUNNING)),
-    hit_k=Field("i32", lambda st: np.where(st.inside, -2, -1)),
-    n2max=Field("f", lambda st: st.n2),
-    peak_u=Field("f"),
-    peak_v=Field("f"),
-    effort=Field("f"),
-    careful=Field("bool", False),
-    hit_t0=Field("f"),
-    hit_h=Field("f"),
-    hit_w=Field("bool", False),
-    w_used=Field("bool", False),
-    prior=Field("f", np.inf),
-    g_prev=Field("f", np.inf),
-    d_prev=Field("f"),
-    s_prev=Field("state", lambda st: st.x0),
-    effort_prev=Field("f"),
-)
 
 # the Const fields that are scalars when every lane has the same parameters
 SHARED = ("k_u", "k_v", "M", "T", "eps2", "h", "nsteps")
 
 
 class Const(NamedTuple):
-    k_u: Real
-    k_v: Real
-    M: Real
-    T: Real
-    eps2: Real
-    h: Real
-    nsteps: Real  # int32: steps to the horizon for this lane
-    vmax: Real  # largest V accepted before the lane is declared diverging
+    """What a lane keeps constant (given by the run)."""
 
-
-CONST = {name: Field("i32" if name == "nsteps" else "f") for name in Const._fields}
+    k_u: Real = field("f")
+    k_v: Real = field("f")
+    M: Real = field("f")
+    T: Real = field("f")
+    eps2: Real = field("f")
+    h: Real = field("f")
+    nsteps: Real = field("i32")  # steps to the horizon for this lane
+    vmax: Real = field("f")  # largest V accepted before the lane is declared diverging
 
 
 def active(lane: Lane, c: Const, k) -> Real:

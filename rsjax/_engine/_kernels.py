@@ -35,7 +35,7 @@ from .._steppers import TABLEAUX
 from .._types import Real
 from ._careful import W_FROM, _careful_lane
 from ._compile import KernelSpec, register
-from ._config import CONST, LANE, RUNNING, SHARED, Const, EngineConfig, Lane
+from ._config import RUNNING, SHARED, Const, EngineConfig, Lane
 from ._config import active as _active
 from ._fast import _fast_lane, _light_lane, _prev_reach, _prev_step_dip, over_limit
 from ._layout import Layout, blocks, dtypes_of, lane_axes
@@ -245,7 +245,7 @@ def layouts(cfg: EngineConfig) -> tuple[Layout, Layout]:
 
 @functools.lru_cache(maxsize=8)
 def _layouts(dtype: str, shared: bool) -> tuple[Layout, Layout]:
-    lane_dt, c_dt = dtypes_of(Lane, LANE, dtype), dtypes_of(Const, CONST, dtype)
+    lane_dt, c_dt = dtypes_of(Lane, dtype), dtypes_of(Const, dtype)
     every = jax.tree_util.tree_map(lambda _: True, lane_dt)
     c_per_lane = Const(*(not (shared and f in SHARED) for f in Const._fields))
     return Layout((lane_dt, c_dt), (every, c_per_lane)), Layout(lane_dt, every)

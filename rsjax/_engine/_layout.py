@@ -16,12 +16,17 @@ from .._model import State
 
 
 class Field(NamedTuple):
-    """A lane field: its kind ("f": the run's float dtype, "state": five of them, "slots": PERIOD
-    of them, "i8", "i32", "bool") and its initial value (a constant, or a function of the run's
-    start: rsjax._engine._layout.Start)."""
+    """A lane field, declared as the default of its NamedTuple field: its kind ("f": the run's
+    float dtype, "state": five of them, "slots": a few of them, "i8", "i32", "bool") and its
+    initial value (a constant, or a function of the run's start: Start)."""
 
     kind: str
     init: Any = 0.0
+
+
+def field(kind: str, init: Any = 0.0) -> Any:
+    """A Field, typed as whatever the NamedTuple field it declares holds."""
+    return Field(kind, init)
 
 
 class Start(NamedTuple):
@@ -36,9 +41,9 @@ class Start(NamedTuple):
 _INT = {"i8": jnp.int8, "i32": jnp.int32, "bool": bool}
 
 
-def dtypes_of(cls: Any, spec: dict[str, Field], dtype, slots: int = 0) -> Any:
-    """The tree of dtypes of the NamedTuple ``cls`` whose fields ``spec`` declares."""
-    f = jnp.dtype(dtype)
+def dtypes_of(cls: Any, dtype, slots: int = 0) -> Any:
+    """The tree of dtypes of the NamedTuple ``cls``, whose fields' defaults declare them (Field)."""
+    f, spec = jnp.dtype(dtype), cls._field_defaults
 
     def one(field: Field) -> Any:
         if field.kind == "state":
@@ -50,11 +55,9 @@ def dtypes_of(cls: Any, spec: dict[str, Field], dtype, slots: int = 0) -> Any:
     return cls(*(one(spec[name]) for name in cls._fields))
 
 
-def initial_of(
-    cls: Any, spec: dict[str, Field], start: Start, dtype, given: dict[str, Any] | None = None, slots: int = 0
-) -> Any:
+def initial_of(cls: Any, start: Start, dtype, given: dict[str, Any] | None = None, slots: int = 0) -> Any:
     """Host lanes of ``cls`` from their declarations (``given`` overrides a field's value)."""
-    f, given = np.dtype(dtype), given or {}
+    f, given, spec = np.dtype(dtype), given or {}, cls._field_defaults
 
     def one(name: str, field: Field) -> Any:
         value: Any = given[name] if name in given else field.init

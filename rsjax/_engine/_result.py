@@ -44,6 +44,17 @@ class EngineResult:
     w_used: np.ndarray
     unverified: np.ndarray
 
+    @classmethod
+    def of(cls, records: bool, **fields) -> EngineResult:
+        """A run's result: every field as float64 but the integer and boolean ones, the records NaN
+        where they were not kept (never numbers), no W step and nothing unverified unless given."""
+        n = fields["status"].shape[0]
+        fields.setdefault("w_used", np.zeros(n, bool))
+        fields.setdefault("unverified", np.zeros(n, bool))
+        for name in RECORDS:
+            fields[name] = np.array(fields[name], np.float64) if records else np.full(n, np.nan)
+        return cls(**fields)
+
     @property
     def n(self) -> int:
         return int(self.status.shape[0])
@@ -86,3 +97,4 @@ class EngineResult:
 
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(EngineResult))
+RECORDS = ("n2max", "peak_u", "peak_v", "effort")

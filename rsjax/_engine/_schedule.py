@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from ._compile import prefetch, size_of
-from ._config import CONST, CONVERGED, LANE, RUNNING, SHARED, Const, EngineConfig, Lane
+from ._config import CONVERGED, RUNNING, SHARED, Const, EngineConfig, Lane, active
 from ._drive import Dealt, HostLanes, pad_of
 from ._kernels import HELD, layouts
 from ._layout import initial_of, start_of
@@ -28,7 +28,7 @@ def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float)
     h = prm["T"] / n_p
     nsteps = np.ceil(tf / h - 1e-9).astype(np.int64)
     start = start_of(x0, prm["eps"])
-    lane = initial_of(Lane, LANE, start, cfg.dtype)
+    lane = initial_of(Lane, start, cfg.dtype)
     values = dict(
         k_u=prm["k_u"],
         k_v=prm["k_v"],
@@ -39,7 +39,7 @@ def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float)
         nsteps=nsteps,
         vmax=0.5 * start.n2 * (1 + cfg.v_rtol) + 1e-300,
     )
-    const = initial_of(Const, CONST, start, cfg.dtype, values)
+    const = initial_of(Const, start, cfg.dtype, values)
     if shared:
         const = const._replace(**{f: np.asarray(getattr(const, f)[0]) for f in SHARED})
     return cfg, lane, const, h, nsteps
@@ -72,7 +72,7 @@ class Schedule:
     def running(self) -> np.ndarray:
         if self.k0 >= self.max_steps:
             return np.zeros(0, np.int64)
-        return np.flatnonzero((self.lane.status == RUNNING) & (self.k0 < self.nsteps))
+        return np.flatnonzero(active(self.lane, self.host.c, self.k0))
 
     def advance(self, idx: np.ndarray) -> None:
         length = min(self.cfg.segment, self.n_p - self.k0 % self.n_p)
@@ -156,33 +156,28 @@ class Schedule:
         return self._result(state, tau, part, entry)
 
     def _result(self, state, tau, part, entry) -> EngineResult:
-        lane, n, h = self.lane, self.host.n, np.broadcast_to(self.h, (self.host.n,)).astype(np.float64)
+        lane, h = self.lane, np.broadcast_to(self.h, (self.host.n,)).astype(np.float64)
         hit_k = lane.hit_k.astype(np.int64)
         status = lane.status.astype(np.int8)
         t_event = np.where(hit_k >= 0, hit_k * h + tau, np.where(hit_k == -2, 0.0, np.nan))
         steps = np.where(hit_k >= 0, hit_k + 1, np.where(hit_k == -2, 0, self.nsteps))
-        nan = np.full(n, np.nan)
-
-        def rec(a):
-            return np.array(a, np.float64) if self.cfg.records else nan.copy()
-
-        return EngineResult(
+        return EngineResult.of(
+            self.cfg.records,
             state=state.astype(np.float64),
             status=status,
             t_event=t_event,
             entry_n2=entry,
             prior_n2=lane.prior.astype(np.float64),
-            n2max=rec(lane.n2max),
-            peak_u=rec(lane.peak_u),
-            peak_v=rec(lane.peak_v),
-            effort=rec(lane.effort + part),
+            n2max=lane.n2max,
+            peak_u=lane.peak_u,
+            peak_v=lane.peak_v,
+            effort=lane.effort + part,
             periods=self.periods.astype(np.float64),
             store=self.store,
             horizon=self.nsteps * h,
             step=h.copy(),
             steps=steps.astype(np.int64),
             w_used=lane.w_used != 0,
-            unverified=np.zeros(n, bool),
         )
 
 
