@@ -57,10 +57,11 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
     them."""
     n = len(flat_x)
     if n <= PIECE:
-        return _engine.run(cfg, flat_x, flat_p, n_p, tf, options.devices)
+        return _engine.run(cfg, flat_x, Params(**flat_p), n_p, tf, options.devices)
     from tqdm import tqdm
 
-    shared = cfg.shared and all(np.all(v == v[0]) for v in flat_p.values())
+    prm = Params(**flat_p)
+    shared = cfg.shared and all(np.all(a == a[0]) for a in prm)
     cfg = dataclasses.replace(cfg, shared=bool(shared))
     parts = []
     with tqdm(
@@ -69,7 +70,7 @@ def _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress):
         for lo in range(0, n, PIECE):
             sl = slice(lo, min(lo + PIECE, n))
             parts.append(
-                _engine.run(cfg, flat_x[sl], {k: v[sl] for k, v in flat_p.items()}, n_p, tf, options.devices)
+                _engine.run(cfg, flat_x[sl], Params(*(a[sl] for a in prm)), n_p, tf, options.devices)
             )
             bar.update(sl.stop - sl.start)
     return _engine.EngineResult.concat(parts)
@@ -236,10 +237,10 @@ def _execute(progress, *, cfg, flat_x, flat_p, n_p, tf, dt, tol, options, shape,
     dt_used, n_p_used = dt, n_p
     if tol is None:
         first = _run_pieces(cfg, flat_x, flat_p, n_p, tf, options, progress)
-        run = _engine.certify_fixed(cfg, flat_x, flat_p, first, tf, options)
+        run = _engine.certify_fixed(cfg, flat_x, Params(**flat_p), first, tf, options)
         extra = dict(refined=int(run.refined.sum()), refined_unverified=int(run.result.unverified.sum()))
     else:
-        run = _engine.run_tol(cfg, flat_x, flat_p, tf, tol, options)
+        run = _engine.run_tol(cfg, flat_x, Params(**flat_p), tf, tol, options)
         res, n = run.result, len(flat_x)
         dt_used, n_p_used = (float(np.max(res.step)) if n else 0.0), None
         with np.errstate(invalid="ignore", divide="ignore"):

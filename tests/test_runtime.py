@@ -100,3 +100,36 @@ def test_rsjax_fusion_off_leaves_jax_alone():
         )
         assert on.returncode == 0, on.stderr
         assert on.stdout.split() == ["multi-output", "False"], on.stdout
+
+
+_FIRST_ANSWER = """
+import jax, rsjax
+hits = []
+jax.monitoring.register_event_listener(
+    lambda name, **kw: hits.append(name) if name == "/jax/compilation_cache/cache_hits" else None
+)
+sol = rsjax.simulate(rsjax.PAPER_X0, tf=150.0)
+print(jax.config.jax_compilation_cache_dir or "none", len(hits), sol.status_names)
+"""
+
+
+def _first_answer(tmp_path, cache):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")} | {"RSJAX_CACHE_DIR": cache}
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_ANSWER], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    where, hits, status = out.stdout.split()
+    return where, int(hits), status
+
+
+def test_the_api_keeps_compiled_engines_across_processes_by_default(tmp_path):
+    """The engine's first build turns the persistent cache on (as the CLI does): a second process
+    with the same shapes takes its engine programs from it; RSJAX_CACHE_DIR=off keeps it off."""
+    cache = str(tmp_path / "cache")
+    where, hits, status = _first_answer(tmp_path, cache)
+    assert where == cache and status == "converged" and os.listdir(cache)
+    where, hits_again, _ = _first_answer(tmp_path, cache)
+    assert where == cache and hits_again >= 2 > hits  # the fast and locate kernels, from disk
+    where, hits, _ = _first_answer(tmp_path, "off")
+    assert where == "none" and hits == 0

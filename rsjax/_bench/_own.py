@@ -26,7 +26,7 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
 
     n_dev = rsjax.use_all_cores()
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
-    prm = {k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")}
+    prm = rsjax.Params(**{k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")})
     n_p = steps_per_period(case["T"], case["dt"])
     # records=False: hitting times (and status, final state) only, what the standard case and the
     # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort

@@ -13,6 +13,7 @@ import numpy as np
 
 from .._laws import tracking_law
 from .._model import State
+from .._params import Params
 from .._reference import Reference, RefValues
 from .._status import Status
 from . import _adaptive_lane as al
@@ -77,26 +78,26 @@ def start_shape(ref: Reference) -> tuple[float, ...]:
         return tuple(float(np.asarray(a)) for a in ref.shape(np.zeros(())))
 
 
-def _initial(cfg: EngineConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, hcap) -> tuple:
+def _initial(cfg: EngineConfig, x0: np.ndarray, prm: Params, tf: float, atol, rtol, hcap) -> tuple:
     """Host lanes (numpy) for flat x0 (N, 5) and parameter arrays prm (k_u, k_v, M, T, eps)."""
-    n, T, M = x0.shape[0], prm["T"].astype(np.float64), prm["M"]
-    start = start_of(x0, prm["eps"])
+    n, T, M = x0.shape[0], prm.T.astype(np.float64), prm.M
+    start = start_of(x0, prm.eps)
     # the reference at t = 0, the same for every lane, and the first breakpoint after it
     r0 = start_shape(cfg.reference)
     ref0 = RefValues(*(a * sc for a, sc in zip(r0, (M, M, M * T, M * T))))
     with np.errstate(over="ignore", invalid="ignore"):
-        u0, v0 = tracking_law(State(*(x0[:, i] for i in range(5))), ref0, prm["k_u"], prm["k_v"])
+        u0, v0 = tracking_law(State(*(x0[:, i] for i in range(5))), ref0, prm.k_u, prm.k_v)
     breaks = cfg.reference.breaks
     brk = T * min((b for b in breaks if b > 1e-12), default=1.0 + breaks[0])
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     given = dict(h=h0, h_ctrl=h0, u=np.asarray(u0), v=np.asarray(v0), t_brk=brk)
     lane = initial_of(al.Lane, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
     values = dict(
-        k_u=prm["k_u"],
-        k_v=prm["k_v"],
+        k_u=prm.k_u,
+        k_v=prm.k_v,
         M=M,
         T=T,
-        eps2=prm["eps"] ** 2,
+        eps2=prm.eps**2,
         tf=np.full(n, tf),
         atol=atol,
         rtol=rtol,
@@ -109,7 +110,7 @@ def _initial(cfg: EngineConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol
 class PairRun:
     """One run of flat host lanes through the adaptive kernel (a Stepper)."""
 
-    def __init__(self, cfg: EngineConfig, x0, prm: dict, tf: float, atol, rtol, n_dev: int, hcap=None):
+    def __init__(self, cfg: EngineConfig, x0, prm: Params, tf: float, atol, rtol, n_dev: int, hcap=None):
         self.cfg, self.n_dev, self.tf = key_of(cfg), n_dev, float(tf)
         lane, const = _initial(self.cfg, x0, prm, tf, atol, rtol, hcap)
         pad = pad_of(lane, const, status=Status.CONVERGED)

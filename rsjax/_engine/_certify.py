@@ -32,6 +32,7 @@ import numpy as np
 
 from .._margins import WINDOW, margin_gap, margins, near_miss
 from .._options import Options
+from .._params import Params
 from .._steppers import TABLEAUX
 from ._adaptive_lane import H_MAX
 from ._pairs import PAIRS
@@ -85,11 +86,11 @@ def vouched(
 
 
 def recheck(
-    res: EngineResult, prm: dict, method: str, options: Options, certified: Callable[..., Certified]
+    res: EngineResult, prm: Params, method: str, options: Options, certified: Callable[..., Certified]
 ) -> Certified:
     """The fixed step's certificate (see the module's doc). ``certified(idx, tol)`` runs the lanes
     ``idx`` on the embedded pair to the hitting-time tolerances tol, with their certificate."""
-    order, delta, eps, T = TABLEAUX[method].order, options.near_miss_margin, prm["eps"], prm["T"]
+    order, delta, eps, T = TABLEAUX[method].order, options.near_miss_margin, prm.eps, prm.T
     low = _low_margin(res, eps)
     bound = options.screen * (res.step / T) ** order
     within = (low >= delta) & (low < np.minimum(WINDOW, delta + bound))
@@ -120,13 +121,13 @@ def recheck(
     return Certified(out.flagged(flagged), check.astype(np.int64), steps)
 
 
-def certify_tol(run: Callable[..., EngineResult], prm: dict, tol, pair: str, options: Options) -> Certified:
+def certify_tol(run: Callable[..., EngineResult], prm: Params, tol, pair: str, options: Options) -> Certified:
     """simulate(tol=)'s certificate (see the module's doc). ``run(idx, rtol, hcap)`` runs the lanes
     ``idx`` on the pair at relative tolerances rtol (atol: rtol eps) and longest steps hcap; tol: a
     number, or one per lane."""
     rho, safety = options.tol_ratio, options.certificate_safety
     order = PAIRS[pair].order
-    n, eps, T = len(prm["eps"]), prm["eps"], prm["T"]
+    n, eps, T = len(prm.eps), prm.eps, prm.T
     ratio = rho ** min(options.tol_power, order / (order + 1.0)) - 1.0
     rtol = np.broadcast_to(options.tol_kappa * np.asarray(tol, np.float64), (n,)).copy()
     # the longest step follows the tolerance as the pair's own steps do (h ~ tol^(1 / (p + 1))):

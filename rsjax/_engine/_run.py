@@ -7,6 +7,7 @@ import jax
 import numpy as np
 
 from .._options import Options
+from .._params import Params
 from ._adaptive import PairRun
 from ._certify import Certified, certify_tol, recheck
 from ._config import EngineConfig
@@ -19,7 +20,7 @@ def _devices(n_dev: int | None) -> int:
     return n_dev or len(jax.devices())
 
 
-def run(cfg: EngineConfig, x0, prm: dict, n_p: int, tf: float, n_dev: int | None = None) -> EngineResult:
+def run(cfg: EngineConfig, x0, prm: Params, n_p: int, tf: float, n_dev: int | None = None) -> EngineResult:
     """The fixed step over flat lanes x0 (N, 5), prm a dict of (N,) arrays k_u, k_v, M, T, eps, with
     n_p steps per period, to the horizon tf. Every batch shares the kernels' fixed sizes."""
     with jax.enable_x64(True):
@@ -27,7 +28,7 @@ def run(cfg: EngineConfig, x0, prm: dict, n_p: int, tf: float, n_dev: int | None
 
 
 def run_pair(
-    cfg: EngineConfig, x0, prm: dict, tf: float, atol, rtol, n_dev: int | None = None, hcap=None
+    cfg: EngineConfig, x0, prm: Params, tf: float, atol, rtol, n_dev: int | None = None, hcap=None
 ) -> EngineResult:
     """The embedded pair over flat lanes at absolute and relative tolerances atol, rtol (per lane)
     and longest steps hcap (per lane, as fractions of T)."""
@@ -35,28 +36,27 @@ def run_pair(
         return drive(PairRun(cfg, np.asarray(x0, np.float64), prm, tf, atol, rtol, _devices(n_dev), hcap))
 
 
-def _pair_runner(cfg: EngineConfig, x0, prm: dict, tf: float, n_dev):
+def _pair_runner(cfg: EngineConfig, x0, prm: Params, tf: float, n_dev):
     def go(idx, rtol, hcap=None):
-        sub = {k: v[idx] for k, v in prm.items()}
-        return run_pair(cfg, x0[idx], sub, tf, rtol * sub["eps"], rtol, n_dev, hcap)
+        sub = Params(*(a[idx] for a in prm))
+        return run_pair(cfg, x0[idx], sub, tf, rtol * sub.eps, rtol, n_dev, hcap)
 
     return go
 
 
 def certify_fixed(
-    cfg: EngineConfig, x0, prm: dict, res: EngineResult, tf: float, options: Options
+    cfg: EngineConfig, x0, prm: Params, res: EngineResult, tf: float, options: Options
 ) -> Certified:
     """The fixed step's answer ``res`` certified: the lanes it cannot vouch for refined on the pair."""
     x0 = np.asarray(x0, np.float64)
 
     def certified(idx, tol):
-        sub = {k: v[idx] for k, v in prm.items()}
-        return run_tol(cfg, x0[idx], sub, tf, tol, options)
+        return run_tol(cfg, x0[idx], Params(*(a[idx] for a in prm)), tf, tol, options)
 
     return recheck(res, prm, cfg.method, options, certified)
 
 
-def run_tol(cfg: EngineConfig, x0, prm: dict, tf: float, tol, options: Options) -> Certified:
+def run_tol(cfg: EngineConfig, x0, prm: Params, tf: float, tol, options: Options) -> Certified:
     """simulate(tol=)'s run: the pair to tol (a number, or one per lane), with its certificate."""
     pair = _pair_runner(cfg, np.asarray(x0, np.float64), prm, tf, options.devices)
     return certify_tol(pair, prm, tol, cfg.pair, options)

@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from .._params import Params
 from ._compile import prefetch, size_of
 from ._config import CONVERGED, RUNNING, SHARED, Const, EngineConfig, Lane, active
 from ._drive import Dealt, HostLanes, pad_of
@@ -19,22 +20,22 @@ from ._layout import initial_of, start_of
 from ._result import EngineResult
 
 
-def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float):
+def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: Params, n_p: int, tf: float):
     """The host lanes of flat x0 (N, 5) and prm, a dict of (N,) float64 arrays k_u, k_v, M, T, eps:
     (cfg, lane, const, h, nsteps). Where every lane has the same parameters they are passed as
     scalars (EngineConfig.shared)."""
-    shared = cfg.shared and all(np.all(prm[k] == prm[k][0]) for k in ("k_u", "k_v", "M", "T", "eps"))
+    shared = cfg.shared and all(np.all(a == a[0]) for a in prm)
     cfg = dataclasses.replace(cfg, shared=bool(shared))
-    h = prm["T"] / n_p
+    h = prm.T / n_p
     nsteps = np.ceil(tf / h - 1e-9).astype(np.int64)
-    start = start_of(x0, prm["eps"])
+    start = start_of(x0, prm.eps)
     lane = initial_of(Lane, start, cfg.dtype)
     values = dict(
-        k_u=prm["k_u"],
-        k_v=prm["k_v"],
-        M=prm["M"],
-        T=prm["T"],
-        eps2=prm["eps"] ** 2,
+        k_u=prm.k_u,
+        k_v=prm.k_v,
+        M=prm.M,
+        T=prm.T,
+        eps2=prm.eps**2,
         h=h,
         nsteps=nsteps,
         vmax=0.5 * start.n2 * (1 + cfg.v_rtol) + 1e-300,
@@ -48,7 +49,7 @@ def lanes_for(cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float)
 class Schedule:
     """One run of flat host lanes through the fixed step's kernels (a Stepper)."""
 
-    def __init__(self, cfg: EngineConfig, x0: np.ndarray, prm: dict, n_p: int, tf: float, n_dev: int):
+    def __init__(self, cfg: EngineConfig, x0: np.ndarray, prm: Params, n_p: int, tf: float, n_dev: int):
         cfg, lane, c, self.h, nsteps = lanes_for(cfg, x0, prm, n_p, tf)
         # the fields the fixed step does not read are left at their defaults: they compile nothing
         self.cfg = dataclasses.replace(cfg, stepper="fixed", pair=EngineConfig.pair)
