@@ -49,6 +49,7 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
         seconds=min(times[1:]),
         compile_s=compile_s,
         kernels=_engine.compiles(),
+        kernel_compile_s=[list(k) for k in _engine.compile_times()],
         hits=hit,
         devices=n_dev,
         xla_fusion=_engine.fusion_mode(),
@@ -73,9 +74,12 @@ def _tol(case, tol):
     seconds = time.perf_counter() - t0
     fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
     ok = ~sol.near_miss & sol.converged & fine.converged
+    from rsjax import _engine
+
     return dict(
         seconds=seconds,
         compile_s=first - seconds,
+        kernel_compile_s=[list(k) for k in _engine.compile_times()],
         hits=sol.hitting_time,
         dt=sol.dt,
         dt_min=sol.config["dt_min"],

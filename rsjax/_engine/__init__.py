@@ -26,7 +26,7 @@ from ._adaptive import key_of as pair_config
 from ._adaptive import start_shape
 from ._adaptive_lane import H_MAX
 from ._certify import Certified
-from ._compile import built, compiles, fusion_mode, kernel, size_of
+from ._compile import built, compile_times, compiles, fusion_mode, kernel, size_of
 from ._config import CONVERGED, FAILED, NOT_CONVERGED, RUNNING, EngineConfig
 from ._kernels import store_slots
 from ._result import EngineResult
@@ -46,6 +46,7 @@ __all__ = [
     "kernel",
     "built",
     "compiles",
+    "compile_times",
     "size_of",
     "store_slots",
     "fusion_mode",

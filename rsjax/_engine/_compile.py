@@ -8,6 +8,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -77,6 +78,7 @@ class Kernel:
 
 
 _BUILT: list = []
+_SECONDS: dict = {}  # each build's wall time (compile_times)
 _FUTURES: dict = {}
 _LOCK = threading.Lock()
 # Builds run on this pool, so the driver can ask for a kernel it will need soon (prefetch) and go on
@@ -92,8 +94,15 @@ def _future(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> concurrent.f
             if not _BUILT:  # the first build of the process: the persistent cache, as the CLI has it
                 default_compilation_cache()
             _BUILT.append(key)
-            fut = _FUTURES[key] = _POOL.submit(build, *key)
+            fut = _FUTURES[key] = _POOL.submit(_timed, *key)
     return fut
+
+
+def _timed(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
+    t0 = time.perf_counter()
+    out = build(kind, cfg, n_dev, size)
+    _SECONDS[(kind, cfg, n_dev, size)] = time.perf_counter() - t0
+    return out
 
 
 def kernel(kind: str, cfg: EngineConfig, n_dev: int, size: int) -> Kernel:
@@ -172,6 +181,12 @@ def fusion_mode() -> str:
 def built() -> list:
     """The kernels this process has built, as (kind, lanes per device), in the order built."""
     return [(kind, size) for kind, _cfg, _n, size in _BUILT]
+
+
+def compile_times() -> list[tuple[str, int, float]]:
+    """(kind, lanes per device, seconds) of each kernel this process has built, in the order built
+    (a build from the persistent cache takes a fraction of a compilation's time)."""
+    return [(k[0], k[3], round(_SECONDS[k], 3)) for k in _BUILT if k in _SECONDS]
 
 
 def compiles() -> int:
