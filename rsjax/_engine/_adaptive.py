@@ -13,6 +13,7 @@ import numpy as np
 
 from .._laws import tracking_law
 from .._model import State
+from .._params import Params
 from .._reference import Reference, RefValues
 from .._status import Status
 from . import _adaptive_lane as al
@@ -34,8 +35,8 @@ BLOCK = 64
 
 @functools.lru_cache(maxsize=8)
 def layouts(cfg: EngineConfig) -> tuple[Layout, Layout]:
-    lane_dt = dtypes_of(al.Lane, al.LANE, cfg.dtype, al.PERIOD_SLOTS)
-    c_dt = dtypes_of(al.Const, al.CONST, cfg.dtype)
+    lane_dt = dtypes_of(al.Lane, cfg.dtype, al.PERIOD_SLOTS)
+    c_dt = dtypes_of(al.Const, cfg.dtype)
     every = jax.tree_util.tree_map(lambda _: True, (lane_dt, c_dt))
     return Layout((lane_dt, c_dt), every), Layout(lane_dt, every[0])
 
@@ -48,6 +49,7 @@ def key_of(cfg: EngineConfig) -> EngineConfig:
 
 
 def _running(lane: al.Lane, c: al.Const):
+    """The lanes still running (numpy on the host, traced in the kernel): the one test."""
     return (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
 
 
@@ -76,39 +78,39 @@ def start_shape(ref: Reference) -> tuple[float, ...]:
         return tuple(float(np.asarray(a)) for a in ref.shape(np.zeros(())))
 
 
-def _initial(cfg: EngineConfig, x0: np.ndarray, prm: dict, tf: float, atol, rtol, hcap) -> tuple:
+def _initial(cfg: EngineConfig, x0: np.ndarray, prm: Params, tf: float, atol, rtol, hcap) -> tuple:
     """Host lanes (numpy) for flat x0 (N, 5) and parameter arrays prm (k_u, k_v, M, T, eps)."""
-    n, T, M = x0.shape[0], prm["T"].astype(np.float64), prm["M"]
-    start = start_of(x0, prm["eps"])
+    n, T, M = x0.shape[0], prm.T.astype(np.float64), prm.M
+    start = start_of(x0, prm.eps)
     # the reference at t = 0, the same for every lane, and the first breakpoint after it
     r0 = start_shape(cfg.reference)
     ref0 = RefValues(*(a * sc for a, sc in zip(r0, (M, M, M * T, M * T))))
     with np.errstate(over="ignore", invalid="ignore"):
-        u0, v0 = tracking_law(State(*(x0[:, i] for i in range(5))), ref0, prm["k_u"], prm["k_v"])
+        u0, v0 = tracking_law(State(*(x0[:, i] for i in range(5))), ref0, prm.k_u, prm.k_v)
     breaks = cfg.reference.breaks
     brk = T * min((b for b in breaks if b > 1e-12), default=1.0 + breaks[0])
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     given = dict(h=h0, h_ctrl=h0, u=np.asarray(u0), v=np.asarray(v0), t_brk=brk)
-    lane = initial_of(al.Lane, al.LANE, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
+    lane = initial_of(al.Lane, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
     values = dict(
-        k_u=prm["k_u"],
-        k_v=prm["k_v"],
+        k_u=prm.k_u,
+        k_v=prm.k_v,
         M=M,
         T=T,
-        eps2=prm["eps"] ** 2,
+        eps2=prm.eps**2,
         tf=np.full(n, tf),
         atol=atol,
         rtol=rtol,
         vmax=0.5 * start.n2 * (1 + cfg.v_rtol) + 1e-300,
         hcap=al.H_MAX if hcap is None else hcap,
     )
-    return lane, initial_of(al.Const, al.CONST, start, cfg.dtype, values)
+    return lane, initial_of(al.Const, start, cfg.dtype, values)
 
 
 class PairRun:
     """One run of flat host lanes through the adaptive kernel (a Stepper)."""
 
-    def __init__(self, cfg: EngineConfig, x0, prm: dict, tf: float, atol, rtol, n_dev: int, hcap=None):
+    def __init__(self, cfg: EngineConfig, x0, prm: Params, tf: float, atol, rtol, n_dev: int, hcap=None):
         self.cfg, self.n_dev, self.tf = key_of(cfg), n_dev, float(tf)
         lane, const = _initial(self.cfg, x0, prm, tf, atol, rtol, hcap)
         pad = pad_of(lane, const, status=Status.CONVERGED)
@@ -120,10 +122,7 @@ class PairRun:
         return self.host.lane
 
     def running(self) -> np.ndarray:
-        lane, c = self.host.lane, self.host.c
-        return np.flatnonzero(
-            (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
-        )
+        return np.flatnonzero(_running(self.host.lane, self.host.c))
 
     def advance(self, idx: np.ndarray) -> None:
         lane, host = self.lane, self.host
@@ -157,26 +156,20 @@ class PairRun:
         state = np.stack(list(lane.s)).astype(np.float64)
         state[:, hit] = np.stack(list(lane.s_hit))[:, hit]
         t_event = np.where(hit | failed, lane.hit_t, np.where(inside0, 0.0, np.nan)).astype(np.float64)
-        nan = np.full(n, np.nan)
-
-        def rec(a):
-            return np.array(a, np.float64) if self.cfg.records else nan.copy()
-
-        return EngineResult(
+        return EngineResult.of(
+            self.cfg.records,
             state=state,
             status=status,
             t_event=t_event,
             entry_n2=np.where(converged, lane.depth, np.nan).astype(np.float64),
             prior_n2=lane.prior.astype(np.float64),
-            n2max=rec(lane.n2max),
-            peak_u=rec(lane.peak_u),
-            peak_v=rec(lane.peak_v),
-            effort=rec(lane.effort),
+            n2max=lane.n2max,
+            peak_u=lane.peak_u,
+            peak_v=lane.peak_v,
+            effort=lane.effort,
             periods=self.periods,
             store=np.zeros((0, 5, n)),
             horizon=np.full(n, self.tf),
             step=lane.h_big.astype(np.float64),
             steps=lane.n_acc.astype(np.int64),
-            w_used=np.zeros(n, bool),
-            unverified=np.zeros(n, bool),
         )
