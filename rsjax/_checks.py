@@ -1,4 +1,3 @@
-# pyright: basic
 """Every input check, in one place. Each runs on host values, before anything is compiled, and raises
 ValueError whose message starts with the name of the parameter ("tf: must be ..."): the CLI maps
 that name to its flag, and a TOML key path ("run.tf") is a name too.
@@ -169,7 +168,14 @@ def times(tf, dt, T, names=("tf", "dt", "T")) -> tuple[float, float]:
     (named ``names``: the API's arguments, or a config's keys)."""
     n_tf, n_dt, n_T = names
     tf, dt = positive_scalar(n_tf, tf), positive_scalar(n_dt, dt)
-    T = positive(n_T, T)
+    step_grid(tf, dt, positive(n_T, T), names)
+    return tf, dt
+
+
+def step_grid(tf: float, dt: float, T, names=("tf", "dt", "T")) -> None:
+    """The relations times() checks, of values each already checked positive (a validated
+    config's): dt small against the shortest T, few enough steps per period and to tf."""
+    n_tf, n_dt, n_T = names
     t_min, t_max = float(np.min(T)), float(np.max(T))
     if dt > t_min / MIN_STEPS_PER_PERIOD:
         raise ValueError(
@@ -183,7 +189,6 @@ def times(tf, dt, T, names=("tf", "dt", "T")) -> tuple[float, float]:
             "steps per period (the engine counts them in int32)"
         )
     step_count(tf, dt, name=n_dt if dt < TINY_DT else n_tf)
-    return tf, dt
 
 
 def step_count(tf: float, h: float, name: str = "tf") -> None:

@@ -1,4 +1,3 @@
-# pyright: basic
 """Landscapes: grids of (k_u, k_v, M, T) evaluated on one seeded set of initial conditions, written
 as an xarray Dataset (netCDF, or Zarr when installed) with per-point summaries and the config.
 

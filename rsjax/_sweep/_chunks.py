@@ -1,4 +1,3 @@
-# pyright: basic
 """The chunk layout of a sweep store: which trajectories a chunk holds, where the store of an output
 lies, the checksum of a chunk's array, and the canonical form of what a chunk writes."""
 

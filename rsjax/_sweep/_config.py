@@ -1,4 +1,3 @@
-# pyright: basic
 """A sweep's configuration: the TOML schema, its validation into a SweepConfig, the initial conditions
 and the key that says what the stored numbers depend on."""
 
@@ -207,7 +206,7 @@ def _normalise(raw, base: str) -> dict:
         "run.near_miss_margin", given.get("near_miss_margin", Options.near_miss_margin), 0.0, WINDOW
     )
     if "tol" in given:
-        run["tol"] = _checks.positive_scalar("run.tol", given["tol"])
+        run["tol"] = _checks.tolerance("run.tol", given["tol"])
     if "peak_control_bound" in given:
         run["peak_control_bound"] = _checks.positive_scalar(
             "run.peak_control_bound", given["peak_control_bound"]
@@ -236,7 +235,7 @@ def sweep_shape(cfg: dict, x0: np.ndarray) -> tuple:
     return tuple(len(cfg["grid"][k]) for k in GRID_KEYS) + (len(x0),)
 
 
-def config_hash(cfg: dict, x0: np.ndarray, n_p: int | None) -> str:
+def config_hash(cfg: collections.abc.Mapping, x0: np.ndarray, n_p: int | None) -> str:
     """What the stored numbers depend on, hashed: the grid, the initial conditions themselves (not the
     file they came from), the run settings (eps, tf, dt or tol, dtype, near_miss_margin) and the
     engine's shared steps per period (None with tol). The chunk size, the output path,

@@ -1,4 +1,3 @@
-# pyright: basic
 """Figures of a landscape: the best point found here, drawn by rsjax._plot (which imports nothing
 from the sweep)."""
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """Writing a landscape atomically (netCDF or Zarr, under a temporary name renamed into place) and
 opening one back."""
 

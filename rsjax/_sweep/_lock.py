@@ -1,4 +1,3 @@
-# pyright: basic
 """The lock a running sweep holds on its store: an flock on ``PATH.lock`` beside it (released by the
 kernel when the process dies, so never stale), or an exclusive-create file where the file system has
 no flock (taken over from a dead holder on this host). The file names its holder.

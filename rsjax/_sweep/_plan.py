@@ -79,13 +79,14 @@ def _free_files(path: str) -> int | None:
 
 def _steps(run: dict, T: np.ndarray) -> tuple:
     """(steps per period (None with tol), the most steps a trajectory takes), each checked against
-    the engine's int32 counters and named by its TOML key."""
+    the engine's int32 counters and named by its TOML key. The values themselves were checked
+    where the config was read (SweepConfig): here only what they make together."""
     t_min, t_max = float(T.min()), float(T.max())
     tf = run["tf"]
     if run.get("tol") is None:
         from .._params import steps_per_period
 
-        _checks.times(tf, run["dt"], T, names=("run.tf", "run.dt", "grid.T"))  # the TOML keys
+        _checks.step_grid(tf, run["dt"], T, names=("run.tf", "run.dt", "grid.T"))  # the TOML keys
         n_p = steps_per_period(t_max, run["dt"])
         if n_p > _checks.MAX_STEPS:
             raise ValueError(
@@ -99,7 +100,6 @@ def _steps(run: dict, T: np.ndarray) -> tuple:
         from .._engine import H_MAX
 
         n_p = None
-        _checks.tolerance("run.tol", run["tol"])
         # the adaptive path chooses its own steps: the plan counts them at its longest step, which
         # must leave the int32 counters room
         h_min = t_min * H_MAX
@@ -133,14 +133,40 @@ def plan_sweep(
     than the store's file system has room for, or more bytes than the free bytes of their file
     systems (the output whole, the store uncompressed where it is not there yet: an upper bound,
     both added up where they share a file system; rsjax._checks.disk_space)."""
+    from ._executors import EXECUTORS
+
     cfg = SweepConfig.from_dict(cfg)
+    _checks.choice("executor", executor, EXECUTORS)
+    if workers is not None:
+        _checks.integer("workers", workers)
+    return make_plan(cfg, requested_chunk_size(cfg, chunk_size), executor, scheduler, workers, store, output)
+
+
+def requested_chunk_size(cfg: SweepConfig, chunk_size: int | None) -> int:
+    """The chunk size asked for: ``chunk_size`` (checked here), else the config's (checked where
+    it was read), else DEFAULT_CHUNK_SIZE."""
+    if chunk_size is not None:
+        return _checks.integer("chunk_size", chunk_size)
+    return int(cfg["run"].get("chunk_size", DEFAULT_CHUNK_SIZE))
+
+
+def make_plan(
+    cfg: SweepConfig,
+    requested: int,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    store: str | None,
+    output: str | None,
+) -> dict:
+    """plan_sweep of arguments already checked (run_sweep's, plan_sweep's): the same dict, the same
+    refusals of what cannot fit."""
     run = cfg["run"]
     axes = [np.asarray(cfg["grid"][k], dtype=np.float64) for k in GRID_KEYS]
     n_points = int(np.prod([len(a) for a in axes]))
     n_ic = _ic_count(cfg["initial_conditions"])
     n_total = n_points * n_ic
-    requested = chunk_size if chunk_size is not None else run.get("chunk_size", DEFAULT_CHUNK_SIZE)
-    cs = min(_checks.integer("chunk_size", requested), n_total)
+    cs = min(requested, n_total)
     n_chunks = -(-n_total // cs)
     n_p, steps = _steps(run, axes[3])
     m = _memory(n_points, n_ic, cs, n_chunks, run["floquet"], executor, scheduler, workers)

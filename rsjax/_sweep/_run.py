@@ -14,7 +14,6 @@ import numpy as np
 from .. import _checks
 from .._params import steps_per_period
 from ._config import (
-    DEFAULT_CHUNK_SIZE,
     GRID_KEYS,
     SweepConfig,
     config_hash,
@@ -70,9 +69,9 @@ def run_sweep(
     executor: "local" (this process, sharded over its JAX devices) or "dask" (``scheduler``: a Dask
         scheduler address; else a LocalCluster of ``workers`` spawned processes).
     progress: a tqdm bar over the chunks; log: a callable taking one-line notes (resume, chunking,
-        each damaged chunk recomputed); on_start: called once everything is checked and the store
-        is open, before any chunk is computed (the CLI's "sweep: ..." line, never before a
-        refusal). The plan (plan_sweep) goes to the "rsjax" logger at debug
+        each damaged chunk recomputed); on_start: called with the plan (plan_sweep's dict) once
+        everything is checked and the store is open, before any chunk is computed (the CLI's
+        "sweep: ..." line, never before a refusal). The plan (plan_sweep) goes to the "rsjax" logger at debug
         level, and what cannot fit is refused before any work.
 
     Every chunk carries checksums of its data; before the output is assembled every chunk is
@@ -81,7 +80,7 @@ def run_sweep(
     StoreDamaged (an OSError) naming the chunk. The result is bit-for-bit the same whatever the
     chunk size, the executor, how often the run was interrupted and resumed, or what was healed.
     """
-    from ._plan import describe, plan_sweep
+    from ._plan import describe, make_plan
 
     cfg = SweepConfig.from_dict(cfg)
     log = log or (lambda msg: None)
@@ -89,16 +88,14 @@ def run_sweep(
         cfg, chunk_size, executor, scheduler, workers, overwrite, progress, retries, output, store
     )
     # before anything is sampled, compiled or written: refuses what cannot fit
-    planned = plan_sweep(
-        cfg, requested, executor=executor, scheduler=scheduler, workers=workers, store=store, output=output
-    )
+    planned = make_plan(cfg, requested, executor, scheduler, workers, store, output)
     logging.getLogger("rsjax").debug(describe(planned))
 
     t0 = time.perf_counter()
     plan, cstore, shape = _open(cfg, store, requested, overwrite)
     try:
         if on_start is not None:
-            on_start()
+            on_start(planned)
         _note_devices(executor, log)
         asked = min(requested, plan.n_total)
         if cstore.chunk_size != asked:
@@ -130,6 +127,7 @@ def _check_arguments(
     """run_sweep's own arguments, checked before the plan: returns the chunk size asked for and the
     store (default beside the output)."""
     from ._executors import EXECUTORS
+    from ._plan import requested_chunk_size
     from ._store import default_store_path
 
     _checks.choice("executor", executor, EXECUTORS)
@@ -148,8 +146,7 @@ def _check_arguments(
         from ._executors import _import_distributed
 
         _import_distributed()
-    requested = chunk_size if chunk_size is not None else cfg["run"].get("chunk_size", DEFAULT_CHUNK_SIZE)
-    requested = _checks.integer("chunk_size", requested)
+    requested = requested_chunk_size(cfg, chunk_size)
     if output is not None:
         _checks.writable(output_path(output, "output"), "output")
         store = store or default_store_path(output)

@@ -1,4 +1,3 @@
-# pyright: basic
 """One function per subcommand: turn the parsed flags into one API call, then hand the result to
 its formatter (rsjax.cli._format) and the shared writers (--out, --plots). No value is checked
 here: the API checks them all, and rsjax.cli.main maps its errors to the flags."""
@@ -186,21 +185,18 @@ def sweep(a):
         cfg = cfg.replace(output={"path": a.out})
     path = cfg["output"]["path"]
     store = a.store or default_store_path(path)
-    # the plan first: it samples no initial condition and compiles nothing, and refuses what
-    # cannot fit before any work
-    plan = plan_sweep(
-        cfg,
-        a.chunk_size,
-        executor=a.executor,
-        scheduler=a.scheduler,
-        workers=a.workers,
-        store=store,
-        output=path,
-    )
-    if a.dry_run:
+    if a.dry_run:  # the plan alone: it samples no initial condition and compiles nothing
+        plan = plan_sweep(
+            cfg,
+            a.chunk_size,
+            executor=a.executor,
+            scheduler=a.scheduler,
+            workers=a.workers,
+            store=store,
+            output=path,
+        )
         emit(a, {"plan": plan, "output": path, "store": store}, describe_plan(plan).splitlines())
         return
-    n, n_ic = plan["grid_points"], plan["initial_conditions"]
     where = _where(a)
     # said once every check has passed and the store is open: a refusal is one line, not two
     ds = run_sweep(
@@ -214,11 +210,11 @@ def sweep(a):
         overwrite=a.overwrite,
         progress=not a.quiet,
         log=log.info,
-        on_start=lambda: log.info(
+        on_start=lambda plan: log.info(
             "sweep: %d grid points x %d initial conditions = %d trajectories on %s -> %s (chunk store %s)",
-            n,
-            n_ic,
-            n * n_ic,
+            plan["grid_points"],
+            plan["initial_conditions"],
+            plan["trajectories"],
             where,
             path,
             store,

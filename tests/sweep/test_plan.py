@@ -106,8 +106,12 @@ def test_plan_is_logged_and_a_large_assembly_streams(cfg, reference, copy, tmp_p
 
     monkeypatch.setattr(ChunkStore, "read", counted)
     records = []
-    handler = logging.Handler(logging.DEBUG)
-    handler.emit = records.append
+
+    class Records(logging.Handler):
+        def emit(self, record):
+            records.append(record)
+
+    handler = Records(logging.DEBUG)
     logger = logging.getLogger("rsjax")
     level = logger.level
     logger.setLevel(logging.DEBUG)
@@ -193,7 +197,7 @@ def test_a_full_disk_while_writing_the_output_says_so(cfg, copy, tmp_path, monke
     monkeypatch.setattr(_run, "write", full)
     with pytest.raises(OSError) as e:
         run_sweep(cfg, store=copy, output=str(tmp_path / "o.nc"))
-    msg = e.value.strerror
+    msg = str(e.value.strerror)
     assert "\n" not in msg and msg.startswith("output.path: writing") and "No space left on device" in msg, (
         msg
     )
@@ -272,3 +276,34 @@ def test_a_full_disk_as_the_lock_is_taken_names_the_lock_file(cfg, tmp_path, mon
         run_sweep(cfg, store=path)
     assert e.value.strerror == f"store: cannot lock {path}.lock (No space left on device)"
     assert os.listdir(tmp_path) == []
+
+
+def test_a_sweep_checks_each_value_once_and_plans_once(cfg, config_path, tmp_path, monkeypatch):
+    # before: run_sweep checked chunk_size and the config's tf, dt, T and tol again in its plan, and
+    # `rsjax sweep` made the plan twice (plan_sweep, then run_sweep's own)
+    import collections
+
+    from helpers import run_cli_here
+
+    from rsjax import _checks
+
+    seen = collections.Counter()
+    for fn in ("integer", "positive_scalar", "positive", "tolerance"):
+        real = getattr(_checks, fn)
+
+        def counted(name, *a, _f=fn, _real=real, **k):
+            seen[_f, name] += 1
+            return _real(name, *a, **k)
+
+        monkeypatch.setattr(_checks, fn, counted)
+    plans = []
+    real_plan = _plan.make_plan
+    monkeypatch.setattr(_plan, "make_plan", lambda *a, **k: plans.append(1) or real_plan(*a, **k))
+    run_sweep(cfg, chunk_size=8)
+    assert seen["integer", "chunk_size"] == 1 and len(plans) == 1, (seen, plans)
+    assert not [k for k in seen if k[1].startswith(("run.", "grid."))], seen  # checked when read
+    seen.clear()
+    monkeypatch.chdir(tmp_path)
+    r = run_cli_here(["sweep", config_path, "--quiet", "--chunk-size", 8, "--out", tmp_path / "s.nc"])
+    assert r.returncode == 0, r.stderr
+    assert len(plans) == 2 and seen["integer", "chunk_size"] == 1, (seen, plans)
