@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import platform
+import time
+from typing import Any
 
 from .._runtime import usable_cores
 
@@ -41,3 +43,10 @@ def machine() -> dict:
     except ImportError:
         pass
     return info
+
+
+def timed(fn) -> tuple[float, Any]:
+    """(the seconds ``fn()`` took, what it returned)."""
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out

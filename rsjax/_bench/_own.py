@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from .._ics import sample_ics
+from ._cases import timed
 
 
 def _answered(ex):
@@ -34,11 +35,8 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
         reference=REF, dtype=dtype, records=records, stiff_check=stiff_check, dip_check=dip_check
     )
     # cold compile = the first call minus the second (the same work, every kernel it needs built)
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        raw = _engine.run(cfg, x0, prm, n_p, case["tf"])
-        times.append(time.perf_counter() - t0)
+    runs = [timed(lambda: _engine.run(cfg, x0, prm, n_p, case["tf"])) for _ in range(3)]
+    times, raw = [t for t, _ in runs], runs[-1][1]
     compile_s = times[0] - min(times[1:])
     hit = np.where(raw["status"] == _engine.CONVERGED, raw["hit_k"] * raw["h"] + raw["tau_hit"], np.nan)
     # new parameter values through the same shapes: nothing may recompile
@@ -109,19 +107,18 @@ def _stiff_cost(case, tol=None):
             rsjax.params(k_u=np.repeat(KU.ravel(), n_ic), k_v=np.repeat(KV.ravel(), n_ic)),
         ),
     }
-    secs, dt = {}, (0.01 if tol is None else None)
-    failed = 0
+    secs, sols, dt = {}, {}, (0.01 if tol is None else None)
     for name, (x, p) in runs.items():
         rsjax.simulate(x, p, tf=600.0, dt=dt, tol=tol, options=opts)  # compile
         t0 = time.perf_counter()
-        sol = rsjax.simulate(x, p, tf=600.0, dt=dt, tol=tol, options=opts)
+        sols[name] = rsjax.simulate(x, p, tf=600.0, dt=dt, tol=tol, options=opts)
         secs[name] = time.perf_counter() - t0
-        failed += int(sol.failed.sum())
+    failed = sum(int(sol.failed.sum()) for sol in sols.values())
     return dict(
         failed=failed,
         seconds=secs["grid"],
         compile_s=0.0,
-        hits=sol.hitting_time * np.nan,
+        hits=sols["grid"].hitting_time * np.nan,
         seconds_paper_gains=secs["paper"],
         seconds_gain_grid=secs["grid"],
         cost_ratio=secs["grid"] / secs["paper"],

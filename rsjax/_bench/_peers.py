@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from .._ics import sample_ics
+from ._cases import timed
 
 
 def _diffrax(case, adaptive: bool):
@@ -256,12 +257,14 @@ def _plain_rk4(case):
     t0 = time.perf_counter()
     compiled = fn.lower(x0).compile()
     compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        hit = np.asarray(jax.block_until_ready(compiled(x0)))
-        times.append(time.perf_counter() - t0)
-    return dict(seconds=min(times), compile_s=compile_s, hits=np.where(hit >= 0, hit, np.nan), devices=n_dev)
+    runs = [timed(lambda: np.asarray(jax.block_until_ready(compiled(x0)))) for _ in range(2)]
+    hit = np.asarray(runs[-1][1])
+    return dict(
+        seconds=min(t for t, _ in runs),
+        compile_s=compile_s,
+        hits=np.where(hit >= 0, hit, np.nan),
+        devices=n_dev,
+    )
 
 
 def _reference_table(n_p: int, h: float, M: float, T: float):
