@@ -1,4 +1,3 @@
-# pyright: basic
 """CF-conventional datasets: one vocabulary of units and long names for every variable rsjax writes,
 the status as CF flags, named dims for product grids, and the global attributes (Conventions,
 title, history, source, config). Shared by Solution.to_xarray, the sweep landscape, Settle,

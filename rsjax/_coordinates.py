@@ -1,4 +1,3 @@
-# pyright: basic
 """Remark 2: the change of coordinates between the nilpotent approximation of the plate-ball system
 used by Oriolo and Vendittelli (zh1..zh5, inputs w1, w2) and system (1), with (v, u) = (w1, w2).
 

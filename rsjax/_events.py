@@ -1,4 +1,3 @@
-# pyright: basic
 """Entries into the eps-ball inside a step, for ONE trajectory (vmapped in rsjax._engine).
 
 |x^| oscillates with period T/2 and its minima shrink slowly, so the first entry into the ball is

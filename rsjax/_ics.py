@@ -1,4 +1,3 @@
-# pyright: basic
 """Initial conditions: seeded samples on the sphere or in the ball, and arrays read from files."""
 
 from __future__ import annotations

@@ -1,4 +1,3 @@
-# pyright: basic
 """Ctrl-C for the ``rsjax`` command line, from its first instant to its last.
 
 Python's own handling loses a Ctrl-C in three places: before the CLI's ``try`` is entered (during

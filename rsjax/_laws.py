@@ -1,4 +1,3 @@
-# pyright: basic
 """The tracking law (13)-(14) and the regulator (16)-(17), for ONE trajectory."""
 
 from __future__ import annotations

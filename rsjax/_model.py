@@ -1,4 +1,3 @@
-# pyright: basic
 """System (1), the tracking error (9), the Lyapunov function V, and a stiffness bound; all for ONE
 trajectory (scalars in, scalars out), to be vmapped in one place (rsjax._engine)."""
 

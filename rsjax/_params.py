@@ -1,4 +1,3 @@
-# pyright: basic
 """Regulator parameters as a pytree of arrays, the paper's values, and the shared step grid."""
 
 from __future__ import annotations

@@ -1,4 +1,3 @@
-# pyright: basic
 """Virtual trajectories: the reference class S_M of Definition 1, the paper's pair (5)-(8), a smooth
 pair, user-supplied pairs, and the numerical check that a pair really belongs to S_M with (4).
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """A differentiable rollout of the tracking closed loop for ONE trajectory: the pure function the
 convergence metrics (rsjax._metrics) are built on.
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """Distribution-free statistics of hitting times, from scipy.stats: the Kaplan-Meier survival curve
 with right-censoring at the horizon, order-statistic (binomial) confidence intervals of quantiles,
 and the exceedance bound that a sample maximum supports.

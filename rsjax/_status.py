@@ -1,4 +1,3 @@
-# pyright: basic
 """How a trajectory ended: one enumeration, used by the engine, results, stores and datasets."""
 
 from __future__ import annotations

@@ -1,4 +1,3 @@
-# pyright: basic
 """Type aliases the annotations share (this module imports nothing of rsjax)."""
 
 from __future__ import annotations

@@ -1,4 +1,3 @@
-# pyright: basic
 """The package version, read from its installed metadata: pyproject.toml sets it, in one place."""
 
 from importlib.metadata import PackageNotFoundError, version

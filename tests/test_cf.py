@@ -1,4 +1,3 @@
-# pyright: basic
 """rsjax._cf and the datasets built with it: CF units, long names, flags, named product dims."""
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from rsjax import _checks
         (1 + 2j, "complex"),
         (np.array([1.0, 2.0 + 1j]), "complex"),
         (np.datetime64("2026-01-01"), "datetimes"),
-        (np.ma.masked_array([1.0, 2.0], mask=[0, 1]), "masked"),
+        (np.ma.masked_array([1.0, 2.0], mask=[False, True]), "masked"),
         ([1.0, [2.0, 3.0]], "an array of numbers"),
         (np.array([True, False]), "booleans"),
         (None, "None"),
@@ -162,7 +162,7 @@ def test_options_may_be_a_dict_of_its_fields():
     with pytest.raises(ValueError, match="^options.dtyp: unknown option"):
         rsjax.simulate(rsjax.PAPER_X0, options={"dtyp": "float32"})
     with pytest.raises(ValueError, match="^options: expected rsjax.Options or a dict"):
-        rsjax.simulate(rsjax.PAPER_X0, options=["float32"])
+        rsjax.simulate(rsjax.PAPER_X0, options=["float32"])  # pyright: ignore[reportArgumentType]  (a wrong type)
 
 
 def test_devices_beyond_those_present_are_refused_before_the_run():
@@ -214,11 +214,11 @@ def test_sweep_config_is_a_read_only_mapping_of_its_sections():
     cfg = rsjax.SweepConfig.from_dict({"grid": {"k_u": [1.0, 2.0]}})
     assert cfg["grid"]["k_u"] == [1.0, 2.0] and set(cfg) == {"grid", "initial_conditions", "run", "output"}
     with pytest.raises(dataclasses.FrozenInstanceError):
-        cfg.run = {}
+        cfg.run = {}  # pyright: ignore[reportAttributeAccessIssue]  (refused: read-only)
     assert cfg.replace(output={"path": "x.zarr"})["output"]["path"] == "x.zarr"
     assert rsjax.SweepConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
     with pytest.raises(ValueError, match="^config: expected a mapping"):
-        rsjax.run_sweep([1, 2])
+        rsjax.run_sweep([1, 2])  # pyright: ignore[reportArgumentType]  (a wrong type)
 
 
 # ---- refusals before any work (issue 24, 30) ---------------------------------------------------

@@ -1,4 +1,3 @@
-# pyright: basic
 """Remark 2's change of coordinates (as corrected in rsjax._coordinates): a diffeomorphism between the
 nilpotent coordinates zh1..zh5 and the state of (1) that carries the nilpotent system onto (1) with
 (v, u) = (w1, w2)."""

@@ -21,6 +21,7 @@ import pathlib
 import re
 
 import pytest
+from helpers import load_module
 
 import rsjax
 
@@ -34,10 +35,7 @@ KNOWN_UNDOCUMENTED: set = set()
 
 
 def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"_rsjax_docs_{name}", DOCS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_module(f"_rsjax_docs_{name}", DOCS / f"{name}.py")
 
 
 def _directives() -> dict[str, list[str]]:

@@ -1,4 +1,3 @@
-# pyright: basic
 """Floquet monodromy against independent references: a finite-difference monodromy of the flow on a
 non-stiff point, and an implicit (Radau) solve of the variational equation on a stiff point (both
 stored: tests/helpers/oracles.py)."""

@@ -13,9 +13,11 @@ def test_gradient_checks_itself_against_the_other_mode_and_differences():
     # the Floquet radius compiles in seconds; test_metrics checks tau's derivatives themselves
     g = gradient("spectral_radius", rsjax.params(), check=True, floquet_steps=512)
     assert g.value == pytest.approx(PAPER_RHO, abs=5e-6)
-    assert g.check["max_rel_diff_other_mode"] < 1e-9
-    assert g.check["max_rel_diff_finite_difference"] < 1e-4
-    assert all(g.check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4) for k in g.gradient)
+    check = g.check
+    assert check is not None
+    assert check["max_rel_diff_other_mode"] < 1e-9
+    assert check["max_rel_diff_finite_difference"] < 1e-4
+    assert all(check["finite_difference"][k] == pytest.approx(g.gradient[k], rel=1e-4) for k in g.gradient)
     d = g.to_dict()
     assert set(d["gradient"]) == {"k_u", "k_v", "M", "T"}
     assert d["config"]["floquet_steps"] == 512 and d["mode"] == "reverse"
@@ -28,14 +30,16 @@ def test_batch_forms_and_nan_reasons():
     assert np.isnan(g.value)
     d = g.to_dict()
     assert d["value"] is None
-    assert "did not reach the eps-ball" in g.nan_reason and " of 3 trajectories" in g.nan_reason
+    why = str(g.nan_reason)
+    assert "did not reach the eps-ball" in why and " of 3 trajectories" in why
     # no value, no gradient: NaN, never the zero a masked NaN differentiates to
     assert all(np.isnan(v) for v in g.gradient.values()) and not g.finite
     assert all(v is None for v in d["gradient"].values())
     # the reason says which horizon would do, and it does
+    assert g.suggestion is not None
     tf = g.suggestion["tf"]
-    assert tf > 60.0 and f"tf={tf:g} should do" in g.nan_reason and d["suggestion"] == {"tf": tf}
-    assert "--" not in g.nan_reason and "--" not in str(g.summary())  # Python speaks Python, not flags
+    assert tf > 60.0 and f"tf={tf:g} should do" in why and d["suggestion"] == {"tf": tf}
+    assert "--" not in why and "--" not in str(g.summary())  # Python speaks Python, not flags
     ok = gradient("max_hitting_time", rsjax.params(), x, tf=tf, mode="forward")
     assert ok.finite and all(np.isfinite(v) and v != 0 for v in ok.gradient.values())
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """The tracking law (13)-(14) against the error model (11) and the Lyapunov derivative (A1), the
 regulator (16)-(17) (switch on |x^|), and x_r(kT) = y_r(kT) = 0 for k = 0, 1, 2, ..."""
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """The imports inside rsjax run one way: no circle, and no module imports from a layer above its
 own. Read from the source (ast), lazy imports inside functions included: a lazy import is still a
 dependency, only a later one.

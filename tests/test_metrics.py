@@ -1,4 +1,3 @@
-# pyright: basic
 """The differentiable metrics: values against the engine, gradients against central differences and
 against the other autodiff mode, the implicit-function derivative of tau against the issue's
 reference values (finite differences of a tight SciPy solve), and the surrogate's continuity."""

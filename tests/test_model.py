@@ -1,4 +1,3 @@
-# pyright: basic
 """System (1), |x^|^2, the tracking error (9) (corrected), the bracket of (12)-(14) (corrected), and
 the stiffness estimate of rsjax._model against the closed-loop Jacobian."""
 

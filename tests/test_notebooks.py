@@ -24,6 +24,7 @@ import subprocess
 import sys
 
 import pytest
+from helpers import load_module
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
@@ -54,12 +55,8 @@ def kernel_env(tmp_path_factory):
 
 def _docs_notebooks():
     """docs/notebooks.py: the one place a study is executed, cached for the docs site."""
-    import importlib.util
 
-    spec = importlib.util.spec_from_file_location("_rsjax_docs_notebooks", ROOT / "docs" / "notebooks.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_module("_rsjax_docs_notebooks", ROOT / "docs" / "notebooks.py")
 
 
 @pytest.fixture(scope="session", autouse=True)

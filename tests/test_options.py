@@ -1,4 +1,3 @@
-# pyright: basic
 """Each default in one home (rsjax._options): no numeric default of tf, dt or stiff_limit is written
 in more than one signature of the package, and the CLI's defaults are the API's."""
 

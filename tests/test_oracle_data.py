@@ -1,4 +1,3 @@
-# pyright: basic
 """The stored oracle values (tests/data/oracles.json, made by tests/data/regenerate.py): complete,
 and, under --runslow, what the independent solvers in tests/helpers/oracles.py give today."""
 

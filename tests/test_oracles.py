@@ -1,4 +1,3 @@
-# pyright: basic
 """rsjax._oracles: the independent reference solvers agree with each other.
 
 The scipy solver uses its own numpy transcription of (1), (13)-(14), (5)-(8); the diffrax solver

@@ -194,7 +194,7 @@ def test_refuses_non_periodic():
 
 @pytest.mark.parametrize("which", ["u", "v"])
 def test_refuses_non_callable(which):
-    args = [paper_u, paper_v]
+    args: list = [paper_u, paper_v]
     args[0 if which == "u" else 1] = 1.0
     with pytest.raises(ValueError, match=f"{which}_bar.*callable"):
         rsjax.custom_reference(*args)

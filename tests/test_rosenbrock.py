@@ -1,4 +1,3 @@
-# pyright: basic
 """The stiff step of the careful path (rsjax._rosenbrock.w_step, ROS34PW2): its coefficients satisfy
 the order conditions, its convergence order fitted against a tight Radau solve is 3, and it stays
 stable at a step where RK4 blows up in the large-gain corner."""

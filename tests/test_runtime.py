@@ -70,10 +70,10 @@ def test_an_unusable_compilation_cache_is_a_warning_not_a_crash(tmp_path):
 
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    before = jax.config.jax_compilation_cache_dir
+    before = getattr(jax.config, "jax_compilation_cache_dir")  # noqa: B009  (an option jax.config does not declare)
     with pytest.warns(UserWarning, match="compilation cache: cannot use"):
         assert rsjax.enable_compilation_cache(str(blocker / "jax")) is None
-    assert jax.config.jax_compilation_cache_dir == before
+    assert getattr(jax.config, "jax_compilation_cache_dir") == before  # noqa: B009
 
 
 def test_rsjax_fusion_off_leaves_jax_alone():

@@ -1,6 +1,7 @@
 """settle(): T(eps, r) from below, checked against plain simulation of the same samples."""
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ def test_tiny_budget_against_plain_simulation():
     sol = rsjax.simulate(res.initial_states, rsjax.params(), tf=450.0, options=OPTS)
     ht = sol.hitting_time
     assert res.T_estimate == pytest.approx(np.nanmax(ht), abs=1e-12)
-    assert np.allclose(res.worst_x0, res.initial_states[np.nanargmax(ht)])
+    assert res.worst_x0 is not None and np.allclose(res.worst_x0, res.initial_states[np.nanargmax(ht)])
     assert res.not_converged_fraction == pytest.approx(np.mean(~sol.converged))
     # survival curve: P(tau > t) from the same hitting times (non-converged count as > t)
     for t in (50.0, 150.0, 300.0):
@@ -97,6 +98,7 @@ def test_tol_against_plain_simulation():
     assert d["tol"] == 0.05 and d["dt"] == sol.config["dt"] and d["dt"] > 0.01
     # the same samples at the fixed step: other bits, a T_estimate within tol of it
     fixed = settle(0.05, 1.0, count=8, seed=4, tf=300.0, verify=False, options=OPTS)
+    assert fixed.T_estimate is not None and res.T_estimate is not None
     assert fixed.T_estimate != res.T_estimate and abs(fixed.T_estimate - res.T_estimate) < 0.05
 
 
@@ -134,7 +136,7 @@ def test_unverified_worst_case_is_said():
 def test_adversarial_reaches_uniform_maximum():
     res = settle(0.05, 1.0, count=64, seed=0, tf=600.0, adversarial=True, options=OPTS)
     adv = res.adversarial
-    assert adv["simulations"] == 64
+    assert adv is not None and adv["simulations"] == 64
     # the candidates are not draws from the measure: the exceedance counts the 64 draws only
     d = res.to_dict()
     assert d["exceedance"]["samples"] == d["samples"] == 64
@@ -152,7 +154,8 @@ def test_adversarial_reaches_uniform_maximum():
 def test_bad_input():
     with pytest.raises(ValueError, match="eps"):
         settle(-1.0, 1.0, count=4)
-    for kw in ({"count": 0}, {"samples": 0}):  # samples=, the former spelling, is the same check
+    kws: tuple[dict[str, Any], ...] = ({"count": 0}, {"samples": 0})
+    for kw in kws:  # samples=, the former spelling, is the same check
         with pytest.raises(ValueError, match="^count:"):
             settle(0.05, 1.0, **kw)
     with pytest.raises(ValueError, match="^radius:"):
@@ -183,6 +186,7 @@ def test_settle_keeps_its_batch_and_storing_changes_no_result():
     )  # fmt: skip
     np.testing.assert_array_equal(plain.hitting_times, kept.hitting_times)
     assert plain.quantiles == kept.quantiles and plain.T_estimate == kept.T_estimate
+    assert plain.solution is not None and kept.solution is not None
     assert plain.solution.states is None and kept.solution.states is not None
     worst = int(np.nanargmax(kept.hitting_times))
     one = kept.solution.with_trajectory(worst)

@@ -220,6 +220,7 @@ def test_lyapunov_non_increasing(direction, radius, k_u, k_v):
     sol = rsjax.simulate(x0, rsjax.params(k_u=k_u, k_v=k_v), tf=V_TF, options=rsjax.Options(store_every=1))
     assert sol.status_names[()] != "failed"
     t, s = sol.times, sol.states
+    assert t is not None and s is not None  # store_every=1
     keep = np.isfinite(s).all(axis=-1)
     if sol.converged:
         keep &= t < sol.hitting_time
@@ -241,11 +242,13 @@ def test_switch_freezes_state(oracle):
     t_ref = oracle("switch_dop853")  # DOP853 at rtol 1e-10, to oracles.SWITCH_TF = V_TF
     assert abs(float(sol.hitting_time) - t_ref) < 1e-3
     assert np.linalg.norm(sol.final_state) == pytest.approx(EPS, rel=1e-6)
-    after = sol.times >= sol.hitting_time
+    times, states = sol.times, sol.states
+    assert times is not None and states is not None  # store_every=1
+    after = times >= sol.hitting_time
     before = ~after
     assert after.sum() > 100 and before.sum() > 100
-    np.testing.assert_array_equal(sol.states[after], np.broadcast_to(sol.final_state, (after.sum(), 5)))
-    assert np.all(np.linalg.norm(sol.states[before], axis=-1) >= EPS * (1 - 1e-12))
+    np.testing.assert_array_equal(states[after], np.broadcast_to(sol.final_state, (after.sum(), 5)))
+    assert np.all(np.linalg.norm(states[before], axis=-1) >= EPS * (1 - 1e-12))
     # the regulator's controls are zero once frozen
     u, v = sol.controls()
     assert np.all(u[after] == 0) and np.all(v[after] == 0)
@@ -328,6 +331,7 @@ def test_product_shapes():
 def test_stored_trajectory_shapes():
     rng = np.random.default_rng(6)
     sol = rsjax.simulate(unit(rng, 1, 0.3)[0], tf=V_TF, options=rsjax.Options(store_every=1))
+    assert sol.times is not None and sol.states is not None  # store_every=1
     assert sol.times.ndim == 1 and sol.states.shape == sol.times.shape + (5,)
     assert sol.times[0] == 0.0
 
@@ -440,7 +444,9 @@ def test_nan_never_a_hitting_time():
     # what steps split at the stiffness bound can integrate. Whatever the engine makes of each, a
     # hitting time is reported only for converged lanes.
     rng = np.random.default_rng(8)
-    X = np.concatenate([[rsjax.PAPER_X0] * 2, [[1e6, 0.0, 0.0, 0.0, 0.0]], unit(rng, 3, 0.3)])
+    X = np.concatenate(
+        [np.array([rsjax.PAPER_X0] * 2), np.array([[1e6, 0.0, 0.0, 0.0, 0.0]]), unit(rng, 3, 0.3)]
+    )
     eps = np.array([0.05, 1e-9, 0.05, 0.05, 1e-9, 0.05])
     with np.errstate(over="ignore", invalid="ignore"):
         sol = rsjax.simulate(X, rsjax.params(eps=eps), tf=150.0)

@@ -1,4 +1,3 @@
-# pyright: basic
 """rsjax._stats: the intervals and bounds settle and sweeps report do what they say, checked on a
 distribution with known quantiles (the unit exponential, F(t) = 1 - exp(-t)) by repetition.
 Vectorised over the repetitions: no JAX, well under a few seconds."""

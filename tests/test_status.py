@@ -1,4 +1,3 @@
-# pyright: basic
 """A state that overflows is FAILED: never converged, never a number where none exists."""
 
 from __future__ import annotations

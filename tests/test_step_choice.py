@@ -6,6 +6,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ import rsjax
 
 TOL = 1e-3
 # a short horizon that still sees one of the four seeded draws converge (at about 156 s)
-SMALL = dict(count=4, tf=200.0)
+SMALL: dict[str, Any] = dict(count=4, tf=200.0)
 
 # the public functions that take both dt and tol, each walked below with tol alone
 WALKED = {"simulate", "settle", "settle_surface", "landscape", "plan_simulation", "adversarial_search"}
@@ -35,6 +36,7 @@ def test_every_public_function_with_dt_and_tol_is_walked():
 
 def test_landscape_at_a_tolerance_equals_the_sweep_toml_with_run_tol(tmp_path, monkeypatch):
     land = rsjax.landscape(k_u=[3.0], k_v=[4.0], tol=TOL, floquet=False, **SMALL)
+    assert land.config is not None
     assert land.config["run"]["tol"] == TOL and land.config["run"]["dt"] is None
     ht = land.dataset["hitting_time"].values
     assert np.isfinite(ht).any()  # a real hitting time is compared below, not only NaNs
@@ -51,7 +53,8 @@ def test_landscape_at_a_tolerance_equals_the_sweep_toml_with_run_tol(tmp_path, m
             np.testing.assert_array_equal(land.dataset[name].values, ref[name].values, err_msg=name)
         assert json.loads(ref.attrs["config"])["run"]["tol"] == TOL
         # the written config reads back (it holds run.dt = None beside run.tol)
-        assert rsjax.Landscape.from_dataset(ref).config["run"]["tol"] == TOL
+        read = rsjax.Landscape.from_dataset(ref).config
+        assert read is not None and read["run"]["tol"] == TOL
 
 
 def adversarial(dt=None, tol=None):

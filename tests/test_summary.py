@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -75,7 +76,7 @@ def test_floquet_summary_is_the_cli_text_and_eps_is_the_default():
 
 
 def test_settle_and_surface_summaries_are_the_cli_text():
-    args = dict(count=16, seed=1, tf=TF)
+    args: dict[str, Any] = dict(count=16, seed=1, tf=TF)
     s = rsjax.settle(0.05, 1.0, **args, options=rsjax.Options(records=False))
     _short(s, "eps=0.05 r=1", "16 draws", "T(eps=0.05, r=1) >=")
     assert str(s.summary()) == _cli_text(["settle", "--count", "16", "--seed", "1", "--tf", TF])
@@ -97,7 +98,7 @@ def test_gradient_summary_is_the_cli_text():
 
 def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
     x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
-    kw = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, held_out=None)
+    kw: dict[str, Any] = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, held_out=None)
     res = rsjax.tune(x0, progress=True, **kw)  # crashed: TypeError, 'bool' object is not callable
     assert "tune" in capsys.readouterr().err  # the tqdm bar, on stderr
     _short(res, "softmax_settling_surrogate", "2 steps", "initial:", "final:")
@@ -105,7 +106,7 @@ def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
     rsjax.tune(x0, progress=lambda i, h: seen.append(i), **kw)  # a callable still works
     assert seen == [0, 1, 2]
     with pytest.raises(ValueError, match="progress"):
-        rsjax.tune(x0, progress="yes", **kw)
+        rsjax.tune(x0, progress="yes", **kw)  # pyright: ignore[reportArgumentType]  (a wrong type)
     assert "worst hitting time (plain simulation, 2 training ICs)" in str(res.summary())
 
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """simulate(tol=): each trajectory's hitting time is within tol of a converged reference, or the
 trajectory is flagged near_miss; the step is chosen per trajectory, so splitting a batch changes
 nothing; tol and dt are exclusive."""

@@ -1,4 +1,3 @@
-# pyright: basic
 """tune(): a short run must lower the worst hitting time that plain simulation measures, on initial
 conditions it did not train on, without exceeding the peak-control bound."""
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """Text output, one formatter per subcommand: each returns the lines to print. A result's lines are
 its ``summary()`` (rsjax._summary makes them, once), so the CLI prints what ``print(res.summary())``
 prints in Python; only the paper reproduction and the --dry-run plan are formatted here. Times are

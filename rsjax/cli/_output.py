@@ -1,4 +1,3 @@
-# pyright: basic
 """What every subcommand shares on its way out: stdout (text or one JSON object), --out FILE
 (a dataset or JSON, written atomically) and --plots DIR (figures in each --format)."""
 

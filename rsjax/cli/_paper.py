@@ -1,4 +1,3 @@
-# pyright: basic
 """Section IV of the paper reproduced (rsjax paper): initial condition (0, 0, 0, -1, 1), the values
 (18), the reference (5)-(8), and Figures 1-3."""
 

@@ -1,4 +1,3 @@
-# pyright: basic
 """The ``rsjax`` argument parser. Flags are spelled as the API's parameters (``--k-u`` for k_u,
 ``--count``, ``--radius``, ``--learning-rate``); older spellings stay as aliases. Each flag means
 one thing everywhere: ``--out FILE`` is the command's result (a dataset for .nc / .zarr, JSON for

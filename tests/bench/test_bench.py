@@ -12,7 +12,7 @@ import pytest
 from helpers import run_cli_here
 
 import rsjax
-from rsjax._bench import _peers, _run
+from rsjax._bench import _peers, _run, standard_case
 from rsjax._bench._run import BASE, C_ROW, WORKERS, plan_rows, select
 
 
@@ -102,7 +102,7 @@ def test_own_c_yardstick_hits_at_the_first_grid_point_inside():
     # RK4 on rsjax's grid and initial conditions: each hit is the first grid point at or after the
     # entry rsjax locates inside a step, so C's time is rsjax's rounded up to the grid (a dip that
     # starts and ends between two grid points aside: none among these lanes at this step)
-    case = dict(rsjax._bench.standard_case(quick=True), n=32, tf=150.0)
+    case = dict(standard_case(quick=True), n=32, tf=150.0)
     got = _peers._yardstick(case)
     want = rsjax.simulate(rsjax.sample_ics(32, 1.0, 0, "sphere"), tf=150.0, dt=case["dt"]).hitting_time
     assert got["nonfinite"] == 0 and got["threads"] >= 1 and got["seconds"] > 0

@@ -1,4 +1,3 @@
-# pyright: basic
 """The ``rsjax`` command line, run as users run it: exit codes, stdout JSON and stderr are what is
 checked.
 

@@ -39,6 +39,7 @@ import math
 import multiprocessing
 import pathlib
 import time
+from typing import Any
 
 import numpy as np
 
@@ -107,7 +108,7 @@ def _solve(y0, t0, t1, p, first, max_step, method="DOP853", rtol=RTOL, atol=ATOL
 
     mins = []
     for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
-        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
+        r: Any = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
         mins.append((float(r.x), math.sqrt(r.fun), int(i)))
     return s, ts, g, mins
 

@@ -37,6 +37,7 @@ import math
 import pathlib
 import sys
 import time
+from typing import Any, cast
 
 import numpy as np
 
@@ -121,7 +122,7 @@ def _half_period(y0, t0, t1, p, first, max_step):
 
     mins = []  # (t, |x^|, index of the step end before it)
     for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
-        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
+        r: Any = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
         mins.append((float(r.x), math.sqrt(r.fun), int(i)))
     return s, ts, g, mins
 
@@ -181,7 +182,7 @@ def reference(x0, p: dict | None = None, tf: float = TF) -> dict:
         if dip is not None and t_exit is None:
             up = [j for j in np.flatnonzero(ts > dip[0]) if g[j] > 0]
             if up:  # (the dip's minimum may lie in the previous half period)
-                t_exit = float(brentq(gf, max(dip[0], t0), ts[up[0]], xtol=1e-14))
+                t_exit = float(cast(float, brentq(gf, max(dip[0], t0), ts[up[0]], xtol=1e-14)))
         y = s.y[:, -1]
         k += 1
         if t_exit is not None:

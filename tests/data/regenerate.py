@@ -1,4 +1,3 @@
-# pyright: basic
 """Recompute the oracle values in tests/data/oracles.json (see tests/helpers/oracles.py) and rewrite it.
 
     PYTHONPATH=. python tests/data/regenerate.py            # all of them (a few minutes)

@@ -1,4 +1,3 @@
-# pyright: basic
 """The batching layer: a trajectory's result does not depend on the batch it ran in (its size, its
 padding, its split into device calls), so executors and callers never pad by hand."""
 

@@ -71,6 +71,7 @@ from helpers.dips import (
 from helpers.oracles import GENEROUS, GRAZE_LANE, GRAZE_MARGIN, GRAZE_TF
 
 import rsjax
+from rsjax import _engine
 from rsjax._oracles import paper_rhs
 
 # the search's point, ICs, steps and tolerances (COARSE): helpers/dips.py
@@ -155,8 +156,8 @@ def test_reference_dense_everywhere_agrees(search, oracle):
     lane = dense_everywhere_lane(search.refs)
     a = search.refs[lane]
     b = Ref.from_json(oracle("dips_lane", lane, "inf"))
-    assert a.t_hit is not None and abs(a.t_hit - b.t_hit) < 1e-6
-    assert abs(a.dip[1] - b.dip[1]) < 1e-9 * EPS
+    assert a.t_hit is not None and b.t_hit is not None and abs(a.t_hit - b.t_hit) < 1e-6
+    assert a.dip is not None and b.dip is not None and abs(a.dip[1] - b.dip[1]) < 1e-9 * EPS
     assert len(a.minima) == len(b.minima)
     np.testing.assert_allclose(np.array(a.minima), np.array(b.minima), rtol=0, atol=1e-6)
 
@@ -208,9 +209,7 @@ def test_near_miss_definition(runs, dt, delta):
     assert np.all(near[want])
     extra = near & ~want
     # the extra flags are refined lanes, each near the ball (a refined lane reports the finer run)
-    screen = min(
-        rsjax._engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4
-    )
+    screen = min(_engine.WINDOW, delta + SCREEN * (sol.config["dt"] / float(sol.params["T"].max())) ** 4)
     assert np.all(low[extra] < 2 * screen)
     assert extra.sum() <= sol.config["refined_unverified"]
     assert sol.summary()["near_miss"] == int(near.sum())
@@ -285,6 +284,7 @@ def test_graze(search, oracle):
         [GRAZE_MARGIN, GRAZE_MARGIN, GENEROUS, GENEROUS],
         rtol=1e-3,
     )
+    assert refs[0].t_hit is not None and refs[0].t_exit is not None
     assert refs[0].t_hit < t1 < refs[0].t_exit and refs[0].t_exit - refs[0].t_hit < GRAZE_DT
     a, b = coarse_step(refs[0].t_hit, GRAZE_DT)
     assert min(refs[0].norm(a), refs[0].norm(b)) >= eps[0]  # a graze between grid points
@@ -331,10 +331,10 @@ def test_entry_in_the_last_step_of_a_horizon_ending_mid_chunk(oracle):
     # outside eps = 0.08875; the hitting time must not depend on the horizon or the chunk.
     x0 = np.array([0.1, 0.0, 0.0, 0.0, 0.0])
     p = rsjax.params(eps=0.08875)
-    opt = dict(steps_per_period=60)  # (records on: the engine the other 1-lane tests compile)
-    short = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(**opt))
-    long_ = rsjax.simulate(x0, p, tf=3.0, options=rsjax.Options(**opt))
-    one = rsjax.simulate(x0, p, tf=0.09, options=rsjax.Options(chunk=1, **opt))
+    opts = rsjax.Options(steps_per_period=60)  # (records on: the engine the other 1-lane tests compile)
+    short = rsjax.simulate(x0, p, tf=0.09, options=opts)
+    long_ = rsjax.simulate(x0, p, tf=3.0, options=opts)
+    one = rsjax.simulate(x0, p, tf=0.09, options=dataclasses.replace(opts, chunk=1))
     assert long_.status_names == "converged"
     assert np.sqrt((x0**2).sum()) >= 0.08875  # both grid points of the step are outside
     for sol in (short, one):

@@ -86,4 +86,4 @@ def test_records_off_keeps_hitting_times_and_never_reports_the_rest(mixed):
 
 def test_bad_records_option():
     with pytest.raises(ValueError, match="^records"):
-        rsjax.Options(records="no")
+        rsjax.Options(records="no")  # pyright: ignore[reportArgumentType]  (the check of a wrong type)

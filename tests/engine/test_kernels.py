@@ -1,4 +1,3 @@
-# pyright: basic
 """The lean engine's promise (rsjax._engine._kernels, _schedule, _compile): a few small kernels, each
 built once per configuration and size the first time some lane needs it, shared by every caller.
 Compilations are counted (XLA backend compilations and the engine's own count), never timed."""

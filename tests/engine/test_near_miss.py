@@ -29,7 +29,6 @@ What is checked (one simulate call per setting, on all the lanes at once):
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import helpers
@@ -56,10 +55,7 @@ N_RECOMPUTE = 2  # references of each kind recomputed under --runslow
 
 
 def _generator():
-    spec = importlib.util.spec_from_file_location("make_near_miss_lanes", DATA / "make_near_miss_lanes.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return helpers.load_module("make_near_miss_lanes", DATA / "make_near_miss_lanes.py")
 
 
 class Lanes:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import html
 import json
 import re
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from rsjax._explore._tour import COUNT_MOVES, TOUR
 
 pytest.importorskip("ipywidgets")
 
-SMALL = dict(count=64, landscape=None, background=False)
+SMALL: dict[str, Any] = dict(count=64, landscape=None, background=False)
 
 
 def settle_for(s) -> rsjax.Settle:
@@ -41,7 +42,9 @@ def shown(ex) -> dict:
     """The numbers as the page shows them (the data attributes a browser reads)."""
     page = ex.numbers.value
     vals = {m[0]: float(m[1]) for m in re.findall(r'data-name="(\w+)" data-value="([^"]+)"', page)}
-    settings = json.loads(html.unescape(re.search(r"data-json='([^']+)'", page)[1]))
+    found = re.search(r"data-json='([^']+)'", page)
+    assert found is not None, page
+    settings = json.loads(html.unescape(found[1]))
     return vals | {"settings": settings}
 
 
@@ -199,7 +202,7 @@ def test_copied_toml_is_a_sweep_of_the_same_point(ex, tmp_path):
 
 def test_a_heatmap_click_moves_the_gains_there():
     land = rsjax.landscape(k_u=[1.5, 3.0], k_v=[2.0, 4.0], count=8, floquet=False)
-    ex = rsjax.explore(count=64, landscape=land, background=False)
+    ex = rsjax.explore(count=64, landscape=land, background=False)  # pyright: ignore[reportArgumentType]  (explore's landscape is unannotated: a Landscape, a Dataset, a path, "compute" or None)
     try:
         assert ex.heatmap is not None and ex.heatmap.best is not None
         assert ex.heat_image.value[:4] == b"\x89PNG"
@@ -223,7 +226,7 @@ def test_a_heatmap_click_moves_the_gains_there():
 
 
 def test_a_newer_move_supersedes_a_running_one():
-    ex = rsjax.explore(count=64, landscape=None, background=True).wait()
+    ex = rsjax.explore(count=64, landscape=None, background=True).wait()  # pyright: ignore[reportArgumentType]  (as above)
     try:
         g = ex.generation
         values = [1.1, 1.3, 1.6, 2.0, 2.6]
@@ -232,7 +235,7 @@ def test_a_newer_move_supersedes_a_running_one():
         ex.wait()
         # the first move may finish, every later one but the last is dropped unanswered
         assert 1 <= ex.generation - g <= 2
-        assert ex.answer.settings.k_u == values[-1] == ex.settings.k_u
+        assert ex.answer is not None and ex.answer.settings.k_u == values[-1] == ex.settings.k_u
         assert 'data-state="ready"' in ex.status.value
         assert_matches_api(ex)
     finally:

@@ -37,6 +37,7 @@ import tempfile
 import time
 
 import pytest
+from helpers import load_module
 
 import rsjax
 
@@ -389,11 +390,7 @@ def test_docs_figure_is_drawn_on_screen(docs_url, browser, page):
     """The Performance and Architecture pages' figures: inline SVG, once blank because Markdown broke
     them with <p> and <br />. In the browser, the SVG holds every shape the build drew, sized and
     on screen, and the console has no SEVERE entry."""
-    import importlib.util as iu
-
-    spec = iu.spec_from_file_location("_rsjax_docs_hooks", ROOT / "docs" / "hooks.py")
-    hooks = iu.module_from_spec(spec)
-    spec.loader.exec_module(hooks)
+    hooks = load_module("_rsjax_docs_hooks", ROOT / "docs" / "hooks.py")
     if FIGURES[page] == "architecture":
         svg = hooks.architecture_figure()
     else:

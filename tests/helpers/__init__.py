@@ -8,9 +8,11 @@ and test_dips' search (dips)."""
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import math
 import pathlib
+import types
 
 import jax
 import numpy as np
@@ -57,6 +59,16 @@ def sphere_ics(n, seed, radius=1.0):
     return unit(np.random.default_rng(seed), n, radius)
 
 
+def load_module(name: str, path) -> types.ModuleType:
+    """The Python file at ``path`` (not on sys.path: docs/*.py, tests/data's generators) imported as
+    module ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None, f"cannot import {path}"
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 # ---- compilations ------------------------------------------------------------------------------------
 
 
@@ -71,7 +83,7 @@ class CompileCounter:
         jax.monitoring.register_event_duration_secs_listener(self._cb)
         return self
 
-    def _cb(self, event, duration, **kwargs):
+    def _cb(self, event, duration_secs, **kwargs):
         if event == self.EVENT:
             self.names.append(kwargs.get("fun_name"))
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any, cast
 
 import numpy as np
 
@@ -56,6 +57,7 @@ class Ref:
 
     @property
     def entry_margin(self) -> float:
+        assert self.dip is not None, "no entering dip"
         return 1.0 - self.dip[1] / self.eps
 
     @property
@@ -146,7 +148,7 @@ def _half_period(y0, t0, t1, p, first: bool, max_step: float, events: bool):
 
     mins = []
     for i in np.flatnonzero((dg[:-1] < 0) & (dg[1:] >= 0)):
-        r = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
+        r: Any = minimize_scalar(n2, bounds=(ts[i], ts[i + 1]), method="bounded", options=dict(xatol=1e-13))
         mins.append((float(r.x), math.sqrt(r.fun)))
     return s, ts, g, mins
 
@@ -199,7 +201,7 @@ def dense_reference(x0, p, tf: float, near: float = NEAR) -> Ref:
         if ref.dip is not None and ref.t_exit is None and ref.dip[1] < eps:
             up = [j for j in np.flatnonzero(ts > ref.dip[0]) if g[j] > 0]
             if up:  # (the dip's minimum may lie in the previous half period)
-                ref.t_exit = brentq(gf, max(ref.dip[0], t0), ts[up[0]], xtol=1e-14)
+                ref.t_exit = cast(float, brentq(gf, max(ref.dip[0], t0), ts[up[0]], xtol=1e-14))
         y = s.y[:, -1]
         k += 1
         if ref.t_exit is not None:

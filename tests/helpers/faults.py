@@ -1,4 +1,3 @@
-# pyright: basic
 """What the sweep fault tests compare and damage: every variable's values (NaNs included), the
 chunks a run names as healed, and a chunk file flipped, truncated or swapped."""
 

@@ -20,7 +20,7 @@ KILL_HOOK_ENV = "RSJAX_TEST_KILL_WORKER"
 @contextlib.contextmanager
 def armed(flag):
     """Workers of a cluster made inside this block carry the hook, armed by the file ``flag``."""
-    import dask
+    import dask.config
     import distributed  # noqa: F401  (its config first: else set() below adds the "distributed"
     import pytest  # section and its exit deletes the whole section, defaults included)
 
@@ -54,4 +54,4 @@ def dask_setup(worker) -> None:
             f.write(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
 
-    ChunkStore.write_chunk = write_chunk
+    setattr(ChunkStore, "write_chunk", write_chunk)  # noqa: B010  (a method replaced in this process)

@@ -1,4 +1,3 @@
-# pyright: basic
 """Oracle values: what independent solvers (SciPy's LSODA, DOP853 and Radau, diffrax's Tsit5, at
 rtol 1e-10 or tighter, out to 600 s) say, for the engine to be checked against.
 
@@ -20,6 +19,7 @@ import json
 import math
 import pathlib
 import warnings
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +38,7 @@ def key(name: str, *args) -> str:
     return "/".join([name, *map(str, args)])
 
 
-def plain(v):
+def plain(v) -> Any:
     """numpy scalars and arrays as JSON-ready floats and lists."""
     if isinstance(v, dict):
         return {str(k): plain(x) for k, x in v.items()}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import matplotlib
+import matplotlib.axes
 import matplotlib.figure
 
 matplotlib.use("Agg")
@@ -64,10 +65,12 @@ def test_any_trajectory_of_a_batch_is_rerun_as_it_ran():
         assert batch.converged.any()
         i = int(np.flatnonzero(batch.converged)[-1])  # one that enters the ball
         one = batch.with_trajectory(i, points=500)
+        assert one.states is not None
         assert one.shape == () and one.states.shape[-1] == 5 and 400 <= one.states.shape[0] <= 502
         for k in ("hitting_time", "final_state", "period_norms", "effort", "entry_margin"):
             np.testing.assert_array_equal(getattr(one, k), getattr(batch, k)[i], err_msg=k)
     stored = rsjax.simulate(x0[:3], tf=100.0, options=rsjax.Options(store_every=10))
+    assert stored.states is not None
     np.testing.assert_array_equal(stored.with_trajectory(2).states, stored.states[2])
 
 
@@ -174,7 +177,8 @@ def test_controls_panel_draws_what_the_closed_loop_applied():
     switch latches; the frozen state sits on |x^| = eps, where the law would switch back on)."""
     sol = rsjax.simulate(rsjax.PAPER_X0, tf=200.0, options=rsjax.Options(store_every=5))
     ax = sol.plot("controls")
-    lines = {ln.get_label().split()[0]: ln for ln in ax.get_lines() if ln.get_label()[:1] in "uv"}
+    assert isinstance(ax, matplotlib.axes.Axes) and sol.times is not None and sol.states is not None
+    lines = {str(ln.get_label()).split()[0]: ln for ln in ax.get_lines() if str(ln.get_label())[:1] in "uv"}
     assert set(lines) == {"u", "v"}, [ln.get_label() for ln in ax.get_lines()]
     t = np.asarray(lines["u"].get_xdata())
     np.testing.assert_array_equal(t, sol.times)
@@ -189,13 +193,14 @@ def test_controls_panel_draws_what_the_closed_loop_applied():
         u, v = rsjax.regulator(rsjax.State(*x), ref, p.k_u, p.k_v, p.eps)
         want.append((float(u), float(v)))
     want = np.asarray(want)
-    np.testing.assert_allclose(lines["u"].get_ydata(), want[:, 0], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(lines["v"].get_ydata(), want[:, 1], rtol=1e-12, atol=1e-12)
+    u_drawn, v_drawn = (np.asarray(lines[k].get_ydata(), dtype=float) for k in "uv")
+    np.testing.assert_allclose(u_drawn, want[:, 0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(v_drawn, want[:, 1], rtol=1e-12, atol=1e-12)
     after = t >= hit
-    assert after.sum() > 100 and np.all(lines["u"].get_ydata()[after] == 0)
+    assert after.sum() > 100 and np.all(u_drawn[after] == 0)
     # the peaks drawn are the run's peaks (Solution.peak_u, peak_v), not a post-entry oscillation
-    assert np.max(np.abs(lines["v"].get_ydata())) <= float(sol.peak_v) * (1 + 1e-9)
-    assert np.max(np.abs(lines["u"].get_ydata())) <= float(sol.peak_u) * (1 + 1e-9)
+    assert np.max(np.abs(v_drawn)) <= float(sol.peak_v) * (1 + 1e-9)
+    assert np.max(np.abs(u_drawn)) <= float(sol.peak_u) * (1 + 1e-9)
     plt.close("all")
 
 
@@ -212,8 +217,8 @@ def test_a_quantile_bounded_only_below_is_not_drawn_as_a_plateau_to_tf():
     ax = fig.subplots()
     ax.set_xlim(0.0, 600.0)
     open_top = _quantile_mark(ax, 0.99, {"value": 310.0, "ci_low": 280.0, "ci_high": None})
-    bars = [a for a in open_top if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
-    assert len(bars) == 1 and max(bars[0].get_xdata()) == 310.0  # not on to 600 s
+    bars = [a for a in open_top if isinstance(a, Line2D) and np.size(a.get_xdata()) == 2]
+    assert len(bars) == 1 and np.max(bars[0].get_xdata()) == 310.0  # not on to 600 s
     assert any("no upper bound" in getattr(a, "get_text", lambda: "")() for a in open_top)
     # the arrow starts at the estimate and stays short (28 points), inside the panel
     (arrow,) = [a for a in open_top if getattr(a, "arrow_patch", None) is not None]
@@ -225,6 +230,6 @@ def test_a_quantile_bounded_only_below_is_not_drawn_as_a_plateau_to_tf():
     box = arrow.arrow_patch.get_window_extent(canvas.get_renderer())
     assert box.x0 >= start[0] - 2 and box.x1 <= start[0] + 28 * fig.dpi / 72 + 2
     closed = _quantile_mark(ax, 0.9, {"value": 250.0, "ci_low": 240.0, "ci_high": 262.0})
-    bars = [a for a in closed if isinstance(a, Line2D) and len(a.get_xdata()) == 2]
-    assert [list(b.get_xdata()) for b in bars] == [[240.0, 262.0]]
+    bars = [a for a in closed if isinstance(a, Line2D) and np.size(a.get_xdata()) == 2]
+    assert [np.asarray(b.get_xdata()).tolist() for b in bars] == [[240.0, 262.0]]
     assert not any("no upper bound" in getattr(a, "get_text", lambda: "")() for a in closed)

@@ -34,7 +34,10 @@ def shared_cache(env):
     import jax
     from jax.experimental.compilation_cache import compilation_cache as cc
 
-    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    old = tuple(
+        getattr(jax.config, k)
+        for k in ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    )
     cc.reset_cache()
     rsjax.enable_compilation_cache(env["RSJAX_CACHE_DIR"])
     yield

@@ -238,6 +238,7 @@ def test_sweep_kill_and_resume_on_dask_is_bit_identical(reference, config_path, 
         stderr=subprocess.PIPE,
         text=True,
     )
+    assert proc.stderr is not None
     marker = os.path.join(store, "done", "c")
     deadline = time.monotonic() + 120
     while not (os.path.isdir(marker) and os.listdir(marker)):

@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -85,7 +86,7 @@ def test_chunk_that_does_not_read_back_stops_naming_it(cfg, monkeypatch):
     monkeypatch.setattr(ChunkStore, "write_chunk", corrupting)
     with pytest.raises(StoreDamaged) as e:
         run_sweep(cfg)
-    msg = e.value.strerror
+    msg = str(e.value.strerror)
     assert isinstance(e.value, OSError) and "\n" not in msg
     assert msg.startswith("store: chunk 2 (trajectories 16..23)") and "again after recomputing" in msg
 
@@ -100,11 +101,9 @@ def test_damaged_chunk_on_a_full_disk_stops_naming_it_and_resumes(cfg, reference
     monkeypatch.setattr(ChunkStore, "write_chunk", full)
     with pytest.raises(OSError) as e:
         run_sweep(cfg, store=copy)
-    assert e.value.errno == errno.ENOSPC and "\n" not in e.value.strerror
-    assert (
-        "disk full while writing chunk 1" in e.value.strerror
-        and "2 of 3 chunks are complete" in e.value.strerror
-    )
+    msg = str(e.value.strerror)
+    assert e.value.errno == errno.ENOSPC and "\n" not in msg
+    assert "disk full while writing chunk 1" in msg and "2 of 3 chunks are complete" in msg
     store = ChunkStore.attach(copy)
     assert store.done().tolist() == [True, False, True]  # the damaged chunk is pending again
     assert store.check([0, 2]) == {}
@@ -154,6 +153,7 @@ def holding(store: str, env: dict):
         stdout=subprocess.PIPE,
         text=True,
     )
+    assert p.stdout is not None and p.stdin is not None
     try:
         assert p.stdout.readline().strip() == "locked"
         yield p
@@ -286,7 +286,7 @@ def test_lock_without_flock_is_an_exclusive_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fcntl, "flock", no_flock)
     path = str(tmp_path / "s.zarr")
-    kw = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
+    kw: dict[str, Any] = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
     s = ChunkStore.open(path, **kw)
     with pytest.raises(StoreBusy, match=f"PID {os.getpid()} on {HOST}"):
         ChunkStore.open(path, **kw, overwrite=True)
@@ -303,7 +303,7 @@ def test_lock_without_flock_is_an_exclusive_file(tmp_path, monkeypatch):
 
 def test_a_worker_never_writes_into_a_store_made_again(tmp_path):
     path = str(tmp_path / "s.zarr")
-    kw = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
+    kw: dict[str, Any] = dict(config_hash="h", n_total=8, chunk_size=8, attrs={})
     with ChunkStore.open(path, **kw) as first:
         old_id = first.store_id
     ChunkStore.open(path, **kw, overwrite=True).close()
@@ -415,7 +415,7 @@ def test_a_holder_whose_lock_file_vanishes_stops_before_its_next_commit(cfg, ref
     monkeypatch.setattr(ChunkStore, "write_chunk", lock_deleted)
     with pytest.raises(OSError) as e:
         run_sweep(cfg, store=copy)
-    msg = e.value.strerror
+    msg = str(e.value.strerror)
     assert e.value.errno == errno.ENOLCK and "\n" not in msg, msg
     assert (
         msg.startswith(f"store: the lock file {copy}.lock was removed")

@@ -1,4 +1,3 @@
-# pyright: basic
 """Sweeps: config validation, output dims/coords/attrs, and summaries against the per-IC values."""
 
 import json
