@@ -116,7 +116,12 @@ print(jax.config.jax_compilation_cache_dir or "none", len(hits), sol.status_name
 def _first_answer(tmp_path, cache):
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")} | {"RSJAX_CACHE_DIR": cache}
     out = subprocess.run(
-        [sys.executable, "-c", _FIRST_ANSWER], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", _FIRST_ANSWER],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert out.returncode == 0, out.stderr
     where, hits, status = out.stdout.split()
