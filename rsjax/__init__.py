@@ -23,7 +23,9 @@ Public API (everything else is private):
     explore, Explorer                 -- an interactive study in Jupyter (pip install 'rsjax[explore]')
 
 Process-wide settings: importing rsjax turns on JAX's float64 (jax_enable_x64) for the whole
-process, which other JAX code in it then shares. The engine's compilations get XLA:CPU's
+process, which other JAX code in it then shares (for now: the public entry points below also run
+under JAX's x64 context of their own, rsjax._precision, so that the switch can go once the engine
+enters x64 itself on its compile threads). The engine's compilations get XLA:CPU's
 multi-output fusion through a hook into JAX's private compile path (rsjax._engine._fusion);
 RSJAX_FUSION=off in the environment leaves JAX's compile path untouched (the same numbers, slower).
 """
@@ -49,6 +51,8 @@ from ._metrics import METRICS, metric, reduce  # noqa: E402
 from ._model import State, bracket, lyapunov, norm2, tracking_error, vector_field  # noqa: E402
 from ._options import Options  # noqa: E402
 from ._params import PAPER_VALUES, PAPER_X0, Params, params  # noqa: E402
+from ._precision import scoped as _scoped  # noqa: E402  (after every name it wraps)
+from ._precision import scoped_methods as _scoped_methods  # noqa: E402
 from ._reference import (  # noqa: E402
     PAPER,
     SMOOTH,
@@ -70,6 +74,26 @@ from ._sweep import SweepConfig, best_point, load_config, run_sweep  # noqa: E40
 from ._sweep._figures import plot_landscape  # noqa: E402
 from ._tune import Tuning, tune  # noqa: E402
 from ._version import __version__  # noqa: E402, F401  (the package metadata's)
+
+# float64 inside rsjax's own calls, whatever the caller's JAX is set to (rsjax._precision): the
+# entry points that compute; the kernels, the coordinates and rsjax.metric's functions are pure JAX
+# a caller composes in their own trace, at its precision
+simulate = _scoped(simulate)
+plan_simulation = _scoped(plan_simulation)
+settle = _scoped(settle)
+settle_surface = _scoped(settle_surface)
+adversarial_search = _scoped(adversarial_search)
+floquet = _scoped(floquet)
+landscape = _scoped(landscape)
+run_sweep = _scoped(run_sweep)
+gradient = _scoped(gradient)
+tune = _scoped(tune)
+explore = _scoped(explore)
+custom_reference = _scoped(custom_reference)
+check_reference = _scoped(check_reference)
+reference_values = _scoped(reference_values)
+_scoped_methods(Solution, ("with_trajectory", "plot", "controls"))
+_scoped_methods(SimulationPlan, ("run",))
 
 __all__ = [
     "simulate",

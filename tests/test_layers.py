@@ -45,6 +45,7 @@ LAYERS = [
             "_rollout",
             "_oracles",
             "_interrupt",
+            "_precision",
         ],
     ),
     ("engine", ["_engine"]),

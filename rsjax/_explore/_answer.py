@@ -17,6 +17,7 @@ from .._floquet import Floquet, floquet
 from .._options import Options
 from .._params import params as make_params
 from .._params import steps_per_period
+from .._precision import scoped
 from .._settle import Settle, settle
 from .._solution import Solution
 from ._settings import SLIDERS, Settings
@@ -110,6 +111,7 @@ class Computer:
         # fixed for the explorer's life: tf and dt are not sliders, T's values are
         self.storing = Storing.for_range(first.tf, first.dt, (first.T,))
 
+    @scoped  # on the explorer's own threads: float64 there too (rsjax._precision)
     def warm(self) -> int:
         """Build every engine kernel a move can need (rsjax._explore._warmup); returns how many."""
         import jax
@@ -127,9 +129,12 @@ class Computer:
         if s.gains not in self._floquet:
             # strict=False: where rho does not settle it is NaN, shown as no number, and the
             # hitting times are still answered
-            self._floquet[s.gains] = self._pool.submit(_timed, floquet, make_params(*s.gains), strict=False)
+            self._floquet[s.gains] = self._pool.submit(
+                _timed, scoped(floquet), make_params(*s.gains), strict=False
+            )
         return self._floquet[s.gains]
 
+    @scoped
     def __call__(self, s: Settings, superseded=lambda: False) -> Answer | None:
         """The Answer for ``s``; None as soon as ``superseded()`` says a newer move came in (checked
         between stages: a stage that started runs to its end)."""

@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 
 from .._landscape import Landscape, landscape
+from .._precision import scoped
 from ._settings import SLIDERS, Settings
 
 
@@ -73,6 +74,7 @@ def _best(k_u, k_v, worst):
     return float(k_u[i]), float(k_v[j])
 
 
+@scoped  # on the explorer's worker thread: float64 there too (rsjax._precision)
 def compute(s: Settings, num: int = 6, count: int = 32) -> Heatmap:
     """A num x num log grid over the sliders' (k_u, k_v) ranges at ``s``'s M, T, eps and radius,
     ``count`` initial conditions each (seed and measure as ``s``), by rsjax.landscape."""
