@@ -436,51 +436,80 @@ def settle(
     x0 = sample_ics(int(samples), r, seed, measure)
     log.info("settle: %d draws (%s) of radius %g, eps %g, to tf = %g s", samples, measure, r, eps, tf)
     sol = simulate(x0, p, tf=tf, dt=dt, tol=tol, options=options, progress=progress)
-    ht, conv, near = sol.hitting_time, sol.converged, np.asarray(sol.near_miss, bool)
-    tau = np.where(conv, ht, np.inf)  # censored at tf (a failed lane too: conservative)
-    tf_used = float(sol.tf)
-    worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
-    T_est = float(ht[worst_i]) if worst_i is not None else None
-    worst_x0 = x0[worst_i].tolist() if worst_i is not None else None
-    worst_nm = bool(near[worst_i]) if worst_i is not None else None
-    adv = None
+    res = from_solutions(x0, [sol], eps=eps, r=r, measure=measure, confidence=confidence)
     if adversarial:
+        conv = np.asarray(sol.converged)
         adv, found = _adversarial(
-            int(samples), r, seed, p, tf, dt, tol, options, progress, x0, ht, conv, T_est
+            int(samples),
+            r,
+            seed,
+            p,
+            tf,
+            dt,
+            tol,
+            options,
+            progress,
+            x0,
+            res.hitting_times,
+            conv,
+            res.T_estimate,
         )
+        res = dataclasses.replace(res, adversarial=adv)
         if found is not None:
             T_est, worst_x0, worst_nm = found
-    exceedance, t_ref, verified = None, None, None
-    if T_est is not None:
-        exceedance = _exceedance(tau, T_est, int(samples), confidence, measure)
-        if verify:
-            log.info("settle: re-solving the worst case (%.4f s) with LSODA", T_est)
-            t_ref, verified = verify_hitting_time(worst_x0, p, tf_used, T_est)
+            tau = np.where(conv, res.hitting_times, np.inf)
+            res = dataclasses.replace(
+                res,
+                T_estimate=T_est,
+                worst_x0=worst_x0,
+                worst_near_miss=worst_nm,
+                exceedance=_exceedance(tau, T_est, int(samples), confidence, measure),
+            )
+    if verify and res.T_estimate is not None:
+        log.info("settle: re-solving the worst case (%.4f s) with LSODA", res.T_estimate)
+        t_ref, verified = verify_hitting_time(res.worst_x0, p, res.tf, res.T_estimate)
+        res = dataclasses.replace(res, worst_hitting_time_reference=t_ref, worst_verified=verified)
+    return res
+
+
+def from_solutions(x0, sols: list, *, eps: float, r: float, measure: str, confidence: float = 0.95) -> Settle:
+    """The Settle of the draws ``x0`` (from ``measure`` on the ball of radius ``r``) whose batch ran
+    as ``sols``: one Solution, or several over consecutive slices of x0, in order (the same
+    numbers as one batch: a trajectory's result does not depend on its batch). No adversarial
+    search and no LSODA check (settle adds those); ``solution`` is the batch's Solution where it
+    ran as one, else None."""
+    flat = lambda name, dtype=None: np.concatenate(
+        [np.asarray(getattr(s, name), dtype).reshape(-1) for s in sols]
+    )
+    ht, conv, failed, near = flat("hitting_time"), flat("converged"), flat("failed"), flat("near_miss", bool)
+    first = sols[0]
+    tau = np.where(conv, ht, np.inf)  # censored at tf (a failed lane too: conservative)
+    tf_used = float(first.tf)
+    worst_i = int(np.nanargmax(np.where(conv, ht, -np.inf))) if conv.any() else None
+    T_est = float(ht[worst_i]) if worst_i is not None else None
+    samples = int(ht.size)
     return Settle(
         eps=eps,
         r=r,
         T_estimate=T_est,
-        worst_x0=worst_x0,
+        worst_x0=np.asarray(x0)[worst_i].tolist() if worst_i is not None else None,
         quantiles=_quantiles(tau, confidence),
-        not_converged_fraction=float((~conv & ~sol.failed).mean()),
-        failed_fraction=float(sol.failed.mean()),
-        samples=int(samples),
+        not_converged_fraction=float((~conv & ~failed).mean()),
+        failed_fraction=float(failed.mean()),
+        samples=samples,
         tf=tf_used,
         hitting_times=ht,
-        initial_states=x0,
-        adversarial=adv,
+        initial_states=np.asarray(x0),
         near_miss=int(near.sum()),
-        worst_near_miss=worst_nm,
+        worst_near_miss=bool(near[worst_i]) if worst_i is not None else None,
         near_miss_flags=near,
-        tol=sol.tol,
-        dt=float(sol.dt),
+        tol=first.tol,
+        dt=float(max(float(s.dt) for s in sols)),
         measure=measure,
         confidence=confidence,
         survival_curve=kaplan_meier(tau, tf_used, confidence),
-        exceedance=exceedance,
-        worst_hitting_time_reference=t_ref,
-        worst_verified=verified,
-        solution=sol,
+        exceedance=None if T_est is None else _exceedance(tau, T_est, samples, confidence, measure),
+        solution=first if len(sols) == 1 else None,
     )
 
 

@@ -203,7 +203,7 @@ def test_every_sampling_entry_defaults_to_the_one_measure():
         (rsjax.settle, "measure"),
         (rsjax.settle_surface, "measure"),
         (rsjax.sample_ics, "kind"),
-        (rsjax.landscape, "kind"),
+        (rsjax.landscape, "measure"),
     ):
         assert inspect.signature(f).parameters[name].default == MEASURE, f.__name__
     assert rsjax.SweepConfig.from_dict({})["initial_conditions"]["kind"] == MEASURE
