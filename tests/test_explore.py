@@ -139,8 +139,8 @@ def test_status_line_gives_each_stage_as_measured(ex):
     assert f"Floquet {sec['floquet']:.2f} on its own thread" in ex.status.value
     ex.set(eps=0.07)  # the same gains: the rate is reused, and the line says so
     assert ex.seconds["floquet"] == 0.0 and "Floquet rate reused" in ex.status.value
-    ex.set(count=512)  # above STORE_ALL the slowest trajectory is rerun alone: that takes time
-    assert ex.seconds["slowest"] > 0.01
+    ex.set(count=512)  # in slices: a provisional answer from the first, then the full one
+    assert f"provisional answer after {ex.seconds['provisional']:.2f}" in ex.status.value
     assert f"slowest trajectory {ex.seconds['slowest']:.2f}" in ex.status.value
     ex.set(count=64, k_u=3.0, eps=0.05)
 

@@ -14,11 +14,13 @@ import time
 import numpy as np
 
 from .._floquet import Floquet, floquet
+from .._ics import sample_ics
 from .._options import Options
 from .._params import params as make_params
 from .._params import steps_per_period
 from .._precision import scoped
-from .._settle import Settle, settle
+from .._settle import Settle, from_solutions
+from .._simulate import simulate
 from .._solution import Solution
 from ._settings import SLIDERS, Settings
 
@@ -41,9 +43,10 @@ class Answer:
     settings: Settings
     settle: Settle
     slowest: Solution | None
-    floquet: Floquet
+    floquet: Floquet | None  # None in a provisional answer whose rate is not computed yet
     seconds: dict
     slowest_converged: bool = True
+    provisional: bool = False  # from the first slice of the draws only; the full answer follows
 
     def numbers(self) -> dict:
         """The displayed numbers, NaN where there is none (never a made-up value)."""
@@ -63,8 +66,8 @@ class Answer:
             "tf": float(self.settle.tf),
             "beyond_tf": float(self.settle.beyond_tf),
             "worst_near_miss": bool(self.settle.worst_near_miss),
-            "rho": float(np.asarray(self.floquet.spectral_radius)),
-            "efold": float(np.asarray(self.floquet.efold_time)),
+            "rho": float("nan") if self.floquet is None else float(np.asarray(self.floquet.spectral_radius)),
+            "efold": float("nan") if self.floquet is None else float(np.asarray(self.floquet.efold_time)),
             "not_converged": float(self.settle.not_converged_fraction + self.settle.failed_fraction),
             "near_misses": int(self.settle.near_miss),
         }
@@ -135,45 +138,65 @@ class Computer:
         return self._floquet[s.gains]
 
     @scoped
-    def __call__(self, s: Settings, superseded=lambda: False) -> Answer | None:
-        """The Answer for ``s``; None as soon as ``superseded()`` says a newer move came in (checked
-        between stages: a stage that started runs to its end)."""
-        p = make_params(*s.gains)
+    def __call__(self, s: Settings, superseded=lambda: False, provisional=None) -> Answer | None:
+        """The Answer for ``s``; None as soon as ``superseded()`` says a newer move came in
+        (checked between stages and between the slices of the draws: a slice that started runs to
+        its end). The draws run in consecutive slices (slices(): the first PROVISIONAL, then at
+        most STORE_ALL each), the same numbers as one batch; where there is more than one,
+        ``provisional(answer)`` is called with the Answer of the first slice alone
+        (``provisional`` True in it) before the others run."""
+        p = make_params(*s.gains, eps=s.eps)
         t0 = time.perf_counter()
         new_rate = s.gains not in self._floquet
         rate = self.floquet(s)
+        x0 = sample_ics(s.count, s.radius, s.seed, s.measure)
+        sizes = slices(s.count)
+        sols, start, seconds = [], 0, {}
+        for k, n in enumerate(sizes):
+            sols.append(self._simulate(x0[start : start + n], p, s, store=k == 0 or s.count <= STORE_ALL))
+            start += n
+            if superseded():
+                return None
+            if k == 0 and len(sizes) > 1 and provisional is not None:
+                first = self._answer(s, x0[:n], sols[:1], [n], rate, new_rate, t0, wait=False)
+                provisional(dataclasses.replace(first, provisional=True))
+                seconds["provisional"] = time.perf_counter() - t0
+                if superseded():
+                    return None
+        ans = self._answer(s, x0, sols, sizes, rate, new_rate, t0, wait=True)
+        if ans is not None:
+            ans.seconds.update(seconds)
+        return ans
+
+    def _simulate(self, x0, p, s: Settings, store: bool) -> Solution:
         # states kept every `every` steps: one stride for every setting, since it is static in the
-        # engine (one from the hitting time would compile on every move)
+        # engine (one from the hitting time would compile on every move). Up to STORE_ALL draws
+        # (and in the first slice) the batch keeps every trajectory's states, and the slowest is
+        # read off it: the storing kernel costs less than the plain one and a rerun, which pays
+        # the per-step cost of the whole horizon again for one lane. Storing changes no result.
         every = self.storing.every
-        # up to STORE_ALL draws the batch keeps every trajectory's states, and the slowest is read
-        # off it: the storing kernel costs less than the plain one and a rerun, which pays the
-        # per-step cost of the whole horizon again for one lane. Storing changes no result.
-        keep = s.count <= STORE_ALL
-        st = settle(
-            s.eps,
-            s.radius,
-            count=s.count,
-            seed=s.seed,
-            measure=s.measure,
-            params=p,
-            tf=s.tf,
-            dt=s.dt,
-            verify=False,
-            options=Options(records=False, store_every=every if keep else 0),
-        )
+        opts = Options(records=False, store_every=every if store else 0)
+        return simulate(x0, p, tf=s.tf, dt=s.dt, options=opts)
+
+    def _answer(self, s, x0, sols, sizes, rate, new_rate, t0, wait: bool) -> Answer:
+        """The Answer of the draws ``x0`` that ran as ``sols`` (slices of ``sizes``): the
+        statistics, the slowest trajectory, and the Floquet rate (waited for with ``wait``, else
+        None where it is not ready yet)."""
+        st = from_solutions(x0, sols, eps=s.eps, r=s.radius, measure=s.measure)
         t1 = time.perf_counter()
-        if superseded():
-            return None
-        slowest = None
-        worst = slowest_lane(st.solution)
+        slowest, converged = None, True
+        worst = slowest_lane(sols)
         if worst is not None:
-            # read off the batch where it kept the states, else rerun alone with the batch's step
+            k = int(np.searchsorted(np.cumsum(sizes), worst, side="right"))
+            local = worst - int(sum(sizes[:k]))
+            # read off the slice where it kept the states, else rerun alone with the slice's step
             # and parameter path (Solution.with_trajectory does either): the batch's trajectory
-            slowest = st.solution.with_trajectory(worst, points=self.storing.points(s))
+            slowest = sols[k].with_trajectory(local, points=self.storing.points(s))
+            converged = bool(np.asarray(sols[k].converged).reshape(-1)[local])
         t2 = time.perf_counter()
-        if superseded():
-            return None
-        f, f_s = rate.result()  # a failure is raised here, as if computed in line
+        f, f_s = None, 0.0
+        if wait or rate.done():
+            f, f_s = rate.result()  # a failure is raised here, as if computed in line
         t3 = time.perf_counter()
         seconds = {
             "settle": t1 - t0,
@@ -181,21 +204,38 @@ class Computer:
             "floquet": f_s if new_rate else 0.0,
             "floquet_wait": t3 - t2,
         }
-        converged = worst is None or bool(np.asarray(st.solution.converged).reshape(-1)[worst])
         return Answer(s, st, slowest, f, seconds, slowest_converged=converged)
 
 
-def slowest_lane(sol: Solution) -> int | None:
-    """The batch's slowest trajectory: where some had not entered the ball by tf (and did not
-    fail), the one of those farthest from the origin at tf; else the converged one with the
-    largest hitting time; None where there is neither."""
-    not_conv = np.asarray(~sol.converged & ~sol.failed).reshape(-1)
+PROVISIONAL = 64  # the draws of a move's first, provisional answer (the count slider's smallest)
+
+
+def slices(count: int) -> list:
+    """The sizes of the consecutive slices a move's draws run in: the first PROVISIONAL, then the
+    largest power of two up to STORE_ALL that is left, each a size the explorer's warm-up builds
+    (so no slice compiles), and a newer move waits for one slice at most."""
+    out = [min(PROVISIONAL, count)]
+    left = count - out[0]
+    while left:
+        n = 1 << (min(left, STORE_ALL).bit_length() - 1)
+        out.append(n)
+        left -= n
+    return out
+
+
+def slowest_lane(sols: list) -> int | None:
+    """The slowest trajectory of a batch that ran as ``sols`` (consecutive slices), by its index
+    in the whole: where some had not entered the ball by tf (and did not fail), the one of those
+    farthest from the origin at tf; else the converged one with the largest hitting time; None
+    where there is neither."""
+    flat = lambda name: np.concatenate([np.asarray(getattr(x, name)).reshape(-1) for x in sols])
+    conv, failed = flat("converged"), flat("failed")
+    not_conv = ~conv & ~failed
     if not_conv.any():
-        dist = np.linalg.norm(np.asarray(sol.final_state).reshape(-1, 5), axis=-1)
-        return int(np.argmax(np.where(not_conv, dist, -np.inf)))
-    conv = np.asarray(sol.converged).reshape(-1)
+        final = np.concatenate([np.asarray(x.final_state).reshape(-1, 5) for x in sols])
+        return int(np.argmax(np.where(not_conv, np.linalg.norm(final, axis=-1), -np.inf)))
     if conv.any():
-        return int(np.argmax(np.where(conv, np.asarray(sol.hitting_time).reshape(-1), -np.inf)))
+        return int(np.argmax(np.where(conv, flat("hitting_time"), -np.inf)))
     return None
 
 

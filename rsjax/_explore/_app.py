@@ -45,6 +45,10 @@ class Explorer:
         self.error: str | None = None
         self.heatmap: Heatmap | None = None
         self.seconds: dict = {}
+        # provisional answers drawn (a move's first slice of draws, before its full answer) and
+        # the seconds the last one took from its move
+        self.provisionals = 0
+        self.provisional_seconds: float | None = None
         self.kernels = 0
         self._last = ""
         self._heat_todo = None
@@ -113,8 +117,21 @@ class Explorer:
 
     def _serve(self, n: int, s: Settings, superseded) -> None:
         t0 = time.perf_counter()
+
+        def provisional(ans: Answer) -> None:
+            # the first slice's answer, drawn at once and marked so; the full one follows
+            draw_s = self.view.draw(ans, self.heatmap)
+            self.provisionals += 1
+            took = time.perf_counter() - t0
+            self.provisional_seconds = took
+            self._state(
+                "busy",
+                f"provisional: {ans.settle.samples} of {s.count} draws, answered in {took:.2f} s "
+                f"(drawing {draw_s:.2f}); refining with all {s.count}",
+            )
+
         try:
-            ans = self._computer(s, superseded=superseded)
+            ans = self._computer(s, superseded=superseded, provisional=provisional)
             if ans is None or superseded():
                 return  # a newer move came in: it is served next, this one is dropped
             self._draw(ans, time.perf_counter() - t0)

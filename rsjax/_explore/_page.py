@@ -44,7 +44,8 @@ def stages(sec: dict, draw_s: float) -> str:
         else "Floquet rate reused"
     )
     slowest = f"slowest trajectory {sec['slowest']:.2f}"
-    return f"settle {sec['settle']:.2f}, {slowest}, {rate}, drawing {draw_s:.2f}"
+    first = f"provisional answer after {sec['provisional']:.2f}, " if "provisional" in sec else ""
+    return f"{first}settle {sec['settle']:.2f}, {slowest}, {rate}, drawing {draw_s:.2f}"
 
 
 def status(state: str, text: str, generation: int) -> str:
@@ -71,11 +72,14 @@ def numbers(ans: Answer) -> str:
             f'data-value="{v!r}">{html.escape(shown)}</td></tr>'
         )
     s = ans.settings
-    rows.append(f"<tr><td>near misses among the samples</td><td>{nums['near_misses']} of {s.count}</td></tr>")
+    n = ans.settle.samples  # the draws this answer is from: the first slice of them if provisional
+    rows.append(f"<tr><td>near misses among the samples</td><td>{nums['near_misses']} of {n}</td></tr>")
     point = (
         f"k_u={s.k_u:g}, k_v={s.k_v:g}, M={s.M:g}, T={s.T:g} s, eps={s.eps:g}, r={s.radius:g}; "
         f"{s.count} initial conditions ({s.measure}, seed {s.seed}), dt={s.dt:g} s, tf={s.tf:g} s"
     )
+    if ans.provisional:
+        point = f"PROVISIONAL, from the first {n} of the {s.count} draws (the full answer follows): " + point
     return (
         f"<div>{html.escape(point)}</div><table>{''.join(rows)}</table>"
         f"<div class=\"rsjax-settings\" data-json='{html.escape(s.to_json(), quote=True)}'></div>"

@@ -114,6 +114,12 @@ class Panels:
 
     def update(self, answer) -> None:
         self._survival(answer.settle)
+        if getattr(answer, "provisional", False):  # the first slice of the draws only
+            title = self.surv.get_title()
+            self.surv.set_title(
+                f"PROVISIONAL ({answer.settle.samples} of {answer.settings.count} draws). {title}",
+                fontsize=9,
+            )
         sol = answer.slowest
         for t in self.empty:
             t.set_text("" if sol is not None else "no sampled trajectory to show")
