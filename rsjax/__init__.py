@@ -76,19 +76,14 @@ from ._tune import Tuning, tune  # noqa: E402
 from ._version import __version__  # noqa: E402, F401  (the package metadata's)
 
 # float64 inside rsjax's own calls, whatever the caller's JAX is set to (rsjax._precision): the
-# entry points that compute; the kernels, the coordinates and rsjax.metric's functions are pure JAX
-# a caller composes in their own trace, at its precision
+# entry points that compute (settle, settle_surface, adversarial_search, landscape, gradient, tune
+# and explore carry it where they are defined, so that internal callers get it too); the kernels,
+# the coordinates and rsjax.metric's functions are pure JAX a caller composes in their own trace,
+# at its precision
 simulate = _scoped(simulate)
 plan_simulation = _scoped(plan_simulation)
-settle = _scoped(settle)
-settle_surface = _scoped(settle_surface)
-adversarial_search = _scoped(adversarial_search)
 floquet = _scoped(floquet)
-landscape = _scoped(landscape)
 run_sweep = _scoped(run_sweep)
-gradient = _scoped(gradient)
-tune = _scoped(tune)
-explore = _scoped(explore)
 custom_reference = _scoped(custom_reference)
 check_reference = _scoped(check_reference)
 reference_values = _scoped(reference_values)

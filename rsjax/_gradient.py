@@ -15,6 +15,7 @@ from . import _checks
 from ._metrics import PER_SETTING, grid_for, metric, split_name
 from ._options import DT, METRIC_STIFF_LIMIT, TF
 from ._params import GAINS, PAPER_X0, Params
+from ._precision import scoped
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
@@ -210,6 +211,7 @@ def _diagnose(name, p, x0, tf, dt, reference, stiff_limit, horizon="tf"):
     return "; ".join(parts) or "a non-finite value", suggestion
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def gradient(
     name: str,
     params: Params | None = None,

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 from ._ics import MEASURE
 from ._options import DT, TF
 from ._params import PAPER_VALUES
+from ._precision import scoped
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -176,6 +177,7 @@ def _grid_spec(name, value):
     return a.tolist() if isinstance(a, np.ndarray) else a
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def landscape(
     k_u=None,
     k_v=None,

@@ -25,6 +25,7 @@ from ._ics import MEASURE, sample_ics
 from ._options import TF
 from ._params import Params
 from ._params import params as make_params
+from ._precision import scoped
 from ._simulate import Options, simulate
 from ._solution import Solution
 from ._stats import alpha_of, exceedance_bound, kaplan_meier, quantile_interval, survival_at
@@ -287,6 +288,7 @@ def _quantiles(tau: np.ndarray, confidence: float) -> dict:
     return out
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def adversarial_search(
     budget: int,
     r: float,
@@ -388,6 +390,7 @@ def _exceedance(tau, T_est: float, samples: int, confidence: float, measure: str
     }
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def settle(
     eps: float = 0.05,
     radius: float = 1.0,

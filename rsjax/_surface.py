@@ -13,10 +13,12 @@ from ._ics import MEASURE
 from ._options import TF
 from ._params import Params
 from ._params import params as make_params
+from ._precision import scoped
 from ._settle import MEASURES, _renamed, settle
 from ._simulate import Options
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def settle_surface(
     eps_values,
     r_values,

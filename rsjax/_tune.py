@@ -28,6 +28,7 @@ from ._gradient import THETA
 from ._metrics import reduce, split_name, value_from
 from ._options import DT, TF, TUNE_DT, TUNE_HORIZON, TUNE_STIFF_LIMIT
 from ._params import Params, steps_per_period
+from ._precision import scoped
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 
@@ -323,6 +324,7 @@ def _descend(vg, th, box, opt, steps, stiff_limit, n_p0, report, *, start_params
     return history
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def tune(
     initial_state,
     params: Params | None = None,

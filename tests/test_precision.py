@@ -37,8 +37,10 @@ def test_the_wrapped_entry_points_keep_their_names_and_docs():
 
     from rsjax import _precision, _settle, _simulate
 
-    for public, inner in ((rsjax.simulate, _simulate.simulate), (rsjax.settle, _settle.settle)):
-        assert public.__wrapped__ is inner and public.__doc__ == inner.__doc__
+    # wrapped in rsjax/__init__.py (a module others own), or where it is defined
+    assert rsjax.simulate.__wrapped__ is _simulate.simulate and rsjax.settle is _settle.settle
+    for public, inner in ((rsjax.simulate, _simulate.simulate), (rsjax.settle, _settle.settle.__wrapped__)):
+        assert public.__doc__ == inner.__doc__
         assert inspect.signature(public) == inspect.signature(inner)
     assert _precision.scoped(len)("abc") == 3
 

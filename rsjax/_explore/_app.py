@@ -11,6 +11,7 @@ import time
 
 from .. import _checks
 from .._options import DT, TF
+from .._precision import scoped
 from . import _page
 from ._answer import Answer, Computer
 from ._heatmap import Heatmap, compute, from_landscape
@@ -222,6 +223,7 @@ class Explorer:
         )
 
 
+@scoped  # float64 inside, whatever the caller's JAX (rsjax._precision)
 def explore(
     k_u: float | None = None,
     k_v: float | None = None,
