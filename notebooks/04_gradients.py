@@ -38,6 +38,9 @@ from IPython.display import Markdown, display
 import rsjax
 
 rsjax.use_all_cores()
+# rsjax.metric's functions are pure JAX: they compute at the precision of their caller, so this
+# study asks JAX for float64 (rsjax's own calls, simulate and tune, use it whatever the setting)
+jax.config.update("jax_enable_x64", True)
 rsjax.enable_compilation_cache()
 X0 = jnp.asarray(rsjax.PAPER_X0)
 N_SLICE = 21 if QUICK else 81

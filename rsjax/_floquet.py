@@ -22,6 +22,7 @@ from . import _checks
 from ._laws import closed_loop
 from ._model import State
 from ._params import Params
+from ._precision import scoped
 from ._reference import PAPER, Reference, reference_values
 
 log = logging.getLogger("rsjax")
@@ -212,6 +213,7 @@ def _refine(mono, flat: Params, reference, steps: int, rtol: float, max_steps: i
     return mono, used, unsettled
 
 
+@scoped
 def floquet(
     params: Params | None = None,
     reference: Reference = PAPER,

@@ -89,8 +89,11 @@ def rollout(
     n_p = steps_per_period
     h = params.T / n_p
     eps2 = params.eps * params.eps
-    s0 = State(*(x0[i] for i in range(5)))
-    zero = jnp.zeros((), jnp.result_type(x0, params.T))
+    # the state in the precision the step computes in (x0's, or the parameters' where wider), so
+    # that the loop's carry keeps one dtype
+    dtype = jnp.result_type(x0, *params)
+    s0 = State(*(jnp.asarray(x0[i], dtype) for i in range(5)))
+    zero = jnp.zeros((), dtype)
 
     def one_step(carry, _):
         return _step(carry, tab, reference, params, h, eps2), None

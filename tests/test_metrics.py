@@ -18,6 +18,13 @@ THETA = ("k_u", "k_v", "M", "T")
 NAMES = ("hitting_time", "settling_surrogate", "cost", "effort", "peak_control")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _float64():
+    """The metrics are pure JAX: they run at the precision of their caller, here float64."""
+    with jax.enable_x64(True):
+        yield
+
+
 # every point runs on the grid built at T = 6 (600 steps per period, 30 periods): one compile
 # serves all three, vmapped; at T = 4 that is h = 0.0067 and a 120 s horizon
 GRID_T, TF, DT = 6.0, 180.0, 0.01

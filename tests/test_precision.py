@@ -45,11 +45,6 @@ def test_the_wrapped_entry_points_keep_their_names_and_docs():
     assert _precision.scoped(len)("abc") == 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="import rsjax keeps the process-wide jax_enable_x64 until the engine enters x64 itself on "
-    "its compile threads (JAX's x64 context is thread-local); then the switch in rsjax/__init__.py goes",
-)
 def test_a_users_float32_code_runs_unchanged_after_import():
     code = (
         "import jax, jax.numpy as jnp\n"

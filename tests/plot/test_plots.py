@@ -10,6 +10,7 @@ import matplotlib.axes
 import matplotlib.figure
 
 matplotlib.use("Agg")
+import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -17,6 +18,14 @@ import xarray as xr  # noqa: E402
 
 import rsjax  # noqa: E402
 from rsjax._sweep import GRID_KEYS  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _float64():
+    """The closed loop recomputed here with the pure-JAX regulator runs at the caller's
+    precision: float64, as rsjax's own calls do."""
+    with jax.enable_x64(True):
+        yield
 
 
 def _labelled(ax):
