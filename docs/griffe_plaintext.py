@@ -20,11 +20,20 @@ at a time.
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
-try:  # the text transform is plain Python (tests/test_docs.py checks it without griffe installed)
+if TYPE_CHECKING:
     import griffe
-except ImportError:  # pragma: no cover
-    griffe = None
+
+    _Extension = griffe.Extension
+else:
+    try:  # the text transform is plain Python (tests/test_docs.py checks it without griffe installed)
+        import griffe
+
+        _Extension = griffe.Extension
+    except ImportError:  # pragma: no cover
+        griffe = None
+        _Extension = object
 
 # "name: text", "name (shape): text" or "a, b, c (unit): text"; not a lone "Header:" line
 _LABEL = re.compile(r"^(?P<label>[A-Za-z_][^:`]{0,100}?):[ \t]+(?P<text>\S.*)$")
@@ -109,6 +118,7 @@ def _convert(paragraph: list[str]) -> list[str]:
                 out.append("")
             for lines in run:
                 m = _LABEL.match(lines[0])
+                assert m is not None  # an "item" block starts with a line _LABEL matched
                 rest = " ".join([m.group("text"), *(x.strip() for x in lines[1:])])
                 rest = _escape_stars(rest)
                 out.append(f"- `{m.group('label').strip()}`: {rest}")
@@ -140,7 +150,7 @@ def plaintext_to_markdown(text: str) -> str:
     return "\n".join(out)
 
 
-class PlainTextDocstrings(griffe.Extension if griffe is not None else object):
+class PlainTextDocstrings(_Extension):
     """Apply plaintext_to_markdown to every rsjax docstring griffe loads."""
 
     def on_instance(self, *, obj: griffe.Object, **kwargs) -> None:

@@ -254,6 +254,7 @@ def _notebooks():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("_rsjax_docs_notebooks", _ROOT / "docs" / "notebooks.py")
+    assert spec is not None and spec.loader is not None  # a .py file path always gets a source loader
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -155,7 +155,8 @@ def _figure_axes(axes, offered: list) -> tuple | None:
         return offered[0]
     if isinstance(axes, (str, os.PathLike)) and str(axes) not in GRID_KEYS:
         return None
-    pick = (axes,) if isinstance(axes, str) else tuple(axes)
+    # a path that names a grid axis is that axis, as the test above has it (tuple() of a path raised)
+    pick = (str(axes),) if isinstance(axes, (str, os.PathLike)) else tuple(axes)
     for order in (pick, pick[::-1]):
         if order in offered:
             return order

@@ -23,12 +23,13 @@ import jax.numpy as jnp
 from . import _checks
 from ._floquet import jacobian
 from ._laws import closed_loop
-from ._model import norm2
+from ._model import State, norm2
 from ._options import METRIC_STIFF_LIMIT
 from ._params import steps_per_period
 from ._reference import PAPER, Reference
 from ._rollout import rollout
 from ._steppers import hermite
+from ._types import Real
 
 PER_TRAJECTORY = ("hitting_time", "settling_surrogate", "cost", "effort", "peak_control")
 PER_SETTING = ("spectral_radius", "efold_time")
@@ -70,7 +71,7 @@ def hitting_time_from(r, params, *, steps_per_period: int, reference: Reference 
         fb = closed_loop(t0 + hp, entered, p, reference, switch=False)
         return before, fa, entered, fb, hp
 
-    def g(s, e):
+    def g(s, e: tuple[State, State, State, State, Real]):  # e: what ends() returns
         return norm2(hermite(*e, s / e[4])) - eps2
 
     sg = jax.lax.stop_gradient
@@ -251,8 +252,10 @@ def metric(
                 fn = spectral_radius if base == "spectral_radius" else efold_time
                 out.append(fn(params, reference=reference, steps=floquet_steps, stiff_limit=stiff_limit))
             elif how is not None:
+                assert traj is not None  # a per-trajectory base: the rollout above ran
                 out.append(reduce(traj[base], how, temperature))
             else:
+                assert traj is not None and x0 is not None  # a per-trajectory base: as above
                 out.append(traj[base][0] if x0.ndim == 1 else traj[base])
         return out[0] if isinstance(name, str) else jnp.stack(out)
 

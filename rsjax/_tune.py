@@ -182,6 +182,7 @@ def _loss_program(metric: str, n_periods: int, n_p: int, bounded: bool, referenc
     the process's life: every value a run may change is an argument, so a second tune() with new
     values and the same shapes compiles nothing (jit compiles once per shape of x0)."""
     base, how = split_name(metric)
+    assert how is not None  # tune() takes only TUNE_METRICS, each a batch form (mean_, max_, softmax_)
 
     def loss(th, x0, eps, bound, weight, temperature):
         e = jnp.exp(th)
@@ -297,6 +298,7 @@ def _descend(vg, th, box, opt, steps, stiff_limit, n_p0, report, *, start_params
         if not (np.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(g)))):
             if not history:
                 refuse(n_p, loss, g)
+            assert prev is not None  # refuse() raised, or an accepted step (history) set prev
             th, state = prev
             scale *= 0.5
             if scale < 1e-3:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +93,9 @@ class Settings:
 
     def checked(self) -> Settings:
         """These settings with every value checked (ValueError naming the field), as floats."""
-        vals = {k: _checks.positive_scalar(k, getattr(self, k)) for k in ("k_u", "k_v", "M", "T", "eps")}
+        vals: dict[str, Any] = {
+            k: _checks.positive_scalar(k, getattr(self, k)) for k in ("k_u", "k_v", "M", "T", "eps")
+        }
         vals["radius"] = _checks.positive_scalar("radius", self.radius)
         vals["count"] = _checks.integer("count", self.count)
         vals["seed"] = _checks.integer("seed", self.seed, minimum=0)

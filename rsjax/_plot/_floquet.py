@@ -15,7 +15,7 @@ def plot_multipliers(f, ax=None):
     th = np.linspace(0, 2 * np.pi, 361)
     ax.plot(np.cos(th), np.sin(th), "k-", lw=0.8, label="|mu| = 1")
     m = np.asarray(f.multipliers).reshape(-1)
-    ax.plot(m.real, m.imag, "o", ms=4, mfc="none", label="multipliers")
+    ax.plot(np.real(m), np.imag(m), "o", ms=4, mfc="none", label="multipliers")
     if f.spectral_radius.size == 1 and np.isfinite(f.spectral_radius).all():
         rho = float(np.asarray(f.spectral_radius).reshape(-1)[0])
         ax.plot(rho * np.cos(th), rho * np.sin(th), "r:", lw=0.8, label=f"rho = {rho:.6f}")

@@ -115,6 +115,7 @@ def _heatmap(ds, worst, varying, a, b, best):
     label = "worst-case hitting time [s] (blank: > tf, not all converged)"
     scale = {"xscale": "log" if is_log(ds[a].values) else "linear"}
     scale["yscale"] = "log" if is_log(ds[b].values) else "linear"
+    grid = None  # the facet grid, where there are facets (rest)
     if not rest:
         fig, ax = plt.subplots(figsize=(6, 5))
         im = ax.pcolormesh(
@@ -162,6 +163,7 @@ def _heatmap(ds, worst, varying, a, b, best):
         axes[()].set_ylabel(_axis_label(b))
         axes[()].set_title(_title(ds, set(varying)), fontsize=9)
     else:  # labels on the outer panels only, the title above the facet titles
+        assert grid is not None  # made above where there is a rest
         grid.set_xlabels(_axis_label(a))
         grid.set_ylabels(_axis_label(b))
         fig.suptitle(_title(ds, set(varying)), fontsize=10, y=1.02)
