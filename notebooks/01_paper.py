@@ -67,6 +67,7 @@ for k, v in summary.items():
 
 # %%
 t, st = sol.times, sol.states
+assert t is not None and st is not None  # stored: Options(store_every=STORE)
 norm = np.linalg.norm(st, axis=-1)
 fig, axes = plt.subplots(2, 2, figsize=(12, 8))
 sol.plot("state", ax=axes[0, 0])

@@ -191,6 +191,7 @@ tgrid = np.linspace(0, t_show, 601)
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
 ax = axes[0]
 km = surv.survival_curve
+assert km is not None  # settle() always gives its Kaplan-Meier curve
 ax.step(km["t"], km["S"], where="post", label=f"Kaplan-Meier, {surv.samples} samples")
 ax.fill_between(km["t"], km["lo"], km["hi"], step="post", alpha=0.3, label="95% pointwise band")
 for q, v in surv.quantiles.items():
@@ -225,6 +226,7 @@ plt.show()
 q = {k: v["value"] for k, v in surv.quantiles.items()}
 print("hitting-time quantiles [s]:", {k: (None if v is None else round(v, 1)) for k, v in q.items()})
 exc = surv.exceedance
+assert exc is not None  # given where a draw converged (T_estimate), as the study's runs do
 print(
     f"with confidence {exc['confidence']:g}, less than {exc['probability']:.2%} of the initial "
     f"conditions ({surv.measure}) take longer than {exc['threshold']:.1f} s ({exc['samples']} draws)"

@@ -25,6 +25,7 @@
 
 # %%
 import os
+from typing import Any
 
 QUICK = os.environ.get("RSJAX_NOTEBOOK_QUICK") == "1"  # the test suite's small, fast mode
 
@@ -57,7 +58,9 @@ print(f"QUICK={QUICK}: k_u {KU}, k_v {KV}, M {MS}, T {TS}; {N_IC} initial condit
 # written. It returns a `rsjax.Landscape`: the Dataset, its best point and a summary.
 
 # %%
-common = dict(count=N_IC, radius=RADIUS, seed=0, eps=PAPER["eps"], tf=TF, dt=DT, floquet=FLOQUET)
+common: dict[str, Any] = dict(
+    count=N_IC, radius=RADIUS, seed=0, eps=PAPER["eps"], tf=TF, dt=DT, floquet=FLOQUET
+)
 land_kukv = rsjax.landscape(k_u=KU, k_v=KV, M=PAPER["M"], T=PAPER["T"], **common)
 land_MT = rsjax.landscape(k_u=PAPER["k_u"], k_v=PAPER["k_v"], M=MS, T=TS, **common)
 ds_kukv, ds_MT = land_kukv.dataset, land_MT.dataset

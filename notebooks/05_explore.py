@@ -63,6 +63,7 @@ ex
 # %%
 if STATIC:
     ex.wait(timeout=600)
+    assert ex.answer is not None  # wait() returned: the first move is answered and drawn
     n = ex.answer.numbers()
     display(Markdown("The first answer, drawn by the explorer (a static snapshot for this page):"))
     display(Image(ex.panels.value))
@@ -91,6 +92,7 @@ else:
     for k_u in (1.0, 2.0, 3.0, 5.0) if not QUICK else (2.0, 3.0):
         ex.set(k_u=k_u)
         ex.wait(timeout=600)
+        assert ex.answer is not None  # as above, after this move's wait()
         n = ex.answer.numbers()
         rows.append((k_u, n["median"], n["worst"], n["efold"]))
     display(
