@@ -7,6 +7,7 @@ so). At (k_u, k_v) = (0.5, 10), tf = 600 s, a good share of the unit sphere does
 from __future__ import annotations
 
 import re
+from typing import Any
 
 import matplotlib
 
@@ -17,7 +18,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 import rsjax  # noqa: E402
 
-GAINS = dict(k_u=0.5, k_v=10.0)
+GAINS: dict[str, Any] = dict(k_u=0.5, k_v=10.0)
 TF = 600.0
 COUNT = 64  # the explorer's smallest count
 
@@ -82,9 +83,9 @@ def test_a_surface_point_beyond_tf_is_not_a_number():
     (line,) = surf.summary().lines
     assert line.startswith(f"eps=0.05 r=1: T > 600 s ({surf.beyond_tf[0, 0]:.2%} not converged by tf)"), line
     ax = surf.plot().axes[0]
-    (marks,) = [ln for ln in ax.get_lines() if "T > tf" in ln.get_label()]
+    (marks,) = [ln for ln in ax.get_lines() if "T > tf" in str(ln.get_label())]
     np.testing.assert_array_equal(marks.get_ydata(), [TF])
-    sampled = [ln for ln in ax.get_lines() if ln.get_label().endswith("sampled")][0]
+    sampled = [ln for ln in ax.get_lines() if str(ln.get_label()).endswith("sampled")][0]
     assert np.isnan(sampled.get_ydata()).all()  # no finite point drawn for it
 
 
@@ -123,6 +124,7 @@ def test_the_explorer_shows_a_trajectory_not_converged(slow_settle):
         ans = comp(s)
     finally:
         comp.close()
+    assert ans is not None  # nothing superseded the move
     assert ans.settle.not_converged_fraction == slow_settle.not_converged_fraction  # the same draws
     nums = ans.numbers()
     assert nums["worst"] == np.inf and nums["beyond_tf"] > 0

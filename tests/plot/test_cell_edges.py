@@ -57,8 +57,10 @@ def _meshes(fig):
             continue
         for c in ax.collections:
             if isinstance(c, QuadMesh):
-                xy = c.get_coordinates()
-                z = np.ma.getdata(c.get_array()).reshape(xy.shape[0] - 1, -1)
+                xy = np.asarray(c.get_coordinates())
+                values = c.get_array()
+                assert values is not None  # a heatmap's mesh holds its values
+                z = np.ma.getdata(values).reshape(xy.shape[0] - 1, -1)
                 out.append((ax, xy[0, :, 0], xy[:, 0, 1], z))
     return out
 
@@ -142,6 +144,7 @@ def test_landscape_plot_writes_nothing_without_a_folder(tmp_path, monkeypatch):
         land.plot(("M", "T"))
     with pytest.warns(DeprecationWarning, match="plot_landscape"):
         paths = land.plot(str(tmp_path / "old"))  # the former plot(out_dir): the paths, deprecated
+    assert isinstance(paths, list)
     assert [p.rsplit("/", 1)[-1] for p in paths] == ["landscape_k_u_k_v.png"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
