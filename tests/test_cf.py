@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import cf_xarray  # noqa: F401  (registers the .cf accessor)
 import numpy as np
 import pytest
@@ -98,3 +100,15 @@ def test_efold_time_metric_follows_floquet_where_rho_is_not_below_1(monkeypatch,
     monkeypatch.setattr(_metrics, "spectral_radius", lambda params, **kw: jnp.asarray(rho) + 0.0 * params.T)
     out = float(_metrics.efold_time(rsjax.params(), steps=64))
     assert (np.isinf(out) and out > 0) if np.isinf(expected) else np.isnan(out)
+
+
+# a settle export writes to Zarr and netCDF without a warning (its state coordinate is of
+# variable-length strings: a fixed-width unicode dtype has no Zarr V3 specification)
+def test_a_settle_export_warns_of_nothing(tmp_path):
+    s = rsjax.settle(0.05, 0.3, count=4, tf=50.0, verify=False)
+    ds = s.to_xarray()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds.to_zarr(tmp_path / "s.zarr", mode="w", consolidated=False)
+        ds.to_netcdf(tmp_path / "s.nc")
+    assert list(ds["state"].values) == ["x", "y", "z1", "z2", "z3"]

@@ -1,5 +1,7 @@
 """gradient(): the validated entry point behind `rsjax grad`."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import PAPER_RHO, CompileCounter
@@ -63,3 +65,39 @@ def test_bad_input_names_the_parameter_before_compiling(kwargs, match):
     with CompileCounter() as cc, pytest.raises(ValueError, match=match):
         gradient(name, **kwargs)
     assert cc.n == 0, f"compiled {cc.names} before refusing"
+
+
+# gradient() builds its programs once per shape: every value a caller changes (k_u, k_v, M, eps,
+# the initial conditions) is an argument of the compiled program, not a constant in it, so a second
+# call with new values compiles nothing (the XLA compilations are counted). The values are checked
+# too: a cached program must still compute the metric at the new point, not give back the old one.
+
+X0 = sample_ics(8, 0.3, 0, "sphere")
+TF = 300.0  # every one of X0 enters the ball by then at the points below
+
+
+def _direct(name, p, x0):
+    """The metric at ``p`` built afresh (rsjax.metric), for the value a cached program must give."""
+    f = rsjax.metric(name, T=float(p.T), tf=TF, dt=0.01)
+    return float(jax.jit(f)(rsjax.Params(*map(jnp.asarray, p)), jnp.asarray(x0)))
+
+
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_a_second_gradient_with_new_values_compiles_nothing(mode):
+    first = rsjax.gradient("mean_hitting_time", rsjax.params(), X0, tf=TF, mode=mode)
+    assert first.finite
+    p = rsjax.params(k_u=3.3, k_v=4.4, M=1.6, eps=0.06)  # same T: the same grid
+    x0 = sample_ics(8, 0.3, 1, "sphere")  # new initial conditions, same shape
+    with CompileCounter() as cc:
+        second = rsjax.gradient("mean_hitting_time", p, x0, tf=TF, mode=mode)
+    assert cc.n == 0, cc.names
+    assert second.finite and second.value != first.value
+    assert second.value == pytest.approx(_direct("mean_hitting_time", p, x0), rel=1e-12)
+    assert second.params["eps"] == 0.06
+    # a gradient with its check also reuses the programs of that grid after one build
+    rsjax.gradient("mean_hitting_time", p, x0, tf=TF, mode=mode, check=True)
+    with CompileCounter() as cc:
+        checked = rsjax.gradient("mean_hitting_time", rsjax.params(k_u=2.8), X0, tf=TF, mode=mode, check=True)
+    assert cc.n == 0, cc.names
+    assert checked.check is not None  # check=True
+    assert checked.check["max_rel_diff_other_mode"] < 1e-6

@@ -1,6 +1,8 @@
 """tune(): a short run must lower the worst hitting time that plain simulation measures, on initial
 conditions it did not train on, without exceeding the peak-control bound."""
 
+from typing import Any
+
 import numpy as np
 import pytest
 from helpers import CompileCounter
@@ -111,3 +113,23 @@ def test_bad_tuning_input_is_refused_before_compiling(kwargs, match):
     with CompileCounter() as cc, pytest.raises(ValueError, match=match):
         tune(x0, **kwargs)
     assert cc.n == 0, f"compiled {cc.names} before refusing"
+
+
+# tune() builds its loss program once per shape: every value a caller changes (the start, the
+# initial conditions, the bound, the temperature) is an argument of it, so a second run with new
+# values compiles nothing (the XLA compilations are counted)
+
+X0 = sample_ics(8, 0.3, 0, "sphere")
+TF = 300.0  # every one of X0 enters the ball by then at the points below
+
+
+def test_a_second_tuning_run_with_new_values_compiles_nothing():
+    kw: dict[str, Any] = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, peak_control_bound=None)
+    rsjax.tune(X0, rsjax.params(), **kw)
+    x0 = sample_ics(8, 0.3, 2, "sphere")
+    with CompileCounter() as cc:
+        res = rsjax.tune(x0, rsjax.params(k_u=3.5, M=1.4), temperature=4.0, **kw)
+    assert cc.n == 0, cc.names
+    assert res.initial == {"k_u": 3.5, "k_v": 4.0, "M": 1.4, "T": 6.0}
+    assert len(res.history) == 3 and np.isfinite([h["loss"] for h in res.history]).all()
+    assert res.history[1] != res.history[0]  # it moved from the new start
