@@ -111,6 +111,7 @@ class Settle:
     def survival(self, t):
         """P(tau > t), the Kaplan-Meier estimate from the samples (a trajectory that did not
         converge within tf is censored there, so it counts as tau > t for every t <= tf)."""
+        assert self.survival_curve is not None, "settle computes the curve of every Settle"
         return survival_at(self.survival_curve, t)
 
     def notes(self) -> list:
@@ -194,6 +195,7 @@ class Settle:
         from ._cf import annotate
 
         c = self.survival_curve
+        assert c is not None, "settle computes the curve of every Settle"
         ds = xr.Dataset(
             {
                 "hitting_time": (("sample",), self.hitting_times),

@@ -77,9 +77,11 @@ TF = 300.0  # every one of X0 enters the ball by then at the points below
 
 
 def _direct(name, p, x0):
-    """The metric at ``p`` built afresh (rsjax.metric), for the value a cached program must give."""
-    f = rsjax.metric(name, T=float(p.T), tf=TF, dt=0.01)
-    return float(jax.jit(f)(rsjax.Params(*map(jnp.asarray, p)), jnp.asarray(x0)))
+    """The metric at ``p`` built afresh (rsjax.metric), for the value a cached program must give;
+    in float64, as gradient computes (a metric runs at the precision of its caller's trace)."""
+    with jax.enable_x64(True):
+        f = rsjax.metric(name, T=float(p.T), tf=TF, dt=0.01)
+        return float(jax.jit(f)(rsjax.Params(*map(jnp.asarray, p)), jnp.asarray(x0)))
 
 
 @pytest.mark.parametrize("mode", ["reverse", "forward"])

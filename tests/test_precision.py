@@ -22,7 +22,7 @@ def test_rsjax_calls_run_in_float64_under_a_float32_caller():
     assert isinstance(sol.hitting_time, np.ndarray) and sol.hitting_time.dtype == np.float64
     assert float(sol.hitting_time) == pytest.approx(137.916381, abs=5e-7)
     assert res.hitting_times.dtype == np.float64
-    assert rerun.states.dtype == np.float64
+    assert rerun.states is not None and rerun.states.dtype == np.float64
     # the mechanism itself: JAX's own default dtype inside a wrapped call, and back outside it
     from rsjax._precision import scoped
 

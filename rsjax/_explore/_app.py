@@ -8,6 +8,7 @@ from __future__ import annotations
 import html
 import threading
 import time
+from typing import Any
 
 from .. import _checks
 from .._options import DT, TF
@@ -237,7 +238,7 @@ def explore(
     measure: str = "sphere",
     tf: float = TF,
     dt: float = DT,
-    landscape="compute",
+    landscape: Any = "compute",
     background: bool = True,
     heatmap_num: int = 6,
     heatmap_count: int = 32,

@@ -5,6 +5,7 @@ of a sweep's output) or computed once at low resolution with rsjax.landscape."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ def _best(k_u, k_v, worst):
 def compute(s: Settings, num: int = 6, count: int = 32) -> Heatmap:
     """A num x num log grid over the sliders' (k_u, k_v) ranges at ``s``'s M, T, eps and radius,
     ``count`` initial conditions each (seed and measure as ``s``), by rsjax.landscape."""
-    grid = {
+    grid: dict[str, Any] = {
         k: {"start": SLIDERS[k].lo, "stop": SLIDERS[k].hi, "num": num, "log": True} for k in ("k_u", "k_v")
     }
     land = landscape(

@@ -51,6 +51,7 @@ def test_the_provisional_answer_is_the_first_slice_and_the_full_one_settles():
     finally:
         comp.close()
     first = firsts[0]
+    assert full is not None  # the first move was not superseded
     assert first.provisional and not full.provisional
     assert first.settle.samples == PROVISIONAL and full.settle.samples == 256
     np.testing.assert_array_equal(first.settle.hitting_times, full.settle.hitting_times[:PROVISIONAL])
