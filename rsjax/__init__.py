@@ -22,10 +22,12 @@ Public API (everything else is private):
     tune, Tuning                      -- optax tuning, judged by plain simulation
     explore, Explorer                 -- an interactive study in Jupyter (pip install 'rsjax[explore]')
 
-Process-wide settings: none of JAX's. rsjax computes in float64 inside its own calls (the public
-entry points below run under JAX's thread-local x64 context, rsjax._precision, and the engine
-enters it on its own compile threads); the pure-JAX functions (vector_field, regulator, step,
-metric ...) run at the precision of the caller's trace. The engine's compilations get XLA:CPU's
+Process-wide settings: importing rsjax turns on JAX's float64 (jax_enable_x64) for the whole
+process, which other JAX code in it then shares. The public entry points below also run under
+JAX's x64 context of their own (rsjax._precision), and the engine enters it on its own compile
+threads and calls, so the engine computes in float64 whatever the setting; the switch stays until
+every pure-JAX path of the package and its tests is shown to run without it. The engine's
+compilations get XLA:CPU's
 multi-output fusion through a hook into JAX's private compile path (rsjax._engine._fusion);
 RSJAX_FUSION=off in the environment leaves JAX's compile path untouched (the same numbers, slower).
 """
@@ -34,6 +36,11 @@ RSJAX_FUSION=off in the environment leaves JAX's compile path untouched (the sam
 from . import _interrupt as _interrupt
 
 _interrupt.install()
+
+import jax as _jax
+
+# float64 is the package default: set at the package's entry point, as JAX requires.
+_jax.config.update("jax_enable_x64", True)
 
 from ._coordinates import from_nilpotent, nilpotent_vector_field, to_nilpotent  # noqa: E402
 from ._explore import Explorer, explore  # noqa: E402
