@@ -46,6 +46,14 @@ def runslow(config) -> bool:
 # on a fresh clone the size of its file: no order is kept by hand.
 SPREAD = {"test_notebooks"}
 SECONDS_KEY = "rsjax/module_seconds"
+# Modules that run the same programs (the same shapes and options, chosen so on purpose) share one
+# group, so one worker runs them one after the other and the second finds the first's programs
+# compiled in its process: module -> the module whose group it joins.
+SHARED = {"test_compiled_once": "test_tune"}
+
+
+def _group(module: str) -> str:
+    return SHARED.get(module, module)
 
 
 def _module_weights(config, items) -> dict:
@@ -59,10 +67,18 @@ def _module_weights(config, items) -> dict:
 
 def pytest_collection_modifyitems(config, items):
     weight = _module_weights(config, items)
-    items.sort(key=lambda item: (item.module.__name__ in SPREAD, -weight[item.module.__name__]))  # stable
+    group_weight: dict = {}
+    for name, w in weight.items():
+        group_weight[_group(name)] = group_weight.get(_group(name), 0.0) + w
+
+    def order(item):  # a group's modules together, the heaviest group first (stable within a module)
+        name = item.module.__name__
+        return (name in SPREAD, -group_weight[_group(name)], _group(name), -weight[name], name)
+
+    items.sort(key=order)
     for item in items:
         if item.module.__name__ not in SPREAD:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+            item.add_marker(pytest.mark.xdist_group(_group(item.module.__name__)))
     if not config.getoption("--browser"):  # the browser test only on request (see pytest_addoption)
         off = pytest.mark.skip(reason="browser: run with --browser (scripts/browser_check.sh)")
         for item in items:

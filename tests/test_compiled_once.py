@@ -45,7 +45,10 @@ def test_a_second_gradient_with_new_values_compiles_nothing(mode):
 
 
 def test_a_second_tuning_run_with_new_values_compiles_nothing():
-    kw = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, peak_control_bound=None)
+    # the grid, verification and bound of tests/test_tune.py's short run (8 ICs, 60 s at dt 0.01,
+    # verified to 600 s): in one xdist group with it (conftest.SHARED), the first run here finds its
+    # programs built; the second, at new values (the bound among them), must compile nothing
+    kw = dict(steps=2, horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
     rsjax.tune(X0, rsjax.params(), **kw)
     x0 = sample_ics(8, 0.3, 2, "sphere")
     with CompileCounter() as cc:

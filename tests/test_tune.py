@@ -10,13 +10,16 @@ from rsjax._ics import sample_ics
 from rsjax._tune import tune
 
 HELD = sample_ics(8, 1.0, 99, "sphere")
+# the training set, its grid (horizon 60 s, dt 0.01) and its verification (600 s) are shared by every
+# run below and by tests/test_compiled_once.py (one xdist group, see conftest.SHARED): the
+# simulations compile once for them all
+TRAIN = sample_ics(8, 1.0, 0, "sphere")
 
 
 @pytest.fixture(scope="module")
 def short_run():
-    train = sample_ics(8, 1.0, 0, "sphere")
     return tune(
-        train,
+        TRAIN,
         rsjax.params(),
         steps=6,
         learning_rate=0.1,
@@ -78,16 +81,10 @@ def test_path_is_drawn_on_a_landscape(short_run):
 def test_a_start_without_a_finite_metric_is_refused():
     from rsjax._gradient import NonFiniteMetric
 
-    # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient
+    # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient (the
+    # training set and grid of short_run: its simulations are compiled already)
     with pytest.raises(NonFiniteMetric, match="not finite at the starting point") as e:
-        tune(
-            sample_ics(2, 1.0, 0, "sphere"),
-            metric="softmax_hitting_time",
-            horizon=60.0,
-            steps=1,
-            dt=0.02,
-            verify_tf=600.0,
-        )
+        tune(TRAIN, metric="softmax_hitting_time", horizon=60.0, steps=1, dt=0.01, verify_tf=600.0)
     assert "did not reach the eps-ball" in str(e.value) and "--" not in str(e.value)
     assert f"horizon={e.value.suggestion['horizon']:g} should do" in str(e.value)
 
