@@ -5,6 +5,8 @@ compiled program, not a constant in it, so a second call with new values compile
 XLA compilations are counted). The values are checked too: a cached program must still compute
 the metric at the new point, not give back the old one."""
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,14 +43,14 @@ def test_a_second_gradient_with_new_values_compiles_nothing(mode):
     with CompileCounter() as cc:
         checked = rsjax.gradient("mean_hitting_time", rsjax.params(k_u=2.8), X0, tf=TF, mode=mode, check=True)
     assert cc.n == 0, cc.names
-    assert checked.check["max_rel_diff_other_mode"] < 1e-6
+    assert checked.check is not None and checked.check["max_rel_diff_other_mode"] < 1e-6
 
 
 def test_a_second_tuning_run_with_new_values_compiles_nothing():
     # the grid, verification and bound of tests/test_tune.py's short run (8 ICs, 60 s at dt 0.01,
     # verified to 600 s): in one xdist group with it (conftest.SHARED), the first run here finds its
     # programs built; the second, at new values (the bound among them), must compile nothing
-    kw = dict(steps=2, horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
+    kw: dict[str, Any] = dict(steps=2, horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
     rsjax.tune(X0, rsjax.params(), **kw)
     x0 = sample_ics(8, 0.3, 2, "sphere")
     with CompileCounter() as cc:
