@@ -96,9 +96,15 @@ def test_gradient_summary_is_the_cli_text():
     assert str(g.summary()) == _cli_text(["grad", "--metric", "hitting_time", "--tf", TF])
 
 
+# the training set, grid, verification and bound of tests/test_tune.py's short run: in its xdist
+# group (conftest.SHARED), these runs find their programs compiled
+TUNE_X0 = rsjax.sample_ics(8, 1.0, 0, "sphere")
+TUNE_KW: dict[str, Any] = dict(horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
+
+
 def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
-    x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
-    kw: dict[str, Any] = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, held_out=None)
+    x0 = TUNE_X0
+    kw: dict[str, Any] = dict(steps=2, held_out=None, **TUNE_KW)
     res = rsjax.tune(x0, progress=True, **kw)  # crashed: TypeError, 'bool' object is not callable
     assert "tune" in capsys.readouterr().err  # the tqdm bar, on stderr
     _short(res, "softmax_settling_surrogate", "2 steps", "initial:", "final:")
@@ -107,13 +113,13 @@ def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
     assert seen == [0, 1, 2]
     with pytest.raises(ValueError, match="progress"):
         rsjax.tune(x0, progress="yes", **kw)  # pyright: ignore[reportArgumentType]  (a wrong type)
-    assert "worst hitting time (plain simulation, 2 training ICs)" in str(res.summary())
+    assert "worst hitting time (plain simulation, 8 training ICs)" in str(res.summary())
 
 
 def test_tune_cli_text_is_the_summary(tmp_path):
-    x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
+    x0 = TUNE_X0
     np.save(tmp_path / "x0.npy", x0)
-    res = rsjax.tune(x0, steps=1, horizon=30.0, dt=0.02, verify_tf=TF)
+    res = rsjax.tune(x0, steps=1, **TUNE_KW)
     assert str(res.summary()) == _cli_text(
         [
             "tune",
@@ -122,11 +128,13 @@ def test_tune_cli_text_is_the_summary(tmp_path):
             "--steps",
             "1",
             "--horizon",
-            "30",
+            "60",
             "--dt",
-            "0.02",
+            "0.01",
             "--tf",
-            TF,
+            "600",
+            "--peak-control-bound",
+            "initial",
             "--held-out",
             "0",
         ]
