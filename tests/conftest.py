@@ -49,7 +49,7 @@ SECONDS_KEY = "rsjax/module_seconds"
 # Modules that run the same programs (the same shapes and options, chosen so on purpose) share one
 # group, so one worker runs them one after the other and the second finds the first's programs
 # compiled in its process: module -> the module whose group it joins.
-SHARED = {"test_compiled_once": "test_tune", "test_summary": "test_tune"}
+SHARED = {name: "test_tune" for name in ("test_compiled_once", "test_summary", "test_cli")}
 
 
 def _group(module: str) -> str:

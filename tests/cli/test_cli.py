@@ -438,15 +438,17 @@ def test_settle_reports_citable_statistics():
 
 
 def test_tune_json():
+    # 8 training ICs (seed 0) and 8 held out on tests/test_tune.py's grid: in its xdist group
+    # (conftest.SHARED), the programs are compiled already
     d = run_json(
         [
             "tune",
             "--count",
-            "2",
+            "8",
             "--steps",
             "1",
             "--held-out",
-            "2",
+            "8",
             "--horizon",
             "60",
             "--dt",
@@ -468,7 +470,7 @@ def test_tune_json():
         assert key in d
     assert d["initial"] == {"k_u": 3.0, "k_v": 4.0, "M": 1.5, "T": 6.0}
     assert set(d["final"]) == {"k_u", "k_v", "M", "T"}
-    assert d["held_out"]["count"] == 2
+    assert d["held_out"]["count"] == 8
 
 
 # --------------------------------------------------------------------------- 7. script == module
