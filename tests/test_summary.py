@@ -305,9 +305,11 @@ def test_every_subcommand_help_has_a_description():
 
 def test_landscape_writes_only_what_it_is_asked_to(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    land = rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, output="land.nc")
+    # 2 x 2 gains, 4 ICs, 100 s: the shrunk shipped sweep's shapes above, so its programs serve here
+    land = rsjax.landscape(k_u=[2.0, 3.0], k_v=[4.0, 5.0], count=4, tf=100.0, output="land.nc")
     assert sorted(os.listdir(tmp_path)) == ["land.nc"]  # no chunk store beside it
     with xr.open_dataset(tmp_path / "land.nc") as ds:
         np.testing.assert_array_equal(ds["hitting_time"].values, land.dataset["hitting_time"].values)
-    rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, store="resume.zarr")  # named: kept, to resume
+    # a store named: kept, to resume
+    rsjax.landscape(k_u=[2.0, 3.0], k_v=[4.0, 5.0], count=4, tf=100.0, store="resume.zarr")
     assert sorted(os.listdir(tmp_path)) == ["land.nc", "resume.zarr"]
