@@ -48,8 +48,10 @@ SPREAD = {"test_notebooks"}
 SECONDS_KEY = "rsjax/module_seconds"
 # Modules that run the same programs (the same shapes and options, chosen so on purpose) share one
 # group, so one worker runs them one after the other and the second finds the first's programs
-# compiled in its process: module -> the module whose group it joins.
-SHARED = {name: "test_tune" for name in ("test_compiled_once", "test_summary", "test_cli")}
+# compiled in its process: module -> the module whose group it joins. test_tune's training set and
+# grid are tuned again by test_compiled_once, test_summary and test_cli (tune --json); test_cli's
+# grad of a NaN metric is test_gradient's batch form (3 ICs, 60 s, forward).
+SHARED = {name: "test_tune" for name in ("test_compiled_once", "test_summary", "test_cli", "test_gradient")}
 
 
 def _group(module: str) -> str:
