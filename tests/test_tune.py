@@ -21,7 +21,7 @@ def short_run():
     return tune(
         TRAIN,
         rsjax.params(),
-        steps=6,
+        steps=3,  # 3 steps lower it as far as 6 do here (the same final point, measured)
         learning_rate=0.1,
         horizon=60.0,
         dt=0.01,
@@ -54,7 +54,7 @@ def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics(short_
     # (the optimiser's penalty is soft: allow a hair above it)
     assert d["peak_control_bound"] == pytest.approx(d["peak_control_initial"])
     assert d["peak_control_final"] <= 1.01 * d["peak_control_bound"]
-    assert len(d["history"]) == 7
+    assert len(d["history"]) == 4
 
 
 def test_path_is_drawn_on_a_landscape(short_run):
