@@ -5,6 +5,7 @@ compiled program, not a constant in it, so a second call with new values compile
 XLA compilations are counted). The values are checked too: a cached program must still compute
 the metric at the new point, not give back the old one."""
 
+import functools
 from typing import Any
 
 import jax
@@ -20,10 +21,15 @@ X0 = sample_ics(8, 0.3, 0, "sphere")
 TF = 300.0  # every one of X0 enters the ball by then at the points below
 
 
+@functools.cache
+def _direct_program(name, T):
+    """rsjax.metric built afresh and jitted, once per metric and grid (both modes' tests use it)."""
+    return jax.jit(rsjax.metric(name, T=T, tf=TF, dt=0.01))
+
+
 def _direct(name, p, x0):
     """The metric at ``p`` built afresh (rsjax.metric), for the value a cached program must give."""
-    f = rsjax.metric(name, T=float(p.T), tf=TF, dt=0.01)
-    return float(jax.jit(f)(rsjax.Params(*map(jnp.asarray, p)), jnp.asarray(x0)))
+    return float(_direct_program(name, float(p.T))(rsjax.Params(*map(jnp.asarray, p)), jnp.asarray(x0)))
 
 
 @pytest.mark.parametrize("mode", ["reverse", "forward"])
