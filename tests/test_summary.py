@@ -96,9 +96,15 @@ def test_gradient_summary_is_the_cli_text():
     assert str(g.summary()) == _cli_text(["grad", "--metric", "hitting_time", "--tf", TF])
 
 
+# the training set, grid, verification and bound of tests/test_tune.py's short run: in its xdist
+# group (conftest.SHARED), these runs find their programs compiled
+TUNE_X0 = rsjax.sample_ics(8, 1.0, 0, "sphere")
+TUNE_KW: dict[str, Any] = dict(horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
+
+
 def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
-    x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
-    kw: dict[str, Any] = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, held_out=None)
+    x0 = TUNE_X0
+    kw: dict[str, Any] = dict(steps=2, held_out=None, **TUNE_KW)
     res = rsjax.tune(x0, progress=True, **kw)  # crashed: TypeError, 'bool' object is not callable
     assert "tune" in capsys.readouterr().err  # the tqdm bar, on stderr
     _short(res, "softmax_settling_surrogate", "2 steps", "initial:", "final:")
@@ -107,13 +113,13 @@ def test_tune_progress_true_is_a_bar_and_its_summary_the_cli_text(capsys):
     assert seen == [0, 1, 2]
     with pytest.raises(ValueError, match="progress"):
         rsjax.tune(x0, progress="yes", **kw)  # pyright: ignore[reportArgumentType]  (a wrong type)
-    assert "worst hitting time (plain simulation, 2 training ICs)" in str(res.summary())
+    assert "worst hitting time (plain simulation, 8 training ICs)" in str(res.summary())
 
 
 def test_tune_cli_text_is_the_summary(tmp_path):
-    x0 = rsjax.sample_ics(2, 1.0, 0, "sphere")
+    x0 = TUNE_X0
     np.save(tmp_path / "x0.npy", x0)
-    res = rsjax.tune(x0, steps=1, horizon=30.0, dt=0.02, verify_tf=TF)
+    res = rsjax.tune(x0, steps=1, **TUNE_KW)
     assert str(res.summary()) == _cli_text(
         [
             "tune",
@@ -122,11 +128,13 @@ def test_tune_cli_text_is_the_summary(tmp_path):
             "--steps",
             "1",
             "--horizon",
-            "30",
+            "60",
             "--dt",
-            "0.02",
+            "0.01",
             "--tf",
-            TF,
+            "600",
+            "--peak-control-bound",
+            "initial",
             "--held-out",
             "0",
         ]
@@ -297,9 +305,11 @@ def test_every_subcommand_help_has_a_description():
 
 def test_landscape_writes_only_what_it_is_asked_to(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    land = rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, output="land.nc")
+    # 2 x 2 gains, 4 ICs, 100 s: the shrunk shipped sweep's shapes above, so its programs serve here
+    land = rsjax.landscape(k_u=[2.0, 3.0], k_v=[4.0, 5.0], count=4, tf=100.0, output="land.nc")
     assert sorted(os.listdir(tmp_path)) == ["land.nc"]  # no chunk store beside it
     with xr.open_dataset(tmp_path / "land.nc") as ds:
         np.testing.assert_array_equal(ds["hitting_time"].values, land.dataset["hitting_time"].values)
-    rsjax.landscape(k_u=[2.0, 3.0], count=4, tf=100.0, store="resume.zarr")  # named: kept, to resume
+    # a store named: kept, to resume
+    rsjax.landscape(k_u=[2.0, 3.0], k_v=[4.0, 5.0], count=4, tf=100.0, store="resume.zarr")
     assert sorted(os.listdir(tmp_path)) == ["land.nc", "resume.zarr"]

@@ -12,15 +12,18 @@ from rsjax._ics import sample_ics
 from rsjax._tune import tune
 
 HELD = sample_ics(8, 1.0, 99, "sphere")
+# the training set, its grid (horizon 60 s, dt 0.01) and its verification (600 s) are shared by every
+# run below and by its compile-once test at the end (one xdist group, see conftest.SHARED): the
+# simulations compile once for them all
+TRAIN = sample_ics(8, 1.0, 0, "sphere")
 
 
 @pytest.fixture(scope="module")
 def short_run():
-    train = sample_ics(8, 1.0, 0, "sphere")
     return tune(
-        train,
+        TRAIN,
         rsjax.params(),
-        steps=6,
+        steps=3,  # 3 steps lower it as far as 6 do here (the same final point, measured)
         learning_rate=0.1,
         horizon=60.0,
         dt=0.01,
@@ -53,7 +56,7 @@ def test_short_tuning_run_lowers_the_simulated_worst_case_on_held_out_ics(short_
     # (the optimiser's penalty is soft: allow a hair above it)
     assert d["peak_control_bound"] == pytest.approx(d["peak_control_initial"])
     assert d["peak_control_final"] <= 1.01 * d["peak_control_bound"]
-    assert len(d["history"]) == 7
+    assert len(d["history"]) == 4
 
 
 def test_path_is_drawn_on_a_landscape(short_run):
@@ -80,16 +83,10 @@ def test_path_is_drawn_on_a_landscape(short_run):
 def test_a_start_without_a_finite_metric_is_refused():
     from rsjax._gradient import NonFiniteMetric
 
-    # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient
+    # 60 s is too short for the hitting time of these unit-sphere ICs: no loss, no gradient (the
+    # training set and grid of short_run: its simulations are compiled already)
     with pytest.raises(NonFiniteMetric, match="not finite at the starting point") as e:
-        tune(
-            sample_ics(2, 1.0, 0, "sphere"),
-            metric="softmax_hitting_time",
-            horizon=60.0,
-            steps=1,
-            dt=0.02,
-            verify_tf=600.0,
-        )
+        tune(TRAIN, metric="softmax_hitting_time", horizon=60.0, steps=1, dt=0.01, verify_tf=600.0)
     assert "did not reach the eps-ball" in str(e.value) and "--" not in str(e.value)
     assert f"horizon={e.value.suggestion['horizon']:g} should do" in str(e.value)
 
@@ -124,7 +121,10 @@ TF = 300.0  # every one of X0 enters the ball by then at the points below
 
 
 def test_a_second_tuning_run_with_new_values_compiles_nothing():
-    kw: dict[str, Any] = dict(steps=2, horizon=30.0, dt=0.02, verify_tf=TF, peak_control_bound=None)
+    # the grid, verification and bound of the short run above (8 ICs, 60 s at dt 0.01, verified to
+    # 600 s): the first run here finds its programs built; the second, at new values (the bound
+    # among them), must compile nothing
+    kw: dict[str, Any] = dict(steps=2, horizon=60.0, dt=0.01, verify_tf=600.0, peak_control_bound="initial")
     rsjax.tune(X0, rsjax.params(), **kw)
     x0 = sample_ics(8, 0.3, 2, "sphere")
     with CompileCounter() as cc:
