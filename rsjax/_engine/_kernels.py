@@ -144,9 +144,14 @@ def fast(cfg: EngineConfig, lane: Lane, c: Const, k0, length, n_p, one):
             lb = step(lb, cb, shapes, k0 + i, one, g1, d1)
             return lb, _store_state(cfg, k0, k0 + i, lb, sb)
 
-        # one step per loop iteration: two (unrolled) ran no faster and took half again as long to
-        # compile (rsjax bench: compile_s)
-        lb, sb = jax.lax.fori_loop(0, length, body, (lb, sb))
+        # two steps per loop iteration: the loop's own cost, and the copies of the state it carries
+        # (each step keeps the state before it), are paid once per pair of steps; a segment's
+        # length is even (the driver's segments end on period boundaries of an even grid), so no
+        # third copy of the step handles an odd one
+        def pair(j, st):
+            return body(2 * j + 1, body(2 * j, st))
+
+        lb, sb = jax.lax.fori_loop(0, length // 2, pair, (lb, sb))
         lb, _g, _d = test_prev(lb, cb, _row_shapes(cfg, table, length - 1)[-1], k0 + length)
         return lb, sb
 
