@@ -119,47 +119,25 @@ def plan_simulation(
     """Check everything simulate would be given and plan the run, compiling nothing: the step grid,
     the steps, the device calls and the memory, refused (ValueError naming the parameter, with the
     estimate) where it cannot fit this machine's memory or the engine's int32 step counter."""
-    import jax
-
     options = Options() if options is None else Options.from_dict(options)
     x0 = _checks.initial_state(initial_state)
     p = _checks.params(params)
     ref = resolve_reference(reference)
     _checks.boolean("product", product)
-    n_dev = len(jax.devices())
-    if options.devices is not None and options.devices > n_dev:
-        raise ValueError(
-            f"devices: {options.devices} asked, {n_dev} available "
-            "(rsjax.use_all_cores(n) before any JAX work makes n)"
-        )
-    tol, tf, dt, steps_max = _step_choice(options, p, tf, dt, tol)
+    n_dev = _devices(options)
+    tol, tf, dt = _step_choice(options, p, tf, dt, tol)
     shape = batch_shape(x0, p, product)
     n = int(np.prod(shape))
     # the flat arrays below are the first allocation: bound them before making them
     _checks.memory("initial_state", 3.0 * 8 * 64 * n, f"{n} trajectories")
     flat_x, flat_p = _flatten(x0, p, shape, product)
-    n_p = None
-    if tol is None:
-        assert dt is not None  # _step_choice gives dt where there is no tol
-        n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
-        # the shortest T steps at T / n_p, which can be well below dt where the periods differ
-        _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
-        steps_max = int(math.ceil(tf * n_p / float(flat_p["T"].min())))
+    n_p, steps_max = (
+        _grid(options, flat_p, tf, dt) if tol is None else (None, _engine.EngineConfig.max_attempts)
+    )
     store_every = options.store_every
-    assert steps_max is not None
     n_store = int(math.ceil(steps_max / store_every)) if store_every else 0
     cfg = _engine.EngineConfig.of(options, ref, "fixed" if tol is None else "pair", n_store=n_store)
-    # the lanes of every trajectory, and one kernel call's buffers, stored states included
-    call_lanes = _engine.size_of("fast", cfg) * (options.devices or n_dev)
-    nbytes = _checks.simulation_memory(
-        n,
-        n_store=n_store,
-        record_periods=options.record_periods,
-        call_lanes=call_lanes,
-        call_store_slots=_engine.store_slots(cfg),
-        store_every=store_every,
-        tf=tf,
-    )
+    nbytes = _memory(cfg, options, n, n_dev, tf)
 
     run = functools.partial(
         _execute,
@@ -196,13 +174,49 @@ def plan_simulation(
     return plan
 
 
+def _devices(options: Options) -> int:
+    """The local devices there are, checked against what the options ask for."""
+    import jax
+
+    n_dev = len(jax.devices())
+    if options.devices is not None and options.devices > n_dev:
+        raise ValueError(
+            f"devices: {options.devices} asked, {n_dev} available "
+            "(rsjax.use_all_cores(n) before any JAX work makes n)"
+        )
+    return n_dev
+
+
+def _grid(options: Options, flat_p: dict, tf: float, dt) -> tuple[int, int]:
+    """The fixed step's shared steps per period and the longest lane's steps, checked."""
+    assert dt is not None  # _step_choice gives dt where there is no tol
+    n_p = options.steps_per_period or steps_per_period(float(flat_p["T"].max()), dt)
+    # the shortest T steps at T / n_p, which can be well below dt where the periods differ
+    _checks.step_count(tf, float(flat_p["T"].min()) / n_p)
+    return n_p, int(math.ceil(tf * n_p / float(flat_p["T"].min())))
+
+
+def _memory(cfg, options: Options, n: int, n_dev: int, tf: float) -> float:
+    """The run's memory estimate (refused where it cannot fit): the lanes of every trajectory and
+    one kernel call's buffers, stored states included."""
+    call_lanes = _engine.size_of("fast", cfg) * (options.devices or n_dev)
+    return _checks.simulation_memory(
+        n,
+        n_store=cfg.n_store,
+        record_periods=options.record_periods,
+        call_lanes=call_lanes,
+        call_store_slots=_engine.store_slots(cfg),
+        store_every=options.store_every,
+        tf=tf,
+    )
+
+
 def _step_choice(options: Options, p: Params, tf, dt, tol):
-    """dt or tol, checked with the horizon: returns (tol, tf, dt, steps_max), steps_max the most
-    steps a trajectory may take with tol (None with dt: it follows from the shared grid)."""
+    """dt or tol, checked with the horizon: returns (tol, tf, dt)."""
     tol = _checks.step(dt, tol, T=p.T, method=options.method)
     if tol is None:
         tf, dt = _checks.times(tf, DT if dt is None else dt, p.T)
-        return None, tf, dt, None
+        return None, tf, dt
     if options.store_every:
         raise ValueError("store_every: a stored trajectory needs one step for the batch; use dt, not tol")
     if options.steps_per_period is not None:
@@ -211,7 +225,7 @@ def _step_choice(options: Options, p: Params, tf, dt, tol):
     # the adaptive path chooses its own steps; even at its longest the horizon must leave the
     # int32 counters room (the most attempts a trajectory may take is the engine's MAX_ATTEMPTS)
     _checks.step_count(tf, _engine.H_MAX * float(np.min(p.T)), name="tol")
-    return tol, tf, dt, _engine.EngineConfig.max_attempts
+    return tol, tf, dt
 
 
 def _flatten(x0: np.ndarray, p: Params, shape: tuple, product: bool):

@@ -49,7 +49,7 @@ LAYERS = [
     ),
     ("engine", ["_engine"]),
     ("figures", ["_plot"]),
-    ("results", ["_summary", "_simulate", "_solution"]),
+    ("results", ["_summary", "_simulate", "_solution", "_solution_arrays"]),
     (
         "analyses",
         ["_floquet", "_metrics", "_gradient", "_tune", "_settle", "_surface", "_sweep", "_landscape"],
