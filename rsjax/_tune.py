@@ -366,20 +366,10 @@ def tune(
         raise ValueError(f"metric: tuning supports {', '.join(TUNE_METRICS)}; got {metric!r}")
     x0 = _checks.initial_state(initial_state, "list")
     ho = None if held_out is None else _checks.initial_state(held_out, "list", name="held_out")
-    p = _checks.params(params, scalar=True)
     steps = _checks.integer("steps", steps, minimum=0)
     learning_rate = _checks.positive_scalar("learning_rate", learning_rate)
     peak_control_bound = _check_peak_bound(peak_control_bound)
-    box = _check_bounds(bounds)
-    horizon = _checks.positive_scalar("horizon", horizon)
-    _, dt = _checks.times(horizon, dt, box["T"][0])
-    verify_tf, verify_dt = _checks.times(verify_tf, verify_dt, box["T"][0])
-    for k in THETA:
-        lo, hi = box[k]
-        if not lo <= getattr(p, k) <= hi:
-            raise ValueError(
-                f"{k}: the starting value {getattr(p, k):g} is outside its bounds [{lo:g}, {hi:g}]"
-            )
+    p, box, horizon, dt, verify_tf, verify_dt = _check_grid(params, bounds, horizon, dt, verify_tf, verify_dt)
 
     # the start's verdict on the training set, and its own peak control as the bound if asked
     start = _verdict(x0, p, verify_tf, verify_dt, reference)
@@ -423,7 +413,37 @@ def tune(
         if ho is None
         else _held_out(ho, as_params(first), as_params(last), verify_tf, verify_dt, reference)
     )
-    pick = lambda d: {k: d[k] for k in THETA}
+    return _tuning(
+        metric, history, first, last, (w0, pk0, w1, pk1), held, peak_control_bound,
+        dict(count=int(x0.shape[0]), horizon=horizon, dt=dt, verify_dt=verify_dt, verify_tf=verify_tf,
+             learning_rate=learning_rate, temperature=temperature, penalty_weight=penalty_weight,
+             stiff_limit=stiff_limit, bounds=box, eps=p.eps, reference=reference.name),
+    )  # fmt: skip
+
+
+def _check_grid(params, bounds, horizon, dt, verify_tf, verify_dt) -> tuple:
+    """The start, the bounds and the two grids (the optimiser's, the verdict's), checked; the start
+    inside its bounds."""
+    p = _checks.params(params, scalar=True)
+    box = _check_bounds(bounds)
+    horizon = _checks.positive_scalar("horizon", horizon)
+    _, dt = _checks.times(horizon, dt, box["T"][0])
+    verify_tf, verify_dt = _checks.times(verify_tf, verify_dt, box["T"][0])
+    for k in THETA:
+        lo, hi = box[k]
+        if not lo <= getattr(p, k) <= hi:
+            raise ValueError(
+                f"{k}: the starting value {getattr(p, k):g} is outside its bounds [{lo:g}, {hi:g}]"
+            )
+    return p, box, horizon, dt, verify_tf, verify_dt
+
+
+def _tuning(metric, history, first, last, verdicts, held, peak_control_bound, config) -> Tuning:
+    w0, pk0, w1, pk1 = verdicts
+
+    def pick(d):
+        return {k: d[k] for k in THETA}
+
     return Tuning(
         metric=metric,
         initial=pick(first),
@@ -436,18 +456,5 @@ def tune(
         peak_control_final=pk1,
         held_out=held,
         peak_control_bound=peak_control_bound,
-        config={
-            "count": int(x0.shape[0]),
-            "horizon": horizon,
-            "dt": dt,
-            "verify_dt": verify_dt,
-            "verify_tf": verify_tf,
-            "learning_rate": learning_rate,
-            "temperature": temperature,
-            "penalty_weight": penalty_weight,
-            "stiff_limit": stiff_limit,
-            "bounds": box,
-            "eps": p.eps,
-            "reference": reference.name,
-        },
+        config=config,
     )

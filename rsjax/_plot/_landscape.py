@@ -106,6 +106,18 @@ def landscape_figures(ds, best: dict, interval: tuple[float, float], only=None):
             yield f"landscape_{a}_{b}", _heatmap(ds, worst, varying, a, b, best)
 
 
+def _marks(ax, ds, a, b, best, here: bool) -> None:
+    """The paper's point, the best point where it is in this panel, and the axes' log ticks."""
+    ax.plot(PAPER_VALUES[a], PAPER_VALUES[b], "r*", ms=10, label="paper")
+    if here:
+        ax.plot(
+            best["params"][a], best["params"][b], "wX", mec="k", ms=11,
+            label=f"best, {best['hitting_time_max']:.1f} s",
+        )  # fmt: skip
+        ax.legend(loc="upper right", fontsize=7)
+    _log_axes(ax, ds, a, b)
+
+
 def _heatmap(ds, worst, varying, a, b, best):
     import matplotlib.pyplot as plt
 
@@ -144,19 +156,7 @@ def _heatmap(ds, worst, varying, a, b, best):
             key = tuple(float(ds[k].values[j]) for k, j in zip(rest, (c, r) if len(rest) > 1 else (c,)))
             axes[key] = ax
     for key, ax in axes.items():
-        ax.plot(PAPER_VALUES[a], PAPER_VALUES[b], "r*", ms=10, label="paper")
-        here = best["found"] and all(best["params"][k] == v for k, v in zip(rest, key))
-        if here:
-            ax.plot(
-                best["params"][a],
-                best["params"][b],
-                "wX",
-                mec="k",
-                ms=11,
-                label=f"best, {best['hitting_time_max']:.1f} s",
-            )
-            ax.legend(loc="upper right", fontsize=7)
-        _log_axes(ax, ds, a, b)
+        _marks(ax, ds, a, b, best, best["found"] and all(best["params"][k] == v for k, v in zip(rest, key)))
     if not rest:
         axes[()].legend(loc="upper right", fontsize=8)
         axes[()].set_xlabel(_axis_label(a))
