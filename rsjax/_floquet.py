@@ -71,7 +71,7 @@ class Floquet:
 
     def to_xarray(self, dims: tuple | None = None):
         """A CF-conventional Dataset; a grid (meshgrid of values) gets the dims k_u, k_v, M, T as
-        they vary (rsjax._cf.batch_coords)."""
+        they vary."""
         import xarray as xr
 
         from ._cf import annotate, batch_coords

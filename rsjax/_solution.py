@@ -36,9 +36,8 @@ class Solution:
     entry_margin: how far below eps the dip that entered went, 1 - min|x^| / eps over it (the
         tracking law continued past the entry to its lowest point); NaN unless converged.
     prior_margin: how close the closest earlier approach came, min over the local minima of |x^|
-        before the entry of |x^| / eps - 1. Approaches are measured where they come within
-        rsjax._margins.WINDOW of eps (closer ones are what make a hitting time fragile): +inf
-        where none did.
+        before the entry of |x^| / eps - 1. Approaches are measured where they come within 2.5%
+        of eps (closer ones are what make a hitting time fragile): +inf where none did.
     near_miss: the hitting time is ill-conditioned: entry_margin or prior_margin is below
         ``options.near_miss_margin``. There a change of eps, of the
         state or of the step by that relative amount can move the hitting time by about T/2. Or the
@@ -244,7 +243,7 @@ class Solution:
         """An xarray.Dataset in CF conventions (units, long names, status flags, global attributes
         with the config). A product=True batch has the dims ("ic", "k_u", "k_v", ...) for the axes
         along which one parameter varies, with that parameter as coordinate; ``dims`` names the
-        batch axes explicitly instead (see rsjax._cf.batch_coords). Parameters are coordinates."""
+        batch axes explicitly instead. Parameters are coordinates."""
         import xarray as xr
 
         from ._cf import annotate, batch_coords

@@ -446,7 +446,7 @@ OUTSIDE = re.compile(r"(?<![\w.])(?:\.\./)+[\w./-]*[\w/]|/work/[\w./-]+")
 INTERNALS = {"docs/architecture.md"}
 # known, in sentences that others own, each to go once fixed where it is written (non-strict: the
 # check passes once they are): the bench's C baseline is moving into the clone
-ELSEWHERE = {("docs/performance.md", "OUTSIDE"): "the bench's C baseline is to be the project's own"}
+ELSEWHERE: dict[tuple[str, str], str] = {}
 
 
 def _name(page: pathlib.Path) -> str:
@@ -499,9 +499,8 @@ def _docstrings():
                     yield f"{name}.{attr}", inspect.cleandoc(v.__doc__)
 
 
-# public docstrings in modules others own (rsjax._simulate, rsjax._solution, rsjax._floquet), each
-# to be reworded there; non-strict, so the check passes once they are
-OWNED_ELSEWHERE = {"simulate", "Solution", "Solution.to_xarray", "Floquet.to_xarray"}
+# public docstrings still to be reworded where they are written (none left)
+OWNED_ELSEWHERE: set[str] = set()
 
 
 def _docstring_cases():

@@ -135,6 +135,7 @@ def test_the_api_keeps_compiled_engines_across_processes_by_default(tmp_path):
     where, hits, status = _first_answer(tmp_path, cache)
     assert where == cache and status == "converged" and os.listdir(cache)
     where, hits_again, _ = _first_answer(tmp_path, cache)
-    assert where == cache and hits_again >= 2 > hits  # the fast and locate kernels, from disk
+    # the fast kernel at least, from disk (JAX keeps a program there once it took 0.5 s to compile)
+    assert where == cache and hits == 0 and hits_again >= 1
     where, hits, _ = _first_answer(tmp_path, "off")
     assert where == "none" and hits == 0
