@@ -78,7 +78,8 @@ class EngineConfig:
             reference=reference,
             record_periods=options.record_periods,
             store_every=options.store_every,
-            segment=options.chunk,
+            # even: the fast kernel takes its steps in pairs (one chunk rounded up by a step)
+            segment=options.chunk + options.chunk % 2,
             block=options.block,
             dtype=options.dtype,
             stiff_limit=STIFF_LIMIT if options.stiff_limit is None else float(options.stiff_limit),

@@ -16,6 +16,11 @@ from ._result import EngineResult
 from ._schedule import Schedule
 
 
+def _lanes(prm: Params, idx) -> Params:
+    """The parameters of the lanes ``idx`` (flat arrays)."""
+    return Params(*(a[idx] for a in prm))
+
+
 def _devices(n_dev: int | None) -> int:
     return n_dev or len(jax.devices())
 
@@ -38,7 +43,7 @@ def run_pair(
 
 def _pair_runner(cfg: EngineConfig, x0, prm: Params, tf: float, n_dev):
     def go(idx, rtol, hcap=None):
-        sub = Params(*(a[idx] for a in prm))
+        sub = _lanes(prm, idx)
         return run_pair(cfg, x0[idx], sub, tf, rtol * sub.eps, rtol, n_dev, hcap)
 
     return go
@@ -51,7 +56,7 @@ def certify_fixed(
     x0 = np.asarray(x0, np.float64)
 
     def certified(idx, tol):
-        return run_tol(cfg, x0[idx], Params(*(a[idx] for a in prm)), tf, tol, options)
+        return run_tol(cfg, x0[idx], _lanes(prm, idx), tf, tol, options)
 
     return recheck(res, prm, cfg.method, options, certified)
 

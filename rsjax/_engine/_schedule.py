@@ -51,11 +51,10 @@ class Schedule:
 
     def __init__(self, cfg: EngineConfig, x0: np.ndarray, prm: Params, n_p: int, tf: float, n_dev: int):
         cfg, lane, c, self.h, nsteps = lanes_for(cfg, x0, prm, n_p, tf)
-        # the fields the fixed step does not read are left at their defaults: they compile nothing;
-        # segments are of even length (the fast kernel takes its steps in pairs)
-        self.cfg = dataclasses.replace(
-            cfg, stepper="fixed", pair=EngineConfig.pair, segment=cfg.segment + cfg.segment % 2
-        )
+        # the fields the fixed step does not read are left at their defaults: they compile nothing
+        self.cfg = dataclasses.replace(cfg, stepper="fixed", pair=EngineConfig.pair)
+        if self.cfg.segment % 2:
+            raise ValueError(f"segment: the fast kernel steps in pairs; got {self.cfg.segment}")
         self.n_p, self.n_dev, self.k0 = int(n_p), n_dev, 0
         pad_lane, pad_c = pad_of(lane, c, status=CONVERGED, hit_k=-2)
         pad_c = pad_c._replace(
