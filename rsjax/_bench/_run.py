@@ -108,7 +108,9 @@ def _worker_main(name: str, case_json: str, extra: str | None):
 
 def _spawn(name, case, extra=None, timeout=3600):
     cmd = [sys.executable, "-m", "rsjax._bench", name, json.dumps(case)] + ([extra] if extra else [])
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    # cold compiles: the engine's persistent compilation cache (on by default) stays off here
+    env = {**os.environ, "RSJAX_CACHE_DIR": "off"}
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     for line in p.stdout.splitlines():
         if line.startswith("RSJAX-BENCH "):
             return json.loads(line[len("RSJAX-BENCH ") :])
