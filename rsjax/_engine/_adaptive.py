@@ -24,8 +24,12 @@ from ._layout import Layout, blocks, dtypes_of, initial_of, start_of
 from ._pairs import PAIRS
 from ._result import EngineResult
 
-# attempts per lane in one kernel call: the host compacts the lanes still running between calls
+# attempts per lane in one round, and rounds per kernel call: between rounds the kernel compacts the
+# lanes still running to the front itself (a stable sort of one device's lanes, then gathers), so a
+# block of lanes that finished stops costing attempts, and the host's work between calls (dealing,
+# copying the lanes in and out) is paid once per ROUNDS rounds
 ATTEMPTS = 64
+ROUNDS = 4
 # lanes per device of the kernel's one capacity (a call steps only the blocks that hold a running
 # lane, so a small batch or a tail of slow lanes costs what it fills: one size, one compilation);
 # blocks of BLOCK lanes take their attempts together
@@ -53,22 +57,48 @@ def _running(lane: al.Lane, c: al.Const):
     return (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
 
 
+def _take(tree, perm):
+    return jax.tree_util.tree_map(lambda a: a if a.ndim == 0 else jnp.take(a, perm, axis=a.ndim - 1), tree)
+
+
 def _kernel(cfg: EngineConfig, lane: al.Lane, c: al.Const) -> tuple[al.Lane]:
-    """ATTEMPTS attempts for every lane, in blocks of BLOCK lanes."""
+    """ROUNDS rounds of ATTEMPTS attempts for every lane, in blocks of BLOCK lanes, the lanes still
+    running compacted to the front before each round (gathers only: the engine has no scatters);
+    the lanes come back in the order they came in."""
     step = jax.vmap(
         functools.partial(
             al.attempt, PAIRS[cfg.pair], cfg.reference, tuple(cfg.reference.breaks), cfg.records
         )
     )
-    n_go = jnp.sum(_running(lane, c).astype(jnp.int32))
+    size = min(BLOCK, lane.status.shape[0])
 
     def body(lb, cb):
         return jax.lax.fori_loop(0, ATTEMPTS, lambda _, x: step(x, cb), lb)
 
-    return (blocks(body, lane, c, n_go, min(BLOCK, lane.status.shape[0])),)
+    def one_round(_, carry):
+        lane, c, order = carry
+        go = _running(lane, c)
+        perm = jnp.argsort(~go, stable=True)
+        lane, c, order = _take((lane, c, order), perm)
+        return blocks(body, lane, c, jnp.sum(go.astype(jnp.int32)), size), c, order
+
+    order0 = jnp.arange(lane.status.shape[0], dtype=jnp.int32)
+    lane, _c, order = jax.lax.fori_loop(0, ROUNDS, one_round, (lane, c, order0))
+    return (_take(lane, jnp.argsort(order)),)
 
 
 register("adaptive", KernelSpec(_kernel, layouts, lambda cfg, lanes: SIZE))
+
+
+def attempt_ops(pair: str, ref: Reference, records: bool = False) -> int:
+    """How many StableHLO operations one lane's attempt lowers to (rsjax bench reports it: the cost
+    of an attempt before XLA fuses it)."""
+    with jax.enable_x64(True):
+        lane_dt, c_dt = dtypes_of(al.Lane, "float64", al.PERIOD_SLOTS), dtypes_of(al.Const, "float64")
+        avals = jax.tree_util.tree_map(lambda d: jax.ShapeDtypeStruct((), d), (lane_dt, c_dt))
+        fn = functools.partial(al.attempt, PAIRS[pair], ref, tuple(ref.breaks), records)
+        text = jax.jit(fn).lower(*avals).as_text()
+    return sum(line.lstrip().startswith("%") and " = stablehlo." in line for line in text.splitlines())
 
 
 @functools.cache
@@ -139,7 +169,7 @@ class PairRun:
     def _keep_periods(self, act: np.ndarray) -> None:
         lane = self.lane
         new = (lane.n_per[act] - lane.n_per0[act]).astype(np.int64)
-        if np.any(new > al.PERIOD_SLOTS):  # ATTEMPTS * H_MAX bounds it: a broken invariant, not input
+        if np.any(new > al.PERIOD_SLOTS):  # ROUNDS * ATTEMPTS * H_MAX bounds it: a broken invariant
             raise RuntimeError("adaptive path: more period boundaries in one call than slots")
         base = lane.n_per0[act].astype(np.int64)
         for j in range(al.PERIOD_SLOTS):

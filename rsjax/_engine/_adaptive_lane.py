@@ -37,11 +37,12 @@ from ._pairs import Pair
 # lane modes (bit flags, int32): the attempt goes to the estimated minimum or entry of the step that
 # found it; DEPTH: the lane entered and is measuring the entering dip's lowest point
 AIM_MIN, AIM_HIT, DEPTH = 1, 2, 4
-# period boundaries one kernel call can record per lane (a period holds at least STEPS_MIN steps)
-PERIOD_SLOTS = 6
-# the longest step, as a fraction of T: the reference's shape is resolved, and a call of ATTEMPTS
-# attempts crosses at most ATTEMPTS * H_MAX + 1 period boundaries
+# the longest step, as a fraction of T: the reference's shape is resolved, and a kernel call of
+# ROUNDS * ATTEMPTS attempts (rsjax._engine._adaptive) crosses at most ROUNDS * ATTEMPTS * H_MAX + 1
+# period boundaries
 H_MAX = 1.0 / 16.0
+# period boundaries one kernel call can record per lane: that bound for 4 rounds of 64 attempts
+PERIOD_SLOTS = 18
 # within NEAR eps of the origin the longest step is H_NEAR T: the events' Hermite stays close
 NEAR, H_NEAR = 2.0, 1.0 / 64.0
 # the PI controller of Hairer, Norsett and Wanner (II.4, DOPRI5's): h_new = h * SAFETY_FAC *
