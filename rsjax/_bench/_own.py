@@ -55,6 +55,24 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
     )
 
 
+def _public(case, records: bool):
+    """The standard case as a user calls it: rsjax.simulate(x0, params, tf, dt) with its defaults
+    (records=False: with Options(records=False)), compiled by a first call, then the best of three."""
+    import rsjax
+
+    rsjax.use_all_cores()
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    opts = None if records else rsjax.Options(records=False)
+
+    def call():
+        return rsjax.simulate(x0, p, tf=case["tf"], dt=case["dt"], options=opts)
+
+    runs = [timed(call) for _ in range(4)]
+    times = [t for t, _ in runs]
+    return dict(seconds=min(times[1:]), compile_s=times[0] - min(times[1:]), hits=runs[-1][1].hitting_time)
+
+
 def _tol(case, tol):
     """The standard case at simulate(tol=): compiled by a first call, then timed; its hitting times
     against rsjax at dt = 0.001 over the trajectories it does not flag."""
@@ -73,8 +91,11 @@ def _tol(case, tol):
     fine = rsjax.simulate(x0, p, tf=case["tf"], dt=0.001, options=opts)
     ok = ~sol.near_miss & sol.converged & fine.converged
     from rsjax import _engine
+    from rsjax._engine._adaptive import attempt_ops
+    from rsjax._reference import PAPER
 
     return dict(
+        attempt_hlo_ops=attempt_ops(opts.pair, PAPER),
         seconds=seconds,
         compile_s=first - seconds,
         kernel_compile_s=[list(k) for k in _engine.compile_times()],

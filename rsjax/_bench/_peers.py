@@ -95,56 +95,76 @@ def _scipy(case):
 
 
 def _numba(case):
+    """RK4 written in Numba as the C yardstick is: structure of arrays, blocks of lanes over the
+    cores (prange), the reference evaluated once per stage for the whole block (every lane shares
+    t), a branch-free inner loop over the block's lanes the compiler can vectorise, and the fast-math
+    flags of the C build (-ffast-math -fno-finite-math-only: no assumption that values are finite)."""
     import numba  # pyright: ignore[reportMissingImports]  (optional: the bench extra)
 
     k_u, k_v, M, T, eps = (case[k] for k in ("k_u", "k_v", "M", "T", "eps"))
-    dt, nsteps = case["dt"], int(round(case["tf"] / case["dt"]))
+    dt, nsteps, block = case["dt"], int(round(case["tf"] / case["dt"])), 64
+    fast = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-    @numba.njit(inline="always")
-    def rhs(t, s0, s1, s2, s3, s4):
+    @numba.njit(inline="always", fastmath=fast)
+    def ref(t):
         w = 4 * np.pi / T
         ph = t % T
         sn, a = M * np.sin(w * ph), (1 - np.cos(w * ph)) * M / w
         if ph < T / 2:
-            ur, vr, xr, yr = sn, 0.0, a, 0.0
-        else:
-            ur, vr, xr, yr = 0.0, sn, 0.0, a
+            return sn, 0.0, a, 0.0
+        return 0.0, sn, 0.0, a
+
+    @numba.njit(inline="always", fastmath=fast)
+    def rhs(r, s0, s1, s2, s3, s4):
+        ur, vr, xr, yr = r
         P = s2 + s0 * s3 + s1 * s4
         u = ur - vr * P - k_u * (s0 - xr)
         v = vr - k_v * (s1 - yr + s0 * P)
         return u, v, s0 * v, s0 * s0 * v, s0 * s1 * v
 
-    @numba.njit(parallel=True, fastmath=False)
-    def run(X, hit):
-        for i in numba.prange(X.shape[0]):
-            s0, s1, s2, s3, s4 = X[i, 0], X[i, 1], X[i, 2], X[i, 3], X[i, 4]
-            for k in range(nsteps):
-                t = k * dt
-                if s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3 + s4 * s4 < eps * eps:
-                    hit[i] = t
-                    break
-                a0, a1, a2, a3, a4 = rhs(t, s0, s1, s2, s3, s4)
-                h2 = 0.5 * dt
+    @numba.njit(fastmath=fast)
+    def run_block(S, hit):
+        m = S.shape[1]
+        h2, w6 = 0.5 * dt, dt / 6
+        for k in range(nsteps):
+            t = k * dt
+            r0, r1, r2 = ref(t), ref(t + h2), ref(t + dt)
+            for j in range(m):
+                s0, s1, s2, s3, s4 = S[0, j], S[1, j], S[2, j], S[3, j], S[4, j]
+                inside = s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3 + s4 * s4 < eps * eps
+                hit[j] = t if inside and hit[j] != hit[j] else hit[j]
+                a0, a1, a2, a3, a4 = rhs(r0, s0, s1, s2, s3, s4)
                 b0, b1, b2, b3, b4 = rhs(
-                    t + h2, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2, s3 + h2 * a3, s4 + h2 * a4
+                    r1, s0 + h2 * a0, s1 + h2 * a1, s2 + h2 * a2, s3 + h2 * a3, s4 + h2 * a4
                 )
                 c0, c1, c2, c3, c4 = rhs(
-                    t + h2, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2, s3 + h2 * b3, s4 + h2 * b4
+                    r1, s0 + h2 * b0, s1 + h2 * b1, s2 + h2 * b2, s3 + h2 * b3, s4 + h2 * b4
                 )
                 d0, d1, d2, d3, d4 = rhs(
-                    t + dt, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2, s3 + dt * c3, s4 + dt * c4
+                    r2, s0 + dt * c0, s1 + dt * c1, s2 + dt * c2, s3 + dt * c3, s4 + dt * c4
                 )
-                w6 = dt / 6
-                s0 += w6 * (a0 + 2 * b0 + 2 * c0 + d0)
-                s1 += w6 * (a1 + 2 * b1 + 2 * c1 + d1)
-                s2 += w6 * (a2 + 2 * b2 + 2 * c2 + d2)
-                s3 += w6 * (a3 + 2 * b3 + 2 * c3 + d3)
-                s4 += w6 * (a4 + 2 * b4 + 2 * c4 + d4)
+                # a lane inside the ball is frozen (the yardstick's rule)
+                g = 0.0 if hit[j] == hit[j] else w6
+                S[0, j] = s0 + g * (a0 + 2 * b0 + 2 * c0 + d0)
+                S[1, j] = s1 + g * (a1 + 2 * b1 + 2 * c1 + d1)
+                S[2, j] = s2 + g * (a2 + 2 * b2 + 2 * c2 + d2)
+                S[3, j] = s3 + g * (a3 + 2 * b3 + 2 * c3 + d3)
+                S[4, j] = s4 + g * (a4 + 2 * b4 + 2 * c4 + d4)
 
-    X = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    @numba.njit(parallel=True)
+    def run(X, hit):
+        nb = (X.shape[1] + block - 1) // block
+        for b in numba.prange(nb):
+            lo, hi = b * block, min(X.shape[1], b * block + block)
+            S = X[:, lo:hi].copy()
+            hb = hit[lo:hi].copy()
+            run_block(S, hb)
+            hit[lo:hi] = hb
+
+    X = np.ascontiguousarray(sample_ics(case["n"], 1.0, case["seed"], "sphere").T)
     hit = np.full(case["n"], np.nan)
     t0 = time.perf_counter()
-    run(X[:2].copy(), hit[:2].copy())
+    run(X[:, :2].copy(), hit[:2].copy())
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     run(X, hit)

@@ -15,13 +15,15 @@ import sys
 import numpy as np
 
 from ._cases import machine, standard_case
-from ._own import _early_exit, _explore_move, _landscape_tol, _rsjax, _stiff_cost, _tol
+from ._own import _early_exit, _explore_move, _landscape_tol, _public, _rsjax, _stiff_cost, _tol
 from ._peers import _diffrax, _numba, _plain_rk4, _scipy, _scipy_dop853_steps, _yardstick, c_compiler
 from ._tour import _explore_tour
 
 WORKERS = {
     "early-exit-90-10": lambda c, a: _early_exit(c, a),
     "rsjax-float64": lambda c, a: _rsjax(c, "float64"),
+    "simulate-float64": lambda c, a: _public(c, records=True),
+    "simulate-float64-no-records": lambda c, a: _public(c, records=False),
     "rsjax-float32": lambda c, a: _rsjax(c, "float32"),
     "rsjax-float64-all-records": lambda c, a: _rsjax(c, "float64", records=True),
     "rsjax-float64-no-stiffness-check": lambda c, a: _rsjax(c, "float64", stiff_check=False),
@@ -60,10 +62,17 @@ NOTES = {
         "rsjax-float64 is what finding them costs"
     ),
     "rsjax-tol-1e-3": (
-        "simulate(tol=1e-3): per-trajectory adaptive Dormand-Prince 5(4) steps, certified by a second "
-        "run at a 10x coarser tolerance (steps_per_trajectory_all_runs counts both and the "
-        "refinements); traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"
+        "simulate(tol=1e-3): per-trajectory adaptive steps of Dormand and Prince's 8(5,3) pair, "
+        "certified by a second run at a 10x coarser tolerance (steps_per_trajectory_all_runs counts "
+        "both and the refinements; attempt_hlo_ops: the StableHLO operations of one attempt); "
+        "traj_steps_per_s counts N * tf / 0.01 as work, so it compares wall times"
     ),
+    "simulate-float64": (
+        "rsjax.simulate(x0, params, tf=300, dt=0.01) with its defaults, as a user calls it (records, "
+        "checks, the certificate, the Solution); seconds_over_engine_row: its seconds over "
+        "rsjax-float64's, the engine alone with records off"
+    ),
+    "simulate-float64-no-records": "as simulate-float64, with Options(records=False)",
     "rsjax-tol-1e-6": "as rsjax-tol-1e-3, at tol=1e-6",
     "scipy-dop853-steps": (
         "a peer for the step counts: SciPy's DOP853 on the paper's initial condition, restarted at "
@@ -134,6 +143,7 @@ COPIED = (
     "tol_halvings",
     "steps_per_trajectory",
     "steps_per_trajectory_all_runs",
+    "attempt_hlo_ops",
     "dop853",
     "max_abs_hit_diff_vs_dt_0001_s",
     "status_mismatches_vs_dt_0001",
@@ -161,7 +171,8 @@ def plan_rows(quick: bool = False) -> list[tuple[str, dict]]:
     the size the row runs at)."""
     case = standard_case(quick)
     small = dict(case, n=min(case["n"], 256 if quick else 1024))
-    rows = [(name, case) for name in (BASE, "rsjax-float32", "rsjax-float64-all-records")]
+    rows = [(name, case) for name in (BASE, "simulate-float64", "simulate-float64-no-records")]
+    rows += [(name, case) for name in ("rsjax-float32", "rsjax-float64-all-records")]
     rows += [(f"rsjax-float64-no-{check}-check", case) for check in ("stiffness", "dip")]
     rows += [("rsjax-tol-1e-3", case), ("rsjax-tol-1e-6", case), ("jax-plain-rk4", case), (C_ROW, case)]
     rows += [
@@ -250,7 +261,10 @@ def _rate(results: list, name: str):
 
 def _ratios(results: list) -> None:
     base, c_rate = _rate(results, BASE), _rate(results, C_ROW)
+    engine_s = next((r["seconds"] for r in results if r["name"] == BASE and "error" not in r), None)
     for r in results:
+        if engine_s and r["name"].startswith("simulate-") and "seconds" in r:
+            r["seconds_over_engine_row"] = r["seconds"] / engine_s
         if base and "traj_steps_per_s" in r:
             r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
         if c_rate and "traj_steps_per_s" in r and r["name"] != C_ROW:

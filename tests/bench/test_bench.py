@@ -5,6 +5,7 @@ the rows' bookkeeping is, with the workers replaced where noted, and the C loop 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -74,6 +75,28 @@ def test_ratios_are_to_rsjax_float64_and_the_c_yardstick(monkeypatch):
     assert rows["rsjax-float32"]["ratio_to_rsjax_float64"] == pytest.approx(0.5)
     assert rows["rsjax-float32"]["ratio_to_c_yardstick"] == pytest.approx(0.25)
     assert rows["rsjax-float32"]["max_abs_hit_diff_s"] == 0.0 and rows[C_ROW]["status_mismatches"] == 0
+
+
+def test_the_public_simulate_rows_give_their_seconds_over_the_engine_row(monkeypatch):
+    seconds = {BASE: 2.0, C_ROW: 1.0, "simulate-float64": 2.5, "simulate-float64-no-records": 2.2}
+    monkeypatch.setattr(_run, "_spawn", _fake_spawn(seconds))
+    monkeypatch.setattr(_run, "c_compiler", lambda: "/usr/bin/cc")
+    report = _run.bench(quick=True, only=["simulate-float64", "simulate-float64-no-records"])
+    rows = {r["name"]: r for r in report["results"]}
+    assert list(rows) == [BASE, "simulate-float64", "simulate-float64-no-records", C_ROW]
+    assert rows["simulate-float64"]["seconds_over_engine_row"] == pytest.approx(1.25)
+    assert rows["simulate-float64-no-records"]["seconds_over_engine_row"] == pytest.approx(1.1)
+    assert "seconds_over_engine_row" not in rows[BASE] and "seconds_over_engine_row" not in rows[C_ROW]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="Numba is the bench extra")
+def test_the_numba_peer_hits_where_the_c_yardstick_does():
+    # the same RK4 on the same grid, written as the C loop is (the reference once per stage for a
+    # block of lanes, a lane frozen once inside): the same hits as C's to within rounding
+    case = dict(standard_case(quick=True), n=70, tf=150.0)
+    got, want = _peers._numba(case)["hits"], _peers._yardstick(case)["hits"]
+    assert np.isfinite(want).sum() >= 8 and np.array_equal(np.isfinite(got), np.isfinite(want))
+    assert np.allclose(got[np.isfinite(want)], want[np.isfinite(want)], atol=1e-9)
 
 
 def test_without_a_c_compiler_the_yardstick_is_skipped_in_one_line(monkeypatch):

@@ -407,3 +407,14 @@ def test_the_certificate_alone_keeps_the_contract(sets, tol):
     # and it is not by flagging: most of the hardest lanes are answered
     flagged = np.asarray(sol.near_miss, bool)
     assert (~flagged & (ln.low < 1e-3)).sum() >= ln.n // 4
+
+
+def test_an_attempt_costs_more_operations_with_more_stages_and_with_records():
+    # the bench's attempt_hlo_ops: one lane's attempt lowered, its operations counted (DOP853's
+    # twelve stages against DOPRI5's six; the records add the peaks and the effort)
+    from rsjax._engine._adaptive import attempt_ops
+    from rsjax._reference import PAPER
+
+    dop853, dopri5 = attempt_ops("dop853", PAPER), attempt_ops("dopri5", PAPER)
+    assert 1.4 * dopri5 < dop853 < 2.5 * dopri5
+    assert attempt_ops("dop853", PAPER, records=True) > dop853
