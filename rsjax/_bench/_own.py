@@ -57,20 +57,41 @@ def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
 
 def _public(case, records: bool):
     """The standard case as a user calls it: rsjax.simulate(x0, params, tf, dt) with its defaults
-    (records=False: with Options(records=False)), compiled by a first call, then the best of three."""
+    (records=False: with Options(records=False)), compiled by a first call, then the best of three,
+    each beside a call of the engine row's own (rsjax-float64's), alternating in this process: on a
+    shared machine two processes can differ by more than what lies between the two calls."""
     import rsjax
+    from rsjax import _engine
+    from rsjax._params import steps_per_period
+    from rsjax._reference import PAPER as REF
 
     rsjax.use_all_cores()
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
+    prm = rsjax.Params(**{k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")})
     opts = None if records else rsjax.Options(records=False)
+    cfg = _engine.EngineConfig(reference=REF, dtype="float64", records=False)
+    n_p = steps_per_period(case["T"], case["dt"])
 
-    def call():
+    def public():
         return rsjax.simulate(x0, p, tf=case["tf"], dt=case["dt"], options=opts)
 
-    runs = [timed(call) for _ in range(4)]
-    times = [t for t, _ in runs]
-    return dict(seconds=min(times[1:]), compile_s=times[0] - min(times[1:]), hits=runs[-1][1].hitting_time)
+    def engine():
+        return _engine.run(cfg, x0, prm, n_p, case["tf"])
+
+    first, sol = timed(public)
+    timed(engine)
+    times, engine_times = [], []
+    for _ in range(3):
+        times.append(timed(public)[0])
+        engine_times.append(timed(engine)[0])
+    return dict(
+        seconds=min(times),
+        compile_s=first - min(times),
+        engine_seconds_same_process=min(engine_times),
+        seconds_over_engine_row=min(times) / min(engine_times),
+        hits=sol.hitting_time,
+    )
 
 
 def _tol(case, tol):

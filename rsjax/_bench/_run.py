@@ -69,8 +69,9 @@ NOTES = {
     ),
     "simulate-float64": (
         "rsjax.simulate(x0, params, tf=300, dt=0.01) with its defaults, as a user calls it (records, "
-        "checks, the certificate, the Solution); seconds_over_engine_row: its seconds over "
-        "rsjax-float64's, the engine alone with records off"
+        "checks, the certificate, the Solution); seconds_over_engine_row: its seconds over the "
+        "engine row's call (rsjax-float64: the engine alone, records off), the two alternating "
+        "in one process"
     ),
     "simulate-float64-no-records": "as simulate-float64, with Options(records=False)",
     "rsjax-tol-1e-6": "as rsjax-tol-1e-3, at tol=1e-6",
@@ -144,6 +145,8 @@ COPIED = (
     "steps_per_trajectory",
     "steps_per_trajectory_all_runs",
     "attempt_hlo_ops",
+    "engine_seconds_same_process",
+    "seconds_over_engine_row",
     "dop853",
     "max_abs_hit_diff_vs_dt_0001_s",
     "status_mismatches_vs_dt_0001",
@@ -261,10 +264,7 @@ def _rate(results: list, name: str):
 
 def _ratios(results: list) -> None:
     base, c_rate = _rate(results, BASE), _rate(results, C_ROW)
-    engine_s = next((r["seconds"] for r in results if r["name"] == BASE and "error" not in r), None)
     for r in results:
-        if engine_s and r["name"].startswith("simulate-") and "seconds" in r:
-            r["seconds_over_engine_row"] = r["seconds"] / engine_s
         if base and "traj_steps_per_s" in r:
             r["ratio_to_rsjax_float64"] = r["traj_steps_per_s"] / base
         if c_rate and "traj_steps_per_s" in r and r["name"] != C_ROW:

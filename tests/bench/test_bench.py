@@ -77,16 +77,16 @@ def test_ratios_are_to_rsjax_float64_and_the_c_yardstick(monkeypatch):
     assert rows["rsjax-float32"]["max_abs_hit_diff_s"] == 0.0 and rows[C_ROW]["status_mismatches"] == 0
 
 
-def test_the_public_simulate_rows_give_their_seconds_over_the_engine_row(monkeypatch):
-    seconds = {BASE: 2.0, C_ROW: 1.0, "simulate-float64": 2.5, "simulate-float64-no-records": 2.2}
-    monkeypatch.setattr(_run, "_spawn", _fake_spawn(seconds))
-    monkeypatch.setattr(_run, "c_compiler", lambda: "/usr/bin/cc")
-    report = _run.bench(quick=True, only=["simulate-float64", "simulate-float64-no-records"])
-    rows = {r["name"]: r for r in report["results"]}
-    assert list(rows) == [BASE, "simulate-float64", "simulate-float64-no-records", C_ROW]
-    assert rows["simulate-float64"]["seconds_over_engine_row"] == pytest.approx(1.25)
-    assert rows["simulate-float64-no-records"]["seconds_over_engine_row"] == pytest.approx(1.1)
-    assert "seconds_over_engine_row" not in rows[BASE] and "seconds_over_engine_row" not in rows[C_ROW]
+def test_the_public_simulate_row_times_itself_beside_the_engine_rows_call():
+    # the worker itself, on a small case: both calls compiled first, then alternating in its process
+    case = dict(standard_case(quick=True), n=64, tf=12.0)
+    got = WORKERS["simulate-float64-no-records"](case, None)
+    assert got["seconds"] > 0 and got["engine_seconds_same_process"] > 0
+    assert got["seconds_over_engine_row"] == pytest.approx(
+        got["seconds"] / got["engine_seconds_same_process"]
+    )
+    want = rsjax.simulate(rsjax.sample_ics(64, 1.0, 0, "sphere"), tf=12.0, dt=case["dt"]).hitting_time
+    assert np.array_equal(got["hits"], want, equal_nan=True)
 
 
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="Numba is the bench extra")
