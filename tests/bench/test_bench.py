@@ -94,7 +94,8 @@ def test_the_numba_peer_hits_where_the_c_yardstick_does():
     # the same RK4 on the same grid, written as the C loop is (the reference once per stage for a
     # block of lanes, a lane frozen once inside): the same hits as C's to within rounding
     case = dict(standard_case(quick=True), n=70, tf=150.0)
-    got, want = _peers._numba(case)["hits"], _peers._yardstick(case)["hits"]
+    got = np.asarray(_peers._numba(case)["hits"])
+    want = np.asarray(_peers._yardstick(case)["hits"])
     assert np.isfinite(want).sum() >= 8 and np.array_equal(np.isfinite(got), np.isfinite(want))
     assert np.allclose(got[np.isfinite(want)], want[np.isfinite(want)], atol=1e-9)
 
