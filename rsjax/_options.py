@@ -27,6 +27,10 @@ STIFF_LIMIT = 1.0
 PAIRS = ("dop853", "dopri5")
 
 
+# the largest tol_kappa the certificate holds at (the Options docstring says why)
+TOL_KAPPA_MAX = 3e-3
+
+
 @dataclasses.dataclass(frozen=True)
 class Options:
     """How to integrate. All fields are static: changing one compiles anew, changing parameter
@@ -65,6 +69,9 @@ class Options:
     pad_to: removed; any value but None is refused.
     tol_kappa, tol_ratio, tol_power, tol_refinements, certificate_safety, screen: the certificate
         of a hitting time (the defaults are what rsjax is tested with; see the reliability page).
+        tol_kappa is at most its default, 3e-3: looser answers can share an error with the second
+        run that their difference does not show (at tol 1e-6, tol_kappa 3e-2 let hitting times
+        through 3.6 tol off, entries within 0.02 s of a half period).
         With tol, each trajectory is run at the relative tolerance tol_kappa * tol and again
         tol_ratio times coarser; the error is taken to fall at least as the tolerance to the power
         tol_power, and a trajectory whose answer the two runs cannot vouch for (by the factor
@@ -90,7 +97,7 @@ class Options:
     near_miss_margin: float = 1e-4
     pair: str = "dop853"
     v_rtol: float = 1e-3
-    tol_kappa: float = 3e-3
+    tol_kappa: float = TOL_KAPPA_MAX
     tol_ratio: float = 10.0
     tol_power: float = 0.5
     tol_refinements: int = 4
@@ -123,7 +130,7 @@ class Options:
             _checks.boolean(name, getattr(self, name))
         _checks.choice("pair", self.pair, PAIRS)
         _checks.number_in("v_rtol", self.v_rtol, 0.0, 1.0, lo_open=True, hi_open=False)
-        _checks.number_in("tol_kappa", self.tol_kappa, 0.0, 1.0, lo_open=True, hi_open=False)
+        _checks.number_in("tol_kappa", self.tol_kappa, 0.0, TOL_KAPPA_MAX, lo_open=True, hi_open=False)
         _checks.number_in("tol_ratio", self.tol_ratio, 1.0, 1e3, lo_open=True, hi_open=False)
         _checks.number_in("tol_power", self.tol_power, 0.0, 1.0, lo_open=True, hi_open=False)
         _checks.integer("tol_refinements", self.tol_refinements, minimum=0)

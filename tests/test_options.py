@@ -8,6 +8,8 @@ import collections
 import inspect
 import pathlib
 
+import pytest
+
 import rsjax
 from rsjax import _options
 from rsjax.cli import build_parser
@@ -63,3 +65,12 @@ def test_the_entries_read_the_one_home():
     assert parser.parse_args(grad).dt == _options.DT
     tune = parser.parse_args(["tune"])
     assert (tune.dt, tune.horizon) == (_options.TUNE_DT, _options.TUNE_HORIZON)
+
+
+def test_tol_kappa_above_the_tested_default_is_refused_naming_it():
+    # looser answers let the certificate pass hitting times off by more than tol (tol 1e-6,
+    # tol_kappa 3e-2: 3.6 tol on entries within 0.02 s of a half period), so they are refused
+    assert rsjax.Options(tol_kappa=1e-3).tol_kappa == 1e-3
+    assert rsjax.Options().tol_kappa == 3e-3
+    with pytest.raises(ValueError, match=r"^tol_kappa: must be a number in \(0, 0\.003\], got 0\.03$"):
+        rsjax.Options(tol_kappa=3e-2)
