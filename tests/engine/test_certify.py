@@ -2,6 +2,9 @@
 trajectory is flagged near_miss; the step is chosen per trajectory, so splitting a batch changes
 nothing; tol and dt are exclusive."""
 
+import json
+
+import helpers
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -38,6 +41,22 @@ def test_tol_against_lsoda_at_the_paper_point(oracle):
     assert not sol.near_miss
     assert abs(sol.hitting_time - t_ref) <= 1e-4
     assert sol.config["dt"] > 0.01
+
+
+@pytest.mark.parametrize("tol", [1e-6, 1e-7])
+def test_entries_next_to_a_half_period_are_within_tol_or_flagged(tol):
+    # lanes entering within 0.025 s of a breakpoint kT/2, where a looser tol_kappa (now refused) let
+    # the two runs share an error of up to 3.6 tol (tests/data/make_near_break_lanes.py); the
+    # references are SciPy's LSODA at rtol 1e-11, half period by half period
+    data = json.loads((helpers.DATA / "near_break_lanes.json").read_text())
+    x0 = np.array([lane["x0"] for lane in data["lanes"]])
+    want = np.array([lane["t_hit"] for lane in data["lanes"]])
+    assert np.all(np.abs(want - 3.0 * np.round(want / 3.0)) < 0.025)  # next to kT/2 (T = 6)
+    sol = rsjax.simulate(x0, tf=data["tf"], tol=tol, options=OPT)
+    ok = ~sol.near_miss
+    assert ok.sum() >= 6, "flagging the hard lanes would pass the contract"
+    err = np.abs(sol.hitting_time[ok] - want[ok])
+    assert np.all(err <= tol), (err.max(), np.flatnonzero(ok)[np.argmax(err)])
 
 
 def test_steps_do_not_depend_on_the_split():
