@@ -223,7 +223,7 @@ def _step_choice(options: Options, p: Params, tf, dt, tol):
         raise ValueError("steps_per_period: fixes the step; use dt, not tol")
     tf = _checks.positive_scalar("tf", tf)
     # the adaptive path chooses its own steps; even at its longest the horizon must leave the
-    # int32 counters room (the most attempts a trajectory may take is the engine's MAX_ATTEMPTS)
+    # int32 counters room (the most attempts a trajectory may take is EngineConfig.max_attempts)
     _checks.step_count(tf, _engine.H_MAX * float(np.min(p.T)), name="tol")
     return tol, tf, dt
 

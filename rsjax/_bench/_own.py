@@ -80,7 +80,7 @@ def _public(case, records: bool):
         return _engine.run(cfg, x0, prm, n_p, case["tf"])
 
     first, sol = timed(public)
-    timed(engine)
+    raw = timed(engine)[1]
     times, engine_times = [], []
     for _ in range(3):
         times.append(timed(public)[0])
@@ -91,6 +91,7 @@ def _public(case, records: bool):
         engine_seconds_same_process=min(engine_times),
         seconds_over_engine_row=min(times) / min(engine_times),
         hits=sol.hitting_time,
+        same_hits_as_engine_row=bool(np.array_equal(sol.hitting_time, raw.hitting_time, equal_nan=True)),
     )
 
 

@@ -97,13 +97,29 @@ def _scipy(case):
 def _numba(case):
     """RK4 written in Numba as the C yardstick is: structure of arrays, blocks of lanes over the
     cores (prange), the reference evaluated once per stage for the whole block (every lane shares
-    t), a branch-free inner loop over the block's lanes the compiler can vectorise, and the fast-math
-    flags of the C build (-ffast-math -fno-finite-math-only: no assumption that values are finite)."""
+    t), a branch-free inner loop over the block's lanes the compiler can vectorise, and the
+    fast-math flags the hand-written yardstick is built with (-ffast-math -fno-finite-math-only:
+    no assumption that values are finite)."""
+    run = _numba_kernels(case)
+    X = np.ascontiguousarray(sample_ics(case["n"], 1.0, case["seed"], "sphere").T)
+    hit = np.full(case["n"], np.nan)
+    t0 = time.perf_counter()
+    run(X[:, :2].copy(), hit[:2].copy())
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run(X, hit)
+    return dict(seconds=time.perf_counter() - t0, compile_s=compile_s, hits=hit)
+
+
+NUMBA_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}  # -ffast-math -fno-finite-math-only
+
+
+def _numba_law(case):
+    """The Numba peer's reference (5)-(8) at t and closed loop (1) + (13)-(14): (ref, rhs)."""
     import numba  # pyright: ignore[reportMissingImports]  (optional: the bench extra)
 
-    k_u, k_v, M, T, eps = (case[k] for k in ("k_u", "k_v", "M", "T", "eps"))
-    dt, nsteps, block = case["dt"], int(round(case["tf"] / case["dt"])), 64
-    fast = {"nsz", "arcp", "contract", "afn", "reassoc"}
+    k_u, k_v, M, T = (case[k] for k in ("k_u", "k_v", "M", "T"))
+    fast = NUMBA_FAST
 
     @numba.njit(inline="always", fastmath=fast)
     def ref(t):
@@ -122,7 +138,17 @@ def _numba(case):
         v = vr - k_v * (s1 - yr + s0 * P)
         return u, v, s0 * v, s0 * s0 * v, s0 * s1 * v
 
-    @numba.njit(fastmath=fast)
+    return ref, rhs
+
+
+def _numba_kernels(case):
+    """The Numba peer's loop for the case: run(X (5, N), hit (N,)), hit times written in place."""
+    import numba  # pyright: ignore[reportMissingImports]  (optional: the bench extra)
+
+    ref, rhs = _numba_law(case)
+    eps, dt, nsteps, block = case["eps"], case["dt"], int(round(case["tf"] / case["dt"])), 64
+
+    @numba.njit(fastmath=NUMBA_FAST)
     def run_block(S, hit):
         m = S.shape[1]
         h2, w6 = 0.5 * dt, dt / 6
@@ -161,14 +187,7 @@ def _numba(case):
             run_block(S, hb)
             hit[lo:hi] = hb
 
-    X = np.ascontiguousarray(sample_ics(case["n"], 1.0, case["seed"], "sphere").T)
-    hit = np.full(case["n"], np.nan)
-    t0 = time.perf_counter()
-    run(X[:, :2].copy(), hit[:2].copy())
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    run(X, hit)
-    return dict(seconds=time.perf_counter() - t0, compile_s=compile_s, hits=hit)
+    return run
 
 
 OWN_C = pathlib.Path(__file__).with_name("rk4.c")  # rsjax's own C baseline (the c-yardstick row)

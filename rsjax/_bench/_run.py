@@ -69,9 +69,9 @@ NOTES = {
     ),
     "simulate-float64": (
         "rsjax.simulate(x0, params, tf=300, dt=0.01) with its defaults, as a user calls it (records, "
-        "checks, the certificate, the Solution); seconds_over_engine_row: its seconds over the "
-        "engine row's call (rsjax-float64: the engine alone, records off), the two alternating "
-        "in one process"
+        "checks, the certificate's screen, the Solution); seconds_over_engine_row: its seconds over "
+        "the engine row's call (rsjax-float64: the engine alone, records off, so the ratio "
+        "includes what the records cost), the two alternating in one process"
     ),
     "simulate-float64-no-records": "as simulate-float64, with Options(records=False)",
     "rsjax-tol-1e-6": "as rsjax-tol-1e-3, at tol=1e-6",
@@ -147,6 +147,7 @@ COPIED = (
     "attempt_hlo_ops",
     "engine_seconds_same_process",
     "seconds_over_engine_row",
+    "same_hits_as_engine_row",
     "dop853",
     "max_abs_hit_diff_vs_dt_0001_s",
     "status_mismatches_vs_dt_0001",

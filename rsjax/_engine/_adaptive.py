@@ -1,11 +1,13 @@
 """The adaptive path's stepper: rsjax._engine._adaptive_lane.attempt vmapped in one place, in blocks
-of lanes that each take ATTEMPTS attempts per kernel call, and its host side (the driver feeds the
-kernel only the lanes still running, compacted, in one fixed capacity, so new batch sizes,
-tolerances or values never compile)."""
+of lanes that take ROUNDS rounds of ATTEMPTS attempts per kernel call (the kernel compacts the lanes
+still running before each round), and its host side (the driver feeds the kernel only the lanes
+still running, compacted, in one fixed capacity, so new batch sizes, tolerances or values never
+compile)."""
 
 from __future__ import annotations
 
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -57,8 +59,17 @@ def _running(lane: al.Lane, c: al.Const):
     return (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
 
 
+# the period slots a lane carries must hold every boundary one call can cross
+assert al.PERIOD_SLOTS >= ROUNDS * ATTEMPTS * al.H_MAX + 1, "PERIOD_SLOTS: too few for a call"
+
+
 def _take(tree, perm):
-    return jax.tree_util.tree_map(lambda a: a if a.ndim == 0 else jnp.take(a, perm, axis=a.ndim - 1), tree)
+    """Every per-lane leaf of ``tree`` gathered at ``perm`` (a permutation: always in bounds)."""
+
+    def one(a):
+        return a if a.ndim == 0 else jnp.take(a, perm, axis=a.ndim - 1, mode="promise_in_bounds")
+
+    return jax.tree_util.tree_map(one, tree)
 
 
 def _kernel(cfg: EngineConfig, lane: al.Lane, c: al.Const) -> tuple[al.Lane]:
@@ -91,14 +102,30 @@ register("adaptive", KernelSpec(_kernel, layouts, lambda cfg, lanes: SIZE))
 
 
 def attempt_ops(pair: str, ref: Reference, records: bool = False) -> int:
-    """How many StableHLO operations one lane's attempt lowers to (rsjax bench reports it: the cost
-    of an attempt before XLA fuses it)."""
+    """How many StableHLO operations one lane's attempt lowers to, each private function counted at
+    every call of it (rsjax bench reports it: the cost of an attempt before XLA fuses it)."""
     with jax.enable_x64(True):
         lane_dt, c_dt = dtypes_of(al.Lane, "float64", al.PERIOD_SLOTS), dtypes_of(al.Const, "float64")
         avals = jax.tree_util.tree_map(lambda d: jax.ShapeDtypeStruct((), d), (lane_dt, c_dt))
         fn = functools.partial(al.attempt, PAIRS[pair], ref, tuple(ref.breaks), records)
         text = jax.jit(fn).lower(*avals).as_text()
-    return sum(line.lstrip().startswith("%") and " = stablehlo." in line for line in text.splitlines())
+    ops: dict[str, int] = {}
+    calls: dict[str, list[str]] = {}
+    name = ""
+    for line in text.splitlines():
+        head = re.search(r"func\.func (?:public |private )?@([\w.$-]+)\(", line)
+        if head:
+            name = head.group(1)
+            ops[name], calls[name] = 0, []
+        elif name:
+            ops[name] += " = stablehlo." in line
+            calls[name] += re.findall(r"call @([\w.$-]+)\(", line)
+
+    @functools.cache
+    def total(f: str) -> int:
+        return ops[f] + sum(total(g) for g in calls[f])
+
+    return total("main")
 
 
 @functools.cache

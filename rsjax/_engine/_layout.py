@@ -134,8 +134,9 @@ def lane_axes(tree: Any) -> Any:
 
 def blocks(body: Callable[[Any, Any], Any], lane: Any, c: Any, n_go, size: int) -> Any:
     """``body(lane_block, const_block)`` over the blocks of ``size`` lanes (the last axis) that
-    hold one of the first ``n_go`` lanes (the host puts the lanes to step first), written back:
-    the kernels' one block loop. ``lane`` may carry extra per-lane outputs beside the lanes."""
+    hold one of the first ``n_go`` lanes (the host, or the kernel, puts the lanes to step first),
+    written back: the kernels' one block loop. ``lane`` may carry extra per-lane outputs beside
+    the lanes."""
 
     def block(b, lane):
         lb, cb = jax.tree_util.tree_map(

@@ -78,26 +78,32 @@ def test_ratios_are_to_rsjax_float64_and_the_c_yardstick(monkeypatch):
 
 
 def test_the_public_simulate_row_times_itself_beside_the_engine_rows_call():
-    # the worker itself, on a small case: both calls compiled first, then alternating in its process
-    case = dict(standard_case(quick=True), n=64, tf=12.0)
+    # the worker itself, on a small case: both calls compiled first, then alternating in its
+    # process; the two calls are the same standard case (the same hitting times, to the bit)
+    case = dict(standard_case(quick=True), n=32, tf=150.0)
     got = WORKERS["simulate-float64-no-records"](case, None)
-    assert got["seconds"] > 0 and got["engine_seconds_same_process"] > 0
     assert got["seconds_over_engine_row"] == pytest.approx(
         got["seconds"] / got["engine_seconds_same_process"]
     )
-    want = rsjax.simulate(rsjax.sample_ics(64, 1.0, 0, "sphere"), tf=12.0, dt=case["dt"]).hitting_time
+    assert np.isfinite(got["hits"]).sum() >= 4
+    assert got["same_hits_as_engine_row"] is True
+    want = rsjax.simulate(rsjax.sample_ics(32, 1.0, 0, "sphere"), tf=150.0, dt=case["dt"]).hitting_time
     assert np.array_equal(got["hits"], want, equal_nan=True)
 
 
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="Numba is the bench extra")
+@pytest.mark.skipif(_peers.c_compiler() is None, reason="no C compiler on this machine")
 def test_the_numba_peer_hits_where_the_c_yardstick_does():
     # the same RK4 on the same grid, written as the C loop is (the reference once per stage for a
-    # block of lanes, a lane frozen once inside): the same hits as C's to within rounding
+    # block of lanes, a lane frozen once inside): C's hits, but where rounding (Numba's fast-math,
+    # not the own C build's) moves a crossing across a grid point, one step apart
     case = dict(standard_case(quick=True), n=70, tf=150.0)
     got = np.asarray(_peers._numba(case)["hits"])
     want = np.asarray(_peers._yardstick(case)["hits"])
-    assert np.isfinite(want).sum() >= 8 and np.array_equal(np.isfinite(got), np.isfinite(want))
-    assert np.allclose(got[np.isfinite(want)], want[np.isfinite(want)], atol=1e-9)
+    hit = np.isfinite(want)
+    assert hit.sum() >= 8 and np.array_equal(np.isfinite(got), hit)
+    assert np.all(np.abs(got[hit] - want[hit]) <= case["dt"] + 1e-9)
+    assert np.mean(np.abs(got[hit] - want[hit]) < 1e-9) >= 0.9
 
 
 def test_without_a_c_compiler_the_yardstick_is_skipped_in_one_line(monkeypatch):
