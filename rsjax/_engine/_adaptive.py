@@ -64,10 +64,11 @@ assert al.PERIOD_SLOTS >= ROUNDS * ATTEMPTS * al.H_MAX + 1, "PERIOD_SLOTS: too f
 
 
 def _take(tree, perm):
-    """Every per-lane leaf of ``tree`` gathered at ``perm`` (a permutation: always in bounds)."""
+    """Every per-lane leaf of ``tree`` gathered at ``perm`` (a permutation, always in bounds: "clip"
+    needs no select for the out-of-bounds lanes that "fill" would write)."""
 
     def one(a):
-        return a if a.ndim == 0 else jnp.take(a, perm, axis=a.ndim - 1, mode="promise_in_bounds")
+        return a if a.ndim == 0 else jnp.take(a, perm, axis=a.ndim - 1, mode="clip")
 
     return jax.tree_util.tree_map(one, tree)
 
