@@ -19,23 +19,32 @@ def _answered(ex):
     return answer
 
 
-def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
-    import rsjax
+def _engine_call(case, dtype="float64", records=False, stiff_check=True, dip_check=True):
+    """The engine row's call on the standard case: the engine alone, every lane's parameters
+    given, and (records=False) hitting times, status and final state only, what the C yardstick
+    computes; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort."""
     from rsjax import _engine
-    from rsjax._params import steps_per_period
+    from rsjax._params import Params, steps_per_period
     from rsjax._reference import PAPER as REF
 
-    n_dev = rsjax.use_all_cores()
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
-    prm = rsjax.Params(**{k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")})
+    prm = Params(**{k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")})
     n_p = steps_per_period(case["T"], case["dt"])
-    # records=False: hitting times (and status, final state) only, what the standard case and the
-    # C yardstick compute; the "-all-records" row adds max |x^|, peak |u|, |v| and the effort
     cfg = _engine.EngineConfig(
         reference=REF, dtype=dtype, records=records, stiff_check=stiff_check, dip_check=dip_check
     )
+    return lambda: _engine.run(cfg, x0, prm, n_p, case["tf"])
+
+
+def _rsjax(case, dtype, records=False, stiff_check=True, dip_check=True):
+    import rsjax
+    from rsjax import _engine
+
+    n_dev = rsjax.use_all_cores()
+    x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
+    engine = _engine_call(case, dtype, records, stiff_check, dip_check)
     # cold compile = the first call minus the second (the same work, every kernel it needs built)
-    runs = [timed(lambda: _engine.run(cfg, x0, prm, n_p, case["tf"])) for _ in range(3)]
+    runs = [timed(engine) for _ in range(3)]
     times, raw = [t for t, _ in runs], runs[-1][1]
     compile_s = times[0] - min(times[1:])
     hit = raw.hitting_time
@@ -61,23 +70,15 @@ def _public(case, records: bool):
     each beside a call of the engine row's own (rsjax-float64's), alternating in this process: on a
     shared machine two processes can differ by more than what lies between the two calls."""
     import rsjax
-    from rsjax import _engine
-    from rsjax._params import steps_per_period
-    from rsjax._reference import PAPER as REF
 
     rsjax.use_all_cores()
     x0 = sample_ics(case["n"], 1.0, case["seed"], "sphere")
     p = rsjax.params(**{k: case[k] for k in ("k_u", "k_v", "M", "T", "eps")})
-    prm = rsjax.Params(**{k: np.full(case["n"], case[k]) for k in ("k_u", "k_v", "M", "T", "eps")})
     opts = None if records else rsjax.Options(records=False)
-    cfg = _engine.EngineConfig(reference=REF, dtype="float64", records=False)
-    n_p = steps_per_period(case["T"], case["dt"])
+    engine = _engine_call(case)
 
     def public():
         return rsjax.simulate(x0, p, tf=case["tf"], dt=case["dt"], options=opts)
-
-    def engine():
-        return _engine.run(cfg, x0, prm, n_p, case["tf"])
 
     first, sol = timed(public)
     raw = timed(engine)[1]

@@ -32,6 +32,9 @@ from ._result import EngineResult
 # copying the lanes in and out) is paid once per ROUNDS rounds
 ATTEMPTS = 64
 ROUNDS = 4
+# the period boundaries one call can cross per lane, each recorded in a slot of the lane: at most
+# ROUNDS * ATTEMPTS * H_MAX + 1, and one more for a longest step an ulp above H_MAX T
+PERIOD_SLOTS = int(ROUNDS * ATTEMPTS * al.H_MAX) + 2
 # lanes per device of the kernel's one capacity (a call steps only the blocks that hold a running
 # lane, so a small batch or a tail of slow lanes costs what it fills: one size, one compilation);
 # blocks of BLOCK lanes take their attempts together
@@ -41,7 +44,7 @@ BLOCK = 64
 
 @functools.lru_cache(maxsize=8)
 def layouts(cfg: EngineConfig) -> tuple[Layout, Layout]:
-    lane_dt = dtypes_of(al.Lane, cfg.dtype, al.PERIOD_SLOTS)
+    lane_dt = dtypes_of(al.Lane, cfg.dtype, PERIOD_SLOTS)
     c_dt = dtypes_of(al.Const, cfg.dtype)
     every = jax.tree_util.tree_map(lambda _: True, (lane_dt, c_dt))
     return Layout((lane_dt, c_dt), every), Layout(lane_dt, every[0])
@@ -57,10 +60,6 @@ def key_of(cfg: EngineConfig) -> EngineConfig:
 def _running(lane: al.Lane, c: al.Const):
     """The lanes still running (numpy on the host, traced in the kernel): the one test."""
     return (lane.status == Status.RUNNING) & (((lane.mode & al.DEPTH) != 0) | (lane.t < c.tf))
-
-
-# the period slots a lane carries must hold every boundary one call can cross
-assert al.PERIOD_SLOTS >= ROUNDS * ATTEMPTS * al.H_MAX + 1, "PERIOD_SLOTS: too few for a call"
 
 
 def _take(tree, perm):
@@ -106,7 +105,7 @@ def attempt_ops(pair: str, ref: Reference, records: bool = False) -> int:
     """How many StableHLO operations one lane's attempt lowers to, each private function counted at
     every call of it (rsjax bench reports it: the cost of an attempt before XLA fuses it)."""
     with jax.enable_x64(True):
-        lane_dt, c_dt = dtypes_of(al.Lane, "float64", al.PERIOD_SLOTS), dtypes_of(al.Const, "float64")
+        lane_dt, c_dt = dtypes_of(al.Lane, "float64", PERIOD_SLOTS), dtypes_of(al.Const, "float64")
         avals = jax.tree_util.tree_map(lambda d: jax.ShapeDtypeStruct((), d), (lane_dt, c_dt))
         fn = functools.partial(al.attempt, PAIRS[pair], ref, tuple(ref.breaks), records)
         text = jax.jit(fn).lower(*avals).as_text()
@@ -149,7 +148,7 @@ def _initial(cfg: EngineConfig, x0: np.ndarray, prm: Params, tf: float, atol, rt
     brk = T * min((b for b in breaks if b > 1e-12), default=1.0 + breaks[0])
     h0 = np.minimum(al.H_MAX * T, 1e-2 * T)
     given = dict(h=h0, h_ctrl=h0, u=np.asarray(u0), v=np.asarray(v0), t_brk=brk)
-    lane = initial_of(al.Lane, start, cfg.dtype, given, slots=al.PERIOD_SLOTS)
+    lane = initial_of(al.Lane, start, cfg.dtype, given, slots=PERIOD_SLOTS)
     values = dict(
         k_u=prm.k_u,
         k_v=prm.k_v,
@@ -197,10 +196,10 @@ class PairRun:
     def _keep_periods(self, act: np.ndarray) -> None:
         lane = self.lane
         new = (lane.n_per[act] - lane.n_per0[act]).astype(np.int64)
-        if np.any(new > al.PERIOD_SLOTS):  # ROUNDS * ATTEMPTS * H_MAX bounds it: a broken invariant
+        if np.any(new > PERIOD_SLOTS):  # ROUNDS * ATTEMPTS * H_MAX bounds it: a broken invariant
             raise RuntimeError("adaptive path: more period boundaries in one call than slots")
         base = lane.n_per0[act].astype(np.int64)
-        for j in range(al.PERIOD_SLOTS):
+        for j in range(PERIOD_SLOTS):
             m = (new > j) & (base + j < self.cfg.record_periods)
             self.periods[base[m] + j, act[m]] = lane.slots[j][act[m]]
 

@@ -38,11 +38,8 @@ from ._pairs import Pair
 # found it; DEPTH: the lane entered and is measuring the entering dip's lowest point
 AIM_MIN, AIM_HIT, DEPTH = 1, 2, 4
 # the longest step, as a fraction of T: the reference's shape is resolved, and a kernel call of
-# ROUNDS * ATTEMPTS attempts (rsjax._engine._adaptive) crosses at most ROUNDS * ATTEMPTS * H_MAX + 1
-# period boundaries
+# n attempts crosses at most n * H_MAX + 1 period boundaries (rsjax._engine._adaptive.PERIOD_SLOTS)
 H_MAX = 1.0 / 16.0
-# period boundaries one kernel call can record per lane: that bound for 4 rounds of 64 attempts
-PERIOD_SLOTS = 18
 # within NEAR eps of the origin the longest step is H_NEAR T: the events' Hermite stays close
 NEAR, H_NEAR = 2.0, 1.0 / 64.0
 # the PI controller of Hairer, Norsett and Wanner (II.4, DOPRI5's): h_new = h * SAFETY_FAC *

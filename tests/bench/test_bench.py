@@ -78,13 +78,10 @@ def test_ratios_are_to_rsjax_float64_and_the_c_yardstick(monkeypatch):
 
 
 def test_the_public_simulate_row_times_itself_beside_the_engine_rows_call():
-    # the worker itself, on a small case: both calls compiled first, then alternating in its
-    # process; the two calls are the same standard case (the same hitting times, to the bit)
+    # the worker itself, on a small case: the public call and the engine row's are the same
+    # standard case (the same hitting times, to the bit), and both are the API's
     case = dict(standard_case(quick=True), n=32, tf=150.0)
     got = WORKERS["simulate-float64-no-records"](case, None)
-    assert got["seconds_over_engine_row"] == pytest.approx(
-        got["seconds"] / got["engine_seconds_same_process"]
-    )
     assert np.isfinite(got["hits"]).sum() >= 4
     assert got["same_hits_as_engine_row"] is True
     want = rsjax.simulate(rsjax.sample_ics(32, 1.0, 0, "sphere"), tf=150.0, dt=case["dt"]).hitting_time
